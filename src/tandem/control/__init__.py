@@ -1,0 +1,1 @@
+"""Controllers that turn end-effector targets into joint torques."""

@@ -1,0 +1,1 @@
+"""Batched environments and their gymnasium / stable-baselines3 adapters."""

@@ -1,0 +1,93 @@
+"""Sample where the boxes start: region, position, yaw, size, mass and friction."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tandem.config import REGIONS, SceneConfig
+
+
+@dataclass
+class Layout:
+    """One episode's boxes (K of them), in the world frame."""
+
+    pos: np.ndarray
+    """Box centres [K, 3], m (z = half the height: resting on the table)."""
+    yaw: np.ndarray
+    """Box yaws [K], rad, in [-pi/4, pi/4) (a box looks the same turned by pi/2)."""
+    size: np.ndarray
+    """Full side lengths [K, 3], m."""
+    mass: np.ndarray
+    """[K], kg."""
+    friction: np.ndarray
+    """Sliding friction coefficients [K]."""
+    region: list[str]
+    """Region name of each box, one of ``config.REGIONS``."""
+
+
+def half_diagonal(size: np.ndarray) -> np.ndarray:
+    """Radius of the footprint's circumscribed circle, [...], m, for sizes [..., 3]."""
+    return 0.5 * np.hypot(size[..., 0], size[..., 1])
+
+
+def sample_layout(
+    rng: np.random.Generator,
+    scene: SceneConfig,
+    regions: tuple[str, ...] | None = None,
+    yaw_range: tuple[float, float] = (-np.pi / 4, np.pi / 4),
+    max_tries: int = 200,
+) -> Layout:
+    """Draw a layout of ``scene.n_boxes`` boxes, each in a region drawn from ``regions``.
+
+    Boxes never overlap each other or the bin (tested on circumscribed circles), so every
+    layout is physically valid at rest. ``regions`` defaults to all of ``REGIONS``; a tuple
+    of K names pins box k to ``regions[k]`` when its length equals the number of boxes.
+    """
+    k = scene.n_boxes
+    choices = REGIONS if regions is None else regions
+    for name in choices:
+        scene.region(name)  # raises on an unknown name
+    bin_half = scene.bin_inner / 2 + scene.bin_wall_thickness
+    bin_xy = np.asarray(scene.bin_center)
+    size = np.stack(
+        [
+            rng.uniform(*scene.box_footprint, k),
+            rng.uniform(*scene.box_footprint, k),
+            rng.uniform(*scene.box_height, k),
+        ],
+        -1,
+    )
+    mass = rng.uniform(*scene.box_mass, k)
+    friction = rng.uniform(*scene.box_friction, k)
+    yaw = rng.uniform(*yaw_range, k)
+    pinned = regions is not None and len(regions) == k
+    names = list(regions) if pinned else [str(rng.choice(choices)) for _ in range(k)]
+    pos = np.zeros((k, 3))
+    pos[:, 2] = size[:, 2] / 2
+    r = half_diagonal(size)
+    for i in range(k):
+        # A box that cannot fit beside the earlier ones in its region moves to another region.
+        fallbacks = [] if pinned else [c for c in rng.permutation(choices) if c != names[i]]
+        for name in [names[i], *fallbacks]:
+            xy = _place(rng, scene.region(name), r[i], pos[:i, :2], r[:i], bin_xy, bin_half, max_tries)
+            if xy is not None:
+                pos[i, :2], names[i] = xy, str(name)
+                break
+        else:
+            raise RuntimeError(
+                f"could not place box {i} in region {names[i]!r} clear of the bin and other boxes "
+                f"after {max_tries} tries: enlarge the region or shrink scene.box_footprint"
+            )
+    return Layout(pos=pos, yaw=yaw, size=size, mass=mass, friction=friction, region=names)
+
+
+def _place(rng, rect, radius, others_xy, others_r, bin_xy, bin_half, max_tries) -> np.ndarray | None:
+    for _ in range(max_tries):
+        xy = np.array([rng.uniform(*rect.x), rng.uniform(*rect.y)])
+        near_bin = np.all(np.abs(xy - bin_xy) < bin_half + radius + 0.01)
+        clash = np.any(np.linalg.norm(others_xy - xy, axis=-1) < others_r + radius + 0.01)
+        if not near_bin and not clash:
+            return xy
+    return None

@@ -1,0 +1,1 @@
+"""Simulation: MJCF construction, physics backends and rendering."""
