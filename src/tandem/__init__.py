@@ -1,3 +1,9 @@
 """tandem: learning to plan and schedule reinforcement-learned bimanual skills."""
 
+import os
+
+# Offscreen rendering must pick its GL backend before mujoco is first imported; EGL works
+# headless. A caller's own MUJOCO_GL (e.g. glfw for the viewer, osmesa) wins.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
 __version__ = "0.1.0"

@@ -1,0 +1,32 @@
+# tandem: `make demo` sets up and runs the main job; `make test` sets up and runs the tests.
+PY ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test bench lint clean
+
+$(STAMP): pyproject.toml
+	@command -v $(PY) >/dev/null 2>&1 || { echo "need $(PY) on PATH"; exit 1; }
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	# torch first, pinned: the CPU build; an unpinned torch would pull a multi-GB CUDA build.
+	$(BIN)/pip install -q torch==2.13.0
+	$(BIN)/pip install -q -e ".[dev]"
+	touch $(STAMP)
+
+demo: $(STAMP)
+	MUJOCO_GL=egl $(BIN)/tandem demo --out runs/demo/rollout.mp4
+	@echo "demo video: $(CURDIR)/runs/demo/rollout.mp4"
+
+test: $(STAMP)
+	MUJOCO_GL=egl $(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/tandem bench --json runs/bench.json
+
+lint: $(STAMP)
+	$(BIN)/ruff check src tests
+
+clean:
+	rm -rf $(VENV) runs

@@ -1,0 +1,72 @@
+"""``tandem bench``: batched-env speed against raw MuJoCo stepping on the same threads."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from tqdm import tqdm
+
+from tandem.config import EnvConfig, atomic_write_text
+from tandem.envs.batched import BimanualEnv
+from tandem.envs.scripted import sweep_targets
+
+
+@dataclass
+class BenchArgs:
+    """Measure env-policy-steps/s (OSC, observations, both arms pushing a box) and raw mj_step/s."""
+
+    env: EnvConfig = field(default_factory=EnvConfig)
+    steps: int = 200
+    """Timed policy steps (each is env.substeps_per_policy physics steps in every simulation)."""
+    warmup: int = 40
+    """Untimed policy steps first: compiles the OSC kernel and brings the pads into contact."""
+    seed: int = 0
+    json: str | None = None
+    """Write the metrics to this JSON file."""
+
+
+def run_bench(args: BenchArgs, progress: bool = True) -> dict:
+    """Run the benchmark; returns the metrics dict (also written to ``args.json``)."""
+    env = BimanualEnv(args.env, seed=args.seed)
+    env.reset()
+    for i in range(args.warmup):
+        env.set_targets(*sweep_targets(env, i * env.dt))
+        env.step()
+    contacts = []
+    t0 = time.perf_counter()
+    for i in tqdm(range(args.steps), desc="env steps", unit="step", disable=not progress):
+        env.set_targets(*sweep_targets(env, (args.warmup + i) * env.dt))
+        env.step()
+        if i % 20 == 0:
+            contacts.append(np.mean([env.backend.get_data(j).ncon for j in range(0, env.num_envs, 16)]))
+    env_time = time.perf_counter() - t0
+    env_rate = env.num_envs * args.steps / env_time
+    # Raw stepping from the state the env left (pads still pressing the boxes), same threads,
+    # with the last torques held: MuJoCo's own cost for the same contact-rich scenes.
+    n_sub = args.env.substeps_per_policy
+    t0 = time.perf_counter()
+    for _ in tqdm(range(args.steps), desc="raw mj_step", unit="x%d" % n_sub, disable=not progress):
+        env.backend.step_raw(n_sub)
+    raw_time = time.perf_counter() - t0
+    raw_rate = env.num_envs * args.steps * n_sub / raw_time
+    result = {
+        "env_policy_steps_per_s": env_rate,
+        "physics_steps_per_s": raw_rate,
+        "ratio": env_rate * n_sub / raw_rate,
+        "num_envs": env.num_envs,
+        "nthread": env.backend.nthread,
+        "policy_hz": args.env.policy_hz,
+        "control_hz": args.env.control_hz,
+        "timestep": args.env.physics.timestep,
+        "physics_steps_per_policy_step": n_sub,
+        "mean_contacts_per_env": float(np.mean(contacts)) if contacts else 0.0,
+        "physics_errors": int(env.physics_error_count),
+        "config": dataclasses.asdict(args.env),
+    }
+    if args.json:
+        atomic_write_text(args.json, json.dumps(result, indent=2) + "\n")
+    return result

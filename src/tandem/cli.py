@@ -1,0 +1,128 @@
+"""The ``tandem`` command line: one tyro CLI, one subcommand per job."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from typing import Annotated
+
+import tyro
+
+from tandem.config import ConfigError, EnvConfig, SceneConfig, PhysicsConfig
+
+
+@dataclass
+class SceneCmd:
+    """Describe the scene; with --plot, draw its top view (regions, bin, arm bases) to a PNG."""
+
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+    plot: str | None = None
+    """Write the top-view PNG here."""
+    xml: str | None = None
+    """Write the compiled scene's MJCF here."""
+
+
+@dataclass
+class ViewCmd:
+    """Open MuJoCo's interactive viewer on the scene (needs a display)."""
+
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+    seed: int = 0
+
+
+def _scene(cmd: SceneCmd) -> None:
+    from tandem.sim.scene import build_model, build_spec
+
+    model = build_model(cmd.scene, cmd.physics)
+    print(f"tandem scene: nq={model.nq} nv={model.nv} nu={model.nu} ngeom={model.ngeom} "
+          f"boxes={cmd.scene.n_boxes} dt={model.opt.timestep}s")
+    for name in ("left_only", "right_only", "shared"):
+        r = cmd.scene.region(name)
+        print(f"  region {name:10s} x={r.x} y={r.y}")
+    if cmd.plot:
+        from tandem.viz.scene_plot import plot_scene
+
+        print(f"wrote {plot_scene(cmd.scene, cmd.plot)}")
+    if cmd.xml:
+        from pathlib import Path
+
+        from tandem.config import atomic_write_text
+
+        spec = build_spec(cmd.scene, cmd.physics)
+        spec.compile()
+        atomic_write_text(cmd.xml, spec.to_xml())
+        print(f"wrote {Path(cmd.xml)}")
+
+
+def _view(cmd: ViewCmd) -> None:
+    import os
+
+    os.environ["MUJOCO_GL"] = os.environ.get("TANDEM_VIEW_GL", "glfw")
+    import mujoco
+    import mujoco.viewer
+    import numpy as np
+
+    from tandem.envs.batched import HOME
+    from tandem.envs.layout import sample_layout
+    from tandem.sim import constants as C
+    from tandem.sim.scene import build_model
+
+    model = build_model(cmd.scene, cmd.physics)
+    data = mujoco.MjData(model)
+    lay = sample_layout(np.random.default_rng(cmd.seed), cmd.scene)
+    for a, arm in enumerate(C.ARMS):
+        for i in range(7):
+            data.qpos[model.jnt_qposadr[model.joint(C.joint(arm, i + 1)).id]] = HOME[a, i]
+    for k in range(cmd.scene.n_boxes):
+        adr = model.jnt_qposadr[model.joint(C.box_joint(k)).id]
+        data.qpos[adr : adr + 3] = lay.pos[k]
+        data.qpos[adr + 3 : adr + 7] = [np.cos(lay.yaw[k] / 2), 0, 0, np.sin(lay.yaw[k] / 2)]
+    try:
+        mujoco.viewer.launch(model, data)
+    except Exception as e:  # no display
+        raise SystemExit(f"tandem view needs a display ({e}); use `tandem demo` for a video") from None
+
+
+def _bench(cmd) -> None:
+    from tandem.bench import run_bench
+
+    r = run_bench(cmd)
+    print(json.dumps({k: v for k, v in r.items() if k != "config"}, indent=2))
+    print(f"env-policy-steps/s {r['env_policy_steps_per_s']:.0f}   raw mj_step/s "
+          f"{r['physics_steps_per_s']:.0f}   ratio {r['ratio']:.2f}")
+
+
+def _demo(cmd) -> None:
+    from tandem.demo import run_demo
+
+    path = run_demo(cmd)
+    print(f"wrote {path}")
+
+
+def main(argv: list[str] | None = None) -> None:
+    from tandem.bench import BenchArgs
+    from tandem.demo import DemoArgs
+
+    commands = {
+        "scene": (SceneCmd, _scene),
+        "view": (ViewCmd, _view),
+        "bench": (BenchArgs, _bench),
+        "demo": (DemoArgs, _demo),
+    }
+    union = tyro.conf.OmitSubcommandPrefixes[
+        tyro.extras.subcommand_type_from_defaults({name: cls() for name, (cls, _) in commands.items()})
+    ]
+    try:
+        cmd = tyro.cli(union, args=argv)
+        for cls, fn in commands.values():
+            if isinstance(cmd, cls):
+                fn(cmd)
+                return
+    except ConfigError as e:
+        raise SystemExit(f"error: {e}") from None
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,75 @@
+"""Offscreen rendering of one simulation of a batch, and MP4 writing.
+
+Headless machines render through EGL (``MUJOCO_GL=egl``, set in ``tandem/__init__`` unless
+the caller chose), with OSMesa as the fallback.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from tandem.sim.backend import PhysicsBackend
+
+
+def _make_renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Renderer:
+    try:
+        return mujoco.Renderer(model, height=height, width=width)
+    except Exception as egl_error:  # EGL missing: retry once with OSMesa
+        if os.environ.get("MUJOCO_GL") == "osmesa":
+            raise
+        os.environ["MUJOCO_GL"] = "osmesa"
+        try:
+            return mujoco.Renderer(model, height=height, width=width)
+        except Exception:
+            raise RuntimeError(
+                f"offscreen rendering failed with EGL ({egl_error}) and with OSMesa; install "
+                "libegl1 or libosmesa6, or set MUJOCO_GL"
+            ) from egl_error
+
+
+class SimRenderer:
+    """Renders simulation ``sim`` of a backend from a named camera; call :meth:`frame`."""
+
+    def __init__(self, backend: PhysicsBackend, sim: int = 0, camera: str = "front",
+                 height: int = 480, width: int = 640):
+        self.backend = backend
+        self.sim = sim
+        self.camera = camera
+        self.height, self.width = height, width
+        self.refresh_model()
+
+    def refresh_model(self) -> None:
+        """Re-read the simulation's model (box sizes change on reset)."""
+        self.model = self.backend.get_model(self.sim)
+        self.data = mujoco.MjData(self.model)
+        self.renderer = _make_renderer(self.model, self.height, self.width)
+
+    def frame(self) -> np.ndarray:
+        """An RGB image [H, W, 3] uint8 of the simulation's current state."""
+        src = self.backend.get_data(self.sim)
+        self.data.qpos[:] = src.qpos
+        self.data.qvel[:] = src.qvel
+        mujoco.mj_forward(self.model, self.data)
+        self.renderer.update_scene(self.data, camera=self.camera)
+        return self.renderer.render().copy()
+
+    def close(self) -> None:
+        self.renderer.close()
+
+
+def write_video(path: str | os.PathLike, frames: list[np.ndarray], fps: float) -> Path:
+    """Encode RGB frames as an H.264 MP4 (imageio-ffmpeg); written to a temp file, then moved."""
+    import imageio.v2 as imageio
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    with imageio.get_writer(tmp, fps=fps, codec="libx264", quality=7, macro_block_size=8) as w:
+        for f in frames:
+            w.append_data(f)
+    os.replace(tmp, path)
+    return path
