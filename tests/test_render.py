@@ -1,0 +1,27 @@
+"""Offscreen rendering and video writing (headless, EGL)."""
+
+import numpy as np
+import pytest
+
+from tandem.config import EnvConfig
+from tandem.envs.batched import BimanualEnv
+
+
+def test_render_frames_and_mp4(tmp_path):
+    from tandem.sim.render import SimRenderer, write_video
+
+    env = BimanualEnv(EnvConfig(num_envs=2), seed=0)
+    env.reset()
+    try:
+        r = SimRenderer(env.backend, sim=1, height=96, width=128)
+    except RuntimeError as e:  # no GL at all on this machine
+        pytest.skip(str(e))
+    frames = []
+    for _ in range(3):
+        env.step()
+        frames.append(r.frame())
+    r.close()
+    assert frames[0].shape == (96, 128, 3) and frames[0].dtype == np.uint8
+    assert frames[0].std() > 5  # a real image, not a blank buffer
+    path = write_video(tmp_path / "v.mp4", frames, fps=20)
+    assert path.exists() and path.stat().st_size > 1000
