@@ -63,9 +63,7 @@ def test_n_boxes(n):
 
 def test_asymmetric_bin_and_shared_region_rejected():
     _raises_naming(lambda: SceneConfig(bin_center=(-0.3, 0.05)), "scene.bin_center", "(-0.3, 0.05)")
-    _raises_naming(
-        lambda: SceneConfig(shared=Rect(x=(0.1, 0.4), y=(-0.1, 0.2))), "scene.shared", "0.2"
-    )
+    _raises_naming(lambda: SceneConfig(shared=Rect(x=(0.1, 0.4), y=(-0.1, 0.2))), "scene.shared", "0.2")
 
 
 @pytest.mark.parametrize("hz", [30.0, 150.0, 300.0, 0.0])
@@ -159,4 +157,20 @@ def test_load_unknown_field(tmp_path):
     data["scene"]["colour"] = "red"
     path.write_text(json.dumps(data))
     with pytest.raises(ConfigError, match="colour"):
+        load_config(EnvConfig, path)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "src bug: from_dict does not type-check values: a wrong-typed scalar ('4' for num_envs) "
+        "escapes as a TypeError from a comparison in __post_init__ instead of a ConfigError, "
+        'and a non-dict value for a nested config ("scene": 5) is accepted unvalidated'
+    ),
+)
+@pytest.mark.parametrize("text", ['{"num_envs": "4"}', '{"scene": 5}'], ids=["str-for-int", "int-for-config"])
+def test_load_wrong_types_raise_config_error(tmp_path, text):
+    path = tmp_path / "typed.json"
+    path.write_text(text)
+    with pytest.raises(ConfigError):
         load_config(EnvConfig, path)

@@ -14,7 +14,7 @@ from tandem.control.osc import (
     orientation_error,
     yaw_down_rotation,
 )
-from tandem.envs.batched import HOME, BimanualEnv, TARGET_HIGH, TARGET_LOW
+from tandem.envs.batched import TARGET_HIGH, TARGET_LOW, BimanualEnv
 from tandem.envs.layout import sample_layout
 from tandem.envs.scripted import sweep_targets
 from tandem.sim import constants as C
@@ -69,7 +69,7 @@ def test_orientation_error_recovers_axis_angle():
     assert got.shape == (len(cases), 3)
     np.testing.assert_allclose(got, expected, atol=1e-8)
     # the rotation vector really turns R into R_target
-    back = np.stack([axis_angle_mat(v, np.linalg.norm(v)) if np.linalg.norm(v) > 0 else np.eye(3) for v in got])
+    back = np.stack([axis_angle_mat(v, np.linalg.norm(v)) if np.any(v) else np.eye(3) for v in got])
     np.testing.assert_allclose(back @ base, r_target, atol=1e-8)
 
 
@@ -109,7 +109,7 @@ def test_mat_to_quat_matches_mujoco():
     assert q.shape == (len(mats), 4)
     np.testing.assert_allclose(np.linalg.norm(q, axis=-1), 1.0, atol=1e-12)
     assert np.all(q[:, 0] >= 0)
-    for m, qi in zip(mats, q):
+    for m, qi in zip(mats, q, strict=True):
         ref = np.zeros(4)
         mujoco.mju_mat2Quat(ref, m.ravel())
         # same rotation: q and -q are equal; compare through the matrix as well as directly
@@ -262,15 +262,18 @@ def test_torques_clipped_for_far_targets():
     env.reset()
     obs = env.observe()
     env.set_targets(obs["ee_pos"] + np.array([1.0, 0.0, 0.0]), obs["ee_yaw"] + np.pi / 2)
-    # the unclipped OSC would ask for far more than the limits
+    # the unclipped OSC asks for more than the limits
+    limit = env.torque_limit
+    env.torque_limit = np.full(7, np.inf)
     raw = env.control_torques_reference()
+    env.torque_limit = limit
+    assert np.any(np.abs(raw) > TORQUE_LIMIT)
     saturated = np.zeros((4, 2, 7), dtype=bool)
     for _ in range(50):
         env.step()
         tau = env.last_torque
         _check_torques(env, tau)
         saturated |= np.abs(tau) == TORQUE_LIMIT
-    assert raw.shape == (4, 2, 7)
     assert saturated.any(), "no joint reached its torque limit: the clip was not exercised"
     assert saturated.any(axis=(0, 2)).all(), "each arm should saturate some joint"
     assert env.physics_error_count == 0

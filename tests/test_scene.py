@@ -10,7 +10,7 @@ from tandem.config import REGIONS, PhysicsConfig, SceneConfig
 from tandem.control.osc import hinge_jacobian, orientation_error, yaw_down_rotation
 from tandem.sim import constants as C
 from tandem.sim.panda import LINKS, link_reflections
-from tandem.sim.scene import build_model, box_inertia
+from tandem.sim.scene import box_inertia, build_model
 
 S = np.diag([1.0, -1.0, 1.0])  # reflection about y = 0
 LO, HI = np.asarray(C.JOINT_LOWER), np.asarray(C.JOINT_UPPER)
@@ -83,7 +83,8 @@ def test_collision_filter():
     m = build_model(SceneConfig(n_boxes=2), PhysicsConfig())
 
     def collide(g1, g2):
-        return bool((m.geom_contype[g1] & m.geom_conaffinity[g2]) or (m.geom_contype[g2] & m.geom_conaffinity[g1]))
+        ct, ca = m.geom_contype, m.geom_conaffinity
+        return bool((ct[g1] & ca[g2]) or (ct[g2] & ca[g1]))
 
     lpad, rpad = m.geom(C.pad_geom("left")).id, m.geom(C.pad_geom("right")).id
     box0, box1 = m.geom(C.box_geom(0)).id, m.geom(C.box_geom(1)).id
@@ -189,7 +190,10 @@ def _ik(model, data, arm, pos, yaw, iters=150, damping=0.05):
     return False
 
 
-def _reachable(model, data, arm, xy, yaws=np.linspace(-np.pi / 2, np.pi / 2, 5)):
+YAWS = np.linspace(-np.pi / 2, np.pi / 2, 5)
+
+
+def _reachable(model, data, arm, xy, yaws=YAWS):
     pos = np.array([xy[0], xy[1], 0.07])
     return any(_ik(model, data, arm, pos, yaw) for yaw in yaws)
 
@@ -222,3 +226,24 @@ def test_regions_reachable_by_the_right_arms(model, region):
             if _reachable(model, d, arm, xy) != want:
                 wrong.append((arm, tuple(np.round(xy, 3)), "unreachable" if want else "reachable"))
     assert not wrong, f"{region}: {wrong}"
+
+
+# ---------------------------------------------------------------- physics settings
+def test_physics_friction_applies_to_table_and_bin():
+    m = build_model(SceneConfig(), PhysicsConfig(friction=0.5))
+    for name in (C.TABLE, *C.BIN_GEOMS):
+        assert m.geom(name).friction[0] == pytest.approx(0.5), name
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "src bug: PhysicsConfig.friction is documented as the sliding friction of the arms' pads, "
+        "the table and the bin, but build_spec only passes it to the table and bin; add_panda / "
+        "_add_paddle give the pads MuJoCo's default friction 1.0 whatever the config says"
+    ),
+)
+def test_physics_friction_applies_to_pads():
+    m = build_model(SceneConfig(), PhysicsConfig(friction=0.5))
+    for arm in C.ARMS:
+        assert m.geom(C.pad_geom(arm)).friction[0] == pytest.approx(0.5), arm

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
-from typing import Annotated
 
 import tyro
 
-from tandem.config import ConfigError, EnvConfig, SceneConfig, PhysicsConfig
+from tandem.config import ConfigError, PhysicsConfig, SceneConfig
 
 
 @dataclass
@@ -101,6 +100,43 @@ def _demo(cmd) -> None:
     print(f"wrote {path}")
 
 
+@dataclass
+class TrainSkillCmd:
+    """Train a skill with PPO (stable-baselines3); resumable with --resume."""
+
+    name: str = "push"
+    """Skill to train: push (more skills land with issue 3)."""
+    run_dir: str | None = None
+    """Output directory (default runs/skills/<name>)."""
+    resume: bool = False
+    """Continue from run_dir/resume/ after an interruption."""
+    seed: int = 0
+
+
+def _train_skill(cmd: TrainSkillCmd) -> None:
+    import dataclasses
+    import subprocess
+    import sys
+
+    from tandem.config import to_dict
+    from tandem.skills.push import PushConfig, PushTask
+    from tandem.skills.train import PPOConfig, train
+
+    if cmd.name != "push":
+        raise ConfigError(f"train-skill name {cmd.name!r} is not available yet: accepted ['push']")
+    skill_cfg = PushConfig()
+    ppo = dataclasses.replace(PPOConfig(), seed=cmd.seed)
+    run_dir = cmd.run_dir or f"runs/skills/{cmd.name}"
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+    except OSError:
+        commit = "unknown"
+    meta = {"command": " ".join(["tandem", *sys.argv[1:]]), "seed": cmd.seed, "git_commit": commit,
+            "skill": to_dict(skill_cfg), "ppo": to_dict(ppo)}
+    train(PushTask(skill_cfg, seed=cmd.seed), ppo, run_dir, resume=cmd.resume, config_dict=meta)
+    print(f"trained {cmd.name}: {run_dir}")
+
+
 def main(argv: list[str] | None = None) -> None:
     from tandem.bench import BenchArgs
     from tandem.demo import DemoArgs
@@ -110,6 +146,7 @@ def main(argv: list[str] | None = None) -> None:
         "view": (ViewCmd, _view),
         "bench": (BenchArgs, _bench),
         "demo": (DemoArgs, _demo),
+        "train-skill": (TrainSkillCmd, _train_skill),
     }
     union = tyro.conf.OmitSubcommandPrefixes[
         tyro.extras.subcommand_type_from_defaults({name: cls() for name, (cls, _) in commands.items()})

@@ -1,0 +1,1 @@
+"""The skill library: goal-conditioned PPO skills and the scripted wait."""

@@ -1,0 +1,178 @@
+"""``tandem train-skill``: PPO (stable-baselines3) on a skill's batched task, resumable.
+
+Files in the run directory (written atomically):
+    config.json           resolved skill and training config
+    progress.csv          one row per PPO rollout: env steps, wall minutes, return, success, terms
+    resume/model.zip      SB3 model (library format: only for --resume; it unpickles)
+    resume/vecnormalize.pkl
+    policy.safetensors    the actor weights, for use (no pickle)
+    obs_norm.json         observation normalisation (mean, var, clip, epsilon)
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors.torch import save_file
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import VecNormalize
+from tqdm import tqdm
+
+from tandem.config import atomic_write_text
+from tandem.envs.sb3 import SB3VecEnv
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """PPO hyper-parameters (stable-baselines3 names)."""
+
+    total_steps: int = 5_000_000
+    """Environment steps to train for (over all envs)."""
+    n_steps: int = 32
+    """Steps per env per rollout."""
+    batch_size: int = 4096
+    n_epochs: int = 5
+    learning_rate: float = 3e-4
+    gamma: float = 0.97
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.0
+    net_arch: tuple[int, ...] = (256, 256)
+    log_std_init: float = -0.5
+    checkpoint_every: int = 20
+    """Rollouts between checkpoints."""
+    seed: int = 0
+
+
+INFO_KEYS = ("ever_succeeded", "first_success_step", "off_table")
+
+
+class _Progress(BaseCallback):
+    """Logs per rollout (CSV + tqdm bar), checkpoints every few rollouts."""
+
+    def __init__(self, run_dir: Path, total: int, every: int, policy_hz: float, save_fn):
+        super().__init__()
+        self.run_dir, self.total, self.every, self.policy_hz = run_dir, total, every, policy_hz
+        self.save_fn = save_fn
+        self.ep_success: list[float] = []
+        self.ep_time: list[float] = []
+        self.rollouts = 0
+        self.t0 = time.time()
+        self.bar = None
+        self.csv_path = run_dir / "progress.csv"
+
+    def _on_training_start(self) -> None:
+        self.bar = tqdm(total=self.total, initial=self.num_timesteps, unit="step", unit_scale=True,
+                        desc="train", dynamic_ncols=True)
+        self.t0 = time.time() - self._previous_minutes() * 60
+
+    def _previous_minutes(self) -> float:
+        if not self.csv_path.exists():
+            return 0.0
+        rows = list(csv.DictReader(self.csv_path.open()))
+        return float(rows[-1]["wall_minutes"]) if rows else 0.0
+
+    def _on_step(self) -> bool:
+        dones = self.locals["dones"]
+        infos = self.locals["infos"]
+        for i in np.flatnonzero(dones):
+            ok = bool(infos[i]["ever_succeeded"])
+            self.ep_success.append(float(ok))
+            if ok:
+                self.ep_time.append(infos[i]["first_success_step"] / self.policy_hz)
+        self.bar.update(self.training_env.num_envs)
+        return True
+
+    def _on_rollout_end(self) -> None:
+        self.rollouts += 1
+        sr = float(np.mean(self.ep_success)) if self.ep_success else 0.0
+        row = {
+            "env_steps": self.num_timesteps,
+            "wall_minutes": (time.time() - self.t0) / 60,
+            "success_rate": sr,
+            "episodes": len(self.ep_success),
+            "mean_time_to_success_s": float(np.mean(self.ep_time)) if self.ep_time else float("nan"),
+            "mean_reward": float(np.mean(self.locals["rollout_buffer"].rewards)),
+        }
+        self.bar.set_postfix(success=f"{sr:.2f}", refresh=False)
+        new = not self.csv_path.exists()
+        with self.csv_path.open("a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(row))
+            if new:
+                w.writeheader()
+            w.writerow(row)
+        self.ep_success.clear()
+        self.ep_time.clear()
+        if self.rollouts % self.every == 0:
+            self.save_fn()
+
+    def _on_training_end(self) -> None:
+        self.bar.close()
+
+
+def export_policy(model: PPO, venv: VecNormalize, run_dir: Path) -> None:
+    """Write the actor as safetensors and the observation normalisation as JSON."""
+    state = {k: v.detach().cpu().contiguous() for k, v in model.policy.state_dict().items()}
+    tmp = run_dir / ".policy.safetensors.tmp"
+    save_file(state, str(tmp))
+    os.replace(tmp, run_dir / "policy.safetensors")
+    rms = venv.obs_rms
+    atomic_write_text(
+        run_dir / "obs_norm.json",
+        json.dumps({"mean": rms.mean.tolist(), "var": rms.var.tolist(), "clip_obs": venv.clip_obs,
+                    "epsilon": venv.epsilon}) + "\n",
+    )
+
+
+def train(task, ppo: PPOConfig, run_dir: str | Path, resume: bool = False, config_dict: dict | None = None):
+    """Train PPO on ``task`` (a VecTask) into ``run_dir``; returns the model."""
+    run_dir = Path(run_dir)
+    (run_dir / "resume").mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(1)
+    base = SB3VecEnv(task, info_keys=INFO_KEYS)
+    model_path = run_dir / "resume" / "model.zip"
+    norm_path = run_dir / "resume" / "vecnormalize.pkl"
+    if resume and model_path.exists():
+        venv = VecNormalize.load(str(norm_path), base)
+        model = PPO.load(str(model_path), env=venv, device="cpu")
+    else:
+        if resume:
+            print(f"no checkpoint at {model_path}: starting fresh")
+        venv = VecNormalize(base, norm_obs=True, norm_reward=True, gamma=ppo.gamma, clip_obs=10.0)
+        model = PPO(
+            "MlpPolicy", venv, n_steps=ppo.n_steps, batch_size=ppo.batch_size, n_epochs=ppo.n_epochs,
+            learning_rate=ppo.learning_rate, gamma=ppo.gamma, gae_lambda=ppo.gae_lambda,
+            clip_range=ppo.clip_range, ent_coef=ppo.ent_coef, seed=ppo.seed, device="cpu",
+            policy_kwargs={"net_arch": list(ppo.net_arch), "log_std_init": ppo.log_std_init}, verbose=0,
+        )
+        for stale in ("progress.csv",):
+            (run_dir / stale).unlink(missing_ok=True)
+    if config_dict is not None:
+        atomic_write_text(run_dir / "config.json", json.dumps(config_dict, indent=2, default=str) + "\n")
+
+    def save() -> None:
+        tmp = run_dir / "resume" / ".model.tmp.zip"
+        model.save(str(tmp))
+        os.replace(tmp, model_path)
+        tmpn = run_dir / "resume" / ".vecnormalize.tmp.pkl"
+        venv.save(str(tmpn))
+        os.replace(tmpn, norm_path)
+        export_policy(model, venv, run_dir)
+
+    remaining = max(0, ppo.total_steps - model.num_timesteps)
+    cb = _Progress(run_dir, ppo.total_steps, ppo.checkpoint_every, task.env.cfg.policy_hz, save)
+    model.learn(remaining, callback=cb, reset_num_timesteps=False, progress_bar=False)
+    save()
+    return model
+
+
+def ppo_config_dict(ppo: PPOConfig) -> dict:
+    return asdict(ppo)

@@ -1,0 +1,105 @@
+"""Skill reward terms, mirroring and the push task / training plumbing."""
+
+import json
+
+import numpy as np
+import pytest
+from safetensors.torch import load_file
+
+from tandem.config import EnvConfig, SceneConfig
+from tandem.envs.batched import HOME, BimanualEnv
+from tandem.envs.layout import sample_layout
+from tandem.skills.base import RewardScales, angle_diff, mirror_action, mirror_observation, reward_terms
+
+
+def test_reward_terms_match_hand_computed_values():
+    s = RewardScales(contact=0.5, pos=1.0, pos_coarse=0.0, rot=0.3, sigma_rot=0.5, success=2.0, energy=1e-3)
+    t = reward_terms(s, d_c=np.array([0.2]), d_p=np.array([0.05]), d_r=np.array([0.25]),
+                     success=np.array([True]), power=np.array([40.0]))
+    assert t["r_contact"][0] == pytest.approx(0.5 * (1 - np.tanh(1.0)))
+    assert t["r_pos"][0] == pytest.approx(1 - np.tanh(1.0))
+    assert t["r_pos_coarse"][0] == 0.0
+    assert t["r_rot"][0] == pytest.approx(0.3 * (1 - np.tanh(0.5)))
+    assert t["r_suc"][0] == 2.0
+    assert t["c_energy"][0] == pytest.approx(-0.04)
+
+
+def test_angle_diff_wraps():
+    assert angle_diff(np.pi - 0.1, -np.pi + 0.1) == pytest.approx(0.2)
+    assert angle_diff(0.7, -0.7, period=np.pi / 2) == pytest.approx(np.pi / 2 - 1.4)
+
+
+def _env_with(q_left, q_right, box_xy, box_yaw):
+    cfg = EnvConfig(num_envs=1, scene=SceneConfig(n_boxes=1))
+    env = BimanualEnv(cfg, seed=0)
+    lay = sample_layout(np.random.default_rng(0), cfg.scene, regions=("shared",))
+    lay.pos[0, :2] = box_xy
+    lay.yaw[0] = box_yaw
+    lay.size[0] = (0.24, 0.26, 0.14)
+    lay.pos[0, 2] = 0.07
+    env.reset(layouts=[lay])
+    b, ix = env.backend, env.idx
+    b.qpos[0, ix.qpos[0]] = q_left
+    b.qpos[0, ix.qpos[1]] = q_right
+    b.forward()
+    return env
+
+
+def test_mirrored_state_gives_mirrored_observation_and_is_an_involution():
+    rng = np.random.default_rng(3)
+    q_l = HOME[0] + rng.uniform(-0.3, 0.3, 7)
+    q_r = HOME[1] + rng.uniform(-0.3, 0.3, 7)
+    signs = np.array([-1.0, 1, -1, 1, -1, 1, -1])
+    a = _env_with(q_l, q_r, (0.25, 0.06), 0.3)
+    # The mirror scene: arms swap (mirrored joint angles), box reflected about y = 0.
+    b = _env_with(q_r * signs, q_l * signs, (0.25, -0.06), -0.3)
+    oa, ob = a.observe(), b.observe()
+    ma = mirror_observation(oa)
+    for key in ("q", "ee_pos", "ee_yaw", "box_pos", "box_yaw", "box_size"):
+        np.testing.assert_allclose(ma[key], ob[key], atol=1e-9, err_msg=key)
+    # quaternions are equal up to sign
+    dots = np.abs(np.sum(ma["ee_quat"] * ob["ee_quat"], -1))
+    np.testing.assert_allclose(dots, 1.0, atol=1e-9)
+    back = mirror_observation(ma)
+    for key in oa:
+        np.testing.assert_allclose(back[key], oa[key], atol=1e-12, err_msg=key)
+    act = rng.uniform(-1, 1, (5, 4))
+    np.testing.assert_array_equal(mirror_action(mirror_action(act)), act)
+
+
+def test_push_task_goals_rewards_and_mirrored_arm():
+    from tandem.skills.push import PushConfig, PushTask
+
+    cfg = PushConfig(num_envs=4)
+    for arm in (1, 0):
+        task = PushTask(cfg, seed=1, arm=arm)
+        obs = task.reset(seed=1)
+        assert obs.shape == (4, task.obs_dim) and np.isfinite(obs).all()
+        shared = cfg.env.scene.shared
+        assert shared.contains(task.goal * np.array([1, 1])).all()
+        side = task.env.observe()["box_pos"][:, 0, 1]
+        # Right-arm boxes start in right_only or shared (y <= shared max); left is the mirror.
+        assert ((side <= shared.y[1] + 1e-9) if arm == 1 else (side >= shared.y[0] - 1e-9)).all()
+        obs2, rew, term, trunc, extras = task.step(np.zeros((4, 4)))
+        assert rew.shape == (4,) and np.isfinite(rew).all()
+        assert {"r_contact", "r_pos", "r_suc", "c_energy", "success"} <= set(extras)
+
+
+def test_tiny_training_run_changes_weights_and_exports(tmp_path):
+    from tandem.skills.push import PushConfig, PushTask
+    from tandem.skills.train import PPOConfig, train
+
+    task = PushTask(PushConfig(num_envs=4), seed=0)
+    ppo = PPOConfig(total_steps=64, n_steps=8, batch_size=16, n_epochs=1, net_arch=(16,), checkpoint_every=1)
+    model = train(task, ppo, tmp_path, config_dict={"skill": "push"})
+    weights = load_file(str(tmp_path / "policy.safetensors"))
+    assert any(k.startswith("mlp_extractor") for k in weights)
+    norm = json.loads((tmp_path / "obs_norm.json").read_text())
+    assert len(norm["mean"]) == task.obs_dim
+    assert (tmp_path / "progress.csv").read_text().count("\n") >= 2
+    first = model.policy.state_dict()["action_net.weight"].clone()
+    # Resuming continues from the checkpoint rather than starting over.
+    ppo2 = PPOConfig(total_steps=128, n_steps=8, batch_size=16, n_epochs=1, net_arch=(16,), checkpoint_every=1)
+    model2 = train(PushTask(PushConfig(num_envs=4), seed=0), ppo2, tmp_path, resume=True)
+    assert model2.num_timesteps >= 128
+    assert not np.allclose(first.numpy(), model2.policy.state_dict()["action_net.weight"].numpy())
