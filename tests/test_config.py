@@ -160,14 +160,6 @@ def test_load_unknown_field(tmp_path):
         load_config(EnvConfig, path)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "src bug: from_dict does not type-check values: a wrong-typed scalar ('4' for num_envs) "
-        "escapes as a TypeError from a comparison in __post_init__ instead of a ConfigError, "
-        'and a non-dict value for a nested config ("scene": 5) is accepted unvalidated'
-    ),
-)
 @pytest.mark.parametrize("text", ['{"num_envs": "4"}', '{"scene": 5}'], ids=["str-for-int", "int-for-config"])
 def test_load_wrong_types_raise_config_error(tmp_path, text):
     path = tmp_path / "typed.json"

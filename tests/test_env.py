@@ -246,16 +246,6 @@ def test_runaway_flagged_and_reset(log_in_tmp):
     _check_flagged_and_reset(env, err)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "src bug: MuJoCo's own bad-state check (mjWARN_BADQPOS/BADQVEL/BADQACC) resets the "
-        "simulation to the model defaults inside mj_step without an error, so "
-        "MujocoBatchBackend.step returns no failed ids and the state is finite again; "
-        "BimanualEnv.step never flags it and env 1 silently continues from qpos0 "
-        "(arms at q=0, box parked at x=3 off the table)"
-    ),
-)
 @pytest.mark.parametrize("fault", ["nan-qpos", "huge-qvel"])
 def test_mujoco_detected_fault_flagged_and_reset(fault, log_in_tmp):
     env, _, err = _faulted_pair(fault)

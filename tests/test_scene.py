@@ -235,14 +235,6 @@ def test_physics_friction_applies_to_table_and_bin():
         assert m.geom(name).friction[0] == pytest.approx(0.5), name
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "src bug: PhysicsConfig.friction is documented as the sliding friction of the arms' pads, "
-        "the table and the bin, but build_spec only passes it to the table and bin; add_panda / "
-        "_add_paddle give the pads MuJoCo's default friction 1.0 whatever the config says"
-    ),
-)
 def test_physics_friction_applies_to_pads():
     m = build_model(SceneConfig(), PhysicsConfig(friction=0.5))
     for arm in C.ARMS:

@@ -68,7 +68,8 @@ def test_mirrored_state_gives_mirrored_observation_and_is_an_involution():
 
 
 def test_push_task_goals_rewards_and_mirrored_arm():
-    from tandem.skills.push import PushConfig, PushTask
+    from tandem.skills.push import PushConfig
+    from tandem.skills.push import make_push_task as PushTask
 
     cfg = PushConfig(num_envs=4)
     for arm in (1, 0):
@@ -76,7 +77,7 @@ def test_push_task_goals_rewards_and_mirrored_arm():
         obs = task.reset(seed=1)
         assert obs.shape == (4, task.obs_dim) and np.isfinite(obs).all()
         shared = cfg.env.scene.shared
-        assert shared.contains(task.goal * np.array([1, 1])).all()
+        assert shared.contains(task.omega).all()
         side = task.env.observe()["box_pos"][:, 0, 1]
         # Right-arm boxes start in right_only or shared (y <= shared max); left is the mirror.
         assert ((side <= shared.y[1] + 1e-9) if arm == 1 else (side >= shared.y[0] - 1e-9)).all()
@@ -86,8 +87,10 @@ def test_push_task_goals_rewards_and_mirrored_arm():
 
 
 def test_tiny_training_run_changes_weights_and_exports(tmp_path):
-    from tandem.skills.push import PushConfig, PushTask
-    from tandem.skills.train import PPOConfig, train
+    from tandem.skills.push import PushConfig
+    from tandem.skills.push import make_push_task as PushTask
+    from tandem.config import PPOConfig
+    from tandem.skills.train import train
 
     task = PushTask(PushConfig(num_envs=4), seed=0)
     ppo = PPOConfig(total_steps=64, n_steps=8, batch_size=16, n_epochs=1, net_arch=(16,), checkpoint_every=1)

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
+from typing import Annotated, Union
 
 import tyro
 
-from tandem.config import ConfigError, PhysicsConfig, SceneConfig
+from tandem.config import ConfigError, PhysicsConfig, PPOConfig, SceneConfig
 
 
 @dataclass
@@ -104,36 +105,31 @@ def _demo(cmd) -> None:
 class TrainSkillCmd:
     """Train a skill with PPO (stable-baselines3); resumable with --resume."""
 
-    name: str = "push"
-    """Skill to train: push (more skills land with issue 3)."""
+    name: Annotated[str, tyro.conf.Positional]
+    """Skill to train (see tandem.skills.registry)."""
     run_dir: str | None = None
     """Output directory (default runs/skills/<name>)."""
     resume: bool = False
     """Continue from run_dir/resume/ after an interruption."""
-    seed: int = 0
+    num_envs: int = 128
+    ppo: PPOConfig = field(default_factory=PPOConfig)
 
 
 def _train_skill(cmd: TrainSkillCmd) -> None:
-    import dataclasses
-    import subprocess
     import sys
 
     from tandem.config import to_dict
-    from tandem.skills.push import PushConfig, PushTask
-    from tandem.skills.train import PPOConfig, train
+    from tandem.skills import registry
+    from tandem.skills.train import train
+    from tandem.util import git_commit
 
-    if cmd.name != "push":
-        raise ConfigError(f"train-skill name {cmd.name!r} is not available yet: accepted ['push']")
-    skill_cfg = PushConfig()
-    ppo = dataclasses.replace(PPOConfig(), seed=cmd.seed)
+    skill_cfg = registry.default_config(cmd.name)
     run_dir = cmd.run_dir or f"runs/skills/{cmd.name}"
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
-    except OSError:
-        commit = "unknown"
-    meta = {"command": " ".join(["tandem", *sys.argv[1:]]), "seed": cmd.seed, "git_commit": commit,
-            "skill": to_dict(skill_cfg), "ppo": to_dict(ppo)}
-    train(PushTask(skill_cfg, seed=cmd.seed), ppo, run_dir, resume=cmd.resume, config_dict=meta)
+    meta = {"command": " ".join(["tandem", *sys.argv[1:]]), "seed": cmd.ppo.seed, "git_commit": git_commit(),
+            "skill": cmd.name, "num_envs": cmd.num_envs, "skill_config": to_dict(skill_cfg),
+            "ppo": to_dict(cmd.ppo)}
+    task = registry.make_task(cmd.name, skill_cfg, seed=cmd.ppo.seed, num_envs=cmd.num_envs)
+    train(task, cmd.ppo, run_dir, resume=cmd.resume, config_dict=meta)
     print(f"trained {cmd.name}: {run_dir}")
 
 
@@ -149,7 +145,7 @@ def main(argv: list[str] | None = None) -> None:
         "train-skill": (TrainSkillCmd, _train_skill),
     }
     union = tyro.conf.OmitSubcommandPrefixes[
-        tyro.extras.subcommand_type_from_defaults({name: cls() for name, (cls, _) in commands.items()})
+        Union[tuple(Annotated[cls, tyro.conf.subcommand(name)] for name, (cls, _) in commands.items())]  # noqa: UP007
     ]
     try:
         cmd = tyro.cli(union, args=argv)

@@ -281,6 +281,29 @@ class EnvConfig:
         return int(math.ceil(self.episode_seconds * self.policy_hz))
 
 
+@dataclass(frozen=True)
+class PPOConfig:
+    """PPO hyper-parameters for skill training (stable-baselines3 names)."""
+
+    total_steps: int = 5_000_000
+    """Environment steps to train for (over all envs)."""
+    n_steps: int = 32
+    """Steps per env per rollout."""
+    batch_size: int = 4096
+    n_epochs: int = 5
+    learning_rate: float = 3e-4
+    gamma: float = 0.97
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.0
+    net_arch: tuple[int, ...] = (256, 256)
+    log_std_init: float = -0.5
+    checkpoint_every: int = 20
+    """Rollouts between checkpoints."""
+    seed: int = 0
+
+
+
 def _divides(a: float, b: float) -> bool:
     r = b / a
     return abs(r - round(r)) < 1e-9
@@ -298,6 +321,8 @@ def from_dict(cls: type[T], data: dict) -> T:
     """Rebuild config ``cls`` from :func:`to_dict` output, validating every field."""
     if not dataclasses.is_dataclass(cls):
         raise TypeError(f"{cls!r} is not a dataclass")
+    if not isinstance(data, dict):
+        raise ConfigError(f"{cls.__name__} must be a JSON object of fields, got {type(data).__name__}")
     hints = {f.name: f for f in dataclasses.fields(cls)}
     unknown = set(data) - set(hints)
     if unknown:
@@ -308,13 +333,18 @@ def from_dict(cls: type[T], data: dict) -> T:
     types = typing.get_type_hints(cls)
     for name, value in data.items():
         t = types[name]
-        if dataclasses.is_dataclass(t) and isinstance(value, dict):
+        if dataclasses.is_dataclass(t):
+            if not isinstance(value, dict):
+                raise ConfigError(f"config field {name!r} of {cls.__name__} must be an object, got {value!r}")
             kwargs[name] = from_dict(t, value)
         elif isinstance(value, list):
             kwargs[name] = tuple(value)
         else:
             kwargs[name] = value
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except TypeError as e:  # a wrongly typed value met a comparison in validation
+        raise ConfigError(f"{cls.__name__}: a field has the wrong type ({e})") from None
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:

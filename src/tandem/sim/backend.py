@@ -29,6 +29,13 @@ OUTPUT_FIELDS = (
     "sensordata",
 )
 STATE_FIELDS = ("qpos", "qvel", "ctrl", "time")
+# mj_step resets a simulation whose state goes bad (NaN, huge values) and only counts a
+# warning; these counters tell the backend which simulations it must report as failed.
+BAD_STATE_WARNINGS = [
+    int(mujoco.mjtWarning.mjWARN_BADQPOS),
+    int(mujoco.mjtWarning.mjWARN_BADQVEL),
+    int(mujoco.mjtWarning.mjWARN_BADQACC),
+]
 
 
 class PhysicsBackend(Protocol):
@@ -86,13 +93,17 @@ class MujocoBatchBackend:
         self._batch.forward(ids)
 
     def step(self, nstep: int) -> np.ndarray:
+        warnings = self._batch.warning
+        before = warnings[:, BAD_STATE_WARNINGS, 1].sum(1)
+        failed = np.zeros(0, dtype=np.int64)
         # stage=VEL leaves the mass matrix, bias forces and kinematics current at the new
         # state for the controller; a persistent batch reuses them, so it costs nothing extra.
         try:
             self._batch.step(nstep=nstep, stage=mujoco.mjtStage.mjSTAGE_VEL)
         except mujoco.batch.SimulationError as e:
-            return np.asarray(e.ids, dtype=np.int64)
-        return np.zeros(0, dtype=np.int64)
+            failed = np.asarray(e.ids, dtype=np.int64)
+        reset_inside = np.flatnonzero(self._batch.warning[:, BAD_STATE_WARNINGS, 1].sum(1) > before)
+        return np.union1d(failed, reset_inside).astype(np.int64)
 
     def step_raw(self, nstep: int) -> None:
         """Plain ``mj_step`` x nstep on every simulation: the benchmark's reference."""

@@ -18,7 +18,7 @@ VELOCITY_LIMIT = (2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)
 # mirror plane keep their angle, the others flip).
 MIRROR_SIGNS = (-1.0, 1.0, -1.0, 1.0, -1.0, 1.0, -1.0)
 
-# Home posture of the right arm: pads ~0.3 m in front of the base, flange down. The left arm's is
+# Home posture of the right arm: pad 0.46 m in front of its base, 0.28 m up, flange down. The left arm's is
 # MIRROR_SIGNS * HOME_RIGHT.
 HOME_RIGHT = (0.0, -0.25, 0.0, -2.35, 0.0, 2.1, 0.0)
 

@@ -108,7 +108,8 @@ def _reflect_inertia(fi, d) -> tuple[float, ...]:
 
 
 def add_panda(
-    spec: mujoco.MjSpec, arm: str, base_pos, base_yaw: float, rgba=(0.92, 0.92, 0.95, 1.0)
+    spec: mujoco.MjSpec, arm: str, base_pos, base_yaw: float, friction: float = 1.0,
+    rgba=(0.92, 0.92, 0.95, 1.0),
 ) -> None:
     """Add arm ``arm`` ('left' mirrored, 'right' as published) at ``base_pos``, turned ``base_yaw``.
 
@@ -153,11 +154,12 @@ def add_panda(
                 rgba=rgba,
                 contype=bit if collide else 0,
                 conaffinity=affinity if collide else 0,
+                friction=(friction, 0.005, 0.0001),
                 mass=0,
                 group=0,
             )
         parent = body
-    _add_paddle(spec, parent, arm, bit, affinity)
+    _add_paddle(spec, parent, arm, bit, affinity, friction)
     for i in range(1, 8):
         spec.add_actuator(
             name=C.actuator(arm, i),
@@ -175,7 +177,7 @@ def add_panda(
     )
 
 
-def _add_paddle(spec, link7, arm: str, bit: int, affinity: int) -> None:
+def _add_paddle(spec, link7, arm: str, bit: int, affinity: int, friction: float) -> None:
     flange = FLANGE_OFFSET
     pad_z = flange + PAD_DEPTH_BELOW_FLANGE
     paddle = link7.add_body(name=f"{arm}/paddle", pos=(0, 0, 0))
@@ -191,6 +193,7 @@ def _add_paddle(spec, link7, arm: str, bit: int, affinity: int) -> None:
         rgba=(0.25, 0.25, 0.28, 1),
         contype=bit,
         conaffinity=affinity,
+        friction=(friction, 0.005, 0.0001),
         mass=0,
     )
     paddle.add_geom(
@@ -201,6 +204,7 @@ def _add_paddle(spec, link7, arm: str, bit: int, affinity: int) -> None:
         rgba=(0.15, 0.45, 0.85, 1) if arm == "left" else (0.85, 0.35, 0.15, 1),
         contype=bit,
         conaffinity=affinity,
+        friction=(friction, 0.005, 0.0001),
         mass=0,
     )
     paddle.add_site(name=C.ee_site(arm), pos=(0, 0, pad_z), size=(0.01, 0, 0), rgba=(0, 0, 0, 0))

@@ -15,7 +15,7 @@ import csv
 import json
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -26,30 +26,8 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecNormalize
 from tqdm import tqdm
 
-from tandem.config import atomic_write_text
+from tandem.config import PPOConfig, atomic_write_text
 from tandem.envs.sb3 import SB3VecEnv
-
-
-@dataclass(frozen=True)
-class PPOConfig:
-    """PPO hyper-parameters (stable-baselines3 names)."""
-
-    total_steps: int = 5_000_000
-    """Environment steps to train for (over all envs)."""
-    n_steps: int = 32
-    """Steps per env per rollout."""
-    batch_size: int = 4096
-    n_epochs: int = 5
-    learning_rate: float = 3e-4
-    gamma: float = 0.97
-    gae_lambda: float = 0.95
-    clip_range: float = 0.2
-    ent_coef: float = 0.0
-    net_arch: tuple[int, ...] = (256, 256)
-    log_std_init: float = -0.5
-    checkpoint_every: int = 20
-    """Rollouts between checkpoints."""
-    seed: int = 0
 
 
 INFO_KEYS = ("ever_succeeded", "first_success_step", "off_table")
@@ -172,7 +150,3 @@ def train(task, ppo: PPOConfig, run_dir: str | Path, resume: bool = False, confi
     model.learn(remaining, callback=cb, reset_num_timesteps=False, progress_bar=False)
     save()
     return model
-
-
-def ppo_config_dict(ppo: PPOConfig) -> dict:
-    return asdict(ppo)

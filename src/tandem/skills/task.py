@@ -1,0 +1,202 @@
+"""One batched task class for every learned skill: a skill is a small spec plugged into it.
+
+A :class:`SkillSpec` says how to sample a start layout and a goal omega, how to read the
+state (features), how its action becomes pad pose targets, and how to score a step (reward
+terms, success, failure). :class:`SkillTask` runs any spec on a
+:class:`~tandem.envs.batched.BimanualEnv` as a :class:`~tandem.envs.vec_task.VecTask`,
+including the bookkeeping that every skill shares: episode resets, mirroring for single-arm
+skills on the left arm, first-success times and failure flags.
+
+Single-arm specs are written for the right arm (index 1). For the left arm the task samples
+the mirror image of the spec's distributions and shows the spec the mirrored state, so one
+policy serves both arms.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from tandem.config import EnvConfig
+from tandem.envs.batched import BimanualEnv
+from tandem.envs.layout import Layout
+from tandem.skills.base import mirror_action, mirror_observation
+
+LEFT, RIGHT = 0, 1
+
+
+@dataclass
+class View:
+    """What a spec sees: the observation dict (mirrored for a left-arm single skill) and omega."""
+
+    obs: dict[str, np.ndarray]
+    omega: np.ndarray
+    """[N, omega_dim], in the spec's (right-arm) frame."""
+    targets_pos: np.ndarray
+    """Current pad targets [N, 2, 3], same frame."""
+    targets_yaw: np.ndarray
+    """[N, 2]."""
+
+
+@dataclass
+class StepScore:
+    terms: dict[str, np.ndarray]
+    """Named, scaled reward terms [N] each; the reward is their sum."""
+    success: np.ndarray
+    """[N] bool: object within tolerance of omega on the dimensions omega sets."""
+    dropped: np.ndarray
+    """[N] bool: failure: the object fell or was dropped."""
+    off_table: np.ndarray
+    """[N] bool: failure: the object left the table."""
+
+
+class SkillSpec(Protocol):
+    name: str
+    bimanual: bool
+    omega_dim: int
+    action_dim: int
+    timeout_s: float
+
+    def sample(self, rng: np.random.Generator) -> tuple[Layout, np.ndarray]:
+        """A start layout and omega [omega_dim] for the right arm (or both arms)."""
+
+    def features(self, view: View) -> np.ndarray:
+        """Policy input [N, obs_dim] float32."""
+
+    def targets(self, view: View, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pad targets [N, 2, 3] and yaws [N, 2] from actions [N, action_dim] in [-1, 1].
+
+        For a single-arm spec only the right arm's entries are used.
+        """
+
+    def score(self, view: View, power: np.ndarray) -> StepScore:
+        """Reward terms and outcome of the step that led to ``view``; power [N] in W."""
+
+
+def mirror_omega(spec: SkillSpec, omega: np.ndarray) -> np.ndarray:
+    """Reflect omega about y = 0: (x, y) -> (x, -y); a yaw -> -yaw."""
+    out = omega.copy()
+    kinds = getattr(spec, "omega_kinds", ())
+    for i, kind in enumerate(kinds):
+        if kind in ("y", "yaw"):
+            out[..., i] = -out[..., i]
+    return out
+
+
+class SkillTask:
+    """A :class:`~tandem.envs.vec_task.VecTask` running ``spec`` on N simulations.
+
+    extras per step (arrays [N]): ``success`` (this step), ``ever_succeeded`` and
+    ``first_success_step`` (this episode, -1 if none), ``dropped``, ``off_table``,
+    ``physics_error``, every reward term, and ``final_obs`` [N, obs_dim].
+    """
+
+    def __init__(self, spec: SkillSpec, num_envs: int, env_cfg: EnvConfig, seed: int = 0, arm: int = RIGHT):
+        if arm not in (LEFT, RIGHT):
+            raise ValueError(f"arm must be 0 (left) or 1 (right), got {arm!r}")
+        self.spec = spec
+        self.arm = arm
+        self.mirrored = (not spec.bimanual) and arm == LEFT
+        cfg = dataclasses.replace(env_cfg, num_envs=num_envs, episode_seconds=spec.timeout_s)
+        self.env = BimanualEnv(cfg, seed=seed)
+        self.num_envs = num_envs
+        self.action_dim = spec.action_dim
+        self.max_episode_steps = cfg.max_episode_steps
+        self.omega = np.zeros((num_envs, spec.omega_dim))
+        self.ever_succeeded = np.zeros(num_envs, dtype=bool)
+        self.first_success_step = np.full(num_envs, -1)
+        self._seed_rngs(seed)
+        self._sample(np.arange(num_envs))
+        self.obs_dim = self.spec.features(self.view()).shape[1]
+
+    def _seed_rngs(self, seed: int) -> None:
+        self._rngs = [np.random.default_rng([seed, 7, i]) for i in range(self.num_envs)]
+
+    def _sample(self, ids: np.ndarray) -> None:
+        layouts = []
+        for i in ids:
+            lay, omega = self.spec.sample(self._rngs[i])
+            if self.mirrored:
+                lay.pos[:, 1] *= -1
+                lay.yaw *= -1
+                omega = mirror_omega(self.spec, omega)
+            layouts.append(lay)
+            self.omega[i] = omega
+        self.env.reset(ids, layouts)
+        self.ever_succeeded[ids] = False
+        self.first_success_step[ids] = -1
+
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        if seed is not None:
+            self.env.seed(seed)
+            self._seed_rngs(seed)
+        self._sample(np.arange(self.num_envs))
+        return self.spec.features(self.view())
+
+    def view(self) -> View:
+        """The state as the spec sees it (mirrored for a left-arm single skill)."""
+        obs = self.env.observe()
+        omega, pos, yaw = self.omega, self.env.target_pos, self.env.target_yaw
+        if self.mirrored:
+            obs = mirror_observation(obs)
+            omega = mirror_omega(self.spec, omega)
+            pos = pos[:, ::-1] * np.array([1.0, -1.0, 1.0])
+            yaw = -yaw[:, ::-1]
+        return View(obs=obs, omega=omega, targets_pos=pos.copy(), targets_yaw=yaw.copy())
+
+    def step(self, actions: np.ndarray):
+        act = np.clip(np.asarray(actions, dtype=np.float64).reshape(self.num_envs, self.action_dim), -1, 1)
+        pos, yaw = self.spec.targets(self.view(), act)
+        if not self.spec.bimanual:
+            # The idle arm waits: its targets stay where they are.
+            if self.mirrored:
+                pos = pos[:, ::-1] * np.array([1.0, -1.0, 1.0])
+                yaw = -yaw[:, ::-1]
+            idle = 1 - self.arm
+            pos[:, idle] = self.env.target_pos[:, idle]
+            yaw[:, idle] = self.env.target_yaw[:, idle]
+        self.env.set_targets(pos, yaw)
+        power, physics_error = self.env.step()
+        arm_power = power.sum(1) if self.spec.bimanual else power[:, self.arm]
+        view = self.view()
+        score = self.spec.score(view, arm_power)
+        reward = sum(score.terms.values())
+        success = score.success & ~physics_error
+        first = success & ~self.ever_succeeded
+        self.first_success_step[first] = self.env.step_count[first]
+        self.ever_succeeded |= success
+        terminated = (score.dropped | score.off_table) & ~physics_error
+        truncated = (self.env.step_count >= self.max_episode_steps) | physics_error
+        feats = self.spec.features(view)
+        extras = {
+            "final_obs": feats.copy(),
+            "physics_error": physics_error,
+            "success": success,
+            "ever_succeeded": self.ever_succeeded.copy(),
+            "first_success_step": self.first_success_step.copy(),
+            "dropped": score.dropped & ~physics_error,
+            "off_table": score.off_table & ~physics_error,
+            **score.terms,
+        }
+        done = np.flatnonzero(terminated | truncated)
+        if done.size:
+            self._sample(done)
+            feats[done] = self.spec.features(self.view())[done]
+        reward = np.where(physics_error, 0.0, reward)
+        return feats, reward.astype(np.float32), terminated, truncated, extras
+
+    def close(self) -> None:
+        pass
+
+
+def off_table_mask(box_pos: np.ndarray, table_x: tuple[float, float], half_width: float) -> np.ndarray:
+    """[N] bool: box centres [N, 3] below the table top or beyond its edges."""
+    return (
+        (box_pos[:, 2] < 0.02)
+        | (box_pos[:, 0] < table_x[0])
+        | (box_pos[:, 0] > table_x[1])
+        | (np.abs(box_pos[:, 1]) > half_width)
+    )
