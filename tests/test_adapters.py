@@ -56,8 +56,17 @@ def test_sb3_vecenv_gives_terminal_observation_and_trains():
         obs, rew, done, infos = venv.step(np.zeros((2, 8), dtype=np.float32))
     assert done.all()
     assert all("terminal_observation" in i and i["TimeLimit.truncated"] for i in infos)
-    model = PPO("MlpPolicy", venv, n_steps=8, batch_size=16, n_epochs=1, seed=0,
-                policy_kwargs={"net_arch": [16]}, device="cpu")
+    model = PPO(
+        "MlpPolicy",
+        venv,
+        n_steps=8,
+        batch_size=16,
+        n_epochs=1,
+        seed=0,
+        policy_kwargs={"net_arch": [16]},
+        device="cpu",
+    )
     before = [p.detach().clone() for p in model.policy.parameters()]
     model.learn(16)
-    assert any(not np.allclose(a.numpy(), b.detach().numpy()) for a, b in zip(before, model.policy.parameters()))
+    after = list(model.policy.parameters())
+    assert any(not np.allclose(a.numpy(), b.detach().numpy()) for a, b in zip(before, after, strict=True))

@@ -14,8 +14,14 @@ from tandem.skills.base import RewardScales, angle_diff, mirror_action, mirror_o
 
 def test_reward_terms_match_hand_computed_values():
     s = RewardScales(contact=0.5, pos=1.0, pos_coarse=0.0, rot=0.3, sigma_rot=0.5, success=2.0, energy=1e-3)
-    t = reward_terms(s, d_c=np.array([0.2]), d_p=np.array([0.05]), d_r=np.array([0.25]),
-                     success=np.array([True]), power=np.array([40.0]))
+    t = reward_terms(
+        s,
+        d_c=np.array([0.2]),
+        d_p=np.array([0.05]),
+        d_r=np.array([0.25]),
+        success=np.array([True]),
+        power=np.array([40.0]),
+    )
     assert t["r_contact"][0] == pytest.approx(0.5 * (1 - np.tanh(1.0)))
     assert t["r_pos"][0] == pytest.approx(1 - np.tanh(1.0))
     assert t["r_pos_coarse"][0] == 0.0
@@ -87,9 +93,9 @@ def test_push_task_goals_rewards_and_mirrored_arm():
 
 
 def test_tiny_training_run_changes_weights_and_exports(tmp_path):
+    from tandem.config import PPOConfig
     from tandem.skills.push import PushConfig
     from tandem.skills.push import make_push_task as PushTask
-    from tandem.config import PPOConfig
     from tandem.skills.train import train
 
     task = PushTask(PushConfig(num_envs=4), seed=0)
@@ -102,7 +108,9 @@ def test_tiny_training_run_changes_weights_and_exports(tmp_path):
     assert (tmp_path / "progress.csv").read_text().count("\n") >= 2
     first = model.policy.state_dict()["action_net.weight"].clone()
     # Resuming continues from the checkpoint rather than starting over.
-    ppo2 = PPOConfig(total_steps=128, n_steps=8, batch_size=16, n_epochs=1, net_arch=(16,), checkpoint_every=1)
+    ppo2 = PPOConfig(
+        total_steps=128, n_steps=8, batch_size=16, n_epochs=1, net_arch=(16,), checkpoint_every=1
+    )
     model2 = train(PushTask(PushConfig(num_envs=4), seed=0), ppo2, tmp_path, resume=True)
     assert model2.num_timesteps >= 128
     assert not np.allclose(first.numpy(), model2.policy.state_dict()["action_net.weight"].numpy())

@@ -49,7 +49,7 @@ def run_bench(args: BenchArgs, progress: bool = True) -> dict:
     # with the last torques held: MuJoCo's own cost for the same contact-rich scenes.
     n_sub = args.env.substeps_per_policy
     t0 = time.perf_counter()
-    for _ in tqdm(range(args.steps), desc="raw mj_step", unit="x%d" % n_sub, disable=not progress):
+    for _ in tqdm(range(args.steps), desc="raw mj_step", unit=f"x{n_sub}", disable=not progress):
         env.backend.step_raw(n_sub)
     raw_time = time.perf_counter() - t0
     raw_rate = env.num_envs * args.steps * n_sub / raw_time

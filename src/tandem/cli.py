@@ -36,8 +36,10 @@ def _scene(cmd: SceneCmd) -> None:
     from tandem.sim.scene import build_model, build_spec
 
     model = build_model(cmd.scene, cmd.physics)
-    print(f"tandem scene: nq={model.nq} nv={model.nv} nu={model.nu} ngeom={model.ngeom} "
-          f"boxes={cmd.scene.n_boxes} dt={model.opt.timestep}s")
+    print(
+        f"tandem scene: nq={model.nq} nv={model.nv} nu={model.nu} ngeom={model.ngeom} "
+        f"boxes={cmd.scene.n_boxes} dt={model.opt.timestep}s"
+    )
     for name in ("left_only", "right_only", "shared"):
         r = cmd.scene.region(name)
         print(f"  region {name:10s} x={r.x} y={r.y}")
@@ -90,8 +92,10 @@ def _bench(cmd) -> None:
 
     r = run_bench(cmd)
     print(json.dumps({k: v for k, v in r.items() if k != "config"}, indent=2))
-    print(f"env-policy-steps/s {r['env_policy_steps_per_s']:.0f}   raw mj_step/s "
-          f"{r['physics_steps_per_s']:.0f}   ratio {r['ratio']:.2f}")
+    print(
+        f"env-policy-steps/s {r['env_policy_steps_per_s']:.0f}   raw mj_step/s "
+        f"{r['physics_steps_per_s']:.0f}   ratio {r['ratio']:.2f}"
+    )
 
 
 def _demo(cmd) -> None:
@@ -125,9 +129,15 @@ def _train_skill(cmd: TrainSkillCmd) -> None:
 
     skill_cfg = registry.default_config(cmd.name)
     run_dir = cmd.run_dir or f"runs/skills/{cmd.name}"
-    meta = {"command": " ".join(["tandem", *sys.argv[1:]]), "seed": cmd.ppo.seed, "git_commit": git_commit(),
-            "skill": cmd.name, "num_envs": cmd.num_envs, "skill_config": to_dict(skill_cfg),
-            "ppo": to_dict(cmd.ppo)}
+    meta = {
+        "command": " ".join(["tandem", *sys.argv[1:]]),
+        "seed": cmd.ppo.seed,
+        "git_commit": git_commit(),
+        "skill": cmd.name,
+        "num_envs": cmd.num_envs,
+        "skill_config": to_dict(skill_cfg),
+        "ppo": to_dict(cmd.ppo),
+    }
     task = registry.make_task(cmd.name, skill_cfg, seed=cmd.ppo.seed, num_envs=cmd.num_envs)
     train(task, cmd.ppo, run_dir, resume=cmd.resume, config_dict=meta)
     print(f"trained {cmd.name}: {run_dir}")

@@ -303,7 +303,6 @@ class PPOConfig:
     seed: int = 0
 
 
-
 def _divides(a: float, b: float) -> bool:
     r = b / a
     return abs(r - round(r)) < 1e-9

@@ -147,6 +147,4 @@ def yaw_down_rotation(yaw: np.ndarray) -> np.ndarray:
     c, s = np.cos(yaw), np.sin(yaw)
     z = np.zeros_like(c)
     o = np.ones_like(c)
-    return np.stack(
-        [np.stack([c, s, z], -1), np.stack([s, -c, z], -1), np.stack([z, z, -o], -1)], -1
-    )
+    return np.stack([np.stack([c, s, z], -1), np.stack([s, -c, z], -1), np.stack([z, z, -o], -1)], -1)

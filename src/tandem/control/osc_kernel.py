@@ -101,8 +101,26 @@ def _clip(v, n, max_norm):
 
 @numba.njit(cache=True)
 def _osc_kernel(
-    gains, qpos, qvel, mass_csr, qfrc_bias, xaxis, xanchor, site_xpos, site_xmat,
-    qadr, dadr, jnt, csr, site, pos_t, rot_t, q_home, limit, out, scratch,
+    gains,
+    qpos,
+    qvel,
+    mass_csr,
+    qfrc_bias,
+    xaxis,
+    xanchor,
+    site_xpos,
+    site_xmat,
+    qadr,
+    dadr,
+    jnt,
+    csr,
+    site,
+    pos_t,
+    rot_t,
+    q_home,
+    limit,
+    out,
+    scratch,
 ):
     kp_p, kp_r, zeta, kp_n, lam_reg, max_p, max_r = gains
     kd_p = 2 * zeta * np.sqrt(kp_p)
@@ -210,8 +228,15 @@ class FusedOSC:
 
     def __init__(self, cfg: OSCConfig, num_envs: int, qadr, dadr, jnt, csr, site, q_home, torque_limit):
         self.gains = np.array(
-            [cfg.kp_pos, cfg.kp_ori, cfg.damping_ratio, cfg.kp_null, cfg.lambda_reg,
-             cfg.max_pos_error, cfg.max_ori_error]
+            [
+                cfg.kp_pos,
+                cfg.kp_ori,
+                cfg.damping_ratio,
+                cfg.kp_null,
+                cfg.lambda_reg,
+                cfg.max_pos_error,
+                cfg.max_ori_error,
+            ]
         )
         self.idx = tuple(np.ascontiguousarray(x, dtype=np.int64) for x in (qadr, dadr, jnt, csr, site))
         n_arm = self.idx[0].shape[0]
@@ -224,8 +249,21 @@ class FusedOSC:
         """Torques [N, A, 7] (a buffer reused by the next call)."""
         n = qpos.shape[0]
         _osc_kernel(
-            self.gains, qpos, qvel, mass_csr, qfrc_bias, xaxis, xanchor, site_xpos,
-            site_xmat, *self.idx, np.ascontiguousarray(pos_t), np.ascontiguousarray(rot_t),
-            self.q_home, self.limit, self.out[:n], self.scratch,
+            self.gains,
+            qpos,
+            qvel,
+            mass_csr,
+            qfrc_bias,
+            xaxis,
+            xanchor,
+            site_xpos,
+            site_xmat,
+            *self.idx,
+            np.ascontiguousarray(pos_t),
+            np.ascontiguousarray(rot_t),
+            self.q_home,
+            self.limit,
+            self.out[:n],
+            self.scratch,
         )
         return self.out[:n]

@@ -163,7 +163,7 @@ class BimanualEnv:
         if len(layouts) != len(ids):
             raise ValueError(f"got {len(layouts)} layouts for {len(ids)} environments")
         b, ix = self.backend, self.idx
-        for i, lay in zip(ids, layouts):
+        for i, lay in zip(ids, layouts, strict=False):
             self.layouts[i] = lay
             self._geom_size[i, ix.box_geom] = lay.size / 2
             self._geom_rbound[i, ix.box_geom] = np.linalg.norm(lay.size / 2, axis=-1)
@@ -210,8 +210,16 @@ class BimanualEnv:
         """OSC torques [N, A, 7] for the current targets and state (compiled kernel)."""
         b = self.backend
         return self._osc(
-            b.qpos, b.qvel, b.M, b.qfrc_bias, b.xaxis, b.xanchor, b.site_xpos, b.site_xmat,
-            self.target_pos, yaw_down_rotation(self.target_yaw),
+            b.qpos,
+            b.qvel,
+            b.M,
+            b.qfrc_bias,
+            b.xaxis,
+            b.xanchor,
+            b.site_xpos,
+            b.site_xmat,
+            self.target_pos,
+            yaw_down_rotation(self.target_yaw),
         )
 
     def control_torques_reference(self) -> np.ndarray:
@@ -244,8 +252,16 @@ class BimanualEnv:
         rot_t = yaw_down_rotation(self.target_yaw)
         for _ in range(self.cfg.controls_per_policy):
             tau = self._osc(
-                b.qpos, b.qvel, b.M, b.qfrc_bias, b.xaxis, b.xanchor, b.site_xpos, b.site_xmat,
-                self.target_pos, rot_t,
+                b.qpos,
+                b.qvel,
+                b.M,
+                b.qfrc_bias,
+                b.xaxis,
+                b.xanchor,
+                b.site_xpos,
+                b.site_xmat,
+                self.target_pos,
+                rot_t,
             )
             b.ctrl[:, ix.act] = tau
             self.last_torque[:] = tau

@@ -46,8 +46,15 @@ def flat_observation(obs: dict[str, np.ndarray]) -> np.ndarray:
     """Both arms' proprioception and pad poses, and every box's state, as [N, D] float32."""
     n = obs["q"].shape[0]
     parts = [
-        obs["q"], obs["qd"], obs["ee_pos"], obs["ee_quat"], obs["box_pos"], obs["box_quat"],
-        obs["box_linvel"], obs["box_angvel"], obs["box_size"],
+        obs["q"],
+        obs["qd"],
+        obs["ee_pos"],
+        obs["ee_quat"],
+        obs["box_pos"],
+        obs["box_quat"],
+        obs["box_linvel"],
+        obs["box_angvel"],
+        obs["box_size"],
     ]
     return np.concatenate([p.reshape(n, -1) for p in parts], axis=1).astype(np.float32)
 

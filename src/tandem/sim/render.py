@@ -34,8 +34,14 @@ def _make_renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Ren
 class SimRenderer:
     """Renders simulation ``sim`` of a backend from a named camera; call :meth:`frame`."""
 
-    def __init__(self, backend: PhysicsBackend, sim: int = 0, camera: str = "front",
-                 height: int = 480, width: int = 640):
+    def __init__(
+        self,
+        backend: PhysicsBackend,
+        sim: int = 0,
+        camera: str = "front",
+        height: int = 480,
+        width: int = 640,
+    ):
         self.backend = backend
         self.sim = sim
         self.camera = camera

@@ -54,7 +54,7 @@ def build_spec(scene: SceneConfig, physics: PhysicsConfig) -> mujoco.MjSpec:
         **static,
     )
     _add_bin(wb, scene, fr, static)
-    for arm, sign in zip(C.ARMS, (1.0, -1.0)):
+    for arm, sign in zip(C.ARMS, (1.0, -1.0), strict=False):
         add_panda(
             spec, arm, (scene.arm_base_x, sign * scene.arm_base_y, 0.0), -sign * np.pi / 2, physics.friction
         )
@@ -106,9 +106,13 @@ def _add_bin(wb, scene: SceneConfig, friction, static: dict) -> None:
         **static,
     )
     off = half_in + t / 2
-    walls = (((-off, 0), (t / 2, half_in + t)), ((off, 0), (t / 2, half_in + t)),
-             ((0, -off), (half_in, t / 2)), ((0, off), (half_in, t / 2)))
-    for name, ((px, py), (sx, sy)) in zip(C.BIN_GEOMS[1:], walls):
+    walls = (
+        ((-off, 0), (t / 2, half_in + t)),
+        ((off, 0), (t / 2, half_in + t)),
+        ((0, -off), (half_in, t / 2)),
+        ((0, off), (half_in, t / 2)),
+    )
+    for name, ((px, py), (sx, sy)) in zip(C.BIN_GEOMS[1:], walls, strict=False):
         body.add_geom(
             name=name,
             type=mujoco.mjtGeom.mjGEOM_BOX,

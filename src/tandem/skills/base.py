@@ -52,7 +52,11 @@ def tanh_kernel(d: np.ndarray, sigma: float) -> np.ndarray:
 
 
 def reward_terms(
-    scales: RewardScales, d_c: np.ndarray, d_p: np.ndarray, d_r: np.ndarray, success: np.ndarray,
+    scales: RewardScales,
+    d_c: np.ndarray,
+    d_p: np.ndarray,
+    d_r: np.ndarray,
+    success: np.ndarray,
     power: np.ndarray,
 ) -> dict[str, np.ndarray]:
     """The named, scaled reward terms [N] each; their sum is the reward (energy negative)."""

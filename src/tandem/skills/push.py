@@ -52,9 +52,19 @@ def single_arm_features(view: View, extra: list[np.ndarray]) -> np.ndarray:
     yaw = obs["ee_yaw"][:, a]
     byaw = obs["box_yaw"][:, 0]
     parts = [
-        obs["q"][:, a], obs["qd"][:, a] * 0.1, pad, np.sin(yaw)[:, None], np.cos(yaw)[:, None],
-        obs["ee_pos"][:, o], box, np.sin(4 * byaw)[:, None], np.cos(4 * byaw)[:, None],
-        obs["box_linvel"][:, 0, :2], obs["box_angvel"][:, 0, 2:], obs["box_size"][:, 0], *extra,
+        obs["q"][:, a],
+        obs["qd"][:, a] * 0.1,
+        pad,
+        np.sin(yaw)[:, None],
+        np.cos(yaw)[:, None],
+        obs["ee_pos"][:, o],
+        box,
+        np.sin(4 * byaw)[:, None],
+        np.cos(4 * byaw)[:, None],
+        obs["box_linvel"][:, 0, :2],
+        obs["box_angvel"][:, 0, 2:],
+        obs["box_size"][:, 0],
+        *extra,
     ]
     return np.concatenate(parts, axis=1).astype(np.float32)
 

@@ -33,7 +33,9 @@ def default_config(name: str) -> Any:
     return _entry(name)[0]()
 
 
-def make_task(name: str, cfg: Any = None, seed: int = 0, arm: int = RIGHT, num_envs: int | None = None) -> SkillTask:
+def make_task(
+    name: str, cfg: Any = None, seed: int = 0, arm: int = RIGHT, num_envs: int | None = None
+) -> SkillTask:
     """A batched task running skill ``name``; ``arm`` 0 (left) or 1 (right) for one-arm skills."""
     cfg_cls, spec_cls = _entry(name)
     cfg = cfg if cfg is not None else cfg_cls()

@@ -23,7 +23,7 @@ import numpy as np
 from tandem.config import EnvConfig
 from tandem.envs.batched import BimanualEnv
 from tandem.envs.layout import Layout
-from tandem.skills.base import mirror_action, mirror_observation
+from tandem.skills.base import mirror_observation
 
 LEFT, RIGHT = 0, 1
 

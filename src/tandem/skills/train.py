@@ -15,7 +15,6 @@ import csv
 import json
 import os
 import time
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +27,6 @@ from tqdm import tqdm
 
 from tandem.config import PPOConfig, atomic_write_text
 from tandem.envs.sb3 import SB3VecEnv
-
 
 INFO_KEYS = ("ever_succeeded", "first_success_step", "off_table")
 
@@ -48,8 +46,14 @@ class _Progress(BaseCallback):
         self.csv_path = run_dir / "progress.csv"
 
     def _on_training_start(self) -> None:
-        self.bar = tqdm(total=self.total, initial=self.num_timesteps, unit="step", unit_scale=True,
-                        desc="train", dynamic_ncols=True)
+        self.bar = tqdm(
+            total=self.total,
+            initial=self.num_timesteps,
+            unit="step",
+            unit_scale=True,
+            desc="train",
+            dynamic_ncols=True,
+        )
         self.t0 = time.time() - self._previous_minutes() * 60
 
     def _previous_minutes(self) -> float:
@@ -105,8 +109,15 @@ def export_policy(model: PPO, venv: VecNormalize, run_dir: Path) -> None:
     rms = venv.obs_rms
     atomic_write_text(
         run_dir / "obs_norm.json",
-        json.dumps({"mean": rms.mean.tolist(), "var": rms.var.tolist(), "clip_obs": venv.clip_obs,
-                    "epsilon": venv.epsilon}) + "\n",
+        json.dumps(
+            {
+                "mean": rms.mean.tolist(),
+                "var": rms.var.tolist(),
+                "clip_obs": venv.clip_obs,
+                "epsilon": venv.epsilon,
+            }
+        )
+        + "\n",
     )
 
 
@@ -126,10 +137,20 @@ def train(task, ppo: PPOConfig, run_dir: str | Path, resume: bool = False, confi
             print(f"no checkpoint at {model_path}: starting fresh")
         venv = VecNormalize(base, norm_obs=True, norm_reward=True, gamma=ppo.gamma, clip_obs=10.0)
         model = PPO(
-            "MlpPolicy", venv, n_steps=ppo.n_steps, batch_size=ppo.batch_size, n_epochs=ppo.n_epochs,
-            learning_rate=ppo.learning_rate, gamma=ppo.gamma, gae_lambda=ppo.gae_lambda,
-            clip_range=ppo.clip_range, ent_coef=ppo.ent_coef, seed=ppo.seed, device="cpu",
-            policy_kwargs={"net_arch": list(ppo.net_arch), "log_std_init": ppo.log_std_init}, verbose=0,
+            "MlpPolicy",
+            venv,
+            n_steps=ppo.n_steps,
+            batch_size=ppo.batch_size,
+            n_epochs=ppo.n_epochs,
+            learning_rate=ppo.learning_rate,
+            gamma=ppo.gamma,
+            gae_lambda=ppo.gae_lambda,
+            clip_range=ppo.clip_range,
+            ent_coef=ppo.ent_coef,
+            seed=ppo.seed,
+            device="cpu",
+            policy_kwargs={"net_arch": list(ppo.net_arch), "log_std_init": ppo.log_std_init},
+            verbose=0,
         )
         for stale in ("progress.csv",):
             (run_dir / stale).unlink(missing_ok=True)

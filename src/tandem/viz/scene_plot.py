@@ -24,19 +24,32 @@ def plot_scene(scene: SceneConfig, path: str | Path) -> Path:
     ax.add_patch(mpatches.Rectangle((-w, tx0), 2 * w, tx1 - tx0, color="#d8c3a5", label="table"))
     for name in REGIONS:
         r = scene.region(name)
-        ax.add_patch(mpatches.Rectangle((-r.y[1], r.x[0]), r.y[1] - r.y[0], r.x[1] - r.x[0],
-                                        alpha=0.6, color=REGION_COLOURS[name], label=name))
+        ax.add_patch(
+            mpatches.Rectangle(
+                (-r.y[1], r.x[0]),
+                r.y[1] - r.y[0],
+                r.x[1] - r.x[0],
+                alpha=0.6,
+                color=REGION_COLOURS[name],
+                label=name,
+            )
+        )
     half = scene.bin_inner / 2 + scene.bin_wall_thickness
     bx, by = scene.bin_center
-    ax.add_patch(mpatches.Rectangle((-by - half, bx - half), 2 * half, 2 * half, fill=False,
-                                    lw=3, ec="#666666", label="bin"))
+    ax.add_patch(
+        mpatches.Rectangle(
+            (-by - half, bx - half), 2 * half, 2 * half, fill=False, lw=3, ec="#666666", label="bin"
+        )
+    )
     for arm, sign, c in (("left", 1, "#4c78a8"), ("right", -1, "#f58518")):
         y = sign * scene.arm_base_y
         ax.plot([-y], [scene.arm_base_x], "s", ms=14, color=c, mec="k")
-        ax.annotate(f"{arm} arm", (-y, scene.arm_base_x), textcoords="offset points", xytext=(0, -18),
-                    ha="center")
-        ax.add_patch(mpatches.Circle((-y, scene.arm_base_x), scene.reach_radius, fill=False, ls="--",
-                                     ec=c, lw=1.2))
+        ax.annotate(
+            f"{arm} arm", (-y, scene.arm_base_x), textcoords="offset points", xytext=(0, -18), ha="center"
+        )
+        ax.add_patch(
+            mpatches.Circle((-y, scene.arm_base_x), scene.reach_radius, fill=False, ls="--", ec=c, lw=1.2)
+        )
     ax.set_xlim(-w - 0.1, w + 0.1)
     ax.set_ylim(tx0 - 0.1, tx1 + 0.1)
     ax.set_aspect("equal")
