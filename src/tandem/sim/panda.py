@@ -109,6 +109,8 @@ LINKS: tuple[LinkSpec, ...] = (
 FLANGE_OFFSET = 0.107
 """Distance from the link-7 origin to the flange along its z axis, m."""
 STICK_LENGTH = 0.10
+STICK_HALF = (0.007, 0.02, STICK_LENGTH / 2)
+"""Half sizes of the flat bar from flange to pad: thinner along the face normal than the pad."""
 PAD_DEPTH_BELOW_FLANGE = 0.15
 PAD_HALF = (0.01, 0.06, 0.05)
 """Pad half sizes: thickness along the face normal (flange x), width, height; m."""
@@ -229,11 +231,13 @@ def _add_paddle(spec, link7, arm: str, bit: int, affinity: int, friction: float)
     paddle.mass = PADDLE_MASS
     paddle.ipos = (0, 0, flange + 0.1)
     paddle.inertia = (1.2e-3, 1.2e-3, 2e-4)
+    # A flat bar, thinner than the pad: a round stick wider than the pad would catch the top
+    # edge of a box taller than the pad while the pad squeezes its side.
     paddle.add_geom(
         name=f"{arm}/stick",
-        type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-        fromto=(0, 0, flange - 0.02, 0, 0, flange + STICK_LENGTH),
-        size=(0.02, 0, 0),
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        pos=(0, 0, flange + STICK_LENGTH / 2),
+        size=STICK_HALF,
         rgba=(0.25, 0.25, 0.28, 1),
         contype=bit,
         conaffinity=affinity,

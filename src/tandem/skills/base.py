@@ -27,7 +27,7 @@ SUCCESS_ROT = 0.1
 class RewardScales:
     """Scales of the reward terms; a term with scale 0 is off but still logged."""
 
-    contact: float = 0.5
+    contact: float = 1.0
     """a_c: end-effector to contact-point closeness, 1 - tanh(d_c / sigma_c)."""
     sigma_contact: float = 0.2
     pos: float = 1.0
@@ -42,8 +42,9 @@ class RewardScales:
     sigma_rot: float = 0.5
     success: float = 2.0
     """a_s: bonus for every step the object is within tolerance of its target."""
-    energy: float = 2e-4
-    """c_e: penalty per watt of sum_i |tau_i qd_i| of the skill's arms."""
+    energy: float = 5e-5
+    """c_e: penalty per watt of sum_i |tau_i qd_i| of the skill's arms. At 2e-4 the penalty of
+    a fast reach matched the contact reward far from the box, and push learned nothing."""
 
 
 def tanh_kernel(d: np.ndarray, sigma: float) -> np.ndarray:

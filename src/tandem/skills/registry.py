@@ -5,11 +5,14 @@ from __future__ import annotations
 from typing import Any
 
 from tandem.config import ConfigError
+from tandem.skills.bimanual import BiPickPlaceConfig, BiPickPlaceSpec, BiRotateConfig, BiRotateSpec
 from tandem.skills.push import PushConfig, PushSpec
 from tandem.skills.task import RIGHT, SkillTask
 
 _SKILLS: dict[str, tuple[type, type]] = {
     "push": (PushConfig, PushSpec),
+    "bi_rotate": (BiRotateConfig, BiRotateSpec),
+    "bi_pick_place": (BiPickPlaceConfig, BiPickPlaceSpec),
 }
 
 
@@ -26,6 +29,10 @@ def _entry(name: str) -> tuple[type, type]:
     if name not in _SKILLS:
         raise ConfigError(f"unknown skill {name!r}: accepted {names()}")
     return _SKILLS[name]
+
+
+def spec_class(name: str) -> type:
+    return _entry(name)[1]
 
 
 def default_config(name: str) -> Any:

@@ -1,0 +1,263 @@
+"""Bimanual skills on a shared grasp frame: bi_push, bi_rotate and bi_pick_place.
+
+Action [N, 6] in [-1, 1]: a move of the grasp centre (dx, dy, dz) and its yaw (dyaw), and a
+squeeze depth per pad (left, right). The pads sit on the grasp frame's y axis, one each side
+of the centre at the box's half extent along that axis minus the depth; depth runs from
+``-open_gap`` (pads apart) to ``max_depth`` (pressing into the box; the OSC's stiffness turns
+this capped depth into a capped squeeze force, ~20 N at 3 cm). Each pad's face turns with the
+grasp yaw. Both arms receive pose targets, as in the paper; the grasp frame only couples them.
+
+Success (paper): object within 0.05 m and 0.1 rad of omega on the dimensions omega sets.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tandem.config import EnvConfig, SceneConfig
+from tandem.envs.layout import sample_layout
+from tandem.skills.base import SUCCESS_POS, SUCCESS_ROT, RewardScales, angle_diff, reward_terms, tanh_kernel
+from tandem.skills.task import LEFT, RIGHT, StepScore, View, off_table_mask
+
+SIDE = np.array([1.0, -1.0])
+"""The left pad works the grasp frame's +y side, the right pad its -y side."""
+PAD_YAW_OFFSET = np.array([-np.pi / 2, np.pi / 2])
+"""Pad yaw = grasp yaw + offset: each pad's face normal along the grasp y axis (as at home)."""
+
+
+@dataclass(frozen=True)
+class GraspConfig:
+    """Limits of the grasp-frame action."""
+
+    max_step_m: float = 0.03
+    """Grasp-centre move per policy step at action 1, m (0.6 m/s at 20 Hz)."""
+    max_step_rad: float = 0.15
+    """Grasp yaw change per policy step at action 1, rad."""
+    max_depth: float = 0.03
+    """Deepest squeeze: pad targets this far inside the box face, m."""
+    open_gap: float = 0.06
+    """Widest opening: pad targets this far outside the box face, m."""
+    min_height: float = 0.055
+    """Lowest grasp-centre height (pad bottom just above the table), m."""
+
+
+def box_extent_along(size: np.ndarray, box_yaw: np.ndarray, axis_yaw: np.ndarray) -> np.ndarray:
+    """Half extent of box footprints [N, 3] (full sides) along a world direction at axis_yaw, m."""
+    d = axis_yaw - box_yaw
+    return 0.5 * (np.abs(np.cos(d)) * size[:, 0] + np.abs(np.sin(d)) * size[:, 1])
+
+
+def grasp_state(view: View) -> tuple[np.ndarray, np.ndarray]:
+    """The current grasp centre [N, 3] and yaw [N], read from the pads' targets."""
+    pos = view.targets_pos
+    centre = pos.mean(axis=1)
+    d = pos[:, LEFT] - pos[:, RIGHT]  # along the grasp y axis (-sin yaw, cos yaw)
+    return centre, np.arctan2(-d[:, 0], d[:, 1])
+
+
+def grasp_targets(view: View, action: np.ndarray, cfg: GraspConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Pad targets [N, 2, 3] and yaws [N, 2] for grasp-frame actions [N, 6]."""
+    centre, yaw = grasp_state(view)
+    centre = centre + action[:, :3] * cfg.max_step_m
+    centre[:, 2] = np.maximum(centre[:, 2], cfg.min_height)
+    yaw = yaw + action[:, 3] * cfg.max_step_rad
+    obs = view.obs
+    # Half-width of the box across the grasp (pad centres sit this far out, plus pad thickness).
+    half = box_extent_along(obs["box_size"][:, 0], obs["box_yaw"][:, 0], yaw + np.pi / 2)
+    depth = np.interp(action[:, 4:6], [-1.0, 1.0], [-cfg.open_gap, cfg.max_depth])  # [N, 2]
+    offset = half[:, None] + 0.01 - depth  # 0.01: pad half-thickness
+    axis = np.stack([-np.sin(yaw), np.cos(yaw), np.zeros_like(yaw)], -1)  # grasp y axis
+    pos = centre[:, None] + SIDE[None, :, None] * offset[..., None] * axis[:, None]
+    pad_yaw = yaw[:, None] + PAD_YAW_OFFSET[None]
+    return pos, pad_yaw
+
+
+def bimanual_features(view: View, extra: list[np.ndarray]) -> np.ndarray:
+    """Policy input: both arms' proprioception and pads, pad forces, the box, the grasp, extra."""
+    obs = view.obs
+    box = obs["box_pos"][:, 0]
+    byaw = obs["box_yaw"][:, 0]
+    centre, gyaw = grasp_state(view)
+    n = box.shape[0]
+    pad_yaw = obs["ee_yaw"]
+    parts = [
+        obs["q"].reshape(n, -1), 0.1 * obs["qd"].reshape(n, -1), obs["ee_pos"].reshape(n, -1),
+        np.sin(pad_yaw), np.cos(pad_yaw), obs["pad_force"] / 20.0,
+        box, np.sin(4 * byaw)[:, None], np.cos(4 * byaw)[:, None], obs["box_linvel"][:, 0],
+        obs["box_angvel"][:, 0, 2:], obs["box_size"][:, 0],
+        centre - box, np.sin(4 * (gyaw - byaw))[:, None], np.cos(4 * (gyaw - byaw))[:, None],
+        (obs["ee_pos"] - box[:, None]).reshape(n, -1), *extra,
+    ]
+    return np.concatenate(parts, axis=1).astype(np.float32)
+
+
+def pad_face_distance(view: View) -> np.ndarray:
+    """Mean distance of the two pads to the centres of the box faces they should hold, [N], m.
+
+    The faces are the two box faces most nearly perpendicular to the world y axis (the axis
+    along which the arms face each other), at the box's mid height.
+    """
+    obs = view.obs
+    box = obs["box_pos"][:, 0]
+    byaw = obs["box_yaw"][:, 0]
+    half = box_extent_along(obs["box_size"][:, 0], byaw, byaw + np.pi / 2)
+    axis = np.stack([-np.sin(byaw), np.cos(byaw), np.zeros_like(byaw)], -1)
+    faces = box[:, None] + SIDE[None, :, None] * (half[:, None, None] + 0.01) * axis[:, None]
+    return np.linalg.norm(obs["ee_pos"] - faces, axis=-1).mean(1)
+
+
+def squeeze_force_term(force: np.ndarray, target: float, limit: float) -> np.ndarray:
+    """Per env [N]: mean over pads of closeness of pad force [N, 2] to ``target`` N, minus an
+    overload penalty above ``limit`` N."""
+    close = 1.0 - np.minimum(np.abs(force - target) / target, 1.0)
+    over = np.maximum(force - limit, 0.0) / limit
+    return (close - over).mean(1)
+
+
+# ------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class BiPickPlaceConfig:
+    """Squeeze-lift a box from the shared region and set it into the bin."""
+
+    num_envs: int = 128
+    timeout_s: float = 6.0
+    start_yaw: float = 0.15
+    """Start yaws in [-start_yaw, start_yaw], rad: what bi_rotate leaves (within 0.1 rad) and more."""
+    target_jitter: float = 0.03
+    """Targets: the bin centre +- this in x and y, m, resting on the bin floor."""
+    target_yaw: float = 0.1
+    """Target yaws in [-target_yaw, target_yaw], rad."""
+    release_force: float = 2.0
+    """Success needs both pad forces below this (the box let go), N."""
+    squeeze_target: float = 20.0
+    """Squeeze force the force term rewards, N."""
+    squeeze_limit: float = 40.0
+    """Squeeze force above which the force term penalises, N."""
+    lift: float = 0.5
+    """Extra shaping: box bottom height (to 0.13 m) while not over the bin: lifting pays."""
+    force: float = 0.3
+    """Extra shaping: squeeze force near ``squeeze_target`` while the box is off the bin."""
+    grasp: GraspConfig = field(default_factory=GraspConfig)
+    rewards: RewardScales = field(default_factory=lambda: RewardScales(rot=0.5, success=4.0))
+    env: EnvConfig = field(default_factory=lambda: EnvConfig(scene=SceneConfig(n_boxes=1)))
+
+
+class BiPickPlaceSpec:
+    name = "bi_pick_place"
+    bimanual = True
+    omega_dim = 4
+    omega_kinds = ("x", "y", "z", "yaw")
+    action_dim = 6
+
+    def __init__(self, cfg: BiPickPlaceConfig):
+        self.cfg = cfg
+        self.timeout_s = cfg.timeout_s
+
+    def sample(self, rng):
+        scene = self.cfg.env.scene
+        lay = sample_layout(rng, scene, regions=("shared",),
+                            yaw_range=(-self.cfg.start_yaw, self.cfg.start_yaw))
+        bx, by = scene.bin_center
+        j = self.cfg.target_jitter
+        omega = np.array([
+            bx + rng.uniform(-j, j), by + rng.uniform(-j, j),
+            scene.bin_wall_thickness + lay.size[0, 2] / 2,
+            rng.uniform(-self.cfg.target_yaw, self.cfg.target_yaw),
+        ])
+        return lay, omega
+
+    def features(self, view: View) -> np.ndarray:
+        box = view.obs["box_pos"][:, 0]
+        err_yaw = view.omega[:, 3] - view.obs["box_yaw"][:, 0]
+        return bimanual_features(view, [view.omega, view.omega[:, :3] - box, np.sin(err_yaw)[:, None]])
+
+    def targets(self, view, action):
+        return grasp_targets(view, action, self.cfg.grasp)
+
+    def score(self, view: View, power: np.ndarray) -> StepScore:
+        obs, cfg = view.obs, self.cfg
+        scene = cfg.env.scene
+        box = obs["box_pos"][:, 0]
+        size = obs["box_size"][:, 0]
+        d_p = np.linalg.norm(view.omega[:, :3] - box, axis=1)
+        d_r = angle_diff(obs["box_yaw"][:, 0], view.omega[:, 3], period=np.pi / 2)
+        force = obs["pad_force"]
+        released = (force < cfg.release_force).all(1)
+        success = (d_p < SUCCESS_POS) & (d_r < SUCCESS_ROT) & released
+        terms = reward_terms(cfg.rewards, pad_face_distance(view), d_p, d_r, success, power)
+        bottom = box[:, 2] - size[:, 2] / 2
+        over_bin = np.linalg.norm(box[:, :2] - np.asarray(scene.bin_center), axis=1) < 0.08
+        terms["r_lift"] = cfg.lift * np.clip(bottom / 0.13, 0.0, 1.0) * ~over_bin
+        terms["r_force"] = cfg.force * squeeze_force_term(force, cfg.squeeze_target, cfg.squeeze_limit) * ~over_bin
+        in_bin_xy = (np.abs(box[:, :2] - np.asarray(scene.bin_center)) < scene.bin_inner / 2).all(1)
+        tilted = np.abs(obs["box_quat"][:, 0, 1:3]).max(1) > np.sin(0.35 / 2)  # > 0.35 rad roll/pitch
+        dropped = tilted | ((bottom < 0.005) & ~in_bin_xy & (obs["box_linvel"][:, 0, 2] < -0.3))
+        off = off_table_mask(box, scene.table_x, scene.table_half_width)
+        return StepScore(terms=terms, success=success, dropped=dropped, off_table=off)
+
+
+# ------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class BiRotateConfig:
+    """Turn a box in the shared region to a target yaw with both pads."""
+
+    num_envs: int = 128
+    timeout_s: float = 4.0
+    min_turn: float = 0.15
+    """Turns of at least this much, rad (up to pi/4: a box repeats every pi/2)."""
+    target_yaw: float = 0.1
+    """Targets in [-target_yaw, target_yaw]: aligned for a lift, as the task needs."""
+    keep_place: float = 0.5
+    """Extra shaping: the box stays within ~0.1 m of where it started."""
+    grasp: GraspConfig = field(default_factory=GraspConfig)
+    rewards: RewardScales = field(default_factory=lambda: RewardScales(pos=0.0, pos_coarse=0.0, rot=1.5))
+    env: EnvConfig = field(default_factory=lambda: EnvConfig(scene=SceneConfig(n_boxes=1)))
+
+
+class BiRotateSpec:
+    name = "bi_rotate"
+    bimanual = True
+    omega_dim = 1
+    omega_kinds = ("yaw",)
+    action_dim = 6
+
+    def __init__(self, cfg: BiRotateConfig):
+        self.cfg = cfg
+        self.timeout_s = cfg.timeout_s
+
+    def sample(self, rng):
+        scene = self.cfg.env.scene
+        target = rng.uniform(-self.cfg.target_yaw, self.cfg.target_yaw)
+        lay = sample_layout(rng, scene, regions=("shared",))
+        for _ in range(100):
+            if angle_diff(lay.yaw[0], target, np.pi / 2) >= self.cfg.min_turn:
+                break
+            lay.yaw[0] = rng.uniform(-np.pi / 4, np.pi / 4)
+        return lay, np.array([target])
+
+    def features(self, view: View) -> np.ndarray:
+        err = view.omega[:, 0] - view.obs["box_yaw"][:, 0]
+        return bimanual_features(view, [np.sin(4 * err)[:, None], np.cos(4 * err)[:, None]])
+
+    def targets(self, view, action):
+        return grasp_targets(view, action, self.cfg.grasp)
+
+    def score(self, view: View, power: np.ndarray) -> StepScore:
+        obs, cfg = view.obs, self.cfg
+        scene = cfg.env.scene
+        box = obs["box_pos"][:, 0]
+        d_r = angle_diff(obs["box_yaw"][:, 0], view.omega[:, 0], period=np.pi / 2)
+        success = d_r < SUCCESS_ROT
+        terms = reward_terms(cfg.rewards, pad_face_distance(view), np.zeros_like(d_r), d_r, success, power)
+        shared = scene.shared
+        centre = np.array([np.mean(shared.x), np.mean(shared.y)])
+        # Keep the box in the shared region (where the lift that follows starts).
+        terms["r_keep"] = cfg.keep_place * tanh_kernel(
+            np.linalg.norm(np.maximum(np.abs(box[:, :2] - centre) - [np.ptp(shared.x) / 2, shared.y[1]], 0), axis=1),
+            0.1,
+        )
+        tilted = np.abs(obs["box_quat"][:, 0, 1:3]).max(1) > np.sin(0.35 / 2)
+        off = off_table_mask(box, scene.table_x, scene.table_half_width)
+        return StepScore(terms=terms, success=success, dropped=tilted, off_table=off)

@@ -1,0 +1,116 @@
+"""``tandem eval-skill``: success rate, time to success and failure breakdown of a skill."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from tandem.config import atomic_write_text
+from tandem.skills import registry
+from tandem.skills.policy import SkillPolicy
+from tandem.skills.task import LEFT, RIGHT
+
+
+@dataclass
+class EvalSkillArgs:
+    """Evaluate a trained skill on fresh goals from its documented distribution."""
+
+    name: str
+    """Skill name (see tandem.skills.registry)."""
+    checkpoint: str | None = None
+    """Checkpoint directory (default checkpoints/skills/<name>)."""
+    episodes: int = 500
+    seed: int = 1000
+    """Evaluation seed; training uses small seeds, so the default draws fresh goals."""
+    num_envs: int = 100
+    arm: str = "both"
+    """For single-arm skills: left, right, or both (half the episodes each)."""
+    video: str | None = None
+    """Write an MP4 of the first episodes of env 0 here."""
+    json: str | None = None
+    """Write the metrics here."""
+
+
+def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
+    ckpt = Path(args.checkpoint or f"checkpoints/skills/{args.name}")
+    cfg = registry.default_config(args.name)
+    bimanual = registry.spec_class(args.name).bimanual
+    if args.arm not in ("left", "right", "both"):
+        raise ValueError(f"--arm {args.arm!r}: accepted left, right, both")
+    arms = [RIGHT] if bimanual or args.arm == "right" else [LEFT] if args.arm == "left" else [LEFT, RIGHT]
+    per_arm = [args.episodes // len(arms) + (1 if i < args.episodes % len(arms) else 0) for i in range(len(arms))]
+    records: list[dict] = []
+    policy = None
+    frames: list[np.ndarray] = []
+    for arm, n_eps in zip(arms, per_arm, strict=True):
+        n_env = min(args.num_envs, n_eps)
+        task = registry.make_task(args.name, cfg, seed=args.seed + 97 * arm, arm=arm, num_envs=n_env)
+        if policy is None:
+            policy = SkillPolicy.load(ckpt, skill=args.name, obs_dim=task.obs_dim, action_dim=task.action_dim)
+        renderer = None
+        if args.video and not frames:
+            from tandem.sim.render import SimRenderer
+
+            renderer = SimRenderer(task.env.backend, 0)
+        obs = task.reset(seed=args.seed + 97 * arm)
+        # Each env contributes a fixed quota of episodes, so slow and fast envs weigh alike.
+        quota = np.full(n_env, n_eps // n_env) + (np.arange(n_env) < n_eps % n_env)
+        count = np.zeros(n_env, dtype=np.int64)
+        done_eps = 0
+        bar = tqdm(total=n_eps, desc=f"eval {args.name} ({'left' if arm == LEFT else 'right'})",
+                   unit="ep", disable=not progress)
+        while done_eps < n_eps:
+            obs, _, term, trunc, ex = task.step(policy.act(obs))
+            if renderer is not None and len(frames) < 3 * task.max_episode_steps:
+                frames.append(renderer.frame())
+            for i in np.flatnonzero(term | trunc):
+                if count[i] >= quota[i]:
+                    continue
+                ok = bool(ex["ever_succeeded"][i])
+                failure = ("physics_error" if ex["physics_error"][i] else "off_table" if ex["off_table"][i]
+                           else "dropped" if ex["dropped"][i] else None if ok else "timeout")
+                records.append({
+                    "arm": "left" if arm == LEFT else "right",
+                    "success": ok,
+                    "time_to_success_s": ex["first_success_step"][i] / task.env.cfg.policy_hz if ok else None,
+                    "failure": failure,
+                })
+                count[i] += 1
+                done_eps += 1
+                bar.update(1)
+        bar.close()
+        if renderer is not None:
+            renderer.close()
+    result = summarise(args.name, records)
+    result.update({"seed": args.seed, "checkpoint": str(ckpt), "deterministic": True})
+    if args.video and frames:
+        from tandem.sim.render import write_video
+
+        write_video(args.video, frames, fps=cfg.env.policy_hz)
+    if args.json:
+        atomic_write_text(args.json, json.dumps(result, indent=2) + "\n")
+    return result
+
+
+def summarise(name: str, records: list[dict]) -> dict:
+    """Success rate, mean time to success and failure counts of episode records."""
+    n = len(records)
+    succ = [r for r in records if r["success"]]
+    times = [r["time_to_success_s"] for r in succ]
+    failures = {k: sum(r["failure"] == k for r in records) for k in ("timeout", "dropped", "off_table", "physics_error")}
+    by_arm = {}
+    for arm in sorted({r["arm"] for r in records}):
+        rs = [r for r in records if r["arm"] == arm]
+        by_arm[arm] = sum(r["success"] for r in rs) / len(rs)
+    return {
+        "skill": name,
+        "episodes": n,
+        "success_rate": len(succ) / n if n else 0.0,
+        "mean_time_to_success_s": float(np.mean(times)) if times else None,
+        "failures": failures,
+        "success_rate_by_arm": by_arm,
+    }

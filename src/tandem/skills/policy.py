@@ -1,0 +1,92 @@
+"""Load a trained skill for use: safetensors weights + JSON normalisation, never a pickle.
+
+A skill checkpoint directory holds ``policy.safetensors`` (the SB3 actor's tensors),
+``obs_norm.json`` (observation mean, variance, clip, epsilon) and ``config.json`` (the
+resolved training config, naming the skill). :class:`SkillPolicy` rebuilds the actor
+(tanh MLP, then the action head) and returns deterministic actions in [-1, 1].
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file
+
+
+class CheckpointError(ValueError):
+    """A skill checkpoint is missing, corrupt, or does not fit the skill it is loaded for."""
+
+
+class SkillPolicy:
+    """A deterministic skill policy: observations [N, obs_dim] -> actions [N, action_dim]."""
+
+    def __init__(self, layers: list[tuple[torch.Tensor, torch.Tensor]], head: tuple[torch.Tensor, torch.Tensor],
+                 mean: np.ndarray, var: np.ndarray, clip: float, eps: float, skill: str):
+        self.layers = layers
+        self.head = head
+        self.mean = mean.astype(np.float32)
+        self.std = np.sqrt(var + eps).astype(np.float32)
+        self.clip = float(clip)
+        self.skill = skill
+        self.obs_dim = int(mean.shape[0])
+        self.action_dim = int(head[0].shape[0])
+
+    @classmethod
+    def load(cls, path: str | Path, skill: str | None = None, obs_dim: int | None = None,
+             action_dim: int | None = None) -> SkillPolicy:
+        """Load from a checkpoint directory; refuse a corrupt one or one for another skill/shape."""
+        path = Path(path)
+        files = {n: path / n for n in ("policy.safetensors", "obs_norm.json", "config.json")}
+        for name, f in files.items():
+            if not f.is_file():
+                raise CheckpointError(f"skill checkpoint {str(path)!r} has no {name}")
+        try:
+            cfg = json.loads(files["config.json"].read_text())
+            norm = json.loads(files["obs_norm.json"].read_text())
+            mean, var = np.asarray(norm["mean"], float), np.asarray(norm["var"], float)
+            clip, eps = float(norm["clip_obs"]), float(norm["epsilon"])
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
+            raise CheckpointError(f"skill checkpoint {str(path)!r}: unreadable config or normalisation ({e})") from None
+        try:
+            tensors = load_file(str(files["policy.safetensors"]))
+        except (SafetensorError, OSError, ValueError) as e:
+            raise CheckpointError(f"skill checkpoint {str(path)!r}: corrupt policy.safetensors ({e})") from None
+        found = cfg.get("skill")
+        if skill is not None and found != skill:
+            raise CheckpointError(f"checkpoint {str(path)!r} is for skill {found!r}, not {skill!r}")
+        idx = sorted({int(m.group(1)) for k in tensors if (m := re.match(r"mlp_extractor\.policy_net\.(\d+)\.weight", k))})
+        try:
+            layers = [(tensors[f"mlp_extractor.policy_net.{i}.weight"], tensors[f"mlp_extractor.policy_net.{i}.bias"])
+                      for i in idx]
+            head = (tensors["action_net.weight"], tensors["action_net.bias"])
+        except KeyError as e:
+            raise CheckpointError(f"skill checkpoint {str(path)!r}: missing tensor {e}") from None
+        first_in = layers[0][0].shape[1] if layers else head[0].shape[1]
+        if first_in != mean.shape[0]:
+            raise CheckpointError(
+                f"skill checkpoint {str(path)!r}: network input {first_in} != normalisation size {mean.shape[0]}"
+            )
+        if obs_dim is not None and first_in != obs_dim:
+            raise CheckpointError(
+                f"checkpoint {str(path)!r} expects observations of size {first_in}, the skill gives {obs_dim}"
+            )
+        if action_dim is not None and head[0].shape[0] != action_dim:
+            raise CheckpointError(
+                f"checkpoint {str(path)!r} outputs {head[0].shape[0]} actions, the skill takes {action_dim}"
+            )
+        return cls(layers, head, mean, var, clip, eps, str(found))
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Deterministic actions (the Gaussian's mean, clipped to [-1, 1]) for [N, obs_dim]."""
+        x = np.clip((np.asarray(obs, np.float32) - self.mean) / self.std, -self.clip, self.clip)
+        h = torch.from_numpy(x)
+        for w, b in self.layers:
+            h = torch.tanh(torch.nn.functional.linear(h, w, b))
+        a = torch.nn.functional.linear(h, *self.head)
+        return np.clip(a.numpy(), -1.0, 1.0)
