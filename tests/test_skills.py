@@ -108,9 +108,7 @@ def test_tiny_training_run_changes_weights_and_exports(tmp_path):
     assert (tmp_path / "progress.csv").read_text().count("\n") >= 2
     first = model.policy.state_dict()["action_net.weight"].clone()
     # Resuming continues from the checkpoint rather than starting over.
-    ppo2 = PPOConfig(
-        total_steps=128, n_steps=8, batch_size=16, n_epochs=1, net_arch=(16,), checkpoint_every=1
-    )
+    ppo2 = PPOConfig(total_steps=128, n_steps=8, batch_size=16, n_epochs=1, net_arch=(16,), checkpoint_every=1)
     model2 = train(PushTask(PushConfig(num_envs=4), seed=0), ppo2, tmp_path, resume=True)
     assert model2.num_timesteps >= 128
     assert not np.allclose(first.numpy(), model2.policy.state_dict()["action_net.weight"].numpy())

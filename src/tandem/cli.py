@@ -143,9 +143,25 @@ def _train_skill(cmd: TrainSkillCmd) -> None:
     print(f"trained {cmd.name}: {run_dir}")
 
 
+def _eval_skill(cmd) -> None:
+    from tandem.skills.evaluate import evaluate_skill
+
+    r = evaluate_skill(cmd)
+    print(json.dumps(r, indent=2))
+
+
+def _ship_skill(cmd) -> None:
+    from tandem.skills.ship import ship_skill
+
+    r = ship_skill(cmd)
+    print(json.dumps(r, indent=2))
+
+
 def main(argv: list[str] | None = None) -> None:
     from tandem.bench import BenchArgs
     from tandem.demo import DemoArgs
+    from tandem.skills.evaluate import EvalSkillArgs
+    from tandem.skills.ship import ShipSkillArgs
 
     commands = {
         "scene": (SceneCmd, _scene),
@@ -153,6 +169,8 @@ def main(argv: list[str] | None = None) -> None:
         "bench": (BenchArgs, _bench),
         "demo": (DemoArgs, _demo),
         "train-skill": (TrainSkillCmd, _train_skill),
+        "eval-skill": (EvalSkillArgs, _eval_skill),
+        "ship-skill": (ShipSkillArgs, _ship_skill),
     }
     union = tyro.conf.OmitSubcommandPrefixes[
         Union[tuple(Annotated[cls, tyro.conf.subcommand(name)] for name, (cls, _) in commands.items())]  # noqa: UP007

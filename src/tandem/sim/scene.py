@@ -55,9 +55,7 @@ def build_spec(scene: SceneConfig, physics: PhysicsConfig) -> mujoco.MjSpec:
     )
     _add_bin(wb, scene, fr, static)
     for arm, sign in zip(C.ARMS, (1.0, -1.0), strict=False):
-        add_panda(
-            spec, arm, (scene.arm_base_x, sign * scene.arm_base_y, 0.0), -sign * np.pi / 2, physics.friction
-        )
+        add_panda(spec, arm, (scene.arm_base_x, sign * scene.arm_base_y, 0.0), -sign * np.pi / 2, physics.friction)
     for k in range(scene.n_boxes):
         _add_box(wb, scene, k)
     wb.add_camera(name="front", pos=(1.75, 0.0, 1.2), xyaxes=(0, 1, 0, -0.55, 0, 0.84), fovy=50)

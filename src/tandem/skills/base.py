@@ -43,8 +43,9 @@ class RewardScales:
     success: float = 2.0
     """a_s: bonus for every step the object is within tolerance of its target."""
     energy: float = 5e-5
-    """c_e: penalty per watt of sum_i |tau_i qd_i| of the skill's arms. At 2e-4 the penalty of
-    a fast reach matched the contact reward far from the box, and push learned nothing."""
+    """c_e: penalty per watt of sum_i |tau_i qd_i| of the skill's arms. At 2e-4 the energy term
+    of a scripted push (-0.015 per step) matched the contact reward far from the box (0.018), and
+    push had not learned after 1.35 M steps; hence the smaller default."""
 
 
 def tanh_kernel(d: np.ndarray, sigma: float) -> np.ndarray:

@@ -83,12 +83,23 @@ def bimanual_features(view: View, extra: list[np.ndarray]) -> np.ndarray:
     n = box.shape[0]
     pad_yaw = obs["ee_yaw"]
     parts = [
-        obs["q"].reshape(n, -1), 0.1 * obs["qd"].reshape(n, -1), obs["ee_pos"].reshape(n, -1),
-        np.sin(pad_yaw), np.cos(pad_yaw), obs["pad_force"] / 20.0,
-        box, np.sin(4 * byaw)[:, None], np.cos(4 * byaw)[:, None], obs["box_linvel"][:, 0],
-        obs["box_angvel"][:, 0, 2:], obs["box_size"][:, 0],
-        centre - box, np.sin(4 * (gyaw - byaw))[:, None], np.cos(4 * (gyaw - byaw))[:, None],
-        (obs["ee_pos"] - box[:, None]).reshape(n, -1), *extra,
+        obs["q"].reshape(n, -1),
+        0.1 * obs["qd"].reshape(n, -1),
+        obs["ee_pos"].reshape(n, -1),
+        np.sin(pad_yaw),
+        np.cos(pad_yaw),
+        obs["pad_force"] / 20.0,
+        box,
+        np.sin(4 * byaw)[:, None],
+        np.cos(4 * byaw)[:, None],
+        obs["box_linvel"][:, 0],
+        obs["box_angvel"][:, 0, 2:],
+        obs["box_size"][:, 0],
+        centre - box,
+        np.sin(4 * (gyaw - byaw))[:, None],
+        np.cos(4 * (gyaw - byaw))[:, None],
+        (obs["ee_pos"] - box[:, None]).reshape(n, -1),
+        *extra,
     ]
     return np.concatenate(parts, axis=1).astype(np.float32)
 
@@ -157,15 +168,17 @@ class BiPickPlaceSpec:
 
     def sample(self, rng):
         scene = self.cfg.env.scene
-        lay = sample_layout(rng, scene, regions=("shared",),
-                            yaw_range=(-self.cfg.start_yaw, self.cfg.start_yaw))
+        lay = sample_layout(rng, scene, regions=("shared",), yaw_range=(-self.cfg.start_yaw, self.cfg.start_yaw))
         bx, by = scene.bin_center
         j = self.cfg.target_jitter
-        omega = np.array([
-            bx + rng.uniform(-j, j), by + rng.uniform(-j, j),
-            scene.bin_wall_thickness + lay.size[0, 2] / 2,
-            rng.uniform(-self.cfg.target_yaw, self.cfg.target_yaw),
-        ])
+        omega = np.array(
+            [
+                bx + rng.uniform(-j, j),
+                by + rng.uniform(-j, j),
+                scene.bin_wall_thickness + lay.size[0, 2] / 2,
+                rng.uniform(-self.cfg.target_yaw, self.cfg.target_yaw),
+            ]
+        )
         return lay, omega
 
     def features(self, view: View) -> np.ndarray:
@@ -258,6 +271,65 @@ class BiRotateSpec:
             np.linalg.norm(np.maximum(np.abs(box[:, :2] - centre) - [np.ptp(shared.x) / 2, shared.y[1]], 0), axis=1),
             0.1,
         )
+        tilted = np.abs(obs["box_quat"][:, 0, 1:3]).max(1) > np.sin(0.35 / 2)
+        off = off_table_mask(box, scene.table_x, scene.table_half_width)
+        return StepScore(terms=terms, success=success, dropped=tilted, off_table=off)
+
+
+# ------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class BiPushConfig:
+    """Slide a box within the shared region to a target (x, y), held between both pads."""
+
+    num_envs: int = 128
+    timeout_s: float = 4.0
+    min_distance: float = 0.08
+    """Goals at least this far from the start, m."""
+    force: float = 0.3
+    """Extra shaping: squeeze force near ``squeeze_target``."""
+    squeeze_target: float = 20.0
+    squeeze_limit: float = 40.0
+    grasp: GraspConfig = field(default_factory=GraspConfig)
+    rewards: RewardScales = field(default_factory=RewardScales)
+    env: EnvConfig = field(default_factory=lambda: EnvConfig(scene=SceneConfig(n_boxes=1)))
+
+
+class BiPushSpec:
+    name = "bi_push"
+    bimanual = True
+    omega_dim = 2
+    omega_kinds = ("x", "y")
+    action_dim = 6
+
+    def __init__(self, cfg: BiPushConfig):
+        self.cfg = cfg
+        self.timeout_s = cfg.timeout_s
+
+    def sample(self, rng):
+        scene = self.cfg.env.scene
+        lay = sample_layout(rng, scene, regions=("shared",))
+        shared = scene.shared
+        for _ in range(100):
+            g = np.array([rng.uniform(*shared.x), rng.uniform(*shared.y)])
+            if np.linalg.norm(g - lay.pos[0, :2]) >= self.cfg.min_distance:
+                break
+        return lay, g
+
+    def features(self, view: View) -> np.ndarray:
+        box = view.obs["box_pos"][:, 0]
+        return bimanual_features(view, [view.omega, view.omega - box[:, :2]])
+
+    def targets(self, view, action):
+        return grasp_targets(view, action, self.cfg.grasp)
+
+    def score(self, view: View, power: np.ndarray) -> StepScore:
+        obs, cfg = view.obs, self.cfg
+        scene = cfg.env.scene
+        box = obs["box_pos"][:, 0]
+        d_p = np.linalg.norm(view.omega - box[:, :2], axis=1)
+        success = d_p < SUCCESS_POS
+        terms = reward_terms(cfg.rewards, pad_face_distance(view), d_p, np.zeros_like(d_p), success, power)
+        terms["r_force"] = cfg.force * squeeze_force_term(obs["pad_force"], cfg.squeeze_target, cfg.squeeze_limit)
         tilted = np.abs(obs["box_quat"][:, 0, 1:3]).max(1) > np.sin(0.35 / 2)
         off = off_table_mask(box, scene.table_x, scene.table_half_width)
         return StepScore(terms=terms, success=success, dropped=tilted, off_table=off)

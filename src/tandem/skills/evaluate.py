@@ -5,8 +5,10 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
+import tyro
 from tqdm import tqdm
 
 from tandem.config import atomic_write_text
@@ -19,7 +21,7 @@ from tandem.skills.task import LEFT, RIGHT
 class EvalSkillArgs:
     """Evaluate a trained skill on fresh goals from its documented distribution."""
 
-    name: str
+    name: Annotated[str, tyro.conf.Positional]
     """Skill name (see tandem.skills.registry)."""
     checkpoint: str | None = None
     """Checkpoint directory (default checkpoints/skills/<name>)."""
@@ -61,8 +63,12 @@ def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
         quota = np.full(n_env, n_eps // n_env) + (np.arange(n_env) < n_eps % n_env)
         count = np.zeros(n_env, dtype=np.int64)
         done_eps = 0
-        bar = tqdm(total=n_eps, desc=f"eval {args.name} ({'left' if arm == LEFT else 'right'})",
-                   unit="ep", disable=not progress)
+        bar = tqdm(
+            total=n_eps,
+            desc=f"eval {args.name} ({'left' if arm == LEFT else 'right'})",
+            unit="ep",
+            disable=not progress,
+        )
         while done_eps < n_eps:
             obs, _, term, trunc, ex = task.step(policy.act(obs))
             if renderer is not None and len(frames) < 3 * task.max_episode_steps:
@@ -71,14 +77,25 @@ def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
                 if count[i] >= quota[i]:
                     continue
                 ok = bool(ex["ever_succeeded"][i])
-                failure = ("physics_error" if ex["physics_error"][i] else "off_table" if ex["off_table"][i]
-                           else "dropped" if ex["dropped"][i] else None if ok else "timeout")
-                records.append({
-                    "arm": "left" if arm == LEFT else "right",
-                    "success": ok,
-                    "time_to_success_s": ex["first_success_step"][i] / task.env.cfg.policy_hz if ok else None,
-                    "failure": failure,
-                })
+                failure = (
+                    "physics_error"
+                    if ex["physics_error"][i]
+                    else "off_table"
+                    if ex["off_table"][i]
+                    else "dropped"
+                    if ex["dropped"][i]
+                    else None
+                    if ok
+                    else "timeout"
+                )
+                records.append(
+                    {
+                        "arm": "left" if arm == LEFT else "right",
+                        "success": ok,
+                        "time_to_success_s": ex["first_success_step"][i] / task.env.cfg.policy_hz if ok else None,
+                        "failure": failure,
+                    }
+                )
                 count[i] += 1
                 done_eps += 1
                 bar.update(1)
@@ -101,7 +118,9 @@ def summarise(name: str, records: list[dict]) -> dict:
     n = len(records)
     succ = [r for r in records if r["success"]]
     times = [r["time_to_success_s"] for r in succ]
-    failures = {k: sum(r["failure"] == k for r in records) for k in ("timeout", "dropped", "off_table", "physics_error")}
+    failures = {
+        k: sum(r["failure"] == k for r in records) for k in ("timeout", "dropped", "off_table", "physics_error")
+    }
     by_arm = {}
     for arm in sorted({r["arm"] for r in records}):
         rs = [r for r in records if r["arm"] == arm]

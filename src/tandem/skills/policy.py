@@ -25,8 +25,16 @@ class CheckpointError(ValueError):
 class SkillPolicy:
     """A deterministic skill policy: observations [N, obs_dim] -> actions [N, action_dim]."""
 
-    def __init__(self, layers: list[tuple[torch.Tensor, torch.Tensor]], head: tuple[torch.Tensor, torch.Tensor],
-                 mean: np.ndarray, var: np.ndarray, clip: float, eps: float, skill: str):
+    def __init__(
+        self,
+        layers: list[tuple[torch.Tensor, torch.Tensor]],
+        head: tuple[torch.Tensor, torch.Tensor],
+        mean: np.ndarray,
+        var: np.ndarray,
+        clip: float,
+        eps: float,
+        skill: str,
+    ):
         self.layers = layers
         self.head = head
         self.mean = mean.astype(np.float32)
@@ -37,8 +45,13 @@ class SkillPolicy:
         self.action_dim = int(head[0].shape[0])
 
     @classmethod
-    def load(cls, path: str | Path, skill: str | None = None, obs_dim: int | None = None,
-             action_dim: int | None = None) -> SkillPolicy:
+    def load(
+        cls,
+        path: str | Path,
+        skill: str | None = None,
+        obs_dim: int | None = None,
+        action_dim: int | None = None,
+    ) -> SkillPolicy:
         """Load from a checkpoint directory; refuse a corrupt one or one for another skill/shape."""
         path = Path(path)
         files = {n: path / n for n in ("policy.safetensors", "obs_norm.json", "config.json")}
@@ -59,10 +72,17 @@ class SkillPolicy:
         found = cfg.get("skill")
         if skill is not None and found != skill:
             raise CheckpointError(f"checkpoint {str(path)!r} is for skill {found!r}, not {skill!r}")
-        idx = sorted({int(m.group(1)) for k in tensors if (m := re.match(r"mlp_extractor\.policy_net\.(\d+)\.weight", k))})
+        idx = sorted(
+            {int(m.group(1)) for k in tensors if (m := re.match(r"mlp_extractor\.policy_net\.(\d+)\.weight", k))}
+        )
         try:
-            layers = [(tensors[f"mlp_extractor.policy_net.{i}.weight"], tensors[f"mlp_extractor.policy_net.{i}.bias"])
-                      for i in idx]
+            layers = [
+                (
+                    tensors[f"mlp_extractor.policy_net.{i}.weight"],
+                    tensors[f"mlp_extractor.policy_net.{i}.bias"],
+                )
+                for i in idx
+            ]
             head = (tensors["action_net.weight"], tensors["action_net.bias"])
         except KeyError as e:
             raise CheckpointError(f"skill checkpoint {str(path)!r}: missing tensor {e}") from None

@@ -5,12 +5,22 @@ from __future__ import annotations
 from typing import Any
 
 from tandem.config import ConfigError
-from tandem.skills.bimanual import BiPickPlaceConfig, BiPickPlaceSpec, BiRotateConfig, BiRotateSpec
+from tandem.skills.bimanual import (
+    BiPickPlaceConfig,
+    BiPickPlaceSpec,
+    BiPushConfig,
+    BiPushSpec,
+    BiRotateConfig,
+    BiRotateSpec,
+)
 from tandem.skills.push import PushConfig, PushSpec
+from tandem.skills.rotate import RotateConfig, RotateSpec
 from tandem.skills.task import RIGHT, SkillTask
 
 _SKILLS: dict[str, tuple[type, type]] = {
     "push": (PushConfig, PushSpec),
+    "rotate": (RotateConfig, RotateSpec),
+    "bi_push": (BiPushConfig, BiPushSpec),
     "bi_rotate": (BiRotateConfig, BiRotateSpec),
     "bi_pick_place": (BiPickPlaceConfig, BiPickPlaceSpec),
 }
@@ -40,9 +50,7 @@ def default_config(name: str) -> Any:
     return _entry(name)[0]()
 
 
-def make_task(
-    name: str, cfg: Any = None, seed: int = 0, arm: int = RIGHT, num_envs: int | None = None
-) -> SkillTask:
+def make_task(name: str, cfg: Any = None, seed: int = 0, arm: int = RIGHT, num_envs: int | None = None) -> SkillTask:
     """A batched task running skill ``name``; ``arm`` 0 (left) or 1 (right) for one-arm skills."""
     cfg_cls, spec_cls = _entry(name)
     cfg = cfg if cfg is not None else cfg_cls()

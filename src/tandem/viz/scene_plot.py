@@ -37,19 +37,13 @@ def plot_scene(scene: SceneConfig, path: str | Path) -> Path:
     half = scene.bin_inner / 2 + scene.bin_wall_thickness
     bx, by = scene.bin_center
     ax.add_patch(
-        mpatches.Rectangle(
-            (-by - half, bx - half), 2 * half, 2 * half, fill=False, lw=3, ec="#666666", label="bin"
-        )
+        mpatches.Rectangle((-by - half, bx - half), 2 * half, 2 * half, fill=False, lw=3, ec="#666666", label="bin")
     )
     for arm, sign, c in (("left", 1, "#4c78a8"), ("right", -1, "#f58518")):
         y = sign * scene.arm_base_y
         ax.plot([-y], [scene.arm_base_x], "s", ms=14, color=c, mec="k")
-        ax.annotate(
-            f"{arm} arm", (-y, scene.arm_base_x), textcoords="offset points", xytext=(0, -18), ha="center"
-        )
-        ax.add_patch(
-            mpatches.Circle((-y, scene.arm_base_x), scene.reach_radius, fill=False, ls="--", ec=c, lw=1.2)
-        )
+        ax.annotate(f"{arm} arm", (-y, scene.arm_base_x), textcoords="offset points", xytext=(0, -18), ha="center")
+        ax.add_patch(mpatches.Circle((-y, scene.arm_base_x), scene.reach_radius, fill=False, ls="--", ec=c, lw=1.2))
     ax.set_xlim(-w - 0.1, w + 0.1)
     ax.set_ylim(tx0 - 0.1, tx1 + 0.1)
     ax.set_aspect("equal")

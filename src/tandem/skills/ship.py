@@ -1,0 +1,61 @@
+"""``tandem ship-skill``: turn a training run into a shipped checkpoint with its evidence.
+
+Copies the policy (safetensors), normalisation (JSON), resolved config and training log from
+``runs/skills/<name>`` to ``checkpoints/skills/<name>``, draws the training curve, and runs
+``eval-skill`` there, writing ``eval.json``. The SB3 resume files stay in the run directory.
+"""
+
+from __future__ import annotations
+
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated
+
+import tyro
+
+from tandem.skills.evaluate import EvalSkillArgs, evaluate_skill
+from tandem.viz.curves import plot_training_curve
+
+SHIPPED_FILES = ("policy.safetensors", "obs_norm.json", "config.json", "progress.csv")
+
+
+@dataclass
+class ShipSkillArgs:
+    """Copy a trained skill into checkpoints/ with its curve and a fresh evaluation."""
+
+    name: Annotated[str, tyro.conf.Positional]
+    run_dir: str | None = None
+    """Training run (default runs/skills/<name>)."""
+    out: str | None = None
+    """Destination (default checkpoints/skills/<name>)."""
+    episodes: int = 500
+    seed: int = 1000
+
+
+def ship_skill(args: ShipSkillArgs) -> dict:
+    run = Path(args.run_dir or f"runs/skills/{args.name}")
+    out = Path(args.out or f"checkpoints/skills/{args.name}")
+    missing = [f for f in SHIPPED_FILES if not (run / f).is_file()]
+    if missing:
+        raise FileNotFoundError(f"run {str(run)!r} lacks {missing}: train it first (tandem train-skill {args.name})")
+    tmp = out.with_name(f".{out.name}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    for f in SHIPPED_FILES:
+        shutil.copy2(run / f, tmp / f)
+    plot_training_curve(tmp / "progress.csv", tmp / "training_curve.png", title=f"{args.name}: PPO training")
+    result = evaluate_skill(
+        EvalSkillArgs(
+            name=args.name,
+            checkpoint=str(tmp),
+            episodes=args.episodes,
+            seed=args.seed,
+            json=str(tmp / "eval.json"),
+        )
+    )
+    (tmp / "eval.json").write_text((tmp / "eval.json").read_text().replace(str(tmp), str(out)))
+    if out.exists():
+        shutil.rmtree(out)
+    tmp.rename(out)
+    return result

@@ -1,0 +1,43 @@
+"""Training curves from a run's progress.csv: success rate and return vs steps and minutes."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def plot_training_curve(csv_path: str | Path, out: str | Path, title: str = "") -> Path:
+    """Two rows (success rate, mean step reward) x two columns (env steps, wall minutes)."""
+    rows = list(csv.DictReader(Path(csv_path).open()))
+    if not rows:
+        raise ValueError(f"{csv_path} has no rows")
+    steps = np.array([float(r["env_steps"]) for r in rows])
+    mins = np.array([float(r["wall_minutes"]) for r in rows])
+    # Success is logged per rollout over the episodes that ended in it; carry the last value
+    # through rollouts where none ended.
+    sr = np.array([float(r["success_rate"]) if int(r["episodes"]) else np.nan for r in rows])
+    for i in range(1, len(sr)):
+        if np.isnan(sr[i]):
+            sr[i] = sr[i - 1]
+    ret = np.array([float(r["mean_reward"]) for r in rows])
+    fig, ax = plt.subplots(2, 2, figsize=(10, 6), sharey="row")
+    for col, (x, label) in enumerate(((steps / 1e6, "env steps (M)"), (mins, "wall-clock minutes"))):
+        ax[0, col].plot(x, sr, color="#54a24b")
+        ax[0, col].set_ylim(-0.02, 1.02)
+        ax[1, col].plot(x, ret, color="#4c78a8")
+        ax[1, col].set_xlabel(label)
+    ax[0, 0].set_ylabel("success rate")
+    ax[1, 0].set_ylabel("mean step reward (normalised)")
+    fig.suptitle(title)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
