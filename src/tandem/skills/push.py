@@ -99,10 +99,24 @@ class PushSpec:
                 break
         return lay, g
 
+    def prepush_point(self, view: View) -> np.ndarray:
+        """Where the pad should be to push the box goal-wards: behind it, at push height [N, 3]."""
+        box = view.obs["box_pos"][:, 0]
+        to_goal = view.omega - box[:, :2]
+        d_p = np.linalg.norm(to_goal, axis=1)
+        direction = to_goal / np.maximum(d_p[:, None], 1e-6)
+        reach_back = view.obs["box_size"][:, 0, :2].max(1) / 2 + 0.03
+        xy = box[:, :2] - direction * reach_back[:, None]
+        return np.concatenate([xy, np.full((len(box), 1), self.cfg.push_height)], 1)
+
     def features(self, view: View) -> np.ndarray:
         box = view.obs["box_pos"][:, 0]
         pad = view.obs["ee_pos"][:, RIGHT]
-        return single_arm_features(view, [view.omega, view.omega - box[:, :2], pad - box])
+        # The pre-push point is a nonlinear function of box and goal; given explicitly, the
+        # policy need not learn to compute it.
+        return single_arm_features(
+            view, [view.omega, view.omega - box[:, :2], pad - box, self.prepush_point(view) - pad]
+        )
 
     def targets(self, view, action):
         return single_arm_targets(view, action, self.cfg.max_step_m, self.cfg.max_step_rad)
@@ -111,14 +125,8 @@ class PushSpec:
         obs = view.obs
         box = obs["box_pos"][:, 0]
         pad = obs["ee_pos"][:, RIGHT]
-        to_goal = view.omega - box[:, :2]
-        d_p = np.linalg.norm(to_goal, axis=1)
-        direction = to_goal / np.maximum(d_p[:, None], 1e-6)
-        reach_back = obs["box_size"][:, 0, :2].max(1) / 2 + 0.03
-        prepush = np.concatenate(
-            [box[:, :2] - direction * reach_back[:, None], np.full((len(box), 1), self.cfg.push_height)], 1
-        )
-        d_c = np.linalg.norm(pad - prepush, axis=1)
+        d_p = np.linalg.norm(view.omega - box[:, :2], axis=1)
+        d_c = np.linalg.norm(pad - self.prepush_point(view), axis=1)
         success = d_p < SUCCESS_POS
         terms = reward_terms(self.cfg.rewards, d_c, d_p, np.zeros_like(d_p), success, power)
         scene = self.cfg.env.scene

@@ -1,0 +1,1 @@
+"""The long-horizon bin task: layouts, metrics, the asynchronous executor, schedules."""
