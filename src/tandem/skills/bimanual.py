@@ -119,6 +119,19 @@ def pad_face_distance(view: View) -> np.ndarray:
     return np.linalg.norm(obs["ee_pos"] - faces, axis=-1).mean(1)
 
 
+def pregrasp_targets(view: View, gap: float = 0.03) -> tuple[np.ndarray, np.ndarray]:
+    """Pad targets beside the box's two faces across y, ``gap`` outside them, at mid height."""
+    obs = view.obs
+    box = obs["box_pos"][:, 0]
+    byaw = obs["box_yaw"][:, 0]
+    half = box_extent_along(obs["box_size"][:, 0], byaw, byaw + np.pi / 2)
+    axis = np.stack([-np.sin(byaw), np.cos(byaw), np.zeros_like(byaw)], -1)
+    centre = box.copy()
+    centre[:, 2] = np.maximum(centre[:, 2], GraspConfig().min_height)
+    pos = centre[:, None] + SIDE[None, :, None] * (half[:, None, None] + 0.01 + gap) * axis[:, None]
+    return pos, byaw[:, None] + PAD_YAW_OFFSET[None]
+
+
 def squeeze_force_term(force: np.ndarray, target: float, limit: float) -> np.ndarray:
     """Per env [N]: mean over pads of closeness of pad force [N, 2] to ``target`` N, minus an
     overload penalty above ``limit`` N."""
@@ -156,6 +169,11 @@ class BiPickPlaceConfig:
 
 
 class BiPickPlaceSpec:
+    warm_start_prob = 0.5
+
+    def warm_start_targets(self, view: View):
+        return pregrasp_targets(view)
+
     name = "bi_pick_place"
     bimanual = True
     omega_dim = 4
@@ -230,6 +248,11 @@ class BiRotateConfig:
 
 
 class BiRotateSpec:
+    warm_start_prob = 0.5
+
+    def warm_start_targets(self, view: View):
+        return pregrasp_targets(view)
+
     name = "bi_rotate"
     bimanual = True
     omega_dim = 1
@@ -295,6 +318,11 @@ class BiPushConfig:
 
 
 class BiPushSpec:
+    warm_start_prob = 0.5
+
+    def warm_start_targets(self, view: View):
+        return pregrasp_targets(view)
+
     name = "bi_push"
     bimanual = True
     omega_dim = 2

@@ -54,6 +54,11 @@ class StepScore:
 
 
 class SkillSpec(Protocol):
+    """A skill. Optional: ``warm_start_targets(view) -> (pos, yaw)`` and ``warm_start_prob``:
+    in that share of training episodes the pads' first targets are where the spec says (e.g.
+    beside the box), so exploration starts from a useful pose; the arms still move there
+    under the policy's control and the episode clock."""
+
     name: str
     bimanual: bool
     omega_dim: int
@@ -84,6 +89,22 @@ def mirror_omega(spec: SkillSpec, omega: np.ndarray) -> np.ndarray:
         if kind in ("y", "yaw"):
             out[..., i] = -out[..., i]
     return out
+
+
+def mirror_targets(pos: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pad targets [N, 2, 3] and yaws [N, 2] of the mirror scene: arms swap, y and yaw flip."""
+    return pos[:, ::-1] * np.array([1.0, -1.0, 1.0]), -yaw[:, ::-1]
+
+
+def make_view(
+    spec: SkillSpec, obs: dict, omega: np.ndarray, targets_pos: np.ndarray, targets_yaw: np.ndarray, mirrored: bool
+) -> View:
+    """What ``spec`` sees of a state: mirrored (arms swapped, y flipped) for a left-arm skill."""
+    if mirrored:
+        obs = mirror_observation(obs)
+        omega = mirror_omega(spec, omega)
+        targets_pos, targets_yaw = mirror_targets(targets_pos, targets_yaw)
+    return View(obs=obs, omega=omega, targets_pos=targets_pos.copy(), targets_yaw=targets_yaw.copy())
 
 
 class SkillTask:
@@ -126,6 +147,20 @@ class SkillTask:
             layouts.append(lay)
             self.omega[i] = omega
         self.env.reset(ids, layouts)
+        warm = getattr(self.spec, "warm_start_targets", None)
+        if warm is not None and not self.mirrored:
+            view = make_view(
+                self.spec,
+                _rows(self.env.observe(), ids),
+                self.omega[ids],
+                self.env.target_pos[ids],
+                self.env.target_yaw[ids],
+                False,
+            )
+            pick = np.array([self._rngs[i].random() for i in ids]) < self.spec.warm_start_prob
+            if pick.any():
+                pos, yaw = warm(view)
+                self.env.set_targets(pos[pick], yaw[pick], ids[pick])
         self.ever_succeeded[ids] = False
         self.first_success_step[ids] = -1
 
@@ -138,14 +173,9 @@ class SkillTask:
 
     def view(self) -> View:
         """The state as the spec sees it (mirrored for a left-arm single skill)."""
-        obs = self.env.observe()
-        omega, pos, yaw = self.omega, self.env.target_pos, self.env.target_yaw
-        if self.mirrored:
-            obs = mirror_observation(obs)
-            omega = mirror_omega(self.spec, omega)
-            pos = pos[:, ::-1] * np.array([1.0, -1.0, 1.0])
-            yaw = -yaw[:, ::-1]
-        return View(obs=obs, omega=omega, targets_pos=pos.copy(), targets_yaw=yaw.copy())
+        return make_view(
+            self.spec, self.env.observe(), self.omega, self.env.target_pos, self.env.target_yaw, self.mirrored
+        )
 
     def step(self, actions: np.ndarray):
         act = np.clip(np.asarray(actions, dtype=np.float64).reshape(self.num_envs, self.action_dim), -1, 1)
@@ -153,8 +183,7 @@ class SkillTask:
         if not self.spec.bimanual:
             # The idle arm waits: its targets stay where they are.
             if self.mirrored:
-                pos = pos[:, ::-1] * np.array([1.0, -1.0, 1.0])
-                yaw = -yaw[:, ::-1]
+                pos, yaw = mirror_targets(pos, yaw)
             idle = 1 - self.arm
             pos[:, idle] = self.env.target_pos[:, idle]
             yaw[:, idle] = self.env.target_yaw[:, idle]
@@ -190,6 +219,10 @@ class SkillTask:
 
     def close(self) -> None:
         pass
+
+
+def _rows(obs: dict, ids: np.ndarray) -> dict:
+    return {k: v[ids] for k, v in obs.items()}
 
 
 def off_table_mask(box_pos: np.ndarray, table_x: tuple[float, float], half_width: float) -> np.ndarray:

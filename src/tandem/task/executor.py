@@ -1,0 +1,365 @@
+"""The asynchronous bimanual executor that runs every hierarchical method.
+
+At each decision point it asks a :class:`Scheduler` for each free arm's next (skill, object,
+omega), runs the chosen skills' policies batched across environments, and calls the
+scheduler again when any arm's skill ends. Single-arm skills on the two arms run in parallel
+and end independently; a bimanual skill occupies both arms; an arm may ``wait``.
+
+Rules for invalid choices (never a crash):
+
+1. Only free arms take new choices; entries for a busy arm are ignored.
+2. A bimanual skill starts only when both arms are free and both chose it on the same object;
+   otherwise each arm that chose a bimanual skill waits instead.
+3. A skill on an object that is already in the bin, or on an object id that does not exist,
+   or an unknown skill id, becomes ``wait``.
+4. ``wait`` holds the arm still for ``WAIT_S`` or until the other arm's skill ends, whichever
+   is first, and then asks again.
+
+A skill ends on success (its own criterion, on the dimensions omega sets), on its timeout, or
+on failure (object dropped or off the table); the outcome is recorded in the schedule.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+from tqdm import tqdm
+
+from tandem.config import EnvConfig, SceneConfig
+from tandem.envs.batched import BimanualEnv
+from tandem.envs.layout import Layout
+from tandem.skills.task import LEFT, RIGHT, make_view, mirror_targets
+from tandem.task.library import BIMANUAL, OMEGA_DIM, SKILLS, WAIT, SkillLibrary
+from tandem.task.metrics import completion_progress, in_bin, object_stage, task_success
+from tandem.task.observation import TASK_OBS_DIM, History, task_observation
+
+WAIT_S = 0.5
+"""A wait re-plans after this long unless the other arm's skill ends first, s."""
+TIME_LIMITS = {1: 10.0, 2: 20.0}
+"""Task time limits by number of objects, s (the paper's)."""
+
+
+@dataclass
+class DecisionRequest:
+    """Envs that need a decision now (arrays [n, ...])."""
+
+    env_ids: np.ndarray
+    free: np.ndarray
+    """[n, 2] bool: arms without a running skill."""
+    history: np.ndarray
+    """[n, window, TASK_OBS_DIM]: the recent task observations (what a learned scheduler sees)."""
+    obs: dict[str, np.ndarray]
+    """The privileged observation dict of these envs (only the expert reads it)."""
+    time: np.ndarray
+    """[n] s since the episode began."""
+
+
+@dataclass
+class Decision:
+    skill: np.ndarray
+    """[n, 2] int skill ids (``library.SKILLS``), per arm (0 left, 1 right)."""
+    obj: np.ndarray
+    """[n, 2] int object ids."""
+    omega: np.ndarray
+    """[n, 2, OMEGA_DIM] skill parameters (first ``OMEGA_USED[skill]`` dims are read)."""
+
+
+class Scheduler(Protocol):
+    def reset(self, env_ids: np.ndarray, layouts: list[Layout]) -> None:
+        """New episodes start in these envs."""
+
+    def decide(self, request: DecisionRequest) -> Decision: ...
+
+
+@dataclass
+class Segment:
+    """One skill run on one arm."""
+
+    skill: str
+    obj: int
+    omega: list[float]
+    start: float
+    end: float
+    outcome: str
+    """success, timeout, dropped, off_table, preempted (a wait cut short) or unfinished."""
+
+
+@dataclass
+class EpisodeResult:
+    success: bool
+    cp: float
+    ed: float
+    schedule: list[list[Segment]]
+    """Per arm (left, right), its segments in order."""
+    decisions: list[dict] = field(default_factory=list)
+    """Per decision point: step, history [W, D], labels (skill, obj, omega per arm), free [2]."""
+    low_level: np.ndarray | None = None
+    """[T, TASK_OBS_DIM] task observations at every ``low_level_every``-th policy step."""
+
+
+class Executor:
+    """Runs a scheduler over a batch of episodes (one per env) to their end."""
+
+    def __init__(
+        self,
+        library: SkillLibrary,
+        n_objects: int,
+        num_envs: int,
+        seed: int = 0,
+        window: int = 10,
+        env_cfg: EnvConfig | None = None,
+        time_limit: float | None = None,
+        low_level_every: int = 0,
+    ):
+        if n_objects not in TIME_LIMITS:
+            raise ValueError(f"n_objects={n_objects!r}: accepted {sorted(TIME_LIMITS)}")
+        base = env_cfg or EnvConfig()
+        scene = dataclasses.replace(base.scene, n_boxes=n_objects)
+        self.time_limit = time_limit or TIME_LIMITS[n_objects]
+        self.cfg = dataclasses.replace(base, num_envs=num_envs, scene=scene, episode_seconds=self.time_limit)
+        self.scene: SceneConfig = scene
+        self.env = BimanualEnv(self.cfg, seed=seed)
+        self.library = library
+        self.n_objects = n_objects
+        self.num_envs = num_envs
+        self.window = window
+        self.low_level_every = low_level_every
+        self.specs = {name: s.spec for name, s in library.skills.items()}
+
+    # ----------------------------------------------------------------- the episode loop
+    def run(
+        self, scheduler: Scheduler, layouts: list[Layout], progress: bool = False, record_decisions: bool = False
+    ) -> list[EpisodeResult]:
+        n = self.num_envs
+        if len(layouts) != n:
+            raise ValueError(f"need one layout per env: got {len(layouts)} for {n} envs")
+        env = self.env
+        ids = np.arange(n)
+        env.reset(ids, layouts)
+        scheduler.reset(ids, layouts)
+        dt = env.dt
+        max_steps = int(round(self.time_limit / dt))
+        self.skill = np.full((n, 2), -1)
+        self.obj = np.zeros((n, 2), dtype=np.int64)
+        self.omega = np.zeros((n, 2, OMEGA_DIM + 2))
+        self.start = np.zeros((n, 2), dtype=np.int64)
+        segments: list[list[list[Segment]]] = [[[], []] for _ in range(n)]
+        decisions: list[list[dict]] = [[] for _ in range(n)]
+        low: list[list[np.ndarray]] = [[] for _ in range(n)]
+        done = np.zeros(n, dtype=bool)
+        success = np.zeros(n, dtype=bool)
+        success_time = np.full(n, np.nan)
+        obs = env.observe()
+        max_stage = object_stage(obs["box_pos"], obs["box_yaw"], obs["box_size"], self.scene)
+        history = History(n, self.window)
+        history.reset(ids, task_observation(obs, self.skill, self.scene))
+        bar = tqdm(total=max_steps, desc="episodes", unit="step", disable=not progress, leave=False)
+        for step in range(max_steps):
+            t = step * dt
+            free = (self.skill < 0) & ~done[:, None]
+            ask = np.flatnonzero(free.any(1))
+            if ask.size:
+                req = DecisionRequest(ask, free[ask], history.get(ask), _subset(obs, ask), np.full(ask.size, t))
+                dec = scheduler.decide(req)
+                self._assign(ask, free[ask], dec, obs, step)
+                if record_decisions:
+                    for j, e in enumerate(ask):
+                        decisions[e].append(
+                            {
+                                "step": step,
+                                "history": req.history[j],
+                                "free": free[e].copy(),
+                                "skill": self.skill[e].copy(),
+                                "obj": self.obj[e].copy(),
+                                "omega": self.omega[e, :, :OMEGA_DIM].copy(),
+                            }
+                        )
+            self._act(obs)
+            env.step()
+            obs = env.observe()
+            history.push(task_observation(obs, self.skill, self.scene))
+            if self.low_level_every and step % self.low_level_every == 0:
+                flat = task_observation(obs, self.skill, self.scene)
+                for e in np.flatnonzero(~done):
+                    low[e].append(flat[e])
+            self._end_skills(obs, step + 1, segments, done)
+            stage = object_stage(obs["box_pos"], obs["box_yaw"], obs["box_size"], self.scene)
+            max_stage = np.where(done[:, None], max_stage, np.maximum(max_stage, stage))
+            now_ok = task_success(obs["box_pos"], obs["box_linvel"], obs["box_size"], self.scene) & ~done
+            success |= now_ok
+            success_time[now_ok] = (step + 1) * dt
+            finished = now_ok
+            if finished.any():
+                self._close_all(np.flatnonzero(finished), (step + 1) * dt, segments, "unfinished")
+                done |= finished
+            bar.update(1)
+            if done.all():
+                break
+        bar.close()
+        self._close_all(np.flatnonzero(~done), self.time_limit, segments, "unfinished")
+        cp = completion_progress(max_stage)
+        ed = np.where(success, success_time, self.time_limit)
+        return [
+            EpisodeResult(
+                success=bool(success[e]),
+                cp=float(cp[e]),
+                ed=float(ed[e]),
+                schedule=segments[e],
+                decisions=decisions[e],
+                low_level=np.stack(low[e]) if low[e] else None,
+            )
+            for e in range(n)
+        ]
+
+    # ----------------------------------------------------------------- decisions
+    def _assign(self, ask: np.ndarray, free: np.ndarray, dec: Decision, obs: dict, step: int) -> None:
+        skill = np.asarray(dec.skill, dtype=np.int64).copy()
+        obj = np.asarray(dec.obj, dtype=np.int64).copy()
+        omega = np.asarray(dec.omega, dtype=np.float64)
+        valid_id = (skill >= 0) & (skill < len(SKILLS))
+        skill = np.where(valid_id, skill, WAIT)
+        # Rule 3: objects that don't exist or are in the bin, and unloaded skills, become wait.
+        obj_ok = (obj >= 0) & (obj < self.n_objects)
+        obj_c = np.clip(obj, 0, self.n_objects - 1)
+        inside = in_bin(obs["box_pos"][ask], obs["box_size"][ask], self.scene)
+        target_in_bin = np.take_along_axis(inside, obj_c, 1)
+        loaded = np.array([[SKILLS[s] in self.specs or s == WAIT for s in row] for row in skill])
+        skill = np.where((skill != WAIT) & (~obj_ok | target_in_bin | ~loaded), WAIT, skill)
+        # Rule 2: a bimanual skill needs both arms free and agreeing.
+        bim = BIMANUAL[skill]
+        agree = free.all(1) & (skill[:, 0] == skill[:, 1]) & (obj_c[:, 0] == obj_c[:, 1]) & bim.all(1)
+        skill = np.where(bim & ~agree[:, None], WAIT, skill)
+        for j, e in enumerate(ask):
+            for a in (LEFT, RIGHT):
+                if not free[j, a]:
+                    continue
+                self.skill[e, a] = skill[j, a]
+                self.obj[e, a] = obj_c[j, a]
+                self.start[e, a] = step
+                om = np.zeros(OMEGA_DIM + 2)
+                om[:OMEGA_DIM] = omega[j, a] if skill[j, a] != WAIT else 0.0
+                self.omega[e, a] = om
+            if agree[j]:  # both arms share the left arm's omega for a bimanual skill
+                self.omega[e, RIGHT] = self.omega[e, LEFT]
+            for a in (LEFT, RIGHT):
+                if free[j, a] and SKILLS[self.skill[e, a]] == "rotate":
+                    # rotate anchors its stay-in-place term at where the box is now.
+                    xy = obs["box_pos"][e, self.obj[e, a], :2]
+                    self.omega[e, a, 1:3] = xy
+
+    # ----------------------------------------------------------------- acting
+    def _groups(self):
+        """(skill name, arm or None for bimanual, env ids) of every running learned skill."""
+        for k, name in enumerate(SKILLS):
+            if k == WAIT or name not in self.specs:
+                continue
+            if BIMANUAL[k]:
+                e = np.flatnonzero(self.skill[:, LEFT] == k)
+                if e.size:
+                    yield name, None, e
+            else:
+                for a in (LEFT, RIGHT):
+                    e = np.flatnonzero(self.skill[:, a] == k)
+                    if e.size:
+                        yield name, a, e
+
+    def _view(self, name: str, arm: int | None, e: np.ndarray, obs: dict):
+        spec = self.specs[name]
+        a = LEFT if arm is None else arm
+        sub = _subset(obs, e, first_object=self.obj[e, a])
+        om = self.omega[e, a, : spec.omega_dim]
+        return make_view(spec, sub, om, self.env.target_pos[e], self.env.target_yaw[e], arm == LEFT)
+
+    def _act(self, obs: dict) -> None:
+        pos = self.env.target_pos.copy()
+        yaw = self.env.target_yaw.copy()
+        for name, arm, e in self._groups():
+            spec = self.specs[name]
+            view = self._view(name, arm, e, obs)
+            action = self.library.skills[name].policy.act(spec.features(view))
+            p, y = spec.targets(view, np.clip(action, -1, 1))
+            if arm is None:
+                pos[e], yaw[e] = p, y
+            else:
+                if arm == LEFT:
+                    p, y = mirror_targets(p, y)
+                pos[e, arm], yaw[e, arm] = p[:, arm], y[:, arm]
+        self.env.set_targets(pos, yaw)
+
+    # ----------------------------------------------------------------- ending skills
+    def _end_skills(self, obs: dict, step: int, segments, done: np.ndarray) -> None:
+        dt = self.env.dt
+        ended = np.zeros((self.num_envs, 2), dtype=bool)
+        outcome = np.empty((self.num_envs, 2), dtype=object)
+        for name, arm, e in self._groups():
+            spec = self.specs[name]
+            score = spec.score(self._view(name, arm, e, obs), np.zeros(e.size))
+            elapsed = (step - self.start[e, LEFT if arm is None else arm]) * dt
+            out = np.where(
+                score.success,
+                "success",
+                np.where(
+                    score.dropped,
+                    "dropped",
+                    np.where(
+                        score.off_table,
+                        "off_table",
+                        np.where(elapsed >= self.library.skills[name].timeout_s, "timeout", ""),
+                    ),
+                ),
+            )
+            arms = [LEFT, RIGHT] if arm is None else [arm]
+            for a in arms:
+                fin = out != ""
+                ended[e[fin], a] = True
+                outcome[e[fin], a] = out[fin]
+        for a in (LEFT, RIGHT):
+            waiting = self.skill[:, a] == WAIT
+            other_ended = ended[:, 1 - a] & (self.skill[:, 1 - a] != WAIT)
+            timed = (step - self.start[:, a]) * dt >= WAIT_S
+            fin = waiting & (timed | other_ended)
+            ended[fin, a] = True
+            outcome[fin, a] = np.where(other_ended[fin], "preempted", "timeout")
+        ended &= ~done[:, None]
+        for e, a in zip(*np.nonzero(ended), strict=True):
+            segments[e][a].append(self._segment(e, a, step * dt, str(outcome[e, a])))
+            self.skill[e, a] = -1
+
+    def _segment(self, e: int, a: int, end: float, outcome: str) -> Segment:
+        k = int(self.skill[e, a])
+        from tandem.task.library import OMEGA_USED
+
+        return Segment(
+            skill=SKILLS[k],
+            obj=int(self.obj[e, a]),
+            omega=[float(x) for x in self.omega[e, a, : OMEGA_USED[SKILLS[k]]]],
+            start=float(self.start[e, a] * self.env.dt),
+            end=float(end),
+            outcome=outcome,
+        )
+
+    def _close_all(self, envs: np.ndarray, t: float, segments, outcome: str) -> None:
+        for e in envs:
+            for a in (LEFT, RIGHT):
+                if self.skill[e, a] >= 0:
+                    segments[e][a].append(self._segment(e, a, t, outcome))
+                    self.skill[e, a] = -1
+
+
+def _subset(obs: dict, e: np.ndarray, first_object: np.ndarray | None = None) -> dict:
+    """Rows ``e`` of an observation dict; with ``first_object``, that object moved to slot 0."""
+    out = {}
+    for k, v in obs.items():
+        v = v[e]
+        if first_object is not None and k.startswith("box_") and v.shape[1] > 1:
+            order = np.stack([first_object, 1 - first_object], 1) if v.shape[1] == 2 else None
+            idx = order.reshape(order.shape + (1,) * (v.ndim - 2))
+            v = np.take_along_axis(v, np.broadcast_to(idx, order.shape + v.shape[2:]), 1)
+        out[k] = v
+    return out
+
+
+assert TASK_OBS_DIM > 0
