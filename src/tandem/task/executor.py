@@ -32,9 +32,9 @@ from tandem.config import EnvConfig, SceneConfig
 from tandem.envs.batched import BimanualEnv
 from tandem.envs.layout import Layout
 from tandem.skills.task import LEFT, RIGHT, make_view, mirror_targets
-from tandem.task.library import BIMANUAL, OMEGA_DIM, SKILLS, WAIT, SkillLibrary
+from tandem.task.library import BIMANUAL, OMEGA_DIM, OMEGA_USED, SKILLS, WAIT, SkillLibrary
 from tandem.task.metrics import completion_progress, in_bin, object_stage, task_success
-from tandem.task.observation import TASK_OBS_DIM, History, task_observation
+from tandem.task.observation import History, task_observation
 
 WAIT_S = 0.5
 """A wait re-plans after this long unless the other arm's skill ends first, s."""
@@ -55,6 +55,10 @@ class DecisionRequest:
     """The privileged observation dict of these envs (only the expert reads it)."""
     time: np.ndarray
     """[n] s since the episode began."""
+    running: np.ndarray
+    """[n, 2] skill id each busy arm runs (-1 for a free arm)."""
+    running_obj: np.ndarray
+    """[n, 2] the object a busy arm works on."""
 
 
 @dataclass
@@ -162,7 +166,15 @@ class Executor:
             free = (self.skill < 0) & ~done[:, None]
             ask = np.flatnonzero(free.any(1))
             if ask.size:
-                req = DecisionRequest(ask, free[ask], history.get(ask), _subset(obs, ask), np.full(ask.size, t))
+                req = DecisionRequest(
+                    ask,
+                    free[ask],
+                    history.get(ask),
+                    _subset(obs, ask),
+                    np.full(ask.size, t),
+                    self.skill[ask].copy(),
+                    self.obj[ask].copy(),
+                )
                 dec = scheduler.decide(req)
                 self._assign(ask, free[ask], dec, obs, step)
                 if record_decisions:
@@ -325,13 +337,11 @@ class Executor:
             outcome[fin, a] = np.where(other_ended[fin], "preempted", "timeout")
         ended &= ~done[:, None]
         for e, a in zip(*np.nonzero(ended), strict=True):
-            segments[e][a].append(self._segment(e, a, step * dt, str(outcome[e, a])))
+            _append(segments[e][a], self._segment(e, a, step * dt, str(outcome[e, a])))
             self.skill[e, a] = -1
 
     def _segment(self, e: int, a: int, end: float, outcome: str) -> Segment:
         k = int(self.skill[e, a])
-        from tandem.task.library import OMEGA_USED
-
         return Segment(
             skill=SKILLS[k],
             obj=int(self.obj[e, a]),
@@ -345,8 +355,17 @@ class Executor:
         for e in envs:
             for a in (LEFT, RIGHT):
                 if self.skill[e, a] >= 0:
-                    segments[e][a].append(self._segment(e, a, t, outcome))
+                    _append(segments[e][a], self._segment(e, a, t, outcome))
                     self.skill[e, a] = -1
+
+
+def _append(lane: list[Segment], seg: Segment) -> None:
+    """Add a segment to an arm's lane; back-to-back waits merge into one."""
+    last = lane[-1] if lane else None
+    if last is not None and seg.skill == "wait" and last.skill == "wait" and abs(last.end - seg.start) < 1e-9:
+        last.end, last.outcome = seg.end, seg.outcome
+    else:
+        lane.append(seg)
 
 
 def _subset(obs: dict, e: np.ndarray, first_object: np.ndarray | None = None) -> dict:
@@ -360,6 +379,3 @@ def _subset(obs: dict, e: np.ndarray, first_object: np.ndarray | None = None) ->
             v = np.take_along_axis(v, np.broadcast_to(idx, order.shape + v.shape[2:]), 1)
         out[k] = v
     return out
-
-
-assert TASK_OBS_DIM > 0

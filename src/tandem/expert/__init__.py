@@ -1,0 +1,1 @@
+"""The privileged expert planner that generates demonstrations."""

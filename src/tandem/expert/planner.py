@@ -1,0 +1,195 @@
+"""The privileged expert: valid bimanual schedules from a symbolic view of the true state.
+
+Symbolic state of each object: its region (left_only, right_only, shared, elsewhere), whether
+it is aligned for a lift (yaw within 0.1 rad of 0 modulo pi/2) and whether it is in the bin.
+What an object needs next, in order: into the shared region (``push`` by the arm that
+reaches it), aligned (``bi_rotate``, or ``rotate`` by one arm), into the bin
+(``bi_pick_place``). The expert re-reads the state at every decision, so a skill that fell
+short is simply planned again.
+
+Variety, drawn per episode: the order of the objects, who aligns an object (both arms, or
+one arm and which), whether a free arm pre-aligns an object in its own region while the
+other arm pushes, and omega sampled from ranges around the sound values (push targets in the
+middle of the shared region, lift yaws near 0, bin targets near the bin centre).
+
+Modes:
+- ``parallel``: the paper's expert: single-arm skills on both arms at once where possible.
+- ``sequential``: one skill at a time; the other arm waits.
+- ``single-arm``: the right arm only, single-arm skills only (it cannot lift, so its
+  rollouts never succeed: they are kept when they complete every stage one arm can).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+
+from tandem.config import SceneConfig
+from tandem.envs.layout import Layout
+from tandem.skills.task import LEFT, RIGHT
+from tandem.task.executor import Decision, DecisionRequest
+from tandem.task.library import OMEGA_DIM, WAIT, skill_id
+from tandem.task.metrics import ALIGN_TOL, in_bin
+
+PUSH, ROTATE, BI_PUSH, BI_ROTATE, BI_PICK = (
+    skill_id(n) for n in ("push", "rotate", "bi_push", "bi_rotate", "bi_pick_place")
+)
+
+
+class Mode(StrEnum):
+    PARALLEL = "parallel"
+    SEQUENTIAL = "sequential"
+    SINGLE_ARM = "single-arm"
+
+
+@dataclass
+class Style:
+    """One episode's choices."""
+
+    order: np.ndarray
+    """Object priority, [K]."""
+    aligner: np.ndarray
+    """Per object: -1 both arms (bi_rotate), 0 left rotate, 1 right rotate."""
+    prealign: bool
+    """A free arm aligns an object in its own region while the other arm pushes."""
+
+
+@dataclass(frozen=True)
+class ExpertConfig:
+    mode: Mode = Mode.PARALLEL
+    push_margin: float = 0.05
+    """Push targets lie this far inside the shared region's edges, m."""
+    yaw_jitter: float = 0.05
+    """Rotate targets: 0 +- this, rad."""
+    bin_jitter: float = 0.02
+    """Bin targets: the bin centre +- this in x and y, m."""
+
+
+class Expert:
+    """A :class:`~tandem.task.executor.Scheduler` with privileged access to the state."""
+
+    def __init__(self, scene: SceneConfig, cfg: ExpertConfig = ExpertConfig(), seed: int = 0):
+        self.scene = scene
+        self.cfg = cfg
+        self.seed = seed
+        self.styles: dict[int, Style] = {}
+        self.rngs: dict[int, np.random.Generator] = {}
+        self.episode = 0
+
+    def reset(self, env_ids: np.ndarray, layouts: list[Layout]) -> None:
+        for e, lay in zip(env_ids, layouts, strict=True):
+            self.episode += 1
+            rng = np.random.default_rng([self.seed, 13, self.episode])
+            k = len(lay.yaw)
+            self.rngs[int(e)] = rng
+            self.styles[int(e)] = Style(
+                order=rng.permutation(k),
+                aligner=rng.choice([-1, -1, LEFT, RIGHT], size=k),
+                prealign=bool(rng.random() < 0.5),
+            )
+
+    # ------------------------------------------------------------------ symbolic state
+    def _symbols(self, obs: dict, j: int):
+        pos = obs["box_pos"][j]
+        region = []
+        for p in pos[:, :2]:
+            if self.scene.shared.contains(p):
+                region.append("shared")
+            elif self.scene.left_only.contains(p) or (p[1] > 0 and _near(p, self.scene, LEFT)):
+                region.append("left")
+            elif self.scene.right_only.contains(p) or (p[1] <= 0 and _near(p, self.scene, RIGHT)):
+                region.append("right")
+            else:
+                region.append("left" if p[1] > 0 else "right")
+        aligned = np.abs(obs["box_yaw"][j]) < ALIGN_TOL * 0.8
+        inside = in_bin(obs["box_pos"][j], obs["box_size"][j], self.scene)
+        return region, aligned, inside
+
+    # ------------------------------------------------------------------ decisions
+    def decide(self, req: DecisionRequest) -> Decision:
+        n = req.env_ids.size
+        skill = np.full((n, 2), WAIT)
+        obj = np.zeros((n, 2), dtype=np.int64)
+        omega = np.zeros((n, 2, OMEGA_DIM))
+        for j, e in enumerate(req.env_ids):
+            self._decide_one(int(e), j, req, skill[j], obj[j], omega[j])
+        return Decision(skill=skill, obj=obj, omega=omega)
+
+    def _decide_one(self, e, j, req, skill, obj, omega) -> None:
+        style, rng = self.styles[e], self.rngs[e]
+        region, aligned, inside = self._symbols(req.obs, j)
+        free = req.free[j]
+        mode = self.cfg.mode
+        busy = ~free
+        claimed = {int(req.running_obj[j, a]) for a in (LEFT, RIGHT) if busy[a]}
+        pushing = any(busy[a] and req.running[j, a] == PUSH for a in (LEFT, RIGHT))
+        todo = [k for k in style.order if not inside[k]]
+        if not todo:
+            return
+        # The shared region holds one box: it is busy while a box is in it or on its way.
+        shared_busy = pushing or any(region[k] == "shared" for k in todo)
+        todo = [k for k in todo if k not in claimed]
+        # The next step each object needs: (skill, arm or None for both).
+        needs = {}
+        for k in todo:
+            if region[k] != "shared":
+                arm = LEFT if region[k] == "left" else RIGHT
+                if not shared_busy:
+                    needs[k] = (PUSH, arm)
+                elif not aligned[k] and style.prealign and mode is not Mode.SEQUENTIAL:
+                    needs[k] = (ROTATE, arm)
+                else:
+                    needs[k] = None  # waits for the shared region to clear
+            elif not aligned[k]:
+                a = style.aligner[k]
+                needs[k] = (BI_ROTATE, None) if a < 0 else (ROTATE, int(a))
+            else:
+                needs[k] = (BI_PICK, None)
+        if mode is Mode.SINGLE_ARM:
+            needs = {k: (s, RIGHT) for k, v in needs.items() if v is not None for s in [v[0]] if s in (PUSH, ROTATE)}
+            needs = {k: v for k, v in needs.items() if region[k] != "left"}
+        if mode is Mode.SEQUENTIAL and busy.any():
+            return  # one skill at a time: the free arm waits
+        assigned = [False, False]
+        for k in todo:
+            need = needs.get(k)
+            if need is None:
+                continue
+            s, arm = need
+            if arm is None:
+                if free.all() and not any(assigned):
+                    skill[:] = s
+                    obj[:] = k
+                    omega[:] = self._omega(s, k, req, j, rng)
+                    return
+                continue
+            if free[arm] and not assigned[arm]:
+                skill[arm], obj[arm] = s, k
+                omega[arm] = self._omega(s, k, req, j, rng)
+                assigned[arm] = True
+                if mode is Mode.SEQUENTIAL:
+                    return
+
+    def _omega(self, s: int, k: int, req: DecisionRequest, j: int, rng) -> np.ndarray:
+        cfg, sc = self.cfg, self.scene
+        om = np.zeros(OMEGA_DIM)
+        if s in (PUSH, BI_PUSH):
+            m = cfg.push_margin
+            om[0] = rng.uniform(sc.shared.x[0] + m, sc.shared.x[1] - m)
+            om[1] = rng.uniform(sc.shared.y[0] + m, sc.shared.y[1] - m)
+        elif s in (ROTATE, BI_ROTATE):
+            om[0] = rng.uniform(-cfg.yaw_jitter, cfg.yaw_jitter)
+        elif s == BI_PICK:
+            size = req.obs["box_size"][j, k]
+            om[0] = sc.bin_center[0] + rng.uniform(-cfg.bin_jitter, cfg.bin_jitter)
+            om[1] = sc.bin_center[1] + rng.uniform(-cfg.bin_jitter, cfg.bin_jitter)
+            om[2] = sc.bin_wall_thickness + size[2] / 2
+            om[3] = rng.uniform(-cfg.yaw_jitter, cfg.yaw_jitter)
+        return om
+
+
+def _near(p: np.ndarray, scene: SceneConfig, arm: int) -> bool:
+    base = np.array([scene.arm_base_x, scene.arm_base_y if arm == LEFT else -scene.arm_base_y])
+    return bool(np.linalg.norm(p - base) < scene.reach_radius)

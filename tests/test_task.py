@@ -1,0 +1,146 @@
+"""Task metrics on hand-made cases; the executor's asynchronous timing and its rules."""
+
+import numpy as np
+import pytest
+
+from tandem.config import SceneConfig
+from tandem.envs.layout import sample_layout
+from tandem.skills import registry
+from tandem.task.executor import Decision, Executor
+from tandem.task.layouts import task_layout
+from tandem.task.library import OMEGA_DIM, LoadedSkill, SkillLibrary, skill_id
+from tandem.task.metrics import completion_progress, episode_duration, in_bin, object_stage, task_success
+
+SCENE = SceneConfig(n_boxes=2)
+
+
+def test_stages_and_cp_on_hand_made_objects():
+    size = np.array([[0.25, 0.25, 0.14]] * 4)
+    pos = np.array(
+        [
+            [0.45, 0.30, 0.07],  # left-only: stage 0
+            [0.25, 0.00, 0.07],  # shared, turned: stage 1
+            [0.25, 0.00, 0.07],  # shared, aligned: stage 2
+            [-0.30, 0.00, 0.09],  # in the bin: stage 3
+        ]
+    )
+    yaw = np.array([0.0, 0.5, 0.05, 0.7])
+    assert object_stage(pos, yaw, size, SCENE).tolist() == [0, 1, 2, 3]
+    assert in_bin(pos, size, SCENE).tolist() == [False, False, False, True]
+    # A box held above the bin is not in it.
+    assert not in_bin(np.array([[-0.30, 0.0, 0.30]]), size[:1], SCENE)[0]
+    assert completion_progress(np.array([[3, 3], [2, 0], [0, 0]])).tolist() == [1.0, pytest.approx(1 / 3), 0.0]
+
+
+def test_success_needs_every_object_in_the_bin_and_at_rest():
+    size = np.array([[[0.25, 0.25, 0.14], [0.2, 0.2, 0.12]]])
+    pos = np.array([[[-0.30, 0.05, 0.09], [-0.28, -0.08, 0.08]]])
+    still = np.zeros((1, 2, 3))
+    assert task_success(pos, still, size, SCENE)[0]
+    moving = still.copy()
+    moving[0, 1, 2] = -0.3
+    assert not task_success(pos, moving, size, SCENE)[0]
+    pos2 = pos.copy()
+    pos2[0, 1] = [0.25, 0.0, 0.06]
+    assert not task_success(pos2, still, size, SCENE)[0]
+    np.testing.assert_allclose(episode_duration(np.array([6.2, np.nan]), 10.0), [6.2, 10.0])
+
+
+def test_layout_splits_are_reproducible_and_disjoint():
+    a = task_layout(SCENE, "train", 0, 5)
+    b = task_layout(SCENE, "train", 0, 5)
+    c = task_layout(SCENE, "eval", 0, 5)
+    np.testing.assert_array_equal(a.pos, b.pos)
+    assert not np.allclose(a.pos, c.pos)
+    with pytest.raises(ValueError, match="accepted"):
+        task_layout(SCENE, "test", 0, 0)
+
+
+class _Zero:
+    def __init__(self, dim):
+        self.dim = dim
+
+    def act(self, feats):
+        return np.zeros((feats.shape[0], self.dim))
+
+
+def _library(timeouts):
+    skills = {}
+    for name, t in timeouts.items():
+        cfg = registry.default_config(name)
+        dim = 6 if registry.spec_class(name).bimanual else 4
+        skills[name] = LoadedSkill(name, registry.spec_class(name)(cfg), _Zero(dim), t)
+    return SkillLibrary(skills)
+
+
+class _Script:
+    """Scheduler that replays per-call choices (or a function of the time) and records its calls."""
+
+    def __init__(self, choices):
+        self.choices = choices if callable(choices) else list(choices)
+        self.calls = []
+
+    def reset(self, env_ids, layouts):
+        pass
+
+    def decide(self, req):
+        t = float(req.time[0])
+        self.calls.append((t, req.free[0].copy()))
+        if callable(self.choices):
+            skill, obj = self.choices(t)
+        else:
+            skill, obj = self.choices.pop(0) if self.choices else ((0, 0), (0, 0))
+        n = req.env_ids.size
+        omega = np.zeros((n, 2, OMEGA_DIM))
+        omega[:, :, :2] = [0.25, 0.0]
+        return Decision(skill=np.tile(skill, (n, 1)), obj=np.tile(obj, (n, 1)), omega=omega)
+
+
+def _far_layout():
+    """One box far from both arms' paths, so zero-action skills never succeed by chance."""
+    scene = SceneConfig(n_boxes=1)
+    lay = sample_layout(np.random.default_rng(0), scene, regions=("left_only",))
+    lay.yaw[:] = 0.6
+    return lay
+
+
+def test_parallel_skills_end_independently_and_only_the_free_arm_replans():
+    push, rotate = skill_id("push"), skill_id("rotate")
+    lib = _library({"push": 1.0, "rotate": 2.0})
+    sched = _Script([((push, rotate), (0, 0)), ((rotate, 0), (0, 0))])
+    ex = Executor(lib, n_objects=1, num_envs=1, time_limit=3.0)
+    res = ex.run(sched, [_far_layout()])[0]
+    (t0, f0), (t1, f1) = sched.calls[:2]
+    assert t0 == 0.0 and f0.tolist() == [True, True]
+    assert t1 == pytest.approx(1.0) and f1.tolist() == [True, False]  # right arm still rotating
+    left, right = res.schedule
+    assert (left[0].skill, left[0].start, left[0].end, left[0].outcome) == ("push", 0.0, pytest.approx(1.0), "timeout")
+    assert (right[0].skill, right[0].end) == ("rotate", pytest.approx(2.0))
+    assert left[1].skill == "rotate" and left[1].start == pytest.approx(1.0)
+    assert not res.success and res.ed == 3.0
+
+
+def test_a_bimanual_choice_for_one_free_arm_becomes_a_wait_that_the_other_arm_preempts():
+    push, bi = skill_id("push"), skill_id("bi_rotate")
+    lib = _library({"push": 1.0, "bi_rotate": 2.0})
+    # Both arms free: left pushes, right chooses a bimanual skill alone -> right waits.
+    sched = _Script(lambda t: ((push, bi), (0, 0)) if t == 0 else ((bi, bi), (0, 0)) if t >= 1.0 else ((0, 0), (0, 0)))
+    ex = Executor(lib, n_objects=1, num_envs=1, time_limit=2.0)
+    res = ex.run(sched, [_far_layout()])[0]
+    left, right = res.schedule
+    # The right arm waits (its wait re-plans at 0.5 s into another wait; back-to-back waits
+    # merge into one segment); the left push ending at 1.0 s cuts it short ...
+    assert right[0].skill == "wait" and right[0].outcome == "preempted" and right[0].end == pytest.approx(1.0)
+    # ... then both arms are free and agree on bi_rotate.
+    bis = [s for s in left if s.skill == "bi_rotate"]
+    assert bis and bis[0].start == pytest.approx(1.0)
+    assert right[1].skill == "bi_rotate" and right[1].start == pytest.approx(1.0)
+
+
+def test_choices_on_missing_objects_or_unknown_skills_wait():
+    push = skill_id("push")
+    lib = _library({"push": 1.0})
+    sched = _Script([((push, 99), (5, 0))])
+    ex = Executor(lib, n_objects=1, num_envs=1, time_limit=0.5)
+    res = ex.run(sched, [_far_layout()])[0]
+    assert res.schedule[0][0].skill == "wait" and res.schedule[1][0].skill == "wait"
