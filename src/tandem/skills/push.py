@@ -7,7 +7,9 @@ Start: box centre anywhere in the acting arm's region (its exclusive region or t
 one), any yaw. Goal omega = (x, y) anywhere in the shared region, at least 0.1 m away.
 Success: box centre within 0.05 m of the goal. The contact distance d_c is measured to a
 pre-push point behind the box on the far side from the goal (measured to the box centre, the
-calibration run learned nothing).
+calibration run learned nothing), and away from that point to a via point above the box (the
+pad otherwise learned to sit against the box's near side, 0.29 m from the pre-push point).
+In 30 % of training episodes the pad's first target is above the pre-push point.
 """
 
 from __future__ import annotations
@@ -39,6 +41,11 @@ class PushConfig:
     """Goals are at least this far from the start, m."""
     push_height: float = 0.06
     """Height of the pre-push point (pad centre), m."""
+    hover: float = 0.08
+    """Away from the pre-push point the contact target is this far above the box top, m: the
+    pad learns to pass over the box rather than get stuck against its near side."""
+    near: float = 0.06
+    """Within this xy distance of the pre-push point the contact target drops to push height, m."""
     rewards: RewardScales = field(default_factory=RewardScales)
     env: EnvConfig = field(default_factory=lambda: EnvConfig(scene=SceneConfig(n_boxes=1)))
 
@@ -79,6 +86,7 @@ def single_arm_targets(view: View, action: np.ndarray, max_m: float, max_rad: fl
 
 
 class PushSpec:
+    warm_start_prob = 0.3
     name = "push"
     bimanual = False
     omega_dim = 2
@@ -109,13 +117,42 @@ class PushSpec:
         xy = box[:, :2] - direction * reach_back[:, None]
         return np.concatenate([xy, np.full((len(box), 1), self.cfg.push_height)], 1)
 
+    def contact_target(self, view: View) -> np.ndarray:
+        """The via point d_c is measured to, [N, 3]: the pre-push point once the pad is near it
+        in xy, else the same xy at hover height above the box."""
+        pre = self.prepush_point(view)
+        pad = view.obs["ee_pos"][:, RIGHT]
+        top = view.obs["box_size"][:, 0, 2]
+        near = np.linalg.norm(pad[:, :2] - pre[:, :2], axis=1) < self.cfg.near
+        pre[:, 2] = np.where(near, self.cfg.push_height, top + self.cfg.hover)
+        return pre
+
+    def warm_start_targets(self, view: View):
+        """Pad above the pre-push point (the right arm's entry; the other arm keeps home)."""
+        pos = view.targets_pos.copy()
+        tgt = self.contact_target(view)
+        tgt[:, 2] = view.obs["box_size"][:, 0, 2] + self.cfg.hover
+        pos[:, RIGHT] = tgt
+        to_goal = view.omega - view.obs["box_pos"][:, 0, :2]
+        yaw = view.targets_yaw.copy()
+        yaw[:, RIGHT] = np.arctan2(to_goal[:, 1], to_goal[:, 0])
+        yaw[:, RIGHT] = (yaw[:, RIGHT] + np.pi / 2) % np.pi - np.pi / 2  # the pad is two-faced
+        return pos, yaw
+
     def features(self, view: View) -> np.ndarray:
         box = view.obs["box_pos"][:, 0]
         pad = view.obs["ee_pos"][:, RIGHT]
         # The pre-push point is a nonlinear function of box and goal; given explicitly, the
         # policy need not learn to compute it.
         return single_arm_features(
-            view, [view.omega, view.omega - box[:, :2], pad - box, self.prepush_point(view) - pad]
+            view,
+            [
+                view.omega,
+                view.omega - box[:, :2],
+                pad - box,
+                self.prepush_point(view) - pad,
+                self.contact_target(view) - pad,
+            ],
         )
 
     def targets(self, view, action):
@@ -126,7 +163,7 @@ class PushSpec:
         box = obs["box_pos"][:, 0]
         pad = obs["ee_pos"][:, RIGHT]
         d_p = np.linalg.norm(view.omega - box[:, :2], axis=1)
-        d_c = np.linalg.norm(pad - self.prepush_point(view), axis=1)
+        d_c = np.linalg.norm(pad - self.contact_target(view), axis=1)
         success = d_p < SUCCESS_POS
         terms = reward_terms(self.cfg.rewards, d_c, d_p, np.zeros_like(d_p), success, power)
         scene = self.cfg.env.scene
