@@ -159,12 +159,14 @@ class BiPickPlaceConfig:
     """Squeeze force the force term rewards, N."""
     squeeze_limit: float = 40.0
     """Squeeze force above which the force term penalises, N."""
-    lift: float = 0.5
-    """Extra shaping: box bottom height (to 0.13 m) while not over the bin: lifting pays."""
-    force: float = 0.3
-    """Extra shaping: squeeze force near ``squeeze_target`` while the box is off the bin."""
-    grasp: GraspConfig = field(default_factory=GraspConfig)
-    rewards: RewardScales = field(default_factory=lambda: RewardScales(rot=0.5, success=4.0))
+    lift: float = 1.0
+    """Extra shaping: box bottom height (to 0.13 m) while both pads squeeze and the box is not
+    over the bin: lifting pays."""
+    force: float = 1.0
+    """Extra shaping: squeeze force near ``squeeze_target`` while the box is off the bin. At 0.3
+    the policy learned to hover its pads 2 cm off the faces and never squeezed."""
+    grasp: GraspConfig = field(default_factory=lambda: GraspConfig(max_depth=0.02))
+    rewards: RewardScales = field(default_factory=lambda: RewardScales(rot=0.5, success=4.0, sigma_pos_coarse=0.5))
     env: EnvConfig = field(default_factory=lambda: EnvConfig(scene=SceneConfig(n_boxes=1)))
 
 
@@ -220,7 +222,8 @@ class BiPickPlaceSpec:
         terms = reward_terms(cfg.rewards, pad_face_distance(view), d_p, d_r, success, power)
         bottom = box[:, 2] - size[:, 2] / 2
         over_bin = np.linalg.norm(box[:, :2] - np.asarray(scene.bin_center), axis=1) < 0.08
-        terms["r_lift"] = cfg.lift * np.clip(bottom / 0.13, 0.0, 1.0) * ~over_bin
+        squeezing = (force > 5.0).all(1)
+        terms["r_lift"] = cfg.lift * np.clip(bottom / 0.13, 0.0, 1.0) * (~over_bin & squeezing)
         terms["r_force"] = cfg.force * squeeze_force_term(force, cfg.squeeze_target, cfg.squeeze_limit) * ~over_bin
         in_bin_xy = (np.abs(box[:, :2] - np.asarray(scene.bin_center)) < scene.bin_inner / 2).all(1)
         tilted = np.abs(obs["box_quat"][:, 0, 1:3]).max(1) > np.sin(0.35 / 2)  # > 0.35 rad roll/pitch

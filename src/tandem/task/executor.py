@@ -135,8 +135,17 @@ class Executor:
 
     # ----------------------------------------------------------------- the episode loop
     def run(
-        self, scheduler: Scheduler, layouts: list[Layout], progress: bool = False, record_decisions: bool = False
+        self,
+        scheduler: Scheduler,
+        layouts: list[Layout],
+        progress: bool = False,
+        record_decisions: bool = False,
+        on_step=None,
     ) -> list[EpisodeResult]:
+        """Run one episode per env to success or the time limit.
+
+        ``on_step(executor)``, if given, is called after every policy step (e.g. to render).
+        """
         n = self.num_envs
         if len(layouts) != n:
             raise ValueError(f"need one layout per env: got {len(layouts)} for {n} envs")
@@ -208,6 +217,8 @@ class Executor:
                 self._close_all(np.flatnonzero(finished), (step + 1) * dt, segments, "unfinished")
                 done |= finished
             bar.update(1)
+            if on_step is not None:
+                on_step(self)
             if done.all():
                 break
         bar.close()
