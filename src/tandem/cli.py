@@ -157,9 +157,69 @@ def _ship_skill(cmd) -> None:
     print(json.dumps(r, indent=2))
 
 
+@dataclass
+class PlotScheduleCmd:
+    """Draw episode schedule records (from `tandem eval --records`) as two-lane Gantt charts."""
+
+    records: Annotated[str, tyro.conf.Positional]
+    """A JSON-lines file of episode records."""
+    out: str = "runs/schedules"
+    """Directory for the PNGs."""
+    first: int = 4
+    """Draw this many episodes."""
+    time_limit: float | None = None
+
+
+def _plot_schedule(cmd: PlotScheduleCmd) -> None:
+    from pathlib import Path
+
+    from tandem.viz.gantt import plot_schedule
+
+    lines = Path(cmd.records).read_text().splitlines()
+    for line in lines[: cmd.first]:
+        r = json.loads(line)
+        name = f"seed{r.get('seed', 0)}_layout{r.get('layout', 0)}.png"
+        title = f"{'success' if r['success'] else 'failure'}, CP {r['cp']:.2f}, ED {r['ed']:.1f} s"
+        print(f"wrote {plot_schedule(r['schedule'], Path(cmd.out) / name, title, cmd.time_limit)}")
+
+
+def _eval(cmd) -> None:
+    from tandem.eval.run import evaluate
+
+    r = evaluate(cmd)
+    print(json.dumps({k: v for k, v in r.items() if k != "per_seed"}, indent=2))
+
+
+@dataclass
+class InspectDemosCmd:
+    """Counts, skill and division-of-labour statistics and mean durations of a demo file."""
+
+    file: Annotated[str, tyro.conf.Positional]
+    json: str | None = None
+
+
+def _inspect_demos(cmd: InspectDemosCmd) -> None:
+    from tandem.config import atomic_write_text
+    from tandem.data.demos import inspect
+
+    stats = inspect(cmd.file)
+    text = json.dumps(stats, indent=2)
+    print(text)
+    if cmd.json:
+        atomic_write_text(cmd.json, text + "\n")
+
+
+def _gen_demos(cmd) -> None:
+    from tandem.expert.generate import generate
+
+    print(json.dumps(generate(cmd), indent=2))
+
+
 def main(argv: list[str] | None = None) -> None:
     from tandem.bench import BenchArgs
     from tandem.demo import DemoArgs
+    from tandem.eval.run import EvalArgs
+    from tandem.expert.generate import GenDemosArgs
     from tandem.skills.evaluate import EvalSkillArgs
     from tandem.skills.ship import ShipSkillArgs
 
@@ -171,6 +231,10 @@ def main(argv: list[str] | None = None) -> None:
         "train-skill": (TrainSkillCmd, _train_skill),
         "eval-skill": (EvalSkillArgs, _eval_skill),
         "ship-skill": (ShipSkillArgs, _ship_skill),
+        "gen-demos": (GenDemosArgs, _gen_demos),
+        "inspect-demos": (InspectDemosCmd, _inspect_demos),
+        "eval": (EvalArgs, _eval),
+        "plot-schedule": (PlotScheduleCmd, _plot_schedule),
     }
     union = tyro.conf.OmitSubcommandPrefixes[
         Union[tuple(Annotated[cls, tyro.conf.subcommand(name)] for name, (cls, _) in commands.items())]  # noqa: UP007

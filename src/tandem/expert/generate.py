@@ -1,0 +1,113 @@
+"""``tandem gen-demos``: run the privileged expert and keep its successful rollouts as demos.
+
+Resumable: rerunning with the same ``--out`` appends to the file, continuing with layouts the
+file has not used; an interruption loses at most the batch of episodes in flight.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from tqdm import tqdm
+
+from tandem.config import to_dict
+from tandem.data.demos import DemoWriter, policy_sha256
+from tandem.expert.planner import Expert, ExpertConfig, Mode
+from tandem.task.executor import EpisodeResult, Executor
+from tandem.task.layouts import task_layouts
+from tandem.task.library import OMEGA_DIM, SKILLS, SkillLibrary
+from tandem.task.observation import TASK_OBS_DIM
+from tandem.util import git_commit
+
+SINGLE_ARM_STAGE = 2
+"""One arm cannot lift: single-arm demos are kept when every object reached stage 2 (in
+the shared region and aligned), everything one arm can do."""
+
+
+@dataclass
+class GenDemosArgs:
+    """Generate expert demonstrations (HDF5) for the scheduler."""
+
+    objects: int = 1
+    """1 or 2 objects."""
+    n: int = 1000
+    """Successful demos the file should hold when done."""
+    mode: Mode = Mode.PARALLEL
+    out: str = "runs/demos/demos.hdf5"
+    num_envs: int = 64
+    seed: int = 0
+    window: int = 10
+    """Observation-history length stored at each decision point."""
+    low_level_every: int = 4
+    """Store the task observation every this many policy steps (20 Hz / 4 = 5 Hz); 0: none."""
+    skills: str = "checkpoints/skills"
+
+
+def keep(result: EpisodeResult, mode: Mode) -> bool:
+    """Whether an expert rollout becomes a demo."""
+    if mode is Mode.SINGLE_ARM:
+        return result.cp >= SINGLE_ARM_STAGE / 3 - 1e-9
+    return result.success
+
+
+def generate(args: GenDemosArgs, library: SkillLibrary | None = None, progress: bool = True) -> dict:
+    if args.objects not in (1, 2):
+        raise ValueError(f"--objects {args.objects!r}: accepted 1 or 2")
+    library = library or SkillLibrary.load(args.skills)
+    probe = Executor(library, n_objects=args.objects, num_envs=1)
+    meta = {
+        "env_config": to_dict(probe.cfg),
+        "skill_checkpoints": {n: policy_sha256(Path(args.skills) / n) for n in library.skills}
+        if (Path(args.skills) / next(iter(library.skills))).exists()
+        else {n: "none" for n in library.skills},
+        "mode": str(args.mode.value),
+        "n_objects": args.objects,
+        "seed": args.seed,
+        "code_version": git_commit(),
+        "window": args.window,
+        "task_obs_dim": TASK_OBS_DIM,
+        "omega_dim": OMEGA_DIM,
+        "skills": list(SKILLS),
+        "low_level_hz": probe.cfg.policy_hz / args.low_level_every if args.low_level_every else 0.0,
+    }
+    writer = DemoWriter(args.out, meta)
+    start_total, t0 = writer.total, time.time()
+    bar = tqdm(total=args.n, initial=writer.total, desc="demos", unit="demo", disable=not progress)
+    attempts = 0
+    # Layouts continue past the last one the file kept (a resume may retry the failed ones
+    # after it: the same layouts and expert seeds, so the same outcome).
+    first = writer.next_layout_index
+    while writer.total < args.n:
+        ex = Executor(
+            library,
+            n_objects=args.objects,
+            num_envs=args.num_envs,
+            seed=args.seed * 7919 + first,
+            window=args.window,
+            low_level_every=args.low_level_every,
+        )
+        layouts = task_layouts(ex.scene, "train", args.seed, first, args.num_envs)
+        expert = Expert(ex.scene, ExpertConfig(mode=args.mode), seed=args.seed * 104729 + first)
+        results = ex.run(expert, layouts, record_decisions=True)
+        kept = [(r, first + i) for i, r in enumerate(results) if keep(r, args.mode)]
+        room = args.n - writer.total
+        kept = kept[:room]
+        writer.append([r for r, _ in kept], [i for _, i in kept], attempts=len(results))
+        attempts += len(results)
+        made = writer.total - start_total
+        minutes = (time.time() - t0) / 60
+        bar.update(len(kept))
+        bar.set_postfix(per_min=f"{made / max(minutes, 1e-9):.0f}", success=f"{made / max(attempts, 1):.2f}")
+        first += args.num_envs
+    bar.close()
+    minutes = (time.time() - t0) / 60
+    return {
+        "file": args.out,
+        "demos": writer.total,
+        "attempts": writer.attempts,
+        "new_demos": writer.total - start_total,
+        "minutes": minutes,
+        "demos_per_min": (writer.total - start_total) / max(minutes, 1e-9),
+    }
