@@ -289,7 +289,10 @@ class PPOConfig:
     """Environment steps to train for (over all envs)."""
     n_steps: int = 32
     """Steps per env per rollout."""
-    batch_size: int = 4096
+    batch_size: int = 1024
+    """Minibatch size: 4 minibatches of a 128 x 32 rollout, 20 gradient steps per rollout with
+    n_epochs = 5 (a single full-rollout minibatch gave only 5, and push had not learned at
+    1.35 M steps)."""
     n_epochs: int = 5
     learning_rate: float = 3e-4
     gamma: float = 0.97
