@@ -215,11 +215,22 @@ def _gen_demos(cmd) -> None:
     print(json.dumps(generate(cmd), indent=2))
 
 
+def _train_scheduler(cmd) -> None:
+    import sys
+
+    from tandem.scheduler.training import train_scheduler
+    from tandem.util import git_commit
+
+    meta = {"command": " ".join(["tandem", *sys.argv[1:]]), "git_commit": git_commit(), "seed": cmd.train.seed}
+    print(f"trained scheduler: {train_scheduler(cmd, meta=meta)}")
+
+
 def main(argv: list[str] | None = None) -> None:
     from tandem.bench import BenchArgs
     from tandem.demo import DemoArgs
     from tandem.eval.run import EvalArgs
     from tandem.expert.generate import GenDemosArgs
+    from tandem.scheduler.training import TrainSchedulerArgs
     from tandem.skills.evaluate import EvalSkillArgs
     from tandem.skills.ship import ShipSkillArgs
 
@@ -233,6 +244,7 @@ def main(argv: list[str] | None = None) -> None:
         "ship-skill": (ShipSkillArgs, _ship_skill),
         "gen-demos": (GenDemosArgs, _gen_demos),
         "inspect-demos": (InspectDemosCmd, _inspect_demos),
+        "train-scheduler": (TrainSchedulerArgs, _train_scheduler),
         "eval": (EvalArgs, _eval),
         "plot-schedule": (PlotScheduleCmd, _plot_schedule),
     }

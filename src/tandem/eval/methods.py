@@ -15,6 +15,22 @@ _METHODS: dict[str, Callable] = {
 }
 
 
+def _learned(name: str, allowed: list[str] | None = None):
+    def factory(scene, seed):
+        from tandem.scheduler.policy import LearnedScheduler
+        from tandem.task.library import skill_id
+
+        ids = None if allowed is None else [skill_id(s) for s in allowed]
+        return LearnedScheduler.load(f"checkpoints/scheduler/{name}", allowed_skills=ids)
+
+    return factory
+
+
+_METHODS["ours"] = _learned("ours")
+_METHODS["sequential"] = _learned("sequential")
+_METHODS["single-arm"] = _learned("single-arm", ["wait", "push", "rotate"])
+
+
 def register(name: str, factory: Callable) -> None:
     _METHODS[name] = factory
 

@@ -1,0 +1,1 @@
+"""The Transformer planner & scheduler: configuration, model, behaviour-cloning training, policy."""

@@ -1,0 +1,54 @@
+"""Configuration of the Transformer scheduler and of its behaviour-cloning training."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from tandem.config import ConfigError
+
+
+@dataclass(frozen=True)
+class SchedulerConfig:
+    """Model shape and loss weights."""
+
+    window: int = 10
+    """Observation-history length the model reads (must match the demo files)."""
+    d_model: int = 128
+    n_layers: int = 2
+    n_heads: int = 4
+    d_ff: int = 256
+    dropout: float = 0.1
+    lambda_omega: float = 10.0
+    """Weight of the omega MSE against the cross-entropies (omega is in m and rad)."""
+    lambda_object: float = 1.0
+    """Weight of the target-object cross-entropy."""
+
+    def __post_init__(self) -> None:
+        if self.window < 1:
+            raise ConfigError(f"scheduler.window = {self.window!r} is invalid: accepted >= 1")
+        if self.d_model % self.n_heads:
+            raise ConfigError(
+                f"scheduler.d_model = {self.d_model} is invalid: accepted a multiple of n_heads = {self.n_heads}"
+            )
+        for name in ("lambda_omega", "lambda_object"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"scheduler.{name} = {getattr(self, name)!r} is invalid: accepted >= 0")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Behaviour-cloning optimisation."""
+
+    epochs: int = 30
+    batch_size: int = 256
+    lr: float = 3e-4
+    weight_decay: float = 1e-4
+    val_fraction: float = 0.1
+    """Share of demos (whole episodes) held out for validation."""
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise ConfigError(f"train.val_fraction = {self.val_fraction!r} is invalid: accepted 0 <= v < 1")
+        if self.epochs < 1 or self.batch_size < 1:
+            raise ConfigError(f"train.epochs / batch_size must be >= 1, got {self.epochs} / {self.batch_size}")

@@ -1,0 +1,69 @@
+"""The trained scheduler as an executor :class:`~tandem.task.executor.Scheduler`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file
+
+from tandem.config import from_dict
+from tandem.scheduler.configuration import SchedulerConfig
+from tandem.scheduler.modeling import SchedulerModel, decode
+from tandem.skills.policy import CheckpointError
+from tandem.task.executor import Decision, DecisionRequest
+from tandem.task.library import BIMANUAL
+from tandem.task.observation import ARM_DIM, MAX_OBJECTS, OBJ_DIM
+
+
+class LearnedScheduler:
+    """Batched decisions from a trained checkpoint; bimanual choices are always consistent."""
+
+    def __init__(self, model: SchedulerModel, mean: np.ndarray, std: np.ndarray, allowed: np.ndarray | None = None):
+        torch.set_num_threads(1)  # one small batch per decision: threads cost more than they give
+        self.model = model.eval()
+        self.mean = mean.astype(np.float32)
+        self.std = std.astype(np.float32)
+        self.allowed = allowed
+
+    @classmethod
+    def load(cls, path: str | Path, allowed_skills: list[int] | None = None) -> LearnedScheduler:
+        path = Path(path)
+        for name in ("model.safetensors", "normalization.json", "config.json"):
+            if not (path / name).is_file():
+                raise CheckpointError(f"scheduler checkpoint {str(path)!r} has no {name}")
+        try:
+            cfg_all = json.loads((path / "config.json").read_text())
+            cfg = from_dict(SchedulerConfig, cfg_all["model"])
+            norm = json.loads((path / "normalization.json").read_text())
+            mean, std = np.asarray(norm["mean"], float), np.asarray(norm["std"], float)
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
+            raise CheckpointError(f"scheduler checkpoint {str(path)!r}: unreadable config ({e})") from None
+        model = SchedulerModel(cfg, int(mean.shape[0]))
+        try:
+            state = load_file(str(path / "model.safetensors"))
+            model.load_state_dict(state)
+        except (SafetensorError, OSError, RuntimeError) as e:
+            raise CheckpointError(f"scheduler checkpoint {str(path)!r}: weights do not load ({e})") from None
+        allowed = None if allowed_skills is None else np.asarray(allowed_skills)
+        return cls(model, mean, std, allowed)
+
+    def reset(self, env_ids, layouts) -> None:
+        pass
+
+    @torch.no_grad()
+    def decide(self, req: DecisionRequest) -> Decision:
+        x = torch.from_numpy(((req.history - self.mean) / self.std).astype(np.float32))
+        out = {k: v.numpy().astype(np.float64) for k, v in self.model(x).items()}
+        if self.allowed is not None:
+            keep = np.zeros(out["skill"].shape[-1], dtype=bool)
+            keep[self.allowed] = True
+            out["skill"] = np.where(keep, out["skill"], -1e9)
+        # Objects present now: the last frame's "present" flags.
+        present = req.history[:, -1, 2 * ARM_DIM : 2 * ARM_DIM + MAX_OBJECTS * OBJ_DIM : OBJ_DIM] > 0.5
+        n_obj = int(present.sum(1).max()) if present.size else 1
+        skill, obj, omega = decode(out, req.free, max(n_obj, 1), BIMANUAL)
+        return Decision(skill=skill, obj=obj, omega=omega)

@@ -1,0 +1,172 @@
+"""``tandem train-scheduler``: behaviour cloning of the Transformer scheduler on demo files.
+
+Run directory (files written atomically):
+    model.safetensors     weights (no pickle)
+    normalization.json    per-feature mean / std of the observation history
+    config.json           scheduler and training config, data description, command, commit
+    metrics.csv           per epoch: losses, skill accuracy per arm, object accuracy, omega error
+    resume/state.pt       optimiser and epoch, loaded with weights_only=True (--resume)
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+from tqdm import tqdm
+
+from tandem.config import atomic_write_text, to_dict
+from tandem.data.demos import DemoDataset
+from tandem.scheduler.configuration import SchedulerConfig, TrainConfig
+from tandem.scheduler.modeling import OMEGA_MASK, SchedulerModel, bc_loss
+from tandem.task.observation import TASK_OBS_DIM
+
+
+@dataclass
+class TrainSchedulerArgs:
+    """Train the Transformer planner & scheduler by behaviour cloning."""
+
+    data: tuple[str, ...] = ("runs/demos/parallel_1obj.hdf5",)
+    """Demo files (HDF5 from gen-demos); all must share the window and observation size."""
+    out: str = "runs/scheduler/ours"
+    resume: bool = False
+    model: SchedulerConfig = field(default_factory=SchedulerConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+
+def load_arrays(paths: tuple[str, ...], window: int) -> dict[str, np.ndarray]:
+    """Stack the decision points of several demo files; ``episode`` ids are unique across files."""
+    parts, offset, desc = [], 0, []
+    for p in paths:
+        ds = DemoDataset(p, expect={"window": window, "task_obs_dim": TASK_OBS_DIM})
+        d = ds.decisions()
+        d["episode"] = d.pop("demo") + offset
+        d["n_objects"] = np.full(len(d["skill"]), int(ds.meta["n_objects"]))
+        offset += ds.total
+        parts.append(d)
+        desc.append(
+            {
+                "file": str(p),
+                "demos": ds.total,
+                "decisions": int(len(d["skill"])),
+                "mode": ds.meta["mode"],
+                "n_objects": ds.meta["n_objects"],
+            }
+        )
+    out = {k: np.concatenate([d[k] for d in parts]) for k in parts[0]}
+    out["description"] = desc
+    return out
+
+
+def _tensors(d: dict, idx: np.ndarray, mean: np.ndarray, std: np.ndarray) -> list[torch.Tensor]:
+    return [
+        torch.from_numpy(((d["history"][idx] - mean) / std).astype(np.float32)),
+        torch.from_numpy(d["skill"][idx].astype(np.int64)),
+        torch.from_numpy(d["obj"][idx].astype(np.int64)),
+        torch.from_numpy(d["omega"][idx].astype(np.float32)),
+        torch.from_numpy(d["free"][idx].astype(bool)),
+        torch.from_numpy(d["n_objects"][idx].astype(np.int64)),
+    ]
+
+
+@torch.no_grad()
+def _metrics(model, cfg, batch) -> dict[str, float]:
+    hist, skill, obj, omega, free, nobj = batch
+    out = model(hist)
+    _, terms = bc_loss(cfg, out, skill, obj, omega, free, nobj)
+    pred = out["skill"].argmax(-1)
+    acc = {}
+    for a, name in enumerate(("left", "right")):
+        m = free[:, a]
+        acc[f"skill_acc_{name}"] = float((pred[m, a] == skill[m, a]).float().mean()) if m.any() else float("nan")
+    om = torch.gather(out["omega"], 2, skill[..., None, None].expand(-1, -1, 1, omega.shape[-1]))[:, :, 0]
+    mask = OMEGA_MASK[skill] * free[..., None]
+    acc["omega_mae"] = float(((om - omega).abs() * mask).sum() / mask.sum().clamp(min=1))
+    two = (nobj[:, None] > 1) & free & (skill != 0)
+    objp = out["object"].argmax(-1)
+    acc["object_acc"] = float((objp[two] == obj[two]).float().mean()) if two.any() else float("nan")
+    return {**terms, **acc}
+
+
+def train_scheduler(args: TrainSchedulerArgs, progress: bool = True, meta: dict | None = None) -> Path:
+    out = Path(args.out)
+    (out / "resume").mkdir(parents=True, exist_ok=True)
+    cfg, tc = args.model, args.train
+    torch.manual_seed(tc.seed)
+    rng = np.random.default_rng(tc.seed)
+    d = load_arrays(args.data, cfg.window)
+    episodes = np.unique(d["episode"])
+    val_eps = rng.choice(episodes, size=int(round(tc.val_fraction * len(episodes))), replace=False)
+    is_val = np.isin(d["episode"], val_eps)
+    tr_idx, va_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
+    if tr_idx.size == 0:
+        raise ValueError(f"no training decisions in {args.data}")
+    flat = d["history"][tr_idx].reshape(-1, d["history"].shape[-1])
+    mean, std = flat.mean(0), np.maximum(flat.std(0), 1e-3)
+    model = SchedulerModel(cfg, d["history"].shape[-1])
+    opt = torch.optim.AdamW(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
+    start_epoch = 0
+    state_path = out / "resume" / "state.pt"
+    if args.resume and state_path.exists() and (out / "model.safetensors").exists():
+        model.load_state_dict(load_file(str(out / "model.safetensors")))
+        state = torch.load(state_path, weights_only=True)
+        opt.load_state_dict(state["optimizer"])
+        start_epoch = int(state["epoch"])
+        norm = json.loads((out / "normalization.json").read_text())
+        mean, std = np.asarray(norm["mean"], np.float32), np.asarray(norm["std"], np.float32)
+    else:
+        (out / "metrics.csv").unlink(missing_ok=True)
+    atomic_write_text(out / "normalization.json", json.dumps({"mean": mean.tolist(), "std": std.tolist()}) + "\n")
+    config = {
+        "model": to_dict(cfg),
+        "train": to_dict(tc),
+        "data": d["description"],
+        "obs_dim": int(mean.shape[0]),
+        "train_decisions": int(tr_idx.size),
+        "val_decisions": int(va_idx.size),
+        **(meta or {}),
+    }
+    atomic_write_text(out / "config.json", json.dumps(config, indent=2) + "\n")
+    train_t = _tensors(d, tr_idx, mean, std)
+    val_t = _tensors(d, va_idx, mean, std) if va_idx.size else None
+    bar = tqdm(range(start_epoch, tc.epochs), desc="train-scheduler", unit="epoch", disable=not progress)
+    for epoch in bar:
+        model.train()
+        perm = torch.from_numpy(rng.permutation(tr_idx.size))
+        for i in range(0, tr_idx.size, tc.batch_size):
+            b = [t[perm[i : i + tc.batch_size]] for t in train_t]
+            loss, _ = bc_loss(cfg, model(b[0]), *b[1:])
+            opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+            opt.step()
+        model.eval()
+        row = {"epoch": epoch + 1}
+        row.update({f"train_{k}": v for k, v in _metrics(model, cfg, [t[:4096] for t in train_t]).items()})
+        if val_t is not None:
+            row.update({f"val_{k}": v for k, v in _metrics(model, cfg, val_t).items()})
+        _save(model, opt, epoch + 1, out, row)
+        bar.set_postfix(loss=f"{row['train_loss']:.3f}", val_acc=f"{row.get('val_skill_acc_right', float('nan')):.2f}")
+    return out
+
+
+def _save(model, opt, epoch: int, out: Path, row: dict) -> None:
+    tmp = out / ".model.tmp.safetensors"
+    save_file({k: v.contiguous() for k, v in model.state_dict().items()}, str(tmp))
+    os.replace(tmp, out / "model.safetensors")
+    tmp = out / "resume" / ".state.tmp.pt"
+    torch.save({"optimizer": opt.state_dict(), "epoch": epoch}, tmp)
+    os.replace(tmp, out / "resume" / "state.pt")
+    path = out / "metrics.csv"
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(row))
+        if new:
+            w.writeheader()
+        w.writerow(row)
