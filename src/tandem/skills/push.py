@@ -44,8 +44,10 @@ class PushConfig:
     hover: float = 0.08
     """Away from the pre-push point the contact target is this far above the box top, m: the
     pad learns to pass over the box rather than get stuck against its near side."""
-    near: float = 0.06
-    """Within this xy distance of the pre-push point the contact target drops to push height, m."""
+    near: float = 0.15
+    """The contact target's height falls linearly from hover to push height as the pad's xy
+    distance to the pre-push point falls from this to 0, m. (A step at 0.06 m taught the pad to
+    hover just outside the step.)"""
     rewards: RewardScales = field(default_factory=RewardScales)
     env: EnvConfig = field(default_factory=lambda: EnvConfig(scene=SceneConfig(n_boxes=1)))
 
@@ -118,13 +120,13 @@ class PushSpec:
         return np.concatenate([xy, np.full((len(box), 1), self.cfg.push_height)], 1)
 
     def contact_target(self, view: View) -> np.ndarray:
-        """The via point d_c is measured to, [N, 3]: the pre-push point once the pad is near it
-        in xy, else the same xy at hover height above the box."""
+        """The via point d_c is measured to, [N, 3]: the pre-push point's xy, at a height that
+        falls from hover above the box to push height as the pad closes in (in xy)."""
         pre = self.prepush_point(view)
         pad = view.obs["ee_pos"][:, RIGHT]
         top = view.obs["box_size"][:, 0, 2]
-        near = np.linalg.norm(pad[:, :2] - pre[:, :2], axis=1) < self.cfg.near
-        pre[:, 2] = np.where(near, self.cfg.push_height, top + self.cfg.hover)
+        blend = np.clip(np.linalg.norm(pad[:, :2] - pre[:, :2], axis=1) / self.cfg.near, 0.0, 1.0)
+        pre[:, 2] = self.cfg.push_height + blend * (top + self.cfg.hover - self.cfg.push_height)
         return pre
 
     def warm_start_targets(self, view: View):
