@@ -85,12 +85,8 @@ def bc_loss(
     l_omega = (mse * w).sum() / denom
     l_obj = (ce_obj * w).sum() / denom
     loss = l_skill + cfg.lambda_omega * l_omega + cfg.lambda_object * l_obj
-    return loss, {
-        "loss": float(loss),
-        "ce_skill": float(l_skill),
-        "mse_omega": float(l_omega),
-        "ce_object": float(l_obj),
-    }
+    terms = {"loss": loss, "ce_skill": l_skill, "mse_omega": l_omega, "ce_object": l_obj}
+    return loss, {k: float(v.detach()) for k, v in terms.items()}
 
 
 def decode(out: dict[str, np.ndarray], free: np.ndarray, n_objects: int, bimanual: np.ndarray):

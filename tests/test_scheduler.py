@@ -1,0 +1,147 @@
+"""The scheduler's loss, decoding, overfitting a few demos, and checkpoint handling."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from tandem.scheduler.configuration import SchedulerConfig
+from tandem.scheduler.modeling import N_SKILLS, bc_loss, decode
+from tandem.skills.policy import CheckpointError
+from tandem.task.library import BIMANUAL, OMEGA_DIM, skill_id
+from tandem.task.observation import MAX_OBJECTS
+
+CFG = SchedulerConfig(window=3, d_model=32, n_layers=1, n_heads=2, d_ff=64, dropout=0.0, lambda_omega=2.0)
+
+
+def test_loss_matches_hand_computed_values():
+    b = 1
+    out = {
+        "skill": torch.zeros(b, 2, N_SKILLS),
+        "object": torch.zeros(b, 2, MAX_OBJECTS),
+        "omega": torch.zeros(b, 2, N_SKILLS, OMEGA_DIM),
+    }
+    push = skill_id("push")
+    skill = torch.tensor([[push, push]])
+    omega = torch.tensor([[[0.3, 0.1, 9.0, 9.0], [0.0, 0.0, 0.0, 0.0]]])  # dims 2-3 unused by push
+    free = torch.tensor([[True, False]])  # only the left arm chose
+    loss, terms = bc_loss(CFG, out, skill, torch.tensor([[1, 0]]), omega, free, torch.tensor([2]))
+    ce = np.log(N_SKILLS)
+    mse = (0.3**2 + 0.1**2) / 2
+    ce_obj = np.log(2)
+    assert terms["ce_skill"] == pytest.approx(ce, rel=1e-5)
+    assert terms["mse_omega"] == pytest.approx(mse, rel=1e-5)
+    assert terms["ce_object"] == pytest.approx(ce_obj, rel=1e-5)
+    assert float(loss) == pytest.approx(ce + 2.0 * mse + ce_obj, rel=1e-5)
+    # With one object there is no object choice to learn.
+    _, t1 = bc_loss(CFG, out, skill, torch.tensor([[0, 0]]), omega, free, torch.tensor([1]))
+    assert t1["ce_object"] == 0.0
+
+
+def test_decoding_never_splits_a_bimanual_skill():
+    rng = np.random.default_rng(0)
+    n = 500
+    out = {
+        "skill": rng.normal(0, 3, (n, 2, N_SKILLS)),
+        "object": rng.normal(0, 1, (n, 2, MAX_OBJECTS)),
+        "omega": rng.normal(0, 1, (n, 2, N_SKILLS, OMEGA_DIM)),
+    }
+    free = rng.random((n, 2)) < 0.7
+    skill, obj, omega = decode(out, free, 2, BIMANUAL)
+    bim = BIMANUAL[skill]
+    # Any bimanual choice is on both arms, the same skill and object, and both arms were free.
+    assert (bim[:, 0] == bim[:, 1]).all()
+    both = bim[:, 0]
+    assert (skill[both, 0] == skill[both, 1]).all() and (obj[both, 0] == obj[both, 1]).all()
+    assert free[both].all()
+    np.testing.assert_allclose(omega[both, 0], omega[both, 1])
+    assert both.any() and (~both).any()
+
+
+def _fake_demo_file(path, n_demos=4):
+    from tandem.data.demos import DemoWriter
+    from tandem.task.executor import EpisodeResult, Segment
+    from tandem.task.library import SKILLS
+    from tandem.task.observation import TASK_OBS_DIM
+
+    meta = {
+        "env_config": {},
+        "skill_checkpoints": {"push": "0"},
+        "mode": "parallel",
+        "n_objects": 1,
+        "seed": 0,
+        "code_version": "test",
+        "window": 3,
+        "task_obs_dim": TASK_OBS_DIM,
+        "omega_dim": OMEGA_DIM,
+        "skills": list(SKILLS),
+        "low_level_hz": 0.0,
+    }
+    rng = np.random.default_rng(1)
+    results = []
+    for _ in range(n_demos):
+        decisions = []
+        for k, s in enumerate((skill_id("push"), skill_id("bi_rotate"), skill_id("bi_pick_place"))):
+            h = rng.normal(0, 1, (3, TASK_OBS_DIM)).astype(np.float32)
+            h[:, 0] = k  # a feature that tells the stage apart
+            om = np.zeros((2, OMEGA_DIM))
+            om[:, 0] = 0.1 * (k + 1)
+            decisions.append(
+                {
+                    "step": 10 * k,
+                    "history": h,
+                    "free": np.array([True, True]),
+                    "skill": np.array([s, s if s != skill_id("push") else 0]),
+                    "obj": np.zeros(2, int),
+                    "omega": om,
+                }
+            )
+        seg = [[Segment("push", 0, [0.1, 0.0], 0.0, 1.0, "success")], [Segment("wait", 0, [], 0.0, 1.0, "timeout")]]
+        results.append(EpisodeResult(True, 1.0, 5.0, seg, decisions, None))
+    w = DemoWriter(path, meta)
+    w.append(results, list(range(n_demos)), attempts=n_demos)
+    return path
+
+
+def test_tiny_model_overfits_a_handful_of_demos_and_round_trips(tmp_path):
+    from tandem.scheduler.configuration import TrainConfig
+    from tandem.scheduler.policy import LearnedScheduler
+    from tandem.scheduler.training import TrainSchedulerArgs, train_scheduler
+
+    data = _fake_demo_file(tmp_path / "d.hdf5")
+    args = TrainSchedulerArgs(
+        data=(str(data),),
+        out=str(tmp_path / "s"),
+        model=CFG,
+        train=TrainConfig(epochs=150, batch_size=16, lr=3e-3, val_fraction=0.0),
+    )
+    out = train_scheduler(args, progress=False)
+    rows = (out / "metrics.csv").read_text().splitlines()
+    last = dict(zip(rows[0].split(","), rows[-1].split(","), strict=True))
+    assert float(last["train_skill_acc_left"]) == 1.0 and float(last["train_skill_acc_right"]) == 1.0
+    assert float(last["train_omega_mae"]) < 0.02
+    # The loaded checkpoint reproduces the demonstrated choices.
+    from tandem.data.demos import DemoDataset
+    from tandem.task.executor import DecisionRequest
+
+    d = DemoDataset(data).decisions()
+    n = len(d["skill"])
+    pol = LearnedScheduler.load(out)
+    dec = pol.decide(
+        DecisionRequest(
+            np.arange(n), d["free"], d["history"], {}, np.zeros(n), np.full((n, 2), -1), np.zeros((n, 2), int)
+        )
+    )
+    np.testing.assert_array_equal(dec.skill, d["skill"])
+    # Refusals: missing file, corrupt weights, config that does not fit the weights.
+    with pytest.raises(CheckpointError, match="has no model.safetensors"):
+        LearnedScheduler.load(tmp_path / "nothing")
+    cfg = json.loads((out / "config.json").read_text())
+    cfg["model"]["d_model"] = 64
+    (out / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(CheckpointError, match="do not load"):
+        LearnedScheduler.load(out)
+    (out / "model.safetensors").write_bytes(b"garbage")
+    with pytest.raises(CheckpointError):
+        LearnedScheduler.load(out)
