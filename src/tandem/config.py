@@ -303,6 +303,11 @@ class PPOConfig:
     log_std_init: float = -0.5
     checkpoint_every: int = 20
     """Rollouts between checkpoints."""
+    stop_success: float = 0.97
+    """Stop early once the training success rate (episodes ending in the last 3 rollouts that
+    ended any, stochastic actions) reaches this; above 1 never stops early."""
+    min_steps: int = 1_000_000
+    """No early stop before this many env steps."""
     seed: int = 0
 
 

@@ -34,8 +34,20 @@ INFO_KEYS = ("ever_succeeded", "first_success_step", "off_table")
 class _Progress(BaseCallback):
     """Logs per rollout (CSV + tqdm bar), checkpoints every few rollouts."""
 
-    def __init__(self, run_dir: Path, total: int, every: int, policy_hz: float, save_fn):
+    def __init__(
+        self,
+        run_dir: Path,
+        total: int,
+        every: int,
+        policy_hz: float,
+        save_fn,
+        stop_success: float = 2.0,
+        min_steps: int = 0,
+    ):
         super().__init__()
+        self.stop_success, self.min_steps = stop_success, min_steps
+        self.recent: list[float] = []
+        self.stop = False
         self.run_dir, self.total, self.every, self.policy_hz = run_dir, total, every, policy_hz
         self.save_fn = save_fn
         self.ep_success: list[float] = []
@@ -71,7 +83,7 @@ class _Progress(BaseCallback):
             if ok:
                 self.ep_time.append(infos[i]["first_success_step"] / self.policy_hz)
         self.bar.update(self.training_env.num_envs)
-        return True
+        return not self.stop
 
     def _on_rollout_end(self) -> None:
         self.rollouts += 1
@@ -91,6 +103,10 @@ class _Progress(BaseCallback):
             if new:
                 w.writeheader()
             w.writerow(row)
+        if self.ep_success:
+            self.recent = (self.recent + [sr])[-3:]
+        if len(self.recent) == 3 and min(self.recent) >= self.stop_success and self.num_timesteps >= self.min_steps:
+            self.stop = True
         self.ep_success.clear()
         self.ep_time.clear()
         if self.rollouts % self.every == 0:
@@ -167,7 +183,9 @@ def train(task, ppo: PPOConfig, run_dir: str | Path, resume: bool = False, confi
         export_policy(model, venv, run_dir)
 
     remaining = max(0, ppo.total_steps - model.num_timesteps)
-    cb = _Progress(run_dir, ppo.total_steps, ppo.checkpoint_every, task.env.cfg.policy_hz, save)
+    cb = _Progress(
+        run_dir, ppo.total_steps, ppo.checkpoint_every, task.env.cfg.policy_hz, save, ppo.stop_success, ppo.min_steps
+    )
     model.learn(remaining, callback=cb, reset_num_timesteps=False, progress_bar=False)
     save()
     return model
