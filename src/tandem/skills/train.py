@@ -148,6 +148,7 @@ def train(task, ppo: PPOConfig, run_dir: str | Path, resume: bool = False, confi
     if resume and model_path.exists():
         venv = VecNormalize.load(str(norm_path), base)
         model = PPO.load(str(model_path), env=venv, device="cpu")
+        _truncate_log(run_dir / "progress.csv", model.num_timesteps)
     else:
         if resume:
             print(f"no checkpoint at {model_path}: starting fresh")
@@ -189,3 +190,15 @@ def train(task, ppo: PPOConfig, run_dir: str | Path, resume: bool = False, confi
     model.learn(remaining, callback=cb, reset_num_timesteps=False, progress_bar=False)
     save()
     return model
+
+
+def _truncate_log(path: Path, steps: int) -> None:
+    """Drop log rows written after the checkpoint a resume starts from (they will be redone)."""
+    if not path.exists():
+        return
+    rows = list(csv.DictReader(path.open()))
+    keep = [r for r in rows if int(float(r["env_steps"])) <= steps]
+    if len(keep) == len(rows):
+        return
+    lines = [",".join(rows[0].keys())] + [",".join(r.values()) for r in keep]
+    atomic_write_text(path, "\n".join(lines) + "\n")
