@@ -17,6 +17,8 @@ def plot_training_curve(csv_path: str | Path, out: str | Path, title: str = "") 
     rows = list(csv.DictReader(Path(csv_path).open()))
     if not rows:
         raise ValueError(f"{csv_path} has no rows")
+    # A resumed run re-logs the rollouts after its checkpoint: keep the last row per step count.
+    rows = sorted({int(float(r["env_steps"])): r for r in rows}.values(), key=lambda r: float(r["env_steps"]))
     steps = np.array([float(r["env_steps"]) for r in rows])
     mins = np.array([float(r["wall_minutes"]) for r in rows])
     # Success is logged per rollout over the episodes that ended in it; carry the last value
