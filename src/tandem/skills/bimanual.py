@@ -160,10 +160,10 @@ class BiPickPlaceConfig:
     squeeze_limit: float = 40.0
     """Squeeze force above which the force term penalises, N."""
     lift: float = 1.0
-    """Extra shaping: box bottom height (to 0.13 m) while both pads squeeze and the box is not
-    over the bin: lifting pays."""
+    """Extra shaping: box bottom height (to 0.13 m) while both pads squeeze; full once the box
+    is over its target."""
     force: float = 1.0
-    """Extra shaping: squeeze force near ``squeeze_target`` while the box is off the bin. At 0.3
+    """Extra shaping: squeeze force near ``squeeze_target``; full once the box is placed. At 0.3
     the policy learned to hover its pads 2 cm off the faces and never squeezed."""
     grasp: GraspConfig = field(default_factory=lambda: GraspConfig(max_depth=0.02))
     rewards: RewardScales = field(default_factory=lambda: RewardScales(rot=0.5, success=4.0, sigma_pos_coarse=0.5))
@@ -220,11 +220,20 @@ class BiPickPlaceSpec:
         released = (force < cfg.release_force).all(1)
         success = (d_p < SUCCESS_POS) & (d_r < SUCCESS_ROT) & released
         terms = reward_terms(cfg.rewards, pad_face_distance(view), d_p, d_r, success, power)
+        d_xy = np.linalg.norm(view.omega[:, :2] - box[:, :2], axis=1)
+        # Carrying is judged in xy: in 3D the low target would pull the box into the bin wall.
+        terms["r_pos_coarse"] = cfg.rewards.pos_coarse * tanh_kernel(d_xy, cfg.rewards.sigma_pos_coarse)
         bottom = box[:, 2] - size[:, 2] / 2
-        over_bin = np.linalg.norm(box[:, :2] - np.asarray(scene.bin_center), axis=1) < 0.08
         squeezing = (force > 5.0).all(1)
-        terms["r_lift"] = cfg.lift * np.clip(bottom / 0.13, 0.0, 1.0) * (~over_bin & squeezing)
-        terms["r_force"] = cfg.force * squeeze_force_term(force, cfg.squeeze_target, cfg.squeeze_limit) * ~over_bin
+        # Stage credit: once over the target the lift term pays in full, and once placed the
+        # squeeze term does, so lowering and letting go never lose reward. (With both terms
+        # switched off over the bin the policy learned to hold the box high beside it.)
+        over_target = d_xy < 0.08
+        placed = d_p < SUCCESS_POS
+        lift = np.where(over_target, 1.0, np.clip(bottom / 0.13, 0.0, 1.0) * squeezing)
+        terms["r_lift"] = cfg.lift * lift
+        squeeze = np.where(placed, 1.0, squeeze_force_term(force, cfg.squeeze_target, cfg.squeeze_limit))
+        terms["r_force"] = cfg.force * squeeze
         in_bin_xy = (np.abs(box[:, :2] - np.asarray(scene.bin_center)) < scene.bin_inner / 2).all(1)
         tilted = np.abs(obs["box_quat"][:, 0, 1:3]).max(1) > np.sin(0.35 / 2)  # > 0.35 rad roll/pitch
         dropped = tilted | ((bottom < 0.005) & ~in_bin_xy & (obs["box_linvel"][:, 0, 2] < -0.3))
