@@ -43,6 +43,8 @@ class GenDemosArgs:
     low_level_every: int = 4
     """Store the task observation every this many policy steps (20 Hz / 4 = 5 Hz); 0: none."""
     skills: str = "checkpoints/skills"
+    max_attempts: int = 0
+    """Give up after this many episodes in this run (0: 20 x n); reported, not an error."""
 
 
 def keep(result: EpisodeResult, mode: Mode) -> bool:
@@ -79,7 +81,8 @@ def generate(args: GenDemosArgs, library: SkillLibrary | None = None, progress: 
     # Layouts continue past the last one the file kept (a resume may retry the failed ones
     # after it: the same layouts and expert seeds, so the same outcome).
     first = writer.next_layout_index
-    while writer.total < args.n:
+    limit = args.max_attempts or 20 * args.n
+    while writer.total < args.n and attempts < limit:
         ex = Executor(
             library,
             n_objects=args.objects,
@@ -102,6 +105,11 @@ def generate(args: GenDemosArgs, library: SkillLibrary | None = None, progress: 
         bar.set_postfix(per_min=f"{made / max(minutes, 1e-9):.0f}", success=f"{made / max(attempts, 1):.2f}")
         first += args.num_envs
     bar.close()
+    if writer.total < args.n:
+        print(
+            f"gen-demos: stopped after {attempts} episodes with {writer.total} of {args.n} demos "
+            f"(success rate {(writer.total - start_total) / max(attempts, 1):.2f}); rerun to continue"
+        )
     minutes = (time.time() - t0) / 60
     return {
         "file": args.out,
