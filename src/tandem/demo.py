@@ -1,4 +1,8 @@
-"""The main job until the scheduler exists: a scripted bimanual pick-and-place, rendered."""
+"""The main job: the shipped scheduler and skills on the two-object task, rendered.
+
+With no shipped scheduler checkpoint yet, it falls back to a scripted bimanual
+pick-and-place of one box, so `make demo` always shows the scene working.
+"""
 
 from __future__ import annotations
 
@@ -17,10 +21,14 @@ from tandem.sim.render import SimRenderer, write_video
 
 @dataclass
 class DemoArgs:
-    """Render a scripted squeeze-lift-carry-place of one box into the bin to an MP4."""
+    """Run the shipped scheduler on the two-object task (or a scripted pick-place) and render it."""
 
     out: str = "runs/demo/rollout.mp4"
-    """Where the video goes."""
+    """Where the video goes; the schedule chart goes beside it as schedule.png."""
+    scheduler: str = "checkpoints/scheduler/ours"
+    skills: str = "checkpoints/skills"
+    episodes: int = 4
+    objects: int = 2
     seconds: float = 8.5
     seed: int = 0
     camera: str = "front"
@@ -30,6 +38,48 @@ class DemoArgs:
 
 
 def run_demo(args: DemoArgs) -> Path:
+    if (Path(args.scheduler) / "model.safetensors").exists() and Path(args.skills).exists():
+        return run_scheduler_demo(args)
+    print(f"no scheduler checkpoint at {args.scheduler}: rendering a scripted pick-and-place instead")
+    return run_scripted_demo(args)
+
+
+def run_scheduler_demo(args: DemoArgs) -> Path:
+    """The shipped scheduler on ``args.episodes`` held-out layouts; env 0 is filmed."""
+    from tandem.scheduler.policy import LearnedScheduler
+    from tandem.task.executor import Executor
+    from tandem.task.layouts import task_layouts
+    from tandem.task.library import SkillLibrary
+    from tandem.viz.gantt import plot_schedule
+
+    library = SkillLibrary.load(args.skills)
+    ex = Executor(library, n_objects=args.objects, num_envs=args.episodes, seed=args.seed)
+    layouts = task_layouts(ex.scene, "eval", 100 + args.seed, 0, args.episodes)
+    renderer = SimRenderer(ex.env.backend, 0, camera=args.camera, height=args.height, width=args.width)
+    frames = [renderer.frame()]
+    results = ex.run(
+        LearnedScheduler.load(args.scheduler),
+        layouts,
+        progress=True,
+        on_step=lambda _ex: frames.append(renderer.frame()),
+    )
+    renderer.close()
+    path = write_video(args.out, frames, fps=ex.cfg.policy_hz)
+    chart = plot_schedule(
+        results[0].schedule,
+        Path(args.out).with_name("schedule.png"),
+        title=f"ours, {args.objects} objects: {'success' if results[0].success else 'failure'}, {results[0].ed:.1f} s",
+        time_limit=ex.time_limit,
+    )
+    sr = np.mean([r.success for r in results])
+    cp = np.mean([r.cp for r in results])
+    ed = np.mean([r.ed for r in results])
+    print(f"{args.episodes} episodes, {args.objects} objects: SR {sr:.2f}  CP {cp:.2f}  ED {ed:.1f} s")
+    print(f"schedule chart: {chart}")
+    return path
+
+
+def run_scripted_demo(args: DemoArgs) -> Path:
     cfg = EnvConfig(num_envs=1, scene=SceneConfig(n_boxes=1))
     env = BimanualEnv(cfg, seed=args.seed)
     layout = sample_layout(np.random.default_rng(args.seed), cfg.scene, regions=("shared",))
