@@ -165,6 +165,9 @@ class BiPickPlaceConfig:
     force: float = 1.0
     """Extra shaping: squeeze force near ``squeeze_target``; full once the box is placed. At 0.3
     the policy learned to hover its pads 2 cm off the faces and never squeezed."""
+    carry: float = 3.0
+    """Extra shaping, per m/s: the lifted box's speed towards its target in xy (capped at
+    0.5 m/s). Without it the policy lifted every box but stalled 0.4 m from the bin."""
     grasp: GraspConfig = field(default_factory=lambda: GraspConfig(max_depth=0.02))
     rewards: RewardScales = field(default_factory=lambda: RewardScales(rot=0.5, success=4.0, sigma_pos_coarse=0.5))
     env: EnvConfig = field(default_factory=lambda: EnvConfig(scene=SceneConfig(n_boxes=1)))
@@ -234,6 +237,10 @@ class BiPickPlaceSpec:
         terms["r_lift"] = cfg.lift * lift
         squeeze = np.where(placed, 1.0, squeeze_force_term(force, cfg.squeeze_target, cfg.squeeze_limit))
         terms["r_force"] = cfg.force * squeeze
+        to_target = (view.omega[:, :2] - box[:, :2]) / np.maximum(d_xy[:, None], 1e-6)
+        v_toward = np.sum(obs["box_linvel"][:, 0, :2] * to_target, axis=1)
+        lifted = (bottom > 0.03) & squeezing & ~over_target
+        terms["r_carry"] = cfg.carry * np.clip(v_toward, -0.5, 0.5) * lifted
         in_bin_xy = (np.abs(box[:, :2] - np.asarray(scene.bin_center)) < scene.bin_inner / 2).all(1)
         tilted = np.abs(obs["box_quat"][:, 0, 1:3]).max(1) > np.sin(0.35 / 2)  # > 0.35 rad roll/pitch
         dropped = tilted | ((bottom < 0.005) & ~in_bin_xy & (obs["box_linvel"][:, 0, 2] < -0.3))
@@ -369,7 +376,15 @@ class BiPushSpec:
         d_p = np.linalg.norm(view.omega - box[:, :2], axis=1)
         success = d_p < SUCCESS_POS
         terms = reward_terms(cfg.rewards, pad_face_distance(view), d_p, np.zeros_like(d_p), success, power)
-        terms["r_force"] = cfg.force * squeeze_force_term(obs["pad_force"], cfg.squeeze_target, cfg.squeeze_limit)
+        terms["r_force"] = cfg.force * squeeze
+        to_target = (view.omega[:, :2] - box[:, :2]) / np.maximum(d_xy[:, None], 1e-6)
+        v_toward = np.sum(obs["box_linvel"][:, 0, :2] * to_target, axis=1)
+        lifted = (bottom > 0.03) & squeezing & ~over_target
+        terms["r_carry"] = (
+            cfg.carry
+            * np.clip(v_toward, -0.5, 0.5)
+            * lifted_force_term(obs["pad_force"], cfg.squeeze_target, cfg.squeeze_limit)
+        )
         tilted = np.abs(obs["box_quat"][:, 0, 1:3]).max(1) > np.sin(0.35 / 2)
         off = off_table_mask(box, scene.table_x, scene.table_half_width)
         return StepScore(terms=terms, success=success, dropped=tilted, off_table=off)
