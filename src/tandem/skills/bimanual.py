@@ -376,15 +376,7 @@ class BiPushSpec:
         d_p = np.linalg.norm(view.omega - box[:, :2], axis=1)
         success = d_p < SUCCESS_POS
         terms = reward_terms(cfg.rewards, pad_face_distance(view), d_p, np.zeros_like(d_p), success, power)
-        terms["r_force"] = cfg.force * squeeze
-        to_target = (view.omega[:, :2] - box[:, :2]) / np.maximum(d_xy[:, None], 1e-6)
-        v_toward = np.sum(obs["box_linvel"][:, 0, :2] * to_target, axis=1)
-        lifted = (bottom > 0.03) & squeezing & ~over_target
-        terms["r_carry"] = (
-            cfg.carry
-            * np.clip(v_toward, -0.5, 0.5)
-            * lifted_force_term(obs["pad_force"], cfg.squeeze_target, cfg.squeeze_limit)
-        )
+        terms["r_force"] = cfg.force * squeeze_force_term(obs["pad_force"], cfg.squeeze_target, cfg.squeeze_limit)
         tilted = np.abs(obs["box_quat"][:, 0, 1:3]).max(1) > np.sin(0.35 / 2)
         off = off_table_mask(box, scene.table_x, scene.table_half_width)
         return StepScore(terms=terms, success=success, dropped=tilted, off_table=off)
