@@ -7,6 +7,7 @@ Copies the policy (safetensors), normalisation (JSON), resolved config and train
 
 from __future__ import annotations
 
+import json
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,6 +15,7 @@ from typing import Annotated
 
 import tyro
 
+from tandem.config import atomic_write_text
 from tandem.skills.evaluate import EvalSkillArgs, evaluate_skill
 from tandem.viz.curves import plot_training_curve
 
@@ -54,7 +56,8 @@ def ship_skill(args: ShipSkillArgs) -> dict:
             json=str(tmp / "eval.json"),
         )
     )
-    (tmp / "eval.json").write_text((tmp / "eval.json").read_text().replace(str(tmp), str(out)))
+    result["checkpoint"] = str(out)
+    atomic_write_text(tmp / "eval.json", json.dumps(result, indent=2) + "\n")
     if out.exists():
         shutil.rmtree(out)
     tmp.rename(out)

@@ -121,6 +121,7 @@ def export_policy(model: PPO, venv: VecNormalize, run_dir: Path) -> None:
     state = {k: v.detach().cpu().contiguous() for k, v in model.policy.state_dict().items()}
     tmp = run_dir / ".policy.safetensors.tmp"
     save_file(state, str(tmp))
+    os.chmod(tmp, 0o644)
     os.replace(tmp, run_dir / "policy.safetensors")
     rms = venv.obs_rms
     atomic_write_text(
