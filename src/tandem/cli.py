@@ -117,6 +117,8 @@ class TrainSkillCmd:
     """Continue from run_dir/resume/ after an interruption."""
     num_envs: int = 128
     ppo: PPOConfig = field(default_factory=PPOConfig)
+    note: str = ""
+    """Free text kept in the run's config.json (e.g. why a run was resumed with changed code)."""
 
 
 def _train_skill(cmd: TrainSkillCmd) -> None:
@@ -137,6 +139,7 @@ def _train_skill(cmd: TrainSkillCmd) -> None:
         "num_envs": cmd.num_envs,
         "skill_config": to_dict(skill_cfg),
         "ppo": to_dict(cmd.ppo),
+        "note": cmd.note,
     }
     task = registry.make_task(cmd.name, skill_cfg, seed=cmd.ppo.seed, num_envs=cmd.num_envs)
     train(task, cmd.ppo, run_dir, resume=cmd.resume, config_dict=meta)
