@@ -168,10 +168,11 @@ class BiPickPlaceConfig:
     carry: float = 3.0
     """Extra shaping, per m/s: the lifted box's speed towards its target in xy (capped at
     0.5 m/s). Without it the policy lifted every box but stalled 0.4 m from the bin."""
-    place: float = 1.0
+    place: float = 2.0
     """Extra shaping: once over the target, the box's height closeness to the target's,
-    1 - tanh(dz / 0.15). Without it the policy carried boxes over the bin and held them there,
-    0.35 m up: the paper's 0.05 m position term is flat that far away."""
+    linear over 0.5 m. Without it the policy carried boxes over the bin and held them there,
+    0.35-0.45 m up (the paper's 0.05 m position term is flat that far away, and so was a
+    1 - tanh(dz / 0.15) version of this term)."""
     grasp: GraspConfig = field(default_factory=lambda: GraspConfig(max_depth=0.02))
     rewards: RewardScales = field(default_factory=lambda: RewardScales(rot=0.5, success=4.0, sigma_pos_coarse=0.5))
     env: EnvConfig = field(default_factory=lambda: EnvConfig(scene=SceneConfig(n_boxes=1)))
@@ -246,7 +247,7 @@ class BiPickPlaceSpec:
         lifted = (bottom > 0.03) & squeezing & ~over_target
         terms["r_carry"] = cfg.carry * np.clip(v_toward, -0.5, 0.5) * lifted
         dz = np.abs(box[:, 2] - view.omega[:, 2])
-        terms["r_place"] = cfg.place * over_target * tanh_kernel(dz, 0.15)
+        terms["r_place"] = cfg.place * over_target * (1.0 - np.minimum(dz, 0.5) / 0.5)
         in_bin_xy = (np.abs(box[:, :2] - np.asarray(scene.bin_center)) < scene.bin_inner / 2).all(1)
         tilted = np.abs(obs["box_quat"][:, 0, 1:3]).max(1) > np.sin(0.35 / 2)  # > 0.35 rad roll/pitch
         dropped = tilted | ((bottom < 0.005) & ~in_bin_xy & (obs["box_linvel"][:, 0, 2] < -0.3))
