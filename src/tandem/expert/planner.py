@@ -38,6 +38,13 @@ PUSH, ROTATE, BI_PUSH, BI_ROTATE, BI_PICK = (
 )
 
 
+NEAR_SHARED = 0.15
+"""A box this close outside the shared region (m) is slid in by both arms (bi_push)."""
+SHARED_SLACK = 0.04
+"""The expert treats a box this close outside the shared region as in it (m): the bimanual
+skills handle it, while a push from the gap between regions is outside what push learned."""
+
+
 class Mode(StrEnum):
     PARALLEL = "parallel"
     SEQUENTIAL = "sequential"
@@ -59,7 +66,7 @@ class Style:
 @dataclass(frozen=True)
 class ExpertConfig:
     mode: Mode = Mode.PARALLEL
-    push_margin: float = 0.05
+    push_margin: float = 0.06
     """Push targets lie this far inside the shared region's edges, m."""
     yaw_jitter: float = 0.05
     """Rotate targets: 0 +- this, rad."""
@@ -86,7 +93,9 @@ class Expert:
             self.rngs[int(e)] = rng
             self.styles[int(e)] = Style(
                 order=rng.permutation(k),
-                aligner=rng.choice([-1, -1, LEFT, RIGHT], size=k),
+                # Single-arm rotate in the shared region moved boxes out of it in trials; the
+                # one-arm variety comes from pre-aligning in an arm's own region instead.
+                aligner=np.full(k, -1),
                 prealign=bool(rng.random() < 0.5),
             )
 
@@ -94,9 +103,17 @@ class Expert:
     def _symbols(self, obs: dict, j: int):
         pos = obs["box_pos"][j]
         region = []
+        sh = self.scene.shared
+        m = SHARED_SLACK
         for p in pos[:, :2]:
-            if self.scene.shared.contains(p):
+            gap = np.linalg.norm(
+                np.maximum([sh.x[0] - p[0], 0, p[0] - sh.x[1]], 0).max() * np.array([1.0, 0.0])
+                + np.maximum([sh.y[0] - p[1], 0, p[1] - sh.y[1]], 0).max() * np.array([0.0, 1.0])
+            )
+            if gap <= m:
                 region.append("shared")
+            elif gap <= NEAR_SHARED:
+                region.append("near")
             elif self.scene.left_only.contains(p) or (p[1] > 0 and _near(p, self.scene, LEFT)):
                 region.append("left")
             elif self.scene.right_only.contains(p) or (p[1] <= 0 and _near(p, self.scene, RIGHT)):
@@ -105,7 +122,9 @@ class Expert:
                 region.append("left" if p[1] > 0 else "right")
         aligned = np.abs(obs["box_yaw"][j]) < ALIGN_TOL * 0.8
         inside = in_bin(obs["box_pos"][j], obs["box_size"][j], self.scene)
-        return region, aligned, inside
+        # A box knocked onto an edge (rolled or pitched) is beyond every skill: leave it.
+        tilted = np.abs(obs["box_quat"][j][:, 1:3]).max(1) > np.sin(0.35 / 2)
+        return region, aligned, inside | tilted
 
     # ------------------------------------------------------------------ decisions
     def decide(self, req: DecisionRequest) -> Decision:
@@ -134,7 +153,11 @@ class Expert:
         # The next step each object needs: (skill, arm or None for both).
         needs = {}
         for k in todo:
-            if region[k] != "shared":
+            if region[k] == "near":
+                # Just outside the shared region (where a one-arm push has not been trained to
+                # start): both arms slide it in.
+                needs[k] = (BI_PUSH, None) if not pushing else None
+            elif region[k] != "shared":
                 arm = LEFT if region[k] == "left" else RIGHT
                 if not shared_busy:
                     needs[k] = (PUSH, arm)
@@ -148,6 +171,9 @@ class Expert:
             else:
                 needs[k] = (BI_PICK, None)
         if mode is Mode.SINGLE_ARM:
+            for k in needs:
+                if needs[k] is not None and needs[k][0] == BI_PUSH:
+                    needs[k] = (PUSH, RIGHT)
             needs = {k: (s, RIGHT) for k, v in needs.items() if v is not None for s in [v[0]] if s in (PUSH, ROTATE)}
             needs = {k: v for k, v in needs.items() if region[k] != "left"}
         if mode is Mode.SEQUENTIAL and busy.any():
