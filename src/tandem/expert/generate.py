@@ -61,9 +61,12 @@ def generate(args: GenDemosArgs, library: SkillLibrary | None = None, progress: 
     probe = Executor(library, n_objects=args.objects, num_envs=1)
     meta = {
         "env_config": to_dict(probe.cfg),
-        "skill_checkpoints": {n: policy_sha256(Path(args.skills) / n) for n in library.skills}
-        if (Path(args.skills) / next(iter(library.skills))).exists()
-        else {n: "none" for n in library.skills},
+        "skill_checkpoints": {
+            n: policy_sha256(Path(args.skills) / n / "policy.safetensors")
+            if (Path(args.skills) / n / "policy.safetensors").is_file()
+            else "not-from-a-checkpoint"
+            for n in library.skills
+        },
         "mode": str(args.mode.value),
         "n_objects": args.objects,
         "seed": args.seed,

@@ -106,10 +106,7 @@ class Expert:
         sh = self.scene.shared
         m = SHARED_SLACK
         for p in pos[:, :2]:
-            gap = np.linalg.norm(
-                np.maximum([sh.x[0] - p[0], 0, p[0] - sh.x[1]], 0).max() * np.array([1.0, 0.0])
-                + np.maximum([sh.y[0] - p[1], 0, p[1] - sh.y[1]], 0).max() * np.array([0.0, 1.0])
-            )
+            gap = np.hypot(max(sh.x[0] - p[0], 0.0, p[0] - sh.x[1]), max(sh.y[0] - p[1], 0.0, p[1] - sh.y[1]))
             if gap <= m:
                 region.append("shared")
             elif gap <= NEAR_SHARED:
