@@ -38,6 +38,8 @@ PUSH, ROTATE, BI_PUSH, BI_ROTATE, BI_PICK = (
 )
 
 
+REST_RADIUS = 0.2
+"""Pads farther than this from their rest pose (m) return to it before a one-arm skill."""
 NEAR_SHARED = 0.15
 """A box this close outside the shared region (m) is slid in by both arms (bi_push)."""
 SHARED_SLACK = 0.04
@@ -84,6 +86,7 @@ class Expert:
         self.styles: dict[int, Style] = {}
         self.rngs: dict[int, np.random.Generator] = {}
         self.episode = 0
+        self.rest: dict[int, np.ndarray] = {}
 
     def reset(self, env_ids: np.ndarray, layouts: list[Layout]) -> None:
         for e, lay in zip(env_ids, layouts, strict=True):
@@ -135,6 +138,11 @@ class Expert:
 
     def _decide_one(self, e, j, req, skill, obj, omega) -> None:
         style, rng = self.styles[e], self.rngs[e]
+        if req.time[j] == 0.0:
+            self.rest[e] = req.obs["ee_pos"][j].copy()
+        # An arm left far from its rest pose by a bimanual skill first waits (and so returns to
+        # rest) before a one-arm skill: those were trained starting from rest.
+        far = np.linalg.norm(req.obs["ee_pos"][j] - self.rest[e], axis=1) > REST_RADIUS
         region, aligned, inside = self._symbols(req.obs, j)
         free = req.free[j]
         mode = self.cfg.mode
@@ -153,11 +161,13 @@ class Expert:
             if region[k] == "near":
                 # Just outside the shared region (where a one-arm push has not been trained to
                 # start): both arms slide it in.
-                needs[k] = (BI_PUSH, None) if not pushing else None
+                needs[k] = (BI_PUSH, None) if not (pushing or shared_busy) else None
+                shared_busy = True
             elif region[k] != "shared":
                 arm = LEFT if region[k] == "left" else RIGHT
                 if not shared_busy:
                     needs[k] = (PUSH, arm)
+                    shared_busy = True  # the next box waits or pre-aligns: one box at a time
                 elif not aligned[k] and style.prealign and mode is not Mode.SEQUENTIAL:
                     needs[k] = (ROTATE, arm)
                 else:
@@ -189,6 +199,9 @@ class Expert:
                     return
                 continue
             if free[arm] and not assigned[arm]:
+                if far[arm]:
+                    assigned[arm] = True  # wait: back to rest first
+                    continue
                 skill[arm], obj[arm] = s, k
                 omega[arm] = self._omega(s, k, req, j, rng)
                 assigned[arm] = True

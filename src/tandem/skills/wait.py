@@ -1,18 +1,12 @@
-"""The scripted ``wait`` skill: an arm holds its pad where it is (not learned).
+"""The scripted ``wait`` skill (not learned): an arm returns to its rest pose and holds it.
 
 It occupies one arm, takes no omega, never fails, and ends when the executor says so (or at
-its time limit). Its "policy" keeps the arm's current pose target unchanged.
+its time limit). The rest pose is where the arm's pad starts an episode; every learned skill
+was trained from there, so a wait also readies the arm for its next skill.
 """
 
 from __future__ import annotations
 
-import numpy as np
-
 NAME = "wait"
-TIMEOUT_S = 1.0
-"""A wait re-plans after this long unless the executor ends it sooner, s."""
-
-
-def wait_targets(target_pos: np.ndarray, target_yaw: np.ndarray, arm: int) -> tuple[np.ndarray, np.ndarray]:
-    """The waiting arm's targets [N, 3] and yaw [N]: the ones it already has."""
-    return target_pos[:, arm].copy(), target_yaw[:, arm].copy()
+TIMEOUT_S = 0.5
+"""A wait re-plans after this long unless the other arm's skill ends first, s."""

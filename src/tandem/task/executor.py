@@ -12,8 +12,9 @@ Rules for invalid choices (never a crash):
    otherwise each arm that chose a bimanual skill waits instead.
 3. A skill on an object that is already in the bin, or on an object id that does not exist,
    or an unknown skill id, becomes ``wait``.
-4. ``wait`` holds the arm still for ``WAIT_S`` or until the other arm's skill ends, whichever
-   is first, and then asks again.
+4. ``wait`` brings the arm's pad back to its rest pose above the table (where every skill
+   was trained to start) and holds it there, for ``WAIT_S`` or until the other arm's skill
+   ends, whichever is first, and then asks again.
 
 A skill ends on success (its own criterion, on the dimensions omega sets), on its timeout, or
 on failure (object dropped or off the table); the outcome is recorded in the schedule.
@@ -31,13 +32,13 @@ from tqdm import tqdm
 from tandem.config import EnvConfig, SceneConfig
 from tandem.envs.batched import BimanualEnv
 from tandem.envs.layout import Layout
+from tandem.skills import wait
 from tandem.skills.task import LEFT, RIGHT, make_view, mirror_targets
 from tandem.task.library import BIMANUAL, OMEGA_DIM, OMEGA_USED, SKILLS, WAIT, SkillLibrary
 from tandem.task.metrics import completion_progress, in_bin, object_stage, task_success
 from tandem.task.observation import History, task_observation
 
-WAIT_S = 0.5
-"""A wait re-plans after this long unless the other arm's skill ends first, s."""
+WAIT_S = wait.TIMEOUT_S
 TIME_LIMITS = {1: 10.0, 2: 20.0}
 """Task time limits by number of objects, s (the paper's)."""
 
@@ -153,6 +154,8 @@ class Executor:
         ids = np.arange(n)
         env.reset(ids, layouts)
         scheduler.reset(ids, layouts)
+        self.rest_pos = env.target_pos.copy()
+        self.rest_yaw = env.target_yaw.copy()
         dt = env.dt
         max_steps = int(round(self.time_limit / dt))
         self.skill = np.full((n, 2), -1)
@@ -299,6 +302,9 @@ class Executor:
     def _act(self, obs: dict) -> None:
         pos = self.env.target_pos.copy()
         yaw = self.env.target_yaw.copy()
+        waiting = self.skill == WAIT
+        pos[waiting] = self.rest_pos[waiting]
+        yaw[waiting] = self.rest_yaw[waiting]
         for name, arm, e in self._groups():
             spec = self.specs[name]
             view = self._view(name, arm, e, obs)
