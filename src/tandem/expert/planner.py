@@ -222,6 +222,12 @@ class Expert:
             om[0] = sc.bin_center[0] + rng.uniform(-cfg.bin_jitter, cfg.bin_jitter)
             om[1] = sc.bin_center[1] + rng.uniform(-cfg.bin_jitter, cfg.bin_jitter)
             om[2] = sc.bin_wall_thickness + size[2] / 2
+            # Onto the box already in the bin, if there is one (two boxes do not fit side by side).
+            pos, sizes = req.obs["box_pos"][j], req.obs["box_size"][j]
+            inside = in_bin(pos, sizes, sc)
+            for other in range(len(pos)):
+                if other != k and inside[other]:
+                    om[2] = max(om[2], pos[other, 2] + sizes[other, 2] / 2 + size[2] / 2 + 0.005)
             om[3] = rng.uniform(-cfg.yaw_jitter, cfg.yaw_jitter)
         return om
 

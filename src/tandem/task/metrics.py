@@ -4,7 +4,8 @@ Stages of one object, in their optimal order (the order the task has to achieve 
 
 1. ``reachable``: the object's centre is in the shared region (both arms reach it);
 2. ``aligned``: its yaw is within 0.1 rad of a lifting yaw (0 modulo pi/2);
-3. ``in_bin``: it rests inside the bin.
+3. ``in_bin``: it rests inside the bin (on its floor, or on the other box: two boxes do not
+   fit side by side, so the second is stacked).
 
 An object reaches stage k when stages 1..k all hold at once; an object in the bin has all
 three (it was necessarily lifted from the shared region). A stage that already holds at the
@@ -28,11 +29,17 @@ REST_SPEED = 0.05
 """At rest: linear speed below this, m/s."""
 
 
+STACK_CLEARANCE = 0.20
+"""A box counts as set down in the bin while its bottom is below this height, m: on the bin
+floor, or on a box already in the bin. The bin (0.40 m inside) cannot hold two 0.2-0.3 m boxes
+side by side, so the two-object task stacks them."""
+
+
 def in_bin(box_pos: np.ndarray, box_size: np.ndarray, scene: SceneConfig) -> np.ndarray:
-    """[..., K] bool: box centres [..., K, 3] inside the bin's walls and low (set down in it)."""
+    """[..., K] bool: box centres [..., K, 3] inside the bin's walls, set down (see STACK_CLEARANCE)."""
     half = scene.bin_inner / 2
     d = np.abs(box_pos[..., :2] - np.asarray(scene.bin_center))
-    low = box_pos[..., 2] < scene.bin_wall_thickness + box_size[..., 2] / 2 + 0.03
+    low = box_pos[..., 2] - box_size[..., 2] / 2 < STACK_CLEARANCE
     return (d < half).all(-1) & low
 
 
