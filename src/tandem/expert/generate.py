@@ -9,6 +9,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 from tqdm import tqdm
 
@@ -34,7 +35,8 @@ class GenDemosArgs:
     """1 or 2 objects."""
     n: int = 1000
     """Successful demos the file should hold when done."""
-    mode: Mode = Mode.PARALLEL
+    mode: Literal["parallel", "sequential", "single-arm"] = "parallel"
+    """The expert's mode (see tandem.expert.planner)."""
     out: str = "runs/demos/demos.hdf5"
     num_envs: int = 64
     seed: int = 0
@@ -55,6 +57,7 @@ def keep(result: EpisodeResult, mode: Mode) -> bool:
 
 
 def generate(args: GenDemosArgs, library: SkillLibrary | None = None, progress: bool = True) -> dict:
+    mode = Mode(args.mode)
     if args.objects not in (1, 2):
         raise ValueError(f"--objects {args.objects!r}: accepted 1 or 2")
     library = library or SkillLibrary.load(args.skills)
@@ -67,7 +70,7 @@ def generate(args: GenDemosArgs, library: SkillLibrary | None = None, progress: 
             else "not-from-a-checkpoint"
             for n in library.skills
         },
-        "mode": str(args.mode.value),
+        "mode": mode.value,
         "n_objects": args.objects,
         "seed": args.seed,
         "code_version": git_commit(),
@@ -95,9 +98,9 @@ def generate(args: GenDemosArgs, library: SkillLibrary | None = None, progress: 
             low_level_every=args.low_level_every,
         )
         layouts = task_layouts(ex.scene, "train", args.seed, first, args.num_envs)
-        expert = Expert(ex.scene, ExpertConfig(mode=args.mode), seed=args.seed * 104729 + first)
+        expert = Expert(ex.scene, ExpertConfig(mode=mode), seed=args.seed * 104729 + first)
         results = ex.run(expert, layouts, record_decisions=True)
-        kept = [(r, first + i) for i, r in enumerate(results) if keep(r, args.mode)]
+        kept = [(r, first + i) for i, r in enumerate(results) if keep(r, mode)]
         room = args.n - writer.total
         kept = kept[:room]
         writer.append([r for r, _ in kept], [i for _, i in kept], attempts=len(results))
