@@ -206,20 +206,16 @@ class BimanualEnv:
         b, ix = self.backend, self.idx
         return b.site_xpos[:, ix.ee], b.site_xmat[:, ix.ee].reshape(self.num_envs, 2, 3, 3)
 
-    def control_torques(self) -> np.ndarray:
-        """OSC torques [N, A, 7] for the current targets and state (compiled kernel)."""
+    def control_torques(self, rot_target: np.ndarray | None = None) -> np.ndarray:
+        """OSC torques [N, A, 7] for the current targets and state (compiled kernel).
+
+        ``rot_target`` [N, A, 3, 3], if given, is the target rotation already built from the
+        target yaws (``step`` builds it once per policy step).
+        """
         b = self.backend
+        rot_t = yaw_down_rotation(self.target_yaw) if rot_target is None else rot_target
         return self._osc(
-            b.qpos,
-            b.qvel,
-            b.M,
-            b.qfrc_bias,
-            b.xaxis,
-            b.xanchor,
-            b.site_xpos,
-            b.site_xmat,
-            self.target_pos,
-            yaw_down_rotation(self.target_yaw),
+            b.qpos, b.qvel, b.M, b.qfrc_bias, b.xaxis, b.xanchor, b.site_xpos, b.site_xmat, self.target_pos, rot_t
         )
 
     def control_torques_reference(self) -> np.ndarray:
@@ -251,18 +247,7 @@ class BimanualEnv:
         failed = np.zeros(self.num_envs, dtype=bool)
         rot_t = yaw_down_rotation(self.target_yaw)
         for _ in range(self.cfg.controls_per_policy):
-            tau = self._osc(
-                b.qpos,
-                b.qvel,
-                b.M,
-                b.qfrc_bias,
-                b.xaxis,
-                b.xanchor,
-                b.site_xpos,
-                b.site_xmat,
-                self.target_pos,
-                rot_t,
-            )
+            tau = self.control_torques(rot_t)
             b.ctrl[:, ix.act] = tau
             self.last_torque[:] = tau
             bad = b.step(n_sub)

@@ -78,6 +78,25 @@ def angle_diff(a: np.ndarray, b: np.ndarray, period: float = 2 * np.pi) -> np.nd
     return np.abs(d)
 
 
+# ---------------------------------------------------------------------------- goal sampling
+def goal_in_region(rng: np.random.Generator, rect, start_xy: np.ndarray, min_distance: float) -> np.ndarray:
+    """A goal (x, y) uniform in ``rect``, redrawn (up to 100 times) until ``min_distance`` from start."""
+    for _ in range(100):
+        g = np.array([rng.uniform(*rect.x), rng.uniform(*rect.y)])
+        if np.linalg.norm(g - start_xy) >= min_distance:
+            break
+    return g
+
+
+def start_yaw_needing_turn(rng: np.random.Generator, yaw: float, target: float, min_turn: float) -> float:
+    """``yaw``, redrawn (up to 100 times) until it is at least ``min_turn`` from ``target`` mod pi/2."""
+    for _ in range(100):
+        if angle_diff(yaw, target, np.pi / 2) >= min_turn:
+            break
+        yaw = rng.uniform(-np.pi / 4, np.pi / 4)
+    return yaw
+
+
 # ---------------------------------------------------------------------------- mirroring
 _Q_SIGN = np.array([1.0, -1.0, 1.0, -1.0])  # reflection y -> -y acts on (w, x, y, z) so
 _Y_SIGN = np.array([1.0, -1.0, 1.0])

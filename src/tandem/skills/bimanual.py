@@ -18,7 +18,16 @@ import numpy as np
 
 from tandem.config import EnvConfig, SceneConfig
 from tandem.envs.layout import sample_layout
-from tandem.skills.base import SUCCESS_POS, SUCCESS_ROT, RewardScales, angle_diff, reward_terms, tanh_kernel
+from tandem.skills.base import (
+    SUCCESS_POS,
+    SUCCESS_ROT,
+    RewardScales,
+    angle_diff,
+    goal_in_region,
+    reward_terms,
+    start_yaw_needing_turn,
+    tanh_kernel,
+)
 from tandem.skills.task import LEFT, RIGHT, StepScore, View, off_table_mask
 
 SIDE = np.array([1.0, -1.0])
@@ -293,10 +302,7 @@ class BiRotateSpec:
         scene = self.cfg.env.scene
         target = rng.uniform(-self.cfg.target_yaw, self.cfg.target_yaw)
         lay = sample_layout(rng, scene, regions=("shared",))
-        for _ in range(100):
-            if angle_diff(lay.yaw[0], target, np.pi / 2) >= self.cfg.min_turn:
-                break
-            lay.yaw[0] = rng.uniform(-np.pi / 4, np.pi / 4)
+        lay.yaw[0] = start_yaw_needing_turn(rng, lay.yaw[0], target, self.cfg.min_turn)
         return lay, np.array([target])
 
     def features(self, view: View) -> np.ndarray:
@@ -362,12 +368,7 @@ class BiPushSpec:
     def sample(self, rng):
         scene = self.cfg.env.scene
         lay = sample_layout(rng, scene, regions=("shared",))
-        shared = scene.shared
-        for _ in range(100):
-            g = np.array([rng.uniform(*shared.x), rng.uniform(*shared.y)])
-            if np.linalg.norm(g - lay.pos[0, :2]) >= self.cfg.min_distance:
-                break
-        return lay, g
+        return lay, goal_in_region(rng, scene.shared, lay.pos[0, :2], self.cfg.min_distance)
 
     def features(self, view: View) -> np.ndarray:
         box = view.obs["box_pos"][:, 0]

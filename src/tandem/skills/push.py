@@ -20,7 +20,7 @@ import numpy as np
 
 from tandem.config import EnvConfig, SceneConfig
 from tandem.envs.layout import sample_layout
-from tandem.skills.base import SUCCESS_POS, RewardScales, reward_terms
+from tandem.skills.base import SUCCESS_POS, RewardScales, goal_in_region, reward_terms
 from tandem.skills.task import RIGHT, SkillTask, StepScore, View, off_table_mask
 
 
@@ -102,12 +102,7 @@ class PushSpec:
     def sample(self, rng):
         scene = self.cfg.env.scene
         lay = sample_layout(rng, scene, regions=(str(rng.choice(self.cfg.start_regions)),))
-        shared = scene.shared
-        for _ in range(100):
-            g = np.array([rng.uniform(*shared.x), rng.uniform(*shared.y)])
-            if np.linalg.norm(g - lay.pos[0, :2]) >= self.cfg.min_distance:
-                break
-        return lay, g
+        return lay, goal_in_region(rng, scene.shared, lay.pos[0, :2], self.cfg.min_distance)
 
     def prepush_point(self, view: View) -> np.ndarray:
         """Where the pad should be to push the box goal-wards: behind it, at push height [N, 3]."""

@@ -15,7 +15,14 @@ import numpy as np
 
 from tandem.config import EnvConfig, SceneConfig
 from tandem.envs.layout import sample_layout
-from tandem.skills.base import SUCCESS_ROT, RewardScales, angle_diff, reward_terms, tanh_kernel
+from tandem.skills.base import (
+    SUCCESS_ROT,
+    RewardScales,
+    angle_diff,
+    reward_terms,
+    start_yaw_needing_turn,
+    tanh_kernel,
+)
 from tandem.skills.push import single_arm_features, single_arm_targets
 from tandem.skills.task import RIGHT, StepScore, View, off_table_mask
 
@@ -64,10 +71,7 @@ class RotateSpec:
         scene = self.cfg.env.scene
         lay = sample_layout(rng, scene, regions=(str(rng.choice(self.cfg.start_regions)),))
         target = rng.uniform(-self.cfg.target_yaw, self.cfg.target_yaw)
-        for _ in range(100):
-            if angle_diff(lay.yaw[0], target, np.pi / 2) >= self.cfg.min_turn:
-                break
-            lay.yaw[0] = rng.uniform(-np.pi / 4, np.pi / 4)
+        lay.yaw[0] = start_yaw_needing_turn(rng, lay.yaw[0], target, self.cfg.min_turn)
         return lay, np.array([target, lay.pos[0, 0], lay.pos[0, 1]])
 
     def features(self, view: View) -> np.ndarray:
