@@ -9,7 +9,7 @@ from safetensors.torch import load_file
 from tandem.config import EnvConfig, SceneConfig
 from tandem.envs.batched import HOME, BimanualEnv
 from tandem.envs.layout import sample_layout
-from tandem.skills.base import RewardScales, angle_diff, mirror_action, mirror_observation, reward_terms
+from tandem.skills.base import RewardScales, angle_diff, mirror_observation, reward_terms
 
 
 def test_reward_terms_match_hand_computed_values():
@@ -69,8 +69,6 @@ def test_mirrored_state_gives_mirrored_observation_and_is_an_involution():
     back = mirror_observation(ma)
     for key in oa:
         np.testing.assert_allclose(back[key], oa[key], atol=1e-12, err_msg=key)
-    act = rng.uniform(-1, 1, (5, 4))
-    np.testing.assert_array_equal(mirror_action(mirror_action(act)), act)
 
 
 def test_push_task_goals_rewards_and_mirrored_arm():

@@ -58,27 +58,3 @@ def pick_place_targets(
     pos[..., 2] = np.maximum(h / 2, 0.055)[:, None] + lift + floor
     yaw = np.broadcast_to(side * -np.pi / 2, (n, 2)).copy()
     return pos, yaw
-
-
-def squeeze_lift_targets(
-    env: BimanualEnv, t: float, box_xy: np.ndarray, depth: float = 0.03
-) -> tuple[np.ndarray, np.ndarray]:
-    """A slow bimanual squeeze of box 0: approach (0-1 s), squeeze (1-2 s), lift (2-4 s), hold.
-
-    Pads face the two y faces of a box that started at ``box_xy`` [N, 2] with yaw 0; ``depth``
-    (m) is how far past each face the targets go, which sets the squeeze force through the OSC
-    stiffness (capped so the force stays ~20 N). Returns [N, 2, 3] and [N, 2].
-    """
-    obs = env.observe()
-    n = env.num_envs
-    box = box_xy
-    half_w = obs["box_size"][:, 0, 1] / 2
-    side = np.array([1.0, -1.0])
-    gap = np.where(t < 1.0, 0.06, -depth)
-    lift = np.clip((t - 2.0) / 2.0, 0.0, 1.0) * 0.15
-    pos = np.empty((n, 2, 3))
-    pos[..., 0] = box[:, None, 0]
-    pos[..., 1] = box[:, None, 1] + side * (half_w[:, None] + 0.01 + gap)
-    pos[..., 2] = obs["box_size"][:, None, 0, 2] / 2 + lift
-    yaw = np.broadcast_to(side * -np.pi / 2, (n, 2)).copy()
-    return pos, yaw

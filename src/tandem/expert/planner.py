@@ -3,14 +3,14 @@
 Symbolic state of each object: its region (left_only, right_only, shared, elsewhere), whether
 it is aligned for a lift (yaw within 0.1 rad of 0 modulo pi/2) and whether it is in the bin.
 What an object needs next, in order: into the shared region (``push`` by the arm that
-reaches it), aligned (``bi_rotate``, or ``rotate`` by one arm), into the bin
+reaches it, ``bi_push`` from just outside it), aligned (``bi_rotate``), into the bin
 (``bi_pick_place``). The expert re-reads the state at every decision, so a skill that fell
 short is simply planned again.
 
-Variety, drawn per episode: the order of the objects, who aligns an object (both arms, or
-one arm and which), whether a free arm pre-aligns an object in its own region while the
-other arm pushes, and omega sampled from ranges around the sound values (push targets in the
-middle of the shared region, lift yaws near 0, bin targets near the bin centre).
+Variety, drawn per episode: the order of the objects; whether a free arm pre-aligns an object
+in its own region (one-arm ``rotate``) while the other arm pushes; omega sampled from ranges
+around the sound values (push targets in the middle of the shared region, lift yaws near 0,
+bin targets near the bin centre).
 
 Modes:
 - ``parallel``: the paper's expert: single-arm skills on both arms at once where possible.
@@ -59,8 +59,6 @@ class Style:
 
     order: np.ndarray
     """Object priority, [K]."""
-    aligner: np.ndarray
-    """Per object: -1 both arms (bi_rotate), 0 left rotate, 1 right rotate."""
     prealign: bool
     """A free arm aligns an object in its own region while the other arm pushes."""
 
@@ -96,9 +94,6 @@ class Expert:
             self.rngs[int(e)] = rng
             self.styles[int(e)] = Style(
                 order=rng.permutation(k),
-                # Single-arm rotate in the shared region moved boxes out of it in trials; the
-                # one-arm variety comes from pre-aligning in an arm's own region instead.
-                aligner=np.full(k, -1),
                 prealign=bool(rng.random() < 0.5),
             )
 
@@ -173,14 +168,17 @@ class Expert:
                 else:
                     needs[k] = None  # waits for the shared region to clear
             elif not aligned[k]:
-                a = style.aligner[k]
-                needs[k] = (BI_ROTATE, None) if a < 0 else (ROTATE, int(a))
+                # Both arms align a box in the shared region: a one-arm rotate there moved boxes
+                # out of it in trials. One-arm rotates pre-align boxes in an arm's own region.
+                needs[k] = (BI_ROTATE, None)
             else:
                 needs[k] = (BI_PICK, None)
         if mode is Mode.SINGLE_ARM:
+            # One arm does the bimanual steps it can do alone; lifting it cannot.
+            one_arm = {BI_PUSH: PUSH, BI_ROTATE: ROTATE}
             for k in needs:
-                if needs[k] is not None and needs[k][0] == BI_PUSH:
-                    needs[k] = (PUSH, RIGHT)
+                if needs[k] is not None and needs[k][0] in one_arm:
+                    needs[k] = (one_arm[needs[k][0]], RIGHT)
             needs = {k: (s, RIGHT) for k, v in needs.items() if v is not None for s in [v[0]] if s in (PUSH, ROTATE)}
             needs = {k: v for k, v in needs.items() if region[k] != "left"}
         if mode is Mode.SEQUENTIAL and busy.any():

@@ -106,7 +106,7 @@ def mirror_observation(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """The observation of the mirror-image scene (about y = 0): arms swap, y and yaws flip.
 
     A single-arm skill trained on the right arm acts with the left arm by reading the
-    mirrored observation and mirroring its action back (:func:`mirror_action`).
+    mirrored observation; its pad targets are mirrored back (``skills.task.mirror_targets``).
     """
     signs = np.asarray(C.MIRROR_SIGNS)
     out = {}
@@ -132,8 +132,3 @@ def mirror_observation(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         else:
             out[key] = v
     return out
-
-
-def mirror_action(action: np.ndarray) -> np.ndarray:
-    """Mirror single-arm actions [..., 4] (dx, dy, dz, dyaw): dy and dyaw flip."""
-    return action * np.array([1.0, -1.0, 1.0, -1.0])

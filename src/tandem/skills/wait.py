@@ -7,6 +7,5 @@ was trained from there, so a wait also readies the arm for its next skill.
 
 from __future__ import annotations
 
-NAME = "wait"
 TIMEOUT_S = 0.5
 """A wait re-plans after this long unless the other arm's skill ends first, s."""
