@@ -256,7 +256,7 @@ def test_mujoco_detected_fault_flagged_and_reset(fault, log_in_tmp):
 @pytest.mark.parametrize("n_boxes", [1, 2])
 def test_layout_sampler_valid(n_boxes):
     scene = SceneConfig(n_boxes=n_boxes)
-    bin_half = scene.bin_inner / 2 + scene.bin_wall_thickness
+    bin_half = scene.bin_half + scene.bin_wall_thickness
     bin_xy = np.asarray(scene.bin_center)
     seen_regions = set()
     for seed in range(50):

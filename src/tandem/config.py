@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
 
+import numpy as np
+
 
 class ConfigError(ValueError):
     """A config value is out of its accepted range."""
@@ -62,6 +64,11 @@ class Rect:
         return Rect(x=self.x, y=(-self.y[1], -self.y[0]))
 
 
+BIN_PAD_CLEARANCE = 0.06
+"""Room kept between a box set into the bin and the bin wall across y, m: a pad (0.02 m)
+squeezes that face while the box goes down."""
+
+
 @dataclass(frozen=True)
 class SceneConfig:
     """Geometry of the table-top scene. The scene is mirror-symmetric about y = 0."""
@@ -77,7 +84,10 @@ class SceneConfig:
     bin_center: tuple[float, float] = (-0.30, 0.0)
     """Centre (x, y) of the bin on the table, m. y must be 0 to keep the scene symmetric."""
     bin_inner: float = 0.40
-    """Inside side length of the square bin, m."""
+    """Inside length of the bin along x, m."""
+    bin_inner_y: float = 0.84
+    """Inside length of the bin along y (between the arms), m: room for two of the largest
+    boxes side by side along the grasp axis, with space for a pad beside each face."""
     bin_wall_height: float = 0.10
     """Height of the bin walls above the table, m."""
     bin_wall_thickness: float = 0.02
@@ -107,11 +117,13 @@ class SceneConfig:
         _check_range("scene.box_friction", self.box_friction, 0.05, 3.0)
         _check(self.n_boxes in (1, 2), "scene.n_boxes", self.n_boxes, "1 or 2")
         _check(self.bin_inner > 0.05, "scene.bin_inner", self.bin_inner, "> 0.05 m")
+        _check(self.bin_inner_y > 0.05, "scene.bin_inner_y", self.bin_inner_y, "> 0.05 m")
         _check(
-            self.box_footprint[1] < self.bin_inner,
+            self.box_footprint[1] < min(self.bin_inner, self.bin_inner_y),
             "scene.box_footprint",
             self.box_footprint,
-            f"boxes smaller than the bin inside (scene.bin_inner = {self.bin_inner} m)",
+            f"boxes smaller than the bin inside (scene.bin_inner = {self.bin_inner} m, "
+            f"scene.bin_inner_y = {self.bin_inner_y} m)",
         )
         _check(self.bin_center[1] == 0.0, "scene.bin_center", self.bin_center, "y = 0 (symmetry)")
         _check(
@@ -134,6 +146,16 @@ class SceneConfig:
             self.shared,
             "a region symmetric about y = 0",
         )
+
+    def bin_slot_y(self, half_extent_y: np.ndarray | float) -> np.ndarray:
+        """Largest |y| of a box centre in the bin that leaves a pad room beside the box's
+        outer face (``BIN_PAD_CLEARANCE``), for boxes of this half extent along y, m."""
+        return self.bin_inner_y / 2 - BIN_PAD_CLEARANCE - np.asarray(half_extent_y, dtype=float)
+
+    @property
+    def bin_half(self) -> np.ndarray:
+        """Half inside lengths of the bin (x, y), m."""
+        return np.array([self.bin_inner / 2, self.bin_inner_y / 2])
 
     @property
     def right_only(self) -> Rect:

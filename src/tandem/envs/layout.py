@@ -49,7 +49,7 @@ def sample_layout(
     choices = REGIONS if regions is None else regions
     for name in choices:
         scene.region(name)  # raises on an unknown name
-    bin_half = scene.bin_inner / 2 + scene.bin_wall_thickness
+    bin_half = scene.bin_half + scene.bin_wall_thickness
     bin_xy = np.asarray(scene.bin_center)
     size = np.stack(
         [

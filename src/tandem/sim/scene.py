@@ -89,7 +89,7 @@ def _set_physics(spec: mujoco.MjSpec, physics: PhysicsConfig) -> None:
 
 def _add_bin(wb, scene: SceneConfig, friction, static: dict) -> None:
     cx, cy = scene.bin_center
-    half_in = scene.bin_inner / 2
+    hx, hy = scene.bin_half
     t = scene.bin_wall_thickness
     h = scene.bin_wall_height
     grey = (0.5, 0.5, 0.52, 1)
@@ -98,17 +98,16 @@ def _add_bin(wb, scene: SceneConfig, friction, static: dict) -> None:
         name=C.BIN_GEOMS[0],
         type=mujoco.mjtGeom.mjGEOM_BOX,
         pos=(0, 0, t / 2),
-        size=(half_in + t, half_in + t, t / 2),
+        size=(hx + t, hy + t, t / 2),
         rgba=grey,
         friction=friction,
         **static,
     )
-    off = half_in + t / 2
     walls = (
-        ((-off, 0), (t / 2, half_in + t)),
-        ((off, 0), (t / 2, half_in + t)),
-        ((0, -off), (half_in, t / 2)),
-        ((0, off), (half_in, t / 2)),
+        ((-hx - t / 2, 0), (t / 2, hy + t)),
+        ((hx + t / 2, 0), (t / 2, hy + t)),
+        ((0, -hy - t / 2), (hx, t / 2)),
+        ((0, hy + t / 2), (hx, t / 2)),
     )
     for name, ((px, py), (sx, sy)) in zip(C.BIN_GEOMS[1:], walls, strict=False):
         body.add_geom(

@@ -128,8 +128,9 @@ def pad_face_distance(view: View) -> np.ndarray:
     return np.linalg.norm(obs["ee_pos"] - faces, axis=-1).mean(1)
 
 
-def pregrasp_targets(view: View, gap: float = 0.03) -> tuple[np.ndarray, np.ndarray]:
-    """Pad targets beside the box's two faces across y, ``gap`` outside them, at mid height."""
+def pregrasp_targets(view: View, gap: float | np.ndarray = 0.03) -> tuple[np.ndarray, np.ndarray]:
+    """Pad targets beside the box's two faces across y, ``gap`` (scalar or [N]) outside them,
+    at mid height."""
     obs = view.obs
     box = obs["box_pos"][:, 0]
     byaw = obs["box_yaw"][:, 0]
@@ -137,7 +138,8 @@ def pregrasp_targets(view: View, gap: float = 0.03) -> tuple[np.ndarray, np.ndar
     axis = np.stack([-np.sin(byaw), np.cos(byaw), np.zeros_like(byaw)], -1)
     centre = box.copy()
     centre[:, 2] = np.maximum(centre[:, 2], GraspConfig().min_height)
-    pos = centre[:, None] + SIDE[None, :, None] * (half[:, None, None] + 0.01 + gap) * axis[:, None]
+    gap = np.broadcast_to(np.asarray(gap, dtype=float), half.shape)
+    pos = centre[:, None] + SIDE[None, :, None] * (half + 0.01 + gap)[:, None, None] * axis[:, None]
     return pos, byaw[:, None] + PAD_YAW_OFFSET[None]
 
 
@@ -159,7 +161,17 @@ class BiPickPlaceConfig:
     start_yaw: float = 0.15
     """Start yaws in [-start_yaw, start_yaw], rad: what bi_rotate leaves (within 0.1 rad) and more."""
     target_jitter: float = 0.03
-    """Targets: the bin centre +- this in x and y, m, resting on the bin floor."""
+    """Targets: the bin centre +- this in x, m, resting on the bin floor."""
+    target_across: bool = True
+    """Target y anywhere across the bin where a pad still fits beside the box
+    (``SceneConfig.bin_slot_y``): the two-object task sets boxes side by side. False: the bin
+    centre +- ``target_jitter``."""
+    warm_gap: tuple[float, float] = (-0.02, 0.04)
+    """Warm starts put the pads this far outside the box faces (negative: pressing in, as
+    bi_rotate leaves them), m, drawn per episode, with the grasp centre and yaw off by up to
+    ``warm_offset`` m and 10 times that in rad. Pick-ups after bi_rotate dropped 1 in 5
+    boxes while warm starts were only a 0.03 m gap."""
+    warm_offset: float = 0.02
     target_yaw: float = 0.1
     """Target yaws in [-target_yaw, target_yaw], rad."""
     release_force: float = 2.0
@@ -191,7 +203,15 @@ class BiPickPlaceSpec:
     warm_start_prob = 0.5
 
     def warm_start_targets(self, view: View):
-        return pregrasp_targets(view)
+        n = len(view.omega)
+        rng = self._warm_rng
+        gap = rng.uniform(*self.cfg.warm_gap, n)
+        pos, yaw = pregrasp_targets(view, gap=gap)
+        off = self.cfg.warm_offset
+        byaw = view.obs["box_yaw"][:, 0]
+        along = rng.uniform(-off, off, n)[:, None] * np.stack([np.cos(byaw), np.sin(byaw)], -1)
+        pos[:, :, :2] += along[:, None]
+        return pos, yaw + rng.uniform(-10 * off, 10 * off, n)[:, None]
 
     name = "bi_pick_place"
     bimanual = True
@@ -202,20 +222,20 @@ class BiPickPlaceSpec:
     def __init__(self, cfg: BiPickPlaceConfig):
         self.cfg = cfg
         self.timeout_s = cfg.timeout_s
+        self._warm_rng = np.random.default_rng(12345)
 
     def sample(self, rng):
         scene = self.cfg.env.scene
         lay = sample_layout(rng, scene, regions=("shared",), yaw_range=(-self.cfg.start_yaw, self.cfg.start_yaw))
         bx, by = scene.bin_center
         j = self.cfg.target_jitter
-        omega = np.array(
-            [
-                bx + rng.uniform(-j, j),
-                by + rng.uniform(-j, j),
-                scene.bin_wall_thickness + lay.size[0, 2] / 2,
-                rng.uniform(-self.cfg.target_yaw, self.cfg.target_yaw),
-            ]
-        )
+        yaw = rng.uniform(-self.cfg.target_yaw, self.cfg.target_yaw)
+        if self.cfg.target_across:
+            y_max = scene.bin_slot_y(box_extent_along(lay.size[:1], np.array([yaw]), np.pi / 2)[0])
+            y = rng.uniform(-y_max, y_max)
+        else:
+            y = by + rng.uniform(-j, j)
+        omega = np.array([bx + rng.uniform(-j, j), y, scene.bin_wall_thickness + lay.size[0, 2] / 2, yaw])
         return lay, omega
 
     def features(self, view: View) -> np.ndarray:
@@ -257,7 +277,7 @@ class BiPickPlaceSpec:
         terms["r_carry"] = cfg.carry * np.clip(v_toward, -0.5, 0.5) * lifted
         dz = np.abs(box[:, 2] - view.omega[:, 2])
         terms["r_place"] = cfg.place * over_target * (1.0 - np.minimum(dz, 0.5) / 0.5)
-        in_bin_xy = (np.abs(box[:, :2] - np.asarray(scene.bin_center)) < scene.bin_inner / 2).all(1)
+        in_bin_xy = (np.abs(box[:, :2] - np.asarray(scene.bin_center)) < scene.bin_half).all(1)
         tilted = np.abs(obs["box_quat"][:, 0, 1:3]).max(1) > np.sin(0.35 / 2)  # > 0.35 rad roll/pitch
         dropped = tilted | ((bottom < 0.005) & ~in_bin_xy & (obs["box_linvel"][:, 0, 2] < -0.3))
         off = off_table_mask(box, scene.table_x, scene.table_half_width)

@@ -37,7 +37,7 @@ side by side, so the two-object task stacks them."""
 
 def in_bin(box_pos: np.ndarray, box_size: np.ndarray, scene: SceneConfig) -> np.ndarray:
     """[..., K] bool: box centres [..., K, 3] inside the bin's walls, set down (see STACK_CLEARANCE)."""
-    half = scene.bin_inner / 2
+    half = scene.bin_half
     d = np.abs(box_pos[..., :2] - np.asarray(scene.bin_center))
     low = box_pos[..., 2] - box_size[..., 2] / 2 < STACK_CLEARANCE
     return (d < half).all(-1) & low
