@@ -260,6 +260,8 @@ class EnvConfig:
     """Episode length before truncation, s."""
     nthread: int = 0
     """C threads for the batch; 0 means one per CPU core."""
+    start_q_noise: float = 0.02
+    """Each episode starts both arms at the home posture +- this per joint (uniform), rad."""
     scene: SceneConfig = field(default_factory=SceneConfig)
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
     osc: OSCConfig = field(default_factory=OSCConfig)

@@ -21,7 +21,8 @@ box_quat       [N, K, 4]       box orientation (w, x, y, z)
 box_yaw        [N, K]          box yaw, wrapped to [-pi/4, pi/4) (square symmetry)
 box_linvel     [N, K, 3]       box linear velocity, world frame
 box_angvel     [N, K, 3]       box angular velocity, world frame
-box_size       [N, K, 3]       box full side lengths
+box_size       [N, K, 3]       box full side lengths along the axes of the wrapped yaw (x and y
+                               swap when the wrap turned the frame by an odd multiple of pi/2)
 time           [N]             seconds since the episode began
 =============  ==============  ================================================================
 """
@@ -173,7 +174,8 @@ class BimanualEnv:
             self._body_inertia[i, ix.box_body] = box_inertia(lay.mass, lay.size)
         b.set_const(ids)
         b.reset(ids)
-        noise = np.stack([self.rngs[i].uniform(-0.02, 0.02, (2, 7)) for i in ids])
+        qn = self.cfg.start_q_noise
+        noise = np.stack([self.rngs[i].uniform(-qn, qn, (2, 7)) for i in ids])
         q = HOME[None] + noise
         qpos = b.qpos
         qpos[ids[:, None, None], ix.qpos[None]] = q
@@ -277,6 +279,12 @@ class BimanualEnv:
         box_quat = b.xquat[:, ix.box_body]
         dof = ix.box_dof[:, None] + np.arange(6)
         bv = b.qvel[:, dof]
+        raw_yaw = quat_yaw(box_quat)
+        box_yaw = wrap_box_yaw(raw_yaw)
+        size = 2 * self._geom_size[:, ix.box_geom]
+        quarter_turns = np.rint((raw_yaw - box_yaw) / (np.pi / 2)).astype(np.int64)
+        odd = (quarter_turns % 2 == 1)[..., None]
+        size = np.where(odd, size[..., [1, 0, 2]], size)
         return {
             "q": b.qpos[:, ix.qpos],
             "qd": qd,
@@ -287,10 +295,10 @@ class BimanualEnv:
             "pad_force": b.sensordata[:, ix.touch],
             "box_pos": b.xpos[:, ix.box_body].copy(),
             "box_quat": box_quat.copy(),
-            "box_yaw": wrap_box_yaw(quat_yaw(box_quat)),
+            "box_yaw": box_yaw,
             "box_linvel": bv[..., :3],
             # A free joint's angular velocity is in the body frame; report it in the world frame.
             "box_angvel": (box_rot @ bv[..., 3:, None])[..., 0],
-            "box_size": 2 * self._geom_size[:, ix.box_geom],
+            "box_size": size,
             "time": self.step_count * self.dt,
         }

@@ -10,7 +10,8 @@ short is simply planned again.
 Variety, drawn per episode: the order of the objects; whether a free arm pre-aligns an object
 in its own region (one-arm ``rotate``) while the other arm pushes; omega sampled from ranges
 around the sound values (push targets in the middle of the shared region, lift yaws near 0,
-bin targets near the bin centre).
+bin targets across the bin: the first of two boxes on a side drawn per episode, the second
+beside it, a single box anywhere near the middle).
 
 Modes:
 - ``parallel``: the paper's expert: single-arm skills on both arms at once where possible.
@@ -28,6 +29,7 @@ import numpy as np
 
 from tandem.config import SceneConfig
 from tandem.envs.layout import Layout
+from tandem.skills.bimanual import box_extent_along
 from tandem.skills.task import LEFT, RIGHT
 from tandem.task.executor import Decision, DecisionRequest
 from tandem.task.library import OMEGA_DIM, WAIT, skill_id
@@ -41,7 +43,8 @@ PUSH, ROTATE, BI_PUSH, BI_ROTATE, BI_PICK = (
 REST_RADIUS = 0.2
 """Pads farther than this from their rest pose (m) return to it before a one-arm skill."""
 NEAR_SHARED = 0.15
-"""A box this close outside the shared region (m) is slid in by both arms (bi_push)."""
+"""A box this close outside the shared region (m), and not in a one-arm region, is slid in
+by both arms (bi_push). (From inside a one-arm region the far arm cannot reach its face.)"""
 SHARED_SLACK = 0.04
 """The expert treats a box this close outside the shared region as in it (m): the bimanual
 skills handle it, while a push from the gap between regions is outside what push learned."""
@@ -61,6 +64,8 @@ class Style:
     """Object priority, [K]."""
     prealign: bool
     """A free arm aligns an object in its own region while the other arm pushes."""
+    bin_side: float
+    """+1 or -1: the side of the bin (sign of y) the first of two boxes goes to."""
 
 
 @dataclass(frozen=True)
@@ -71,7 +76,14 @@ class ExpertConfig:
     yaw_jitter: float = 0.05
     """Rotate targets: 0 +- this, rad."""
     bin_jitter: float = 0.02
-    """Bin targets: the bin centre +- this in x and y, m."""
+    """Bin targets: the bin centre +- this in x, m; a side slot up to this far in from the
+    outermost place a pad still fits (``SceneConfig.bin_slot_y``)."""
+    rest_before_pick: bool = True
+    """Both arms return to rest (wait) before a ``bi_pick_place`` when a pad is away from
+    rest: started from the off-centre pressing grasp that ``bi_rotate`` leaves, one pick in
+    three tipped the box over during the carry."""
+    bin_middle: float = 0.08
+    """A box going into an empty bin of the one-object task: y within +- this, m."""
 
 
 class Expert:
@@ -95,6 +107,7 @@ class Expert:
             self.styles[int(e)] = Style(
                 order=rng.permutation(k),
                 prealign=bool(rng.random() < 0.5),
+                bin_side=float(rng.choice([-1.0, 1.0])),
             )
 
     # ------------------------------------------------------------------ symbolic state
@@ -105,9 +118,10 @@ class Expert:
         m = SHARED_SLACK
         for p in pos[:, :2]:
             gap = np.hypot(max(sh.x[0] - p[0], 0.0, p[0] - sh.x[1]), max(sh.y[0] - p[1], 0.0, p[1] - sh.y[1]))
+            one_arm = self.scene.left_only.contains(p) or self.scene.right_only.contains(p)
             if gap <= m:
                 region.append("shared")
-            elif gap <= NEAR_SHARED:
+            elif gap <= NEAR_SHARED and not one_arm:
                 region.append("near")
             elif self.scene.left_only.contains(p) or (p[1] > 0 and _near(p, self.scene, LEFT)):
                 region.append("left")
@@ -140,7 +154,8 @@ class Expert:
         far = np.linalg.norm(req.obs["ee_pos"][j] - self.rest[e], axis=1) > REST_RADIUS
         region, aligned, inside = self._symbols(req.obs, j)
         free = req.free[j]
-        mode = self.cfg.mode
+        cfg = self.cfg
+        mode = cfg.mode
         busy = ~free
         claimed = {int(req.running_obj[j, a]) for a in (LEFT, RIGHT) if busy[a]}
         pushing = any(busy[a] and req.running[j, a] == PUSH for a in (LEFT, RIGHT))
@@ -190,6 +205,8 @@ class Expert:
                 continue
             s, arm = need
             if arm is None:
+                if s == BI_PICK and cfg.rest_before_pick and far.any() and free.all() and not any(assigned):
+                    return  # both wait: back to rest, where bi_pick_place starts most surely
                 if free.all() and not any(assigned):
                     skill[:] = s
                     obj[:] = k
@@ -217,16 +234,22 @@ class Expert:
             om[0] = rng.uniform(-cfg.yaw_jitter, cfg.yaw_jitter)
         elif s == BI_PICK:
             size = req.obs["box_size"][j, k]
-            om[0] = sc.bin_center[0] + rng.uniform(-cfg.bin_jitter, cfg.bin_jitter)
-            om[1] = sc.bin_center[1] + rng.uniform(-cfg.bin_jitter, cfg.bin_jitter)
-            om[2] = sc.bin_wall_thickness + size[2] / 2
-            # Onto the box already in the bin, if there is one (two boxes do not fit side by side).
+            yaw = rng.uniform(-cfg.yaw_jitter, cfg.yaw_jitter)
+            y_max = float(sc.bin_slot_y(box_extent_along(size[None], np.array([yaw]), np.pi / 2)[0]))
             pos, sizes = req.obs["box_pos"][j], req.obs["box_size"][j]
             inside = in_bin(pos, sizes, sc)
-            for other in range(len(pos)):
-                if other != k and inside[other]:
-                    om[2] = max(om[2], pos[other, 2] + sizes[other, 2] / 2 + size[2] / 2 + 0.005)
-            om[3] = rng.uniform(-cfg.yaw_jitter, cfg.yaw_jitter)
+            others = [o for o in range(len(pos)) if o != k and inside[o]]
+            if others:
+                # Beside the box already in the bin, on the other side.
+                side = -np.sign(pos[others[0], 1]) or 1.0
+                om[1] = side * (y_max - rng.uniform(0, cfg.bin_jitter))
+            elif len(pos) > 1:
+                om[1] = self.styles[req.env_ids[j].item()].bin_side * (y_max - rng.uniform(0, cfg.bin_jitter))
+            else:
+                om[1] = rng.uniform(-cfg.bin_middle, cfg.bin_middle)
+            om[0] = sc.bin_center[0] + rng.uniform(-cfg.bin_jitter, cfg.bin_jitter)
+            om[2] = sc.bin_wall_thickness + size[2] / 2
+            om[3] = yaw
         return om
 
 

@@ -196,7 +196,10 @@ class BiPickPlaceConfig:
     1 - tanh(dz / 0.15) version of this term)."""
     grasp: GraspConfig = field(default_factory=lambda: GraspConfig(max_depth=0.02))
     rewards: RewardScales = field(default_factory=lambda: RewardScales(rot=0.5, success=4.0, sigma_pos_coarse=0.5))
-    env: EnvConfig = field(default_factory=lambda: EnvConfig(scene=SceneConfig(n_boxes=1)))
+    env: EnvConfig = field(default_factory=lambda: EnvConfig(scene=SceneConfig(n_boxes=1), start_q_noise=0.15))
+    """start_q_noise 0.15 rad: in the task the arms start a pick-up in whatever posture the
+    skills before left them (0.07-0.33 rad from home measured), and more of those carries
+    tipped the box over."""
 
 
 class BiPickPlaceSpec:
