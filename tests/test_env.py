@@ -85,6 +85,21 @@ def test_observation_velocities_match_mujoco():
         np.testing.assert_allclose(obs["box_linvel"][i, 0], res[3:], atol=1e-10)
 
 
+def test_box_size_follows_the_wrapped_yaw():
+    """A box turned a quarter turn reports the wrapped yaw and its x and y sides swapped."""
+    from dataclasses import replace
+
+    env = BimanualEnv(EnvConfig(num_envs=3), seed=0)
+    env.reset()
+    size = np.array([[0.20, 0.30, 0.14]])
+    lays = [replace(env.layouts[0], yaw=np.array([yaw]), size=size) for yaw in (0.1, 1.6, -1.5)]
+    env.reset(np.arange(3), lays)
+    obs = env.observe()
+    np.testing.assert_allclose(obs["box_yaw"][:, 0], [0.1, 1.6 - np.pi / 2, -1.5 + np.pi / 2], atol=1e-6)
+    swapped = [0.30, 0.20, 0.14]
+    np.testing.assert_allclose(obs["box_size"][:, 0], [[0.20, 0.30, 0.14], swapped, swapped], atol=1e-9)
+
+
 def test_box_randomisation_reaches_the_physics():
     env = BimanualEnv(EnvConfig(num_envs=3, scene=SceneConfig(n_boxes=2)), seed=5)
     env.reset()
