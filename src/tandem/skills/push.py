@@ -49,7 +49,9 @@ class PushConfig:
     distance to the pre-push point falls from this to 0, m. (A step at 0.06 m taught the pad to
     hover just outside the step.)"""
     rewards: RewardScales = field(default_factory=RewardScales)
-    env: EnvConfig = field(default_factory=lambda: EnvConfig(scene=SceneConfig(n_boxes=1)))
+    env: EnvConfig = field(default_factory=lambda: EnvConfig(scene=SceneConfig(n_boxes=1), start_q_noise=0.15))
+    """start_q_noise 0.15 rad: in the task an arm starts in whatever posture earlier skills
+    left; trained from home +- 0.02 rad only, success fell to about 0.6 from home +- 0.15."""
 
 
 def single_arm_features(view: View, extra: list[np.ndarray]) -> np.ndarray:

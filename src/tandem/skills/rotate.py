@@ -41,7 +41,9 @@ class RotateConfig:
     keep_place: float = 0.3
     """Extra shaping: the box stays near where it started (1 - tanh(d / 0.1))."""
     rewards: RewardScales = field(default_factory=lambda: RewardScales(pos=0.0, pos_coarse=0.0, rot=1.5))
-    env: EnvConfig = field(default_factory=lambda: EnvConfig(scene=SceneConfig(n_boxes=1)))
+    env: EnvConfig = field(default_factory=lambda: EnvConfig(scene=SceneConfig(n_boxes=1), start_q_noise=0.15))
+    """start_q_noise 0.15 rad: in the task an arm starts in whatever posture earlier skills
+    left; trained from home +- 0.02 rad only, success fell to about 0.6 from home +- 0.15."""
 
 
 def distance_to_box(point: np.ndarray, box_pos: np.ndarray, box_yaw: np.ndarray, size: np.ndarray) -> np.ndarray:
