@@ -197,6 +197,52 @@ class BimanualEnv:
         self.step_count[ids] = 0
         self.episode_count[ids] += 1
 
+    # ------------------------------------------------------------------ state snapshots
+    def snapshot(self, ids: np.ndarray, boxes: np.ndarray) -> dict[str, np.ndarray]:
+        """The arms' and one box's state in envs ``ids`` (box ``boxes[i]`` of env ``ids[i]``),
+        with that box's parameters and the pad targets: what :meth:`restore` takes."""
+        b, ix = self.backend, self.idx
+        ids, boxes = np.asarray(ids), np.asarray(boxes)
+        qa = ix.box_qpos[boxes][:, None] + np.arange(7)
+        va = ix.box_dof[boxes][:, None] + np.arange(6)
+        return {
+            "arm_qpos": b.qpos[ids[:, None], ix.qpos.reshape(-1)[None]].copy(),
+            "arm_qvel": b.qvel[ids[:, None], ix.dof.reshape(-1)[None]].copy(),
+            "box_qpos": b.qpos[ids[:, None], qa].copy(),
+            "box_qvel": b.qvel[ids[:, None], va].copy(),
+            "box_size": np.stack([self.layouts[i].size[k] for i, k in zip(ids, boxes, strict=True)]),
+            "box_mass": np.array([self.layouts[i].mass[k] for i, k in zip(ids, boxes, strict=True)]),
+            "box_friction": np.array([self.layouts[i].friction[k] for i, k in zip(ids, boxes, strict=True)]),
+            "target_pos": self.target_pos[ids].copy(),
+            "target_yaw": self.target_yaw[ids].copy(),
+        }
+
+    def restore(self, ids: np.ndarray, state: dict[str, np.ndarray]) -> None:
+        """Start episodes in ``ids`` from snapshots (rows of ``state``) of a one-box scene:
+        the box's size, mass and friction, the arms' and box's positions and velocities, and
+        the pad targets. Envs with more boxes keep their others where :meth:`reset` put them."""
+        ids = np.asarray(ids, dtype=np.int64)
+        order = np.argsort(ids)  # the batch takes sorted ids
+        ids, state = ids[order], {k: np.asarray(v)[order] for k, v in state.items()}
+        layouts = []
+        for r, i in enumerate(ids):
+            lay = sample_layout(self.rngs[i], self.cfg.scene)
+            lay.size[0] = state["box_size"][r]
+            lay.mass[0] = state["box_mass"][r]
+            lay.friction[0] = state["box_friction"][r]
+            layouts.append(lay)
+        self.reset(ids, layouts)
+        b, ix = self.backend, self.idx
+        qpos, qvel = b.qpos, b.qvel
+        qpos[ids[:, None], ix.qpos.reshape(-1)[None]] = state["arm_qpos"]
+        qvel[ids[:, None], ix.dof.reshape(-1)[None]] = state["arm_qvel"]
+        a, d = ix.box_qpos[0], ix.box_dof[0]
+        qpos[ids, a : a + 7] = state["box_qpos"]
+        qvel[ids, d : d + 6] = state["box_qvel"]
+        b.forward(ids)
+        self.target_pos[ids] = state["target_pos"]
+        self.target_yaw[ids] = state["target_yaw"]
+
     # ------------------------------------------------------------------ control
     def set_targets(self, pos: np.ndarray, yaw: np.ndarray, ids: np.ndarray | None = None) -> None:
         """Set pad pose targets: positions [n, A, 3] (m) and yaws [n, A] (rad)."""

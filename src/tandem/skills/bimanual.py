@@ -172,6 +172,11 @@ class BiPickPlaceConfig:
     ``warm_offset`` m and 10 times that in rad. Pick-ups after bi_rotate dropped 1 in 5
     boxes while warm starts were only a 0.03 m gap."""
     warm_offset: float = 0.02
+    start_bank: str = ""
+    """Recorded task states to start training episodes from (``tandem collect-starts``;
+    ``train-skill --start-bank``), or "" for none."""
+    start_bank_prob: float = 0.5
+    """Share of training episodes that start from ``start_bank``."""
     target_yaw: float = 0.1
     """Target yaws in [-target_yaw, target_yaw], rad."""
     release_force: float = 2.0
@@ -226,20 +231,25 @@ class BiPickPlaceSpec:
         self.cfg = cfg
         self.timeout_s = cfg.timeout_s
         self._warm_rng = np.random.default_rng(12345)
+        self.start_bank_prob = cfg.start_bank_prob
 
     def sample(self, rng):
         scene = self.cfg.env.scene
         lay = sample_layout(rng, scene, regions=("shared",), yaw_range=(-self.cfg.start_yaw, self.cfg.start_yaw))
+        return lay, self.goal(rng, lay.size[0])
+
+    def goal(self, rng, size: np.ndarray) -> np.ndarray:
+        """A target in the bin for a box of full sides ``size`` [3]: omega [4]."""
+        scene = self.cfg.env.scene
         bx, by = scene.bin_center
         j = self.cfg.target_jitter
         yaw = rng.uniform(-self.cfg.target_yaw, self.cfg.target_yaw)
         if self.cfg.target_across:
-            y_max = scene.bin_slot_y(box_extent_along(lay.size[:1], np.array([yaw]), np.pi / 2)[0])
+            y_max = scene.bin_slot_y(box_extent_along(size[None], np.array([yaw]), np.pi / 2)[0])
             y = rng.uniform(-y_max, y_max)
         else:
             y = by + rng.uniform(-j, j)
-        omega = np.array([bx + rng.uniform(-j, j), y, scene.bin_wall_thickness + lay.size[0, 2] / 2, yaw])
-        return lay, omega
+        return np.array([bx + rng.uniform(-j, j), y, scene.bin_wall_thickness + size[2] / 2, yaw])
 
     def features(self, view: View) -> np.ndarray:
         box = view.obs["box_pos"][:, 0]

@@ -24,6 +24,7 @@ from tandem.config import EnvConfig
 from tandem.envs.batched import BimanualEnv
 from tandem.envs.layout import Layout
 from tandem.skills.base import mirror_observation
+from tandem.skills.starts import load_start_bank
 
 LEFT, RIGHT = 0, 1
 
@@ -57,7 +58,10 @@ class SkillSpec(Protocol):
     """A skill. Optional: ``warm_start_targets(view) -> (pos, yaw)`` and ``warm_start_prob``:
     in that share of training episodes the pads' first targets are where the spec says (e.g.
     beside the box), so exploration starts from a useful pose; the arms still move there
-    under the policy's control and the episode clock."""
+    under the policy's control and the episode clock. Optional too: a ``cfg.start_bank`` path
+    (see :mod:`tandem.skills.starts`), ``start_bank_prob`` and ``goal(rng, box_size) ->
+    omega``: that share of training episodes starts from a recorded state, with a goal drawn
+    for its box."""
 
     name: str
     bimanual: bool
@@ -129,6 +133,8 @@ class SkillTask:
         self.omega = np.zeros((num_envs, spec.omega_dim))
         self.ever_succeeded = np.zeros(num_envs, dtype=bool)
         self.first_success_step = np.full(num_envs, -1)
+        path = getattr(getattr(spec, "cfg", None), "start_bank", "")
+        self.start_bank = load_start_bank(path) if path else None
         self._seed_rngs(seed)
         self._sample(np.arange(num_envs))
         self.obs_dim = self.spec.features(self.view()).shape[1]
@@ -161,6 +167,15 @@ class SkillTask:
             if pick.any():
                 pos, yaw = warm(view)
                 self.env.set_targets(pos[pick], yaw[pick], ids[pick])
+        bank = self.start_bank
+        if bank is not None and not self.mirrored:
+            # Episodes from recorded task states: where the skills before left arms and box.
+            use = ids[np.array([self._rngs[i].random() for i in ids]) < self.spec.start_bank_prob]
+            if use.size:
+                rows = np.array([self._rngs[i].integers(len(bank["box_mass"])) for i in use])
+                self.env.restore(use, {k: v[rows] for k, v in bank.items()})
+                for i, r in zip(use, rows, strict=True):
+                    self.omega[i] = self.spec.goal(self._rngs[i], bank["box_size"][r])
         self.ever_succeeded[ids] = False
         self.first_success_step[ids] = -1
 

@@ -1,0 +1,77 @@
+"""Start-state banks: snapshot/restore round trip, file checks, skill episodes from a bank."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from tandem.config import EnvConfig, SceneConfig
+from tandem.envs.batched import BimanualEnv
+from tandem.envs.scripted import sweep_targets
+from tandem.skills import registry
+from tandem.skills.starts import BANK_KEYS, StartBankError, load_start_bank
+
+
+def _moved_env(n_boxes: int) -> BimanualEnv:
+    env = BimanualEnv(EnvConfig(num_envs=3, scene=SceneConfig(n_boxes=n_boxes)), seed=3)
+    env.reset()
+    for k in range(15):
+        env.set_targets(*sweep_targets(env, k * env.dt))
+        env.step()
+    return env
+
+
+def test_snapshot_restore_round_trip_into_a_one_box_scene():
+    src = _moved_env(n_boxes=2)
+    snap = src.snapshot(np.array([0, 2]), np.array([1, 0]))
+    dst = BimanualEnv(EnvConfig(num_envs=2), seed=0)
+    dst.reset()
+    dst.restore(np.array([1, 0]), snap)
+    a, b = src.observe(), dst.observe()
+    # dst env 1 holds src env 0 (its box 1), dst env 0 holds src env 2 (its box 0)
+    for d, s, k in ((1, 0, 1), (0, 2, 0)):
+        np.testing.assert_allclose(b["q"][d], a["q"][s], atol=1e-12)
+        np.testing.assert_allclose(b["box_pos"][d, 0], a["box_pos"][s, k], atol=1e-12)
+        np.testing.assert_allclose(b["box_size"][d, 0], a["box_size"][s, k], atol=1e-12)
+        np.testing.assert_allclose(dst.target_pos[d], src.target_pos[s])
+    assert dst.layouts[1].mass[0] == pytest.approx(src.layouts[0].mass[1])
+
+
+def _write_bank(path, n=4, **override):
+    env = _moved_env(n_boxes=1)
+    snap = env.snapshot(np.arange(3) % 3, np.zeros(3, dtype=int))
+    bank = {k: np.concatenate([v] * 2)[:n] for k, v in snap.items()}
+    bank.update(override)
+    np.savez(path, **bank)
+    return bank
+
+
+def test_bank_file_checks(tmp_path):
+    with pytest.raises(StartBankError, match="does not exist"):
+        load_start_bank(tmp_path / "missing.npz")
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    with pytest.raises(StartBankError, match="corrupt"):
+        load_start_bank(tmp_path / "junk.npz")
+    _write_bank(tmp_path / "bad.npz", box_size=np.zeros((4, 2)))
+    with pytest.raises(StartBankError, match="box_size has shape"):
+        load_start_bank(tmp_path / "bad.npz")
+    good = _write_bank(tmp_path / "good.npz")
+    bank = load_start_bank(tmp_path / "good.npz")
+    assert set(bank) == set(BANK_KEYS)
+    np.testing.assert_allclose(bank["arm_qpos"], good["arm_qpos"])
+
+
+def test_skill_episodes_start_from_the_bank(tmp_path):
+    bank = _write_bank(tmp_path / "bank.npz")
+    cfg = registry.default_config("bi_pick_place")
+    cfg = dataclasses.replace(cfg, start_bank=str(tmp_path / "bank.npz"), start_bank_prob=1.0)
+    task = registry.make_task("bi_pick_place", cfg, seed=0, num_envs=4)
+    q = task.env.observe()["q"].reshape(4, -1)
+    # every episode starts in one of the recorded arm states, with a goal for its box
+    d = np.abs(q[:, None] - bank["arm_qpos"][None]).max(-1).min(1)
+    assert (d < 1e-9).all()
+    sizes = task.env.observe()["box_size"][:, 0]
+    np.testing.assert_allclose(task.omega[:, 2], cfg.env.scene.bin_wall_thickness + sizes[:, 2] / 2)
+    task.step(np.zeros((4, task.action_dim)))
