@@ -119,6 +119,9 @@ class TrainSkillCmd:
     ppo: PPOConfig = field(default_factory=PPOConfig)
     note: str = ""
     """Free text kept in the run's config.json (e.g. why a run was resumed with changed code)."""
+    start_bank: str | None = None
+    """Start this share of episodes (the skill's start_bank_prob) from recorded task states
+    (`tandem collect-starts`); only for skills with a start_bank setting."""
 
 
 def _train_skill(cmd: TrainSkillCmd) -> None:
@@ -130,6 +133,12 @@ def _train_skill(cmd: TrainSkillCmd) -> None:
     from tandem.util import git_commit
 
     skill_cfg = registry.default_config(cmd.name)
+    if cmd.start_bank is not None:
+        import dataclasses
+
+        if not hasattr(skill_cfg, "start_bank"):
+            raise SystemExit(f"error: --start-bank: skill {cmd.name!r} takes no start bank (bi_pick_place does)")
+        skill_cfg = dataclasses.replace(skill_cfg, start_bank=cmd.start_bank)
     run_dir = cmd.run_dir or f"runs/skills/{cmd.name}"
     meta = {
         "command": " ".join(["tandem", *sys.argv[1:]]),
@@ -228,6 +237,15 @@ def _train_scheduler(cmd) -> None:
     print(f"trained scheduler: {train_scheduler(cmd, meta=meta)}")
 
 
+def _collect_starts(cmd) -> None:
+    import shlex
+    import sys
+
+    from tandem.skills.starts import collect_starts
+
+    print(f"wrote {collect_starts(cmd, command=shlex.join(['tandem', *sys.argv[1:]]))}")
+
+
 def main(argv: list[str] | None = None) -> None:
     from tandem.bench import BenchArgs
     from tandem.demo import DemoArgs
@@ -235,6 +253,7 @@ def main(argv: list[str] | None = None) -> None:
     from tandem.expert.generate import GenDemosArgs
     from tandem.scheduler.training import TrainSchedulerArgs
     from tandem.skills.evaluate import EvalSkillArgs
+    from tandem.skills.starts import CollectStartsArgs
     from tandem.skills.ship import ShipSkillArgs
 
     commands = {
@@ -248,6 +267,7 @@ def main(argv: list[str] | None = None) -> None:
         "gen-demos": (GenDemosArgs, _gen_demos),
         "inspect-demos": (InspectDemosCmd, _inspect_demos),
         "train-scheduler": (TrainSchedulerArgs, _train_scheduler),
+        "collect-starts": (CollectStartsArgs, _collect_starts),
         "eval": (EvalArgs, _eval),
         "plot-schedule": (PlotScheduleCmd, _plot_schedule),
     }
