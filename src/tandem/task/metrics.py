@@ -4,8 +4,7 @@ Stages of one object, in their optimal order (the order the task has to achieve 
 
 1. ``reachable``: the object's centre is in the shared region (both arms reach it);
 2. ``aligned``: its yaw is within 0.1 rad of a lifting yaw (0 modulo pi/2);
-3. ``in_bin``: it rests inside the bin (on its floor, or on the other box: two boxes do not
-   fit side by side, so the second is stacked).
+3. ``in_bin``: it rests inside the bin (on its floor, or on the other box).
 
 An object reaches stage k when stages 1..k all hold at once; an object in the bin has all
 three (it was necessarily lifted from the shared region). A stage that already holds at the
@@ -31,8 +30,8 @@ REST_SPEED = 0.05
 
 STACK_CLEARANCE = 0.20
 """A box counts as set down in the bin while its bottom is below this height, m: on the bin
-floor, or on a box already in the bin. The bin (0.40 m inside) cannot hold two 0.2-0.3 m boxes
-side by side, so the two-object task stacks them."""
+floor, or on a box already in the bin (the expert sets two boxes side by side; a box set down
+on the other still counts)."""
 
 
 def in_bin(box_pos: np.ndarray, box_size: np.ndarray, scene: SceneConfig) -> np.ndarray:
