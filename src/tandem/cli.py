@@ -237,6 +237,42 @@ def _train_scheduler(cmd) -> None:
     print(f"trained scheduler: {train_scheduler(cmd, meta=meta)}")
 
 
+def _reproduce(cmd) -> None:
+    import shlex
+    import sys
+
+    from tandem.results.reproduce import reproduce
+
+    r = reproduce(cmd, command=shlex.join(["tandem", *sys.argv[1:]]))
+    if r["problems"] and not cmd.dry_run:
+        raise SystemExit("tandem reproduce finished with problems:\n  " + "\n  ".join(r["problems"]))
+
+
+def _report(cmd) -> None:
+    from tandem.results.report import build_all
+
+    try:
+        print(f"wrote {build_all(cmd)}")
+    except (FileNotFoundError, ValueError) as e:
+        raise SystemExit(f"error: {e}") from None
+
+
+def _train_baseline(cmd) -> None:
+    from tandem.baselines.train import train_baseline
+
+    print(f"trained {cmd.name} ({cmd.objects} object(s)): {train_baseline(cmd)}")
+
+
+def _ship_baseline(cmd) -> None:
+    from tandem.baselines.ship import ship_baseline
+
+    try:
+        r = ship_baseline(cmd)
+    except FileNotFoundError as e:
+        raise SystemExit(f"error: {e}") from None
+    print(json.dumps({k: v for k, v in r.items() if k != "per_seed"}, indent=2))
+
+
 def _collect_starts(cmd) -> None:
     import shlex
     import sys
@@ -247,14 +283,18 @@ def _collect_starts(cmd) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
+    from tandem.baselines.ship import ShipBaselineArgs
+    from tandem.baselines.train import TrainBaselineArgs
     from tandem.bench import BenchArgs
     from tandem.demo import DemoArgs
     from tandem.eval.run import EvalArgs
     from tandem.expert.generate import GenDemosArgs
+    from tandem.results.report import ReportArgs
+    from tandem.results.reproduce import ReproduceArgs
     from tandem.scheduler.training import TrainSchedulerArgs
     from tandem.skills.evaluate import EvalSkillArgs
-    from tandem.skills.starts import CollectStartsArgs
     from tandem.skills.ship import ShipSkillArgs
+    from tandem.skills.starts import CollectStartsArgs
 
     commands = {
         "scene": (SceneCmd, _scene),
@@ -270,6 +310,10 @@ def main(argv: list[str] | None = None) -> None:
         "collect-starts": (CollectStartsArgs, _collect_starts),
         "eval": (EvalArgs, _eval),
         "plot-schedule": (PlotScheduleCmd, _plot_schedule),
+        "reproduce": (ReproduceArgs, _reproduce),
+        "report": (ReportArgs, _report),
+        "train-baseline": (TrainBaselineArgs, _train_baseline),
+        "ship-baseline": (ShipBaselineArgs, _ship_baseline),
     }
     union = tyro.conf.OmitSubcommandPrefixes[
         Union[tuple(Annotated[cls, tyro.conf.subcommand(name)] for name, (cls, _) in commands.items())]  # noqa: UP007

@@ -1,4 +1,9 @@
-"""Method registry: name -> a scheduler factory for the executor, with errors listing names."""
+"""Method registry: name -> a scheduler factory for the executor, with errors listing names.
+
+Hierarchical methods are schedulers run by the executor; ``rl-scratch`` is not hierarchical
+and has its own rollout (a "flat" method: :func:`make_flat`). The RL baselines load
+``checkpoints/baselines/<name>-<K>obj`` for the task's K objects, or the given checkpoint.
+"""
 
 from __future__ import annotations
 
@@ -31,15 +36,58 @@ _METHODS["sequential"] = _learned("sequential")
 _METHODS["single-arm"] = _learned("single-arm", ["wait", "push", "rotate"])
 
 
+def _baseline_path(name: str, scene: SceneConfig, checkpoint: str | None) -> str:
+    from tandem.baselines.registry import checkpoint_dir
+
+    return checkpoint or str(checkpoint_dir(name, scene.n_boxes))
+
+
+def _hrl(scene: SceneConfig, seed: int, checkpoint: str | None = None):
+    from tandem.baselines.hrl import HRLScheduler
+
+    return HRLScheduler.load(_baseline_path("hrl", scene, checkpoint), scene)
+
+
+def _rl_scratch(scene: SceneConfig, num_envs: int, seed: int, checkpoint: str | None = None):
+    from tandem.baselines.rl_scratch import NAME, RLScratchRunner
+
+    return RLScratchRunner.load(_baseline_path(NAME, scene, checkpoint), scene, num_envs, seed)
+
+
+_METHODS["hrl"] = _hrl
+_CHECKPOINTED = {"hrl"}
+"""Scheduler methods whose factory takes a ``checkpoint`` directory."""
+# factory(scene, num_envs, seed, checkpoint) -> a runner: run(layouts, on_step) -> EpisodeResults
+_FLAT: dict[str, Callable] = {"rl-scratch": _rl_scratch}
+
+
 def register(name: str, factory: Callable) -> None:
     _METHODS[name] = factory
 
 
 def names() -> list[str]:
-    return sorted(_METHODS)
+    return sorted([*_METHODS, *_FLAT])
 
 
-def make_scheduler(name: str, scene: SceneConfig, seed: int = 0):
+def is_flat(name: str) -> bool:
+    """Whether ``name`` runs without the executor (its own rollout, no schedule)."""
+    return name in _FLAT
+
+
+def make_scheduler(name: str, scene: SceneConfig, seed: int = 0, checkpoint: str | None = None):
+    if name in _FLAT:
+        raise ConfigError(f"method {name!r} is not a scheduler: it runs on its own (make_flat)")
     if name not in _METHODS:
         raise ConfigError(f"unknown method {name!r}: accepted {names()}")
+    if checkpoint is not None:
+        if name not in _CHECKPOINTED:
+            raise ConfigError(f"method {name!r} takes no checkpoint: only {sorted(_CHECKPOINTED | set(_FLAT))} do")
+        return _METHODS[name](scene, seed, checkpoint)
     return _METHODS[name](scene, seed)
+
+
+def make_flat(name: str, scene: SceneConfig, num_envs: int, seed: int = 0, checkpoint: str | None = None):
+    """The runner of a non-hierarchical method for ``num_envs`` episodes at a time."""
+    if name not in _FLAT:
+        raise ConfigError(f"method {name!r} is not a flat method: accepted {sorted(_FLAT)}")
+    return _FLAT[name](scene, num_envs, seed, checkpoint)

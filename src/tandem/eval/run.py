@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from tandem.config import atomic_write_text
-from tandem.eval.methods import make_scheduler
+from tandem.config import EnvConfig, atomic_write_text
+from tandem.eval.methods import is_flat, make_flat, make_scheduler
 from tandem.task.executor import Executor
 from tandem.task.layouts import task_layouts
 from tandem.task.library import SkillLibrary
@@ -31,6 +31,8 @@ class EvalArgs:
     num_envs: int = 100
     skills: str = "checkpoints/skills"
     """Directory of the shipped skill checkpoints."""
+    checkpoint: str | None = None
+    """Checkpoint of an RL baseline (hrl, rl-scratch): default checkpoints/baselines/<method>-<objects>obj."""
     video: str | None = None
     """Directory: an MP4 and a schedule chart of the first episode of each seed go here."""
     records: str | None = None
@@ -42,7 +44,9 @@ class EvalArgs:
 def evaluate(args: EvalArgs, library: SkillLibrary | None = None, progress: bool = True) -> dict:
     if args.objects not in (1, 2):
         raise ValueError(f"--objects {args.objects!r}: accepted 1 or 2")
-    library = library or SkillLibrary.load(args.skills)
+    flat = is_flat(args.method)
+    if not flat:
+        library = library or SkillLibrary.load(args.skills)
     per_seed = []
     records = []
     for seed in range(args.seeds):
@@ -51,11 +55,19 @@ def evaluate(args: EvalArgs, library: SkillLibrary | None = None, progress: bool
         bar = tqdm(total=args.episodes, desc=f"{args.method} seed {seed}", unit="ep", disable=not progress)
         while start < args.episodes:
             n = min(args.num_envs, args.episodes - start)
-            ex = Executor(library, n_objects=args.objects, num_envs=n, seed=1000 + seed)
-            layouts = task_layouts(ex.scene, "eval", seed, start, n)
-            scheduler = make_scheduler(args.method, ex.scene, seed=1000 + seed)
-            hook, frames = _video_hook(args, ex) if start == 0 else (None, None)
-            results += ex.run(scheduler, layouts, on_step=hook)
+            if flat:
+                # Not hierarchical: the method's own rollout on the same layouts (no schedule).
+                scene = dataclasses.replace(EnvConfig().scene, n_boxes=args.objects)
+                ex = make_flat(args.method, scene, n, seed=1000 + seed, checkpoint=args.checkpoint)
+                layouts = task_layouts(ex.scene, "eval", seed, start, n)
+                hook, frames = _video_hook(args, ex) if start == 0 else (None, None)
+                results += ex.run(layouts, on_step=hook)
+            else:
+                ex = Executor(library, n_objects=args.objects, num_envs=n, seed=1000 + seed)
+                layouts = task_layouts(ex.scene, "eval", seed, start, n)
+                scheduler = make_scheduler(args.method, ex.scene, seed=1000 + seed, checkpoint=args.checkpoint)
+                hook, frames = _video_hook(args, ex) if start == 0 else (None, None)
+                results += ex.run(scheduler, layouts, on_step=hook)
             if frames:
                 _write_video(args, seed, frames, results[0], ex)
             start += n

@@ -146,98 +146,130 @@ class Executor:
         """Run one episode per env to success or the time limit.
 
         ``on_step(executor)``, if given, is called after every policy step (e.g. to render).
+        The loop is :meth:`begin`, then :meth:`request` / :meth:`apply` / :meth:`step` until
+        :attr:`finished`, then :meth:`finish`; callers that make the decisions themselves (the
+        hrl baseline's training env) drive those steps directly.
         """
+        self.begin(layouts, scheduler)
+        bar = tqdm(total=self.max_steps, desc="episodes", unit="step", disable=not progress, leave=False)
+        while not self.finished:
+            req = self.request()
+            if req is not None:
+                self.apply(req, scheduler.decide(req), record_decisions)
+            self.step()
+            bar.update(1)
+            if on_step is not None:
+                on_step(self)
+        bar.close()
+        return self.finish()
+
+    def begin(self, layouts: list[Layout], scheduler: Scheduler | None = None) -> None:
+        """Reset every env to its layout and start the episodes (the scheduler, if given, too)."""
         n = self.num_envs
         if len(layouts) != n:
             raise ValueError(f"need one layout per env: got {len(layouts)} for {n} envs")
         env = self.env
         ids = np.arange(n)
         env.reset(ids, layouts)
-        scheduler.reset(ids, layouts)
+        if scheduler is not None:
+            scheduler.reset(ids, layouts)
         self.rest_pos = env.target_pos.copy()
         self.rest_yaw = env.target_yaw.copy()
-        dt = env.dt
-        max_steps = int(round(self.time_limit / dt))
+        self.max_steps = int(round(self.time_limit / env.dt))
+        self.step_index = 0  # policy steps since begin(): the episodes' common clock
         self.skill = np.full((n, 2), -1)
         self.obj = np.zeros((n, 2), dtype=np.int64)
         self.omega = np.zeros((n, 2, OMEGA_DIM + 2))
         self.start = np.zeros((n, 2), dtype=np.int64)
-        segments: list[list[list[Segment]]] = [[[], []] for _ in range(n)]
-        decisions: list[list[dict]] = [[] for _ in range(n)]
-        low: list[list[np.ndarray]] = [[] for _ in range(n)]
-        done = np.zeros(n, dtype=bool)
-        success = np.zeros(n, dtype=bool)
-        success_time = np.full(n, np.nan)
-        obs = env.observe()
-        max_stage = object_stage(obs["box_pos"], obs["box_yaw"], obs["box_size"], self.scene)
-        history = History(n, self.window)
-        history.reset(ids, task_observation(obs, self.skill, self.scene))
-        bar = tqdm(total=max_steps, desc="episodes", unit="step", disable=not progress, leave=False)
-        for step in range(max_steps):
-            t = step * dt
-            free = (self.skill < 0) & ~done[:, None]
-            ask = np.flatnonzero(free.any(1))
-            if ask.size:
-                req = DecisionRequest(
-                    ask,
-                    free[ask],
-                    history.get(ask),
-                    _subset(obs, ask),
-                    np.full(ask.size, t),
-                    self.skill[ask].copy(),
-                    self.obj[ask].copy(),
+        self.segments: list[list[list[Segment]]] = [[[], []] for _ in range(n)]
+        self.decisions: list[list[dict]] = [[] for _ in range(n)]
+        self.low: list[list[np.ndarray]] = [[] for _ in range(n)]
+        self.done = np.zeros(n, dtype=bool)
+        self.success = np.zeros(n, dtype=bool)
+        self.success_time = np.full(n, np.nan)
+        self.physics_error = np.zeros(n, dtype=bool)  # [N]: blew up (and was reset) in the last step
+        self.obs = env.observe()
+        obs = self.obs
+        # [N, K]: the highest stage each object reached so far (frozen once its episode is done).
+        self.max_stage = object_stage(obs["box_pos"], obs["box_yaw"], obs["box_size"], self.scene)
+        self.history = History(n, self.window)
+        self.history.reset(ids, task_observation(obs, self.skill, self.scene))
+
+    @property
+    def finished(self) -> bool:
+        """Every episode succeeded, or the time limit is reached."""
+        return bool(self.done.all()) or self.step_index >= self.max_steps
+
+    def request(self) -> DecisionRequest | None:
+        """The envs with a free arm now (None if there are none)."""
+        free = (self.skill < 0) & ~self.done[:, None]
+        ask = np.flatnonzero(free.any(1))
+        if not ask.size:
+            return None
+        return DecisionRequest(
+            ask,
+            free[ask],
+            self.history.get(ask),
+            _subset(self.obs, ask),
+            np.full(ask.size, self.step_index * self.env.dt),
+            self.skill[ask].copy(),
+            self.obj[ask].copy(),
+        )
+
+    def apply(self, req: DecisionRequest, dec: Decision, record: bool = False) -> None:
+        """Start the skills ``dec`` chooses for the free arms of ``req`` (the rules above)."""
+        step = self.step_index
+        self._assign(req.env_ids, req.free, dec, self.obs, step)
+        if record:
+            for j, e in enumerate(req.env_ids):
+                self.decisions[e].append(
+                    {
+                        "step": step,
+                        "history": req.history[j],
+                        "free": req.free[j].copy(),
+                        "skill": self.skill[e].copy(),
+                        "obj": self.obj[e].copy(),
+                        "omega": self.omega[e, :, :OMEGA_DIM].copy(),
+                    }
                 )
-                dec = scheduler.decide(req)
-                self._assign(ask, free[ask], dec, obs, step)
-                if record_decisions:
-                    for j, e in enumerate(ask):
-                        decisions[e].append(
-                            {
-                                "step": step,
-                                "history": req.history[j],
-                                "free": free[e].copy(),
-                                "skill": self.skill[e].copy(),
-                                "obj": self.obj[e].copy(),
-                                "omega": self.omega[e, :, :OMEGA_DIM].copy(),
-                            }
-                        )
-            self._act(obs)
-            env.step()
-            obs = env.observe()
-            history.push(task_observation(obs, self.skill, self.scene))
-            if self.low_level_every and step % self.low_level_every == 0:
-                flat = task_observation(obs, self.skill, self.scene)
-                for e in np.flatnonzero(~done):
-                    low[e].append(flat[e])
-            self._end_skills(obs, step + 1, segments, done)
-            stage = object_stage(obs["box_pos"], obs["box_yaw"], obs["box_size"], self.scene)
-            max_stage = np.where(done[:, None], max_stage, np.maximum(max_stage, stage))
-            now_ok = task_success(obs["box_pos"], obs["box_linvel"], obs["box_size"], self.scene) & ~done
-            success |= now_ok
-            success_time[now_ok] = (step + 1) * dt
-            finished = now_ok
-            if finished.any():
-                self._close_all(np.flatnonzero(finished), (step + 1) * dt, segments, "unfinished")
-                done |= finished
-            bar.update(1)
-            if on_step is not None:
-                on_step(self)
-            if done.all():
-                break
-        bar.close()
-        self._close_all(np.flatnonzero(~done), self.time_limit, segments, "unfinished")
-        cp = completion_progress(max_stage)
-        ed = np.where(success, success_time, self.time_limit)
+
+    def step(self) -> None:
+        """One policy step of every env: act, simulate, end skills, update stages and success."""
+        env, dt, step = self.env, self.env.dt, self.step_index
+        self._act(self.obs)
+        _, self.physics_error = env.step()
+        obs = self.obs = env.observe()
+        self.history.push(task_observation(obs, self.skill, self.scene))
+        if self.low_level_every and step % self.low_level_every == 0:
+            flat = task_observation(obs, self.skill, self.scene)
+            for e in np.flatnonzero(~self.done):
+                self.low[e].append(flat[e])
+        self._end_skills(obs, step + 1, self.segments, self.done)
+        stage = object_stage(obs["box_pos"], obs["box_yaw"], obs["box_size"], self.scene)
+        self.max_stage = np.where(self.done[:, None], self.max_stage, np.maximum(self.max_stage, stage))
+        now_ok = task_success(obs["box_pos"], obs["box_linvel"], obs["box_size"], self.scene) & ~self.done
+        self.success |= now_ok
+        self.success_time[now_ok] = (step + 1) * dt
+        if now_ok.any():
+            self._close_all(np.flatnonzero(now_ok), (step + 1) * dt, self.segments, "unfinished")
+            self.done |= now_ok
+        self.step_index = step + 1
+
+    def finish(self) -> list[EpisodeResult]:
+        """Close the episodes still running at the time limit; one result per env."""
+        self._close_all(np.flatnonzero(~self.done), self.time_limit, self.segments, "unfinished")
+        cp = completion_progress(self.max_stage)
+        ed = np.where(self.success, self.success_time, self.time_limit)
         return [
             EpisodeResult(
-                success=bool(success[e]),
+                success=bool(self.success[e]),
                 cp=float(cp[e]),
                 ed=float(ed[e]),
-                schedule=segments[e],
-                decisions=decisions[e],
-                low_level=np.stack(low[e]) if low[e] else None,
+                schedule=self.segments[e],
+                decisions=self.decisions[e],
+                low_level=np.stack(self.low[e]) if self.low[e] else None,
             )
-            for e in range(n)
+            for e in range(self.num_envs)
         ]
 
     # ----------------------------------------------------------------- decisions

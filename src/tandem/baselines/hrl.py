@@ -1,0 +1,339 @@
+"""``hrl``: a high-level PPO policy that picks each free arm's (skill, object, omega) from the
+skill library, trained by RL on the task reward, run by the same asynchronous executor.
+
+Action (stable-baselines3 ``MultiDiscrete``), per arm (left, then right) five entries:
+
+=========  ======================  ==============================================================
+entry      choices                 meaning
+=========  ======================  ==============================================================
+skill      len(SKILLS) = 6         ``library.SKILLS``: wait, push, rotate, bi_push, bi_rotate,
+                                   bi_pick_place
+object     K (1 or 2)              the object the skill works on
+omega 0-2  ``omega_bins`` each     bins over the skill's free omega dimensions (below); bin i of
+                                   B is lo + (hi - lo) i / (B - 1); unused entries are ignored
+=========  ======================  ==============================================================
+
+The omega ranges cover what the expert samples (``expert.planner.Expert._omega``, with its
+config's margins, copied into :class:`HRLConfig`): push and bi_push (x, y) over the shared region
+in x and within ``push_margin`` of its centre line in y (the expert's push goals fill one or two
+slots along x); rotate and bi_rotate a yaw in +-``yaw_jitter``; bi_pick_place x at the bin centre
++-``bin_jitter``, y across the bin as far as the box still leaves a pad room beside it
+(``SceneConfig.bin_slot_y``: both sides and the middle, where the expert puts one or two boxes)
+and a yaw in +-``yaw_jitter``; its height z is the box resting on the bin floor, as the expert
+sets it. Box sizes come from the observation, never the simulator.
+The executor's rules apply as to every scheduler: entries of a busy arm are ignored, a bimanual
+skill starts only when both arms choose it on the same object (the left arm's omega is used).
+
+Observation: the last ``frames`` frames of the task observation the learned scheduler sees
+(``DecisionRequest.history``, :mod:`tandem.task.observation`) flattened, then which arms are
+free [2].
+
+Reward of one decision (from it to the next decision of the same episode, or the episode's
+end), named terms:
+
+==========  ================================================================================
+r_progress  ``progress`` x the rise of CP (mean over objects of the highest stage reached / 3)
+r_suc       ``success`` once, when the task is solved (every object in the bin, at rest)
+c_time      -``time_cost`` x the seconds the decision's interval lasted
+==========  ================================================================================
+
+An episode ends at success or at the task's time limit, both terminal (the time is part of the
+observation). SB3 steps all its envs in lockstep, while decision points of different episodes
+come at different times: :class:`DecisionCollector` runs a batch of episodes on one batched
+executor and lets the policy decide inside its loop (measured: 6 times the decisions/s of one
+one-simulation executor per SB3 env); :mod:`tandem.baselines.decision_ppo` trains on them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from tandem.config import ConfigError, SceneConfig
+from tandem.expert.planner import ExpertConfig
+from tandem.skills.policy import SkillPolicy
+from tandem.task.executor import TIME_LIMITS, Decision, DecisionRequest, Executor
+from tandem.task.layouts import task_layout
+from tandem.task.library import OMEGA_DIM, SKILLS, SkillLibrary, skill_id
+from tandem.task.metrics import completion_progress
+from tandem.task.observation import ARM_DIM, MAX_OBJECTS, OBJ_DIM, TASK_OBS_DIM
+
+NAME = "hrl"
+_EXPERT = ExpertConfig()
+PER_ARM = 5
+"""Action entries per arm: skill, object, three omega bins."""
+OMEGA_SLOTS = 3
+
+
+@dataclass(frozen=True)
+class HRLConfig:
+    """The hrl baseline's decision task: objects, action encoding, reward scales."""
+
+    objects: int = 1
+    """Objects to put in the bin: 1 or 2 (time limit 10 or 20 s)."""
+    num_envs: int = 64
+    """Training episodes run side by side on one batched executor; each batch is a PPO rollout."""
+    omega_bins: int = 5
+    """Bins per omega entry (>= 2), spread evenly over the expert's range of that dimension."""
+    frames: int = 1
+    """Task-observation frames in the policy input (the newest last), 1 to the window (10)."""
+    progress: float = 1.0
+    """r_progress per unit of CP gained."""
+    success: float = 1.0
+    """r_suc when the task is solved."""
+    time_cost: float = 0.02
+    """c_time per second of the episode, 1/s."""
+    layout_seed: int = 0
+    """Seed of the training layout stream (split ``train``; evaluation uses split ``eval``)."""
+    push_margin: float = _EXPERT.push_margin
+    """Push goals: y within the shared region's sides less this, m (the expert's margin)."""
+    yaw_jitter: float = _EXPERT.yaw_jitter
+    """Rotate and place yaws in +- this, rad (the expert's)."""
+    bin_jitter: float = _EXPERT.bin_jitter
+    """Place x at the bin centre +- this, m (the expert's)."""
+
+    def __post_init__(self) -> None:
+        if self.objects not in TIME_LIMITS:
+            raise ConfigError(f"config field 'objects' = {self.objects!r} is invalid: accepted {sorted(TIME_LIMITS)}")
+        if self.omega_bins < 2:
+            raise ConfigError(f"config field 'omega_bins' = {self.omega_bins!r} is invalid: accepted >= 2")
+        if not 1 <= self.frames <= 10:
+            raise ConfigError(f"config field 'frames' = {self.frames!r} is invalid: accepted 1 to 10")
+
+
+def action_nvec(cfg: HRLConfig) -> np.ndarray:
+    """MultiDiscrete sizes [2 * PER_ARM]: per arm (skill, object, omega bin x 3)."""
+    arm = [len(SKILLS), cfg.objects] + [cfg.omega_bins] * OMEGA_SLOTS
+    return np.array(arm + arm, dtype=np.int64)
+
+
+def omega_ranges(
+    scene: SceneConfig, cfg: HRLConfig, size_y: np.ndarray | float = 0.3
+) -> dict[int, list[tuple[int, np.ndarray | float, np.ndarray | float]]]:
+    """skill id -> [(omega index, lo, hi)] of the dimensions hrl chooses (module docstring).
+
+    ``size_y`` (m, scalar or array) is the side along y of the box a bi_pick_place carries: it
+    sets how far across the bin its centre may go.
+    """
+    sh, m, yj, bj = scene.shared, cfg.push_margin, cfg.yaw_jitter, cfg.bin_jitter
+    xy = [(0, sh.x[0], sh.x[1]), (1, sh.y[0] + m, sh.y[1] - m)]
+    yaw = [(0, -yj, yj)]
+    bx, by = scene.bin_center
+    y_max = np.maximum(scene.bin_slot_y(np.asarray(size_y, dtype=float) / 2), 0.0)
+    place = [(0, bx - bj, bx + bj), (1, by - y_max, by + y_max), (3, -yj, yj)]
+    return {
+        skill_id("wait"): [],
+        skill_id("push"): xy,
+        skill_id("rotate"): yaw,
+        skill_id("bi_push"): xy,
+        skill_id("bi_rotate"): yaw,
+        skill_id("bi_pick_place"): place,
+    }
+
+
+def object_sizes(frame: np.ndarray, obj: np.ndarray) -> np.ndarray:
+    """Sizes [n, A, 3] (m) of the objects ``obj`` [n, A] from task-observation frames [n, D]."""
+    start = 2 * ARM_DIM
+    objs = frame[:, start : start + MAX_OBJECTS * OBJ_DIM].reshape(len(frame), MAX_OBJECTS, OBJ_DIM)
+    sizes = objs[..., 6:9].astype(np.float64)  # present (1), position (3), sin/cos 4 yaw (2), size (3)
+    return np.take_along_axis(sizes, np.clip(obj, 0, MAX_OBJECTS - 1)[..., None], 1)
+
+
+def decode(action: np.ndarray, frame: np.ndarray, cfg: HRLConfig, scene: SceneConfig) -> Decision:
+    """A :class:`Decision` from MultiDiscrete actions [n, 2 * PER_ARM] and the newest frames [n, D]."""
+    a = np.asarray(action, dtype=np.int64).reshape(-1, 2, PER_ARM)
+    n = a.shape[0]
+    nvec = action_nvec(cfg).reshape(2, PER_ARM)
+    a = np.clip(a, 0, nvec - 1)
+    skill, obj, bins = a[..., 0], a[..., 1], a[..., 2:]
+    frac = bins / (cfg.omega_bins - 1)
+    size = object_sizes(frame, obj)  # [n, 2, 3]
+    omega = np.zeros((n, 2, OMEGA_DIM))
+    for s, dims in omega_ranges(scene, cfg, size[..., 1]).items():
+        sel = skill == s
+        for slot, (index, lo, hi) in enumerate(dims):
+            omega[..., index] = np.where(sel, lo + (hi - lo) * frac[..., slot], omega[..., index])
+    pick = skill == skill_id("bi_pick_place")
+    omega[..., 2] = np.where(pick, scene.bin_wall_thickness + size[..., 2] / 2, omega[..., 2])
+    return Decision(skill=skill, obj=obj, omega=omega)
+
+
+def observation(history: np.ndarray, free: np.ndarray, frames: int) -> np.ndarray:
+    """Policy input [n, frames * TASK_OBS_DIM + 2]: the newest frames of ``history`` [n, W, D], free arms."""
+    n = history.shape[0]
+    return np.concatenate([history[:, -frames:].reshape(n, -1), free.astype(np.float32)], 1).astype(np.float32)
+
+
+def transition_terms(cfg: HRLConfig, cp_before, cp_after, solved, seconds) -> dict[str, np.ndarray]:
+    """Named, scaled reward terms of decisions (arrays or scalars; module docstring)."""
+    return {
+        "r_progress": cfg.progress * (np.asarray(cp_after, float) - np.asarray(cp_before, float)),
+        "r_suc": cfg.success * np.asarray(solved, float),
+        "c_time": -cfg.time_cost * np.asarray(seconds, float),
+    }
+
+
+@dataclass
+class DecisionEpisode:
+    """One training episode as its sequence of decisions (T of them)."""
+
+    obs: np.ndarray
+    """[T, obs_dim] policy inputs (unnormalised)."""
+    actions: np.ndarray
+    """[T, 2 * PER_ARM] the MultiDiscrete actions taken."""
+    extras: dict[str, np.ndarray]
+    """[T, ...] each: what the decision callback returned beside the actions (e.g. values)."""
+    terms: dict[str, np.ndarray]
+    """[T] each: the reward terms of every decision (module docstring)."""
+    success: bool
+    success_step: int
+    """Policy step (20 Hz) of success, -1 if none."""
+    cp: float
+    physics_error: bool
+    """The simulation blew up: the record stops there, its last decision's reward is 0."""
+
+    @property
+    def rewards(self) -> np.ndarray:
+        """[T] the reward of each decision: the sum of its terms."""
+        return sum(self.terms.values())
+
+
+class DecisionCollector:
+    """Runs a batch of N synchronous training episodes on one N-simulation :class:`Executor`,
+    asking ``decide`` for every decision; returns each episode's decisions and rewards.
+
+    SB3 steps its envs in lockstep, while decision points of different episodes come at
+    different times, so the policy decides inside the executor's loop instead (batched over the
+    envs that need a decision at that step) and the PPO update sees whole episodes
+    (:mod:`tandem.baselines.decision_ppo`). An episode that succeeds early idles until the batch
+    ends (at the latest at the time limit).
+    """
+
+    def __init__(self, cfg: HRLConfig, library: SkillLibrary, num_envs: int | None = None, seed: int = 0):
+        self.cfg = cfg
+        self.num_envs = num_envs or cfg.num_envs
+        self.executor = Executor(library, cfg.objects, num_envs=self.num_envs, seed=seed)
+        self.scene = self.executor.scene
+        self.obs_dim = cfg.frames * TASK_OBS_DIM + 2
+        self.nvec = action_nvec(cfg)
+
+    def layouts(self, seed: int, batch: int) -> list:
+        """Training layouts (split ``train``) of batch number ``batch``: fresh draws each batch."""
+        rng = np.random.default_rng([int(seed), 17, int(batch)])
+        index = rng.integers(0, 2**31 - 1, self.num_envs)
+        return [task_layout(self.scene, "train", self.cfg.layout_seed, int(i)) for i in index]
+
+    def collect(self, decide, layouts: list) -> list[DecisionEpisode]:
+        """One episode per env; ``decide(obs [n, obs_dim]) -> (actions [n, A], extras {name: [n, ...]})``."""
+        cfg, ex, n = self.cfg, self.executor, self.num_envs
+        dt = ex.env.dt
+        ex.begin(layouts)
+        rec = [{"obs": [], "actions": [], "extras": [], "terms": []} for _ in range(n)]
+        open_ = np.zeros(n, dtype=bool)
+        cp0 = np.zeros(n)
+        t0 = np.zeros(n, dtype=np.int64)
+        dead = np.zeros(n, dtype=bool)
+        solved = np.zeros(n, dtype=bool)
+
+        def close(e: int, success: bool, scale: float = 1.0) -> None:
+            cp = float(completion_progress(ex.max_stage[e]))
+            terms = transition_terms(cfg, cp0[e], cp, success, (ex.step_index - t0[e]) * dt)
+            rec[e]["terms"].append({k: scale * float(v) for k, v in terms.items()})
+            open_[e] = False
+
+        while not ex.finished:
+            req = ex.request()
+            if req is not None:
+                ids = req.env_ids
+                for e in ids[open_[ids]]:
+                    close(int(e), False)  # this decision's interval ends here
+                live = ~dead[ids]
+                action = np.zeros((ids.size, len(self.nvec)), dtype=np.int64)  # dead envs: both arms wait
+                if live.any():
+                    obs = observation(req.history[live], req.free[live], cfg.frames)
+                    act, extra = decide(obs)
+                    action[live] = act
+                    for j, e in enumerate(ids[live]):
+                        r = rec[e]
+                        r["obs"].append(obs[j])
+                        r["actions"].append(np.asarray(act[j]))
+                        r["extras"].append({k: v[j] for k, v in extra.items()})
+                        open_[e], cp0[e], t0[e] = True, completion_progress(ex.max_stage[e]), ex.step_index
+                ex.apply(req, decode(action, req.history[:, -1], cfg, self.scene))
+            ex.step()
+            for e in np.flatnonzero(ex.physics_error & ~dead):
+                if open_[e]:
+                    close(int(e), False, scale=0.0)
+                dead[e] = True
+            for e in np.flatnonzero(ex.done & ~solved & ~dead):
+                solved[e] = True
+                if open_[e]:
+                    close(int(e), True)
+        for e in np.flatnonzero(open_):
+            close(int(e), False)  # the time limit
+        results = ex.finish()
+        out = []
+        for e in range(n):
+            r = rec[e]
+            ok = bool(solved[e])
+            keys = r["extras"][0].keys() if r["extras"] else ()
+            out.append(
+                DecisionEpisode(
+                    obs=np.asarray(r["obs"], dtype=np.float32).reshape(-1, self.obs_dim),
+                    actions=np.asarray(r["actions"], dtype=np.int64).reshape(-1, len(self.nvec)),
+                    extras={k: np.asarray([x[k] for x in r["extras"]]) for k in keys},
+                    terms={k: np.array([t[k] for t in r["terms"]]) for k in ("r_progress", "r_suc", "c_time")},
+                    success=ok,
+                    success_step=int(round(ex.success_time[e] / dt)) if ok else -1,
+                    cp=results[e].cp,
+                    physics_error=bool(dead[e]),
+                )
+            )
+        return out
+
+
+class HRLScheduler:
+    """The trained hrl policy as an executor :class:`~tandem.task.executor.Scheduler`:
+    deterministic (the most likely choice of every action entry)."""
+
+    def __init__(self, policy: SkillPolicy, cfg: HRLConfig, scene: SceneConfig):
+        torch.set_num_threads(1)
+        self.policy = policy
+        self.cfg = cfg
+        self.scene = scene
+        self.nvec = action_nvec(cfg)
+
+    @classmethod
+    def load(cls, path: str | Path, scene: SceneConfig) -> HRLScheduler:
+        """From a checkpoint written by ``tandem train-baseline hrl`` (safetensors + JSON, no pickle)."""
+        from tandem.baselines.registry import load_baseline_config
+
+        cfg = load_baseline_config(path, NAME, scene.n_boxes)
+        if cfg.objects != scene.n_boxes:
+            raise ConfigError(
+                f"hrl checkpoint {str(path)!r} is for {cfg.objects} object(s), the task has {scene.n_boxes}"
+            )
+        obs_dim = cfg.frames * TASK_OBS_DIM + 2
+        policy = SkillPolicy.load(path, skill=NAME, obs_dim=obs_dim, action_dim=int(action_nvec(cfg).sum()))
+        return cls(policy, cfg, scene)
+
+    def reset(self, env_ids, layouts) -> None:
+        pass
+
+    def decide(self, req: DecisionRequest) -> Decision:
+        logits = policy_logits(self.policy, observation(req.history, req.free, self.cfg.frames))
+        action = np.stack([seg.argmax(1) for seg in np.split(logits, np.cumsum(self.nvec)[:-1], axis=1)], 1)
+        return decode(action, req.history[:, -1], self.cfg, self.scene)
+
+
+@torch.no_grad()
+def policy_logits(policy: SkillPolicy, obs: np.ndarray) -> np.ndarray:
+    """The actor's raw outputs [n, out] (for a MultiDiscrete policy: the concatenated logits)."""
+    x = np.clip((np.asarray(obs, np.float32) - policy.mean) / policy.std, -policy.clip, policy.clip)
+    h = torch.from_numpy(x)
+    for w, b in policy.layers:
+        h = torch.tanh(torch.nn.functional.linear(h, w, b))
+    return torch.nn.functional.linear(h, *policy.head).numpy()

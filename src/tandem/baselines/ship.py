@@ -1,0 +1,78 @@
+"""``tandem ship-baseline``: a baseline's training run into ``checkpoints/baselines/<name>-<K>obj``.
+
+Mirrors ``tandem ship-skill``: copies the policy (safetensors), normalisation (JSON), resolved
+config and training log from the run directory, draws the training curve, and evaluates the
+copy with ``tandem eval`` (held-out layouts, deterministic actions), writing ``eval.json``.
+The SB3 resume files stay in the run directory.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Literal
+
+import tyro
+
+from tandem.baselines.registry import checkpoint_dir, run_dir
+from tandem.config import atomic_write_text
+from tandem.skills.ship import SHIPPED_FILES
+from tandem.viz.curves import plot_training_curve
+
+
+@dataclass
+class ShipBaselineArgs:
+    """Copy a trained RL baseline into checkpoints/baselines/ with its curve and an evaluation."""
+
+    name: Annotated[Literal["rl-scratch", "hrl"], tyro.conf.Positional]
+    """Baseline to ship."""
+    objects: int = 1
+    """Objects of the task it was trained on: 1 or 2."""
+    run_dir: str | None = None
+    """Training run (default runs/baselines/<name>-<objects>obj)."""
+    out: str | None = None
+    """Destination (default checkpoints/baselines/<name>-<objects>obj)."""
+    episodes: int = 100
+    """Evaluation episodes per seed (0: no evaluation)."""
+    seeds: int = 3
+    skills: str = "checkpoints/skills"
+    """The skill library hrl runs on."""
+
+
+def ship_baseline(args: ShipBaselineArgs, progress: bool = True) -> dict:
+    from tandem.eval.run import EvalArgs, evaluate
+
+    run = Path(args.run_dir) if args.run_dir else run_dir(args.name, args.objects)
+    out = Path(args.out) if args.out else checkpoint_dir(args.name, args.objects)
+    missing = [f for f in SHIPPED_FILES if not (run / f).is_file()]
+    if missing:
+        raise FileNotFoundError(
+            f"run {str(run)!r} lacks {missing}: train it first "
+            f"(tandem train-baseline {args.name} --objects {args.objects})"
+        )
+    tmp = out.with_name(f".{out.name}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    for f in SHIPPED_FILES:
+        shutil.copy2(run / f, tmp / f)
+    title = f"{args.name}, {args.objects} object(s): PPO training"
+    plot_training_curve(tmp / "progress.csv", tmp / "training_curve.png", title=title)
+    result: dict = {"checkpoint": str(out)}
+    if args.episodes > 0:
+        ev = EvalArgs(
+            method=args.name,
+            objects=args.objects,
+            episodes=args.episodes,
+            seeds=args.seeds,
+            skills=args.skills,
+            checkpoint=str(tmp),
+        )
+        result.update(evaluate(ev, progress=progress))
+        result["checkpoint"] = str(out)
+        atomic_write_text(tmp / "eval.json", json.dumps(result, indent=2) + "\n")
+    if out.exists():
+        shutil.rmtree(out)
+    tmp.rename(out)
+    return result

@@ -1,0 +1,109 @@
+"""``tandem train-baseline``: PPO for rl-scratch or hrl through the skills' training loop.
+
+rl-scratch runs :func:`tandem.skills.train.train` (SB3 PPO + VecNormalize on its SkillTask,
+CSV log, tqdm bar, atomic checkpoints, ``--resume`` from ``run_dir/resume/``, safetensors + JSON
+export), so its run directory has the layout documented there. hrl runs
+:func:`tandem.baselines.decision_ppo.train_decisions`, the same machinery with rollouts of whole
+executor episodes; in its ``progress.csv`` ``env_steps`` counts decisions (one PPO step is one
+decision). Both log the task's success.
+
+Budgets: rl-scratch trains by default for as many env steps as the shipped skill library took
+in total (:func:`tandem.baselines.registry.library_env_steps`, 12.8 M when this was written),
+the issue's lower bound; hrl for ``HRL_DEFAULT_DECISIONS`` decisions. ``config.json`` states
+the budget and where it came from.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Literal
+
+import tyro
+
+from tandem.baselines import hrl, rl_scratch
+from tandem.baselines.registry import HRL_DEFAULT_DECISIONS, default_ppo, library_env_steps, run_dir
+from tandem.config import ConfigError, PPOConfig, to_dict
+from tandem.task.library import SkillLibrary
+from tandem.util import git_commit
+
+
+@dataclass
+class TrainBaselineArgs:
+    """Train an RL baseline (rl-scratch or hrl) with PPO; resumable with --resume."""
+
+    name: Annotated[Literal["rl-scratch", "hrl"], tyro.conf.Positional]
+    """Baseline: rl-scratch (flat PPO in end-effector space) or hrl (PPO choosing skills)."""
+    objects: int = 1
+    """Objects to put in the bin: 1 or 2."""
+    run_dir: str | None = None
+    """Output directory (default runs/baselines/<name>-<objects>obj)."""
+    resume: bool = False
+    """Continue from run_dir/resume/ after an interruption."""
+    total_steps: int | None = None
+    """Budget: env steps for rl-scratch (default: the shipped skill library's total env steps),
+    decisions for hrl (default 300,000)."""
+    num_envs: int | None = None
+    """Parallel episodes (default 128 for rl-scratch; 64 for hrl, one batched executor whose
+    64 synchronous episodes make one PPO rollout)."""
+    seed: int = 0
+    skills: str = "checkpoints/skills"
+    """The shipped skill library (hrl runs it; rl-scratch's default budget is its env steps)."""
+    note: str = ""
+    """Free text kept in the run's config.json."""
+
+
+def budget(args: TrainBaselineArgs) -> tuple[int, str]:
+    """The run's total PPO steps and a sentence saying where the number comes from."""
+    if args.name == "rl-scratch":
+        lib = library_env_steps(args.skills)
+        total = sum(lib.values())
+        if args.total_steps is None:
+            return total, f"{total:,} env steps: the shipped skill library's total ({args.skills}: {lib})"
+        return args.total_steps, f"{args.total_steps:,} env steps (given; the skill library's total is {total:,})"
+    if args.total_steps is None:
+        return HRL_DEFAULT_DECISIONS, f"{HRL_DEFAULT_DECISIONS:,} decisions (the default)"
+    return args.total_steps, f"{args.total_steps:,} decisions (given)"
+
+
+def train_baseline(args: TrainBaselineArgs, ppo: PPOConfig | None = None, library: SkillLibrary | None = None) -> Path:
+    """Train ``args.name`` into its run directory; returns the directory.
+
+    ``ppo`` replaces the baseline's PPO settings (its total_steps wins over the budget);
+    ``library`` the shipped skills hrl runs (tests use stand-ins).
+    """
+    if args.objects not in (1, 2):
+        raise ConfigError(f"--objects {args.objects!r}: accepted 1 or 2")
+    out = Path(args.run_dir) if args.run_dir else run_dir(args.name, args.objects)
+    total, why = budget(args) if ppo is None else (ppo.total_steps, f"{ppo.total_steps:,} (given PPO settings)")
+    ppo = ppo or default_ppo(args.name, total, args.seed)
+    if args.name == "rl-scratch":
+        cfg = rl_scratch.RLScratchConfig(objects=args.objects, num_envs=args.num_envs or 128)
+        runner = rl_scratch.make_task(cfg, seed=args.seed)
+    else:
+        cfg = hrl.HRLConfig(objects=args.objects, num_envs=args.num_envs or 64)
+        runner = hrl.DecisionCollector(cfg, library or SkillLibrary.load(args.skills), seed=args.seed)
+    meta = {
+        "command": " ".join(["tandem", *sys.argv[1:]]),
+        "seed": args.seed,
+        "git_commit": git_commit(),
+        "baseline": args.name,
+        "skill": args.name,  # what SkillPolicy.load checks
+        "objects": args.objects,
+        "num_envs": runner.num_envs,
+        "budget": why,
+        "step_unit": "env step (20 Hz)" if args.name == "rl-scratch" else "decision",
+        "config": to_dict(cfg),
+        "ppo": to_dict(ppo),
+        "note": args.note,
+    }
+    if args.name == "rl-scratch":
+        from tandem.skills.train import train
+
+        train(runner, ppo, out, resume=args.resume, config_dict=meta)
+    else:
+        from tandem.baselines.decision_ppo import train_decisions
+
+        train_decisions(runner, ppo, out, resume=args.resume, config_dict=meta)
+    return out

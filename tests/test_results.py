@@ -1,0 +1,428 @@
+"""Table 1, its charts, the HTML report and `tandem reproduce`, on hand-made eval JSONs (no training)."""
+
+import csv
+import io
+import json
+import re
+import shutil
+import subprocess
+from html.parser import HTMLParser
+from pathlib import Path
+
+import pytest
+
+from tandem.cli import main
+from tandem.config import ConfigError
+from tandem.results import reproduce as rp
+from tandem.results.plots import plot_bars
+from tandem.results.report import build_report
+from tandem.results.table import PAPER_TABLE1, load_eval_dir, load_eval_rows, paper_entry, write_table
+from tandem.viz.gantt import plot_schedule
+
+COMMAND = "tandem reproduce --reuse --episodes 4 <&>"  # <&> checks escaping in the page
+COMMIT = "0123abc+dirty"
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def _eval_row(method: str, objects: int, sr: float, cp: float, ed: float) -> dict:
+    """A `tandem eval --json` row with three seeds around the given means."""
+    per_seed = [{"seed": s, "sr": sr + d, "cp": cp + d, "ed": ed + 10 * d} for s, d in enumerate((-0.01, 0.0, 0.01))]
+    std = 0.008164965809277261  # of (-0.01, 0, 0.01)
+    return {
+        "method": method,
+        "objects": objects,
+        "episodes": 4,
+        "seeds": 3,
+        "sr": {"mean": sr, "std": std},
+        "cp": {"mean": cp, "std": std},
+        "ed": {"mean": ed, "std": 10 * std},
+        "per_seed": per_seed,
+    }
+
+
+ROWS = [
+    _eval_row("ours", 1, 0.86, 0.94, 4.8),
+    _eval_row("ours", 2, 0.33, 0.75, 16.4),
+    _eval_row("expert", 1, 0.81, 0.90, 5.2),
+    _eval_row("sequential", 2, 0.35, 0.78, 16.3),
+]
+
+
+def _write_evals(results: Path, rows=ROWS) -> Path:
+    d = results / "eval"
+    d.mkdir(parents=True, exist_ok=True)
+    for r in rows:
+        (d / f"{r['method']}_{r['objects']}obj.json").write_text(json.dumps(r))
+        (d / f"{r['method']}_{r['objects']}obj_records.jsonl").write_text("")
+    return d
+
+
+# --- table -----------------------------------------------------------------------------------
+
+
+def test_paper_numbers_are_fractions_and_seconds():
+    ours = paper_entry("ours", 1)
+    assert ours == {
+        "row": "Ours",
+        "sr": {"mean": 0.513, "std": 0.02},
+        "cp": {"mean": 0.652, "std": 0.038},
+        "ed": {"mean": 6.4, "std": 0.2},
+    }
+    assert paper_entry("single-arm", 2)["cp"] == {"mean": 0.14, "std": 0.016}
+    assert paper_entry("expert", 1) is None and paper_entry("expert-sequential", 2) is None
+    for method in ("rl-scratch", "hrl", "sequential", "single-arm", "ours"):
+        for k in (1, 2):
+            e = paper_entry(method, k)
+            assert 0 <= e["sr"]["mean"] <= 1 and 0 <= e["cp"]["mean"] <= 1
+            assert e["ed"]["mean"] in (10.0, 20.0) or 5 < e["ed"]["mean"] < 20  # ED stays in seconds
+    assert set(PAPER_TABLE1) == {"RL-Scratch", "Hierarchical RL", "Sequential Planning", "Ours (Single Arm)", "Ours"}
+
+
+def test_table_files_from_eval_jsons(tmp_path):
+    rows = load_eval_dir(_write_evals(tmp_path))
+    assert [(r["method"], r["objects"]) for r in rows] == [("expert", 1), ("ours", 1), ("ours", 2), ("sequential", 2)]
+    paths = write_table(rows, tmp_path, COMMAND, COMMIT)
+
+    # JSON: the eval rows unchanged, plus "paper" (tandem's units) or null
+    data = json.loads(paths["json"].read_text())
+    assert len(data) == 4
+    ours1 = next(r for r in data if r["method"] == "ours" and r["objects"] == 1)
+    assert {k: v for k, v in ours1.items() if k != "paper"} == ROWS[0]
+    assert ours1["paper"]["row"] == "Ours" and ours1["paper"]["sr"]["mean"] == 0.513
+    assert next(r for r in data if r["method"] == "expert")["paper"] is None
+    assert next(r for r in data if r["method"] == "sequential")["paper"]["ed"] == {"mean": 17.1, "std": 0.2}
+
+    # Markdown: percent for SR and CP (tandem and paper alike), seconds for ED; command and commit named
+    md = paths["md"].read_text()
+    assert f"`{COMMAND}`" in md and f"`{COMMIT}`" in md
+    assert md.count(COMMIT) >= 2  # header and footer
+    assert "4 episodes x 3 seeds" in md
+    table = [line for line in md.splitlines() if line.startswith("| ")]
+    header = [c.strip() for c in table[0].strip("|").split("|")]
+    assert header[:5] == ["method", "paper row", "1 obj SR (%)", "1 obj CP (%)", "1 obj ED (s)"]
+    assert header[5:8] == ["1 obj paper SR (%)", "1 obj paper CP (%)", "1 obj paper ED (s)"]
+    assert len(header) == 14
+    cells = {c[0]: c for c in ([x.strip() for x in line.strip("|").split("|")] for line in table[2:])}
+    assert list(cells) == ["expert", "ours", "sequential"]
+    assert cells["ours"][1:8] == [
+        "Ours",
+        "86.0 ± 0.8",
+        "94.0 ± 0.8",
+        "4.8 ± 0.1",
+        "51.3 ± 2.0",
+        "65.2 ± 3.8",
+        "6.4 ± 0.2",
+    ]
+    assert cells["ours"][8:] == ["33.0 ± 0.8", "75.0 ± 0.8", "16.4 ± 0.1", "38.7 ± 2.4", "56.1 ± 4.8", "14.3 ± 0.2"]
+    assert cells["expert"][1] == "—" and cells["expert"][5:] == ["—"] * 9  # no paper row, no 2-object eval
+    # sequential has only a 2-object eval, but the paper's 1-object numbers are still shown
+    assert cells["sequential"][2:5] == ["—"] * 3 and cells["sequential"][5:8] == [
+        "48.2 ± 3.0",
+        "66.5 ± 3.7",
+        "7.6 ± 0.2",
+    ]
+
+    # CSV: one line per eval row, fractions, the paper converted to fractions
+    lines = list(csv.DictReader(io.StringIO(paths["csv"].read_text())))
+    assert len(lines) == 4
+    ours2 = next(r for r in lines if r["method"] == "ours" and r["objects"] == "2")
+    assert float(ours2["sr_mean"]) == 0.33 and float(ours2["ed_mean"]) == 16.4
+    assert float(ours2["paper_sr_mean"]) == 0.387 and float(ours2["paper_cp_std"]) == 0.048
+    assert float(ours2["paper_ed_mean"]) == 14.3
+    assert ours2["paper_row"] == "Ours" and ours2["command"] == COMMAND and ours2["git_commit"] == COMMIT
+    assert next(r for r in lines if r["method"] == "expert")["paper_sr_mean"] == ""
+
+
+def test_bad_eval_rows_are_refused_by_name(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"method": "ours", "objects": 1, "sr": {"mean": 0.5}}))
+    with pytest.raises(ValueError, match=r"bad\.json.*lacks.*sr\.std"):
+        load_eval_rows([bad])
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    a.write_text(json.dumps(ROWS[0]))
+    b.write_text(json.dumps(ROWS[0]))
+    with pytest.raises(ValueError, match="both hold ours with 1 object"):
+        load_eval_rows([a, b])
+
+
+# --- plots -----------------------------------------------------------------------------------
+
+
+def test_bar_charts_write_pngs(tmp_path):
+    rows = load_eval_dir(_write_evals(tmp_path))
+    for paper in (False, True):
+        out = plot_bars(rows, tmp_path / "plots" / f"bars_{paper}.png", paper=paper)
+        assert out.read_bytes()[:8] == PNG_MAGIC and out.stat().st_size > 10_000
+    with pytest.raises(ValueError, match="no eval rows"):
+        plot_bars([], tmp_path / "none.png")
+
+
+# --- report ----------------------------------------------------------------------------------
+
+
+class _Page(HTMLParser):
+    """Collects img / video sources, table cells and elements' attributes."""
+
+    def __init__(self):
+        super().__init__()
+        self.imgs, self.videos, self.rows, self.tables = [], [], [], []
+        self._cell = None
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if tag == "img":
+            self.imgs.append(a)
+        elif tag == "video":
+            self.videos.append(a)
+        elif tag == "table":
+            self.tables.append(a.get("id"))
+        elif tag == "tr":
+            self.rows.append([])
+        elif tag in ("td", "th"):
+            self._cell = ""
+
+    def handle_data(self, data):
+        if self._cell is not None:
+            self._cell += data
+
+    def handle_endtag(self, tag):
+        if tag in ("td", "th") and self._cell is not None:
+            self.rows[-1].append(self._cell)
+            self._cell = None
+
+
+def _segment(skill, obj, start, end):
+    return {"skill": skill, "obj": obj, "start": start, "end": end, "outcome": "success"}
+
+
+def _results_fixture(root: Path) -> Path:
+    """A results/ tree as `tandem reproduce` leaves it, with tiny stand-ins; cwd must be ``root``."""
+    results = root / "results"
+    _write_evals(results)
+    schedule = [[_segment("push", 0, 0.0, 1.5), _segment("bi_pick_place", 0, 1.5, 4.0)], [_segment("wait", 0, 0, 1.5)]]
+    for m in ("ours", "sequential"):
+        plot_schedule(schedule, results / "gantt" / f"{m}_2obj" / "seed0_layout0.png", m, time_limit=20.0)
+    (results / "videos").mkdir()
+    (results / "videos" / "ours_obj2_seed0.mp4").write_bytes(b"\x00\x00\x00\x18ftypmp42")
+    plot_schedule(schedule, results / "videos" / "ours_obj2_seed0.png", "ours video")
+    # an RL baseline's shipped training curve, collected into results/curves by the report
+    curve = _mkdir(root / "checkpoints/baselines/hrl-1obj") / "training_curve.png"
+    shutil.copy(results / "videos" / "ours_obj2_seed0.png", curve)
+    main(["report", "--out", "results", "--command", COMMAND, "--commit", COMMIT])
+    return results / "index.html"
+
+
+def _mkdir(p: Path) -> Path:
+    p.mkdir(parents=True, exist_ok=True)
+    return p
+
+
+def test_report_has_the_table_and_images_that_exist(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    index = _results_fixture(tmp_path)
+    results = index.parent
+    for name in ("table1.md", "table1.csv", "table1.json", "plots/table1_bars.png", "plots/table1_vs_paper.png"):
+        assert (results / name).is_file(), name
+    assert (results / "curves" / "hrl_1obj.png").is_file()
+    text = index.read_text()
+    page = _Page()
+    page.feed(text)
+    assert "table1" in page.tables
+    body = {r[0]: r for r in page.rows if r and r[0] in ("expert", "ours", "sequential")}
+    assert body["ours"][2] == "86.0 ± 0.8" and "51.3 ± 2.0" in body["ours"]
+    srcs = [a["src"] for a in page.imgs]
+    assert {"plots/table1_bars.png", "plots/table1_vs_paper.png", "curves/hrl_1obj.png"} <= set(srcs)
+    assert "gantt/ours_2obj/seed0_layout0.png" in srcs and "gantt/sequential_2obj/seed0_layout0.png" in srcs
+    assert "videos/ours_obj2_seed0.png" in srcs
+    for src in srcs:
+        assert not src.startswith(("/", "http")) and (results / src).is_file(), src
+    assert [v["src"] for v in page.videos] == ["videos/ours_obj2_seed0.mp4"] and "controls" in page.videos[0]
+    # text is escaped: the command's <&> appears as entities, never as markup
+    assert "&lt;&amp;&gt;" in text and "<&>" not in text
+    assert "<script" not in text
+    # rebuilding the page alone (no table files rewritten) gives the same table
+    assert "86.0 ± 0.8" in build_report(results, COMMAND, COMMIT).read_text()
+
+
+def test_report_without_eval_results_is_a_clear_error(tmp_path):
+    with pytest.raises(SystemExit, match="no eval results in .*eval"):
+        main(["report", "--out", str(tmp_path / "results")])
+
+
+CHROMIUM = shutil.which("chromium") or ("/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None)
+
+# Marks each <img> with whether it decoded, and the table with its rendered height, once loaded.
+PROBE = """<script>
+window.addEventListener("load", () => {
+  for (const img of document.images) img.dataset.loaded = String(img.complete && img.naturalWidth > 0);
+  const t = document.getElementById("table1");
+  document.body.dataset.tableHeight = t ? String(t.getBoundingClientRect().height) : "0";
+});
+</script>"""
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="headless Chromium not installed (apt-get install chromium)")
+def test_report_renders_in_headless_chromium(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    index = _results_fixture(tmp_path)
+    probe = index.with_name("index_probe.html")  # a test copy: the report itself has no script
+    probe.write_text(index.read_text().replace("</body>", PROBE + "</body>"))
+    out = subprocess.run(
+        [
+            CHROMIUM,
+            "--headless",
+            "--disable-gpu",
+            "--no-sandbox",
+            f"--user-data-dir={tmp_path / 'chromium-profile'}",
+            "--virtual-time-budget=10000",
+            "--dump-dom",
+            probe.as_uri(),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    dom = _Page()
+    dom.feed(out.stdout)
+    assert "table1" in dom.tables
+    assert any(r and r[0] == "ours" and "51.3 ± 2.0" in r for r in dom.rows)
+    assert float(re.search(r'data-table-height="([\d.]+)"', out.stdout).group(1)) > 50
+    assert len(dom.imgs) >= 6
+    not_loaded = [a["src"] for a in dom.imgs if a.get("data-loaded") != "true"]
+    assert not not_loaded, f"images that did not load in Chromium: {not_loaded}"
+
+
+# --- reproduce -------------------------------------------------------------------------------
+
+
+def _fake_checkpoints(root: Path, schedulers=()) -> None:
+    for s in rp.SKILLS:
+        _mkdir(root / "checkpoints/skills" / s).joinpath("policy.safetensors").write_bytes(b"")
+    for m in schedulers:
+        _mkdir(root / "checkpoints/scheduler" / m).joinpath("model.safetensors").write_bytes(b"")
+
+
+class _FakeRunner:
+    """Records each ``tandem`` argv and writes the files a real run would leave (empty)."""
+
+    def __init__(self):
+        self.calls: list[tuple[str, ...]] = []
+
+    def __call__(self, argv, log):
+        self.calls.append(tuple(argv))
+        for flag in ("--json", "--records"):
+            if flag in argv:
+                Path(argv[argv.index(flag) + 1]).parent.mkdir(parents=True, exist_ok=True)
+                Path(argv[argv.index(flag) + 1]).write_text("{}")
+        if "--video" in argv:
+            stem = f"{argv[argv.index('--method') + 1]}_obj{argv[argv.index('--objects') + 1]}_seed0"
+            _mkdir(Path(argv[argv.index("--video") + 1])).joinpath(stem + ".mp4").write_bytes(b"")
+        if argv[0] == "plot-schedule":
+            _mkdir(Path(argv[argv.index("--out") + 1])).joinpath("seed0_layout0.png").write_bytes(b"")
+        return 0
+
+    def commands(self, sub=None):
+        return [c for c in self.calls if sub is None or c[0] == sub]
+
+
+def _args(tmp_path, **kw):
+    base = {"out": str(tmp_path / "results"), "state_dir": str(tmp_path / "state"), "episodes": 4, "seeds": 2}
+    return rp.ReproduceArgs(**{**base, **kw})
+
+
+def test_dry_run_lists_the_pipeline(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    args = _args(tmp_path, methods=("ours", "sequential", "hrl"), dry_run=True)
+    r = rp.reproduce(args, command="tandem reproduce", commit="abc", progress=False)
+    text = capsys.readouterr().out
+    assert r["dry_run"]
+    stages = re.findall(r"^\[\d+/\d+\] ([\w-]+):", text, flags=re.M)
+    assert stages[:5] == ["skills", "ship", "demos", "schedulers", "baselines"]
+    assert stages[5:] == ["ship-baselines", "eval", "videos", "gantt", "report"]
+    out = str(tmp_path / "results")
+    for cmd in (
+        "tandem train-skill push --resume",
+        "tandem train-skill bi_pick_place --resume --ppo.total-steps 10000000",
+        "tandem ship-skill bi_rotate",
+        "tandem gen-demos --objects 2 --n 500 --mode parallel --out runs/demos/parallel_2obj.hdf5",
+        "tandem gen-demos --objects 1 --n 1000 --mode sequential --out runs/demos/sequential_1obj.hdf5",
+        "tandem train-scheduler --data runs/demos/parallel_1obj.hdf5 runs/demos/parallel_2obj.hdf5 "
+        "--out checkpoints/scheduler/ours --resume",
+        "tandem train-baseline hrl --objects 2 --resume",
+        "tandem ship-baseline hrl --objects 2",
+        f"tandem eval --method ours --objects 2 --episodes 4 --seeds 2 --json {out}/eval/ours_2obj.json "
+        f"--records {out}/eval/ours_2obj_records.jsonl",
+        f"tandem eval --method sequential --objects 1 --episodes 1 --seeds 1 --num-envs 1 --video {out}/videos",
+        f"tandem plot-schedule {out}/eval/sequential_2obj_records.jsonl --out {out}/gantt/sequential_2obj",
+        f"tandem report --out {out} --command 'tandem reproduce' --commit abc",
+    ):
+        assert cmd in text, cmd
+    # methods left out are neither trained nor evaluated
+    assert "single-arm" not in text and "rl-scratch" not in text and "--method expert" not in text
+    assert not (tmp_path / "state").exists() and not (tmp_path / "results").exists()  # nothing written
+
+
+def test_reuse_runs_evaluation_only_and_skips_finished_stages(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    _fake_checkpoints(tmp_path, schedulers=("ours",))
+    runner = _FakeRunner()
+    r = rp.reproduce(_args(tmp_path, reuse=True, methods=("expert", "ours")), "tandem reproduce", "abc", runner, False)
+    assert r["ok"], r["problems"]
+    assert [c[0] for c in runner.calls] == ["eval"] * 4 + ["eval"] * 2 + ["plot-schedule"] * 2 + ["report"]
+    assert [s["name"] for s in r["stages"]] == ["eval", "videos", "gantt", "report"]
+    assert all(s["status"] == "done" for s in r["stages"])
+    saved = json.loads((tmp_path / "results/reproduce.json").read_text())
+    assert saved["command"] == "tandem reproduce" and saved["git_commit"] == "abc" and "wall_s" in saved["stages"][0]
+    for stage in ("eval", "videos", "gantt"):
+        assert (tmp_path / "state" / f"{stage}.done").is_file()
+    assert not (tmp_path / "state" / "report.done").exists()  # the report always reruns
+
+    # Rerun: every finished stage is skipped; only the report runs again.
+    again = _FakeRunner()
+    r2 = rp.reproduce(_args(tmp_path, reuse=True, methods=("expert", "ours")), "tandem reproduce", "abc", again, False)
+    assert r2["ok"] and [c[0] for c in again.calls] == ["report"]
+    assert [s["status"] for s in r2["stages"]] == ["done earlier"] * 3 + ["done"]
+    assert r2["stages"][0]["wall_s"] == r["stages"][0]["wall_s"]  # the wall time of the run that did it
+
+    # The dry run shows them done; a lost output reruns its command and the stages after it.
+    rp.reproduce(_args(tmp_path, reuse=True, methods=("expert", "ours"), dry_run=True), "tandem reproduce", "abc")
+    text = capsys.readouterr().out
+    assert "(done)" in text and "  done  tandem eval --method expert --objects 1" in text
+    (tmp_path / "results/eval/expert_2obj.json").unlink()
+    third = _FakeRunner()
+    rp.reproduce(_args(tmp_path, reuse=True, methods=("expert", "ours")), "tandem reproduce", "abc", third, False)
+    evals = [c for c in third.commands("eval") if "--records" in c]
+    assert len(evals) == 1 and evals[0][2:5] == ("expert", "--objects", "2")
+    assert len(third.commands("plot-schedule")) == 2  # downstream of a rerun reruns
+
+    # Changed flags make different commands: the evaluation reruns.
+    fourth = _FakeRunner()
+    rp.reproduce(_args(tmp_path, reuse=True, methods=("expert",), episodes=5), "tandem reproduce", "abc", fourth, False)
+    assert len(fourth.commands("eval")) == 2 and all("5" in c for c in fourth.commands("eval"))
+
+
+def test_missing_checkpoint_in_reuse_is_reported_and_skipped(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    _fake_checkpoints(tmp_path)  # skills, but no scheduler checkpoint for ours
+    runner = _FakeRunner()
+    r = rp.reproduce(_args(tmp_path, reuse=True, methods=("expert", "ours")), "tandem reproduce", "abc", runner, False)
+    assert not r["ok"]
+    assert "will skip `tandem eval --method ours" in capsys.readouterr().err
+    missing = "checkpoints/scheduler/ours/model.safetensors"
+    assert any(missing in p and "--method ours --objects 1" in p for p in r["problems"])
+    # the other method is still evaluated, and the report still built
+    assert [c[2] for c in runner.commands("eval")] == ["expert", "expert"] and runner.commands("report")
+    assert not (tmp_path / "state" / "eval.done").exists()  # incomplete: rerun after shipping ours
+    assert (tmp_path / "state" / "steps").is_dir()
+
+    # Through the CLI: a clear message naming the path and a non-zero exit, not a traceback.
+    monkeypatch.setattr(rp, "run_subprocess", _FakeRunner())
+    with pytest.raises(SystemExit) as e:
+        main(["reproduce", "--reuse", "--methods", "ours", "--out", "results", "--state-dir", "state2"])
+    assert missing in str(e.value.code) and "finished with problems" in str(e.value.code)
+
+
+def test_reproduce_refuses_unknown_methods():
+    with pytest.raises(ConfigError, match="accepted a non-empty subset of"):
+        rp.ReproduceArgs(methods=("ours", "bogus"))
