@@ -1,7 +1,8 @@
 """``tandem ship-skill``: turn a training run into a shipped checkpoint with its evidence.
 
 Copies the policy (safetensors), normalisation (JSON), resolved config and training log from
-``runs/skills/<name>`` to ``checkpoints/skills/<name>``, draws the training curve, and runs
+``runs/skills/<name>`` to ``checkpoints/skills/<name>`` (and the start-state bank the run
+trained from, if it holds one), draws the training curve, and runs
 ``eval-skill`` there, writing ``eval.json``. The SB3 resume files stay in the run directory.
 """
 
@@ -20,6 +21,8 @@ from tandem.skills.evaluate import EvalSkillArgs, evaluate_skill
 from tandem.viz.curves import plot_training_curve
 
 SHIPPED_FILES = ("policy.safetensors", "obs_norm.json", "config.json", "progress.csv")
+OPTIONAL_FILES = ("start_bank.npz",)
+"""Shipped too when the run has them: the start-state bank it trained from (tandem.skills.starts)."""
 
 
 @dataclass
@@ -44,7 +47,7 @@ def ship_skill(args: ShipSkillArgs) -> dict:
     tmp = out.with_name(f".{out.name}.tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    for f in SHIPPED_FILES:
+    for f in SHIPPED_FILES + tuple(f for f in OPTIONAL_FILES if (run / f).is_file()):
         shutil.copy2(run / f, tmp / f)
     plot_training_curve(tmp / "progress.csv", tmp / "training_curve.png", title=f"{args.name}: PPO training")
     result = evaluate_skill(
