@@ -338,12 +338,13 @@ def test_dry_run_lists_the_pipeline(tmp_path, monkeypatch, capsys):
     text = capsys.readouterr().out
     assert r["dry_run"]
     stages = re.findall(r"^\[\d+/\d+\] ([\w-]+):", text, flags=re.M)
-    assert stages[:5] == ["skills", "ship", "demos", "schedulers", "baselines"]
-    assert stages[5:] == ["ship-baselines", "eval", "videos", "gantt", "report"]
+    assert stages[:6] == ["skills", "ship", "starts", "demos", "schedulers", "baselines"]
+    assert stages[6:] == ["ship-baselines", "eval", "videos", "gantt", "report"]
     out = str(tmp_path / "results")
     for cmd in (
         "tandem train-skill push --resume",
-        "tandem train-skill bi_pick_place --resume --ppo.total-steps 10000000",
+        "tandem train-skill bi_pick_place --resume --ppo.total-steps 6000000",
+        "tandem collect-starts --skills checkpoints/skills --out runs/skills/bi_pick_place/start_bank.npz",
         "tandem ship-skill bi_rotate",
         "tandem gen-demos --objects 2 --n 500 --mode parallel --out runs/demos/parallel_2obj.hdf5",
         "tandem gen-demos --objects 1 --n 1000 --mode sequential --out runs/demos/sequential_1obj.hdf5",

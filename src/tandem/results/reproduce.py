@@ -5,6 +5,7 @@ Stages, in order (``--reuse`` runs only the last four, on the shipped checkpoint
 ==============  ====================================================================================
 skills          ``tandem train-skill NAME --resume`` for the five skills (:data:`SKILL_RUNS`)
 ship            ``tandem ship-skill NAME`` -> ``checkpoints/skills/NAME`` (curve, eval.json)
+starts          ``tandem collect-starts``, then bi_pick_place trained on from those states, shipped
 demos           ``tandem gen-demos`` parallel, sequential and single-arm, 1 and 2 objects
 schedulers      ``tandem train-scheduler ... --resume`` -> ``checkpoints/scheduler/{ours,...}``
 baselines       ``tandem train-baseline`` rl-scratch and hrl, 1 and 2 objects (:data:`BASELINE_RUNS`)
@@ -73,10 +74,29 @@ SKILL_RUNS = (
     SkillRun("rotate", (), 14.8),
     SkillRun("bi_push", (), 10.7),
     SkillRun("bi_rotate", (), 10.5),
-    SkillRun("bi_pick_place", ("--ppo.total-steps", "10000000"), 37.3),
+    SkillRun("bi_pick_place", ("--ppo.total-steps", "6000000"), 45.0),
 )
 SHIP_MINUTES = 1.5
 """``ship-skill`` evaluates 500 episodes."""
+START_BANK = "runs/skills/bi_pick_place/start_bank.npz"
+"""bi_pick_place's second phase starts half its episodes from task states where the expert,
+with the skills of the first phase, started it (``tandem collect-starts``)."""
+START_BANK_STEPS = (
+    ("collect-starts", "--skills", "checkpoints/skills", "--out", START_BANK),
+    (
+        "train-skill",
+        "bi_pick_place",
+        "--resume",
+        "--start-bank",
+        START_BANK,
+        "--ppo.total-steps",
+        "9000000",
+        "--ppo.min-steps",
+        "7000000",
+    ),
+    ("ship-skill", "bi_pick_place"),
+)
+START_BANK_MINUTES = (3.0, 15.0, SHIP_MINUTES)
 
 
 @dataclass(frozen=True)
@@ -251,9 +271,14 @@ def _training_stages(methods: list[str]) -> list[Stage]:
     baselines = [b for b in BASELINE_RUNS if b.method in methods]
     baseline_steps = [Step(b.train, b.minutes * 60) for b in baselines]
     baseline_ship_steps = [Step(b.ship, SHIP_MINUTES * 60, outputs=(b.policy,)) for b in baselines]
+    bank_steps = [
+        Step(argv, minutes * 60, outputs=(START_BANK,) if argv[0] == "collect-starts" else ())
+        for argv, minutes in zip(START_BANK_STEPS, START_BANK_MINUTES, strict=True)
+    ]
     stages = [
         Stage("skills", "train the five skills with PPO", tuple(skill_steps)),
         Stage("ship", "ship the skills to checkpoints/skills", tuple(ship_steps)),
+        Stage("starts", "bi_pick_place again, half from recorded task states", tuple(bank_steps)),
         Stage("demos", "generate expert demonstrations", tuple(demo_steps)),
         Stage("schedulers", "train the Transformer schedulers by behaviour cloning", tuple(scheduler_steps)),
         Stage("baselines", "train the RL baselines", tuple(baseline_steps)),

@@ -36,9 +36,7 @@ def plot_scene(scene: SceneConfig, path: str | Path) -> Path:
         )
     hx, hy = scene.bin_half + scene.bin_wall_thickness
     bx, by = scene.bin_center
-    ax.add_patch(
-        mpatches.Rectangle((-by - hy, bx - hx), 2 * hy, 2 * hx, fill=False, lw=3, ec="#666666", label="bin")
-    )
+    ax.add_patch(mpatches.Rectangle((-by - hy, bx - hx), 2 * hy, 2 * hx, fill=False, lw=3, ec="#666666", label="bin"))
     for arm, sign, c in (("left", 1, "#4c78a8"), ("right", -1, "#f58518")):
         y = sign * scene.arm_base_y
         ax.plot([-y], [scene.arm_base_x], "s", ms=14, color=c, mec="k")
