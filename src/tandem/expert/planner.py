@@ -33,7 +33,7 @@ from tandem.skills.bimanual import box_extent_along
 from tandem.skills.task import LEFT, RIGHT
 from tandem.task.executor import Decision, DecisionRequest
 from tandem.task.library import OMEGA_DIM, WAIT, skill_id
-from tandem.task.metrics import ALIGN_TOL, in_bin
+from tandem.task.metrics import in_bin
 
 PUSH, ROTATE, BI_PUSH, BI_ROTATE, BI_PICK = (
     skill_id(n) for n in ("push", "rotate", "bi_push", "bi_rotate", "bi_pick_place")
@@ -42,12 +42,25 @@ PUSH, ROTATE, BI_PUSH, BI_ROTATE, BI_PICK = (
 
 REST_RADIUS = 0.2
 """Pads farther than this from their rest pose (m) return to it before a one-arm skill."""
+PAD_ROOM = 0.08
+"""A box needs this much free room beside each grasp face (m) for a pad (0.02 m) to squeeze it."""
+RETRIES = 2
+"""After this many tries of one skill on one object, the expert tries another skill."""
+MAX_REST_S = 1.5
+"""The expert waits at most this long (s) for an arm to get back to rest before its next skill."""
 NEAR_SHARED = 0.15
 """A box this close outside the shared region (m), and not in a one-arm region, is slid in
 by both arms (bi_push). (From inside a one-arm region the far arm cannot reach its face.)"""
 SHARED_SLACK = 0.04
 """The expert treats a box this close outside the shared region as in it (m): the bimanual
 skills handle it, while a push from the gap between regions is outside what push learned."""
+
+
+LIFT_YAW = 0.12
+"""A box within this of a lifting yaw (rad) goes to ``bi_pick_place`` (trained from start yaws
+up to 0.15 rad) without another turn. With the task's 0.1 rad (the stage ``aligned``) the
+expert turned boxes again and again: ``bi_rotate`` succeeds within 0.1 rad of a target that
+is itself up to ``yaw_jitter`` off 0."""
 
 
 class Mode(StrEnum):
@@ -97,6 +110,10 @@ class Expert:
         self.rngs: dict[int, np.random.Generator] = {}
         self.episode = 0
         self.rest: dict[int, np.ndarray] = {}
+        self.tries: dict[int, dict[tuple[int, int], int]] = {}
+        """Per env: how often each (object, skill) was started this episode."""
+        self.resting: dict[int, np.ndarray] = {}
+        """Per env and arm: since when (s) the arm has been waiting to get back to rest."""
 
     def reset(self, env_ids: np.ndarray, layouts: list[Layout]) -> None:
         for e, lay in zip(env_ids, layouts, strict=True):
@@ -104,6 +121,8 @@ class Expert:
             rng = np.random.default_rng([self.seed, 13, self.episode])
             k = len(lay.yaw)
             self.rngs[int(e)] = rng
+            self.resting.pop(int(e), None)
+            self.tries[int(e)] = {}
             self.styles[int(e)] = Style(
                 order=rng.permutation(k),
                 prealign=bool(rng.random() < 0.5),
@@ -129,7 +148,7 @@ class Expert:
                 region.append("right")
             else:
                 region.append("left" if p[1] > 0 else "right")
-        aligned = np.abs(obs["box_yaw"][j]) < ALIGN_TOL * 0.8
+        aligned = np.abs(obs["box_yaw"][j]) < LIFT_YAW
         inside = in_bin(obs["box_pos"][j], obs["box_size"][j], self.scene)
         # A box knocked onto an edge (rolled or pitched) is beyond every skill: leave it.
         tilted = np.abs(obs["box_quat"][j][:, 1:3]).max(1) > np.sin(0.35 / 2)
@@ -152,6 +171,10 @@ class Expert:
         # An arm left far from its rest pose by a bimanual skill first waits (and so returns to
         # rest) before a one-arm skill: those were trained starting from rest.
         far = np.linalg.norm(req.obs["ee_pos"][j] - self.rest[e], axis=1) > REST_RADIUS
+        # ... but not for ever: a pad held off its rest pose (against a box, say) goes on.
+        resting = self.resting.setdefault(e, np.full(2, np.inf))
+        resting[:] = np.where(far & req.free[j], np.minimum(resting, req.time[j]), np.inf)
+        far &= req.time[j] - resting < MAX_REST_S
         region, aligned, inside = self._symbols(req.obs, j)
         free = req.free[j]
         cfg = self.cfg
@@ -162,6 +185,7 @@ class Expert:
         todo = [k for k in style.order if not inside[k]]
         if not todo:
             return
+        tries = self.tries.setdefault(e, {})
         # The shared region holds one box: it is busy while a box is in it or on its way.
         shared_busy = pushing or any(region[k] == "shared" for k in todo)
         todo = [k for k in todo if k not in claimed]
@@ -182,12 +206,28 @@ class Expert:
                     needs[k] = (ROTATE, arm)
                 else:
                     needs[k] = None  # waits for the shared region to clear
+            elif self._crowded(req.obs, j, k, inside) and tries.get((k, BI_PUSH), 0) < RETRIES:
+                # A pad would squeeze in beside the other box: first slide this one clear of it.
+                needs[k] = (BI_PUSH, None)
             elif not aligned[k]:
                 # Both arms align a box in the shared region: a one-arm rotate there moved boxes
                 # out of it in trials. One-arm rotates pre-align boxes in an arm's own region.
                 needs[k] = (BI_ROTATE, None)
             else:
                 needs[k] = (BI_PICK, None)
+        # A skill that fell short twice on an object gets another way: the box may sit where
+        # that skill was not trained to start, or the other box may be in an arm's way.
+        pos_y = req.obs["box_pos"][j][:, 1]
+        for k, need in needs.items():
+            if need is None or tries.get((k, need[0]), 0) < RETRIES:
+                continue
+            n = tries[(k, need[0])]
+            if need[0] == BI_PUSH:
+                needs[k] = (PUSH, LEFT if pos_y[k] > 0 else RIGHT)
+            elif need[0] == BI_ROTATE:
+                needs[k] = (ROTATE, (RIGHT, LEFT)[n % 2])
+            elif need[0] == PUSH and region[k] == "near":
+                needs[k] = (BI_PUSH, None)
         if mode is Mode.SINGLE_ARM:
             # One arm does the bimanual steps it can do alone; lifting it cannot.
             one_arm = {BI_PUSH: PUSH, BI_ROTATE: ROTATE}
@@ -211,6 +251,7 @@ class Expert:
                     skill[:] = s
                     obj[:] = k
                     omega[:] = self._omega(s, k, req, j, rng)
+                    tries[(k, s)] = tries.get((k, s), 0) + 1
                     return
                 continue
             if free[arm] and not assigned[arm]:
@@ -219,16 +260,42 @@ class Expert:
                     continue
                 skill[arm], obj[arm] = s, k
                 omega[arm] = self._omega(s, k, req, j, rng)
+                tries[(k, s)] = tries.get((k, s), 0) + 1
                 assigned[arm] = True
                 if mode is Mode.SEQUENTIAL:
                     return
+
+    def _crowded(self, obs: dict, j: int, k: int, inside: np.ndarray) -> bool:
+        """Box k has another box (not in the bin) beside one of its grasp faces (across y),
+        closer than a pad needs, and overlapping it along x."""
+        pos, size, yaw = obs["box_pos"][j], obs["box_size"][j], obs["box_yaw"][j]
+        ex = box_extent_along(size, yaw, 0.0)
+        ey = box_extent_along(size, yaw, np.pi / 2)
+        for o in range(len(pos)):
+            if o == k or inside[o]:
+                continue
+            overlap_x = abs(pos[o, 0] - pos[k, 0]) < ex[o] + ex[k]
+            gap_y = abs(pos[o, 1] - pos[k, 1]) - ey[o] - ey[k]
+            if overlap_x and gap_y < PAD_ROOM:
+                return True
+        return False
+
+    def _clear_x(self, obs: dict, j: int, k: int) -> tuple[float, float]:
+        """The x range of push goals for box k: the inner end of the shared region while
+        another box waits outside it (the one-arm regions lie at its outer end)."""
+        sh, m = self.scene.shared, self.cfg.push_margin
+        pos = obs["box_pos"][j]
+        others = [o for o in range(len(pos)) if o != k and not self.scene.shared.contains(pos[o, :2])]
+        if any(pos[o, 0] > sh.x[0] + 0.5 * (sh.x[1] - sh.x[0]) for o in others):
+            return sh.x[0] + 0.02, sh.x[0] + m
+        return sh.x[0] + m, sh.x[1] - m
 
     def _omega(self, s: int, k: int, req: DecisionRequest, j: int, rng) -> np.ndarray:
         cfg, sc = self.cfg, self.scene
         om = np.zeros(OMEGA_DIM)
         if s in (PUSH, BI_PUSH):
             m = cfg.push_margin
-            om[0] = rng.uniform(sc.shared.x[0] + m, sc.shared.x[1] - m)
+            om[0] = rng.uniform(*self._clear_x(req.obs, j, k))
             om[1] = rng.uniform(sc.shared.y[0] + m, sc.shared.y[1] - m)
         elif s in (ROTATE, BI_ROTATE):
             om[0] = rng.uniform(-cfg.yaw_jitter, cfg.yaw_jitter)

@@ -13,7 +13,8 @@ Rules for invalid choices (never a crash):
 3. A skill on an object that is already in the bin, or on an object id that does not exist,
    or an unknown skill id, becomes ``wait``.
 4. ``wait`` brings the arm's pad back to its rest pose above the table (where every skill
-   was trained to start) and holds it there, for ``WAIT_S`` or until the other arm's skill
+   was trained to start; from low down it first rises and backs out sideways, clear of the
+   box it worked on) and holds it there, for ``WAIT_S`` or until the other arm's skill
    ends, whichever is first, and then asks again.
 
 A skill ends on success (its own criterion, on the dimensions omega sets), on its timeout, or
@@ -39,6 +40,10 @@ from tandem.task.metrics import completion_progress, in_bin, object_stage, task_
 from tandem.task.observation import History, task_observation
 
 WAIT_S = wait.TIMEOUT_S
+WAIT_CLEARANCE = 0.06
+"""A waiting pad lower than this under its rest pose (m) first rises and backs out sideways."""
+WAIT_OUT_STEP = 0.03
+"""How far out (towards its own arm, along y) a rising waiting pad's target leads it, m."""
 TIME_LIMITS = {1: 10.0, 2: 20.0}
 """Task time limits by number of objects, s (the paper's)."""
 
@@ -331,12 +336,23 @@ class Executor:
         om = self.omega[e, a, : spec.omega_dim]
         return make_view(spec, sub, om, self.env.target_pos[e], self.env.target_yaw[e], arm == LEFT)
 
+    def _wait_targets(self, obs: dict) -> tuple[np.ndarray, np.ndarray]:
+        """Pad targets [N, 2, 3] of a waiting arm: its rest pose; from below it, first up and
+        out towards its own side (a pad sent straight back dragged the box it had pressed
+        along with it, and the two pads lifted it between them)."""
+        pad = obs["ee_pos"]
+        rest = self.rest_pos
+        low = pad[..., 2] < rest[..., 2] - WAIT_CLEARANCE
+        retreat = pad.copy()
+        retreat[..., 1] += np.array([1.0, -1.0]) * WAIT_OUT_STEP  # the left arm stands at +y
+        retreat[..., 2] = rest[..., 2]
+        return np.where(low[..., None], retreat, rest), self.rest_yaw
+
     def _act(self, obs: dict) -> None:
         pos = self.env.target_pos.copy()
         yaw = self.env.target_yaw.copy()
         waiting = self.skill == WAIT
-        pos[waiting] = self.rest_pos[waiting]
-        yaw[waiting] = self.rest_yaw[waiting]
+        pos[waiting], yaw[waiting] = self._wait_targets(obs)[0][waiting], self.rest_yaw[waiting]
         for name, arm, e in self._groups():
             spec = self.specs[name]
             view = self._view(name, arm, e, obs)
