@@ -153,6 +153,11 @@ def train_scheduler(args: TrainSchedulerArgs, progress: bool = True, meta: dict 
             row.update({f"val_{k}": v for k, v in _metrics(model, cfg, val_t).items()})
         _save(model, opt, epoch + 1, out, row)
         bar.set_postfix(loss=f"{row['train_loss']:.3f}", val_acc=f"{row.get('val_skill_acc_right', float('nan')):.2f}")
+    from tandem.viz.curves import plot_scheduler_curve
+
+    plot_scheduler_curve(
+        out / "metrics.csv", out / "training_curve.png", title=f"scheduler {out.name}: behaviour cloning"
+    )
     return out
 
 

@@ -43,3 +43,33 @@ def plot_training_curve(csv_path: str | Path, out: str | Path, title: str = "") 
     fig.savefig(out, dpi=100)
     plt.close(fig)
     return out
+
+
+def plot_scheduler_curve(csv_path: str | Path, out: str | Path, title: str = "") -> Path:
+    """Behaviour-cloning curves from a scheduler's metrics.csv: loss and per-arm skill accuracy
+    per epoch, train and validation."""
+    rows = list(csv.DictReader(Path(csv_path).open()))
+    if not rows:
+        raise ValueError(f"{csv_path} has no rows")
+    epoch = np.array([int(r["epoch"]) for r in rows])
+
+    def col(name):
+        return np.array([float(r.get(name, "nan") or "nan") for r in rows])
+
+    fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))
+    for split, ls in (("train", "-"), ("val", "--")):
+        ax[0].plot(epoch, col(f"{split}_loss"), ls, color="#4c78a8", label=split)
+        for arm, c in (("left", "#4c78a8"), ("right", "#f58518")):
+            ax[1].plot(epoch, col(f"{split}_skill_acc_{arm}"), ls, color=c, label=f"{arm} ({split})")
+        ax[2].plot(epoch, col(f"{split}_omega_mae"), ls, color="#54a24b", label=split)
+    for a, label in zip(ax, ("loss", "skill accuracy", "omega MAE"), strict=True):
+        a.set_xlabel("epoch")
+        a.set_ylabel(label)
+        a.legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
