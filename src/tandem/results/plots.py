@@ -18,6 +18,7 @@ from tandem.results.table import METRIC_LABELS, METRICS, OBJECTS, PERCENT, metho
 
 METHOD_COLOURS = {
     "expert": "#7f7f7f",
+    "expert-sequential": "#bab0ac",
     "ours": "#54a24b",
     "sequential": "#4c78a8",
     "single-arm": "#f58518",
