@@ -144,3 +144,79 @@ def test_choices_on_missing_objects_or_unknown_skills_wait():
     ex = Executor(lib, n_objects=1, num_envs=1, time_limit=0.5)
     res = ex.run(sched, [_far_layout()])[0]
     assert res.schedule[0][0].skill == "wait" and res.schedule[1][0].skill == "wait"
+
+
+def test_a_waiting_pad_below_rest_rises_and_backs_out_before_returning():
+    lib = _library({"push": 1.0})
+    ex = Executor(lib, n_objects=1, num_envs=1, time_limit=0.5)
+    ex.run(_Script([((0, 0), (0, 0))]), [_far_layout()])
+    obs = ex.env.observe()
+    low = {k: v.copy() for k, v in obs.items()}
+    low["ee_pos"] = ex.rest_pos.copy()
+    low["ee_pos"][0, :, 2] -= 0.2  # both pads 0.2 m under rest, beside a box say
+    low["ee_pos"][0, :, 0] += 0.2
+    target, _ = ex._wait_targets(low)
+    # up to rest height, straight above, and out towards its own arm (left +y, right -y)
+    np.testing.assert_allclose(target[0, :, 2], ex.rest_pos[0, :, 2])
+    np.testing.assert_allclose(target[0, :, 0], low["ee_pos"][0, :, 0])
+    assert target[0, 0, 1] > low["ee_pos"][0, 0, 1] and target[0, 1, 1] < low["ee_pos"][0, 1, 1]
+    high, _ = ex._wait_targets(obs | {"ee_pos": ex.rest_pos + np.array([0.1, 0.0, 0.0])})
+    np.testing.assert_allclose(high, ex.rest_pos)  # at rest height: straight back to rest
+
+
+def _expert_request(box_pos, box_yaw, size=(0.24, 0.24, 0.14), time=0.0):
+    from tandem.envs.batched import HOME  # noqa: F401  (the rest pose is read from ee_pos at t=0)
+    from tandem.task.executor import DecisionRequest
+
+    k = len(box_pos)
+    obs = {
+        "box_pos": np.array([box_pos], dtype=float),
+        "box_yaw": np.array([box_yaw], dtype=float),
+        "box_size": np.tile(np.array(size, dtype=float), (1, k, 1)),
+        "box_quat": np.tile(np.array([1.0, 0, 0, 0]), (1, k, 1)),
+        "box_linvel": np.zeros((1, k, 3)),
+        "ee_pos": np.array([[[0.0, 0.137, 0.28], [0.0, -0.137, 0.28]]]),
+    }
+    return DecisionRequest(
+        np.array([0]),
+        np.array([[True, True]]),
+        np.zeros((1, 10, 77)),
+        obs,
+        np.array([time]),
+        np.full((1, 2), -1),
+        np.zeros((1, 2), dtype=np.int64),
+    )
+
+
+def test_expert_slides_a_box_clear_of_a_neighbour_before_turning_it():
+    from tandem.expert.planner import Expert
+
+    scene = SceneConfig(n_boxes=2)
+    ex = Expert(scene, seed=0)
+    lay = _far_layout()
+    ex.reset(np.array([0]), [lay])
+    # box 0 in the shared region needing a turn; box 1 waits in the left-only region right
+    # beside its left grasp face: the left pad has no room
+    req = _expert_request([[0.34, 0.0, 0.07], [0.36, 0.25, 0.07]], [0.5, 0.0])
+    ex.styles[0].order = np.array([0, 1])
+    dec = ex.decide(req)
+    assert dec.skill[0].tolist() == [skill_id("bi_push")] * 2 and dec.obj[0].tolist() == [0, 0]
+    # the goal is the shared region's inner end, away from the waiting box
+    assert dec.omega[0, 0, 0] <= scene.shared.x[0] + ex.cfg.push_margin
+    # with the neighbour far away the box is turned at once
+    req = _expert_request([[0.20, 0.0, 0.07], [0.36, 0.40, 0.07]], [0.5, 0.0])
+    assert ex.decide(req).skill[0].tolist() == [skill_id("bi_rotate")] * 2
+
+
+def test_expert_tries_another_skill_after_two_that_fell_short():
+    from tandem.expert.planner import Expert
+
+    scene = SceneConfig(n_boxes=1)
+    ex = Expert(scene, seed=0)
+    ex.reset(np.array([0]), [_far_layout()])
+    req = _expert_request([[0.25, 0.0, 0.07]], [0.5])
+    got = [tuple(ex.decide(req).skill[0]) for _ in range(4)]
+    bi, rot = skill_id("bi_rotate"), skill_id("rotate")
+    assert got[:2] == [(bi, bi), (bi, bi)]
+    # then the right arm turns it alone
+    assert got[2] == got[3] == (0, rot)

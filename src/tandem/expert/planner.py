@@ -221,11 +221,10 @@ class Expert:
         for k, need in needs.items():
             if need is None or tries.get((k, need[0]), 0) < RETRIES:
                 continue
-            n = tries[(k, need[0])]
             if need[0] == BI_PUSH:
                 needs[k] = (PUSH, LEFT if pos_y[k] > 0 else RIGHT)
             elif need[0] == BI_ROTATE:
-                needs[k] = (ROTATE, (RIGHT, LEFT)[n % 2])
+                needs[k] = (ROTATE, RIGHT)
             elif need[0] == PUSH and region[k] == "near":
                 needs[k] = (BI_PUSH, None)
         if mode is Mode.SINGLE_ARM:
