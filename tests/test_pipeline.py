@@ -49,3 +49,16 @@ def test_gen_demos_gives_up_cleanly_when_nothing_succeeds(tmp_path):
     # Rerunning appends to the same file (resumable), keeping its attempt count.
     r2 = generate(GenDemosArgs(objects=1, n=2, num_envs=2, out=str(out), max_attempts=2), library=LIB, progress=False)
     assert r2["attempts"] == 6
+
+
+def test_single_arm_demos_keep_rollouts_that_brought_an_object_as_far_as_one_arm_can():
+    from tandem.expert.generate import keep
+    from tandem.expert.planner import Mode
+    from tandem.task.executor import EpisodeResult
+
+    def result(success, stages):
+        return EpisodeResult(success, sum(stages) / (3 * len(stages)), 10.0, [[], []], max_stage=stages)
+
+    assert keep(result(False, (2, 0)), Mode.SINGLE_ARM)  # one box in the shared region, aligned
+    assert not keep(result(False, (1, 1)), Mode.SINGLE_ARM)  # both pushed in, neither aligned
+    assert keep(result(True, (3,)), Mode.PARALLEL) and not keep(result(False, (2,)), Mode.PARALLEL)

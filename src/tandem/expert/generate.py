@@ -23,8 +23,10 @@ from tandem.task.observation import TASK_OBS_DIM
 from tandem.util import git_commit
 
 SINGLE_ARM_STAGE = 2
-"""One arm cannot lift: single-arm demos are kept when every object reached stage 2 (in
-the shared region and aligned), everything one arm can do."""
+"""One arm cannot lift: single-arm demos are kept when an object reached stage 2 (in the
+shared region and aligned), everything one arm can do for it. (Of two objects, the shared
+region takes one at a time and the right arm cannot reach the left-only region, so asking
+both to get there kept 1 of the first 300 two-object attempts.)"""
 
 
 @dataclass
@@ -52,7 +54,7 @@ class GenDemosArgs:
 def keep(result: EpisodeResult, mode: Mode) -> bool:
     """Whether an expert rollout becomes a demo."""
     if mode is Mode.SINGLE_ARM:
-        return result.cp >= SINGLE_ARM_STAGE / 3 - 1e-9
+        return max(result.max_stage, default=0) >= SINGLE_ARM_STAGE
     return result.success
 
 

@@ -108,6 +108,8 @@ class EpisodeResult:
     """Per decision point: step, history [W, D], labels (skill, obj, omega per arm), free [2]."""
     low_level: np.ndarray | None = None
     """[T, TASK_OBS_DIM] task observations at every ``low_level_every``-th policy step."""
+    max_stage: tuple[int, ...] = ()
+    """Per object, the highest task stage it reached (``tandem.task.metrics``)."""
 
 
 class Executor:
@@ -273,6 +275,7 @@ class Executor:
                 schedule=self.segments[e],
                 decisions=self.decisions[e],
                 low_level=np.stack(self.low[e]) if self.low[e] else None,
+                max_stage=tuple(int(m) for m in self.max_stage[e]),
             )
             for e in range(self.num_envs)
         ]
