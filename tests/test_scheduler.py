@@ -145,3 +145,16 @@ def test_tiny_model_overfits_a_handful_of_demos_and_round_trips(tmp_path):
     (out / "model.safetensors").write_bytes(b"garbage")
     with pytest.raises(CheckpointError):
         LearnedScheduler.load(out)
+
+
+def test_bench_times_the_shipped_scheduler(tmp_path):
+    from tandem.bench import BenchArgs, run_bench
+    from tandem.config import EnvConfig
+
+    out = tmp_path / "bench.json"
+    r = run_bench(
+        BenchArgs(env=EnvConfig(num_envs=4), scheduler="checkpoints/scheduler/ours", decisions=10, json=str(out)),
+        progress=False,
+    )
+    assert r["ms_per_decision_one_env"] > 0 and r["batch_envs"] == 4
+    assert json.loads(out.read_text())["ms_per_batch"] == r["ms_per_batch"]

@@ -27,10 +27,17 @@ class BenchArgs:
     seed: int = 0
     json: str | None = None
     """Write the metrics to this JSON file."""
+    scheduler: str | None = None
+    """Instead: time a scheduler checkpoint's decisions (ms per decision for one env, and
+    per env in batches of ``env.num_envs``) on observation histories of real layouts."""
+    decisions: int = 300
+    """Timed decisions for --scheduler."""
 
 
 def run_bench(args: BenchArgs, progress: bool = True) -> dict:
     """Run the benchmark; returns the metrics dict (also written to ``args.json``)."""
+    if args.scheduler:
+        return _bench_scheduler(args, progress)
     env = BimanualEnv(args.env, seed=args.seed)
     env.reset()
     for i in range(args.warmup):
@@ -66,6 +73,57 @@ def run_bench(args: BenchArgs, progress: bool = True) -> dict:
         "mean_contacts_per_env": float(np.mean(contacts)) if contacts else 0.0,
         "physics_errors": int(env.physics_error_count),
         "config": dataclasses.asdict(args.env),
+    }
+    if args.json:
+        atomic_write_text(args.json, json.dumps(result, indent=2) + "\n")
+    return result
+
+
+def _bench_scheduler(args: BenchArgs, progress: bool) -> dict:
+    """Decision latency of a learned scheduler on histories from the reset states of real
+    two-object layouts (what the model sees does not change its cost)."""
+    from tandem.scheduler.policy import LearnedScheduler
+    from tandem.task.executor import DecisionRequest
+    from tandem.task.observation import History, task_observation
+
+    sched = LearnedScheduler.load(args.scheduler)
+    n = args.env.num_envs
+    cfg = dataclasses.replace(args.env, scene=dataclasses.replace(args.env.scene, n_boxes=2))
+    env = BimanualEnv(cfg, seed=args.seed)
+    env.reset()
+    obs = env.observe()
+    hist = History(n, sched.model.cfg.window)
+    hist.reset(np.arange(n), task_observation(obs, np.full((n, 2), -1), cfg.scene))
+
+    def request(ids):
+        return DecisionRequest(
+            ids,
+            np.ones((ids.size, 2), bool),
+            hist.get(ids),
+            {k: v[ids] for k, v in obs.items()},
+            np.zeros(ids.size),
+            np.full((ids.size, 2), -1),
+            np.zeros((ids.size, 2), dtype=np.int64),
+        )
+
+    one, batch = request(np.arange(1)), request(np.arange(n))
+    for _ in range(20):
+        sched.decide(one)
+    t0 = time.perf_counter()
+    for _ in tqdm(range(args.decisions), desc="decisions (1 env)", unit="dec", disable=not progress):
+        sched.decide(one)
+    single_ms = (time.perf_counter() - t0) / args.decisions * 1e3
+    reps = max(1, args.decisions // 10)
+    t0 = time.perf_counter()
+    for _ in tqdm(range(reps), desc=f"decisions ({n} envs)", unit="batch", disable=not progress):
+        sched.decide(batch)
+    batch_ms = (time.perf_counter() - t0) / reps * 1e3
+    result = {
+        "scheduler": args.scheduler,
+        "ms_per_decision_one_env": single_ms,
+        "batch_envs": n,
+        "ms_per_batch": batch_ms,
+        "ms_per_env_in_batch": batch_ms / n,
     }
     if args.json:
         atomic_write_text(args.json, json.dumps(result, indent=2) + "\n")

@@ -92,6 +92,9 @@ def _bench(cmd) -> None:
 
     r = run_bench(cmd)
     print(json.dumps({k: v for k, v in r.items() if k != "config"}, indent=2))
+    if cmd.scheduler:
+        print(f"{r['ms_per_decision_one_env']:.2f} ms per decision (one env)")
+        return
     print(
         f"env-policy-steps/s {r['env_policy_steps_per_s']:.0f}   raw mj_step/s "
         f"{r['physics_steps_per_s']:.0f}   ratio {r['ratio']:.2f}"
