@@ -1,15 +1,17 @@
 """The privileged expert: valid bimanual schedules from a symbolic view of the true state.
 
 Symbolic state of each object: its region (left_only, right_only, shared, elsewhere), whether
-it is aligned for a lift (yaw within 0.1 rad of 0 modulo pi/2) and whether it is in the bin.
-What an object needs next, in order: into the shared region (``push`` by the arm that
-reaches it, ``bi_push`` from just outside it), aligned (``bi_rotate``), into the bin
-(``bi_pick_place``). The expert re-reads the state at every decision, so a skill that fell
-short is simply planned again.
+it is aligned for a lift (yaw within ``LIFT_YAW`` of 0 modulo pi/2) and whether it is in the
+bin. What an object needs next, in order: into the shared region (``push`` by the arm that
+reaches it, ``bi_push`` from just outside it), clear of the other box (``bi_push``, when a pad
+would have no room beside it), aligned (``bi_rotate``), into the bin (``bi_pick_place``). The
+expert re-reads the state at every decision, so a skill that fell short is simply planned
+again; after ``RETRIES`` tries of one skill on one object it tries another.
 
 Variety, drawn per episode: the order of the objects; whether a free arm pre-aligns an object
 in its own region (one-arm ``rotate``) while the other arm pushes; omega sampled from ranges
-around the sound values (push targets in the middle of the shared region, lift yaws near 0,
+around the sound values (push targets in the shared region, at its inner end while another
+box waits outside it; lift yaws near 0;
 bin targets across the bin: the first of two boxes on a side drawn per episode, the second
 beside it, a single box anywhere near the middle).
 
@@ -17,7 +19,7 @@ Modes:
 - ``parallel``: the paper's expert: single-arm skills on both arms at once where possible.
 - ``sequential``: one skill at a time; the other arm waits.
 - ``single-arm``: the right arm only, single-arm skills only (it cannot lift, so its
-  rollouts never succeed: they are kept when they complete every stage one arm can).
+  rollouts never succeed: they are kept when an object got as far as one arm can take it).
 """
 
 from __future__ import annotations
