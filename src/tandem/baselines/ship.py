@@ -58,7 +58,8 @@ def ship_baseline(args: ShipBaselineArgs, progress: bool = True) -> dict:
     for f in SHIPPED_FILES:
         shutil.copy2(run / f, tmp / f)
     title = f"{args.name}, {args.objects} object(s): PPO training"
-    plot_training_curve(tmp / "progress.csv", tmp / "training_curve.png", title=title)
+    unit = "decisions" if args.name == "hrl" else "env steps"
+    plot_training_curve(tmp / "progress.csv", tmp / "training_curve.png", title=title, step_unit=unit)
     result: dict = {"checkpoint": str(out)}
     if args.episodes > 0:
         ev = EvalArgs(

@@ -75,7 +75,9 @@ def collect_curves(results_dir: str | Path) -> list[Path]:
             shutil.copy2(src / "training_curve.png", dst)
         elif (src / "progress.csv").is_file():
             try:
-                plot_training_curve(src / "progress.csv", dst, title=f"{b.method}, {b.objects} object(s): PPO training")
+                unit = "decisions" if b.method == "hrl" else "env steps"
+                title = f"{b.method}, {b.objects} object(s): PPO training"
+                plot_training_curve(src / "progress.csv", dst, title=title, step_unit=unit)
             except (ValueError, KeyError) as e:  # a log in another format: say so, keep the report
                 print(f"report: no curve for {b.method} ({src / 'progress.csv'}: {e!r})", file=sys.stderr)
                 continue

@@ -12,8 +12,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
-def plot_training_curve(csv_path: str | Path, out: str | Path, title: str = "") -> Path:
-    """Two rows (success rate, mean step reward) x two columns (env steps, wall minutes)."""
+def plot_training_curve(csv_path: str | Path, out: str | Path, title: str = "", step_unit: str = "env steps") -> Path:
+    """Two rows (success rate, mean step reward) x two columns (steps, wall minutes);
+    ``step_unit`` names what the log's ``env_steps`` column counts (hrl: decisions)."""
     rows = list(csv.DictReader(Path(csv_path).open()))
     if not rows:
         raise ValueError(f"{csv_path} has no rows")
@@ -29,7 +30,7 @@ def plot_training_curve(csv_path: str | Path, out: str | Path, title: str = "") 
             sr[i] = sr[i - 1]
     ret = np.array([float(r["mean_reward"]) for r in rows])
     fig, ax = plt.subplots(2, 2, figsize=(10, 6), sharey="row")
-    for col, (x, label) in enumerate(((steps / 1e6, "env steps (M)"), (mins, "wall-clock minutes"))):
+    for col, (x, label) in enumerate(((steps / 1e6, f"{step_unit} (M)"), (mins, "wall-clock minutes"))):
         ax[0, col].plot(x, sr, color="#54a24b")
         ax[0, col].set_ylim(-0.02, 1.02)
         ax[1, col].plot(x, ret, color="#4c78a8")
