@@ -174,8 +174,10 @@ class SkillTask:
             if use.size:
                 rows = np.array([self._rngs[i].integers(len(bank["box_mass"])) for i in use])
                 self.env.restore(use, {k: v[rows] for k, v in bank.items()})
-                for i, r in zip(use, rows, strict=True):
-                    self.omega[i] = self.spec.goal(self._rngs[i], bank["box_size"][r])
+                # The goal fits the box as the policy sees it: sides along the wrapped yaw.
+                sizes = self.env.observe()["box_size"][use, 0]
+                for i, size in zip(use, sizes, strict=True):
+                    self.omega[i] = self.spec.goal(self._rngs[i], size)
         self.ever_succeeded[ids] = False
         self.first_success_step[ids] = -1
 
