@@ -31,7 +31,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from tandem.baselines.hrl import DecisionCollector, DecisionEpisode
 from tandem.config import PPOConfig, atomic_write_text
-from tandem.skills.train import _Progress, _truncate_log, export_policy
+from tandem.skills.train import _Progress, _truncate_log, export_policy, ppo_kwargs
 
 
 class Normaliser:
@@ -197,17 +197,8 @@ def train_decisions(
             "MlpPolicy",
             stub,
             n_steps=ppo.batch_size,  # unused (rollouts are whole episodes); sized to keep SB3's checks quiet
-            batch_size=ppo.batch_size,
-            n_epochs=ppo.n_epochs,
-            learning_rate=ppo.learning_rate,
-            gamma=ppo.gamma,
-            gae_lambda=ppo.gae_lambda,
-            clip_range=ppo.clip_range,
-            ent_coef=ppo.ent_coef,
-            seed=ppo.seed,
-            device="cpu",
             policy_kwargs={"net_arch": list(ppo.net_arch)},
-            verbose=0,
+            **ppo_kwargs(ppo),
         )
         (run_dir / "progress.csv").unlink(missing_ok=True)
     model.collector, model.normaliser, model.data_seed = collector, normaliser, ppo.seed

@@ -138,6 +138,22 @@ def export_policy(model: PPO, venv: VecNormalize, run_dir: Path) -> None:
     )
 
 
+def ppo_kwargs(ppo: PPOConfig) -> dict:
+    """The SB3 ``PPO`` arguments every tandem PPO run takes from its config."""
+    return {
+        "batch_size": ppo.batch_size,
+        "n_epochs": ppo.n_epochs,
+        "learning_rate": ppo.learning_rate,
+        "gamma": ppo.gamma,
+        "gae_lambda": ppo.gae_lambda,
+        "clip_range": ppo.clip_range,
+        "ent_coef": ppo.ent_coef,
+        "seed": ppo.seed,
+        "device": "cpu",
+        "verbose": 0,
+    }
+
+
 def train(task, ppo: PPOConfig, run_dir: str | Path, resume: bool = False, config_dict: dict | None = None):
     """Train PPO on ``task`` (a VecTask) into ``run_dir``; returns the model."""
     run_dir = Path(run_dir)
@@ -158,17 +174,8 @@ def train(task, ppo: PPOConfig, run_dir: str | Path, resume: bool = False, confi
             "MlpPolicy",
             venv,
             n_steps=ppo.n_steps,
-            batch_size=ppo.batch_size,
-            n_epochs=ppo.n_epochs,
-            learning_rate=ppo.learning_rate,
-            gamma=ppo.gamma,
-            gae_lambda=ppo.gae_lambda,
-            clip_range=ppo.clip_range,
-            ent_coef=ppo.ent_coef,
-            seed=ppo.seed,
-            device="cpu",
             policy_kwargs={"net_arch": list(ppo.net_arch), "log_std_init": ppo.log_std_init},
-            verbose=0,
+            **ppo_kwargs(ppo),
         )
         for stale in ("progress.csv",):
             (run_dir / stale).unlink(missing_ok=True)

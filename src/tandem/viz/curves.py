@@ -37,13 +37,7 @@ def plot_training_curve(csv_path: str | Path, out: str | Path, title: str = "", 
         ax[1, col].set_xlabel(label)
     ax[0, 0].set_ylabel("success rate")
     ax[1, 0].set_ylabel("mean step reward (normalised)")
-    fig.suptitle(title)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
-    return out
+    return _save(fig, out, title)
 
 
 def plot_scheduler_curve(csv_path: str | Path, out: str | Path, title: str = "") -> Path:
@@ -67,6 +61,10 @@ def plot_scheduler_curve(csv_path: str | Path, out: str | Path, title: str = "")
         a.set_xlabel("epoch")
         a.set_ylabel(label)
         a.legend(fontsize=8)
+    return _save(fig, out, title)
+
+
+def _save(fig, out: str | Path, title: str) -> Path:
     fig.suptitle(title)
     fig.tight_layout()
     out = Path(out)
