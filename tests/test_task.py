@@ -220,3 +220,24 @@ def test_expert_tries_another_skill_after_two_that_fell_short():
     assert got[:2] == [(bi, bi), (bi, bi)]
     # then the right arm turns it alone
     assert got[2] == got[3] == (0, rot)
+
+
+def test_expert_rest_wait_is_timed_from_when_the_arm_last_started_waiting():
+    from tandem.expert.planner import MAX_REST_S, Expert
+
+    ex = Expert(SceneConfig(n_boxes=1), seed=0)
+    ex.reset(np.array([0]), [_far_layout()])
+    ex.decide(_expert_request([[0.25, 0.0, 0.07]], [0.0]))  # t = 0: the pads' rest pose
+    far_pads = np.array([[[0.30, 0.10, 0.12], [0.30, -0.10, 0.12]]])
+
+    def decide(yaw, t):
+        req = _expert_request([[0.25, 0.0, 0.07]], [yaw], time=t)
+        req.obs["ee_pos"] = far_pads
+        return tuple(ex.decide(req).skill[0])
+
+    wait, bi_rot, bi_pick = skill_id("wait"), skill_id("bi_rotate"), skill_id("bi_pick_place")
+    assert decide(0.0, 1.0) == (wait, wait)  # aligned, pads away: back to rest first
+    assert decide(0.5, 2.0) == (bi_rot, bi_rot)  # turned by both arms: no rest needed
+    t = 2.0 + MAX_REST_S
+    assert decide(0.0, t) == (wait, wait)  # a new wait, not one left over from t = 1
+    assert decide(0.0, t + MAX_REST_S) == (bi_pick, bi_pick)  # waited long enough

@@ -23,8 +23,8 @@ from tandem.task.observation import TASK_OBS_DIM
 from tandem.util import git_commit
 
 SINGLE_ARM_STAGE = 2
-"""One arm cannot lift: single-arm demos are kept when an object reached stage 2 (in the
-shared region and aligned), everything one arm can do for it. (Of two objects, the shared
+"""One arm cannot lift: single-arm demos are kept when an object that started below stage 2
+reached it (in the shared region and aligned), everything one arm can do for it. (Of two objects, the shared
 region takes one at a time and the right arm cannot reach the left-only region, so asking
 both to get there kept 1 of the first 300 two-object attempts.)"""
 
@@ -54,7 +54,9 @@ class GenDemosArgs:
 def keep(result: EpisodeResult, mode: Mode) -> bool:
     """Whether an expert rollout becomes a demo."""
     if mode is Mode.SINGLE_ARM:
-        return max(result.max_stage, default=0) >= SINGLE_ARM_STAGE
+        return any(
+            hi >= SINGLE_ARM_STAGE > lo for hi, lo in zip(result.max_stage, result.start_stage, strict=True)
+        )
     return result.success
 
 

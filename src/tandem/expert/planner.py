@@ -164,6 +164,8 @@ class Expert:
         omega = np.zeros((n, 2, OMEGA_DIM))
         for j, e in enumerate(req.env_ids):
             self._decide_one(int(e), j, req, skill[j], obj[j], omega[j])
+            # The rest timer runs only while an arm waits: a skill started restarts it.
+            self.resting[int(e)][(skill[j] != WAIT) & req.free[j]] = np.inf
         return Decision(skill=skill, obj=obj, omega=omega)
 
     def _decide_one(self, e, j, req, skill, obj, omega) -> None:

@@ -110,6 +110,8 @@ class EpisodeResult:
     """[T, TASK_OBS_DIM] task observations at every ``low_level_every``-th policy step."""
     max_stage: tuple[int, ...] = ()
     """Per object, the highest task stage it reached (``tandem.task.metrics``)."""
+    start_stage: tuple[int, ...] = ()
+    """Per object, its task stage at the start of the episode."""
 
 
 class Executor:
@@ -199,6 +201,7 @@ class Executor:
         obs = self.obs
         # [N, K]: the highest stage each object reached so far (frozen once its episode is done).
         self.max_stage = object_stage(obs["box_pos"], obs["box_yaw"], obs["box_size"], self.scene)
+        self.start_stage = self.max_stage.copy()
         self.history = History(n, self.window)
         self.history.reset(ids, task_observation(obs, self.skill, self.scene))
 
@@ -276,6 +279,7 @@ class Executor:
                 decisions=self.decisions[e],
                 low_level=np.stack(self.low[e]) if self.low[e] else None,
                 max_stage=tuple(int(m) for m in self.max_stage[e]),
+                start_stage=tuple(int(m) for m in self.start_stage[e]),
             )
             for e in range(self.num_envs)
         ]
