@@ -78,7 +78,8 @@ class Style:
     order: np.ndarray
     """Object priority, [K]."""
     prealign: bool
-    """A free arm aligns an object in its own region while the other arm pushes."""
+    """A free arm aligns an object in its own region while the other arm pushes
+    (``ExpertConfig.prealign``)."""
     bin_side: float
     """+1 or -1: the side of the bin (sign of y) the first of two boxes goes to."""
 
@@ -97,6 +98,9 @@ class ExpertConfig:
     """Both arms return to rest (wait) before a ``bi_pick_place`` when a pad is away from
     rest: started from the off-centre pressing grasp that ``bi_rotate`` leaves, one pick in
     three tipped the box over during the carry."""
+    prealign: float = 0.5
+    """Share of episodes in which a free arm pre-aligns a box in its own region (one-arm
+    ``rotate``) while the other arm pushes."""
     bin_middle: float = 0.08
     """A box going into an empty bin of the one-object task: y within +- this, m."""
 
@@ -127,7 +131,7 @@ class Expert:
             self.tries[int(e)] = {}
             self.styles[int(e)] = Style(
                 order=rng.permutation(k),
-                prealign=bool(rng.random() < 0.5),
+                prealign=bool(rng.random() < self.cfg.prealign),
                 bin_side=float(rng.choice([-1.0, 1.0])),
             )
 
@@ -221,16 +225,21 @@ class Expert:
                 needs[k] = (BI_PICK, None)
         # A skill that fell short twice on an object gets another way: the box may sit where
         # that skill was not trained to start, or the other box may be in an arm's way.
+        # Once both fell short as often, they take turns.
         pos_y = req.obs["box_pos"][j][:, 1]
         for k, need in needs.items():
             if need is None or tries.get((k, need[0]), 0) < RETRIES:
                 continue
             if need[0] == BI_PUSH:
-                needs[k] = (PUSH, LEFT if pos_y[k] > 0 else RIGHT)
+                alt = (PUSH, LEFT if pos_y[k] > 0 else RIGHT)
             elif need[0] == BI_ROTATE:
-                needs[k] = (ROTATE, RIGHT)
+                alt = (ROTATE, RIGHT)
             elif need[0] == PUSH and region[k] == "near":
-                needs[k] = (BI_PUSH, None)
+                alt = (BI_PUSH, None)
+            else:
+                continue
+            if tries.get((k, alt[0]), 0) < tries[(k, need[0])]:
+                needs[k] = alt
         if mode is Mode.SINGLE_ARM:
             # One arm does the bimanual steps it can do alone; lifting it cannot.
             one_arm = {BI_PUSH: PUSH, BI_ROTATE: ROTATE}

@@ -38,8 +38,11 @@ class RotateConfig:
     """Turns of at least this much, rad."""
     target_yaw: float = 0.1
     """Targets in [-target_yaw, target_yaw], rad."""
-    keep_place: float = 0.3
+    keep_place: float = 1.0
     """Extra shaping: the box stays near where it started (1 - tanh(d / 0.1))."""
+    keep_tol: float = 0.08
+    """Success also needs the box within this of where it started, m (the target pose is the
+    start position at the target yaw)."""
     rewards: RewardScales = field(default_factory=lambda: RewardScales(pos=0.0, pos_coarse=0.0, rot=1.5))
     env: EnvConfig = field(default_factory=lambda: EnvConfig(scene=SceneConfig(n_boxes=1), start_q_noise=0.15))
     """start_q_noise 0.15 rad: in the task an arm starts in whatever posture earlier skills
@@ -95,8 +98,9 @@ class RotateSpec:
         box = o["box_pos"][:, 0]
         d_r = angle_diff(o["box_yaw"][:, 0], view.omega[:, 0], period=np.pi / 2)
         d_c = distance_to_box(o["ee_pos"][:, RIGHT], box, o["box_yaw"][:, 0], o["box_size"][:, 0])
-        success = d_r < SUCCESS_ROT
+        drift = np.linalg.norm(box[:, :2] - view.omega[:, 1:], axis=1)
+        success = (d_r < SUCCESS_ROT) & (drift < cfg.keep_tol)
         terms = reward_terms(cfg.rewards, d_c, np.zeros_like(d_r), d_r, success, power)
-        terms["r_keep"] = cfg.keep_place * tanh_kernel(np.linalg.norm(box[:, :2] - view.omega[:, 1:], axis=1), 0.1)
+        terms["r_keep"] = cfg.keep_place * tanh_kernel(drift, 0.1)
         off = off_table_mask(box, scene.table_x, scene.table_half_width)
         return StepScore(terms=terms, success=success, dropped=np.zeros_like(off), off_table=off)
