@@ -241,3 +241,16 @@ def test_expert_rest_wait_is_timed_from_when_the_arm_last_started_waiting():
     t = 2.0 + MAX_REST_S
     assert decide(0.0, t) == (wait, wait)  # a new wait, not one left over from t = 1
     assert decide(0.0, t + MAX_REST_S) == (bi_pick, bi_pick)  # waited long enough
+
+
+def test_expert_pushes_no_box_in_while_another_sits_just_outside_the_shared_region():
+    from tandem.expert.planner import Expert, ExpertConfig
+
+    ex = Expert(SceneConfig(n_boxes=2), ExpertConfig(prealign=0.0), seed=0)
+    ex.reset(np.array([0]), [_far_layout()])
+    ex.styles[0].order = np.array([1, 0])  # box 1 (right-only region) comes first
+    # box 0 was left just outside the shared region (by a turn, say): both arms slide it back
+    # in before the right arm pushes box 1 in beside it
+    req = _expert_request([[0.20, 0.19, 0.07], [0.40, -0.30, 0.07]], [0.0, 0.0])
+    dec = ex.decide(req)
+    assert dec.skill[0].tolist() == [skill_id("bi_push")] * 2 and dec.obj[0].tolist() == [0, 0]

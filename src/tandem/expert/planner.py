@@ -46,6 +46,8 @@ REST_RADIUS = 0.2
 """Pads farther than this from their rest pose (m) return to it before a one-arm skill."""
 PAD_ROOM = 0.08
 """A box needs this much free room beside each grasp face (m) for a pad (0.02 m) to squeeze it."""
+PAD_CORRIDOR = 0.05
+"""Half-width (m, along x) of the lane in which a pad comes in at the middle of a grasp face."""
 RETRIES = 2
 """After this many tries of one skill on one object, the expert tries another skill."""
 MAX_REST_S = 1.5
@@ -195,7 +197,10 @@ class Expert:
             return
         tries = self.tries.setdefault(e, {})
         # The shared region holds one box: it is busy while a box is in it or on its way.
-        shared_busy = pushing or any(region[k] == "shared" for k in todo)
+        # A box just outside it (``near``, where bimanual skills sometimes leave one) holds it
+        # too: a box pushed in beside it collided with it.
+        in_shared = any(region[k] == "shared" for k in todo)
+        shared_busy = pushing or in_shared or any(region[k] == "near" for k in todo)
         todo = [k for k in todo if k not in claimed]
         # The next step each object needs: (skill, arm or None for both).
         needs = {}
@@ -203,8 +208,8 @@ class Expert:
             if region[k] == "near":
                 # Just outside the shared region (where a one-arm push has not been trained to
                 # start): both arms slide it in.
-                needs[k] = (BI_PUSH, None) if not (pushing or shared_busy) else None
-                shared_busy = True
+                needs[k] = (BI_PUSH, None) if not (pushing or in_shared) else None
+                in_shared = True
             elif region[k] != "shared":
                 arm = LEFT if region[k] == "left" else RIGHT
                 if not shared_busy:
@@ -279,14 +284,14 @@ class Expert:
 
     def _crowded(self, obs: dict, j: int, k: int, inside: np.ndarray) -> bool:
         """Box k has another box (not in the bin) beside one of its grasp faces (across y),
-        closer than a pad needs, and overlapping it along x."""
+        closer than a pad needs, in the way of a pad that comes in at the middle of the face."""
         pos, size, yaw = obs["box_pos"][j], obs["box_size"][j], obs["box_yaw"][j]
         ex = box_extent_along(size, yaw, 0.0)
         ey = box_extent_along(size, yaw, np.pi / 2)
         for o in range(len(pos)):
             if o == k or inside[o]:
                 continue
-            overlap_x = abs(pos[o, 0] - pos[k, 0]) < ex[o] + ex[k]
+            overlap_x = abs(pos[o, 0] - pos[k, 0]) < ex[o] + PAD_CORRIDOR
             gap_y = abs(pos[o, 1] - pos[k, 1]) - ey[o] - ey[k]
             if overlap_x and gap_y < PAD_ROOM:
                 return True

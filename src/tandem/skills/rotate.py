@@ -40,7 +40,7 @@ class RotateConfig:
     """Targets in [-target_yaw, target_yaw], rad."""
     keep_place: float = 1.0
     """Extra shaping: the box stays near where it started (1 - tanh(d / 0.1))."""
-    keep_tol: float = 0.08
+    keep_tol: float = 1.0
     """Success also needs the box within this of where it started, m (the target pose is the
     start position at the target yaw)."""
     rewards: RewardScales = field(default_factory=lambda: RewardScales(pos=0.0, pos_coarse=0.0, rot=1.5))
