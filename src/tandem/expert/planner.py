@@ -100,9 +100,11 @@ class ExpertConfig:
     """Both arms return to rest (wait) before a ``bi_pick_place`` when a pad is away from
     rest: started from the off-centre pressing grasp that ``bi_rotate`` leaves, one pick in
     three tipped the box over during the carry."""
-    prealign: float = 0.5
+    prealign: float = 0.25
     """Share of episodes in which a free arm pre-aligns a box in its own region (one-arm
-    ``rotate``) while the other arm pushes."""
+    ``rotate``) while the other arm pushes: the parallel expert's parallel moves. One pad turns
+    a box by pushing it, 0.1-0.25 m outward, where push then often fails: on 200 two-object
+    layouts, SR 0.965 / 0.94 / 0.895 / 0.775 with shares 0 / 0.25 / 0.5 / 1."""
     bin_middle: float = 0.08
     """A box going into an empty bin of the one-object task: y within +- this, m."""
 

@@ -38,11 +38,14 @@ class RotateConfig:
     """Turns of at least this much, rad."""
     target_yaw: float = 0.1
     """Targets in [-target_yaw, target_yaw], rad."""
-    keep_place: float = 1.0
+    keep_place: float = 0.3
     """Extra shaping: the box stays near where it started (1 - tanh(d / 0.1))."""
     keep_tol: float = 1.0
-    """Success also needs the box within this of where it started, m (the target pose is the
-    start position at the target yaw)."""
+    """Success also needs the box within this of where it started, m (1.0: off). The shipped
+    rotate moves a box 0.1-0.25 m as it turns it (29.5 % of its turns keep within 0.08 m). A
+    3.0 -> 5.5 M-step fine-tune with keep_tol 0.08 and keep_place 1.0 reached 40 % within
+    0.08 m but fell from 93 % to 82.5 % on the turn alone, so it is not shipped: one pad turns a
+    box by pushing it."""
     rewards: RewardScales = field(default_factory=lambda: RewardScales(pos=0.0, pos_coarse=0.0, rot=1.5))
     env: EnvConfig = field(default_factory=lambda: EnvConfig(scene=SceneConfig(n_boxes=1), start_q_noise=0.15))
     """start_q_noise 0.15 rad: in the task an arm starts in whatever posture earlier skills
