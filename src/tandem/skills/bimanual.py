@@ -210,9 +210,8 @@ class BiPickPlaceConfig:
 class BiPickPlaceSpec:
     warm_start_prob = 0.5
 
-    def warm_start_targets(self, view: View):
+    def warm_start_targets(self, view: View, rng: np.random.Generator):
         n = len(view.omega)
-        rng = self._warm_rng
         gap = rng.uniform(*self.cfg.warm_gap, n)
         pos, yaw = pregrasp_targets(view, gap=gap)
         off = self.cfg.warm_offset
@@ -230,7 +229,6 @@ class BiPickPlaceSpec:
     def __init__(self, cfg: BiPickPlaceConfig):
         self.cfg = cfg
         self.timeout_s = cfg.timeout_s
-        self._warm_rng = np.random.default_rng(12345)
         self.start_bank_prob = cfg.start_bank_prob
 
     def sample(self, rng):
@@ -318,7 +316,7 @@ class BiRotateConfig:
 class BiRotateSpec:
     warm_start_prob = 0.5
 
-    def warm_start_targets(self, view: View):
+    def warm_start_targets(self, view: View, rng: np.random.Generator):
         return pregrasp_targets(view)
 
     name = "bi_rotate"
@@ -385,7 +383,7 @@ class BiPushConfig:
 class BiPushSpec:
     warm_start_prob = 0.5
 
-    def warm_start_targets(self, view: View):
+    def warm_start_targets(self, view: View, rng: np.random.Generator):
         return pregrasp_targets(view)
 
     name = "bi_push"

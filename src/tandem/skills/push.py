@@ -126,7 +126,7 @@ class PushSpec:
         pre[:, 2] = self.cfg.push_height + blend * (top + self.cfg.hover - self.cfg.push_height)
         return pre
 
-    def warm_start_targets(self, view: View):
+    def warm_start_targets(self, view: View, rng: np.random.Generator):
         """Pad above the pre-push point (the right arm's entry; the other arm keeps home)."""
         pos = view.targets_pos.copy()
         tgt = self.contact_target(view)

@@ -55,7 +55,7 @@ class StepScore:
 
 
 class SkillSpec(Protocol):
-    """A skill. Optional: ``warm_start_targets(view) -> (pos, yaw)`` and ``warm_start_prob``:
+    """A skill. Optional: ``warm_start_targets(view, rng) -> (pos, yaw)`` and ``warm_start_prob``:
     in that share of training episodes the pads' first targets are where the spec says (e.g.
     beside the box), so exploration starts from a useful pose; the arms still move there
     under the policy's control and the episode clock. Optional too: a ``cfg.start_bank`` path
@@ -165,7 +165,7 @@ class SkillTask:
             )
             pick = np.array([self._rngs[i].random() for i in ids]) < self.spec.warm_start_prob
             if pick.any():
-                pos, yaw = warm(view)
+                pos, yaw = warm(view, self._rngs[ids[0]])  # drawn from the task's seed
                 self.env.set_targets(pos[pick], yaw[pick], ids[pick])
         bank = self.start_bank
         if bank is not None and not self.mirrored:
