@@ -215,11 +215,13 @@ def test_expert_tries_another_skill_after_two_that_fell_short():
     ex = Expert(scene, seed=0)
     ex.reset(np.array([0]), [_far_layout()])
     req = _expert_request([[0.25, 0.0, 0.07]], [0.5])
-    got = [tuple(ex.decide(req).skill[0]) for _ in range(4)]
+    got = [tuple(ex.decide(req).skill[0]) for _ in range(6)]
     bi, rot = skill_id("bi_rotate"), skill_id("rotate")
     assert got[:2] == [(bi, bi), (bi, bi)]
     # then the right arm turns it alone
     assert got[2] == got[3] == (0, rot)
+    # and once both fell short twice, they take turns
+    assert got[4:] == [(bi, bi), (0, rot)]
 
 
 def test_expert_rest_wait_is_timed_from_when_the_arm_last_started_waiting():
