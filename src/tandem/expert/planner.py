@@ -6,7 +6,8 @@ bin. What an object needs next, in order: into the shared region (``push`` by th
 reaches it, ``bi_push`` from just outside it), clear of the other box (``bi_push``, when a pad
 would have no room beside it), aligned (``bi_rotate``), into the bin (``bi_pick_place``). The
 expert re-reads the state at every decision, so a skill that fell short is simply planned
-again; after ``RETRIES`` tries of one skill on one object it tries another.
+again; after ``RETRIES`` tries of one skill on one object it tries another, and once both
+fell short as often they take turns.
 
 Variety, drawn per episode: the order of the objects; whether a free arm pre-aligns an object
 in its own region (one-arm ``rotate``) while the other arm pushes; omega sampled from ranges
@@ -19,7 +20,8 @@ Modes:
 - ``parallel``: the paper's expert: single-arm skills on both arms at once where possible.
 - ``sequential``: one skill at a time; the other arm waits.
 - ``single-arm``: the right arm only, single-arm skills only (it cannot lift, so its
-  rollouts never succeed: they are kept when an object got as far as one arm can take it).
+  rollouts never succeed: they are kept when an object got from below stage 2 to as far as
+  one arm can take it).
 """
 
 from __future__ import annotations
@@ -185,12 +187,19 @@ class Expert:
         far = np.linalg.norm(req.obs["ee_pos"][j] - self.rest[e], axis=1) > REST_RADIUS
         # ... but not for ever: a pad held off its rest pose (against a box, say) goes on.
         resting = self.resting.setdefault(e, np.full(2, np.inf))
-        resting[:] = np.where(far & req.free[j], np.minimum(resting, req.time[j]), np.inf)
+        waiting = req.free[j] | (req.running[j] == WAIT)
+        resting[:] = np.where(far & waiting, np.minimum(resting, req.time[j]), np.inf)
         far &= req.time[j] - resting < MAX_REST_S
         region, aligned, inside = self._symbols(req.obs, j)
         free = req.free[j]
         cfg = self.cfg
         mode = cfg.mode
+        if mode is Mode.SINGLE_ARM:
+            # A box just outside the shared region that the right arm cannot reach is the left
+            # arm's: it neither gets a step nor holds the region.
+            for k, p in enumerate(req.obs["box_pos"][j][:, :2]):
+                if region[k] == "near" and not _near(p, self.scene, RIGHT):
+                    region[k] = "left"
         busy = ~free
         claimed = {int(req.running_obj[j, a]) for a in (LEFT, RIGHT) if busy[a]}
         pushing = any(busy[a] and req.running[j, a] == PUSH for a in (LEFT, RIGHT))
@@ -217,7 +226,12 @@ class Expert:
                 if not shared_busy:
                     needs[k] = (PUSH, arm)
                     shared_busy = True  # the next box waits or pre-aligns: one box at a time
-                elif not aligned[k] and style.prealign and mode is not Mode.SEQUENTIAL:
+                elif (
+                    not aligned[k]
+                    and style.prealign
+                    and mode is not Mode.SEQUENTIAL
+                    and tries.get((k, ROTATE), 0) < RETRIES
+                ):
                     needs[k] = (ROTATE, arm)
                 else:
                     needs[k] = None  # waits for the shared region to clear
@@ -230,8 +244,12 @@ class Expert:
                 needs[k] = (BI_ROTATE, None)
             else:
                 needs[k] = (BI_PICK, None)
-        # A skill that fell short twice on an object gets another way: the box may sit where
-        # that skill was not trained to start, or the other box may be in an arm's way.
+        # Pre-aligning is parallel work: only while the other arm pushes (or is about to). With
+        # no push, the arms' next step is a bimanual one on the other box.
+        if not (pushing or any(v is not None and v[0] == PUSH for v in needs.values())):
+            needs = {k: None if v is not None and v[0] == ROTATE else v for k, v in needs.items()}
+        # A skill that fell short RETRIES times on an object gets another way: the box may sit
+        # where that skill was not trained to start, or the other box may be in an arm's way.
         # Once both fell short as often, they take turns.
         pos_y = req.obs["box_pos"][j][:, 1]
         for k, need in needs.items():
