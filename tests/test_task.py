@@ -256,3 +256,34 @@ def test_expert_pushes_no_box_in_while_another_sits_just_outside_the_shared_regi
     req = _expert_request([[0.20, 0.19, 0.07], [0.40, -0.30, 0.07]], [0.0, 0.0])
     dec = ex.decide(req)
     assert dec.skill[0].tolist() == [skill_id("bi_push")] * 2 and dec.obj[0].tolist() == [0, 0]
+
+
+def test_expert_pre_aligns_only_beside_a_push():
+    from tandem.expert.planner import Expert, ExpertConfig
+
+    ex = Expert(SceneConfig(n_boxes=2), ExpertConfig(prealign=1.0), seed=0)
+    ex.reset(np.array([0]), [_far_layout()])
+    ex.styles[0].order = np.array([0, 1])
+    bi_rot, rot, push, wait = (skill_id(n) for n in ("bi_rotate", "rotate", "push", "wait"))
+    # box 0 waits unaligned in the right-only region, box 1 sits unaligned in the shared one:
+    # no push is going on, so both arms turn box 1 rather than the right arm turning box 0
+    dec = ex.decide(_expert_request([[0.44, -0.34, 0.07], [0.16, 0.05, 0.07]], [0.5, 0.5]))
+    assert dec.skill[0].tolist() == [bi_rot, bi_rot] and dec.obj[0].tolist() == [1, 1]
+    # box 1 in the left-only region instead: the left arm pushes it in while the right arm
+    # turns box 0 in its own region
+    ex.styles[0].order = np.array([1, 0])
+    dec = ex.decide(_expert_request([[0.40, -0.30, 0.07], [0.40, 0.30, 0.07]], [0.5, 0.5]))
+    assert dec.skill[0].tolist() == [push, rot] and dec.obj[0].tolist() == [1, 0]
+    assert wait not in dec.skill[0]
+
+
+def test_single_arm_expert_leaves_a_box_only_the_left_arm_reaches():
+    from tandem.expert.planner import Expert, ExpertConfig, Mode
+
+    ex = Expert(SceneConfig(n_boxes=2), ExpertConfig(mode=Mode.SINGLE_ARM), seed=0)
+    ex.reset(np.array([0]), [_far_layout()])
+    ex.styles[0].order = np.array([0, 1])
+    # box 0 just outside the shared region on the left, beyond the right arm's reach: the
+    # right arm pushes box 1 in from its own region
+    dec = ex.decide(_expert_request([[0.20, 0.19, 0.07], [0.40, -0.30, 0.07]], [0.0, 0.0]))
+    assert dec.skill[0].tolist() == [skill_id("wait"), skill_id("push")] and dec.obj[0, 1] == 1

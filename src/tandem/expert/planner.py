@@ -213,6 +213,8 @@ class Expert:
         in_shared = any(region[k] == "shared" for k in todo)
         shared_busy = pushing or in_shared or any(region[k] == "near" for k in todo)
         todo = [k for k in todo if k not in claimed]
+        if mode is Mode.SINGLE_ARM:
+            todo = [k for k in todo if region[k] != "left"]  # out of the right arm's reach
         # The next step each object needs: (skill, arm or None for both).
         needs = {}
         for k in todo:
@@ -272,7 +274,6 @@ class Expert:
                 if needs[k] is not None and needs[k][0] in one_arm:
                     needs[k] = (one_arm[needs[k][0]], RIGHT)
             needs = {k: (s, RIGHT) for k, v in needs.items() if v is not None for s in [v[0]] if s in (PUSH, ROTATE)}
-            needs = {k: v for k, v in needs.items() if region[k] != "left"}
         if mode is Mode.SEQUENTIAL and busy.any():
             return  # one skill at a time: the free arm waits
         assigned = [False, False]
