@@ -287,3 +287,19 @@ def test_single_arm_expert_leaves_a_box_only_the_left_arm_reaches():
     # right arm pushes box 1 in from its own region
     dec = ex.decide(_expert_request([[0.20, 0.19, 0.07], [0.40, -0.30, 0.07]], [0.0, 0.0]))
     assert dec.skill[0].tolist() == [skill_id("wait"), skill_id("push")] and dec.obj[0, 1] == 1
+
+
+def test_expert_counts_a_box_as_crowded_only_in_a_pads_lane():
+    from tandem.expert.planner import Expert
+
+    ex = Expert(SceneConfig(n_boxes=2), seed=0)
+    ex.reset(np.array([0]), [_far_layout()])
+    inside = np.array([False, False])
+
+    def crowded(other):
+        req = _expert_request([[0.25, 0.0, 0.07], other], [0.0, 0.0])
+        return ex._crowded(req.obs, 0, 0, inside)
+
+    assert crowded([0.25, 0.30, 0.07])  # 6 cm beside the left grasp face: no room for a pad
+    assert not crowded([0.45, 0.28, 0.07])  # as close across y, but off the pad's lane
+    assert not crowded([0.25, 0.40, 0.07])  # in the lane, with room to spare
