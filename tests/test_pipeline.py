@@ -58,7 +58,8 @@ def test_single_arm_demos_keep_rollouts_that_brought_an_object_as_far_as_one_arm
 
     def result(success, stages, start=None):
         start = start or (0,) * len(stages)
-        return EpisodeResult(success, sum(stages) / (3 * len(stages)), 10.0, [[], []], max_stage=stages, start_stage=start)
+        cp = sum(stages) / (3 * len(stages))
+        return EpisodeResult(success, cp, 10.0, [[], []], max_stage=stages, start_stage=start)
 
     assert keep(result(False, (2, 0)), Mode.SINGLE_ARM)  # one box in the shared region, aligned
     assert not keep(result(False, (1, 1)), Mode.SINGLE_ARM)  # both pushed in, neither aligned

@@ -264,7 +264,7 @@ def test_expert_pre_aligns_only_beside_a_push():
     ex = Expert(SceneConfig(n_boxes=2), ExpertConfig(prealign=1.0), seed=0)
     ex.reset(np.array([0]), [_far_layout()])
     ex.styles[0].order = np.array([0, 1])
-    bi_rot, rot, push, wait = (skill_id(n) for n in ("bi_rotate", "rotate", "push", "wait"))
+    bi_rot, rot, push = (skill_id(n) for n in ("bi_rotate", "rotate", "push"))
     # box 0 waits unaligned in the right-only region, box 1 sits unaligned in the shared one:
     # no push is going on, so both arms turn box 1 rather than the right arm turning box 0
     dec = ex.decide(_expert_request([[0.44, -0.34, 0.07], [0.16, 0.05, 0.07]], [0.5, 0.5]))
@@ -274,7 +274,6 @@ def test_expert_pre_aligns_only_beside_a_push():
     ex.styles[0].order = np.array([1, 0])
     dec = ex.decide(_expert_request([[0.40, -0.30, 0.07], [0.40, 0.30, 0.07]], [0.5, 0.5]))
     assert dec.skill[0].tolist() == [push, rot] and dec.obj[0].tolist() == [1, 0]
-    assert wait not in dec.skill[0]
 
 
 def test_single_arm_expert_leaves_a_box_only_the_left_arm_reaches():

@@ -18,6 +18,8 @@ from tandem.config import ConfigError, PPOConfig, from_dict
 from tandem.task.library import SKILLS
 
 CONFIGS: dict[str, type] = {"rl-scratch": RLScratchConfig, "hrl": HRLConfig}
+STEP_UNITS = {"rl-scratch": "env steps", "hrl": "decisions"}
+"""What a baseline's ``progress.csv`` counts in its ``env_steps`` column."""
 
 
 def names() -> list[str]:
@@ -95,3 +97,11 @@ def load_baseline_config(path: str | Path, name: str, objects: int | str = "K"):
     if found != name:
         raise ConfigError(f"checkpoint {str(path)!r} is for baseline {found!r}, not {name!r}")
     return from_dict(CONFIGS[name], data["config"])
+
+
+def plot_curve(name: str, objects: int, csv_path: str | Path, out: str | Path) -> Path:
+    """A baseline's training curve from its ``progress.csv``."""
+    from tandem.viz.curves import plot_training_curve
+
+    title = f"{name}, {objects} object(s): PPO training"
+    return plot_training_curve(csv_path, out, title=title, step_unit=STEP_UNITS[name])

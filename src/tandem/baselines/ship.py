@@ -16,10 +16,9 @@ from typing import Annotated, Literal
 
 import tyro
 
-from tandem.baselines.registry import checkpoint_dir, run_dir
+from tandem.baselines.registry import checkpoint_dir, plot_curve, run_dir
 from tandem.config import atomic_write_text
 from tandem.skills.ship import SHIPPED_FILES
-from tandem.viz.curves import plot_training_curve
 
 
 @dataclass
@@ -57,9 +56,7 @@ def ship_baseline(args: ShipBaselineArgs, progress: bool = True) -> dict:
     tmp.mkdir(parents=True)
     for f in SHIPPED_FILES:
         shutil.copy2(run / f, tmp / f)
-    title = f"{args.name}, {args.objects} object(s): PPO training"
-    unit = "decisions" if args.name == "hrl" else "env steps"
-    plot_training_curve(tmp / "progress.csv", tmp / "training_curve.png", title=title, step_unit=unit)
+    plot_curve(args.name, args.objects, tmp / "progress.csv", tmp / "training_curve.png")
     result: dict = {"checkpoint": str(out)}
     if args.episodes > 0:
         ev = EvalArgs(

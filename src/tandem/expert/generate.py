@@ -54,9 +54,7 @@ class GenDemosArgs:
 def keep(result: EpisodeResult, mode: Mode) -> bool:
     """Whether an expert rollout becomes a demo."""
     if mode is Mode.SINGLE_ARM:
-        return any(
-            hi >= SINGLE_ARM_STAGE > lo for hi, lo in zip(result.max_stage, result.start_stage, strict=True)
-        )
+        return any(hi >= SINGLE_ARM_STAGE > lo for hi, lo in zip(result.max_stage, result.start_stage, strict=True))
     return result.success
 
 

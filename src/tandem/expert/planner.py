@@ -106,7 +106,8 @@ class ExpertConfig:
     """Share of episodes in which a free arm pre-aligns a box in its own region (one-arm
     ``rotate``) while the other arm pushes: the parallel expert's parallel moves. One pad turns
     a box by pushing it, 0.1-0.25 m outward, where push then often fails: on 200 two-object
-    layouts, SR 0.965 / 0.94 / 0.895 / 0.775 with shares 0 / 0.25 / 0.5 / 1."""
+    layouts, SR 0.965 / 0.94 / 0.895 / 0.775 with shares 0 / 0.25 / 0.5 / 1 (pre-aligning
+    whenever the shared region was busy); 0.955 with 0.25 once only beside a push."""
     bin_middle: float = 0.08
     """A box going into an empty bin of the one-object task: y within +- this, m."""
 
@@ -194,16 +195,16 @@ class Expert:
         free = req.free[j]
         cfg = self.cfg
         mode = cfg.mode
-        if mode is Mode.SINGLE_ARM:
-            # A box just outside the shared region that the right arm cannot reach is the left
-            # arm's: it neither gets a step nor holds the region.
-            for k, p in enumerate(req.obs["box_pos"][j][:, :2]):
-                if region[k] == "near" and not _near(p, self.scene, RIGHT):
-                    region[k] = "left"
         busy = ~free
         claimed = {int(req.running_obj[j, a]) for a in (LEFT, RIGHT) if busy[a]}
         pushing = any(busy[a] and req.running[j, a] == PUSH for a in (LEFT, RIGHT))
         todo = [k for k in style.order if not inside[k]]
+        if mode is Mode.SINGLE_ARM:
+            # The right arm alone: a box out of its reach (in the left arm's region, or just
+            # outside the shared region on the left) neither gets a step nor holds the region.
+            pos = req.obs["box_pos"][j][:, :2]
+            reach = [region[k] != "left" and (region[k] != "near" or _near(pos[k], self.scene, RIGHT)) for k in todo]
+            todo = [k for k, r in zip(todo, reach, strict=True) if r]
         if not todo:
             return
         tries = self.tries.setdefault(e, {})
@@ -213,8 +214,6 @@ class Expert:
         in_shared = any(region[k] == "shared" for k in todo)
         shared_busy = pushing or in_shared or any(region[k] == "near" for k in todo)
         todo = [k for k in todo if k not in claimed]
-        if mode is Mode.SINGLE_ARM:
-            todo = [k for k in todo if region[k] != "left"]  # out of the right arm's reach
         # The next step each object needs: (skill, arm or None for both).
         needs = {}
         for k in todo:

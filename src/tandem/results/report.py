@@ -63,7 +63,7 @@ def _provenance(args: ReportArgs) -> tuple[str, str]:
 
 def collect_curves(results_dir: str | Path) -> list[Path]:
     """Copy (or draw from progress.csv) each RL baseline's training curve into ``results_dir/curves``."""
-    from tandem.viz.curves import plot_training_curve
+    from tandem.baselines.registry import plot_curve
 
     out = Path(results_dir) / "curves"
     written = []
@@ -75,9 +75,7 @@ def collect_curves(results_dir: str | Path) -> list[Path]:
             shutil.copy2(src / "training_curve.png", dst)
         elif (src / "progress.csv").is_file():
             try:
-                unit = "decisions" if b.method == "hrl" else "env steps"
-                title = f"{b.method}, {b.objects} object(s): PPO training"
-                plot_training_curve(src / "progress.csv", dst, title=title, step_unit=unit)
+                plot_curve(b.method, b.objects, src / "progress.csv", dst)
             except (ValueError, KeyError) as e:  # a log in another format: say so, keep the report
                 print(f"report: no curve for {b.method} ({src / 'progress.csv'}: {e!r})", file=sys.stderr)
                 continue
