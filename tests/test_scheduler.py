@@ -59,6 +59,27 @@ def test_decoding_never_splits_a_bimanual_skill():
     assert both.any() and (~both).any()
 
 
+def test_sequential_planner_starts_one_skill_at_a_time():
+    from tandem.scheduler.policy import one_skill_at_a_time
+    from tandem.task.library import WAIT
+
+    push, rotate, bi_rot = skill_id("push"), skill_id("rotate"), skill_id("bi_rotate")
+    logits = np.zeros((4, 2, N_SKILLS))
+    logits[:, 0, push] = 2.0  # the left arm's push is likelier than the right arm's rotate
+    logits[:, 1, rotate] = 1.0
+    skill = np.array([[push, rotate], [push, rotate], [bi_rot, bi_rot], [push, WAIT]])
+    free = np.array([[True, True], [True, False], [True, True], [True, True]])
+    running = np.array([[-1, -1], [-1, push], [-1, -1], [-1, -1]])
+    out = one_skill_at_a_time(skill, logits, free, running)
+    assert out[0].tolist() == [push, WAIT]  # two one-arm skills: the likelier one starts
+    assert out[1, 0] == WAIT  # the other arm runs a skill: this one waits
+    assert out[2].tolist() == [bi_rot, bi_rot]  # a bimanual skill is one skill
+    assert out[3].tolist() == [push, WAIT]
+    # An arm that only waits does not hold the other back.
+    out = one_skill_at_a_time(np.array([[push, WAIT]]), logits[:1], np.array([[True, False]]), np.array([[-1, WAIT]]))
+    assert out.tolist() == [[push, WAIT]]
+
+
 def _fake_demo_file(path, n_demos=4):
     from tandem.data.demos import DemoWriter
     from tandem.task.executor import EpisodeResult, Segment

@@ -20,19 +20,20 @@ _METHODS: dict[str, Callable] = {
 }
 
 
-def _learned(name: str, allowed: list[str] | None = None):
+def _learned(name: str, allowed: list[str] | None = None, one_at_a_time: bool = False):
     def factory(scene, seed):
         from tandem.scheduler.policy import LearnedScheduler
         from tandem.task.library import skill_id
 
         ids = None if allowed is None else [skill_id(s) for s in allowed]
-        return LearnedScheduler.load(f"checkpoints/scheduler/{name}", allowed_skills=ids)
+        return LearnedScheduler.load(f"checkpoints/scheduler/{name}", allowed_skills=ids, one_at_a_time=one_at_a_time)
 
     return factory
 
 
 _METHODS["ours"] = _learned("ours")
-_METHODS["sequential"] = _learned("sequential")
+# The paper's sequential-only planner selects one skill per decision step: enforced, not only learned.
+_METHODS["sequential"] = _learned("sequential", one_at_a_time=True)
 _METHODS["single-arm"] = _learned("single-arm", ["wait", "push", "rotate"])
 
 

@@ -96,8 +96,8 @@ def decode(out: dict[str, np.ndarray], free: np.ndarray, n_objects: int, bimanua
     the best joint bimanual option (sum of both arms' log-probabilities) is compared with the
     best pair of single-arm choices. A lone free arm picks among single-arm skills only.
     """
-    logp = _log_softmax(out["skill"])  # [n, 2, S]
-    obj_lp = _log_softmax(out["object"][..., :n_objects])  # [n, 2, K]
+    logp = log_softmax(out["skill"])  # [n, 2, S]
+    obj_lp = log_softmax(out["object"][..., :n_objects])  # [n, 2, K]
     n = logp.shape[0]
     single = np.where(bimanual[None, None], -np.inf, logp)
     skill = single.argmax(-1)
@@ -116,6 +116,6 @@ def decode(out: dict[str, np.ndarray], free: np.ndarray, n_objects: int, bimanua
     return skill, obj, omega
 
 
-def _log_softmax(x: np.ndarray) -> np.ndarray:
+def log_softmax(x: np.ndarray) -> np.ndarray:
     m = x.max(-1, keepdims=True)
     return x - m - np.log(np.exp(x - m).sum(-1, keepdims=True))

@@ -12,25 +12,43 @@ from safetensors.torch import load_file
 
 from tandem.config import from_dict
 from tandem.scheduler.configuration import SchedulerConfig
-from tandem.scheduler.modeling import SchedulerModel, decode
+from tandem.scheduler.modeling import SchedulerModel, decode, log_softmax
 from tandem.skills.policy import CheckpointError
 from tandem.task.executor import Decision, DecisionRequest
-from tandem.task.library import BIMANUAL
+from tandem.task.library import BIMANUAL, WAIT
 from tandem.task.observation import ARM_DIM, MAX_OBJECTS, OBJ_DIM
 
 
 class LearnedScheduler:
-    """Batched decisions from a trained checkpoint; bimanual choices are always consistent."""
+    """Batched decisions from a trained checkpoint; bimanual choices are always consistent.
 
-    def __init__(self, model: SchedulerModel, mean: np.ndarray, std: np.ndarray, allowed: np.ndarray | None = None):
+    ``allowed``: the skill ids it may choose (the single-arm ablation: wait, push, rotate).
+    ``one_at_a_time``: the sequential-only planner of the paper, which "can only select one
+    skill at each decision step, thus enforcing sequential, non-parallel execution": a free
+    arm waits while the other runs a skill, and of two one-arm skills chosen at once only the
+    likelier one starts (the other arm waits). A model trained on sequential demos alone still
+    chose a second skill beside a running one now and then (1.6 % of episode time).
+    """
+
+    def __init__(
+        self,
+        model: SchedulerModel,
+        mean: np.ndarray,
+        std: np.ndarray,
+        allowed: np.ndarray | None = None,
+        one_at_a_time: bool = False,
+    ):
         torch.set_num_threads(1)  # one small batch per decision: threads cost more than they give
         self.model = model.eval()
         self.mean = mean.astype(np.float32)
         self.std = std.astype(np.float32)
         self.allowed = allowed
+        self.one_at_a_time = one_at_a_time
 
     @classmethod
-    def load(cls, path: str | Path, allowed_skills: list[int] | None = None) -> LearnedScheduler:
+    def load(
+        cls, path: str | Path, allowed_skills: list[int] | None = None, one_at_a_time: bool = False
+    ) -> LearnedScheduler:
         path = Path(path)
         for name in ("model.safetensors", "normalization.json", "config.json"):
             if not (path / name).is_file():
@@ -49,7 +67,7 @@ class LearnedScheduler:
         except (SafetensorError, OSError, RuntimeError) as e:
             raise CheckpointError(f"scheduler checkpoint {str(path)!r}: weights do not load ({e})") from None
         allowed = None if allowed_skills is None else np.asarray(allowed_skills)
-        return cls(model, mean, std, allowed)
+        return cls(model, mean, std, allowed, one_at_a_time)
 
     def reset(self, env_ids, layouts) -> None:
         pass
@@ -66,4 +84,22 @@ class LearnedScheduler:
         present = req.history[:, -1, 2 * ARM_DIM : 2 * ARM_DIM + MAX_OBJECTS * OBJ_DIM : OBJ_DIM] > 0.5
         n_obj = int(present.sum(1).max()) if present.size else 1
         skill, obj, omega = decode(out, req.free, max(n_obj, 1), BIMANUAL)
+        if self.one_at_a_time:
+            skill = one_skill_at_a_time(skill, out["skill"], req.free, req.running)
         return Decision(skill=skill, obj=obj, omega=omega)
+
+
+def one_skill_at_a_time(skill: np.ndarray, logits: np.ndarray, free: np.ndarray, running: np.ndarray) -> np.ndarray:
+    """Sequential execution of decoded choices ([n, 2] skills, [n, 2, S] skill logits): a free
+    arm waits while the other arm runs a skill (``wait`` does not count), and where both arms
+    got a different one-arm skill the less likely one waits. A bimanual skill is one skill."""
+    skill = skill.copy()
+    other_runs = (~free & (running != WAIT))[:, ::-1]
+    skill[free & other_runs] = WAIT
+    two = free.all(1) & (skill != WAIT).all(1) & ~BIMANUAL[skill].all(1)
+    if two.any():
+        chosen = np.take_along_axis(log_softmax(logits), skill[..., None], -1)[..., 0]  # [n, 2]
+        drop = chosen.argmin(1)
+        rows = np.flatnonzero(two)
+        skill[rows, drop[rows]] = WAIT
+    return skill
