@@ -310,6 +310,28 @@ def test_layout_pinned_regions():
         sample_layout(np.random.default_rng(0), scene, regions=("nowhere",))
 
 
+def test_layout_that_fits_nowhere_is_drawn_again_and_others_are_unchanged():
+    # Two of the largest boxes can leave the second one no room in any region: about 1 %
+    # of first draws with these sizes (an RL run hit it once in ~10^5 default layouts).
+    import dataclasses
+
+    from tandem.envs import layout as layout_mod
+
+    scene = dataclasses.replace(SceneConfig(n_boxes=2), box_footprint=(0.28, 0.30))
+    redrawn = 0
+    for i in range(300):
+        first = layout_mod._draw(np.random.default_rng(i), scene, REGIONS, False, (-np.pi / 4, np.pi / 4), 200)
+        lay = sample_layout(np.random.default_rng(i), scene)  # never raises
+        if first is None:
+            redrawn += 1
+        else:
+            np.testing.assert_array_equal(lay.pos, first.pos)
+        assert np.linalg.norm(lay.pos[0, :2] - lay.pos[1, :2]) > half_diagonal(lay.size).sum()
+    assert redrawn > 0
+    with pytest.raises(RuntimeError, match="box_footprint"):
+        sample_layout(np.random.default_rng(0), scene, regions=("shared", "shared"))
+
+
 def test_layout_sampler_deterministic():
     scene = SceneConfig(n_boxes=2)
     a = sample_layout(np.random.default_rng(3), scene)

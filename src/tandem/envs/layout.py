@@ -38,17 +38,33 @@ def sample_layout(
     regions: tuple[str, ...] | None = None,
     yaw_range: tuple[float, float] = (-np.pi / 4, np.pi / 4),
     max_tries: int = 200,
+    max_redraws: int = 20,
 ) -> Layout:
     """Draw a layout of ``scene.n_boxes`` boxes, each in a region drawn from ``regions``.
 
     Boxes never overlap each other or the bin (tested on circumscribed circles), so every
     layout is physically valid at rest. ``regions`` defaults to all of ``REGIONS``; a tuple
     of K names pins box k to ``regions[k]`` when its length equals the number of boxes.
+    A box that fits in no allowed region beside the earlier ones (two of the largest boxes
+    can block every region) makes the whole layout be drawn again from ``rng``, at most
+    ``max_redraws`` times; layouts drawn at the first try are unchanged by this.
     """
-    k = scene.n_boxes
     choices = REGIONS if regions is None else regions
     for name in choices:
         scene.region(name)  # raises on an unknown name
+    for _ in range(max_redraws):
+        layout = _draw(rng, scene, choices, regions is not None and len(regions) == scene.n_boxes, yaw_range, max_tries)
+        if layout is not None:
+            return layout
+    raise RuntimeError(
+        f"could not place {scene.n_boxes} boxes in regions {list(choices)} clear of the bin and of each "
+        f"other in {max_redraws} draws of {max_tries} tries: enlarge the regions or shrink scene.box_footprint "
+        f"(now {scene.box_footprint})"
+    )
+
+
+def _draw(rng, scene, choices, pinned, yaw_range, max_tries) -> Layout | None:
+    k = scene.n_boxes
     bin_half = scene.bin_half + scene.bin_wall_thickness
     bin_xy = np.asarray(scene.bin_center)
     size = np.stack(
@@ -62,8 +78,7 @@ def sample_layout(
     mass = rng.uniform(*scene.box_mass, k)
     friction = rng.uniform(*scene.box_friction, k)
     yaw = rng.uniform(*yaw_range, k)
-    pinned = regions is not None and len(regions) == k
-    names = list(regions) if pinned else [str(rng.choice(choices)) for _ in range(k)]
+    names = list(choices) if pinned else [str(rng.choice(choices)) for _ in range(k)]
     pos = np.zeros((k, 3))
     pos[:, 2] = size[:, 2] / 2
     r = half_diagonal(size)
@@ -76,10 +91,7 @@ def sample_layout(
                 pos[i, :2], names[i] = xy, str(name)
                 break
         else:
-            raise RuntimeError(
-                f"could not place box {i} in region {names[i]!r} clear of the bin and other boxes "
-                f"after {max_tries} tries: enlarge the region or shrink scene.box_footprint"
-            )
+            return None
     return Layout(pos=pos, yaw=yaw, size=size, mass=mass, friction=friction, region=names)
 
 
