@@ -22,6 +22,10 @@ class SchedulerConfig:
     """Weight of the omega MSE against the cross-entropies (omega is in m and rad)."""
     lambda_object: float = 1.0
     """Weight of the target-object cross-entropy."""
+    condition_arms: bool = True
+    """The right arm's heads see the left arm's choice: p(left) p(right | left). False: two
+    independent per-arm heads (both arms then pushed at once where the expert had either do
+    it; see ``tandem.scheduler.modeling``)."""
 
     def __post_init__(self) -> None:
         if self.window < 1:

@@ -4,7 +4,19 @@ Input: a window of task observations [B, W, D] (normalised). A linear embedding 
 positional embeddings feed a Transformer encoder; the last position's output feeds three
 heads per arm: skill logits [B, 2, S], target-object logits [B, 2, K], and omega for every
 skill [B, 2, S, OMEGA_DIM] (the label skill's entry is trained; decoding reads the chosen
-skill's). Loss (the paper's, plus the object term):
+skill's).
+
+The right arm's heads are conditioned on the left arm's choice (``condition_arms``): they
+read the encoding plus an MLP of it and the left arm's skill (one-hot; an extra token when
+the left arm is busy and chooses nothing), so the two arms' skills are
+p(left) p(right | left) rather than two independent marginals. The expert's schedules are
+multimodal: with a box in each one-arm region, either arm may push first while the other
+waits. Each arm's marginal is then near half push, half wait, and two independent argmaxes
+pushed both boxes at once into the one shared region, which the expert never does: 23 of 300
+two-object evaluation episodes, 2 of them successful (independent heads, ``3deb0f1``).
+Training feeds the left arm's label (teacher forcing); decoding scores every left choice.
+
+Loss (the paper's, plus the object term):
 
     L = sum_arms [ CE(skill) + lambda_omega * MSE(omega | skill, used dims) + lambda_object * CE(object) ]
 
@@ -25,6 +37,8 @@ N_SKILLS = len(SKILLS)
 OMEGA_MASK = torch.tensor([[1.0 if d < OMEGA_USED[s] else 0.0 for d in range(OMEGA_DIM)] for s in SKILLS])
 """[S, OMEGA_DIM]: which omega dimensions each skill uses."""
 NEEDS_OBJECT = torch.tensor([s != "wait" for s in SKILLS])
+NOT_CHOSEN = N_SKILLS
+"""The left-arm token the right arm's heads see when the left arm is busy (makes no choice)."""
 
 
 class SchedulerModel(nn.Module):
@@ -42,18 +56,60 @@ class SchedulerModel(nn.Module):
         self.skill_head = nn.Linear(cfg.d_model, 2 * N_SKILLS)
         self.object_head = nn.Linear(cfg.d_model, 2 * MAX_OBJECTS)
         self.omega_head = nn.Linear(cfg.d_model, 2 * N_SKILLS * OMEGA_DIM)
+        if cfg.condition_arms:
+            self.arm_cond = nn.Sequential(
+                nn.Linear(cfg.d_model + N_SKILLS + 1, cfg.d_ff), nn.GELU(), nn.Linear(cfg.d_ff, cfg.d_model)
+            )
         nn.init.normal_(self.pos, std=0.02)
 
-    def forward(self, history: torch.Tensor) -> dict[str, torch.Tensor]:
-        """history [B, W, D] (normalised) -> skill [B, 2, S], object [B, 2, K], omega [B, 2, S, O]."""
-        b = history.shape[0]
+    def encode(self, history: torch.Tensor) -> torch.Tensor:
+        """history [B, W, D] (normalised) -> the last position's encoding [B, d_model]."""
         h = self.embed(history) + self.pos[-history.shape[1] :]
-        h = self.norm(self.encoder(h)[:, -1])
-        return {
-            "skill": self.skill_head(h).view(b, 2, N_SKILLS),
-            "object": self.object_head(h).view(b, 2, MAX_OBJECTS),
-            "omega": self.omega_head(h).view(b, 2, N_SKILLS, OMEGA_DIM),
-        }
+        return self.norm(self.encoder(h)[:, -1])
+
+    def arm_heads(self, h: torch.Tensor, arm: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One arm's skill [B, S], object [B, K] and omega [B, S, O] from an encoding [B, d_model]."""
+        b = h.shape[0]
+        return (
+            self.skill_head(h).view(b, 2, N_SKILLS)[:, arm],
+            self.object_head(h).view(b, 2, MAX_OBJECTS)[:, arm],
+            self.omega_head(h).view(b, 2, N_SKILLS, OMEGA_DIM)[:, arm],
+        )
+
+    def right_encoding(self, h: torch.Tensor, left_skill: torch.Tensor) -> torch.Tensor:
+        """The right arm's input given the left arm's skill [B] (``NOT_CHOSEN`` when it is busy)."""
+        if not self.cfg.condition_arms:
+            return h
+        onehot = nn.functional.one_hot(left_skill, N_SKILLS + 1).to(h.dtype)
+        return h + self.arm_cond(torch.cat([h, onehot], -1))
+
+    def forward(self, history: torch.Tensor, left_skill: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """history [B, W, D] (normalised), the left arm's skill [B] (its label in training;
+        ``None``: not chosen) -> skill [B, 2, S], object [B, 2, K], omega [B, 2, S, O]."""
+        h = self.encode(history)
+        if left_skill is None:
+            left_skill = torch.full((h.shape[0],), NOT_CHOSEN, dtype=torch.long, device=h.device)
+        return self.forward_from(h, left_skill)
+
+    def forward_from(self, h: torch.Tensor, left_skill: torch.Tensor) -> dict[str, torch.Tensor]:
+        """:meth:`forward` from an encoding [B, d_model]."""
+        left = self.arm_heads(h, 0)
+        right = self.arm_heads(self.right_encoding(h, left_skill), 1)
+        return {k: torch.stack([a, b], 1) for k, a, b in zip(("skill", "object", "omega"), left, right, strict=True)}
+
+    def decision_tables(self, history: torch.Tensor) -> dict[str, torch.Tensor]:
+        """What decoding needs: the left arm's heads ("skill" [B, 2, S] etc., its row 0) and the
+        right arm's heads given each left choice c in 0..S, S = not chosen ("skill_given"
+        [B, S + 1, S], "object_given" [B, S + 1, K], "omega_given" [B, S + 1, S, O])."""
+        h = self.encode(history)
+        b = h.shape[0]
+        out = self.forward_from(h, torch.full((b,), NOT_CHOSEN, dtype=torch.long, device=h.device))
+        given = [
+            self.arm_heads(self.right_encoding(h, torch.full((b,), c, device=h.device)), 1) for c in range(N_SKILLS + 1)
+        ]
+        for i, k in enumerate(("skill", "object", "omega")):
+            out[f"{k}_given"] = torch.stack([g[i] for g in given], 1)
+        return out
 
 
 def bc_loss(
@@ -92,24 +148,51 @@ def bc_loss(
 def decode(out: dict[str, np.ndarray], free: np.ndarray, n_objects: int, bimanual: np.ndarray):
     """Consistent choices from the heads (numpy, [n, ...]): skills [n, 2], objects [n, 2], omega [n, 2, O].
 
-    A bimanual skill is chosen only for both arms together, on one object, when both are free:
-    the best joint bimanual option (sum of both arms' log-probabilities) is compared with the
-    best pair of single-arm choices. A lone free arm picks among single-arm skills only.
+    ``out`` holds the heads of both arms ("skill" [n, 2, S], "object" [n, 2, K], "omega"
+    [n, 2, S, O]) and, from a model whose right arm is conditioned on the left arm's choice
+    (:meth:`SchedulerModel.decision_tables`), the right arm's heads given each left choice
+    ("skill_given" [n, S + 1, S], ...; the last row: the left arm chooses nothing). Without
+    them the arms are independent. Every left choice is scored with the right arm's best
+    answer to it, log p(left) + log p(right | left), and the best pair is taken:
+
+    - a bimanual skill only on both arms together, on one object, when both are free (both
+      arms' log-probabilities of it; the object: the best joint one);
+    - otherwise single-arm skills; a lone free arm picks among single-arm skills only.
     """
-    logp = log_softmax(out["skill"])  # [n, 2, S]
-    obj_lp = log_softmax(out["object"][..., :n_objects])  # [n, 2, K]
-    n = logp.shape[0]
-    single = np.where(bimanual[None, None], -np.inf, logp)
-    skill = single.argmax(-1)
-    pair_score = np.take_along_axis(single, skill[..., None], -1)[..., 0].sum(-1)
-    bi_scores = np.where(bimanual[None], logp.sum(1), -np.inf)  # [n, S]
-    best_bi = bi_scores.argmax(-1)
-    take_bi = free.all(1) & (bi_scores.max(-1) > pair_score)
-    skill[take_bi] = best_bi[take_bi, None]
-    obj = obj_lp.argmax(-1)
-    joint_obj = obj_lp.sum(1).argmax(-1)
-    obj[take_bi] = joint_obj[take_bi, None]
-    omega = np.take_along_axis(out["omega"], skill[..., None, None], 2)[:, :, 0]
+    n, s_n = out["skill"].shape[0], out["skill"].shape[-1]
+    if "skill_given" in out:
+        given = {k: out[f"{k}_given"] for k in ("skill", "object", "omega")}
+    else:  # independent arms: the right arm's heads, whatever the left arm chose
+        given = {k: np.repeat(out[k][:, 1:2], s_n + 1, 1) for k in ("skill", "object", "omega")}
+    lp_left = log_softmax(out["skill"][:, 0])  # [n, S]
+    lp_right = log_softmax(given["skill"])  # [n, S + 1, S]
+    single_right = np.where(bimanual[None, None], -np.inf, lp_right)
+    best_right = single_right.argmax(-1)  # [n, S + 1]: the right arm's best single-arm answer
+    best_right_lp = np.take_along_axis(single_right, best_right[..., None], -1)[..., 0]
+    rows = np.arange(n)
+    # Score of each left choice c (S + 1 of them, the last "no choice") with the right arm's answer.
+    score = np.full((n, s_n + 1), -np.inf)
+    right_of = np.full((n, s_n + 1), -1)
+    lf, rf = free[:, 0], free[:, 1]
+    for c in range(s_n):
+        if bimanual[c]:
+            ok = lf & rf
+            score[ok, c] = lp_left[ok, c] + lp_right[ok, c, c]
+            right_of[:, c] = c
+        else:
+            score[lf, c] = lp_left[lf, c] + np.where(rf[lf], best_right_lp[lf, c], 0.0)
+            right_of[:, c] = best_right[:, c]
+    score[~lf, s_n] = 0.0  # a busy left arm: the right arm answers "no choice"
+    right_of[:, s_n] = best_right[:, s_n]
+    c = score.argmax(-1)
+    skill = np.stack([np.where(c < s_n, c, 0), right_of[rows, c]], -1)
+    # Objects and omega: the left arm's heads, and the right arm's given the left arm's choice.
+    obj_left = log_softmax(out["object"][:, 0, :n_objects])
+    obj_right = log_softmax(given["object"][rows, c, :n_objects])
+    obj = np.stack([obj_left.argmax(-1), obj_right.argmax(-1)], -1)
+    take_bi = bimanual[skill[:, 0]] & (c < s_n) & lf & rf
+    obj[take_bi] = (obj_left + obj_right).argmax(-1)[take_bi, None]
+    omega = np.stack([out["omega"][rows, 0, skill[:, 0]], given["omega"][rows, c, skill[:, 1]]], 1)
     # Both arms of a bimanual skill act on one omega: their mean.
     omega[take_bi] = omega[take_bi].mean(1, keepdims=True)
     assert skill.shape == (n, 2)

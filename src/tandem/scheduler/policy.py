@@ -75,11 +75,12 @@ class LearnedScheduler:
     @torch.no_grad()
     def decide(self, req: DecisionRequest) -> Decision:
         x = torch.from_numpy(((req.history - self.mean) / self.std).astype(np.float32))
-        out = {k: v.numpy().astype(np.float64) for k, v in self.model(x).items()}
+        out = {k: v.numpy().astype(np.float64) for k, v in self.model.decision_tables(x).items()}
         if self.allowed is not None:
             keep = np.zeros(out["skill"].shape[-1], dtype=bool)
             keep[self.allowed] = True
-            out["skill"] = np.where(keep, out["skill"], -1e9)
+            for k in ("skill", "skill_given"):
+                out[k] = np.where(keep, out[k], -1e9)
         # Objects present now: the last frame's "present" flags.
         present = req.history[:, -1, 2 * ARM_DIM : 2 * ARM_DIM + MAX_OBJECTS * OBJ_DIM : OBJ_DIM] > 0.5
         n_obj = int(present.sum(1).max()) if present.size else 1

@@ -24,7 +24,7 @@ from tqdm import tqdm
 from tandem.config import atomic_write_text, to_dict
 from tandem.data.demos import DemoDataset
 from tandem.scheduler.configuration import SchedulerConfig, TrainConfig
-from tandem.scheduler.modeling import OMEGA_MASK, SchedulerModel, bc_loss
+from tandem.scheduler.modeling import NOT_CHOSEN, OMEGA_MASK, SchedulerModel, bc_loss
 from tandem.task.observation import TASK_OBS_DIM
 
 
@@ -75,10 +75,16 @@ def _tensors(d: dict, idx: np.ndarray, mean: np.ndarray, std: np.ndarray) -> lis
     ]
 
 
+def left_choice(skill: torch.Tensor, free: torch.Tensor) -> torch.Tensor:
+    """The left arm's label [B] the right arm's heads are conditioned on (teacher forcing):
+    its skill where it chose, ``NOT_CHOSEN`` where it was busy."""
+    return torch.where(free[:, 0], skill[:, 0], torch.full_like(skill[:, 0], NOT_CHOSEN))
+
+
 @torch.no_grad()
 def _metrics(model, cfg, batch) -> dict[str, float]:
     hist, skill, obj, omega, free, nobj = batch
-    out = model(hist)
+    out = model(hist, left_choice(skill, free))
     _, terms = bc_loss(cfg, out, skill, obj, omega, free, nobj)
     pred = out["skill"].argmax(-1)
     acc = {}
@@ -141,7 +147,7 @@ def train_scheduler(args: TrainSchedulerArgs, progress: bool = True, meta: dict 
         perm = torch.from_numpy(rng.permutation(tr_idx.size))
         for i in range(0, tr_idx.size, tc.batch_size):
             b = [t[perm[i : i + tc.batch_size]] for t in train_t]
-            loss, _ = bc_loss(cfg, model(b[0]), *b[1:])
+            loss, _ = bc_loss(cfg, model(b[0], left_choice(b[1], b[4])), *b[1:])
             opt.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
