@@ -13,7 +13,7 @@ p(left) p(right | left) rather than two independent marginals. The expert's sche
 multimodal: with a box in each one-arm region, either arm may push first while the other
 waits. Each arm's marginal is then near half push, half wait, and two independent argmaxes
 pushed both boxes at once into the one shared region, which the expert never does: 23 of 300
-two-object evaluation episodes, 2 of them successful (independent heads, ``3deb0f1``).
+two-object evaluation episodes, 2 of them successful (independent heads; Table 1 run at ``7911f8b``).
 Training feeds the left arm's label (teacher forcing); decoding scores every left choice.
 
 Loss (the paper's, plus the object term):
