@@ -59,6 +59,36 @@ def test_decoding_never_splits_a_bimanual_skill():
     assert both.any() and (~both).any()
 
 
+def test_decoding_reads_the_right_arm_given_the_left_arms_choice():
+    from tandem.task.library import WAIT
+
+    push = skill_id("push")
+    n, k = 3, MAX_OBJECTS
+    skill = np.full((n, 2, N_SKILLS), -5.0)
+    skill[:, :, push], skill[:, :, WAIT] = 0.2, 0.0  # each arm alone: push a little likelier
+    out = {"skill": skill, "object": np.zeros((n, 2, k)), "omega": np.zeros((n, 2, N_SKILLS, OMEGA_DIM))}
+    free = np.ones((n, 2), bool)
+    # Independent heads: both arms push at once.
+    assert decode(out, free, 2, BIMANUAL)[0].tolist() == [[push, push]] * n
+    # Given the left arm pushes, the right arm waits; given it waits, the right arm pushes.
+    given = np.full((n, N_SKILLS + 1, N_SKILLS), -5.0)
+    given[:, :, WAIT] = 0.0
+    given[:, push, WAIT], given[:, push, push] = 3.0, -3.0
+    given[:, WAIT, push] = 3.0
+    given[2, push, WAIT] = given[2, push, push] = 0.0  # row 2: after a left push, the right arm is unsure,
+    # so (wait, push) is the likelier pair though the left arm's own push is likelier than its wait
+    omega_given = np.zeros((n, N_SKILLS + 1, N_SKILLS, OMEGA_DIM))
+    omega_given[:, WAIT, push, 0] = 0.25  # the right arm's push target, given the left arm waits
+    tables = {**out, "skill_given": given, "object_given": np.zeros((n, N_SKILLS + 1, k)), "omega_given": omega_given}
+    sk, _, om = decode(tables, free, 2, BIMANUAL)
+    assert sk[0].tolist() == [push, WAIT] and sk[2].tolist() == [WAIT, push]
+    assert om[2, 1, 0] == 0.25
+    # A busy left arm: the right arm answers "no choice" (the table's last row).
+    given[:, N_SKILLS, rotate := skill_id("rotate")] = 9.0
+    sk, _, _ = decode(tables, np.array([[False, True]] * n), 2, BIMANUAL)
+    assert (sk[:, 1] == rotate).all()
+
+
 def test_sequential_planner_starts_one_skill_at_a_time():
     from tandem.scheduler.policy import one_skill_at_a_time
     from tandem.task.library import WAIT
