@@ -185,6 +185,7 @@ def decode(out: dict[str, np.ndarray], free: np.ndarray, n_objects: int, bimanua
     score[~lf, s_n] = 0.0  # a busy left arm: the right arm answers "no choice"
     right_of[:, s_n] = best_right[:, s_n]
     c = score.argmax(-1)
+    # A busy arm's entry is not read by the executor (skill 0 for a busy left arm).
     skill = np.stack([np.where(c < s_n, c, 0), right_of[rows, c]], -1)
     # Objects and omega: the left arm's heads, and the right arm's given the left arm's choice.
     obj_left = log_softmax(out["object"][:, 0, :n_objects])
