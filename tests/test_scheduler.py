@@ -89,6 +89,24 @@ def test_decoding_reads_the_right_arm_given_the_left_arms_choice():
     assert (sk[:, 1] == rotate).all()
 
 
+def test_decision_tables_are_the_right_arm_given_each_left_choice():
+    from tandem.scheduler.modeling import NOT_CHOSEN, SchedulerModel
+
+    torch.manual_seed(0)
+    model = SchedulerModel(CFG, 9).eval()
+    x = torch.randn(5, CFG.window, 9)
+    with torch.no_grad():
+        tables = model.decision_tables(x)
+        for c in range(N_SKILLS + 1):
+            ref = model(x, torch.full((5,), c))
+            for k in ("skill", "object", "omega"):
+                torch.testing.assert_close(tables[f"{k}_given"][:, c], ref[k][:, 1])
+                if c == NOT_CHOSEN:
+                    torch.testing.assert_close(tables[k], ref[k])
+    # The conditioning matters: the right arm's skill logits differ with the left arm's choice.
+    assert (tables["skill_given"][:, 0] - tables["skill_given"][:, 1]).abs().max() > 1e-3
+
+
 def test_sequential_planner_starts_one_skill_at_a_time():
     from tandem.scheduler.policy import one_skill_at_a_time
     from tandem.task.library import WAIT

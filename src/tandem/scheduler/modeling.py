@@ -98,17 +98,20 @@ class SchedulerModel(nn.Module):
         return {k: torch.stack([a, b], 1) for k, a, b in zip(("skill", "object", "omega"), left, right, strict=True)}
 
     def decision_tables(self, history: torch.Tensor) -> dict[str, torch.Tensor]:
-        """What decoding needs: the left arm's heads ("skill" [B, 2, S] etc., its row 0) and the
-        right arm's heads given each left choice c in 0..S, S = not chosen ("skill_given"
-        [B, S + 1, S], "object_given" [B, S + 1, K], "omega_given" [B, S + 1, S, O])."""
+        """What decoding needs: both arms' heads ("skill" [B, 2, S] etc.; the right arm's given
+        no left choice) and the right arm's heads given each left choice c in 0..S, S = not
+        chosen ("skill_given" [B, S + 1, S], "object_given" [B, S + 1, K], "omega_given"
+        [B, S + 1, S, O]), all S + 1 in one pass."""
         h = self.encode(history)
-        b = h.shape[0]
-        out = self.forward_from(h, torch.full((b,), NOT_CHOSEN, dtype=torch.long, device=h.device))
-        given = [
-            self.arm_heads(self.right_encoding(h, torch.full((b,), c, device=h.device)), 1) for c in range(N_SKILLS + 1)
-        ]
-        for i, k in enumerate(("skill", "object", "omega")):
-            out[f"{k}_given"] = torch.stack([g[i] for g in given], 1)
+        b, c = h.shape[0], N_SKILLS + 1
+        tokens = torch.arange(c, device=h.device).repeat(b)
+        given = self.arm_heads(self.right_encoding(h.repeat_interleave(c, 0), tokens), 1)
+        given = [g.view(b, c, *g.shape[1:]) for g in given]
+        left = self.arm_heads(h, 0)
+        out = {}
+        for k, lt, g in zip(("skill", "object", "omega"), left, given, strict=True):
+            out[k] = torch.stack([lt, g[:, NOT_CHOSEN]], 1)
+            out[f"{k}_given"] = g
         return out
 
 
