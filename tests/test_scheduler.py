@@ -108,24 +108,27 @@ def test_decision_tables_are_the_right_arm_given_each_left_choice():
 
 
 def test_sequential_planner_starts_one_skill_at_a_time():
-    from tandem.scheduler.policy import one_skill_at_a_time
+    from tandem.scheduler.policy import wait_beside_a_running_skill
     from tandem.task.library import WAIT
 
     push, rotate, bi_rot = skill_id("push"), skill_id("rotate"), skill_id("bi_rotate")
-    logits = np.zeros((4, 2, N_SKILLS))
-    logits[:, 0, push] = 2.0  # the left arm's push is likelier than the right arm's rotate
-    logits[:, 1, rotate] = 1.0
-    skill = np.array([[push, rotate], [push, rotate], [bi_rot, bi_rot], [push, WAIT]])
-    free = np.array([[True, True], [True, False], [True, True], [True, True]])
-    running = np.array([[-1, -1], [-1, push], [-1, -1], [-1, -1]])
-    out = one_skill_at_a_time(skill, logits, free, running)
-    assert out[0].tolist() == [push, WAIT]  # two one-arm skills: the likelier one starts
-    assert out[1, 0] == WAIT  # the other arm runs a skill: this one waits
-    assert out[2].tolist() == [bi_rot, bi_rot]  # a bimanual skill is one skill
-    assert out[3].tolist() == [push, WAIT]
-    # An arm that only waits does not hold the other back.
-    out = one_skill_at_a_time(np.array([[push, WAIT]]), logits[:1], np.array([[True, False]]), np.array([[-1, WAIT]]))
-    assert out.tolist() == [[push, WAIT]]
+    n = 3
+    logits = np.full((n, 2, N_SKILLS), -5.0)
+    logits[:, 0, push], logits[:, 0, WAIT] = 2.0, 0.0  # the left arm: push likelier than wait
+    logits[:, 1, rotate], logits[:, 1, WAIT] = 1.0, 0.0  # the right arm: rotate likelier than wait
+    logits[2, :, bi_rot] = 4.0  # row 2: both arms' best is one bimanual turn
+    out = {"skill": logits, "object": np.zeros((n, 2, MAX_OBJECTS)), "omega": np.zeros((n, 2, N_SKILLS, OMEGA_DIM))}
+    free = np.ones((n, 2), bool)
+    assert decode(out, free, 2, BIMANUAL)[0][0].tolist() == [push, rotate]  # in parallel
+    sk = decode(out, free, 2, BIMANUAL, one_skill=True)[0]
+    # (push, wait) is likelier than (wait, rotate): it starts, and the right arm waits.
+    assert sk[0].tolist() == [push, WAIT] and sk[1].tolist() == [push, WAIT]
+    assert sk[2].tolist() == [bi_rot, bi_rot]  # a bimanual skill is one skill
+    # A free arm waits while the other arm runs a skill, but not beside a running wait.
+    skill = np.array([[push, rotate], [push, rotate]])
+    free = np.array([[True, False], [True, False]])
+    running = np.array([[-1, push], [-1, WAIT]])
+    assert wait_beside_a_running_skill(skill, free, running).tolist() == [[WAIT, rotate], [push, rotate]]
 
 
 def _fake_demo_file(path, n_demos=4):

@@ -30,7 +30,7 @@ import torch
 from torch import nn
 
 from tandem.scheduler.configuration import SchedulerConfig
-from tandem.task.library import OMEGA_DIM, OMEGA_USED, SKILLS
+from tandem.task.library import OMEGA_DIM, OMEGA_USED, SKILLS, WAIT
 from tandem.task.observation import MAX_OBJECTS
 
 N_SKILLS = len(SKILLS)
@@ -148,7 +148,7 @@ def bc_loss(
     return loss, {k: float(v.detach()) for k, v in terms.items()}
 
 
-def decode(out: dict[str, np.ndarray], free: np.ndarray, n_objects: int, bimanual: np.ndarray):
+def decode(out: dict[str, np.ndarray], free: np.ndarray, n_objects: int, bimanual: np.ndarray, one_skill: bool = False):
     """Consistent choices from the heads (numpy, [n, ...]): skills [n, 2], objects [n, 2], omega [n, 2, O].
 
     ``out`` holds the heads of both arms ("skill" [n, 2, S], "object" [n, 2, K], "omega"
@@ -160,7 +160,9 @@ def decode(out: dict[str, np.ndarray], free: np.ndarray, n_objects: int, bimanua
 
     - a bimanual skill only on both arms together, on one object, when both are free (both
       arms' log-probabilities of it; the object: the best joint one);
-    - otherwise single-arm skills; a lone free arm picks among single-arm skills only.
+    - otherwise single-arm skills; a lone free arm picks among single-arm skills only;
+    - ``one_skill`` (the sequential-only planner): at most one skill per decision, so after a
+      left one-arm skill the right arm's answer is ``wait``.
     """
     n, s_n = out["skill"].shape[0], out["skill"].shape[-1]
     if "skill_given" in out:
@@ -182,6 +184,9 @@ def decode(out: dict[str, np.ndarray], free: np.ndarray, n_objects: int, bimanua
             ok = lf & rf
             score[ok, c] = lp_left[ok, c] + lp_right[ok, c, c]
             right_of[:, c] = c
+        elif one_skill and c != WAIT:
+            score[lf, c] = lp_left[lf, c] + np.where(rf[lf], lp_right[lf, c, WAIT], 0.0)
+            right_of[:, c] = WAIT
         else:
             score[lf, c] = lp_left[lf, c] + np.where(rf[lf], best_right_lp[lf, c], 0.0)
             right_of[:, c] = best_right[:, c]

@@ -12,7 +12,7 @@ from safetensors.torch import load_file
 
 from tandem.config import from_dict
 from tandem.scheduler.configuration import SchedulerConfig
-from tandem.scheduler.modeling import SchedulerModel, decode, log_softmax
+from tandem.scheduler.modeling import SchedulerModel, decode
 from tandem.skills.policy import CheckpointError
 from tandem.task.executor import Decision, DecisionRequest
 from tandem.task.library import BIMANUAL, WAIT
@@ -25,8 +25,8 @@ class LearnedScheduler:
     ``allowed``: the skill ids it may choose (the single-arm ablation: wait, push, rotate).
     ``one_at_a_time``: the sequential-only planner of the paper, which "can only select one
     skill at each decision step, thus enforcing sequential, non-parallel execution": a free
-    arm waits while the other runs a skill, and of two one-arm skills chosen at once only the
-    likelier one starts (the other arm waits). A model trained on sequential demos alone still
+    arm waits while the other runs a skill, and a decision for two free arms is the likeliest
+    pair with at most one skill in it (``decode(one_skill=True)``). A model trained on sequential demos alone still
     chose a second skill beside a running one now and then (1.6 % of episode time).
     """
 
@@ -84,23 +84,15 @@ class LearnedScheduler:
         # Objects present now: the last frame's "present" flags.
         present = req.history[:, -1, 2 * ARM_DIM : 2 * ARM_DIM + MAX_OBJECTS * OBJ_DIM : OBJ_DIM] > 0.5
         n_obj = int(present.sum(1).max()) if present.size else 1
-        skill, obj, omega = decode(out, req.free, max(n_obj, 1), BIMANUAL)
+        skill, obj, omega = decode(out, req.free, max(n_obj, 1), BIMANUAL, one_skill=self.one_at_a_time)
         if self.one_at_a_time:
-            skill = one_skill_at_a_time(skill, out["skill"], req.free, req.running)
+            skill = wait_beside_a_running_skill(skill, req.free, req.running)
         return Decision(skill=skill, obj=obj, omega=omega)
 
 
-def one_skill_at_a_time(skill: np.ndarray, logits: np.ndarray, free: np.ndarray, running: np.ndarray) -> np.ndarray:
-    """Sequential execution of decoded choices ([n, 2] skills, [n, 2, S] skill logits): a free
-    arm waits while the other arm runs a skill (``wait`` does not count), and where both arms
-    got a different one-arm skill the less likely one waits. A bimanual skill is one skill."""
+def wait_beside_a_running_skill(skill: np.ndarray, free: np.ndarray, running: np.ndarray) -> np.ndarray:
+    """[n, 2] skills with a free arm set to ``wait`` while the other arm runs a skill (a
+    running ``wait`` does not count): the sequential-only planner's other half."""
     skill = skill.copy()
-    other_runs = (~free & (running != WAIT))[:, ::-1]
-    skill[free & other_runs] = WAIT
-    two = free.all(1) & (skill != WAIT).all(1) & ~BIMANUAL[skill].all(1)
-    if two.any():
-        chosen = np.take_along_axis(log_softmax(logits), skill[..., None], -1)[..., 0]  # [n, 2]
-        drop = chosen.argmin(1)
-        rows = np.flatnonzero(two)
-        skill[rows, drop[rows]] = WAIT
+    skill[free & (~free & (running != WAIT))[:, ::-1]] = WAIT
     return skill
