@@ -312,7 +312,8 @@ def test_layout_pinned_regions():
 
 def test_layout_that_fits_nowhere_is_drawn_again_and_others_are_unchanged():
     # Two of the largest boxes can leave the second one no room in any region: about 1 %
-    # of first draws with these sizes (an RL run hit it once in ~10^5 default layouts).
+    # of first draws with these sizes (RL from scratch hit one with the default sizes after about
+    # 33,000 two-object training episodes).
     import dataclasses
 
     from tandem.envs import layout as layout_mod
