@@ -9,14 +9,17 @@ import pytest
 from safetensors.torch import load_file
 
 from tandem.baselines import hrl, rl_scratch
-from tandem.baselines.registry import checkpoint_dir, library_env_steps
+from tandem.baselines.checkpoint import checkpoint_dir, library_env_steps
 from tandem.baselines.train import TrainBaselineArgs, train_baseline
 from tandem.config import ConfigError, PPOConfig, SceneConfig
 from tandem.eval.run import EvalArgs, evaluate
+from tandem.skills import registry
 from tandem.skills.base import tanh_kernel
 from tandem.skills.rotate import distance_to_box
-from tandem.task.library import OMEGA_DIM, SKILLS, SkillLibrary, skill_id
-from tandem.task.observation import ARM_DIM, OBJ_DIM, TASK_OBS_DIM
+from tandem.task.library import SkillLibrary
+from tandem.task.observation import ARM_DIM, OBJ_DIM, task_obs_dim
+
+OMEGA_DIM, SKILLS, skill_id, TASK_OBS_DIM = registry.omega_dim(), registry.skills(), registry.skill_id, task_obs_dim()
 
 SCENE1 = SceneConfig(n_boxes=1)
 SCENE2 = SceneConfig(n_boxes=2)

@@ -11,9 +11,11 @@ import numpy as np
 import pytest
 
 from tandem.data import DatasetError, DemoDataset, DemoWriter, inspect, policy_sha256
-from tandem.task.executor import EpisodeResult, Segment
-from tandem.task.library import OMEGA_DIM, SKILLS
-from tandem.task.observation import TASK_OBS_DIM
+from tandem.skills import registry
+from tandem.task.contracts import EpisodeResult, Segment
+from tandem.task.observation import task_obs_dim
+
+OMEGA_DIM, SKILLS, TASK_OBS_DIM = registry.omega_dim(), registry.skills(), task_obs_dim()
 
 W = 3
 D = TASK_OBS_DIM

@@ -54,7 +54,7 @@ def test_gen_demos_gives_up_cleanly_when_nothing_succeeds(tmp_path):
 def test_single_arm_demos_keep_rollouts_that_brought_an_object_as_far_as_one_arm_can():
     from tandem.expert.generate import keep
     from tandem.expert.planner import Mode
-    from tandem.task.executor import EpisodeResult
+    from tandem.task.contracts import EpisodeResult
 
     def result(success, stages, start=None):
         start = start or (0,) * len(stages)

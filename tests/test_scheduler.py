@@ -6,11 +6,14 @@ import numpy as np
 import pytest
 import torch
 
+from tandem.config import MAX_BOXES as MAX_OBJECTS
 from tandem.scheduler.configuration import SchedulerConfig
-from tandem.scheduler.modeling import N_SKILLS, bc_loss, decode
+from tandem.scheduler.modeling import bc_loss, decode
+from tandem.skills import registry
 from tandem.skills.policy import CheckpointError
-from tandem.task.library import BIMANUAL, OMEGA_DIM, skill_id
-from tandem.task.observation import MAX_OBJECTS
+
+N_SKILLS, OMEGA_DIM, BIMANUAL = registry.count(), registry.omega_dim(), registry.bimanual_mask()
+WAIT, SKILLS, skill_id = registry.wait_id(), registry.skills(), registry.skill_id
 
 CFG = SchedulerConfig(window=3, d_model=32, n_layers=1, n_heads=2, d_ff=64, dropout=0.0, lambda_omega=2.0)
 
@@ -60,7 +63,6 @@ def test_decoding_never_splits_a_bimanual_skill():
 
 
 def test_decoding_reads_the_right_arm_given_the_left_arms_choice():
-    from tandem.task.library import WAIT
 
     push = skill_id("push")
     n, k = 3, MAX_OBJECTS
@@ -90,7 +92,7 @@ def test_decoding_reads_the_right_arm_given_the_left_arms_choice():
 
 
 def test_decision_tables_are_the_right_arm_given_each_left_choice():
-    from tandem.scheduler.modeling import NOT_CHOSEN, SchedulerModel
+    from tandem.scheduler.modeling import SchedulerModel, not_chosen
 
     torch.manual_seed(0)
     model = SchedulerModel(CFG, 9).eval()
@@ -101,7 +103,7 @@ def test_decision_tables_are_the_right_arm_given_each_left_choice():
             ref = model(x, torch.full((5,), c))
             for k in ("skill", "object", "omega"):
                 torch.testing.assert_close(tables[f"{k}_given"][:, c], ref[k][:, 1])
-                if c == NOT_CHOSEN:
+                if c == not_chosen():
                     torch.testing.assert_close(tables[k], ref[k])
     # The conditioning matters: the right arm's skill logits differ with the left arm's choice.
     assert (tables["skill_given"][:, 0] - tables["skill_given"][:, 1]).abs().max() > 1e-3
@@ -109,7 +111,6 @@ def test_decision_tables_are_the_right_arm_given_each_left_choice():
 
 def test_sequential_planner_starts_one_skill_at_a_time():
     from tandem.scheduler.policy import wait_beside_a_running_skill
-    from tandem.task.library import WAIT
 
     push, rotate, bi_rot = skill_id("push"), skill_id("rotate"), skill_id("bi_rotate")
     n = 3
@@ -133,9 +134,10 @@ def test_sequential_planner_starts_one_skill_at_a_time():
 
 def _fake_demo_file(path, n_demos=4):
     from tandem.data.demos import DemoWriter
-    from tandem.task.executor import EpisodeResult, Segment
-    from tandem.task.library import SKILLS
-    from tandem.task.observation import TASK_OBS_DIM
+    from tandem.task.contracts import EpisodeResult, Segment
+    from tandem.task.observation import task_obs_dim
+
+    TASK_OBS_DIM = task_obs_dim()
 
     meta = {
         "env_config": {},
@@ -195,7 +197,7 @@ def test_tiny_model_overfits_a_handful_of_demos_and_round_trips(tmp_path):
     assert float(last["train_omega_mae"]) < 0.02
     # The loaded checkpoint reproduces the demonstrated choices.
     from tandem.data.demos import DemoDataset
-    from tandem.task.executor import DecisionRequest
+    from tandem.task.contracts import DecisionRequest
 
     d = DemoDataset(data).decisions()
     n = len(d["skill"])

@@ -11,7 +11,7 @@ from tandem.config import EnvConfig, SceneConfig
 from tandem.envs.batched import BimanualEnv
 from tandem.envs.scripted import sweep_targets
 from tandem.skills import registry
-from tandem.skills.starts import BANK_KEYS, StartBankError, load_start_bank
+from tandem.skills.start_bank import BANK_KEYS, StartBankError, load_start_bank
 
 
 def _moved_env(n_boxes: int) -> BimanualEnv:

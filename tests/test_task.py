@@ -6,10 +6,13 @@ import pytest
 from tandem.config import SceneConfig
 from tandem.envs.layout import sample_layout
 from tandem.skills import registry
-from tandem.task.executor import Decision, Executor
+from tandem.task.contracts import Decision
+from tandem.task.executor import Executor
 from tandem.task.layouts import task_layout
-from tandem.task.library import OMEGA_DIM, LoadedSkill, SkillLibrary, skill_id
+from tandem.task.library import LoadedSkill, SkillLibrary
 from tandem.task.metrics import completion_progress, episode_duration, in_bin, object_stage, task_success
+
+OMEGA_DIM, skill_id = registry.omega_dim(), registry.skill_id
 
 SCENE = SceneConfig(n_boxes=2)
 
@@ -166,7 +169,7 @@ def test_a_waiting_pad_below_rest_rises_and_backs_out_before_returning():
 
 def _expert_request(box_pos, box_yaw, size=(0.24, 0.24, 0.14), time=0.0):
     from tandem.envs.batched import HOME  # noqa: F401  (the rest pose is read from ee_pos at t=0)
-    from tandem.task.executor import DecisionRequest
+    from tandem.task.contracts import DecisionRequest
 
     k = len(box_pos)
     obs = {

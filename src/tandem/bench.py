@@ -83,7 +83,7 @@ def _bench_scheduler(args: BenchArgs, progress: bool) -> dict:
     """Decision latency of a learned scheduler on histories from the reset states of real
     two-object layouts (what the model sees does not change its cost)."""
     from tandem.scheduler.policy import LearnedScheduler
-    from tandem.task.executor import DecisionRequest
+    from tandem.task.contracts import DecisionRequest
     from tandem.task.observation import History, task_observation
 
     sched = LearnedScheduler.load(args.scheduler)

@@ -268,9 +268,21 @@ def _train_baseline(cmd) -> None:
 
 def _ship_baseline(cmd) -> None:
     from tandem.baselines.ship import ship_baseline
+    from tandem.eval.run import EvalArgs, evaluate
+
+    def score(checkpoint: str) -> dict:
+        ev = EvalArgs(
+            method=cmd.name,
+            objects=cmd.objects,
+            episodes=cmd.episodes,
+            seeds=cmd.seeds,
+            skills=cmd.skills,
+            checkpoint=checkpoint,
+        )
+        return evaluate(ev, progress=True)
 
     try:
-        r = ship_baseline(cmd)
+        r = ship_baseline(cmd, evaluate=score)
     except FileNotFoundError as e:
         raise SystemExit(f"error: {e}") from None
     print(json.dumps({k: v for k, v in r.items() if k != "per_seed"}, indent=2))
@@ -280,7 +292,7 @@ def _collect_starts(cmd) -> None:
     import shlex
     import sys
 
-    from tandem.skills.starts import collect_starts
+    from tandem.expert.starts import collect_starts
 
     print(f"wrote {collect_starts(cmd, command=shlex.join(['tandem', *sys.argv[1:]]))}")
 
@@ -292,12 +304,12 @@ def main(argv: list[str] | None = None) -> None:
     from tandem.demo import DemoArgs
     from tandem.eval.run import EvalArgs
     from tandem.expert.generate import GenDemosArgs
+    from tandem.expert.starts import CollectStartsArgs
     from tandem.results.report import ReportArgs
     from tandem.results.reproduce import ReproduceArgs
     from tandem.scheduler.training import TrainSchedulerArgs
     from tandem.skills.evaluate import EvalSkillArgs
     from tandem.skills.ship import ShipSkillArgs
-    from tandem.skills.starts import CollectStartsArgs
 
     commands = {
         "scene": (SceneCmd, _scene),

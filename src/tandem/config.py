@@ -69,6 +69,10 @@ BIN_PAD_CLEARANCE = 0.06
 squeezes that face while the box goes down."""
 
 
+MAX_BOXES = 2
+"""Boxes a scene holds at most: the bin takes two of the largest side by side."""
+
+
 @dataclass(frozen=True)
 class SceneConfig:
     """Geometry of the table-top scene. The scene is mirror-symmetric about y = 0."""
@@ -115,7 +119,7 @@ class SceneConfig:
         _check_range("scene.box_height", self.box_height, 0.05, 0.4)
         _check_range("scene.box_mass", self.box_mass, 0.05, 10.0)
         _check_range("scene.box_friction", self.box_friction, 0.05, 3.0)
-        _check(self.n_boxes in (1, 2), "scene.n_boxes", self.n_boxes, "1 or 2")
+        _check(1 <= self.n_boxes <= MAX_BOXES, "scene.n_boxes", self.n_boxes, f"1 to {MAX_BOXES}")
         _check(self.bin_inner > 0.05, "scene.bin_inner", self.bin_inner, "> 0.05 m")
         _check(self.bin_inner_y > 0.05, "scene.bin_inner_y", self.bin_inner_y, "> 0.05 m")
         _check(

@@ -6,7 +6,7 @@ Action (stable-baselines3 ``MultiDiscrete``), per arm (left, then right) five en
 =========  ======================  ==============================================================
 entry      choices                 meaning
 =========  ======================  ==============================================================
-skill      len(SKILLS) = 6         ``library.SKILLS``: wait, push, rotate, bi_push, bi_rotate,
+skill      S (6)                   ``registry.skills()``: wait, push, rotate, bi_push, bi_rotate,
                                    bi_pick_place
 object     K (1 or 2)              the object the skill works on
 omega 0-2  ``omega_bins`` each     bins over the skill's free omega dimensions (below); bin i of
@@ -52,14 +52,18 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from tandem.baselines.checkpoint import load_baseline_config
 from tandem.config import ConfigError, SceneConfig
 from tandem.expert.planner import ExpertConfig
+from tandem.skills import registry
 from tandem.skills.policy import SkillPolicy
-from tandem.task.executor import TIME_LIMITS, Decision, DecisionRequest, Executor
+from tandem.task.contracts import Decision, DecisionRequest
+from tandem.task.executor import Executor
 from tandem.task.layouts import task_layout
-from tandem.task.library import OMEGA_DIM, SKILLS, SkillLibrary, skill_id
+from tandem.task.library import SkillLibrary
 from tandem.task.metrics import completion_progress
-from tandem.task.observation import ARM_DIM, MAX_OBJECTS, OBJ_DIM, TASK_OBS_DIM
+from tandem.task.observation import obs_layout, task_obs_dim
+from tandem.task.spec import check_objects
 
 NAME = "hrl"
 _EXPERT = ExpertConfig()
@@ -96,8 +100,7 @@ class HRLConfig:
     """Place x at the bin centre +- this, m (the expert's)."""
 
     def __post_init__(self) -> None:
-        if self.objects not in TIME_LIMITS:
-            raise ConfigError(f"config field 'objects' = {self.objects!r} is invalid: accepted {sorted(TIME_LIMITS)}")
+        check_objects(self.objects, "config field 'objects'")
         if self.omega_bins < 2:
             raise ConfigError(f"config field 'omega_bins' = {self.omega_bins!r} is invalid: accepted >= 2")
         if not 1 <= self.frames <= 10:
@@ -106,14 +109,15 @@ class HRLConfig:
 
 def action_nvec(cfg: HRLConfig) -> np.ndarray:
     """MultiDiscrete sizes [2 * PER_ARM]: per arm (skill, object, omega bin x 3)."""
-    arm = [len(SKILLS), cfg.objects] + [cfg.omega_bins] * OMEGA_SLOTS
+    arm = [registry.count(), cfg.objects] + [cfg.omega_bins] * OMEGA_SLOTS
     return np.array(arm + arm, dtype=np.int64)
 
 
 def omega_ranges(
     scene: SceneConfig, cfg: HRLConfig, size_y: np.ndarray | float = 0.3
 ) -> dict[int, list[tuple[int, np.ndarray | float, np.ndarray | float]]]:
-    """skill id -> [(omega index, lo, hi)] of the dimensions hrl chooses (module docstring).
+    """skill id -> [(omega index, lo, hi)] of the dimensions hrl chooses (module docstring),
+    by each registered skill's goal kind (:mod:`tandem.skills.registry`).
 
     ``size_y`` (m, scalar or array) is the side along y of the box a bi_pick_place carries: it
     sets how far across the bin its centre may go.
@@ -124,22 +128,15 @@ def omega_ranges(
     bx, by = scene.bin_center
     y_max = np.maximum(scene.bin_slot_y(np.asarray(size_y, dtype=float) / 2), 0.0)
     place = [(0, bx - bj, bx + bj), (1, by - y_max, by + y_max), (3, -yj, yj)]
-    return {
-        skill_id("wait"): [],
-        skill_id("push"): xy,
-        skill_id("rotate"): yaw,
-        skill_id("bi_push"): xy,
-        skill_id("bi_rotate"): yaw,
-        skill_id("bi_pick_place"): place,
-    }
+    by_goal = {"none": [], "shared_xy": xy, "yaw": yaw, "bin_pose": place}
+    return {k: by_goal[registry.entry(name).goal] for k, name in enumerate(registry.skills())}
 
 
 def object_sizes(frame: np.ndarray, obj: np.ndarray) -> np.ndarray:
     """Sizes [n, A, 3] (m) of the objects ``obj`` [n, A] from task-observation frames [n, D]."""
-    start = 2 * ARM_DIM
-    objs = frame[:, start : start + MAX_OBJECTS * OBJ_DIM].reshape(len(frame), MAX_OBJECTS, OBJ_DIM)
-    sizes = objs[..., 6:9].astype(np.float64)  # present (1), position (3), sin/cos 4 yaw (2), size (3)
-    return np.take_along_axis(sizes, np.clip(obj, 0, MAX_OBJECTS - 1)[..., None], 1)
+    layout = obs_layout()
+    sizes = layout.object_field(frame, "size").astype(np.float64)
+    return np.take_along_axis(sizes, np.clip(obj, 0, layout.max_objects - 1)[..., None], 1)
 
 
 def decode(action: np.ndarray, frame: np.ndarray, cfg: HRLConfig, scene: SceneConfig) -> Decision:
@@ -151,18 +148,18 @@ def decode(action: np.ndarray, frame: np.ndarray, cfg: HRLConfig, scene: SceneCo
     skill, obj, bins = a[..., 0], a[..., 1], a[..., 2:]
     frac = bins / (cfg.omega_bins - 1)
     size = object_sizes(frame, obj)  # [n, 2, 3]
-    omega = np.zeros((n, 2, OMEGA_DIM))
+    omega = np.zeros((n, 2, registry.omega_dim()))
     for s, dims in omega_ranges(scene, cfg, size[..., 1]).items():
         sel = skill == s
         for slot, (index, lo, hi) in enumerate(dims):
             omega[..., index] = np.where(sel, lo + (hi - lo) * frac[..., slot], omega[..., index])
-    pick = skill == skill_id("bi_pick_place")
+    pick = np.isin(skill, [k for k, s in enumerate(registry.skills()) if registry.entry(s).goal == "bin_pose"])
     omega[..., 2] = np.where(pick, scene.bin_wall_thickness + size[..., 2] / 2, omega[..., 2])
     return Decision(skill=skill, obj=obj, omega=omega)
 
 
 def observation(history: np.ndarray, free: np.ndarray, frames: int) -> np.ndarray:
-    """Policy input [n, frames * TASK_OBS_DIM + 2]: the newest frames of ``history`` [n, W, D], free arms."""
+    """Policy input [n, frames * D + 2]: the newest frames of ``history`` [n, W, D], free arms."""
     n = history.shape[0]
     return np.concatenate([history[:, -frames:].reshape(n, -1), free.astype(np.float32)], 1).astype(np.float32)
 
@@ -217,7 +214,7 @@ class DecisionCollector:
         self.num_envs = num_envs or cfg.num_envs
         self.executor = Executor(library, cfg.objects, num_envs=self.num_envs, seed=seed)
         self.scene = self.executor.scene
-        self.obs_dim = cfg.frames * TASK_OBS_DIM + 2
+        self.obs_dim = cfg.frames * task_obs_dim() + 2
         self.nvec = action_nvec(cfg)
 
     def layouts(self, seed: int, batch: int) -> list:
@@ -309,14 +306,12 @@ class HRLScheduler:
     @classmethod
     def load(cls, path: str | Path, scene: SceneConfig) -> HRLScheduler:
         """From a checkpoint written by ``tandem train-baseline hrl`` (safetensors + JSON, no pickle)."""
-        from tandem.baselines.registry import load_baseline_config
-
-        cfg = load_baseline_config(path, NAME, scene.n_boxes)
+        cfg = load_baseline_config(path, NAME, HRLConfig, scene.n_boxes)
         if cfg.objects != scene.n_boxes:
             raise ConfigError(
                 f"hrl checkpoint {str(path)!r} is for {cfg.objects} object(s), the task has {scene.n_boxes}"
             )
-        obs_dim = cfg.frames * TASK_OBS_DIM + 2
+        obs_dim = cfg.frames * task_obs_dim() + 2
         policy = SkillPolicy.load(path, skill=NAME, obs_dim=obs_dim, action_dim=int(action_nvec(cfg).sum()))
         return cls(policy, cfg, scene)
 

@@ -50,6 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tandem.baselines.checkpoint import load_baseline_config
 from tandem.config import ConfigError, EnvConfig, SceneConfig
 from tandem.envs.batched import BimanualEnv
 from tandem.envs.layout import Layout
@@ -57,9 +58,10 @@ from tandem.skills.base import tanh_kernel
 from tandem.skills.policy import SkillPolicy
 from tandem.skills.rotate import distance_to_box
 from tandem.skills.task import LEFT, RIGHT, SkillTask, StepScore, View, make_view, off_table_mask
-from tandem.task.executor import TIME_LIMITS, EpisodeResult
+from tandem.task.contracts import EpisodeResult
 from tandem.task.layouts import task_layout
 from tandem.task.metrics import completion_progress, in_bin, object_stage, task_success
+from tandem.task.spec import check_objects, time_limit
 
 NAME = "rl-scratch"
 
@@ -116,8 +118,7 @@ class RLScratchConfig:
     """Environment; ``scene.n_boxes`` is taken from ``objects`` (see ``task_env``)."""
 
     def __post_init__(self) -> None:
-        if self.objects not in TIME_LIMITS:
-            raise ConfigError(f"config field 'objects' = {self.objects!r} is invalid: accepted {sorted(TIME_LIMITS)}")
+        check_objects(self.objects, "config field 'objects'")
 
     @property
     def task_env(self) -> EnvConfig:
@@ -126,7 +127,7 @@ class RLScratchConfig:
 
     @property
     def timeout_s(self) -> float:
-        return TIME_LIMITS[self.objects]
+        return time_limit(self.objects)
 
 
 def region_distance(xy: np.ndarray, rect) -> np.ndarray:
@@ -326,9 +327,7 @@ class RLScratchRunner:
     def load(cls, path: str | Path, scene: SceneConfig, num_envs: int, seed: int = 0) -> RLScratchRunner:
         """From a checkpoint directory written by ``tandem train-baseline rl-scratch`` (no pickle),
         for the task of ``scene`` (its ``n_boxes`` must be the checkpoint's)."""
-        from tandem.baselines.registry import load_baseline_config
-
-        cfg = load_baseline_config(path, NAME, scene.n_boxes)
+        cfg = load_baseline_config(path, NAME, RLScratchConfig, scene.n_boxes)
         if cfg.objects != scene.n_boxes:
             raise ConfigError(
                 f"rl-scratch checkpoint {str(path)!r} is for {cfg.objects} object(s), the task has {scene.n_boxes}"

@@ -2,21 +2,25 @@
 
 Mirrors ``tandem ship-skill``: copies the policy (safetensors), normalisation (JSON), resolved
 config and training log from the run directory, draws the training curve, and evaluates the
-copy with ``tandem eval`` (held-out layouts, deterministic actions), writing ``eval.json``.
-The SB3 resume files stay in the run directory.
+copy with the ``evaluate`` it is given (the CLI passes ``tandem eval``'s: held-out layouts,
+deterministic actions; evaluation sits above the baselines), writing ``eval.json``. The SB3
+resume files stay in the run directory.
 """
 
 from __future__ import annotations
 
 import json
 import shutil
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated
 
 import tyro
 
-from tandem.baselines.registry import checkpoint_dir, plot_curve, run_dir
+from tandem.baselines.checkpoint import checkpoint_dir, run_dir
+from tandem.baselines.registry import plot_curve
+from tandem.baselines.train import BaselineName
 from tandem.config import atomic_write_text
 from tandem.skills.ship import SHIPPED_FILES
 
@@ -25,7 +29,7 @@ from tandem.skills.ship import SHIPPED_FILES
 class ShipBaselineArgs:
     """Copy a trained RL baseline into checkpoints/baselines/ with its curve and an evaluation."""
 
-    name: Annotated[Literal["rl-scratch", "hrl"], tyro.conf.Positional]
+    name: Annotated[BaselineName, tyro.conf.Positional]
     """Baseline to ship."""
     objects: int = 1
     """Objects of the task it was trained on: 1 or 2."""
@@ -40,9 +44,9 @@ class ShipBaselineArgs:
     """The skill library hrl runs on."""
 
 
-def ship_baseline(args: ShipBaselineArgs, progress: bool = True) -> dict:
-    from tandem.eval.run import EvalArgs, evaluate
-
+def ship_baseline(args: ShipBaselineArgs, evaluate: Callable[[str], dict] | None = None) -> dict:
+    """Ship the run; ``evaluate(checkpoint_dir) -> metrics`` scores the copy (skipped if None
+    or ``args.episodes`` is 0)."""
     run = Path(args.run_dir) if args.run_dir else run_dir(args.name, args.objects)
     out = Path(args.out) if args.out else checkpoint_dir(args.name, args.objects)
     missing = [f for f in SHIPPED_FILES if not (run / f).is_file()]
@@ -58,16 +62,8 @@ def ship_baseline(args: ShipBaselineArgs, progress: bool = True) -> dict:
         shutil.copy2(run / f, tmp / f)
     plot_curve(args.name, args.objects, tmp / "progress.csv", tmp / "training_curve.png")
     result: dict = {"checkpoint": str(out)}
-    if args.episodes > 0:
-        ev = EvalArgs(
-            method=args.name,
-            objects=args.objects,
-            episodes=args.episodes,
-            seeds=args.seeds,
-            skills=args.skills,
-            checkpoint=str(tmp),
-        )
-        result.update(evaluate(ev, progress=progress))
+    if args.episodes > 0 and evaluate is not None:
+        result.update(evaluate(str(tmp)))
         result["checkpoint"] = str(out)
         atomic_write_text(tmp / "eval.json", json.dumps(result, indent=2) + "\n")
     if out.exists():

@@ -8,8 +8,9 @@ executor episodes; in its ``progress.csv`` ``env_steps`` counts decisions (one P
 decision). Both log the task's success.
 
 Budgets: rl-scratch trains by default for as many env steps as the shipped skill library took
-in total (:func:`tandem.baselines.registry.library_env_steps`, 12.8 M when this was written),
-the issue's lower bound; hrl for ``HRL_DEFAULT_DECISIONS`` decisions. ``config.json`` states
+in total (:func:`tandem.baselines.checkpoint.library_env_steps`, 12.8 M when this was written),
+the issue's lower bound; hrl for ``HRL_DEFAULT_DECISIONS`` decisions (each baseline's
+``default_steps`` in :mod:`tandem.baselines.registry`). ``config.json`` states
 the budget and where it came from.
 """
 
@@ -22,18 +23,22 @@ from typing import Annotated, Literal
 
 import tyro
 
-from tandem.baselines import hrl, rl_scratch
-from tandem.baselines.registry import HRL_DEFAULT_DECISIONS, default_ppo, library_env_steps, run_dir
-from tandem.config import ConfigError, PPOConfig, to_dict
+from tandem.baselines import registry
+from tandem.baselines.checkpoint import run_dir
+from tandem.config import PPOConfig, to_dict
 from tandem.task.library import SkillLibrary
+from tandem.task.spec import check_objects
 from tandem.util import git_commit
+
+BaselineName = Literal[tuple(registry.names())]  # type: ignore[valid-type]
+"""The registered baselines' names (:mod:`tandem.baselines.registry`)."""
 
 
 @dataclass
 class TrainBaselineArgs:
     """Train an RL baseline (rl-scratch or hrl) with PPO; resumable with --resume."""
 
-    name: Annotated[Literal["rl-scratch", "hrl"], tyro.conf.Positional]
+    name: Annotated[BaselineName, tyro.conf.Positional]
     """Baseline: rl-scratch (flat PPO in end-effector space) or hrl (PPO choosing skills)."""
     objects: int = 1
     """Objects to put in the bin: 1 or 2."""
@@ -56,15 +61,14 @@ class TrainBaselineArgs:
 
 def budget(args: TrainBaselineArgs) -> tuple[int, str]:
     """The run's total PPO steps and a sentence saying where the number comes from."""
-    if args.name == "rl-scratch":
-        lib = library_env_steps(args.skills)
-        total = sum(lib.values())
-        if args.total_steps is None:
-            return total, f"{total:,} env steps: the shipped skill library's total ({args.skills}: {lib})"
-        return args.total_steps, f"{args.total_steps:,} env steps (given; the skill library's total is {total:,})"
+    baseline = registry.get(args.name)
+    unit = baseline.step_unit
     if args.total_steps is None:
-        return HRL_DEFAULT_DECISIONS, f"{HRL_DEFAULT_DECISIONS:,} decisions (the default)"
-    return args.total_steps, f"{args.total_steps:,} decisions (given)"
+        return baseline.default_steps(args.skills)
+    if baseline.flat:  # rl-scratch: say what the skill library's total is beside it
+        total, _ = baseline.default_steps(args.skills)
+        return args.total_steps, f"{args.total_steps:,} {unit} (given; the skill library's total is {total:,})"
+    return args.total_steps, f"{args.total_steps:,} {unit} (given)"
 
 
 def train_baseline(args: TrainBaselineArgs, ppo: PPOConfig | None = None, library: SkillLibrary | None = None) -> Path:
@@ -73,17 +77,13 @@ def train_baseline(args: TrainBaselineArgs, ppo: PPOConfig | None = None, librar
     ``ppo`` replaces the baseline's PPO settings (its total_steps wins over the budget);
     ``library`` the shipped skills hrl runs (tests use stand-ins).
     """
-    if args.objects not in (1, 2):
-        raise ConfigError(f"--objects {args.objects!r}: accepted 1 or 2")
+    check_objects(args.objects, "--objects")
+    baseline = registry.get(args.name)
     out = Path(args.run_dir) if args.run_dir else run_dir(args.name, args.objects)
     total, why = budget(args) if ppo is None else (ppo.total_steps, f"{ppo.total_steps:,} (given PPO settings)")
-    ppo = ppo or default_ppo(args.name, total, args.seed)
-    if args.name == "rl-scratch":
-        cfg = rl_scratch.RLScratchConfig(objects=args.objects, num_envs=args.num_envs or 128)
-        runner = rl_scratch.make_task(cfg, seed=args.seed)
-    else:
-        cfg = hrl.HRLConfig(objects=args.objects, num_envs=args.num_envs or 64)
-        runner = hrl.DecisionCollector(cfg, library or SkillLibrary.load(args.skills), seed=args.seed)
+    ppo = ppo or baseline.ppo(total, args.seed)
+    cfg = baseline.config(objects=args.objects, num_envs=args.num_envs or baseline.num_envs)
+    runner = baseline.make_runner(cfg, lambda: library or SkillLibrary.load(args.skills), args.seed)
     meta = {
         "command": " ".join(["tandem", *sys.argv[1:]]),
         "seed": args.seed,
@@ -93,17 +93,10 @@ def train_baseline(args: TrainBaselineArgs, ppo: PPOConfig | None = None, librar
         "objects": args.objects,
         "num_envs": runner.num_envs,
         "budget": why,
-        "step_unit": "env step (20 Hz)" if args.name == "rl-scratch" else "decision",
+        "step_unit": baseline.step_name,
         "config": to_dict(cfg),
         "ppo": to_dict(ppo),
         "note": args.note,
     }
-    if args.name == "rl-scratch":
-        from tandem.skills.train import train
-
-        train(runner, ppo, out, resume=args.resume, config_dict=meta)
-    else:
-        from tandem.baselines.decision_ppo import train_decisions
-
-        train_decisions(runner, ppo, out, resume=args.resume, config_dict=meta)
+    baseline.train(runner, ppo, out, resume=args.resume, config_dict=meta)
     return out

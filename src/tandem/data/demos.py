@@ -10,9 +10,9 @@ Layout (``format="tandem-demos"``, ``version=1``)::
     /data/demo_<i>          i = 0 .. total-1
         obs_history         float32 [n_dec, W, D]   task-observation window at each decision
         free                bool    [n_dec, 2]      arms that took a new choice
-        skill               int16   [n_dec, 2]      skill id per arm (``library.SKILLS``)
+        skill               int16   [n_dec, 2]      skill id per arm (``registry.skills()``)
         obj                 int16   [n_dec, 2]      object id per arm
-        omega               float32 [n_dec, 2, OMEGA_DIM]  skill parameters per arm
+        omega               float32 [n_dec, 2, O]      skill parameters per arm
         decision_step       int32   [n_dec]         policy step of each decision
         low_level_obs       float32 [T, D]          dense task observations (T may be 0)
         attrs: success, cp, ed (s), layout_index, schedule (JSON: per arm, its segments),
@@ -38,8 +38,8 @@ from typing import Any
 import h5py
 import numpy as np
 
-from tandem.task.executor import EpisodeResult, Segment
-from tandem.task.library import BIMANUAL, SKILLS
+from tandem.skills import registry
+from tandem.task.contracts import EpisodeResult, Segment
 
 FORMAT = "tandem-demos"
 VERSION = 1
@@ -450,7 +450,7 @@ class DemoDataset:
         """All decision points of the given demos (default all), stacked over M decisions.
 
         history float32 [M, W, D], free bool [M, 2], skill int64 [M, 2], obj int64 [M, 2],
-        omega float32 [M, 2, OMEGA_DIM], step int64 [M], demo int64 [M] (the demo index).
+        omega float32 [M, 2, O], step int64 [M], demo int64 [M] (the demo index).
         """
         idx = range(self._total) if demos is None else [self._index(i) for i in demos]
         cols: dict[str, list[np.ndarray]] = {
@@ -509,7 +509,7 @@ def _decode_schedule(text: str, where: str, path: Path) -> list[list[Segment]]:
 
 # ----------------------------------------------------------------------------- summary
 def _is_bimanual(name: str) -> bool:
-    return bool(BIMANUAL[SKILLS.index(name)]) if name in SKILLS else name.startswith("bi_")
+    return registry.entry(name).bimanual if name in registry.skills() else name.startswith("bi_")
 
 
 def _division(schedule: list[list[Segment]], duration: float) -> dict[str, float]:
@@ -545,7 +545,7 @@ def inspect(path: str | os.PathLike) -> dict[str, Any]:
     """
     ds = DemoDataset(path)
     meta = ds.meta
-    names = list(dict.fromkeys(list(meta["skills"]) + list(SKILLS)))
+    names = list(dict.fromkeys(list(meta["skills"]) + list(registry.skills())))
     usage = {arm: dict.fromkeys(names, 0) for arm in ARMS}
     push_by_arm = dict.fromkeys(ARMS, 0)
     time = dict.fromkeys(("parallel", "bimanual", "sequential", "idle"), 0.0)

@@ -1,94 +1,153 @@
-"""Method registry: name -> a scheduler factory for the executor, with errors listing names.
+"""The method registry: everything tandem knows of each method of Table 1, registered once.
+
+One :class:`Method` entry per name gives its factory, its Table 1 row (display order is the
+registration order; ``paper_row`` the paper's name), its chart colour, and for learned
+schedulers the demos it is trained on. ``tandem eval``, ``tandem reproduce``, the table, the
+bar charts and the report read it, and so do the RL baselines' entries
+(:mod:`tandem.baselines.registry`), which add the trainer and the checkpoint loader.
 
 Hierarchical methods are schedulers run by the executor; ``rl-scratch`` is not hierarchical
 and has its own rollout (a "flat" method: :func:`make_flat`). The RL baselines load
 ``checkpoints/baselines/<name>-<K>obj`` for the task's K objects, or the given checkpoint.
+To add a method: one :func:`register` call (``docs/ARCHITECTURE.md``, *Adding a method*).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
 
+from tandem.baselines import registry as baselines
 from tandem.config import ConfigError, SceneConfig
 from tandem.expert.planner import Expert, ExpertConfig, Mode
+from tandem.scheduler.policy import LearnedScheduler
+from tandem.skills import registry as skills
 
-# factory(scene, seed) -> Scheduler
-_METHODS: dict[str, Callable] = {
-    "expert": lambda scene, seed: Expert(scene, ExpertConfig(mode=Mode.PARALLEL), seed=seed),
-    "expert-sequential": lambda scene, seed: Expert(scene, ExpertConfig(mode=Mode.SEQUENTIAL), seed=seed),
-    "expert-single-arm": lambda scene, seed: Expert(scene, ExpertConfig(mode=Mode.SINGLE_ARM), seed=seed),
-}
+
+@dataclass(frozen=True)
+class Method:
+    """One method (module docstring)."""
+
+    name: str
+    make: Callable[..., Any]
+    """Scheduler methods: (scene, seed, checkpoint) -> Scheduler. Flat methods:
+    (scene, num_envs, seed, checkpoint) -> a runner with ``run(layouts, on_step)``."""
+    colour: str
+    """Its colour in every chart."""
+    paper_row: str | None = None
+    """Its row in the paper's Table 1 (None: the paper has no such row)."""
+    in_table: bool = True
+    """A row of tandem's Table 1 (``tandem reproduce``'s default methods)."""
+    flat: bool = False
+    checkpointed: bool = False
+    """Takes ``--checkpoint`` (a baseline's trained policy)."""
+    demos: str | None = None
+    """Learned schedulers: the expert mode of the demos they are trained on."""
+    video: bool = False
+    """``tandem reproduce`` records its rollout videos and Gantt charts."""
+
+
+_METHODS: dict[str, Method] = {}
+
+
+def register(method: Method) -> None:
+    if method.name in _METHODS:
+        raise ConfigError(f"method {method.name!r} is registered already")
+    _METHODS[method.name] = method
+
+
+def get(name: str) -> Method:
+    if name not in _METHODS:
+        raise ConfigError(f"unknown method {name!r}: accepted {names()}")
+    return _METHODS[name]
+
+
+def names() -> list[str]:
+    return sorted(_METHODS)
+
+
+def table_methods() -> tuple[str, ...]:
+    """Table 1's rows, in display order."""
+    return tuple(m.name for m in _METHODS.values() if m.in_table)
+
+
+def order() -> tuple[str, ...]:
+    """Every method in display order."""
+    return tuple(_METHODS)
+
+
+def _expert(mode: Mode):
+    return lambda scene, seed, checkpoint=None: Expert(scene, ExpertConfig(mode=mode), seed=seed)
 
 
 def _learned(name: str, allowed: list[str] | None = None, one_at_a_time: bool = False):
-    def factory(scene, seed):
-        from tandem.scheduler.policy import LearnedScheduler
-        from tandem.task.library import skill_id
-
-        ids = None if allowed is None else [skill_id(s) for s in allowed]
+    def factory(scene, seed, checkpoint=None):
+        ids = None if allowed is None else [skills.skill_id(s) for s in allowed]
         return LearnedScheduler.load(f"checkpoints/scheduler/{name}", allowed_skills=ids, one_at_a_time=one_at_a_time)
 
     return factory
 
 
-_METHODS["ours"] = _learned("ours")
+def _baseline(name: str):
+    entry = baselines.get(name)
+
+    def factory(scene: SceneConfig, *args, checkpoint: str | None = None):
+        # scheduler: (scene, seed); flat: (scene, num_envs, seed)
+        num_envs, seed = (args[0], args[1]) if entry.flat else (None, args[0])
+        path = checkpoint or str(entry.checkpoint(scene.n_boxes))
+        return entry.load(path, scene, num_envs, seed)
+
+    return factory
+
+
+register(Method("expert", _expert(Mode.PARALLEL), "#7f7f7f"))
+register(Method("expert-sequential", _expert(Mode.SEQUENTIAL), "#bab0ac"))
+register(Method("ours", _learned("ours"), "#54a24b", paper_row="Ours", demos="parallel", video=True))
 # The paper's sequential-only planner selects one skill per decision step: enforced, not only learned.
-_METHODS["sequential"] = _learned("sequential", one_at_a_time=True)
-_METHODS["single-arm"] = _learned("single-arm", ["wait", "push", "rotate"])
-
-
-def _baseline_path(name: str, scene: SceneConfig, checkpoint: str | None) -> str:
-    from tandem.baselines.registry import checkpoint_dir
-
-    return checkpoint or str(checkpoint_dir(name, scene.n_boxes))
-
-
-def _hrl(scene: SceneConfig, seed: int, checkpoint: str | None = None):
-    from tandem.baselines.hrl import HRLScheduler
-
-    return HRLScheduler.load(_baseline_path("hrl", scene, checkpoint), scene)
-
-
-def _rl_scratch(scene: SceneConfig, num_envs: int, seed: int, checkpoint: str | None = None):
-    from tandem.baselines.rl_scratch import NAME, RLScratchRunner
-
-    return RLScratchRunner.load(_baseline_path(NAME, scene, checkpoint), scene, num_envs, seed)
-
-
-_METHODS["hrl"] = _hrl
-_CHECKPOINTED = {"hrl"}
-"""Scheduler methods whose factory takes a ``checkpoint`` directory."""
-# factory(scene, num_envs, seed, checkpoint) -> a runner: run(layouts, on_step) -> EpisodeResults
-_FLAT: dict[str, Callable] = {"rl-scratch": _rl_scratch}
-
-
-def register(name: str, factory: Callable) -> None:
-    _METHODS[name] = factory
-
-
-def names() -> list[str]:
-    return sorted([*_METHODS, *_FLAT])
+register(
+    Method(
+        "sequential",
+        _learned("sequential", one_at_a_time=True),
+        "#4c78a8",
+        paper_row="Sequential Planning",
+        demos="sequential",
+        video=True,
+    )
+)
+register(
+    Method(
+        "single-arm",
+        _learned("single-arm", ["wait", "push", "rotate"]),
+        "#f58518",
+        paper_row="Ours (Single Arm)",
+        demos="single-arm",
+    )
+)
+register(Method("hrl", _baseline("hrl"), "#b279a2", paper_row="Hierarchical RL", checkpointed=True))
+register(Method("rl-scratch", _baseline("rl-scratch"), "#e45756", paper_row="RL-Scratch", flat=True, checkpointed=True))
+register(Method("expert-single-arm", _expert(Mode.SINGLE_ARM), "#c7c7c7", in_table=False))
 
 
 def is_flat(name: str) -> bool:
     """Whether ``name`` runs without the executor (its own rollout, no schedule)."""
-    return name in _FLAT
+    return get(name).flat
 
 
 def make_scheduler(name: str, scene: SceneConfig, seed: int = 0, checkpoint: str | None = None):
-    if name in _FLAT:
+    method = get(name)
+    if method.flat:
         raise ConfigError(f"method {name!r} is not a scheduler: it runs on its own (make_flat)")
-    if name not in _METHODS:
-        raise ConfigError(f"unknown method {name!r}: accepted {names()}")
-    if checkpoint is not None:
-        if name not in _CHECKPOINTED:
-            raise ConfigError(f"method {name!r} takes no checkpoint: only {sorted(_CHECKPOINTED | set(_FLAT))} do")
-        return _METHODS[name](scene, seed, checkpoint)
-    return _METHODS[name](scene, seed)
+    if checkpoint is not None and not method.checkpointed:
+        accepted = sorted(m.name for m in _METHODS.values() if m.checkpointed)
+        raise ConfigError(f"method {name!r} takes no checkpoint: only {accepted} do")
+    return method.make(scene, seed, checkpoint=checkpoint)
 
 
 def make_flat(name: str, scene: SceneConfig, num_envs: int, seed: int = 0, checkpoint: str | None = None):
     """The runner of a non-hierarchical method for ``num_envs`` episodes at a time."""
-    if name not in _FLAT:
-        raise ConfigError(f"method {name!r} is not a flat method: accepted {sorted(_FLAT)}")
-    return _FLAT[name](scene, num_envs, seed, checkpoint)
+    method = get(name)
+    if not method.flat:
+        flat = sorted(m.name for m in _METHODS.values() if m.flat)
+        raise ConfigError(f"method {name!r} is not a flat method: accepted {flat}")
+    return method.make(scene, num_envs, seed, checkpoint=checkpoint)

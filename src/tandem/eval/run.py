@@ -15,6 +15,7 @@ from tandem.eval.methods import is_flat, make_flat, make_scheduler
 from tandem.task.executor import Executor
 from tandem.task.layouts import task_layouts
 from tandem.task.library import SkillLibrary
+from tandem.task.spec import check_objects
 
 
 @dataclass
@@ -42,8 +43,7 @@ class EvalArgs:
 
 
 def evaluate(args: EvalArgs, library: SkillLibrary | None = None, progress: bool = True) -> dict:
-    if args.objects not in (1, 2):
-        raise ValueError(f"--objects {args.objects!r}: accepted 1 or 2")
+    check_objects(args.objects, "--objects")
     flat = is_flat(args.method)
     if not flat:
         library = library or SkillLibrary.load(args.skills)

@@ -16,10 +16,13 @@ from tqdm import tqdm
 from tandem.config import to_dict
 from tandem.data.demos import DemoWriter, policy_sha256
 from tandem.expert.planner import Expert, ExpertConfig, Mode
-from tandem.task.executor import EpisodeResult, Executor
+from tandem.skills import registry
+from tandem.task.contracts import EpisodeResult
+from tandem.task.executor import Executor
 from tandem.task.layouts import task_layouts
-from tandem.task.library import OMEGA_DIM, SKILLS, SkillLibrary
-from tandem.task.observation import TASK_OBS_DIM
+from tandem.task.library import SkillLibrary
+from tandem.task.observation import task_obs_dim
+from tandem.task.spec import check_objects
 from tandem.util import git_commit
 
 SINGLE_ARM_STAGE = 2
@@ -60,8 +63,7 @@ def keep(result: EpisodeResult, mode: Mode) -> bool:
 
 def generate(args: GenDemosArgs, library: SkillLibrary | None = None, progress: bool = True) -> dict:
     mode = Mode(args.mode)
-    if args.objects not in (1, 2):
-        raise ValueError(f"--objects {args.objects!r}: accepted 1 or 2")
+    check_objects(args.objects, "--objects")
     library = library or SkillLibrary.load(args.skills)
     probe = Executor(library, n_objects=args.objects, num_envs=1)
     meta = {
@@ -77,9 +79,9 @@ def generate(args: GenDemosArgs, library: SkillLibrary | None = None, progress: 
         "seed": args.seed,
         "code_version": git_commit(),
         "window": args.window,
-        "task_obs_dim": TASK_OBS_DIM,
-        "omega_dim": OMEGA_DIM,
-        "skills": list(SKILLS),
+        "task_obs_dim": task_obs_dim(),
+        "omega_dim": registry.omega_dim(),
+        "skills": list(registry.skills()),
         "low_level_hz": probe.cfg.policy_hz / args.low_level_every if args.low_level_every else 0.0,
     }
     writer = DemoWriter(args.out, meta)

@@ -33,14 +33,15 @@ import numpy as np
 
 from tandem.config import SceneConfig
 from tandem.envs.layout import Layout
+from tandem.skills import registry
 from tandem.skills.bimanual import box_extent_along
 from tandem.skills.task import LEFT, RIGHT
-from tandem.task.executor import Decision, DecisionRequest
-from tandem.task.library import OMEGA_DIM, WAIT, skill_id
+from tandem.task.contracts import Decision, DecisionRequest
 from tandem.task.metrics import in_bin
 
+WAIT = registry.wait_id()
 PUSH, ROTATE, BI_PUSH, BI_ROTATE, BI_PICK = (
-    skill_id(n) for n in ("push", "rotate", "bi_push", "bi_rotate", "bi_pick_place")
+    registry.skill_id(n) for n in ("push", "rotate", "bi_push", "bi_rotate", "bi_pick_place")
 )
 
 
@@ -172,7 +173,7 @@ class Expert:
         n = req.env_ids.size
         skill = np.full((n, 2), WAIT)
         obj = np.zeros((n, 2), dtype=np.int64)
-        omega = np.zeros((n, 2, OMEGA_DIM))
+        omega = np.zeros((n, 2, registry.omega_dim()))
         for j, e in enumerate(req.env_ids):
             self._decide_one(int(e), j, req, skill[j], obj[j], omega[j])
             # The rest timer runs only while an arm waits: a skill started restarts it.
@@ -329,7 +330,7 @@ class Expert:
 
     def _omega(self, s: int, k: int, req: DecisionRequest, j: int, rng) -> np.ndarray:
         cfg, sc = self.cfg, self.scene
-        om = np.zeros(OMEGA_DIM)
+        om = np.zeros(registry.omega_dim())
         if s in (PUSH, BI_PUSH):
             m = cfg.push_margin
             om[0] = rng.uniform(*self._clear_x(req.obs, j, k))

@@ -14,17 +14,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from tandem.eval import methods as method_registry  # noqa: E402
 from tandem.results.table import METRIC_LABELS, METRICS, OBJECTS, PERCENT, method_key  # noqa: E402
 
-METHOD_COLOURS = {
-    "expert": "#7f7f7f",
-    "expert-sequential": "#bab0ac",
-    "ours": "#54a24b",
-    "sequential": "#4c78a8",
-    "single-arm": "#f58518",
-    "hrl": "#b279a2",
-    "rl-scratch": "#e45756",
-}
+METHOD_COLOURS = {m: method_registry.get(m).colour for m in method_registry.order()}
 """Fixed colours, so a method looks the same in every chart; others cycle through tab10."""
 
 

@@ -45,18 +45,22 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from tandem.baselines import registry as baselines
 from tandem.config import ConfigError, atomic_write_text
+from tandem.eval import methods as method_registry
+from tandem.skills import registry as skill_registry
+from tandem.task.spec import time_limit
 
 # ---------------------------------------------------------------------------------------------
 # What the pipeline runs. The flags are those of the shipped checkpoints' own config.json
 # ("command"); the minutes are what each took on the 2-core machine (for the ETA only).
 # ---------------------------------------------------------------------------------------------
 
-SKILLS = ("push", "rotate", "bi_push", "bi_rotate", "bi_pick_place")
-METHODS = ("expert", "expert-sequential", "ours", "sequential", "single-arm", "hrl", "rl-scratch")
-"""Every method ``tandem reproduce`` evaluates (``--methods`` picks a subset)."""
-TIME_LIMITS = {1: 10.0, 2: 20.0}
-"""Episode time limits (s), as ``tandem.task.executor.TIME_LIMITS``: the Gantt charts' x range."""
+SKILLS = skill_registry.learned()
+METHODS = method_registry.table_methods()
+"""Every method ``tandem reproduce`` evaluates (``--methods`` picks a subset): Table 1's rows."""
+OBJECTS = (1, 2)
+"""The task variants of Table 1."""
 
 
 @dataclass(frozen=True)
@@ -122,7 +126,7 @@ DEMO_RUNS = (
     DemoRun("single-arm", 2, 500, 5.8),
 )
 
-SCHEDULER_DEMOS = {"ours": "parallel", "sequential": "sequential", "single-arm": "single-arm"}
+SCHEDULER_DEMOS = {m: method_registry.get(m).demos for m in METHODS if method_registry.get(m).demos}
 """Transformer-scheduler method -> the expert mode of its demos."""
 SCHEDULER_MINUTES = 3.0
 
@@ -138,7 +142,7 @@ class BaselineRun:
     ship: tuple[str, ...]
     """``tandem`` argv that copies the run to ``checkpoint`` with its curve and eval."""
     checkpoint: str
-    """Shipped directory (as ``tandem.baselines.registry.checkpoint_dir``), with training_curve.png."""
+    """Shipped directory (as ``tandem.baselines.checkpoint.checkpoint_dir``), with training_curve.png."""
     minutes: float
 
     @property
@@ -153,18 +157,18 @@ BASELINE_RUNS = tuple(
         k,
         train=("train-baseline", method, "--objects", str(k), "--resume"),
         ship=("ship-baseline", method, "--objects", str(k)),
-        checkpoint=f"checkpoints/baselines/{method}-{k}obj",
+        checkpoint=baselines.get(method).checkpoint(k).as_posix(),
         minutes=60.0,
     )
-    for method in ("rl-scratch", "hrl")
-    for k in (1, 2)
+    for method in (m for m in METHODS if m in baselines.names())
+    for k in OBJECTS
 )
 # ----
 
 EVAL_S_PER_EPISODE_OBJECT = 0.1
 """Rough eval cost (s) per episode and object, batched 100 envs at a time, for the ETA."""
 GANTT_LAYOUTS = 3
-VIDEO_METHODS = ("ours", "sequential")
+VIDEO_METHODS = tuple(m for m in METHODS if method_registry.get(m).video)
 
 
 @dataclass
@@ -296,7 +300,7 @@ def _evaluation_stages(methods: list[str], args: ReproduceArgs) -> list[Stage]:
     out = args.out
     evals, videos, gantt = [], [], []
     for m in methods:
-        for k in (1, 2):
+        for k in OBJECTS:
             stem = f"{out}/eval/{m}_{k}obj"
             argv = (*_eval_argv(m, k, args.episodes, args.seeds), "--json", f"{stem}.json")
             argv += ("--records", f"{stem}_records.jsonl")
@@ -304,7 +308,7 @@ def _evaluation_stages(methods: list[str], args: ReproduceArgs) -> list[Stage]:
             outputs = (f"{stem}.json", f"{stem}_records.jsonl")
             evals.append(Step(argv, est, needs=required_checkpoints(m, k), outputs=outputs))
     for m in (m for m in VIDEO_METHODS if m in methods):
-        for k in (1, 2):
+        for k in OBJECTS:
             # One episode, seed 0: layout 0 of the evaluation above; its schedule chart lands beside the MP4.
             argv = (*_eval_argv(m, k, 1, 1), "--num-envs", "1", "--video", f"{out}/videos")
             argv += ("--json", f"{out}/videos/{m}_obj{k}_seed0.json")
@@ -312,7 +316,7 @@ def _evaluation_stages(methods: list[str], args: ReproduceArgs) -> list[Stage]:
             videos.append(Step(argv, 30.0 * k, needs=required_checkpoints(m, k), outputs=outputs))
             records = f"{out}/eval/{m}_{k}obj_records.jsonl"
             argv = ("plot-schedule", records, "--out", f"{out}/gantt/{m}_{k}obj", "--first", str(GANTT_LAYOUTS))
-            argv += ("--time-limit", str(TIME_LIMITS[k]))
+            argv += ("--time-limit", str(time_limit(k)))
             gantt.append(Step(argv, 5.0, needs=(records,), outputs=(f"{out}/gantt/{m}_{k}obj/seed0_layout0.png",)))
     stages = [
         Stage("eval", "evaluate every method on held-out layouts", tuple(evals), keep_going=True),

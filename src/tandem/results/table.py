@@ -17,22 +17,17 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from tandem.config import atomic_write_text
+from tandem.eval import methods as method_registry
 
 METRICS = ("sr", "cp", "ed")
 METRIC_LABELS = {"sr": "SR (%)", "cp": "CP (%)", "ed": "ED (s)"}
 PERCENT = {"sr": True, "cp": True, "ed": False}
 OBJECTS = (1, 2)
 
-METHOD_ORDER = ("expert", "expert-sequential", "ours", "sequential", "single-arm", "hrl", "rl-scratch")
-"""Row order of the table; methods not listed follow in name order."""
+METHOD_ORDER = method_registry.order()
+"""Row order of the table (the method registry's); methods not registered follow in name order."""
 
-PAPER_ROWS = {
-    "rl-scratch": "RL-Scratch",
-    "hrl": "Hierarchical RL",
-    "sequential": "Sequential Planning",
-    "single-arm": "Ours (Single Arm)",
-    "ours": "Ours",
-}
+PAPER_ROWS = {m: method_registry.get(m).paper_row for m in METHOD_ORDER if method_registry.get(m).paper_row}
 """tandem method -> the paper's Table 1 row (``expert`` has none: the paper reports no expert)."""
 
 PAPER_TABLE1: dict[str, dict[int, tuple[tuple[float, float], ...]]] = {

@@ -3,7 +3,7 @@
 Input: a window of task observations [B, W, D] (normalised). A linear embedding and learned
 positional embeddings feed a Transformer encoder; the last position's output feeds three
 heads per arm: skill logits [B, 2, S], target-object logits [B, 2, K], and omega for every
-skill [B, 2, S, OMEGA_DIM] (the label skill's entry is trained; decoding reads the chosen
+skill [B, 2, S, O] (the label skill's entry is trained; decoding reads the chosen
 skill's).
 
 The right arm's heads are conditioned on the left arm's choice (``condition_arms``): they
@@ -29,16 +29,25 @@ import numpy as np
 import torch
 from torch import nn
 
+from tandem.config import MAX_BOXES
 from tandem.scheduler.configuration import SchedulerConfig
-from tandem.task.library import OMEGA_DIM, OMEGA_USED, SKILLS, WAIT
-from tandem.task.observation import MAX_OBJECTS
+from tandem.skills import registry
 
-N_SKILLS = len(SKILLS)
-OMEGA_MASK = torch.tensor([[1.0 if d < OMEGA_USED[s] else 0.0 for d in range(OMEGA_DIM)] for s in SKILLS])
-"""[S, OMEGA_DIM]: which omega dimensions each skill uses."""
-NEEDS_OBJECT = torch.tensor([s != "wait" for s in SKILLS])
-NOT_CHOSEN = N_SKILLS
-"""The left-arm token the right arm's heads see when the left arm is busy (makes no choice)."""
+
+def omega_mask() -> torch.Tensor:
+    """[S, O] float: which omega dimensions each skill uses (the skill registry's)."""
+    return torch.as_tensor(registry.omega_used_mask(), dtype=torch.float32)
+
+
+def needs_object() -> torch.Tensor:
+    """[S] bool: the skill acts on an object (every skill but ``wait``)."""
+    return torch.tensor([s != registry.WAIT for s in registry.skills()])
+
+
+def not_chosen() -> int:
+    """The left-arm token the right arm's heads see when the left arm is busy (makes no choice):
+    one past the last skill id."""
+    return registry.count()
 
 
 class SchedulerModel(nn.Module):
@@ -46,6 +55,10 @@ class SchedulerModel(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.obs_dim = obs_dim
+        self.n_skills = registry.count()
+        self.max_objects = MAX_BOXES
+        self.omega_dim = registry.omega_dim()
+        s_n, k_n, o_n = self.n_skills, self.max_objects, self.omega_dim
         self.embed = nn.Linear(obs_dim, cfg.d_model)
         self.pos = nn.Parameter(torch.zeros(cfg.window, cfg.d_model))
         layer = nn.TransformerEncoderLayer(
@@ -53,12 +66,12 @@ class SchedulerModel(nn.Module):
         )
         self.encoder = nn.TransformerEncoder(layer, cfg.n_layers, enable_nested_tensor=False)
         self.norm = nn.LayerNorm(cfg.d_model)
-        self.skill_head = nn.Linear(cfg.d_model, 2 * N_SKILLS)
-        self.object_head = nn.Linear(cfg.d_model, 2 * MAX_OBJECTS)
-        self.omega_head = nn.Linear(cfg.d_model, 2 * N_SKILLS * OMEGA_DIM)
+        self.skill_head = nn.Linear(cfg.d_model, 2 * s_n)
+        self.object_head = nn.Linear(cfg.d_model, 2 * k_n)
+        self.omega_head = nn.Linear(cfg.d_model, 2 * s_n * o_n)
         if cfg.condition_arms:
             self.arm_cond = nn.Sequential(
-                nn.Linear(cfg.d_model + N_SKILLS + 1, cfg.d_ff), nn.GELU(), nn.Linear(cfg.d_ff, cfg.d_model)
+                nn.Linear(cfg.d_model + s_n + 1, cfg.d_ff), nn.GELU(), nn.Linear(cfg.d_ff, cfg.d_model)
             )
         nn.init.normal_(self.pos, std=0.02)
 
@@ -71,16 +84,16 @@ class SchedulerModel(nn.Module):
         """One arm's skill [B, S], object [B, K] and omega [B, S, O] from an encoding [B, d_model]."""
         b = h.shape[0]
         return (
-            self.skill_head(h).view(b, 2, N_SKILLS)[:, arm],
-            self.object_head(h).view(b, 2, MAX_OBJECTS)[:, arm],
-            self.omega_head(h).view(b, 2, N_SKILLS, OMEGA_DIM)[:, arm],
+            self.skill_head(h).view(b, 2, self.n_skills)[:, arm],
+            self.object_head(h).view(b, 2, self.max_objects)[:, arm],
+            self.omega_head(h).view(b, 2, self.n_skills, self.omega_dim)[:, arm],
         )
 
     def right_encoding(self, h: torch.Tensor, left_skill: torch.Tensor) -> torch.Tensor:
-        """The right arm's input given the left arm's skill [B] (``NOT_CHOSEN`` when it is busy)."""
+        """The right arm's input given the left arm's skill [B] (``n_skills``: busy, no choice)."""
         if not self.cfg.condition_arms:
             return h
-        onehot = nn.functional.one_hot(left_skill, N_SKILLS + 1).to(h.dtype)
+        onehot = nn.functional.one_hot(left_skill, self.n_skills + 1).to(h.dtype)
         return h + self.arm_cond(torch.cat([h, onehot], -1))
 
     def forward(self, history: torch.Tensor, left_skill: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
@@ -88,7 +101,7 @@ class SchedulerModel(nn.Module):
         ``None``: not chosen) -> skill [B, 2, S], object [B, 2, K], omega [B, 2, S, O]."""
         h = self.encode(history)
         if left_skill is None:
-            left_skill = torch.full((h.shape[0],), NOT_CHOSEN, dtype=torch.long, device=h.device)
+            left_skill = torch.full((h.shape[0],), self.n_skills, dtype=torch.long, device=h.device)
         return self.forward_from(h, left_skill)
 
     def forward_from(self, h: torch.Tensor, left_skill: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -103,14 +116,14 @@ class SchedulerModel(nn.Module):
         chosen ("skill_given" [B, S + 1, S], "object_given" [B, S + 1, K], "omega_given"
         [B, S + 1, S, O]), all S + 1 in one pass."""
         h = self.encode(history)
-        b, c = h.shape[0], N_SKILLS + 1
+        b, c = h.shape[0], self.n_skills + 1
         tokens = torch.arange(c, device=h.device).repeat(b)
         given = self.arm_heads(self.right_encoding(h.repeat_interleave(c, 0), tokens), 1)
         given = [g.view(b, c, *g.shape[1:]) for g in given]
         left = self.arm_heads(h, 0)
         out = {}
         for k, lt, g in zip(("skill", "object", "omega"), left, given, strict=True):
-            out[k] = torch.stack([lt, g[:, NOT_CHOSEN]], 1)
+            out[k] = torch.stack([lt, g[:, self.n_skills]], 1)
             out[f"{k}_given"] = g
         return out
 
@@ -131,14 +144,15 @@ def bc_loss(
     """
     w = free.float()
     denom = w.sum().clamp(min=1.0)
-    ce_skill = nn.functional.cross_entropy(out["skill"].reshape(-1, N_SKILLS), skill.reshape(-1), reduction="none")
-    pred = torch.gather(out["omega"], 2, skill[..., None, None].expand(-1, -1, 1, OMEGA_DIM))[:, :, 0]
-    mask = OMEGA_MASK.to(pred.device)[skill]
+    s_n, k_n, o_n = out["skill"].shape[-1], out["object"].shape[-1], out["omega"].shape[-1]
+    ce_skill = nn.functional.cross_entropy(out["skill"].reshape(-1, s_n), skill.reshape(-1), reduction="none")
+    pred = torch.gather(out["omega"], 2, skill[..., None, None].expand(-1, -1, 1, o_n))[:, :, 0]
+    mask = omega_mask().to(pred.device)[skill]
     mse = (((pred - omega) ** 2) * mask).sum(-1) / mask.sum(-1).clamp(min=1.0)
-    k = torch.arange(MAX_OBJECTS, device=skill.device)
+    k = torch.arange(k_n, device=skill.device)
     logits = out["object"].masked_fill((k[None, None] >= n_objects[:, None, None]), -1e9)
-    ce_obj = nn.functional.cross_entropy(logits.reshape(-1, MAX_OBJECTS), obj.reshape(-1), reduction="none")
-    needs = NEEDS_OBJECT.to(skill.device)[skill] & (n_objects[:, None] > 1)
+    ce_obj = nn.functional.cross_entropy(logits.reshape(-1, k_n), obj.reshape(-1), reduction="none")
+    needs = needs_object().to(skill.device)[skill] & (n_objects[:, None] > 1)
     ce_obj = ce_obj.view_as(w) * needs.float()
     l_skill = (ce_skill.view_as(w) * w).sum() / denom
     l_omega = (mse * w).sum() / denom
@@ -165,6 +179,7 @@ def decode(out: dict[str, np.ndarray], free: np.ndarray, n_objects: int, bimanua
       left one-arm skill the right arm's answer is ``wait``.
     """
     n, s_n = out["skill"].shape[0], out["skill"].shape[-1]
+    wait = registry.wait_id()
     if "skill_given" in out:
         given = {k: out[f"{k}_given"] for k in ("skill", "object", "omega")}
     else:  # independent arms: the right arm's heads, whatever the left arm chose
@@ -184,9 +199,9 @@ def decode(out: dict[str, np.ndarray], free: np.ndarray, n_objects: int, bimanua
             ok = lf & rf
             score[ok, c] = lp_left[ok, c] + lp_right[ok, c, c]
             right_of[:, c] = c
-        elif one_skill and c != WAIT:
-            score[lf, c] = lp_left[lf, c] + np.where(rf[lf], lp_right[lf, c, WAIT], 0.0)
-            right_of[:, c] = WAIT
+        elif one_skill and c != wait:
+            score[lf, c] = lp_left[lf, c] + np.where(rf[lf], lp_right[lf, c, wait], 0.0)
+            right_of[:, c] = wait
         else:
             score[lf, c] = lp_left[lf, c] + np.where(rf[lf], best_right_lp[lf, c], 0.0)
             right_of[:, c] = best_right[:, c]

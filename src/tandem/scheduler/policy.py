@@ -1,4 +1,4 @@
-"""The trained scheduler as an executor :class:`~tandem.task.executor.Scheduler`."""
+"""The trained scheduler as an executor :class:`~tandem.task.contracts.Scheduler`."""
 
 from __future__ import annotations
 
@@ -13,10 +13,10 @@ from safetensors.torch import load_file
 from tandem.config import from_dict
 from tandem.scheduler.configuration import SchedulerConfig
 from tandem.scheduler.modeling import SchedulerModel, decode
+from tandem.skills import registry
 from tandem.skills.policy import CheckpointError
-from tandem.task.executor import Decision, DecisionRequest
-from tandem.task.library import BIMANUAL, WAIT
-from tandem.task.observation import ARM_DIM, MAX_OBJECTS, OBJ_DIM
+from tandem.task.contracts import Decision, DecisionRequest
+from tandem.task.observation import obs_layout
 
 
 class LearnedScheduler:
@@ -82,9 +82,10 @@ class LearnedScheduler:
             for k in ("skill", "skill_given"):
                 out[k] = np.where(keep, out[k], -1e9)
         # Objects present now: the last frame's "present" flags.
-        present = req.history[:, -1, 2 * ARM_DIM : 2 * ARM_DIM + MAX_OBJECTS * OBJ_DIM : OBJ_DIM] > 0.5
+        present = obs_layout().present(req.history[:, -1])
         n_obj = int(present.sum(1).max()) if present.size else 1
-        skill, obj, omega = decode(out, req.free, max(n_obj, 1), BIMANUAL, one_skill=self.one_at_a_time)
+        bimanual = registry.bimanual_mask()
+        skill, obj, omega = decode(out, req.free, max(n_obj, 1), bimanual, one_skill=self.one_at_a_time)
         if self.one_at_a_time:
             skill = wait_beside_a_running_skill(skill, req.free, req.running)
         return Decision(skill=skill, obj=obj, omega=omega)
@@ -93,6 +94,6 @@ class LearnedScheduler:
 def wait_beside_a_running_skill(skill: np.ndarray, free: np.ndarray, running: np.ndarray) -> np.ndarray:
     """[n, 2] skills with a free arm set to ``wait`` while the other arm runs a skill (a
     running ``wait`` does not count): the sequential-only planner's other half."""
-    skill = skill.copy()
-    skill[free & (~free & (running != WAIT))[:, ::-1]] = WAIT
+    skill, wait = skill.copy(), registry.wait_id()
+    skill[free & (~free & (running != wait))[:, ::-1]] = wait
     return skill

@@ -24,8 +24,9 @@ from tqdm import tqdm
 from tandem.config import atomic_write_text, to_dict
 from tandem.data.demos import DemoDataset
 from tandem.scheduler.configuration import SchedulerConfig, TrainConfig
-from tandem.scheduler.modeling import NOT_CHOSEN, OMEGA_MASK, SchedulerModel, bc_loss
-from tandem.task.observation import TASK_OBS_DIM
+from tandem.scheduler.modeling import SchedulerModel, bc_loss, not_chosen, omega_mask
+from tandem.skills import registry
+from tandem.task.observation import task_obs_dim
 
 
 @dataclass
@@ -44,7 +45,7 @@ def load_arrays(paths: tuple[str, ...], window: int) -> dict[str, np.ndarray]:
     """Stack the decision points of several demo files; ``episode`` ids are unique across files."""
     parts, offset, desc = [], 0, []
     for p in paths:
-        ds = DemoDataset(p, expect={"window": window, "task_obs_dim": TASK_OBS_DIM})
+        ds = DemoDataset(p, expect={"window": window, "task_obs_dim": task_obs_dim()})
         d = ds.decisions()
         d["episode"] = d.pop("demo") + offset
         d["n_objects"] = np.full(len(d["skill"]), int(ds.meta["n_objects"]))
@@ -77,8 +78,8 @@ def _tensors(d: dict, idx: np.ndarray, mean: np.ndarray, std: np.ndarray) -> lis
 
 def left_choice(skill: torch.Tensor, free: torch.Tensor) -> torch.Tensor:
     """The left arm's label [B] the right arm's heads are conditioned on (teacher forcing):
-    its skill where it chose, ``NOT_CHOSEN`` where it was busy."""
-    return torch.where(free[:, 0], skill[:, 0], torch.full_like(skill[:, 0], NOT_CHOSEN))
+    its skill where it chose, ``not_chosen()`` where it was busy."""
+    return torch.where(free[:, 0], skill[:, 0], torch.full_like(skill[:, 0], not_chosen()))
 
 
 @torch.no_grad()
@@ -92,9 +93,9 @@ def _metrics(model, cfg, batch) -> dict[str, float]:
         m = free[:, a]
         acc[f"skill_acc_{name}"] = float((pred[m, a] == skill[m, a]).float().mean()) if m.any() else float("nan")
     om = torch.gather(out["omega"], 2, skill[..., None, None].expand(-1, -1, 1, omega.shape[-1]))[:, :, 0]
-    mask = OMEGA_MASK[skill] * free[..., None]
+    mask = omega_mask()[skill] * free[..., None]
     acc["omega_mae"] = float(((om - omega).abs() * mask).sum() / mask.sum().clamp(min=1))
-    two = (nobj[:, None] > 1) & free & (skill != 0)
+    two = (nobj[:, None] > 1) & free & (skill != registry.wait_id())
     objp = out["object"].argmax(-1)
     acc["object_acc"] = float((objp[two] == obj[two]).float().mean()) if two.any() else float("nan")
     return {**terms, **acc}

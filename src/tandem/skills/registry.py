@@ -1,10 +1,45 @@
-"""Skill registry: name -> (default config, spec class), with errors listing the names."""
+"""The skill registry: one entry per skill carries everything the rest of tandem knows of it.
+
+Skill ids are the registration order (``wait`` is 0), so schedulers and datasets agree; a new
+skill appends and keeps every existing id. Everything keyed by skill elsewhere (the executor's
+rules, the task observation's one-hots, the scheduler's heads and masks, hrl's action space,
+the Gantt colours, the demo files' skill list) is read from here at run time, never restated:
+
+========  =======================================================================================
+field     meaning
+========  =======================================================================================
+name      the id used on the command line, in schedules and in checkpoint folders
+bimanual  occupies both arms (read from the spec class; ``wait`` and one-arm skills: False)
+omega     the omega dimensions a scheduler chooses, in order (``"x"``, ``"y"``, ``"z"``,
+          ``"yaw"``; m and rad); the spec may take more (``hidden``)
+hidden    further omega slots the executor fills when the skill starts (``"box_x"``,
+          ``"box_y"``: where its object is now, e.g. rotate's stay-in-place anchor)
+goal      what the chosen omega aims at: ``"none"``, ``"shared_xy"`` (a place in the shared
+          region), ``"yaw"`` (a lifting yaw), ``"bin_pose"`` (a place in the bin, x y z yaw);
+          a planner that builds its own action space (hrl) maps each goal kind to ranges
+colour    the skill's colour in schedule charts
+config    the dataclass of its (training) config; ``timeout_s`` is read from it
+spec      its :class:`~tandem.skills.task.SkillSpec` class (``None``: scripted, like ``wait``)
+========  =======================================================================================
+
+Success tolerances are the paper's for every skill (:data:`SUCCESS_POS`, :data:`SUCCESS_ROT`,
+on the dimensions omega sets). To add a skill: write its spec and config in a module of this
+package and add one :func:`register` line below (``docs/ARCHITECTURE.md``, *Adding a skill*).
+"""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from functools import cache
 from typing import Any
 
+import numpy as np
+
 from tandem.config import ConfigError
+from tandem.skills import wait
+from tandem.skills.base import SUCCESS_POS, SUCCESS_ROT
 from tandem.skills.bimanual import (
     BiPickPlaceConfig,
     BiPickPlaceSpec,
@@ -17,43 +52,208 @@ from tandem.skills.push import PushConfig, PushSpec
 from tandem.skills.rotate import RotateConfig, RotateSpec
 from tandem.skills.task import RIGHT, SkillTask
 
-_SKILLS: dict[str, tuple[type, type]] = {
-    "push": (PushConfig, PushSpec),
-    "rotate": (RotateConfig, RotateSpec),
-    "bi_push": (BiPushConfig, BiPushSpec),
-    "bi_rotate": (BiRotateConfig, BiRotateSpec),
-    "bi_pick_place": (BiPickPlaceConfig, BiPickPlaceSpec),
-}
+OMEGA_KINDS = ("x", "y", "z", "yaw")
+HIDDEN_KINDS = ("box_x", "box_y")
+GOAL_KINDS = ("none", "shared_xy", "yaw", "bin_pose")
+WAIT = "wait"
 
 
-def register(name: str, config_cls: type, spec_cls: type) -> None:
-    """Add a skill; its config needs ``num_envs`` and ``env`` fields."""
-    _SKILLS[name] = (config_cls, spec_cls)
+@dataclass(frozen=True)
+class Skill:
+    """One registry entry (module docstring)."""
+
+    name: str
+    omega: tuple[str, ...]
+    goal: str
+    colour: str
+    config: type | None = None
+    spec: type | None = None
+    hidden: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        bad = [k for k in self.omega if k not in OMEGA_KINDS] + [k for k in self.hidden if k not in HIDDEN_KINDS]
+        if bad:
+            raise ConfigError(f"skill {self.name!r}: omega kinds {bad} unknown: accepted {OMEGA_KINDS + HIDDEN_KINDS}")
+        if self.goal not in GOAL_KINDS:
+            raise ConfigError(f"skill {self.name!r}: goal {self.goal!r} unknown: accepted {list(GOAL_KINDS)}")
+        if (self.config is None) != (self.spec is None):
+            raise ConfigError(f"skill {self.name!r}: give both a config and a spec class, or neither (scripted)")
+        if self.spec is not None and self.spec.omega_dim != len(self.omega) + len(self.hidden):
+            raise ConfigError(
+                f"skill {self.name!r}: its spec takes omega_dim = {self.spec.omega_dim}, "
+                f"but the entry names {len(self.omega)} chosen + {len(self.hidden)} hidden dimensions"
+            )
+
+    @property
+    def learned(self) -> bool:
+        """A PPO policy (not scripted)."""
+        return self.spec is not None
+
+    @property
+    def bimanual(self) -> bool:
+        return bool(self.spec.bimanual) if self.spec is not None else False
+
+    @property
+    def omega_dim(self) -> int:
+        """Omega dimensions a scheduler chooses."""
+        return len(self.omega)
+
+    @property
+    def slot_dim(self) -> int:
+        """Omega dimensions the skill's spec reads: the chosen ones, then the hidden ones."""
+        return len(self.omega) + len(self.hidden)
+
+    @property
+    def timeout_s(self) -> float:
+        return float(self.default_config().timeout_s) if self.config is not None else wait.TIMEOUT_S
+
+    @property
+    def success_tolerance(self) -> dict[str, float]:
+        """Success: within these of omega, on the dimensions omega sets (m, rad)."""
+        tol = {}
+        if {"x", "y", "z"} & set(self.omega):
+            tol["position"] = SUCCESS_POS
+        if "yaw" in self.omega:
+            tol["yaw"] = SUCCESS_ROT
+        return tol
+
+    def default_config(self) -> Any:
+        if self.config is None:
+            raise ConfigError(f"skill {self.name!r} is scripted: it has no config")
+        return self.config()
+
+
+_SKILLS: dict[str, Skill] = {}
+_VERSION = [0]
+"""Bumped on every change, so cached lookups below follow a registration."""
+
+
+def register(skill: Skill) -> None:
+    """Add a skill at the next id; a learned skill's config needs ``num_envs``, ``env`` and ``timeout_s``."""
+    if skill.name in _SKILLS:
+        raise ConfigError(f"skill {skill.name!r} is registered already")
+    _SKILLS[skill.name] = skill
+    _VERSION[0] += 1
+
+
+def unregister(name: str) -> None:
+    """Remove a skill (tests' throwaway skills); later ids move down by one."""
+    entry(name)
+    del _SKILLS[name]
+    _VERSION[0] += 1
+
+
+@contextmanager
+def registered(skill: Skill) -> Iterator[Skill]:
+    """``with registered(Skill(...)):`` the skill exists inside the block only."""
+    register(skill)
+    try:
+        yield skill
+    finally:
+        unregister(skill.name)
+
+
+register(Skill(WAIT, omega=(), goal="none", colour="#d9d9d9"))
+register(Skill("push", ("x", "y"), "shared_xy", "#4c78a8", PushConfig, PushSpec))
+register(Skill("rotate", ("yaw",), "yaw", "#72b7b2", RotateConfig, RotateSpec, hidden=("box_x", "box_y")))
+register(Skill("bi_push", ("x", "y"), "shared_xy", "#f58518", BiPushConfig, BiPushSpec))
+register(Skill("bi_rotate", ("yaw",), "yaw", "#e45756", BiRotateConfig, BiRotateSpec))
+register(Skill("bi_pick_place", ("x", "y", "z", "yaw"), "bin_pose", "#54a24b", BiPickPlaceConfig, BiPickPlaceSpec))
+
+
+# ------------------------------------------------------------------ lookups (derived, cached)
+def skills() -> tuple[str, ...]:
+    """Every skill name in id order (``wait`` first)."""
+    return _tables(_VERSION[0])["names"]
+
+
+def learned() -> tuple[str, ...]:
+    """The learned skills' names in id order."""
+    return _tables(_VERSION[0])["learned"]
 
 
 def names() -> list[str]:
-    return sorted(_SKILLS)
+    """The learned skills' names, sorted (what ``train-skill`` and friends accept)."""
+    return sorted(learned())
 
 
-def _entry(name: str) -> tuple[type, type]:
+def entry(name: str) -> Skill:
     if name not in _SKILLS:
+        raise ConfigError(f"unknown skill {name!r}: accepted {list(skills())}")
+    return _SKILLS[name]
+
+
+def _learned_entry(name: str) -> Skill:
+    if name not in _SKILLS or not _SKILLS[name].learned:
         raise ConfigError(f"unknown skill {name!r}: accepted {names()}")
     return _SKILLS[name]
 
 
+def skill_id(name: str) -> int:
+    return skills().index(entry(name).name)
+
+
+def wait_id() -> int:
+    return skill_id(WAIT)
+
+
+def count() -> int:
+    return len(_SKILLS)
+
+
+def bimanual_mask() -> np.ndarray:
+    """[S] bool by skill id: occupies both arms."""
+    return _tables(_VERSION[0])["bimanual"]
+
+
+def omega_used_mask() -> np.ndarray:
+    """[S, omega_dim()] bool by skill id: which omega dimensions a scheduler chooses."""
+    return _tables(_VERSION[0])["omega_mask"]
+
+
+def omega_dim() -> int:
+    """Omega entries per arm in a decision: the most any skill chooses."""
+    return _tables(_VERSION[0])["omega_dim"]
+
+
+def slot_dim() -> int:
+    """Omega entries per arm the executor keeps: the most any skill's spec reads."""
+    return _tables(_VERSION[0])["slot_dim"]
+
+
+def colours() -> dict[str, str]:
+    return {s.name: s.colour for s in _SKILLS.values()}
+
+
+@cache
+def _tables(version: int) -> dict:
+    del version  # the cache key
+    entries = list(_SKILLS.values())
+    width = max(s.omega_dim for s in entries)
+    return {
+        "names": tuple(s.name for s in entries),
+        "learned": tuple(s.name for s in entries if s.learned),
+        "bimanual": np.array([s.bimanual for s in entries]),
+        "omega_mask": np.array([[d < s.omega_dim for d in range(width)] for s in entries]),
+        "omega_dim": width,
+        "slot_dim": max(s.slot_dim for s in entries),
+    }
+
+
+# ------------------------------------------------------------------ training tasks
 def spec_class(name: str) -> type:
-    return _entry(name)[1]
+    return _learned_entry(name).spec
 
 
 def default_config(name: str) -> Any:
     """The skill's default (resolved) config dataclass."""
-    return _entry(name)[0]()
+    return _learned_entry(name).default_config()
 
 
 def make_task(name: str, cfg: Any = None, seed: int = 0, arm: int = RIGHT, num_envs: int | None = None) -> SkillTask:
     """A batched task running skill ``name``; ``arm`` 0 (left) or 1 (right) for one-arm skills."""
-    cfg_cls, spec_cls = _entry(name)
-    cfg = cfg if cfg is not None else cfg_cls()
-    if not isinstance(cfg, cfg_cls):
-        raise ConfigError(f"skill {name!r} needs a {cfg_cls.__name__}, got {type(cfg).__name__}")
-    return SkillTask(spec_cls(cfg), num_envs or cfg.num_envs, cfg.env, seed=seed, arm=arm)
+    skill = _learned_entry(name)
+    cfg = cfg if cfg is not None else skill.config()
+    if not isinstance(cfg, skill.config):
+        raise ConfigError(f"skill {name!r} needs a {skill.config.__name__}, got {type(cfg).__name__}")
+    return SkillTask(skill.spec(cfg), num_envs or cfg.num_envs, cfg.env, seed=seed, arm=arm)

@@ -24,7 +24,7 @@ from tandem.config import EnvConfig
 from tandem.envs.batched import BimanualEnv
 from tandem.envs.layout import Layout
 from tandem.skills.base import mirror_observation
-from tandem.skills.starts import load_start_bank
+from tandem.skills.start_bank import load_start_bank
 
 LEFT, RIGHT = 0, 1
 
@@ -59,7 +59,7 @@ class SkillSpec(Protocol):
     in that share of training episodes the pads' first targets are where the spec says (e.g.
     beside the box), so exploration starts from a useful pose; the arms still move there
     under the policy's control and the episode clock. Optional too: a ``cfg.start_bank`` path
-    (see :mod:`tandem.skills.starts`), ``start_bank_prob`` and ``goal(rng, box_size) ->
+    (see :mod:`tandem.skills.start_bank`), ``start_bank_prob`` and ``goal(rng, box_size) ->
     omega``: that share of training episodes starts from a recorded state, with a goal drawn
     for its box."""
 

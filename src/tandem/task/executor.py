@@ -24,8 +24,6 @@ on failure (object dropped or off the table); the outcome is recorded in the sch
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
-from typing import Protocol
 
 import numpy as np
 from tqdm import tqdm
@@ -33,85 +31,21 @@ from tqdm import tqdm
 from tandem.config import EnvConfig, SceneConfig
 from tandem.envs.batched import BimanualEnv
 from tandem.envs.layout import Layout
-from tandem.skills import wait
+from tandem.skills import registry, wait
 from tandem.skills.task import LEFT, RIGHT, make_view, mirror_targets
-from tandem.task.library import BIMANUAL, OMEGA_DIM, OMEGA_USED, SKILLS, WAIT, SkillLibrary
+from tandem.task.contracts import Decision, DecisionRequest, EpisodeResult, Scheduler, Segment
+from tandem.task.library import SkillLibrary
 from tandem.task.metrics import completion_progress, in_bin, object_stage, task_success
 from tandem.task.observation import History, task_observation
+from tandem.task.spec import TaskSpec
 
 WAIT_S = wait.TIMEOUT_S
 WAIT_CLEARANCE = 0.06
 """A waiting pad lower than this under its rest pose (m) first rises and backs out sideways."""
 WAIT_OUT_STEP = 0.03
 """How far out (towards its own arm, along y) a rising waiting pad's target leads it, m."""
-TIME_LIMITS = {1: 10.0, 2: 20.0}
-"""Task time limits by number of objects, s (the paper's)."""
-
-
-@dataclass
-class DecisionRequest:
-    """Envs that need a decision now (arrays [n, ...])."""
-
-    env_ids: np.ndarray
-    free: np.ndarray
-    """[n, 2] bool: arms without a running skill."""
-    history: np.ndarray
-    """[n, window, TASK_OBS_DIM]: the recent task observations (what a learned scheduler sees)."""
-    obs: dict[str, np.ndarray]
-    """The privileged observation dict of these envs (only the expert reads it)."""
-    time: np.ndarray
-    """[n] s since the episode began."""
-    running: np.ndarray
-    """[n, 2] skill id each busy arm runs (-1 for a free arm)."""
-    running_obj: np.ndarray
-    """[n, 2] the object a busy arm works on."""
-
-
-@dataclass
-class Decision:
-    skill: np.ndarray
-    """[n, 2] int skill ids (``library.SKILLS``), per arm (0 left, 1 right)."""
-    obj: np.ndarray
-    """[n, 2] int object ids."""
-    omega: np.ndarray
-    """[n, 2, OMEGA_DIM] skill parameters (first ``OMEGA_USED[skill]`` dims are read)."""
-
-
-class Scheduler(Protocol):
-    def reset(self, env_ids: np.ndarray, layouts: list[Layout]) -> None:
-        """New episodes start in these envs."""
-
-    def decide(self, request: DecisionRequest) -> Decision: ...
-
-
-@dataclass
-class Segment:
-    """One skill run on one arm."""
-
-    skill: str
-    obj: int
-    omega: list[float]
-    start: float
-    end: float
-    outcome: str
-    """success, timeout, dropped, off_table, preempted (a wait cut short) or unfinished."""
-
-
-@dataclass
-class EpisodeResult:
-    success: bool
-    cp: float
-    ed: float
-    schedule: list[list[Segment]]
-    """Per arm (left, right), its segments in order."""
-    decisions: list[dict] = field(default_factory=list)
-    """Per decision point: step, history [W, D], labels (skill, obj, omega per arm), free [2]."""
-    low_level: np.ndarray | None = None
-    """[T, TASK_OBS_DIM] task observations at every ``low_level_every``-th policy step."""
-    max_stage: tuple[int, ...] = ()
-    """Per object, the highest task stage it reached (``tandem.task.metrics``)."""
-    start_stage: tuple[int, ...] = ()
-    """Per object, its task stage at the start of the episode."""
+HIDDEN_AXIS = {"box_x": 0, "box_y": 1}
+"""Which coordinate of the object's position fills each kind of hidden omega entry."""
 
 
 class Executor:
@@ -128,11 +62,10 @@ class Executor:
         time_limit: float | None = None,
         low_level_every: int = 0,
     ):
-        if n_objects not in TIME_LIMITS:
-            raise ValueError(f"n_objects={n_objects!r}: accepted {sorted(TIME_LIMITS)}")
+        self.task = TaskSpec(n_objects, time_limit or None)
         base = env_cfg or EnvConfig()
         scene = dataclasses.replace(base.scene, n_boxes=n_objects)
-        self.time_limit = time_limit or TIME_LIMITS[n_objects]
+        self.time_limit = self.task.seconds
         self.cfg = dataclasses.replace(base, num_envs=num_envs, scene=scene, episode_seconds=self.time_limit)
         self.scene: SceneConfig = scene
         self.env = BimanualEnv(self.cfg, seed=seed)
@@ -188,7 +121,7 @@ class Executor:
         self.step_index = 0  # policy steps since begin(): the episodes' common clock
         self.skill = np.full((n, 2), -1)
         self.obj = np.zeros((n, 2), dtype=np.int64)
-        self.omega = np.zeros((n, 2, OMEGA_DIM + 2))
+        self.omega = np.zeros((n, 2, registry.slot_dim()))  # chosen, then hidden entries
         self.start = np.zeros((n, 2), dtype=np.int64)
         self.segments: list[list[list[Segment]]] = [[[], []] for _ in range(n)]
         self.decisions: list[list[dict]] = [[] for _ in range(n)]
@@ -239,7 +172,7 @@ class Executor:
                         "free": req.free[j].copy(),
                         "skill": self.skill[e].copy(),
                         "obj": self.obj[e].copy(),
-                        "omega": self.omega[e, :, :OMEGA_DIM].copy(),
+                        "omega": self.omega[e, :, : registry.omega_dim()].copy(),
                     }
                 )
 
@@ -289,19 +222,21 @@ class Executor:
         skill = np.asarray(dec.skill, dtype=np.int64).copy()
         obj = np.asarray(dec.obj, dtype=np.int64).copy()
         omega = np.asarray(dec.omega, dtype=np.float64)
-        valid_id = (skill >= 0) & (skill < len(SKILLS))
-        skill = np.where(valid_id, skill, WAIT)
+        names, wait_id = registry.skills(), registry.wait_id()
+        valid_id = (skill >= 0) & (skill < len(names))
+        skill = np.where(valid_id, skill, wait_id)
         # Rule 3: objects that don't exist or are in the bin, and unloaded skills, become wait.
         obj_ok = (obj >= 0) & (obj < self.n_objects)
         obj_c = np.clip(obj, 0, self.n_objects - 1)
         inside = in_bin(obs["box_pos"][ask], obs["box_size"][ask], self.scene)
         target_in_bin = np.take_along_axis(inside, obj_c, 1)
-        loaded = np.array([[SKILLS[s] in self.specs or s == WAIT for s in row] for row in skill])
-        skill = np.where((skill != WAIT) & (~obj_ok | target_in_bin | ~loaded), WAIT, skill)
+        loaded = np.array([[names[s] in self.specs or s == wait_id for s in row] for row in skill])
+        skill = np.where((skill != wait_id) & (~obj_ok | target_in_bin | ~loaded), wait_id, skill)
         # Rule 2: a bimanual skill needs both arms free and agreeing.
-        bim = BIMANUAL[skill]
+        bim = registry.bimanual_mask()[skill]
         agree = free.all(1) & (skill[:, 0] == skill[:, 1]) & (obj_c[:, 0] == obj_c[:, 1]) & bim.all(1)
-        skill = np.where(bim & ~agree[:, None], WAIT, skill)
+        skill = np.where(bim & ~agree[:, None], wait_id, skill)
+        width, chosen = registry.slot_dim(), registry.omega_dim()
         for j, e in enumerate(ask):
             for a in (LEFT, RIGHT):
                 if not free[j, a]:
@@ -309,24 +244,32 @@ class Executor:
                 self.skill[e, a] = skill[j, a]
                 self.obj[e, a] = obj_c[j, a]
                 self.start[e, a] = step
-                om = np.zeros(OMEGA_DIM + 2)
-                om[:OMEGA_DIM] = omega[j, a] if skill[j, a] != WAIT else 0.0
+                om = np.zeros(width)
+                om[:chosen] = omega[j, a] if skill[j, a] != wait_id else 0.0
                 self.omega[e, a] = om
             if agree[j]:  # both arms share the left arm's omega for a bimanual skill
                 self.omega[e, RIGHT] = self.omega[e, LEFT]
             for a in (LEFT, RIGHT):
-                if free[j, a] and SKILLS[self.skill[e, a]] == "rotate":
-                    # rotate anchors its stay-in-place term at where the box is now.
-                    xy = obs["box_pos"][e, self.obj[e, a], :2]
-                    self.omega[e, a, 1:3] = xy
+                if free[j, a]:
+                    self._fill_hidden(e, a, obs)
+
+    def _fill_hidden(self, e: int, a: int, obs: dict) -> None:
+        """The omega entries the scheduler does not choose, filled as the skill starts (its
+        registry entry's ``hidden``): e.g. rotate anchors its stay-in-place term at where the
+        box is now."""
+        skill = registry.entry(registry.skills()[self.skill[e, a]])
+        box = obs["box_pos"][e, self.obj[e, a]]
+        for i, kind in enumerate(skill.hidden):
+            self.omega[e, a, skill.omega_dim + i] = box[HIDDEN_AXIS[kind]]
 
     # ----------------------------------------------------------------- acting
     def _groups(self):
         """(skill name, arm or None for bimanual, env ids) of every running learned skill."""
-        for k, name in enumerate(SKILLS):
-            if k == WAIT or name not in self.specs:
+        bimanual = registry.bimanual_mask()
+        for k, name in enumerate(registry.skills()):
+            if name not in self.specs:
                 continue
-            if BIMANUAL[k]:
+            if bimanual[k]:
                 e = np.flatnonzero(self.skill[:, LEFT] == k)
                 if e.size:
                     yield name, None, e
@@ -358,7 +301,7 @@ class Executor:
     def _act(self, obs: dict) -> None:
         pos = self.env.target_pos.copy()
         yaw = self.env.target_yaw.copy()
-        waiting = self.skill == WAIT
+        waiting = self.skill == registry.wait_id()
         pos[waiting], yaw[waiting] = self._wait_targets(obs)[0][waiting], self.rest_yaw[waiting]
         for name, arm, e in self._groups():
             spec = self.specs[name]
@@ -400,9 +343,10 @@ class Executor:
                 fin = out != ""
                 ended[e[fin], a] = True
                 outcome[e[fin], a] = out[fin]
+        wait_id = registry.wait_id()
         for a in (LEFT, RIGHT):
-            waiting = self.skill[:, a] == WAIT
-            other_ended = ended[:, 1 - a] & (self.skill[:, 1 - a] != WAIT)
+            waiting = self.skill[:, a] == wait_id
+            other_ended = ended[:, 1 - a] & (self.skill[:, 1 - a] != wait_id)
             timed = (step - self.start[:, a]) * dt >= WAIT_S
             fin = waiting & (timed | other_ended)
             ended[fin, a] = True
@@ -413,11 +357,11 @@ class Executor:
             self.skill[e, a] = -1
 
     def _segment(self, e: int, a: int, end: float, outcome: str) -> Segment:
-        k = int(self.skill[e, a])
+        skill = registry.entry(registry.skills()[int(self.skill[e, a])])
         return Segment(
-            skill=SKILLS[k],
+            skill=skill.name,
             obj=int(self.obj[e, a]),
-            omega=[float(x) for x in self.omega[e, a, : OMEGA_USED[SKILLS[k]]]],
+            omega=[float(x) for x in self.omega[e, a, : skill.omega_dim]],
             start=float(self.start[e, a] * self.env.dt),
             end=float(end),
             outcome=outcome,
@@ -434,7 +378,12 @@ class Executor:
 def _append(lane: list[Segment], seg: Segment) -> None:
     """Add a segment to an arm's lane; back-to-back waits merge into one."""
     last = lane[-1] if lane else None
-    if last is not None and seg.skill == "wait" and last.skill == "wait" and abs(last.end - seg.start) < 1e-9:
+    if (
+        last is not None
+        and seg.skill == registry.WAIT
+        and last.skill == registry.WAIT
+        and abs(last.end - seg.start) < 1e-9
+    ):
         last.end, last.outcome = seg.end, seg.outcome
     else:
         lane.append(seg)

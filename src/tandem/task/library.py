@@ -1,8 +1,6 @@
-"""The skill library the executor runs: ids, which arms each occupies, and their policies.
-
-Skill ids are fixed, so schedulers and datasets agree: 0 ``wait`` (scripted), then the five
-learned skills. omega is padded to ``OMEGA_DIM`` with zeros; each skill reads its own
-first dimensions (``OMEGA_USED``).
+"""The skill library the executor runs: the learned skills' specs and policies, loaded from
+their checkpoints. Skill ids, which arms a skill occupies and its omega layout are the skill
+registry's (:mod:`tandem.skills.registry`); decisions pad omega to ``registry.omega_dim()``.
 """
 
 from __future__ import annotations
@@ -10,24 +8,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from tandem.skills import registry
 from tandem.skills.policy import SkillPolicy
-
-SKILLS = ("wait", "push", "rotate", "bi_push", "bi_rotate", "bi_pick_place")
-WAIT = 0
-BIMANUAL = np.array([False, False, False, True, True, True])
-OMEGA_DIM = 4
-OMEGA_USED = {"wait": 0, "push": 2, "rotate": 1, "bi_push": 2, "bi_rotate": 1, "bi_pick_place": 4}
-"""omega dimensions a scheduler chooses per skill: push/bi_push (x, y), rotate/bi_rotate (yaw),
-bi_pick_place (x, y, z, yaw)."""
-
-
-def skill_id(name: str) -> int:
-    if name not in SKILLS:
-        raise ValueError(f"unknown skill {name!r}: accepted {list(SKILLS)}")
-    return SKILLS.index(name)
 
 
 @dataclass
@@ -46,11 +28,11 @@ class SkillLibrary:
         self.skills = skills
 
     @classmethod
-    def load(cls, root: str | Path = "checkpoints/skills", names: tuple[str, ...] = SKILLS[1:]) -> SkillLibrary:
+    def load(cls, root: str | Path = "checkpoints/skills", names: tuple[str, ...] | None = None) -> SkillLibrary:
         """Load every learned skill's shipped checkpoint (safetensors + JSON); refuse bad ones."""
         root = Path(root)
         skills = {}
-        for name in names:
+        for name in registry.learned() if names is None else names:
             cfg = registry.default_config(name)
             spec = registry.spec_class(name)(cfg)
             task_dims = _dims(name)

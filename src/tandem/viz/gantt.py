@@ -10,14 +10,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-SKILL_COLOURS = {
-    "wait": "#d9d9d9",
-    "push": "#4c78a8",
-    "rotate": "#72b7b2",
-    "bi_push": "#f58518",
-    "bi_rotate": "#e45756",
-    "bi_pick_place": "#54a24b",
-}
+from tandem.skills import registry  # noqa: E402
+
 OUTCOME_MARK = {
     "success": "",
     "timeout": " (t/o)",
@@ -34,6 +28,7 @@ def _as_dict(seg) -> dict:
 
 def plot_schedule(schedule, path: str | Path, title: str = "", time_limit: float | None = None) -> Path:
     """Draw ``schedule`` (per arm [left, right], a list of segments or their dicts) to PNG."""
+    colours = registry.colours()  # the skill registry's, in id order
     fig, ax = plt.subplots(figsize=(10, 2.6))
     end = 0.0
     for lane, segs in enumerate(schedule):
@@ -46,11 +41,11 @@ def plot_schedule(schedule, path: str | Path, title: str = "", time_limit: float
                 w,
                 left=seg["start"],
                 height=0.6,
-                color=SKILL_COLOURS.get(seg["skill"], "#999999"),
+                color=colours.get(seg["skill"], "#999999"),
                 edgecolor="k",
                 linewidth=0.5,
             )
-            if seg["skill"] != "wait" and w > 0.25:
+            if seg["skill"] != registry.WAIT and w > 0.25:
                 ax.text(
                     seg["start"] + w / 2,
                     y,
@@ -62,8 +57,8 @@ def plot_schedule(schedule, path: str | Path, title: str = "", time_limit: float
     ax.set_yticks([1, 0], ["left arm", "right arm"])
     ax.set_xlabel("time (s)")
     ax.set_xlim(0, max(time_limit or 0.0, end))
-    handles = [plt.Rectangle((0, 0), 1, 1, color=c) for c in SKILL_COLOURS.values()]
-    ax.legend(handles, SKILL_COLOURS.keys(), ncol=6, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.35))
+    handles = [plt.Rectangle((0, 0), 1, 1, color=c) for c in colours.values()]
+    ax.legend(handles, colours.keys(), ncol=len(colours), fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.35))
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
     path = Path(path)

@@ -1,15 +1,8 @@
-"""Start-state banks: task states recorded where a skill begins, to train the skill from them.
+"""``tandem collect-starts``: run the expert with the shipped skills and record a start-state bank.
 
-A skill trained only from its own start distribution meets other states in the task: the
-arms in the postures earlier skills left, pads still pressing, the box nudged or tipped by
-them. ``tandem collect-starts`` runs the expert through the executor with the shipped skills
-and, each time the expert starts the chosen skill, records the arms, the target box and the
-pad targets (:meth:`~tandem.envs.batched.BimanualEnv.snapshot`). A skill config's
-``start_bank`` names such a file; that share of training episodes starts from one of its
-states (:class:`~tandem.skills.task.SkillTask`).
-
-The file is an ``.npz`` of plain arrays (loaded with ``allow_pickle=False``) with the keys of
-``BANK_KEYS`` and a ``meta`` JSON string (command, commit, skill checkpoints, counts).
+Each time the expert starts the chosen skill, the arms, the target box and the pad targets are
+recorded (:meth:`~tandem.envs.batched.BimanualEnv.snapshot`); the file format and its loader
+are :mod:`tandem.skills.start_bank` (the skill layer reads banks, this layer writes them).
 """
 
 from __future__ import annotations
@@ -22,53 +15,14 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-BANK_KEYS = (
-    "arm_qpos",
-    "arm_qvel",
-    "box_qpos",
-    "box_qvel",
-    "box_size",
-    "box_mass",
-    "box_friction",
-    "target_pos",
-    "target_yaw",
-)
-_SHAPES = {
-    "arm_qpos": (14,),
-    "arm_qvel": (14,),
-    "box_qpos": (7,),
-    "box_qvel": (6,),
-    "box_size": (3,),
-    "box_mass": (),
-    "box_friction": (),
-    "target_pos": (2, 3),
-    "target_yaw": (2,),
-}
-
-
-class StartBankError(ValueError):
-    """A start-state bank file that is missing, corrupt or of the wrong shape."""
-
-
-def load_start_bank(path: str | Path) -> dict[str, np.ndarray]:
-    """Read and check a bank; refuse a missing, corrupt or malformed one by name."""
-    path = Path(path)
-    if not path.is_file():
-        raise StartBankError(f"start bank {str(path)!r} does not exist (make it with `tandem collect-starts`)")
-    try:
-        with np.load(path, allow_pickle=False) as f:
-            bank = {k: np.asarray(f[k], dtype=np.float64) for k in BANK_KEYS}
-    except (OSError, ValueError, KeyError) as e:
-        raise StartBankError(f"start bank {str(path)!r} is corrupt or incomplete: {e}") from None
-    n = len(bank["box_mass"])
-    if n == 0:
-        raise StartBankError(f"start bank {str(path)!r} holds no states")
-    for k, shape in _SHAPES.items():
-        if bank[k].shape != (n, *shape):
-            raise StartBankError(f"start bank {str(path)!r}: {k} has shape {bank[k].shape}, expected {(n, *shape)}")
-        if not np.isfinite(bank[k]).all():
-            raise StartBankError(f"start bank {str(path)!r}: {k} holds non-finite values")
-    return bank
+from tandem.expert.planner import Expert, ExpertConfig, Mode
+from tandem.skills import registry
+from tandem.skills.start_bank import BANK_KEYS
+from tandem.task.executor import Executor
+from tandem.task.layouts import task_layouts
+from tandem.task.library import SkillLibrary
+from tandem.task.spec import check_objects
+from tandem.util import git_commit
 
 
 @dataclass
@@ -109,15 +63,8 @@ class _Recorder:
 
 
 def collect_starts(args: CollectStartsArgs, command: str = "") -> Path:
-    from tandem.eval.methods import make_scheduler
-    from tandem.task.executor import Executor
-    from tandem.task.layouts import task_layouts
-    from tandem.task.library import SkillLibrary, skill_id
-    from tandem.util import git_commit
-
     for k in args.objects:
-        if k not in (1, 2):
-            raise ValueError(f"--objects {args.objects!r}: accepted 1 and/or 2")
+        check_objects(k, "--objects")
     library = SkillLibrary.load(args.skills)
     rows: list[dict[str, np.ndarray]] = []
     per = args.episodes // len(args.objects)
@@ -127,7 +74,8 @@ def collect_starts(args: CollectStartsArgs, command: str = "") -> Path:
         while start < per:
             n = min(args.num_envs, per - start)
             ex = Executor(library, n_objects=k, num_envs=n, seed=args.seed + 17 * k + start)
-            rec = _Recorder(make_scheduler("expert", ex.scene, seed=args.seed + start), ex.env, skill_id(args.skill))
+            expert = Expert(ex.scene, ExpertConfig(mode=Mode.PARALLEL), seed=args.seed + start)
+            rec = _Recorder(expert, ex.env, registry.skill_id(args.skill))
             ex.run(rec, task_layouts(ex.scene, "train", args.seed + 10_000, start, n))
             rows += rec.rows
             start += n

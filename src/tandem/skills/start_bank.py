@@ -1,0 +1,67 @@
+"""Start-state banks, the file format: task states recorded where a skill begins, to train it from them.
+
+A skill trained only from its own start distribution meets other states in the task: the
+arms in the postures earlier skills left, pads still pressing, the box nudged or tipped by
+them. ``tandem collect-starts`` (:mod:`tandem.expert.starts`) runs the expert through the
+executor with the shipped skills and, each time the expert starts the chosen skill, records the arms, the target box and the
+pad targets (:meth:`~tandem.envs.batched.BimanualEnv.snapshot`). A skill config's
+``start_bank`` names such a file; that share of training episodes starts from one of its
+states (:class:`~tandem.skills.task.SkillTask`).
+
+The file is an ``.npz`` of plain arrays (loaded with ``allow_pickle=False``) with the keys of
+``BANK_KEYS`` and a ``meta`` JSON string (command, commit, skill checkpoints, counts).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+BANK_KEYS = (
+    "arm_qpos",
+    "arm_qvel",
+    "box_qpos",
+    "box_qvel",
+    "box_size",
+    "box_mass",
+    "box_friction",
+    "target_pos",
+    "target_yaw",
+)
+_SHAPES = {
+    "arm_qpos": (14,),
+    "arm_qvel": (14,),
+    "box_qpos": (7,),
+    "box_qvel": (6,),
+    "box_size": (3,),
+    "box_mass": (),
+    "box_friction": (),
+    "target_pos": (2, 3),
+    "target_yaw": (2,),
+}
+
+
+class StartBankError(ValueError):
+    """A start-state bank file that is missing, corrupt or of the wrong shape."""
+
+
+def load_start_bank(path: str | Path) -> dict[str, np.ndarray]:
+    """Read and check a bank; refuse a missing, corrupt or malformed one by name."""
+    path = Path(path)
+    if not path.is_file():
+        raise StartBankError(f"start bank {str(path)!r} does not exist (make it with `tandem collect-starts`)")
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            bank = {k: np.asarray(f[k], dtype=np.float64) for k in BANK_KEYS}
+    except (OSError, ValueError, KeyError) as e:
+        raise StartBankError(f"start bank {str(path)!r} is corrupt or incomplete: {e}") from None
+    n = len(bank["box_mass"])
+    if n == 0:
+        raise StartBankError(f"start bank {str(path)!r} holds no states")
+    for k, shape in _SHAPES.items():
+        if bank[k].shape != (n, *shape):
+            raise StartBankError(f"start bank {str(path)!r}: {k} has shape {bank[k].shape}, expected {(n, *shape)}")
+        if not np.isfinite(bank[k]).all():
+            raise StartBankError(f"start bank {str(path)!r}: {k} holds non-finite values")
+    return bank

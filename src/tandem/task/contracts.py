@@ -1,0 +1,83 @@
+"""The contracts between the task's parts: what a scheduler is asked and answers, and what an
+episode gives back. The executor, the expert, the learned scheduler, the demo files, the
+baselines and evaluation all speak these types, and import them from here (not from the
+executor).
+
+Skill ids index :func:`tandem.skills.registry.skills`; arms are 0 (left) and 1 (right).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from tandem.envs.layout import Layout
+
+
+@dataclass
+class DecisionRequest:
+    """Envs that need a decision now (arrays [n, ...])."""
+
+    env_ids: np.ndarray
+    free: np.ndarray
+    """[n, 2] bool: arms without a running skill."""
+    history: np.ndarray
+    """[n, window, D]: the recent task observations, what a learned scheduler sees
+    (:class:`~tandem.task.observation.ObsLayout`)."""
+    obs: dict[str, np.ndarray]
+    """The privileged observation dict of these envs (only the expert reads it)."""
+    time: np.ndarray
+    """[n] s since the episode began."""
+    running: np.ndarray
+    """[n, 2] skill id each busy arm runs (-1 for a free arm)."""
+    running_obj: np.ndarray
+    """[n, 2] the object a busy arm works on."""
+
+
+@dataclass
+class Decision:
+    skill: np.ndarray
+    """[n, 2] int skill ids (:func:`tandem.skills.registry.skills`), per arm (0 left, 1 right)."""
+    obj: np.ndarray
+    """[n, 2] int object ids."""
+    omega: np.ndarray
+    """[n, 2, omega_dim()] skill parameters (the skill's registry entry says which dims are read)."""
+
+
+class Scheduler(Protocol):
+    def reset(self, env_ids: np.ndarray, layouts: list[Layout]) -> None:
+        """New episodes start in these envs."""
+
+    def decide(self, request: DecisionRequest) -> Decision: ...
+
+
+@dataclass
+class Segment:
+    """One skill run on one arm."""
+
+    skill: str
+    obj: int
+    omega: list[float]
+    start: float
+    end: float
+    outcome: str
+    """success, timeout, dropped, off_table, preempted (a wait cut short) or unfinished."""
+
+
+@dataclass
+class EpisodeResult:
+    success: bool
+    cp: float
+    ed: float
+    schedule: list[list[Segment]]
+    """Per arm (left, right), its segments in order."""
+    decisions: list[dict] = field(default_factory=list)
+    """Per decision point: step, history [W, D], labels (skill, obj, omega per arm), free [2]."""
+    low_level: np.ndarray | None = None
+    """[T, D] task observations at every ``low_level_every``-th policy step."""
+    max_stage: tuple[int, ...] = ()
+    """Per object, the highest task stage it reached (``tandem.task.metrics``)."""
+    start_stage: tuple[int, ...] = ()
+    """Per object, its task stage at the start of the episode."""
