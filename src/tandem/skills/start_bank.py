@@ -3,10 +3,10 @@
 A skill trained only from its own start distribution meets other states in the task: the
 arms in the postures earlier skills left, pads still pressing, the box nudged or tipped by
 them. ``tandem collect-starts`` (:mod:`tandem.expert.starts`) runs the expert through the
-executor with the shipped skills and, each time the expert starts the chosen skill, records the arms, the target box and the
-pad targets (:meth:`~tandem.envs.batched.BimanualEnv.snapshot`). A skill config's
-``start_bank`` names such a file; that share of training episodes starts from one of its
-states (:class:`~tandem.skills.task.SkillTask`).
+executor with the shipped skills and, each time the expert starts the chosen skill, records
+the arms, the target box and the pad targets (:meth:`~tandem.envs.batched.BimanualEnv.snapshot`).
+A skill config's ``start_bank`` names such a file; that share of training episodes starts
+from one of its states (:class:`~tandem.skills.task.SkillTask`).
 
 The file is an ``.npz`` of plain arrays (loaded with ``allow_pickle=False``) with the keys of
 ``BANK_KEYS`` and a ``meta`` JSON string (command, commit, skill checkpoints, counts).
