@@ -3,7 +3,7 @@
 import gymnasium as gym
 import numpy as np
 
-import tandem.envs.gym_env  # noqa: F401  (registers the ids)
+import tandem  # noqa: F401  (registers the ids)
 from tandem.config import EnvConfig
 from tandem.envs.sb3 import SB3VecEnv
 from tandem.envs.vec_task import FreePlayTask

@@ -205,6 +205,44 @@ class Executor:
         self.history = History(n, self.window)
         self.history.reset(ids, task_observation(obs, self.skill, self.scene))
 
+    def restart(self, env_ids: np.ndarray, layouts: list[Layout]) -> None:
+        """Start new episodes in ``env_ids`` while the other envs' episodes run on.
+
+        For callers that drive :meth:`request` / :meth:`apply` / :meth:`step` themselves and
+        end episodes one env at a time (the gymnasium env, :mod:`tandem.gym.bin_skills`): the
+        rows of ``env_ids`` become what :meth:`begin` makes them. The batch clock does not
+        restart: :attr:`step_index`, ``DecisionRequest.time``, ``success_time`` and segment
+        times still count from :meth:`begin`, and :attr:`finished` reads that clock, so such a
+        caller keeps each episode's start step and time limit itself (an episode's own clock is
+        the env's ``obs["time"]``, which the task observation carries).
+        """
+        ids = np.asarray(env_ids, dtype=np.int64)
+        if len(layouts) != ids.size:
+            raise ValueError(f"need one layout per restarted env: got {len(layouts)} for {ids.size} envs")
+        if not ids.size:
+            return
+        env = self.env
+        env.reset(ids, layouts)
+        self.rest_pos[ids] = env.target_pos[ids]
+        self.rest_yaw[ids] = env.target_yaw[ids]
+        self.skill[ids] = -1
+        self.obj[ids] = 0
+        self.omega[ids] = 0.0
+        self.start[ids] = self.step_index
+        for e in ids:
+            self.segments[e] = [[], []]
+            self.decisions[e] = []
+            self.low[e] = []
+        self.done[ids] = False
+        self.success[ids] = False
+        self.success_time[ids] = np.nan
+        self.physics_error[ids] = False
+        obs = self.obs = env.observe()
+        stage = object_stage(obs["box_pos"][ids], obs["box_yaw"][ids], obs["box_size"][ids], self.scene)
+        self.max_stage[ids] = stage
+        self.start_stage[ids] = stage
+        self.history.reset(ids, task_observation(_subset(obs, ids), self.skill[ids], self.scene))
+
     @property
     def finished(self) -> bool:
         """Every episode succeeded, or the time limit is reached."""
