@@ -124,6 +124,8 @@ def test_bad_options_are_refused_with_the_value():
         gym.make("tandem/BinSkills-1obj-v0", action="joint")
     with pytest.raises(ConfigError, match="config.objects = 2"):
         gym.make("tandem/BinFlat-1obj-v0", config=RLScratchConfig(objects=2))
+    with pytest.raises(ValueError, match=r"seed \[1, 2\] is invalid"):
+        gym.make_vec("tandem/Push-v0", num_envs=2).reset(seed=[1, 2])
     with pytest.raises(ConfigError, match="does not exist"):
         gym.make("tandem/BinSkills-1obj-v0", skills="/nonexistent/skills")
 

@@ -55,6 +55,9 @@ class TandemVectorEnv(VectorEnv):
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """New episodes in every env; with ``seed`` (an int), env i draws from the stream (seed, i)."""
+        if seed is not None and not isinstance(seed, int | np.integer):
+            raise ValueError(f"seed {seed!r} is invalid: accepted an int (env i then uses (seed, i)) or None")
         return self.task.reset(seed=seed), {}
 
     def step(self, actions):
