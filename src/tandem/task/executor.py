@@ -221,6 +221,8 @@ class Executor:
             raise ValueError(f"need one layout per restarted env: got {len(layouts)} for {ids.size} envs")
         if not ids.size:
             return
+        order = np.argsort(ids)  # the batch takes sorted ids
+        ids, layouts = ids[order], [layouts[i] for i in order]
         env = self.env
         env.reset(ids, layouts)
         self.rest_pos[ids] = env.target_pos[ids]
