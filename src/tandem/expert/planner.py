@@ -28,13 +28,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import NamedTuple
 
 import numpy as np
 
 from tandem.config import SceneConfig
 from tandem.envs.layout import Layout
 from tandem.skills.bimanual import box_extent_along
-from tandem.skills.task import LEFT, RIGHT
+from tandem.skills.task import LEFT, RIGHT, is_tilted
 from tandem.task.executor import Decision, DecisionRequest
 from tandem.task.library import OMEGA_DIM, WAIT, skill_id
 from tandem.task.metrics import in_bin
@@ -142,31 +143,6 @@ class Expert:
                 bin_side=float(rng.choice([-1.0, 1.0])),
             )
 
-    # ------------------------------------------------------------------ symbolic state
-    def _symbols(self, obs: dict, j: int):
-        pos = obs["box_pos"][j]
-        region = []
-        sh = self.scene.shared
-        m = SHARED_SLACK
-        for p in pos[:, :2]:
-            gap = np.hypot(max(sh.x[0] - p[0], 0.0, p[0] - sh.x[1]), max(sh.y[0] - p[1], 0.0, p[1] - sh.y[1]))
-            one_arm = self.scene.left_only.contains(p) or self.scene.right_only.contains(p)
-            if gap <= m:
-                region.append("shared")
-            elif gap <= NEAR_SHARED and not one_arm:
-                region.append("near")
-            elif self.scene.left_only.contains(p) or (p[1] > 0 and _near(p, self.scene, LEFT)):
-                region.append("left")
-            elif self.scene.right_only.contains(p) or (p[1] <= 0 and _near(p, self.scene, RIGHT)):
-                region.append("right")
-            else:
-                region.append("left" if p[1] > 0 else "right")
-        aligned = np.abs(obs["box_yaw"][j]) < LIFT_YAW
-        inside = in_bin(obs["box_pos"][j], obs["box_size"][j], self.scene)
-        # A box knocked onto an edge (rolled or pitched) is beyond every skill: leave it.
-        tilted = np.abs(obs["box_quat"][j][:, 1:3]).max(1) > np.sin(0.35 / 2)
-        return region, aligned, inside | tilted
-
     # ------------------------------------------------------------------ decisions
     def decide(self, req: DecisionRequest) -> Decision:
         n = req.env_ids.size
@@ -180,127 +156,35 @@ class Expert:
         return Decision(skill=skill, obj=obj, omega=omega)
 
     def _decide_one(self, e, j, req, skill, obj, omega) -> None:
-        style, rng = self.styles[e], self.rngs[e]
+        """Env ``e`` (row ``j`` of ``req``): fill its skill [2], obj [2] and omega [2, OMEGA_DIM]
+        rows in place, by the steps below in order; arms given nothing wait."""
+        cfg, style, obs = self.cfg, self.styles[e], req.obs
         if req.time[j] == 0.0:
-            self.rest[e] = req.obs["ee_pos"][j].copy()
-        # An arm left far from its rest pose by a bimanual skill first waits (and so returns to
-        # rest) before a one-arm skill: those were trained starting from rest.
-        far = np.linalg.norm(req.obs["ee_pos"][j] - self.rest[e], axis=1) > REST_RADIUS
-        # ... but not for ever: a pad held off its rest pose (against a box, say) goes on.
-        resting = self.resting.setdefault(e, np.full(2, np.inf))
+            self.rest[e] = obs["ee_pos"][j].copy()
         waiting = req.free[j] | (req.running[j] == WAIT)
-        resting[:] = np.where(far & waiting, np.minimum(resting, req.time[j]), np.inf)
-        far &= req.time[j] - resting < MAX_REST_S
-        region, aligned, inside = self._symbols(req.obs, j)
-        free = req.free[j]
-        cfg = self.cfg
-        mode = cfg.mode
-        busy = ~free
-        claimed = {int(req.running_obj[j, a]) for a in (LEFT, RIGHT) if busy[a]}
-        pushing = any(busy[a] and req.running[j, a] == PUSH for a in (LEFT, RIGHT))
-        todo = [k for k in style.order if not inside[k]]
-        if mode is Mode.SINGLE_ARM:
-            # The right arm alone: a box out of its reach (in the left arm's region, or just
-            # outside the shared region on the left) neither gets a step nor holds the region.
-            pos = req.obs["box_pos"][j][:, :2]
-            reach = [region[k] != "left" and (region[k] != "near" or _near(pos[k], self.scene, RIGHT)) for k in todo]
-            todo = [k for k, r in zip(todo, reach, strict=True) if r]
-        if not todo:
-            return
-        tries = self.tries.setdefault(e, {})
-        # The shared region holds one box: it is busy while a box is in it or on its way.
-        # A box just outside it (``near``, where bimanual skills sometimes leave one) holds it
-        # too: a box pushed in beside it collided with it.
-        in_shared = any(region[k] == "shared" for k in todo)
-        shared_busy = pushing or in_shared or any(region[k] == "near" for k in todo)
+        since = self.resting.get(e, np.full(2, np.inf))
+        far, self.resting[e] = arms_to_rest(obs["ee_pos"][j], self.rest[e], waiting, since, req.time[j])
+        region, aligned, done = box_symbols(
+            obs["box_pos"][j], obs["box_yaw"][j], obs["box_size"][j], obs["box_quat"][j], self.scene
+        )
+        claimed, pushing = running_work(req.free[j], req.running[j], req.running_obj[j])
+        todo = open_objects(style.order, done, region, obs["box_pos"][j], self.scene, cfg.mode is Mode.SINGLE_ARM)
+        in_shared, shared_busy = shared_region_state([region[k] for k in todo], pushing)
         todo = [k for k in todo if k not in claimed]
-        # The next step each object needs: (skill, arm or None for both).
-        needs = {}
-        for k in todo:
-            if region[k] == "near":
-                # Just outside the shared region (where a one-arm push has not been trained to
-                # start): both arms slide it in.
-                needs[k] = (BI_PUSH, None) if not (pushing or in_shared) else None
-                in_shared = True
-            elif region[k] != "shared":
-                arm = LEFT if region[k] == "left" else RIGHT
-                if not shared_busy:
-                    needs[k] = (PUSH, arm)
-                    shared_busy = True  # the next box waits or pre-aligns: one box at a time
-                elif (
-                    not aligned[k]
-                    and style.prealign
-                    and mode is not Mode.SEQUENTIAL
-                    and tries.get((k, ROTATE), 0) < RETRIES
-                ):
-                    needs[k] = (ROTATE, arm)
-                else:
-                    needs[k] = None  # waits for the shared region to clear
-            elif self._crowded(req.obs, j, k, inside) and tries.get((k, BI_PUSH), 0) < RETRIES:
-                # A pad would squeeze in beside the other box: first slide this one clear of it.
-                needs[k] = (BI_PUSH, None)
-            elif not aligned[k]:
-                # Both arms align a box in the shared region: a one-arm rotate there moved boxes
-                # out of it in trials. One-arm rotates pre-align boxes in an arm's own region.
-                needs[k] = (BI_ROTATE, None)
-            else:
-                needs[k] = (BI_PICK, None)
-        # Pre-aligning is parallel work: only while the other arm pushes (or is about to). With
-        # no push, the arms' next step is a bimanual one on the other box.
-        if not (pushing or any(v is not None and v[0] == PUSH for v in needs.values())):
-            needs = {k: None if v is not None and v[0] == ROTATE else v for k, v in needs.items()}
-        # A skill that fell short RETRIES times on an object gets another way: the box may sit
-        # where that skill was not trained to start, or the other box may be in an arm's way.
-        # Once both fell short as often, they take turns.
-        pos_y = req.obs["box_pos"][j][:, 1]
-        for k, need in needs.items():
-            if need is None or tries.get((k, need[0]), 0) < RETRIES:
-                continue
-            if need[0] == BI_PUSH:
-                alt = (PUSH, LEFT if pos_y[k] > 0 else RIGHT)
-            elif need[0] == BI_ROTATE:
-                alt = (ROTATE, RIGHT)
-            elif need[0] == PUSH and region[k] == "near":
-                alt = (BI_PUSH, None)
-            else:
-                continue
-            if tries.get((k, alt[0]), 0) < tries[(k, need[0])]:
-                needs[k] = alt
-        if mode is Mode.SINGLE_ARM:
-            # One arm does the bimanual steps it can do alone; lifting it cannot.
-            one_arm = {BI_PUSH: PUSH, BI_ROTATE: ROTATE}
-            for k in needs:
-                if needs[k] is not None and needs[k][0] in one_arm:
-                    needs[k] = (one_arm[needs[k][0]], RIGHT)
-            needs = {k: (s, RIGHT) for k, v in needs.items() if v is not None for s in [v[0]] if s in (PUSH, ROTATE)}
-        if mode is Mode.SEQUENTIAL and busy.any():
-            return  # one skill at a time: the free arm waits
-        assigned = [False, False]
-        for k in todo:
-            need = needs.get(k)
-            if need is None:
-                continue
-            s, arm = need
-            if arm is None:
-                if s == BI_PICK and cfg.rest_before_pick and far.any() and free.all() and not any(assigned):
-                    return  # both wait: back to rest, where bi_pick_place starts most surely
-                if free.all() and not any(assigned):
-                    skill[:] = s
-                    obj[:] = k
-                    omega[:] = self._omega(s, k, req, j, rng)
-                    tries[(k, s)] = tries.get((k, s), 0) + 1
-                    return
-                continue
-            if free[arm] and not assigned[arm]:
-                if far[arm]:
-                    assigned[arm] = True  # wait: back to rest first
-                    continue
-                skill[arm], obj[arm] = s, k
-                omega[arm] = self._omega(s, k, req, j, rng)
-                tries[(k, s)] = tries.get((k, s), 0) + 1
-                assigned[arm] = True
-                if mode is Mode.SEQUENTIAL:
-                    return
+        crowded = {k for k in todo if region[k] == "shared" and self._crowded(obs, j, k, done)}
+        tries = self.tries.setdefault(e, {})
+        prealign = style.prealign and cfg.mode is not Mode.SEQUENTIAL
+        needs = next_steps(todo, region, aligned, crowded, tries, pushing, in_shared, shared_busy, prealign)
+        needs = drop_lone_prealigns(needs, pushing)
+        needs = retry_alternatives(needs, tries, region, obs["box_pos"][j][:, 1])
+        if cfg.mode is Mode.SINGLE_ARM:
+            needs = single_arm_steps(needs)
+        starts = assign_arms(todo, needs, req.free[j], far, cfg.mode is Mode.SEQUENTIAL, cfg.rest_before_pick)
+        for s, k, arm in starts:
+            arms = slice(None) if arm is None else arm
+            skill[arms], obj[arms] = s, k
+            omega[arms] = self._omega(s, k, req, j, self.rngs[e])
+            tries[(k, s)] = tries.get((k, s), 0) + 1
 
     def _crowded(self, obs: dict, j: int, k: int, inside: np.ndarray) -> bool:
         """Box k has another box (not in the bin) beside one of its grasp faces (across y),
@@ -355,6 +239,258 @@ class Expert:
             om[2] = sc.bin_wall_thickness + size[2] / 2
             om[3] = yaw
         return om
+
+
+# ------------------------------------------------------------------ the steps of a decision
+class Need(NamedTuple):
+    """The next step an object needs: a skill id and the arm that runs it (None: both arms)."""
+
+    skill: int
+    arm: int | None
+
+
+class Start(NamedTuple):
+    """A skill to start now: skill id, object, and the arm that runs it (None: both arms)."""
+
+    skill: int
+    obj: int
+    arm: int | None
+
+
+ONE_ARM_FOR = {BI_PUSH: PUSH, BI_ROTATE: ROTATE}
+"""The one-arm skill that does a bimanual skill's step alone (the single-arm expert's)."""
+
+
+def arms_to_rest(
+    ee_pos: np.ndarray, rest: np.ndarray, waiting: np.ndarray, since: np.ndarray, time: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Which arms must first get back to rest before a one-arm skill ([2] bool), and the new
+    wait timers ([2] s: since when each arm waits far from rest; inf where it does not).
+
+    An arm farther than ``REST_RADIUS`` from its rest pose (a bimanual skill left it there)
+    waits, and so returns to rest: one-arm skills were trained starting from rest. But not for
+    ever: after ``MAX_REST_S`` of waiting (a pad held off rest against a box, say) it goes on.
+    ee_pos, rest: [2, 3] m; waiting: [2] bool, the arm is free or runs ``wait``; since: [2] s,
+    the timers so far; time: s since the episode began.
+    """
+    far = np.linalg.norm(ee_pos - rest, axis=1) > REST_RADIUS
+    since = np.where(far & waiting, np.minimum(since, time), np.inf)
+    return far & (time - since < MAX_REST_S), since
+
+
+def box_region(p: np.ndarray, scene: SceneConfig) -> str:
+    """The region of a box at p [2] (x, y; m) as the expert sees it.
+
+    "shared": within ``SHARED_SLACK`` of the shared region; "near": within ``NEAR_SHARED`` of
+    it and in neither one-arm region (both arms slide it in); otherwise "left" or "right": the
+    arm whose one-arm region holds it, or that reaches it on its side (y > 0 left), or else
+    just the side it lies on.
+    """
+    sh = scene.shared
+    gap = np.hypot(max(sh.x[0] - p[0], 0.0, p[0] - sh.x[1]), max(sh.y[0] - p[1], 0.0, p[1] - sh.y[1]))
+    one_arm = scene.left_only.contains(p) or scene.right_only.contains(p)
+    if gap <= SHARED_SLACK:
+        return "shared"
+    if gap <= NEAR_SHARED and not one_arm:
+        return "near"
+    if scene.left_only.contains(p) or (p[1] > 0 and _near(p, scene, LEFT)):
+        return "left"
+    if scene.right_only.contains(p) or (p[1] <= 0 and _near(p, scene, RIGHT)):
+        return "right"
+    return "left" if p[1] > 0 else "right"
+
+
+def box_symbols(
+    pos: np.ndarray, yaw: np.ndarray, size: np.ndarray, quat: np.ndarray, scene: SceneConfig
+) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """Every box's symbolic state: (region [K] (:func:`box_region`), aligned [K] bool (yaw
+    within ``LIFT_YAW`` of 0), done [K] bool (in the bin, or knocked onto an edge, which is
+    beyond every skill: left alone)).
+
+    pos [K, 3] m, yaw [K] rad, size [K, 3] m (full sides), quat [K, 4] (w, x, y, z).
+    """
+    region = [box_region(p, scene) for p in pos[:, :2]]
+    aligned = np.abs(yaw) < LIFT_YAW
+    done = in_bin(pos, size, scene) | is_tilted(quat)
+    return region, aligned, done
+
+
+def running_work(free: np.ndarray, running: np.ndarray, running_obj: np.ndarray) -> tuple[set[int], bool]:
+    """What the busy arms do: (the objects they work on, which get no other step; whether one
+    of them pushes). free [2] bool, running [2] skill ids, running_obj [2] object ids."""
+    busy = ~free
+    claimed = {int(running_obj[a]) for a in (LEFT, RIGHT) if busy[a]}
+    pushing = any(busy[a] and running[a] == PUSH for a in (LEFT, RIGHT))
+    return claimed, pushing
+
+
+def open_objects(
+    order: np.ndarray, done: np.ndarray, region: list[str], pos: np.ndarray, scene: SceneConfig, single_arm: bool
+) -> list[int]:
+    """The objects still to do, in the episode's priority ``order`` [K]: those not ``done`` [K].
+
+    With one arm (the right), only those it reaches: a box in the left arm's region, or just
+    outside the shared region beyond the right arm's reach, neither gets a step nor holds the
+    shared region. pos [K, 3] m.
+    """
+    todo = [k for k in order if not done[k]]
+    if single_arm:
+        todo = [k for k in todo if region[k] != "left" and (region[k] != "near" or _near(pos[k, :2], scene, RIGHT))]
+    return todo
+
+
+def shared_region_state(regions: list[str], pushing: bool) -> tuple[bool, bool]:
+    """(a box is in the shared region, the shared region is busy), from the regions of the
+    objects still to do and whether an arm pushes.
+
+    The shared region holds one box: it is busy while a box is in it or on its way. A box just
+    outside it ("near", where bimanual skills sometimes leave one) holds it too: a box pushed
+    in beside it collided with it.
+    """
+    in_shared = "shared" in regions
+    return in_shared, pushing or in_shared or "near" in regions
+
+
+def next_steps(
+    todo: list[int],
+    region: list[str],
+    aligned: np.ndarray,
+    crowded: set[int],
+    tries: dict[tuple[int, int], int],
+    pushing: bool,
+    in_shared: bool,
+    shared_busy: bool,
+    prealign: bool,
+) -> dict[int, Need | None]:
+    """The next step each object of ``todo`` (unclaimed, in priority order) needs; None: it waits.
+
+    - "near" the shared region (where a one-arm push has not been trained to start): both arms
+      slide it in (``bi_push``), unless a box is in the shared region or pushed there; either
+      way the region is now taken.
+    - in an arm's region: that arm pushes it in if the shared region is free (then it is busy:
+      one box at a time); else, with ``prealign`` (this episode's style, not sequential), that
+      arm turns it if it is not aligned and ``rotate`` fell short on it under ``RETRIES`` times;
+      else it waits for the shared region to clear.
+    - in the shared region: in ``crowded`` (a pad would squeeze in beside the other box) and
+      ``bi_push`` tried under ``RETRIES`` times: both arms slide it clear; else not aligned:
+      both arms turn it (a one-arm rotate there moved boxes out of it in trials); else both
+      lift it into the bin.
+
+    region [K], aligned [K]; tries: how often each (object, skill) was started this episode.
+    """
+    needs: dict[int, Need | None] = {}
+    for k in todo:
+        if region[k] == "near":
+            needs[k] = Need(BI_PUSH, None) if not (pushing or in_shared) else None
+            in_shared = True
+        elif region[k] != "shared":
+            arm = LEFT if region[k] == "left" else RIGHT
+            if not shared_busy:
+                needs[k] = Need(PUSH, arm)
+                shared_busy = True  # the next box waits or pre-aligns
+            elif not aligned[k] and prealign and tries.get((k, ROTATE), 0) < RETRIES:
+                needs[k] = Need(ROTATE, arm)
+            else:
+                needs[k] = None
+        elif k in crowded and tries.get((k, BI_PUSH), 0) < RETRIES:
+            needs[k] = Need(BI_PUSH, None)
+        elif not aligned[k]:
+            needs[k] = Need(BI_ROTATE, None)
+        else:
+            needs[k] = Need(BI_PICK, None)
+    return needs
+
+
+def drop_lone_prealigns(needs: dict[int, Need | None], pushing: bool) -> dict[int, Need | None]:
+    """Pre-aligning is parallel work: a one-arm ``rotate`` stays only while the other arm pushes
+    (or is about to); with no push the arms' next step is a bimanual one on another box."""
+    if pushing or any(v is not None and v.skill == PUSH for v in needs.values()):
+        return dict(needs)
+    return {k: None if v is not None and v.skill == ROTATE else v for k, v in needs.items()}
+
+
+def alternative(need: Need, region: str, y: float) -> Need | None:
+    """Another way to do a step whose skill fell short (None: there is none).
+
+    ``bi_push``: a push by the arm on the box's side (y > 0: left); ``bi_rotate``: a rotate by
+    the right arm; a push from "near" the shared region: ``bi_push``. The box may sit where the
+    skill was not trained to start, or the other box may be in an arm's way.
+    """
+    if need.skill == BI_PUSH:
+        return Need(PUSH, LEFT if y > 0 else RIGHT)
+    if need.skill == BI_ROTATE:
+        return Need(ROTATE, RIGHT)
+    if need.skill == PUSH and region == "near":
+        return Need(BI_PUSH, None)
+    return None
+
+
+def retry_alternatives(
+    needs: dict[int, Need | None], tries: dict[tuple[int, int], int], region: list[str], pos_y: np.ndarray
+) -> dict[int, Need | None]:
+    """A step whose skill fell short ``RETRIES`` times on an object is done the
+    :func:`alternative` way while that fell short fewer times: once both fell short as often,
+    they take turns. pos_y [K] m."""
+    out = dict(needs)
+    for k, need in needs.items():
+        if need is None or tries.get((k, need.skill), 0) < RETRIES:
+            continue
+        alt = alternative(need, region[k], pos_y[k])
+        if alt is not None and tries.get((k, alt.skill), 0) < tries[(k, need.skill)]:
+            out[k] = alt
+    return out
+
+
+def single_arm_steps(needs: dict[int, Need | None]) -> dict[int, Need]:
+    """The single-arm expert's steps: the right arm does every step it can do alone (a
+    bimanual push or turn as the one-arm skill, ``ONE_ARM_FOR``); lifting it cannot."""
+    out = {}
+    for k, need in needs.items():
+        s = None if need is None else ONE_ARM_FOR.get(need.skill, need.skill)
+        if s in (PUSH, ROTATE):
+            out[k] = Need(s, RIGHT)
+    return out
+
+
+def assign_arms(
+    todo: list[int],
+    needs: dict[int, Need | None],
+    free: np.ndarray,
+    far: np.ndarray,
+    sequential: bool,
+    rest_before_pick: bool,
+) -> list[Start]:
+    """The skills to start now, in order, from the ``needs`` of ``todo`` (priority order).
+
+    A bimanual step starts when both arms are free and neither was given anything yet, and then
+    nothing else does; with ``rest_before_pick``, before a ``bi_pick_place`` with an arm far
+    from rest both wait instead (back to rest, where it starts most surely). A one-arm step goes
+    to its arm if that is free and not given one yet; an arm ``far`` from rest waits instead
+    (and is given nothing else). ``sequential``: nothing while an arm is busy, at most one start.
+    free, far: [2] bool.
+    """
+    if sequential and not free.all():
+        return []  # one skill at a time: the free arm waits
+    starts: list[Start] = []
+    assigned = [False, False]
+    for k in todo:
+        need = needs.get(k)
+        if need is None:
+            continue
+        if need.arm is None:
+            if not free.all() or any(assigned):
+                continue
+            if need.skill == BI_PICK and rest_before_pick and far.any():
+                return starts  # both wait: back to rest first
+            return [*starts, Start(need.skill, k, None)]
+        if free[need.arm] and not assigned[need.arm]:
+            assigned[need.arm] = True
+            if far[need.arm]:
+                continue  # wait: back to rest first
+            starts.append(Start(need.skill, k, need.arm))
+            if sequential:
+                return starts
+    return starts
 
 
 def _near(p: np.ndarray, scene: SceneConfig, arm: int) -> bool:

@@ -250,3 +250,14 @@ def off_table_mask(box_pos: np.ndarray, table_x: tuple[float, float], half_width
         | (box_pos[:, 0] > table_x[1])
         | (np.abs(box_pos[:, 1]) > half_width)
     )
+
+
+TILT_LIMIT = 0.35
+"""A box rolled or pitched beyond this (rad) was knocked onto an edge: a skill that did it
+failed (``dropped``), and the expert leaves such a box alone (no skill was trained for it)."""
+
+
+def is_tilted(box_quat: np.ndarray) -> np.ndarray:
+    """[...] bool: box orientations [..., 4] (w, x, y, z) rolled or pitched beyond ``TILT_LIMIT``
+    (read as the largest of |x|, |y|, which is sin(angle / 2) for a tilt about one axis)."""
+    return np.abs(box_quat[..., 1:3]).max(-1) > np.sin(TILT_LIMIT / 2)
