@@ -60,6 +60,7 @@ from tandem.task.layouts import task_layout
 from tandem.task.library import OMEGA_DIM, SKILLS, SkillLibrary, skill_id
 from tandem.task.metrics import completion_progress
 from tandem.task.observation import ARM_DIM, MAX_OBJECTS, OBJ_DIM, TASK_OBS_DIM
+from tandem.util import HRL_LAYOUT_STREAM, random_stream
 
 NAME = "hrl"
 _EXPERT = ExpertConfig()
@@ -222,7 +223,7 @@ class DecisionCollector:
 
     def layouts(self, seed: int, batch: int) -> list:
         """Training layouts (split ``train``) of batch number ``batch``: fresh draws each batch."""
-        rng = np.random.default_rng([int(seed), 17, int(batch)])
+        rng = random_stream(seed, HRL_LAYOUT_STREAM, batch)
         index = rng.integers(0, 2**31 - 1, self.num_envs)
         return [task_layout(self.scene, "train", self.cfg.layout_seed, int(i)) for i in index]
 

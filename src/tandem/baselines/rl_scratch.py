@@ -51,7 +51,7 @@ from pathlib import Path
 import numpy as np
 
 from tandem.config import ConfigError, EnvConfig, SceneConfig
-from tandem.envs.batched import BimanualEnv
+from tandem.envs.batched import PAD_FORCE_SCALE, BimanualEnv
 from tandem.envs.layout import Layout
 from tandem.skills.base import tanh_kernel
 from tandem.skills.policy import SkillPolicy
@@ -214,7 +214,7 @@ def features(view: View, max_stage: np.ndarray, time_limit: float, scene: SceneC
         pads.reshape(n, -1),
         np.sin(pad_yaw),
         np.cos(pad_yaw),
-        obs["pad_force"] / 20.0,
+        obs["pad_force"] / PAD_FORCE_SCALE,
     ]
     per_obj = np.concatenate(
         [

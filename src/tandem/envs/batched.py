@@ -49,6 +49,9 @@ TARGET_HIGH = np.array([0.75, 0.75, 0.60])
 """Pose targets are clipped into this box, m: pads stay over the table and above its surface."""
 MAX_QVEL = 50.0
 """A joint or box speed above this (rad/s or m/s) counts as a physics blow-up."""
+PAD_FORCE_SCALE = 20.0
+"""Policy and scheduler features read ``pad_force`` in units of this (N): about the squeeze of a
+full-depth grasp."""
 
 
 def wrap_box_yaw(yaw: np.ndarray) -> np.ndarray:

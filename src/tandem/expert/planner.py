@@ -39,6 +39,7 @@ from tandem.skills.task import LEFT, RIGHT, is_tilted
 from tandem.task.executor import Decision, DecisionRequest
 from tandem.task.library import OMEGA_DIM, WAIT, skill_id
 from tandem.task.metrics import in_bin
+from tandem.util import EXPERT_STREAM, random_stream
 
 PUSH, ROTATE, BI_PUSH, BI_ROTATE, BI_PICK = (
     skill_id(n) for n in ("push", "rotate", "bi_push", "bi_rotate", "bi_pick_place")
@@ -132,7 +133,7 @@ class Expert:
     def reset(self, env_ids: np.ndarray, layouts: list[Layout]) -> None:
         for e, lay in zip(env_ids, layouts, strict=True):
             self.episode += 1
-            rng = np.random.default_rng([self.seed, 13, self.episode])
+            rng = random_stream(self.seed, EXPERT_STREAM, self.episode)
             k = len(lay.yaw)
             self.rngs[int(e)] = rng
             self.resting.pop(int(e), None)

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tandem.config import EnvConfig, SceneConfig
+from tandem.envs.batched import PAD_FORCE_SCALE
 from tandem.envs.layout import sample_layout
 from tandem.skills.base import (
     SUCCESS_POS,
@@ -28,7 +29,7 @@ from tandem.skills.base import (
     start_yaw_needing_turn,
     tanh_kernel,
 )
-from tandem.skills.task import LEFT, RIGHT, StepScore, View, off_table_mask
+from tandem.skills.task import LEFT, RIGHT, StepScore, View, is_tilted, off_table_mask
 
 SIDE = np.array([1.0, -1.0])
 """The left pad works the grasp frame's +y side, the right pad its -y side."""
@@ -97,7 +98,7 @@ def bimanual_features(view: View, extra: list[np.ndarray]) -> np.ndarray:
         obs["ee_pos"].reshape(n, -1),
         np.sin(pad_yaw),
         np.cos(pad_yaw),
-        obs["pad_force"] / 20.0,
+        obs["pad_force"] / PAD_FORCE_SCALE,
         box,
         np.sin(4 * byaw)[:, None],
         np.cos(4 * byaw)[:, None],
@@ -289,7 +290,7 @@ class BiPickPlaceSpec:
         dz = np.abs(box[:, 2] - view.omega[:, 2])
         terms["r_place"] = cfg.place * over_target * (1.0 - np.minimum(dz, 0.5) / 0.5)
         in_bin_xy = (np.abs(box[:, :2] - np.asarray(scene.bin_center)) < scene.bin_half).all(1)
-        tilted = np.abs(obs["box_quat"][:, 0, 1:3]).max(1) > np.sin(0.35 / 2)  # > 0.35 rad roll/pitch
+        tilted = is_tilted(obs["box_quat"][:, 0])
         dropped = tilted | ((bottom < 0.005) & ~in_bin_xy & (obs["box_linvel"][:, 0, 2] < -0.3))
         off = off_table_mask(box, scene.table_x, scene.table_half_width)
         return StepScore(terms=terms, success=success, dropped=dropped, off_table=off)
@@ -357,7 +358,7 @@ class BiRotateSpec:
             np.linalg.norm(np.maximum(np.abs(box[:, :2] - centre) - [np.ptp(shared.x) / 2, shared.y[1]], 0), axis=1),
             0.1,
         )
-        tilted = np.abs(obs["box_quat"][:, 0, 1:3]).max(1) > np.sin(0.35 / 2)
+        tilted = is_tilted(obs["box_quat"][:, 0])
         off = off_table_mask(box, scene.table_x, scene.table_half_width)
         return StepScore(terms=terms, success=success, dropped=tilted, off_table=off)
 
@@ -416,6 +417,6 @@ class BiPushSpec:
         success = d_p < SUCCESS_POS
         terms = reward_terms(cfg.rewards, pad_face_distance(view), d_p, np.zeros_like(d_p), success, power)
         terms["r_force"] = cfg.force * squeeze_force_term(obs["pad_force"], cfg.squeeze_target, cfg.squeeze_limit)
-        tilted = np.abs(obs["box_quat"][:, 0, 1:3]).max(1) > np.sin(0.35 / 2)
+        tilted = is_tilted(obs["box_quat"][:, 0])
         off = off_table_mask(box, scene.table_x, scene.table_half_width)
         return StepScore(terms=terms, success=success, dropped=tilted, off_table=off)

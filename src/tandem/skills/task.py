@@ -25,6 +25,7 @@ from tandem.envs.batched import BimanualEnv
 from tandem.envs.layout import Layout
 from tandem.skills.base import mirror_observation
 from tandem.skills.starts import load_start_bank
+from tandem.util import SKILL_START_STREAM, random_stream
 
 LEFT, RIGHT = 0, 1
 
@@ -140,7 +141,7 @@ class SkillTask:
         self.obs_dim = self.spec.features(self.view()).shape[1]
 
     def _seed_rngs(self, seed: int) -> None:
-        self._rngs = [np.random.default_rng([seed, 7, i]) for i in range(self.num_envs)]
+        self._rngs = [random_stream(seed, SKILL_START_STREAM, i) for i in range(self.num_envs)]
 
     def _sample(self, ids: np.ndarray) -> None:
         layouts = []

@@ -12,7 +12,7 @@ objects             2x11   per object: present (1), position (3), sin/cos 4 yaw 
                            (3), in bin (1), speed (1)
 goal                2      bin centre (x, y)
 running skills      2x6    per arm: one-hot of the skill it runs now (all zero when free)
-time                1      seconds since the episode began / 20
+time                1      seconds since the episode began / TIME_SCALE (20)
 ==================  =====  =============================================================
 """
 
@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from tandem.config import SceneConfig
+from tandem.envs.batched import PAD_FORCE_SCALE
 from tandem.task.library import SKILLS
 from tandem.task.metrics import in_bin
 
@@ -28,6 +29,9 @@ MAX_OBJECTS = 2
 ARM_DIM = 20
 OBJ_DIM = 11
 TASK_OBS_DIM = 2 * ARM_DIM + MAX_OBJECTS * OBJ_DIM + 2 + 2 * len(SKILLS) + 1
+TIME_SCALE = 20.0
+"""Seconds per unit of the time feature (the two-object time limit), one scale for every
+task so that one scheduler reads them all; shipped schedulers were trained with it."""
 
 
 def task_observation(obs: dict[str, np.ndarray], running: np.ndarray, scene: SceneConfig) -> np.ndarray:
@@ -42,7 +46,7 @@ def task_observation(obs: dict[str, np.ndarray], running: np.ndarray, scene: Sce
             obs["ee_pos"],
             np.sin(yaw)[..., None],
             np.cos(yaw)[..., None],
-            obs["pad_force"][..., None] / 20.0,
+            obs["pad_force"][..., None] / PAD_FORCE_SCALE,
         ],
         -1,
     ).reshape(n, -1)
@@ -65,7 +69,7 @@ def task_observation(obs: dict[str, np.ndarray], running: np.ndarray, scene: Sce
     on = running >= 0
     onehot[np.nonzero(on)[0], np.nonzero(on)[1], running[on]] = 1.0
     return np.concatenate(
-        [arms, objs.reshape(n, -1), goal, onehot.reshape(n, -1), obs["time"][:, None] / 20.0], 1
+        [arms, objs.reshape(n, -1), goal, onehot.reshape(n, -1), obs["time"][:, None] / TIME_SCALE], 1
     ).astype(np.float32)
 
 
