@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
+import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -40,3 +43,47 @@ def git_commit() -> str:
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     return (sha + ("+dirty" if dirty else "")) if sha else "unknown"
+
+
+# ----------------------------------------------------------------------------- files
+def atomic_write(
+    path: str | os.PathLike,
+    data: str | bytes | Callable[[Path], object],
+    *,
+    suffix: str | None = None,
+) -> Path:
+    """Write ``path`` atomically: a reader sees the old file or the new one, never part of one.
+
+    ``data`` is text (written as UTF-8), bytes, or a writer ``data(tmp)`` that creates the file
+    at the path it is given (``lambda p: h5py.File(p, "w")``, ``torch.save(obj, p)``,
+    safetensors' ``save_file(tensors, p)``, ``np.savez(p, ...)``, an SB3 model's ``save(p)``).
+    The temporary file lies beside ``path`` and its name ends in ``suffix`` (default: the suffix
+    of ``path``), so that a writer that picks a format by it (imageio) or appends its own when
+    missing (``np.savez``: pass ``suffix=".npz"``) writes where it is told. The file is synced
+    to disk, made readable by all (0644: outputs are for sharing) and renamed over ``path``; on
+    any error it is removed and ``path`` is left as it was. Returns ``path``.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    end = path.suffix if suffix is None else suffix
+    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=f".tmp{end}")
+    tmp = Path(name)
+    try:
+        if callable(data):
+            os.close(fd)
+            data(tmp)
+            with tmp.open("rb") as f:
+                os.fsync(f.fileno())
+        else:
+            if not isinstance(data, (str, bytes, bytearray, memoryview)):
+                raise TypeError(f"atomic_write({str(path)!r}): data must be str, bytes or a writer, got {type(data)}")
+            with os.fdopen(fd, "wb") as f:
+                f.write(data.encode("utf-8") if isinstance(data, str) else data)
+                f.flush()
+                os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path

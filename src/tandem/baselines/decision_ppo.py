@@ -18,7 +18,6 @@ export and the log truncation on resume. ``ppo.n_steps`` is unused: a rollout is
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +31,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 from tandem.baselines.hrl import DecisionCollector, DecisionEpisode
 from tandem.config import PPOConfig, atomic_write_text
 from tandem.skills.train import _Progress, _truncate_log, export_policy, ppo_kwargs
+from tandem.util import atomic_write
 
 
 class Normaliser:
@@ -206,9 +206,7 @@ def train_decisions(
         atomic_write_text(run_dir / "config.json", json.dumps(config_dict, indent=2, default=str) + "\n")
 
     def save() -> None:
-        tmp = run_dir / "resume" / ".model.tmp.zip"
-        model.save(str(tmp))
-        os.replace(tmp, model_path)
+        atomic_write(model_path, lambda p: model.save(str(p)))
         atomic_write_text(norm_path, json.dumps(normaliser.state()) + "\n")
         export_policy(model, normaliser, run_dir)
 

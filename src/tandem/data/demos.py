@@ -30,7 +30,6 @@ import hashlib
 import json
 import os
 import re
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -40,6 +39,7 @@ import numpy as np
 
 from tandem.task.executor import EpisodeResult, Segment
 from tandem.task.library import BIMANUAL, SKILLS
+from tandem.util import atomic_write
 
 FORMAT = "tandem-demos"
 VERSION = 1
@@ -229,19 +229,15 @@ class DemoWriter:
 
     def _create(self) -> None:
         """A new empty file, written beside the target and renamed into place (never half-made)."""
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.", suffix=".tmp")
-        os.close(fd)
-        try:
+
+        def create(tmp: Path) -> None:
             with h5py.File(tmp, "w") as f:
                 _write_meta(f, self.meta)
                 data = f.create_group("data")
                 data.attrs["total"] = 0
                 data.attrs["attempts"] = 0
-            os.replace(tmp, self.path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+
+        atomic_write(self.path, create)
 
     def _reopen(self) -> tuple[int, int, int]:
         """Check an existing file matches ``meta``, drop cut-off demos, renumber; (total, attempts, next layout)."""

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -26,6 +25,7 @@ from tandem.data.demos import DemoDataset
 from tandem.scheduler.configuration import SchedulerConfig, TrainConfig
 from tandem.scheduler.modeling import NOT_CHOSEN, OMEGA_MASK, SchedulerModel, bc_loss
 from tandem.task.observation import TASK_OBS_DIM
+from tandem.util import atomic_write
 
 
 @dataclass
@@ -168,12 +168,9 @@ def train_scheduler(args: TrainSchedulerArgs, progress: bool = True, meta: dict 
 
 
 def _save(model, opt, epoch: int, out: Path, row: dict) -> None:
-    tmp = out / ".model.tmp.safetensors"
-    save_file({k: v.contiguous() for k, v in model.state_dict().items()}, str(tmp))
-    os.replace(tmp, out / "model.safetensors")
-    tmp = out / "resume" / ".state.tmp.pt"
-    torch.save({"optimizer": opt.state_dict(), "epoch": epoch}, tmp)
-    os.replace(tmp, out / "resume" / "state.pt")
+    state = {k: v.contiguous() for k, v in model.state_dict().items()}
+    atomic_write(out / "model.safetensors", lambda p: save_file(state, str(p)))
+    atomic_write(out / "resume" / "state.pt", lambda p: torch.save({"optimizer": opt.state_dict(), "epoch": epoch}, p))
     path = out / "metrics.csv"
     new = not path.exists()
     with path.open("a", newline="") as f:

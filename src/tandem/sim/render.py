@@ -13,6 +13,7 @@ import mujoco
 import numpy as np
 
 from tandem.sim.backend import PhysicsBackend
+from tandem.util import atomic_write
 
 
 def _make_renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Renderer:
@@ -68,14 +69,12 @@ class SimRenderer:
 
 
 def write_video(path: str | os.PathLike, frames: list[np.ndarray], fps: float) -> Path:
-    """Encode RGB frames as an H.264 MP4 (imageio-ffmpeg); written to a temp file, then moved."""
+    """Encode RGB frames as an H.264 MP4 (imageio-ffmpeg), written atomically."""
     import imageio.v2 as imageio
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    with imageio.get_writer(tmp, fps=fps, codec="libx264", quality=7, macro_block_size=8) as w:
-        for f in frames:
-            w.append_data(f)
-    os.replace(tmp, path)
-    return path
+    def encode(tmp: Path) -> None:
+        with imageio.get_writer(tmp, fps=fps, codec="libx264", quality=7, macro_block_size=8) as w:
+            for f in frames:
+                w.append_data(f)
+
+    return atomic_write(path, encode)

@@ -15,12 +15,13 @@ The file is an ``.npz`` of plain arrays (loaded with ``allow_pickle=False``) wit
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
+
+from tandem.util import atomic_write
 
 BANK_KEYS = (
     "arm_qpos",
@@ -148,9 +149,5 @@ def collect_starts(args: CollectStartsArgs, command: str = "") -> Path:
         "states": int(len(bank["box_mass"])),
     }
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp.npz")
-    np.savez_compressed(tmp, meta=np.array(json.dumps(meta)), **bank)
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, out)
+    atomic_write(out, lambda p: np.savez_compressed(p, meta=np.array(json.dumps(meta)), **bank), suffix=".npz")
     return out

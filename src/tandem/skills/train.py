@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import time
 from pathlib import Path
 
@@ -27,6 +26,7 @@ from tqdm import tqdm
 
 from tandem.config import PPOConfig, atomic_write_text
 from tandem.envs.sb3 import SB3VecEnv
+from tandem.util import atomic_write
 
 INFO_KEYS = ("ever_succeeded", "first_success_step", "off_table")
 
@@ -119,10 +119,7 @@ class _Progress(BaseCallback):
 def export_policy(model: PPO, venv: VecNormalize, run_dir: Path) -> None:
     """Write the actor as safetensors and the observation normalisation as JSON."""
     state = {k: v.detach().cpu().contiguous() for k, v in model.policy.state_dict().items()}
-    tmp = run_dir / ".policy.safetensors.tmp"
-    save_file(state, str(tmp))
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, run_dir / "policy.safetensors")
+    atomic_write(run_dir / "policy.safetensors", lambda p: save_file(state, str(p)))
     rms = venv.obs_rms
     atomic_write_text(
         run_dir / "obs_norm.json",
@@ -183,12 +180,8 @@ def train(task, ppo: PPOConfig, run_dir: str | Path, resume: bool = False, confi
         atomic_write_text(run_dir / "config.json", json.dumps(config_dict, indent=2, default=str) + "\n")
 
     def save() -> None:
-        tmp = run_dir / "resume" / ".model.tmp.zip"
-        model.save(str(tmp))
-        os.replace(tmp, model_path)
-        tmpn = run_dir / "resume" / ".vecnormalize.tmp.pkl"
-        venv.save(str(tmpn))
-        os.replace(tmpn, norm_path)
+        atomic_write(model_path, lambda p: model.save(str(p)))
+        atomic_write(norm_path, lambda p: venv.save(str(p)))
         export_policy(model, venv, run_dir)
 
     remaining = max(0, ppo.total_steps - model.num_timesteps)
