@@ -285,7 +285,8 @@ def box_region(p: np.ndarray, scene: SceneConfig) -> str:
     "shared": within ``SHARED_SLACK`` of the shared region; "near": within ``NEAR_SHARED`` of
     it and in neither one-arm region (both arms slide it in); otherwise "left" or "right": the
     arm whose one-arm region holds it, or that reaches it on its side (y > 0 left), or else
-    just the side it lies on.
+    just the side it lies on. (With each one-arm region on its own arm's side, as in the
+    default scene, all three come to the side of y.)
     """
     sh = scene.shared
     gap = np.hypot(max(sh.x[0] - p[0], 0.0, p[0] - sh.x[1]), max(sh.y[0] - p[1], 0.0, p[1] - sh.y[1]))

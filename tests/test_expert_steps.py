@@ -1,0 +1,237 @@
+"""The expert's decision steps, one by one, on small hand-built states (no simulation)."""
+
+import numpy as np
+import pytest
+
+from tandem.config import SceneConfig
+from tandem.expert.planner import (
+    BI_PICK,
+    BI_PUSH,
+    BI_ROTATE,
+    LIFT_YAW,
+    MAX_REST_S,
+    PUSH,
+    REST_RADIUS,
+    RETRIES,
+    ROTATE,
+    Need,
+    Start,
+    alternative,
+    arms_to_rest,
+    assign_arms,
+    box_region,
+    box_symbols,
+    drop_lone_prealigns,
+    next_steps,
+    open_objects,
+    retry_alternatives,
+    running_work,
+    shared_region_state,
+    single_arm_steps,
+)
+from tandem.skills.task import LEFT, RIGHT, TILT_LIMIT, is_tilted
+
+SCENE = SceneConfig(n_boxes=2)
+"""Shared region x 0.12-0.40, |y| < 0.10; left-only x 0.32-0.48, y 0.22-0.40; bases (0, +-0.6)."""
+REST = np.array([[0.0, 0.137, 0.28], [0.0, -0.137, 0.28]])
+BOTH_FREE = np.array([True, True])
+NEITHER_FAR = np.array([False, False])
+
+
+def _tilt_quat(angle: float) -> np.ndarray:
+    """A box rolled by ``angle`` about x, (w, x, y, z)."""
+    return np.array([np.cos(angle / 2), np.sin(angle / 2), 0.0, 0.0])
+
+
+# ------------------------------------------------------------------ rest before one-arm skills
+def test_arm_far_from_rest_waits_until_max_rest_then_goes_on():
+    far_left = REST + np.array([[0.0, 0.0, -(REST_RADIUS + 0.05)], [0.0, 0.0, -(REST_RADIUS - 0.05)]])
+    waiting = np.array([True, True])
+    far, since = arms_to_rest(far_left, REST, waiting, np.full(2, np.inf), time=1.0)
+    assert far.tolist() == [True, False]  # only the left pad is beyond REST_RADIUS
+    assert since.tolist() == [1.0, np.inf]  # its wait began now
+    far, since = arms_to_rest(far_left, REST, waiting, since, time=1.0 + MAX_REST_S - 0.1)
+    assert far.tolist() == [True, False] and since[0] == 1.0  # still within MAX_REST_S of the start
+    far, _ = arms_to_rest(far_left, REST, waiting, since, time=1.0 + MAX_REST_S)
+    assert far.tolist() == [False, False]  # waited long enough: it goes on from where it is
+
+
+def test_rest_timer_restarts_when_the_arm_stops_waiting():
+    far_pads = REST + np.array([0.0, 0.0, -0.3])
+    _, since = arms_to_rest(far_pads, REST, np.array([True, True]), np.array([0.5, 0.5]), time=3.0)
+    assert since.tolist() == [0.5, 0.5]  # timed from when each wait began
+    far, since = arms_to_rest(far_pads, REST, np.array([False, True]), since, time=3.0)
+    assert since.tolist() == [np.inf, 0.5]  # the left arm runs a skill: its timer is off
+    assert far.tolist() == [True, False]
+
+
+# ------------------------------------------------------------------ symbolic state
+@pytest.mark.parametrize(
+    ("p", "region"),
+    [
+        ((0.25, 0.00), "shared"),
+        ((0.25, 0.13), "shared"),  # 3 cm outside: within SHARED_SLACK
+        ((0.20, 0.19), "near"),  # 9 cm outside, in no one-arm region
+        ((0.20, -0.19), "near"),
+        ((0.35, 0.23), "left"),  # as close outside, but in the left-only region
+        ((0.35, -0.23), "right"),
+        ((-0.20, 0.30), "left"),  # the left arm reaches it
+        ((-0.20, -0.30), "right"),
+        ((0.75, 0.05), "left"),  # beyond both arms' reach: by its side
+    ],
+)
+def test_box_region(p, region):
+    assert box_region(np.array(p), SCENE) == region
+
+
+def test_box_symbols_alignment_and_done():
+    pos = np.array([[0.25, 0.0, 0.07], [0.40, 0.30, 0.07], [-0.30, 0.0, 0.08], [0.25, 0.0, 0.07]])
+    yaw = np.array([LIFT_YAW - 0.01, LIFT_YAW + 0.01, 0.5, -(LIFT_YAW - 0.01)])
+    size = np.full((4, 3), 0.14)
+    quat = np.array([_tilt_quat(0.0), _tilt_quat(TILT_LIMIT - 0.05), _tilt_quat(0.0), _tilt_quat(TILT_LIMIT + 0.05)])
+    region, aligned, done = box_symbols(pos, yaw, size, quat, SCENE)
+    assert region == ["shared", "left", "right", "shared"]
+    assert aligned.tolist() == [True, False, False, True]
+    assert done.tolist() == [False, False, True, True]  # in the bin; knocked onto an edge
+
+
+def test_is_tilted_reads_roll_and_pitch_not_yaw():
+    yawed = np.array([np.cos(0.5), 0.0, 0.0, np.sin(0.5)])  # 1 rad about z
+    pitched = np.array([np.cos(0.2), 0.0, np.sin(0.2), 0.0])  # 0.4 rad about y
+    assert is_tilted(np.stack([yawed, pitched, _tilt_quat(0.3)])).tolist() == [False, True, False]
+
+
+def test_running_work_claims_the_busy_arms_objects():
+    claimed, pushing = running_work(np.array([False, True]), np.array([PUSH, -1]), np.array([1, 0]))
+    assert claimed == {1} and pushing  # the free arm's stale object is not claimed
+    claimed, pushing = running_work(np.array([True, False]), np.array([PUSH, ROTATE]), np.array([0, 1]))
+    assert claimed == {1} and not pushing  # a free arm's old push is over
+
+
+def test_open_objects_keeps_priority_order_and_the_single_arms_reach():
+    pos = np.array([[0.20, -0.19, 0.07], [0.40, -0.30, 0.07], [0.40, 0.30, 0.07], [0.25, 0.0, 0.07]])
+    region = ["near", "right", "left", "shared"]
+    done = np.array([False, False, False, True])
+    order = np.array([2, 3, 1, 0])
+    assert open_objects(order, done, region, pos, SCENE, single_arm=False) == [2, 1, 0]
+    assert open_objects(order, done, region, pos, SCENE, single_arm=True) == [1, 0]  # not the left one
+    far_near = pos.copy()
+    far_near[0] = [0.20, 0.19, 0.07]  # just outside the shared region on the left, beyond the right arm's reach
+    assert open_objects(order, done, region, far_near, SCENE, single_arm=True) == [1]
+
+
+def test_shared_region_state():
+    assert shared_region_state(["left", "right"], pushing=False) == (False, False)
+    assert shared_region_state(["left", "right"], pushing=True) == (False, True)  # a box on its way
+    assert shared_region_state(["left", "shared"], pushing=False) == (True, True)
+    assert shared_region_state(["near", "right"], pushing=False) == (False, True)  # a box just outside
+
+
+# ------------------------------------------------------------------ what each object needs
+def _steps(region, aligned, crowded=(), tries=None, pushing=False, prealign=False):
+    todo = list(range(len(region)))
+    in_shared, shared_busy = shared_region_state(region, pushing)
+    return next_steps(
+        todo, region, np.array(aligned), set(crowded), tries or {}, pushing, in_shared, shared_busy, prealign
+    )
+
+
+def test_next_steps_one_box_at_a_time_into_the_shared_region():
+    # the first box in an arm's region is pushed in by that arm; the second waits
+    assert _steps(["right", "left"], [True, True]) == {0: Need(PUSH, RIGHT), 1: None}
+    # ... or, pre-aligning, is turned by its own arm if it needs it
+    assert _steps(["right", "left"], [True, False], prealign=True) == {0: Need(PUSH, RIGHT), 1: Need(ROTATE, LEFT)}
+    assert _steps(["right", "left"], [True, False]) == {0: Need(PUSH, RIGHT), 1: None}  # not this episode
+    assert _steps(["right", "left"], [True, True], prealign=True) == {0: Need(PUSH, RIGHT), 1: None}
+    assert _steps(["right", "left"], [True, False], prealign=True, tries={(1, ROTATE): RETRIES}) == {
+        0: Need(PUSH, RIGHT),
+        1: None,
+    }
+    # no push while a box is in the shared region or being pushed there
+    assert _steps(["left", "shared"], [True, True]) == {0: None, 1: Need(BI_PICK, None)}
+    assert _steps(["left"], [True], pushing=True) == {0: None}
+
+
+def test_next_steps_near_the_shared_region_both_arms_slide_it_in():
+    assert _steps(["near", "right"], [True, True]) == {0: Need(BI_PUSH, None), 1: None}
+    assert _steps(["shared", "near"], [True, True]) == {0: Need(BI_PICK, None), 1: None}  # waits
+    assert _steps(["near"], [True], pushing=True) == {0: None}
+    assert _steps(["near", "near"], [True, True]) == {0: Need(BI_PUSH, None), 1: None}  # one at a time
+
+
+def test_next_steps_in_the_shared_region_clear_turn_lift():
+    assert _steps(["shared"], [False], crowded=[0]) == {0: Need(BI_PUSH, None)}
+    assert _steps(["shared"], [False], crowded=[0], tries={(0, BI_PUSH): RETRIES}) == {0: Need(BI_ROTATE, None)}
+    assert _steps(["shared"], [False]) == {0: Need(BI_ROTATE, None)}
+    assert _steps(["shared"], [True]) == {0: Need(BI_PICK, None)}
+
+
+def test_prealigns_are_dropped_without_a_push():
+    needs = {0: Need(ROTATE, RIGHT), 1: Need(BI_ROTATE, None)}
+    assert drop_lone_prealigns(needs, pushing=False) == {0: None, 1: Need(BI_ROTATE, None)}
+    assert drop_lone_prealigns(needs, pushing=True) == needs
+    beside_push = {0: Need(ROTATE, RIGHT), 1: Need(PUSH, LEFT)}
+    assert drop_lone_prealigns(beside_push, pushing=False) == beside_push
+
+
+def test_alternatives_of_a_skill_that_fell_short():
+    assert alternative(Need(BI_PUSH, None), "shared", 0.05) == Need(PUSH, LEFT)  # by the arm on its side
+    assert alternative(Need(BI_PUSH, None), "shared", -0.05) == Need(PUSH, RIGHT)
+    assert alternative(Need(BI_ROTATE, None), "shared", 0.05) == Need(ROTATE, RIGHT)
+    assert alternative(Need(PUSH, LEFT), "near", 0.15) == Need(BI_PUSH, None)
+    assert alternative(Need(PUSH, LEFT), "left", 0.3) is None
+    assert alternative(Need(BI_PICK, None), "shared", 0.0) is None
+
+
+def test_retry_alternatives_take_turns():
+    needs = {0: Need(BI_ROTATE, None), 1: None}
+    y = np.array([0.0, 0.3])
+    assert retry_alternatives(needs, {(0, BI_ROTATE): RETRIES - 1}, ["shared", "left"], y) == needs
+    turned = {0: Need(ROTATE, RIGHT), 1: None}
+    assert retry_alternatives(needs, {(0, BI_ROTATE): RETRIES}, ["shared", "left"], y) == turned
+    # the alternative fell short as often: back to the first skill, then the alternative again
+    even = {(0, BI_ROTATE): RETRIES, (0, ROTATE): RETRIES}
+    assert retry_alternatives(needs, even, ["shared", "left"], y) == needs
+    ahead = {(0, BI_ROTATE): RETRIES + 1, (0, ROTATE): RETRIES}
+    assert retry_alternatives(needs, ahead, ["shared", "left"], y) == turned
+
+
+def test_single_arm_steps_do_what_one_arm_can():
+    needs = {0: Need(BI_PUSH, None), 1: Need(BI_ROTATE, None), 2: Need(BI_PICK, None), 3: None, 4: Need(PUSH, LEFT)}
+    assert single_arm_steps(needs) == {0: Need(PUSH, RIGHT), 1: Need(ROTATE, RIGHT), 4: Need(PUSH, RIGHT)}
+
+
+# ------------------------------------------------------------------ which arm starts what
+def test_assign_a_bimanual_step_needs_both_arms():
+    needs = {0: Need(BI_ROTATE, None), 1: Need(PUSH, RIGHT)}
+    assert assign_arms([0, 1], needs, BOTH_FREE, NEITHER_FAR, False, True) == [Start(BI_ROTATE, 0, None)]
+    # one arm busy: the bimanual step waits, the next object's push goes ahead
+    assert assign_arms([0, 1], needs, np.array([False, True]), NEITHER_FAR, False, True) == [Start(PUSH, 1, RIGHT)]
+    # an arm already given a step: the bimanual step waits
+    needs = {1: Need(PUSH, RIGHT), 0: Need(BI_ROTATE, None)}
+    assert assign_arms([1, 0], needs, BOTH_FREE, NEITHER_FAR, False, True) == [Start(PUSH, 1, RIGHT)]
+
+
+def test_assign_one_arm_steps_in_parallel_and_one_per_arm():
+    needs = {0: Need(PUSH, LEFT), 1: Need(ROTATE, RIGHT), 2: Need(PUSH, RIGHT)}
+    got = assign_arms([0, 1, 2], needs, BOTH_FREE, NEITHER_FAR, False, True)
+    assert got == [Start(PUSH, 0, LEFT), Start(ROTATE, 1, RIGHT)]
+    # a busy arm is given nothing
+    assert assign_arms([0, 1], needs, np.array([False, True]), NEITHER_FAR, False, True) == [Start(ROTATE, 1, RIGHT)]
+    # sequential: the first only, and nothing while an arm is busy
+    assert assign_arms([0, 1, 2], needs, BOTH_FREE, NEITHER_FAR, True, True) == [Start(PUSH, 0, LEFT)]
+    assert assign_arms([1], needs, np.array([False, True]), NEITHER_FAR, True, True) == []
+
+
+def test_assign_an_arm_far_from_rest_waits():
+    needs = {0: Need(PUSH, LEFT), 1: Need(PUSH, LEFT), 2: Need(ROTATE, RIGHT)}
+    far_left = np.array([True, False])
+    # the left arm waits (back to rest) and takes no later object either; the right arm goes on
+    assert assign_arms([0, 1, 2], needs, BOTH_FREE, far_left, False, True) == [Start(ROTATE, 2, RIGHT)]
+    # an arm waiting to get back to rest holds up a bimanual step of a later object too
+    assert assign_arms([0, 1], {0: Need(PUSH, LEFT), 1: Need(BI_ROTATE, None)}, BOTH_FREE, far_left, False, True) == []
+    # before a lift both wait while a pad is away from rest, unless told not to
+    lift = {0: Need(BI_PICK, None)}
+    assert assign_arms([0], lift, BOTH_FREE, far_left, False, True) == []
+    assert assign_arms([0], lift, BOTH_FREE, far_left, False, False) == [Start(BI_PICK, 0, None)]
+    assert assign_arms([0], {0: Need(BI_ROTATE, None)}, BOTH_FREE, far_left, False, True) == [Start(BI_ROTATE, 0, None)]
