@@ -2,8 +2,29 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
+import tempfile
+from collections.abc import Callable
 from pathlib import Path
+
+import numpy as np
+
+# ----------------------------------------------------------------------------- random streams
+# A seeded random stream is ``default_rng([seed, TAG, index])``: the tag keeps the streams of
+# different users of one seed apart. (Task layouts use their own ``(split seed, seed, index)``
+# streams: ``tandem.task.layouts.SPLIT_SEEDS``; an env's physics draws are ``(seed, env)``.)
+SKILL_START_STREAM = 7
+"""Tag of a skill task's start and goal draws, one stream per env: ``(seed, 7, env)``."""
+EXPERT_STREAM = 13
+"""Tag of the expert's per-episode choices (style, omega): ``(seed, 13, episode)``."""
+HRL_LAYOUT_STREAM = 17
+"""Tag of hrl's training-layout draws, one stream per batch: ``(seed, 17, batch)``."""
+
+
+def random_stream(seed: int, tag: int, index: int) -> np.random.Generator:
+    """The random stream ``(seed, tag, index)``; ``tag`` is one of the ``*_STREAM`` tags above."""
+    return np.random.default_rng([int(seed), tag, int(index)])
 
 
 def git_commit() -> str:
@@ -22,3 +43,47 @@ def git_commit() -> str:
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     return (sha + ("+dirty" if dirty else "")) if sha else "unknown"
+
+
+# ----------------------------------------------------------------------------- files
+def atomic_write(
+    path: str | os.PathLike,
+    data: str | bytes | Callable[[Path], object],
+    *,
+    suffix: str | None = None,
+) -> Path:
+    """Write ``path`` atomically: a reader sees the old file or the new one, never part of one.
+
+    ``data`` is text (written as UTF-8), bytes, or a writer ``data(tmp)`` that creates the file
+    at the path it is given (``lambda p: h5py.File(p, "w")``, ``torch.save(obj, p)``,
+    safetensors' ``save_file(tensors, p)``, ``np.savez(p, ...)``, an SB3 model's ``save(p)``).
+    The temporary file lies beside ``path`` and its name ends in ``suffix`` (default: the suffix
+    of ``path``), so that a writer that picks a format by it (imageio) or appends its own when
+    missing (``np.savez``: pass ``suffix=".npz"``) writes where it is told. The file is synced
+    to disk, made readable by all (0644: outputs are for sharing) and renamed over ``path``; on
+    any error it is removed and ``path`` is left as it was. Returns ``path``.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    end = path.suffix if suffix is None else suffix
+    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=f".tmp{end}")
+    tmp = Path(name)
+    try:
+        if callable(data):
+            os.close(fd)
+            data(tmp)
+            with tmp.open("rb") as f:
+                os.fsync(f.fileno())
+        else:
+            if not isinstance(data, (str, bytes, bytearray, memoryview)):
+                raise TypeError(f"atomic_write({str(path)!r}): data must be str, bytes or a writer, got {type(data)}")
+            with os.fdopen(fd, "wb") as f:
+                f.write(data.encode("utf-8") if isinstance(data, str) else data)
+                f.flush()
+                os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path

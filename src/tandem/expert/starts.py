@@ -8,7 +8,6 @@ are :mod:`tandem.skills.start_bank` (the skill layer reads banks, this layer wri
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,7 +21,7 @@ from tandem.task.executor import Executor
 from tandem.task.layouts import task_layouts
 from tandem.task.library import SkillLibrary
 from tandem.task.spec import check_objects
-from tandem.util import git_commit
+from tandem.util import atomic_write, git_commit
 
 
 @dataclass
@@ -96,9 +95,5 @@ def collect_starts(args: CollectStartsArgs, command: str = "") -> Path:
         "states": int(len(bank["box_mass"])),
     }
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp.npz")
-    np.savez_compressed(tmp, meta=np.array(json.dumps(meta)), **bank)
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, out)
+    atomic_write(out, lambda p: np.savez_compressed(p, meta=np.array(json.dumps(meta)), **bank), suffix=".npz")
     return out

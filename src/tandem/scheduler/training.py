@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,6 +26,7 @@ from tandem.scheduler.configuration import SchedulerConfig, TrainConfig
 from tandem.scheduler.modeling import SchedulerModel, bc_loss, not_chosen, omega_mask
 from tandem.skills import registry
 from tandem.task.observation import task_obs_dim
+from tandem.util import atomic_write
 
 
 @dataclass
@@ -169,12 +169,9 @@ def train_scheduler(args: TrainSchedulerArgs, progress: bool = True, meta: dict 
 
 
 def _save(model, opt, epoch: int, out: Path, row: dict) -> None:
-    tmp = out / ".model.tmp.safetensors"
-    save_file({k: v.contiguous() for k, v in model.state_dict().items()}, str(tmp))
-    os.replace(tmp, out / "model.safetensors")
-    tmp = out / "resume" / ".state.tmp.pt"
-    torch.save({"optimizer": opt.state_dict(), "epoch": epoch}, tmp)
-    os.replace(tmp, out / "resume" / "state.pt")
+    state = {k: v.contiguous() for k, v in model.state_dict().items()}
+    atomic_write(out / "model.safetensors", lambda p: save_file(state, str(p)))
+    atomic_write(out / "resume" / "state.pt", lambda p: torch.save({"optimizer": opt.state_dict(), "epoch": epoch}, p))
     path = out / "metrics.csv"
     new = not path.exists()
     with path.open("a", newline="") as f:

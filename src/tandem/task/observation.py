@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tandem.config import MAX_BOXES, SceneConfig
+from tandem.envs.batched import PAD_FORCE_SCALE
 from tandem.skills import registry
 from tandem.task.metrics import in_bin
 from tandem.task.spec import TIME_SCALE_S
@@ -42,8 +43,6 @@ OBJ_FIELDS = {
     "speed": slice(10, 11),
 }
 """The entries of one object slot."""
-PAD_FORCE_SCALE_N = 20.0
-"""Pad forces are observed divided by this, N."""
 
 
 @dataclass(frozen=True)
@@ -113,7 +112,7 @@ def task_observation(obs: dict[str, np.ndarray], running: np.ndarray, scene: Sce
             obs["ee_pos"],
             np.sin(yaw)[..., None],
             np.cos(yaw)[..., None],
-            obs["pad_force"][..., None] / PAD_FORCE_SCALE_N,
+            obs["pad_force"][..., None] / PAD_FORCE_SCALE,
         ],
         -1,
     ).reshape(n, -1)
