@@ -347,13 +347,17 @@ class RLScratchRunner:
         obs = env.observe()
         max_stage = object_stage(obs["box_pos"], obs["box_yaw"], obs["box_size"], scene)
         done = np.zeros(n, dtype=bool)
+        fault = np.zeros(n, dtype=bool)
         success_time = np.full(n, np.nan)
         for step in range(int(round(self.time_limit / env.dt))):
             view = make_view(spec, obs, goal, env.target_pos, env.target_yaw, False)
             pos, yaw = spec.targets(view, self.policy.act(spec.features(view)))
             env.set_targets(pos, yaw)
-            power, _ = env.step()
+            power, physics_error = env.step()
             obs = env.observe()
+            # A physics fault resets that env to a fresh layout: its episode ends here, failed.
+            fault |= physics_error & ~done
+            done |= fault
             spec.score(make_view(spec, obs, goal, env.target_pos, env.target_yaw, False), power.sum(1))
             stage = object_stage(obs["box_pos"], obs["box_yaw"], obs["box_size"], scene)
             max_stage = np.where(done[:, None], max_stage, np.maximum(max_stage, stage))
@@ -365,7 +369,11 @@ class RLScratchRunner:
             if done.all():
                 break
         cp = completion_progress(max_stage)
-        ed = np.where(done, success_time, self.time_limit)
+        success = done & ~fault
+        ed = np.where(success, success_time, self.time_limit)
         return [
-            EpisodeResult(success=bool(done[e]), cp=float(cp[e]), ed=float(ed[e]), schedule=[[], []]) for e in range(n)
+            EpisodeResult(
+                success=bool(success[e]), cp=float(cp[e]), ed=float(ed[e]), schedule=[[], []], fault=bool(fault[e])
+            )
+            for e in range(n)
         ]

@@ -76,7 +76,8 @@ def evaluate(args: EvalArgs, library: SkillLibrary | None = None, progress: bool
         sr = float(np.mean([r.success for r in results]))
         cp = float(np.mean([r.cp for r in results]))
         ed = float(np.mean([r.ed for r in results]))
-        per_seed.append({"seed": seed, "sr": sr, "cp": cp, "ed": ed})
+        faults = int(sum(r.fault for r in results))
+        per_seed.append({"seed": seed, "sr": sr, "cp": cp, "ed": ed, "faults": faults})
         for i, r in enumerate(results):
             records.append(
                 {
@@ -85,6 +86,7 @@ def evaluate(args: EvalArgs, library: SkillLibrary | None = None, progress: bool
                     "success": r.success,
                     "cp": r.cp,
                     "ed": r.ed,
+                    "fault": r.fault,
                     "schedule": [[dataclasses.asdict(s) for s in lane] for lane in r.schedule],
                 }
             )
@@ -112,6 +114,7 @@ def summarise(args: EvalArgs, per_seed: list[dict]) -> dict:
         "sr": stat("sr"),
         "cp": stat("cp"),
         "ed": stat("ed"),
+        "faults": int(sum(p.get("faults", 0) for p in per_seed)),
         "per_seed": per_seed,
     }
 

@@ -55,7 +55,9 @@ class GenDemosArgs:
 
 
 def keep(result: EpisodeResult, mode: Mode) -> bool:
-    """Whether an expert rollout becomes a demo."""
+    """Whether an expert rollout becomes a demo (never one that ended on a physics fault)."""
+    if result.fault:
+        return False
     if mode is Mode.SINGLE_ARM:
         return any(hi >= SINGLE_ARM_STAGE > lo for hi, lo in zip(result.max_stage, result.start_stage, strict=True))
     return result.success
@@ -87,7 +89,7 @@ def generate(args: GenDemosArgs, library: SkillLibrary | None = None, progress: 
     writer = DemoWriter(args.out, meta)
     start_total, t0 = writer.total, time.time()
     bar = tqdm(total=args.n, initial=writer.total, desc="demos", unit="demo", disable=not progress)
-    attempts = 0
+    attempts = faults = 0
     # Layouts continue past the last one the file kept (a resume may retry the failed ones
     # after it: the same layouts and expert seeds, so the same outcome).
     first = writer.next_layout_index
@@ -109,6 +111,7 @@ def generate(args: GenDemosArgs, library: SkillLibrary | None = None, progress: 
         kept = kept[:room]
         writer.append([r for r, _ in kept], [i for _, i in kept], attempts=len(results))
         attempts += len(results)
+        faults += sum(r.fault for r in results)
         made = writer.total - start_total
         minutes = (time.time() - t0) / 60
         bar.update(len(kept))
@@ -125,6 +128,7 @@ def generate(args: GenDemosArgs, library: SkillLibrary | None = None, progress: 
         "file": args.out,
         "demos": writer.total,
         "attempts": writer.attempts,
+        "faults": faults,
         "new_demos": writer.total - start_total,
         "minutes": minutes,
         "demos_per_min": (writer.total - start_total) / max(minutes, 1e-9),

@@ -156,6 +156,26 @@ def table_html(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def faults_html(rows: list[dict]) -> str:
+    """Physics faults per method and task: episodes that ended because the simulation diverged
+    (counted as failures in SR, never replaced by a new layout)."""
+    if not rows:
+        return ""
+    cells = []
+    for r in rows:
+        n = int(r.get("episodes", 0)) * int(r.get("seeds", 0))
+        faults = r.get("faults")
+        shown = "not counted (older eval)" if faults is None else f"{int(faults)} of {n}"
+        cells.append(f"<tr><td>{_e(r['method'])}</td><td>{_e(r['objects'])}</td><td>{_e(shown)}</td></tr>")
+    total = sum(int(r.get("faults") or 0) for r in rows)
+    return (
+        "<h2>Physics faults</h2><p>Episodes that ended because the simulation diverged; each counts as "
+        f"a failure ({total} in all).</p>"
+        '<table id="faults"><thead><tr><th>method</th><th>objects</th><th>faulted episodes</th></tr></thead>'
+        f"<tbody>{''.join(cells)}</tbody></table>"
+    )
+
+
 def _timing_html(root: Path) -> str:
     path = root / "reproduce.json"
     if not path.is_file():
@@ -248,6 +268,7 @@ def build_report(results_dir: str | Path, command: str | None = None, commit: st
         "paper: Wan et al., Table 1 (mean ± std over 100 rollouts).</p>",
         table_html(rows) if rows else "<p>No eval results yet.</p>",
         f"<p>{links}</p>" if links else "",
+        faults_html(rows),
         ("<h2>Bar charts</h2>" + "".join(bars)) if bars else "",
         _gantt_html(root),
         _videos_html(root),

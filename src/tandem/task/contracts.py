@@ -63,7 +63,8 @@ class Segment:
     start: float
     end: float
     outcome: str
-    """success, timeout, dropped, off_table, preempted (a wait cut short) or unfinished."""
+    """success, timeout, dropped, off_table, preempted (a wait cut short), unfinished, or
+    physics_error (the simulation diverged: the episode ended there, see ``EpisodeResult.fault``)."""
 
 
 @dataclass
@@ -81,3 +82,6 @@ class EpisodeResult:
     """Per object, the highest task stage it reached (``tandem.task.metrics``)."""
     start_stage: tuple[int, ...] = ()
     """Per object, its task stage at the start of the episode."""
+    fault: bool = False
+    """The physics diverged during the episode: it ended there as a failure (``ed`` is the time
+    limit, ``cp`` counts the stages reached before the fault), never replaced by a new layout."""

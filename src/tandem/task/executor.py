@@ -19,6 +19,11 @@ Rules for invalid choices (never a crash):
 
 A skill ends on success (its own criterion, on the dimensions omega sets), on its timeout, or
 on failure (object dropped or off the table); the outcome is recorded in the schedule.
+
+A physics fault (the simulation diverged; the batched env resets that simulation and flags it)
+ends that env's episode at once as a failure: its running segments end with outcome
+``physics_error``, its stages stay those reached before the fault, and its result says
+``fault=True``. The other envs go on untouched.
 """
 
 from __future__ import annotations
@@ -44,6 +49,8 @@ WAIT_CLEARANCE = 0.06
 """A waiting pad lower than this under its rest pose (m) first rises and backs out sideways."""
 WAIT_OUT_STEP = 0.03
 """How far out (towards its own arm, along y) a rising waiting pad's target leads it, m."""
+FAULT = "physics_error"
+"""The outcome of segments that a physics fault cut short."""
 HIDDEN_AXIS = {"box_x": 0, "box_y": 1}
 """Which coordinate of the object's position fills each kind of hidden omega entry."""
 
@@ -130,6 +137,7 @@ class Executor:
         self.success = np.zeros(n, dtype=bool)
         self.success_time = np.full(n, np.nan)
         self.physics_error = np.zeros(n, dtype=bool)  # [N]: blew up (and was reset) in the last step
+        self.fault = np.zeros(n, dtype=bool)  # [N]: the episode ended on a physics fault
         self.obs = env.observe()
         obs = self.obs
         # [N, K]: the highest stage each object reached so far (frozen once its episode is done).
@@ -182,6 +190,11 @@ class Executor:
         self._act(self.obs)
         _, self.physics_error = env.step()
         obs = self.obs = env.observe()
+        fault = self.physics_error & ~self.done
+        if fault.any():  # the env was reset to a fresh layout: this episode ends here, failed
+            self._close_all(np.flatnonzero(fault), (step + 1) * dt, self.segments, FAULT)
+            self.fault |= fault
+            self.done |= fault
         self.history.push(task_observation(obs, self.skill, self.scene))
         if self.low_level_every and step % self.low_level_every == 0:
             flat = task_observation(obs, self.skill, self.scene)
@@ -213,6 +226,7 @@ class Executor:
                 low_level=np.stack(self.low[e]) if self.low[e] else None,
                 max_stage=tuple(int(m) for m in self.max_stage[e]),
                 start_stage=tuple(int(m) for m in self.start_stage[e]),
+                fault=bool(self.fault[e]),
             )
             for e in range(self.num_envs)
         ]
