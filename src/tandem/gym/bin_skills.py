@@ -188,7 +188,7 @@ class BinSkillsTask:
         t0 = ex.step_index
         while True:
             ex.step()
-            success = ex.done.copy()
+            success = ex.success.copy()  # a fault ends an episode too (ex.done), not as a success
             physics = ex.physics_error.copy()
             limit = (ex.step_index - self.episode_start) >= self.max_episode_steps
             ended = success | physics | limit

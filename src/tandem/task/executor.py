@@ -180,6 +180,7 @@ class Executor:
         self.success[ids] = False
         self.success_time[ids] = np.nan
         self.physics_error[ids] = False
+        self.fault[ids] = False
         obs = self.obs = env.observe()
         stage = object_stage(obs["box_pos"][ids], obs["box_yaw"][ids], obs["box_size"][ids], self.scene)
         self.max_stage[ids] = stage
