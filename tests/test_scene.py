@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from tandem.config import REGIONS, PhysicsConfig, SceneConfig
-from tandem.control.osc import hinge_jacobian, orientation_error, yaw_down_rotation
+from tandem.control.ik import solve_pad_pose
 from tandem.sim import constants as C
 from tandem.sim.panda import LINKS, link_reflections
 from tandem.sim.scene import box_inertia, build_model
@@ -169,33 +169,12 @@ def test_home_poses_are_mirror_images_with_pads_down(model):
 
 
 # ---------------------------------------------------------------- reachability
-def _ik(model, data, arm, pos, yaw, iters=150, damping=0.05):
-    """Damped least squares IK for a pad pose (flange down); True when it converged."""
-    jid, qadr, _ = _arm_ids(model, arm)
-    site = model.site(C.ee_site(arm)).id
-    home = np.asarray(C.HOME_RIGHT) * (MIRROR if arm == "left" else 1.0)
-    data.qpos[qadr] = home
-    rot_t = yaw_down_rotation(np.asarray(yaw))
-    for _ in range(iters):
-        mujoco.mj_kinematics(model, data)
-        p = data.site_xpos[site]
-        r = data.site_xmat[site].reshape(3, 3)
-        e = np.concatenate([pos - p, orientation_error(rot_t, r)])
-        if np.linalg.norm(e[:3]) < 0.005 and np.linalg.norm(e[3:]) < 0.05:
-            return True
-        jac = hinge_jacobian(data.xaxis[jid], data.xanchor[jid], p)
-        e = e * min(1.0, 0.2 / np.linalg.norm(e))  # bounded steps
-        dq = jac.T @ np.linalg.solve(jac @ jac.T + damping**2 * np.eye(6), e)
-        data.qpos[qadr] = np.clip(data.qpos[qadr] + dq, LO, HI)
-    return False
-
-
 YAWS = np.linspace(-np.pi / 2, np.pi / 2, 5)
 
 
 def _reachable(model, data, arm, xy, yaws=YAWS):
     pos = np.array([xy[0], xy[1], 0.07])
-    return any(_ik(model, data, arm, pos, yaw) for yaw in yaws)
+    return any(solve_pad_pose(model, data, arm, pos, yaw) for yaw in yaws)
 
 
 def test_ik_helper_finds_home_and_rejects_far_points(model):

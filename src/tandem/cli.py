@@ -43,6 +43,8 @@ def _scene(cmd: SceneCmd) -> None:
     for name in ("left_only", "right_only", "shared"):
         r = cmd.scene.region(name)
         print(f"  region {name:10s} x={r.x} y={r.y}")
+    for i, xy in enumerate(cmd.scene.staging_slots):
+        print(f"  staging slot {i} at (x, y) = {xy}")
     if cmd.plot:
         from tandem.viz.scene_plot import plot_scene
 

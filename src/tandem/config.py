@@ -108,6 +108,21 @@ class SceneConfig:
     """Table region reachable by both arms, where bimanual skills start."""
     reach_radius: float = 0.78
     """Horizontal reach of an end-effector at pushing height from its arm's base, m."""
+    staging_slots: tuple[tuple[float, float], ...] = ((0.14, 0.0), (0.51, 0.0))
+    """Centres (x, y) of the staging slots, m, in order of x (slot 0 nearest the bin): places
+    where two boxes of the full ``box_footprint`` range stand at once, each graspable by the
+    bimanual skills with the other still there. They lie on y = 0, packed along x, so that no
+    pad squeezes between them (pads grasp the y faces). Slot 1 lies outside ``shared``, whose
+    0.28 m of x cannot hold two 0.30 m boxes. Validated here: slots at least ``slot_spacing``
+    apart (a box at any yaw beside an aligned one), the first clear of the bin and the last on
+    the table for a box at any yaw. Checked by inverse kinematics on the grasp poses (pad at the
+    middle of each y face, at grasp height, touching and opened) with the other slot's box in
+    place, in tests/test_slots.py; measured there, both arms reach those poses for every box up
+    to x = 0.52 at any yaw. Two boxes both turned far from a lifting yaw may not fit side by
+    side (two of the largest at 45 deg need 0.43 m)."""
+    staging_gap: float = 0.005
+    """Least free space, m, left by the staging-slot rules: between a box at any yaw in one
+    slot and an aligned box in the next, and between a box at any yaw and the bin wall."""
 
     def __post_init__(self) -> None:
         _check(self.arm_base_y > 0.1, "scene.arm_base_y", self.arm_base_y, "> 0.1 m")
@@ -146,11 +161,62 @@ class SceneConfig:
             self.shared,
             "a region symmetric about y = 0",
         )
+        self._check_slots()
+
+    def _check_slots(self) -> None:
+        slots = self.staging_slots
+        _check(
+            len(slots) >= 2 and all(len(s) == 2 for s in slots),
+            "scene.staging_slots",
+            slots,
+            "at least two (x, y) pairs",
+        )
+        # JSON gives lists: keep a hashable tuple of float pairs.
+        object.__setattr__(self, "staging_slots", tuple((float(x), float(y)) for x, y in slots))
+        slots = self.staging_slots
+        _check(self.staging_gap >= 0, "scene.staging_gap", self.staging_gap, ">= 0 m")
+        xs = [float(s[0]) for s in slots]
+        _check(
+            all(float(s[1]) == 0.0 for s in slots),
+            "scene.staging_slots",
+            slots,
+            "slots on y = 0 (mirror symmetry; packed along x, so no pad squeezes between two boxes)",
+        )
+        spacing = self.slot_spacing
+        _check(
+            all(b - a >= spacing - 1e-12 for a, b in zip(xs[:-1], xs[1:], strict=True)),
+            "scene.staging_slots",
+            slots,
+            f"slots in order of x, each at least {spacing:.4f} m beyond the last (a box of the largest "
+            f"footprint at any yaw beside an aligned one, scene.staging_gap = {self.staging_gap} m apart)",
+        )
+        r = self.box_radius_max
+        near = self.bin_center[0] + self.bin_inner / 2 + self.bin_wall_thickness + self.staging_gap + r
+        _check(
+            xs[0] >= near - 1e-12,
+            "scene.staging_slots",
+            slots,
+            f"slot x >= {near:.4f} m: a box of the largest footprint at any yaw clear of the bin by "
+            f"scene.staging_gap = {self.staging_gap} m",
+        )
+        far = self.table_x[1] - r
+        _check(xs[-1] <= far, "scene.staging_slots", slots, f"slot x <= {far:.4f} m (boxes on the table)")
 
     def bin_slot_y(self, half_extent_y: np.ndarray | float) -> np.ndarray:
         """Largest |y| of a box centre in the bin that leaves a pad room beside the box's
         outer face (``BIN_PAD_CLEARANCE``), for boxes of this half extent along y, m."""
         return self.bin_inner_y / 2 - BIN_PAD_CLEARANCE - np.asarray(half_extent_y, dtype=float)
+
+    @property
+    def box_radius_max(self) -> float:
+        """Half diagonal of the largest box footprint: its half extent along x at 45 deg, m."""
+        return 0.5 * math.hypot(self.box_footprint[1], self.box_footprint[1])
+
+    @property
+    def slot_spacing(self) -> float:
+        """Least x distance between neighbouring staging slots, m: a box of the largest
+        footprint at any yaw beside an aligned one, ``staging_gap`` apart."""
+        return self.box_radius_max + self.box_footprint[1] / 2 + self.staging_gap
 
     @property
     def bin_half(self) -> np.ndarray:

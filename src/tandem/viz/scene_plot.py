@@ -1,4 +1,4 @@
-"""Top view of the table: regions, bin, arm bases and reach circles, to PNG."""
+"""Top view of the table: regions, staging slots, bin, arm bases and reach circles, to PNG."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from tandem.config import REGIONS, SceneConfig  # noqa: E402
 
 REGION_COLOURS = {"left_only": "#4c78a8", "right_only": "#f58518", "shared": "#54a24b"}
+SLOT_COLOUR = "#b22222"
 
 
 def plot_scene(scene: SceneConfig, path: str | Path) -> Path:
@@ -34,6 +35,22 @@ def plot_scene(scene: SceneConfig, path: str | Path) -> Path:
                 label=name,
             )
         )
+    # Staging slots: the largest footprint aligned (solid) and at any yaw (dotted circle).
+    side = scene.box_footprint[1]
+    for i, (sx, sy) in enumerate(scene.staging_slots):
+        ax.add_patch(
+            mpatches.Rectangle(
+                (-sy - side / 2, sx - side / 2),
+                side,
+                side,
+                fill=False,
+                lw=1.8,
+                ec=SLOT_COLOUR,
+                label="staging slots (largest box)" if i == 0 else None,
+            )
+        )
+        ax.add_patch(mpatches.Circle((-sy, sx), scene.box_radius_max, fill=False, ls=":", lw=1.2, ec=SLOT_COLOUR))
+        ax.annotate(f"slot {i}", (-sy, sx), ha="center", va="center", fontsize=8, color=SLOT_COLOUR)
     hx, hy = scene.bin_half + scene.bin_wall_thickness
     bx, by = scene.bin_center
     ax.add_patch(mpatches.Rectangle((-by - hy, bx - hx), 2 * hy, 2 * hx, fill=False, lw=3, ec="#666666", label="bin"))
@@ -47,8 +64,8 @@ def plot_scene(scene: SceneConfig, path: str | Path) -> Path:
     ax.set_aspect("equal")
     ax.set_xlabel("-y (m): left arm on the left")
     ax.set_ylabel("x (m)")
-    ax.set_title("tandem scene, top view (dashed: pad reach)")
-    ax.legend(loc="upper right", fontsize=8)
+    ax.set_title("tandem scene, top view (dashed: pad reach; dotted: a slot's box at any yaw)")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110, bbox_inches="tight")
