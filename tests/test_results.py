@@ -83,11 +83,13 @@ def test_table_files_from_eval_jsons(tmp_path):
     assert [(r["method"], r["objects"]) for r in rows] == [("expert", 1), ("ours", 1), ("ours", 2), ("sequential", 2)]
     paths = write_table(rows, tmp_path, COMMAND, COMMIT)
 
-    # JSON: the eval rows unchanged, plus "paper" (tandem's units) or null
+    # JSON: the eval rows unchanged, plus "paper" (tandem's units) or null, and "layouts"
+    # (these rows name none, as before the distributions were named: the default)
     data = json.loads(paths["json"].read_text())
     assert len(data) == 4
     ours1 = next(r for r in data if r["method"] == "ours" and r["objects"] == 1)
-    assert {k: v for k, v in ours1.items() if k != "paper"} == ROWS[0]
+    assert {k: v for k, v in ours1.items() if k != "paper"} == {**ROWS[0], "layouts": "default"}
+    assert [r["layouts"] for r in data] == ["default", "default", "mixed", "mixed"]
     assert ours1["paper"]["row"] == "Ours" and ours1["paper"]["sr"]["mean"] == 0.513
     assert next(r for r in data if r["method"] == "expert")["paper"] is None
     assert next(r for r in data if r["method"] == "sequential")["paper"]["ed"] == {"mean": 17.1, "std": 0.2}
@@ -143,6 +145,41 @@ def test_bad_eval_rows_are_refused_by_name(tmp_path):
     b.write_text(json.dumps(ROWS[0]))
     with pytest.raises(ValueError, match="both hold ours with 1 object"):
         load_eval_rows([a, b])
+
+
+def test_each_two_object_layout_distribution_is_its_own_row_and_column_group(tmp_path):
+    sides = {**_eval_row("ours", 2, 0.90, 0.95, 12.0), "layouts": "sides"}
+    mixed = {**_eval_row("ours", 2, 0.33, 0.75, 16.4), "layouts": "mixed"}
+    d = tmp_path / "eval"
+    d.mkdir()
+    for name, row in (("ours_1obj", ROWS[0]), ("ours_2obj", mixed), ("ours_2obj_sides", sides)):
+        (d / f"{name}.json").write_text(json.dumps(row))
+    rows = load_eval_dir(d)
+    assert [(r["objects"], r["layouts"]) for r in rows] == [(1, "default"), (2, "mixed"), (2, "sides")]
+    paths = write_table(rows, tmp_path, COMMAND, COMMIT)
+    assert [r["layouts"] for r in json.loads(paths["json"].read_text())] == ["default", "mixed", "sides"]
+    header = [c.strip() for c in paths["md"].read_text().splitlines()[6].strip("|").split("|")]
+    assert header[8:14] == [f"2 obj {m}" for m in ("SR (%)", "CP (%)", "ED (s)")] + [
+        f"2 obj sides {m}" for m in ("SR (%)", "CP (%)", "ED (s)")
+    ]
+    assert header[14:] == [f"2 obj paper {m}" for m in ("SR (%)", "CP (%)", "ED (s)")]
+    ours = next(line for line in paths["md"].read_text().splitlines() if line.startswith("| ours "))
+    cells = [c.strip() for c in ours.strip("|").split("|")]
+    assert cells[8] == "33.0 ± 0.8" and cells[11] == "90.0 ± 0.8" and cells[14] == "38.7 ± 2.4"
+    csv_rows = list(csv.DictReader(io.StringIO(paths["csv"].read_text())))
+    assert [r["layouts"] for r in csv_rows] == ["default", "mixed", "sides"]
+    html = build_report(tmp_path, COMMAND, COMMIT).read_text()
+    # paper classes: 2 group headers, 6 metric headers, 6 cells of the one method
+    assert "2 objects, sides layouts: tandem" in html and html.count('class="paper"') == 2 + 6 + 6
+    out = plot_bars(rows, tmp_path / "bars.png", paper=True)
+    assert out.read_bytes()[:8] == PNG_MAGIC
+    # the same method, objects and layouts twice is refused; so is a distribution the count lacks
+    (d / "again.json").write_text(json.dumps(sides))
+    with pytest.raises(ValueError, match=r"both hold ours with 2 object\(s\) \(sides layouts\)"):
+        load_eval_dir(d)
+    (d / "again.json").write_text(json.dumps({**ROWS[0], "layouts": "sides"}))
+    with pytest.raises(ValueError, match=r"layouts 'sides' for 1 object\(s\), accepted \['default'\]"):
+        load_eval_dir(d)
 
 
 # --- plots -----------------------------------------------------------------------------------
@@ -354,6 +391,8 @@ def test_dry_run_lists_the_pipeline(tmp_path, monkeypatch, capsys):
         "tandem ship-baseline hrl --objects 2",
         f"tandem eval --method ours --objects 2 --episodes 4 --seeds 2 --json {out}/eval/ours_2obj.json "
         f"--records {out}/eval/ours_2obj_records.jsonl",
+        f"tandem eval --method ours --objects 2 --episodes 4 --seeds 2 --layouts sides "
+        f"--json {out}/eval/ours_2obj_sides.json --records {out}/eval/ours_2obj_sides_records.jsonl",
         f"tandem eval --method sequential --objects 1 --episodes 1 --seeds 1 --num-envs 1 --video {out}/videos",
         f"tandem plot-schedule {out}/eval/sequential_2obj_records.jsonl --out {out}/gantt/sequential_2obj",
         f"tandem report --out {out} --command 'tandem reproduce' --commit abc",
@@ -370,7 +409,8 @@ def test_reuse_runs_evaluation_only_and_skips_finished_stages(tmp_path, monkeypa
     runner = _FakeRunner()
     r = rp.reproduce(_args(tmp_path, reuse=True, methods=("expert", "ours")), "tandem reproduce", "abc", runner, False)
     assert r["ok"], r["problems"]
-    assert [c[0] for c in runner.calls] == ["eval"] * 4 + ["eval"] * 2 + ["plot-schedule"] * 2 + ["report"]
+    # per method: 1 object, 2 objects mixed, 2 objects sides; then the videos
+    assert [c[0] for c in runner.calls] == ["eval"] * 6 + ["eval"] * 2 + ["plot-schedule"] * 2 + ["report"]
     assert [s["name"] for s in r["stages"]] == ["eval", "videos", "gantt", "report"]
     assert all(s["status"] == "done" for s in r["stages"])
     saved = json.loads((tmp_path / "results/reproduce.json").read_text())
@@ -400,7 +440,7 @@ def test_reuse_runs_evaluation_only_and_skips_finished_stages(tmp_path, monkeypa
     # Changed flags make different commands: the evaluation reruns.
     fourth = _FakeRunner()
     rp.reproduce(_args(tmp_path, reuse=True, methods=("expert",), episodes=5), "tandem reproduce", "abc", fourth, False)
-    assert len(fourth.commands("eval")) == 2 and all("5" in c for c in fourth.commands("eval"))
+    assert len(fourth.commands("eval")) == 3 and all("5" in c for c in fourth.commands("eval"))
 
 
 def test_missing_checkpoint_in_reuse_is_reported_and_skipped(tmp_path, monkeypatch, capsys):
@@ -413,7 +453,7 @@ def test_missing_checkpoint_in_reuse_is_reported_and_skipped(tmp_path, monkeypat
     missing = "checkpoints/scheduler/ours/model.safetensors"
     assert any(missing in p and "--method ours --objects 1" in p for p in r["problems"])
     # the other method is still evaluated, and the report still built
-    assert [c[2] for c in runner.commands("eval")] == ["expert", "expert"] and runner.commands("report")
+    assert [c[2] for c in runner.commands("eval")] == ["expert"] * 3 and runner.commands("report")
     assert not (tmp_path / "state" / "eval.done").exists()  # incomplete: rerun after shipping ours
     assert (tmp_path / "state" / "steps").is_dir()
 
@@ -422,6 +462,20 @@ def test_missing_checkpoint_in_reuse_is_reported_and_skipped(tmp_path, monkeypat
     with pytest.raises(SystemExit) as e:
         main(["reproduce", "--reuse", "--methods", "ours", "--out", "results", "--state-dir", "state2"])
     assert missing in str(e.value.code) and "finished with problems" in str(e.value.code)
+
+
+def test_reproduce_evaluates_the_two_object_layouts_asked_for(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    _fake_checkpoints(tmp_path)
+    runner = _FakeRunner()
+    rp.reproduce(_args(tmp_path, reuse=True, methods=("expert",), layouts=("sides",)), "r", "abc", runner, False)
+    evals = [c for c in runner.commands("eval") if "--records" in c]
+    assert [(c[4], c[c.index("--layouts") + 1] if "--layouts" in c else None) for c in evals] == [
+        ("1", None),
+        ("2", "sides"),
+    ]
+    with pytest.raises(ConfigError, match="--layouts \\['default'\\]: accepted a non-empty subset of"):
+        rp.ReproduceArgs(layouts=("default",))
 
 
 def test_reproduce_refuses_unknown_methods():

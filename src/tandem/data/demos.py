@@ -4,8 +4,10 @@ Layout (``format="tandem-demos"``, ``version=1``)::
 
     /                       attrs: format, version, json_attrs, and the generation metadata
                             (env_config, skill_checkpoints, mode, n_objects, seed, code_version,
-                            window, task_obs_dim, omega_dim, skills, low_level_hz); dicts and lists
-                            are JSON strings, and ``json_attrs`` lists which attrs those are
+                            window, task_obs_dim, omega_dim, skills, low_level_hz, layouts); dicts
+                            and lists are JSON strings, and ``json_attrs`` lists which attrs those
+                            are. ``layouts`` (the layout distribution) may be absent from files
+                            written before distributions were named: they hold the default one
     /data                   attrs: total (demos), attempts (episodes tried, failures included)
     /data/demo_<i>          i = 0 .. total-1
         obs_history         float32 [n_dec, W, D]   task-observation window at each decision
@@ -39,6 +41,7 @@ import h5py
 import numpy as np
 
 from tandem.task.executor import EpisodeResult, Segment
+from tandem.task.layouts import LAYOUTS
 from tandem.task.library import BIMANUAL, SKILLS
 
 FORMAT = "tandem-demos"
@@ -69,8 +72,16 @@ MATCH_KEYS = (
     "omega_dim",
     "skills",
     "skill_checkpoints",
+    "layouts",
 )
 """Attrs that must agree between an existing file and a writer appending to it."""
+
+
+def _default_layouts(meta: dict[str, Any]) -> str:
+    """The layout distribution of a file or writer that names none: the default for its object count."""
+    n = meta.get("n_objects")
+    return LAYOUTS[n][0] if n in LAYOUTS else "default"
+
 
 DATASETS = {
     # name: (dtype written, accepted dtype kinds, trailing shape from meta: W, D, 2, omega_dim)
@@ -181,8 +192,12 @@ def _check_meta(meta: dict[str, Any]) -> dict[str, Any]:
         raise bad("skill_checkpoints", "a dict of skill name -> sha256 hex of its policy.safetensors")
     if "format" in meta or "version" in meta or "json_attrs" in meta:
         raise DatasetError("demo metadata must not set 'format', 'version' or 'json_attrs' (the writer does)")
+    layouts = meta.get("layouts", _default_layouts(meta))
+    if meta["n_objects"] in LAYOUTS and layouts not in LAYOUTS[meta["n_objects"]]:
+        raise bad("layouts", f"one of {list(LAYOUTS[meta['n_objects']])} for {meta['n_objects']} object(s)")
     out = {"format": FORMAT, "version": VERSION}
     out.update({k: _normalise(v) for k, v in meta.items()})
+    out["layouts"] = layouts
     out["low_level_hz"] = float(out["low_level_hz"])
     return out
 
@@ -248,6 +263,7 @@ class DemoWriter:
         with _open(self.path, "r+") as f:
             _check_format(self.path, f)
             have = _read_meta(f)
+            have.setdefault("layouts", _default_layouts(have))
             for k in MATCH_KEYS:
                 if k not in have:
                     raise DatasetError(f"demo file {str(self.path)!r}: attribute {k!r} is missing")
@@ -378,6 +394,7 @@ class DemoDataset:
             missing = [k for k in META_KEYS if k not in self._meta]
             if missing:
                 raise DatasetError(f"demo file {str(self.path)!r}: attributes {missing} are missing")
+            self._meta.setdefault("layouts", _default_layouts(self._meta))
             data = f["data"]
             for k in ("total", "attempts"):
                 if k not in data.attrs:
@@ -574,6 +591,7 @@ def inspect(path: str | os.PathLike) -> dict[str, Any]:
         "path": str(ds.path),
         "mode": meta["mode"],
         "n_objects": meta["n_objects"],
+        "layouts": meta["layouts"],
         "demos": ds.total,
         "attempts": ds.attempts,
         "success_rate": ds.total / ds.attempts if ds.attempts else None,

@@ -1,4 +1,4 @@
-"""``tandem eval``: a method through the executor on fresh evaluation layouts: SR, CP, ED."""
+"""``tandem eval``: a method through the executor on held-out (or validation) layouts: SR, CP, ED."""
 
 from __future__ import annotations
 
@@ -6,14 +6,15 @@ import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from tqdm import tqdm
 
-from tandem.config import EnvConfig, atomic_write_text
+from tandem.config import ConfigError, EnvConfig, atomic_write_text
 from tandem.eval.methods import is_flat, make_flat, make_scheduler
 from tandem.task.executor import Executor
-from tandem.task.layouts import task_layouts
+from tandem.task.layouts import resolve_layouts, task_layouts
 from tandem.task.library import SkillLibrary
 
 
@@ -25,9 +26,17 @@ class EvalArgs:
     """Scheduler: see tandem.eval.methods (expert, expert-sequential, expert-single-arm, ...)."""
     objects: int = 1
     """Objects to put in the bin: 1 or 2."""
+    layouts: str | None = None
+    """Layout distribution (tandem.task.layouts.LAYOUTS): 1 object: default; 2 objects: mixed
+    (the default: each box in any region) or sides (one box in each one-arm region)."""
     episodes: int = 100
     """Episodes (layouts) per seed."""
     seeds: int = 3
+    """Seeds: first_seed, first_seed + 1, ...; each gives its own layouts and executor noise."""
+    first_seed: int = 0
+    """The first seed. Splits never share layouts, so validation seed 0 is not eval seed 0."""
+    split: Literal["eval", "validation"] = "eval"
+    """Layout stream: eval (held out: final numbers only) or validation (to iterate on)."""
     num_envs: int = 100
     skills: str = "checkpoints/skills"
     """Directory of the shipped skill checkpoints."""
@@ -42,14 +51,15 @@ class EvalArgs:
 
 
 def evaluate(args: EvalArgs, library: SkillLibrary | None = None, progress: bool = True) -> dict:
-    if args.objects not in (1, 2):
-        raise ValueError(f"--objects {args.objects!r}: accepted 1 or 2")
+    layouts = resolve_layouts(args.layouts, args.objects)  # also checks --objects
+    if args.split not in ("eval", "validation"):
+        raise ConfigError(f"--split {args.split!r}: accepted eval, validation")
     flat = is_flat(args.method)
     if not flat:
         library = library or SkillLibrary.load(args.skills)
     per_seed = []
     records = []
-    for seed in range(args.seeds):
+    for seed in range(args.first_seed, args.first_seed + args.seeds):
         results = []
         start = 0
         bar = tqdm(total=args.episodes, desc=f"{args.method} seed {seed}", unit="ep", disable=not progress)
@@ -59,15 +69,15 @@ def evaluate(args: EvalArgs, library: SkillLibrary | None = None, progress: bool
                 # Not hierarchical: the method's own rollout on the same layouts (no schedule).
                 scene = dataclasses.replace(EnvConfig().scene, n_boxes=args.objects)
                 ex = make_flat(args.method, scene, n, seed=1000 + seed, checkpoint=args.checkpoint)
-                layouts = task_layouts(ex.scene, "eval", seed, start, n)
+                lays = task_layouts(ex.scene, args.split, seed, start, n, layouts)
                 hook, frames = _video_hook(args, ex) if start == 0 else (None, None)
-                results += ex.run(layouts, on_step=hook)
+                results += ex.run(lays, on_step=hook)
             else:
                 ex = Executor(library, n_objects=args.objects, num_envs=n, seed=1000 + seed)
-                layouts = task_layouts(ex.scene, "eval", seed, start, n)
+                lays = task_layouts(ex.scene, args.split, seed, start, n, layouts)
                 scheduler = make_scheduler(args.method, ex.scene, seed=1000 + seed, checkpoint=args.checkpoint)
                 hook, frames = _video_hook(args, ex) if start == 0 else (None, None)
-                results += ex.run(scheduler, layouts, on_step=hook)
+                results += ex.run(scheduler, lays, on_step=hook)
             if frames:
                 _write_video(args, seed, frames, results[0], ex)
             start += n
@@ -107,13 +117,28 @@ def summarise(args: EvalArgs, per_seed: list[dict]) -> dict:
     return {
         "method": args.method,
         "objects": args.objects,
+        "layouts": resolve_layouts(args.layouts, args.objects),
+        "split": args.split,
         "episodes": args.episodes,
         "seeds": args.seeds,
+        "first_seed": args.first_seed,
         "sr": stat("sr"),
         "cp": stat("cp"),
         "ed": stat("ed"),
         "per_seed": per_seed,
     }
+
+
+def video_stem(args: EvalArgs, seed: int) -> str:
+    """File stem of a seed's video and chart: METHOD_objK[_LAYOUTS][_validation]_seedS (the
+    default layouts and the eval split add nothing)."""
+    stem = f"{args.method}_obj{args.objects}"
+    layouts = resolve_layouts(args.layouts, args.objects)
+    if layouts != resolve_layouts(None, args.objects):
+        stem += f"_{layouts}"
+    if args.split != "eval":
+        stem += f"_{args.split}"
+    return f"{stem}_seed{seed}"
 
 
 def _video_hook(args: EvalArgs, ex: Executor):
@@ -135,11 +160,13 @@ def _write_video(args: EvalArgs, seed: int, frames, result, ex: Executor) -> Non
     from tandem.viz.gantt import plot_schedule
 
     out = Path(args.video)
-    write_video(out / f"{args.method}_obj{args.objects}_seed{seed}.mp4", frames, fps=ex.cfg.policy_hz)
+    stem = video_stem(args, seed)
+    write_video(out / f"{stem}.mp4", frames, fps=ex.cfg.policy_hz)
+    layouts = resolve_layouts(args.layouts, args.objects)
     plot_schedule(
         result.schedule,
-        out / f"{args.method}_obj{args.objects}_seed{seed}.png",
-        title=f"{args.method}, {args.objects} object(s), seed {seed}: "
+        out / f"{stem}.png",
+        title=f"{args.method}, {args.objects} object(s) ({layouts} layouts), seed {seed}: "
         f"{'success' if result.success else 'failure'}, {result.ed:.1f} s",
         time_limit=ex.time_limit,
     )

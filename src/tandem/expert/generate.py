@@ -17,7 +17,7 @@ from tandem.config import to_dict
 from tandem.data.demos import DemoWriter, policy_sha256
 from tandem.expert.planner import Expert, ExpertConfig, Mode
 from tandem.task.executor import EpisodeResult, Executor
-from tandem.task.layouts import task_layouts
+from tandem.task.layouts import resolve_layouts, task_layouts
 from tandem.task.library import OMEGA_DIM, SKILLS, SkillLibrary
 from tandem.task.observation import TASK_OBS_DIM
 from tandem.util import git_commit
@@ -35,6 +35,9 @@ class GenDemosArgs:
 
     objects: int = 1
     """1 or 2 objects."""
+    layouts: str | None = None
+    """Layout distribution (tandem.task.layouts.LAYOUTS): 1 object: default; 2 objects: mixed
+    (the default) or sides. Stored in the file; a resume must ask for the same."""
     n: int = 1000
     """Successful demos the file should hold when done."""
     mode: Literal["parallel", "sequential", "single-arm"] = "parallel"
@@ -60,8 +63,7 @@ def keep(result: EpisodeResult, mode: Mode) -> bool:
 
 def generate(args: GenDemosArgs, library: SkillLibrary | None = None, progress: bool = True) -> dict:
     mode = Mode(args.mode)
-    if args.objects not in (1, 2):
-        raise ValueError(f"--objects {args.objects!r}: accepted 1 or 2")
+    layouts = resolve_layouts(args.layouts, args.objects)  # also checks --objects
     library = library or SkillLibrary.load(args.skills)
     probe = Executor(library, n_objects=args.objects, num_envs=1)
     meta = {
@@ -74,6 +76,7 @@ def generate(args: GenDemosArgs, library: SkillLibrary | None = None, progress: 
         },
         "mode": mode.value,
         "n_objects": args.objects,
+        "layouts": layouts,
         "seed": args.seed,
         "code_version": git_commit(),
         "window": args.window,
@@ -99,9 +102,9 @@ def generate(args: GenDemosArgs, library: SkillLibrary | None = None, progress: 
             window=args.window,
             low_level_every=args.low_level_every,
         )
-        layouts = task_layouts(ex.scene, "train", args.seed, first, args.num_envs)
+        lays = task_layouts(ex.scene, "train", args.seed, first, args.num_envs, layouts)
         expert = Expert(ex.scene, ExpertConfig(mode=mode), seed=args.seed * 104729 + first)
-        results = ex.run(expert, layouts, record_decisions=True)
+        results = ex.run(expert, lays, record_decisions=True)
         kept = [(r, first + i) for i, r in enumerate(results) if keep(r, mode)]
         room = args.n - writer.total
         kept = kept[:room]
@@ -121,6 +124,7 @@ def generate(args: GenDemosArgs, library: SkillLibrary | None = None, progress: 
     minutes = (time.time() - t0) / 60
     return {
         "file": args.out,
+        "layouts": layouts,
         "demos": writer.total,
         "attempts": writer.attempts,
         "new_demos": writer.total - start_total,

@@ -1,4 +1,5 @@
-"""Table 1 as grouped bar charts: SR, CP and ED per method, one and two objects as the groups.
+"""Table 1 as grouped bar charts: SR, CP and ED per method; the groups are the table's column
+groups (one object; two objects, per layout distribution that has rows).
 
 One PNG, three panels; error bars are the standard deviation over seeds. With ``paper=True``
 each method with a paper row gets a hatched bar of the paper's number beside its own.
@@ -14,7 +15,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from tandem.results.table import METRIC_LABELS, METRICS, OBJECTS, PERCENT, method_key  # noqa: E402
+from tandem.results.table import (  # noqa: E402
+    METRIC_LABELS,
+    METRICS,
+    PERCENT,
+    column_groups,
+    method_key,
+    row_key,
+)
+from tandem.task.layouts import default_layouts  # noqa: E402
 
 METHOD_COLOURS = {
     "expert": "#7f7f7f",
@@ -37,12 +46,14 @@ def plot_bars(rows: list[dict], out: str | Path, paper: bool = False, title: str
     if not rows:
         raise ValueError("no eval rows to plot")
     methods = sorted({r["method"] for r in rows}, key=method_key)
-    by_key = {(r["method"], r["objects"]): r for r in rows}
-    # bars per group: each method, plus its paper bar when asked and the paper has the row
+    by_key = {row_key(r): r for r in rows}
+    groups = [(k, name) for k, name in column_groups(rows) if name is not None]
+    # bars per group: each method, plus its paper bar when asked and the paper has the row;
+    # the paper's bar stands in the default distribution's group
     slots: list[tuple[str, bool]] = []
     for m in methods:
         slots.append((m, False))
-        if paper and any((by_key.get((m, k)) or {}).get("paper") for k in OBJECTS):
+        if paper and any((by_key.get((m, k, name)) or {}).get("paper") for k, name in groups):
             slots.append((m, True))
     width = 0.8 / len(slots)
     fig, axes = plt.subplots(1, len(METRICS), figsize=(4.2 * len(METRICS), 3.8))
@@ -50,8 +61,10 @@ def plot_bars(rows: list[dict], out: str | Path, paper: bool = False, title: str
         scale = 100.0 if PERCENT[metric] else 1.0
         for j, (m, is_paper) in enumerate(slots):
             xs, means, stds = [], [], []
-            for g, k in enumerate(OBJECTS):
-                r = by_key.get((m, k))
+            for g, (k, name) in enumerate(groups):
+                r = by_key.get((m, k, name))
+                if is_paper and name != default_layouts(k):
+                    continue
                 stat = (r.get("paper") or {}).get(metric) if (r and is_paper) else (r[metric] if r else None)
                 if stat is None:
                     continue
@@ -72,7 +85,11 @@ def plot_bars(rows: list[dict], out: str | Path, paper: bool = False, title: str
                 linewidth=0.5,
                 label=f"{m} (paper)" if is_paper else m,
             )
-        ax.set_xticks(np.arange(len(OBJECTS)), [f"{k} object{'s' if k > 1 else ''}" for k in OBJECTS])
+        ticks = [
+            f"{k} object{'s' if k > 1 else ''}" + ("" if name == default_layouts(k) else f"\n({name})")
+            for k, name in groups
+        ]
+        ax.set_xticks(np.arange(len(groups)), ticks)
         ax.set_ylabel(METRIC_LABELS[metric])
         if PERCENT[metric]:
             ax.set_ylim(0, 105)

@@ -27,7 +27,8 @@ from urllib.parse import quote
 
 from tandem.config import atomic_write_text
 from tandem.results.reproduce import BASELINE_RUNS
-from tandem.results.table import METRIC_LABELS, METRICS, OBJECTS, load_eval_dir, table_grid, write_table
+from tandem.results.table import METRIC_LABELS, METRICS, column_groups, load_eval_dir, table_grid, write_table
+from tandem.task.layouts import default_layouts
 
 PAPER_CLASS = ' class="paper"'
 BAR_CHARTS = {"table1_bars.png": "tandem: mean ± std over seeds", "table1_vs_paper.png": "tandem beside the paper"}
@@ -138,18 +139,23 @@ def _figure(path: Path, root: Path, caption: str, width: int | None = None) -> s
 def table_html(rows: list[dict]) -> str:
     """Table 1 as an HTML table (the cells of :func:`tandem.results.table.table_grid`)."""
     _, body = table_grid(rows)
+    groups = column_groups(rows)
     n = len(METRICS)
     top = '<tr><th rowspan="2">method</th><th rowspan="2">paper row</th>'
     sub = "<tr>"
-    for k in OBJECTS:
+    for k, layouts in groups:
         label = f"{k} object{'s' if k > 1 else ''}"
-        top += f'<th colspan="{n}">{_e(label)}: tandem</th><th colspan="{n}" class="paper">{_e(label)}: paper</th>'
-        sub += "".join(f"<th>{_e(METRIC_LABELS[m])}</th>" for m in METRICS)
-        sub += "".join(f"<th{PAPER_CLASS}>{_e(METRIC_LABELS[m])}</th>" for m in METRICS)
+        if layouts is None:
+            top += f'<th colspan="{n}" class="paper">{_e(label)}: paper</th>'
+        else:
+            extra = "" if layouts == default_layouts(k) else f", {layouts} layouts"
+            top += f'<th colspan="{n}">{_e(label + extra)}: tandem</th>'
+        cls = PAPER_CLASS if layouts is None else ""
+        sub += "".join(f"<th{cls}>{_e(METRIC_LABELS[m])}</th>" for m in METRICS)
     lines = [f'<table id="table1"><thead>{top}</tr>{sub}</tr></thead><tbody>']
     for cells in body:
-        # cells: method, paper row, then per object count n of tandem's and n of the paper's
-        paper = [i >= 2 and (i - 2) // n % 2 == 1 for i in range(len(cells))]
+        # cells: method, paper row, then n per column group (tandem's or the paper's)
+        paper = [i >= 2 and groups[(i - 2) // n][1] is None for i in range(len(cells))]
         tds = [f"<td{PAPER_CLASS if p else ''}>{_e(c)}</td>" for c, p in zip(cells, paper, strict=True)]
         lines.append(f'<tr data-method="{_e(cells[0])}">{"".join(tds)}</tr>')
     lines.append("</tbody></table>")

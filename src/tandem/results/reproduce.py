@@ -10,7 +10,8 @@ demos           ``tandem gen-demos`` parallel, sequential and single-arm, 1 and 
 schedulers      ``tandem train-scheduler ... --resume`` -> ``checkpoints/scheduler/{ours,...}``
 baselines       ``tandem train-baseline`` rl-scratch and hrl, 1 and 2 objects (:data:`BASELINE_RUNS`)
 ship-baselines  ``tandem ship-baseline`` -> ``checkpoints/baselines/<method>-<K>obj``
-eval            ``tandem eval`` per method and object count -> ``results/eval/M_Kobj.json`` + records
+eval            ``tandem eval`` per method, object count and two-object layout distribution ->
+                ``results/eval/M_Kobj.json`` (default layouts), ``M_2obj_sides.json`` + records
 videos          one ``tandem eval --video`` episode (seed 0, layout 0) of ours and sequential
 gantt           ``tandem plot-schedule`` of the same eval layouts for ours and sequential
 report          ``tandem report``: ``results/table1.{md,csv,json}``, bar charts, ``index.html``
@@ -46,6 +47,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from tandem.config import ConfigError, atomic_write_text
+from tandem.task.layouts import LAYOUTS, default_layouts
 
 # ---------------------------------------------------------------------------------------------
 # What the pipeline runs. The flags are those of the shipped checkpoints' own config.json
@@ -179,6 +181,9 @@ class ReproduceArgs:
     """Evaluation seeds."""
     methods: tuple[str, ...] = METHODS
     """Methods to train and evaluate (a subset of the default)."""
+    layouts: tuple[str, ...] = LAYOUTS[2]
+    """Two-object layout distributions to evaluate, each its own row of Table 1 (one object has
+    one distribution)."""
     out: str = "results"
     """Results directory: eval/, videos/, gantt/, plots/, table1.*, index.html, reproduce.json."""
     state_dir: str = "runs/reproduce"
@@ -190,6 +195,9 @@ class ReproduceArgs:
         bad = [m for m in self.methods if m not in METHODS]
         if bad or not self.methods:
             raise ConfigError(f"--methods {list(self.methods)!r}: accepted a non-empty subset of {list(METHODS)}")
+        bad = [name for name in self.layouts if name not in LAYOUTS[2]]
+        if bad or not self.layouts:
+            raise ConfigError(f"--layouts {list(self.layouts)!r}: accepted a non-empty subset of {list(LAYOUTS[2])}")
         if self.episodes < 1 or self.seeds < 1:
             raise ConfigError(f"--episodes {self.episodes} --seeds {self.seeds}: accepted >= 1 each")
 
@@ -296,20 +304,25 @@ def _evaluation_stages(methods: list[str], args: ReproduceArgs) -> list[Stage]:
     out = args.out
     evals, videos, gantt = [], [], []
     for m in methods:
-        for k in (1, 2):
-            stem = f"{out}/eval/{m}_{k}obj"
-            argv = (*_eval_argv(m, k, args.episodes, args.seeds), "--json", f"{stem}.json")
-            argv += ("--records", f"{stem}_records.jsonl")
+        for k, layouts in [(1, default_layouts(1)), *((2, name) for name in LAYOUTS[2] if name in args.layouts)]:
+            # The default distribution keeps the command and file names it had before they were named.
+            default = layouts == default_layouts(k)
+            stem = f"{out}/eval/{m}_{k}obj" + ("" if default else f"_{layouts}")
+            argv = _eval_argv(m, k, args.episodes, args.seeds) + (() if default else ("--layouts", layouts))
+            argv += ("--json", f"{stem}.json", "--records", f"{stem}_records.jsonl")
             est = args.episodes * args.seeds * k * EVAL_S_PER_EPISODE_OBJECT
             outputs = (f"{stem}.json", f"{stem}_records.jsonl")
             evals.append(Step(argv, est, needs=required_checkpoints(m, k), outputs=outputs))
     for m in (m for m in VIDEO_METHODS if m in methods):
         for k in (1, 2):
-            # One episode, seed 0: layout 0 of the evaluation above; its schedule chart lands beside the MP4.
+            # One episode, seed 0: layout 0 of the evaluation above (default layouts); its schedule
+            # chart lands beside the MP4.
             argv = (*_eval_argv(m, k, 1, 1), "--num-envs", "1", "--video", f"{out}/videos")
             argv += ("--json", f"{out}/videos/{m}_obj{k}_seed0.json")
             outputs = (f"{out}/videos/{m}_obj{k}_seed0.mp4",)
             videos.append(Step(argv, 30.0 * k, needs=required_checkpoints(m, k), outputs=outputs))
+            if k == 2 and default_layouts(2) not in args.layouts:
+                continue  # the charts draw the default distribution's evaluation, not run here
             records = f"{out}/eval/{m}_{k}obj_records.jsonl"
             argv = ("plot-schedule", records, "--out", f"{out}/gantt/{m}_{k}obj", "--first", str(GANTT_LAYOUTS))
             argv += ("--time-limit", str(TIME_LIMITS[k]))

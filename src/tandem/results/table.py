@@ -1,11 +1,16 @@
 """Table 1: tandem's ``tandem eval`` results beside the paper's numbers, as Markdown, CSV and JSON.
 
 An eval row is the JSON that ``tandem eval --json`` writes (see ``tandem.eval.run.summarise``):
-``{"method", "objects", "episodes", "seeds", "sr": {"mean", "std"}, "cp": {...}, "ed": {...},
-"per_seed": [...]}``, SR and CP as fractions, ED in seconds. The paper prints SR and CP in
-percent; :data:`PAPER_TABLE1` keeps its numbers exactly as printed and :func:`paper_entry`
-converts them to tandem's units, so ``table1.json`` holds one unit system throughout. The
-Markdown (and the HTML report) show SR and CP in percent for both, as the paper does.
+``{"method", "objects", "layouts", "episodes", "seeds", "sr": {"mean", "std"}, "cp": {...},
+"ed": {...}, "per_seed": [...]}``, SR and CP as fractions, ED in seconds. A row without
+``"layouts"`` (written before the distributions were named) gets its object count's default
+(``tandem.task.layouts.LAYOUTS``); every row of ``table1.json`` carries it. The wide table has
+a column group per object count and layout distribution that has rows (the default always).
+
+The paper prints SR and CP in percent; :data:`PAPER_TABLE1` keeps its numbers exactly as
+printed and :func:`paper_entry` converts them to tandem's units, so ``table1.json`` holds one
+unit system throughout. The Markdown (and the HTML report) show SR and CP in percent for both,
+as the paper does.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from tandem.config import atomic_write_text
+from tandem.task.layouts import LAYOUTS, default_layouts
 
 METRICS = ("sr", "cp", "ed")
 METRIC_LABELS = {"sr": "SR (%)", "cp": "CP (%)", "ed": "ED (s)"}
@@ -67,6 +73,44 @@ def _check_row(row: dict, source: str) -> None:
         raise ValueError(f"{source}: not a `tandem eval --json` row, it lacks {missing}")
     if row["objects"] not in OBJECTS:
         raise ValueError(f"{source}: objects {row['objects']!r}, accepted {list(OBJECTS)}")
+    if row_layouts(row) not in LAYOUTS[row["objects"]]:
+        raise ValueError(
+            f"{source}: layouts {row['layouts']!r} for {row['objects']} object(s), "
+            f"accepted {list(LAYOUTS[row['objects']])}"
+        )
+
+
+def row_layouts(row: dict) -> str:
+    """A row's layout distribution; rows from before the distributions were named hold the default."""
+    return row.get("layouts") or default_layouts(row["objects"])
+
+
+def row_key(row: dict) -> tuple[str, int, str]:
+    """(method, objects, layouts): what one row of the table stands for."""
+    return row["method"], row["objects"], row_layouts(row)
+
+
+def _sort_key(row: dict) -> tuple:
+    k = row["objects"]
+    return method_key(row["method"]), k, LAYOUTS[k].index(row_layouts(row))
+
+
+def column_groups(rows: list[dict]) -> list[tuple[int, str | None]]:
+    """The wide table's column groups, in order: for each object count, (objects, layouts) for
+    its default distribution and every other one that has a row, then (objects, None): the paper's."""
+    groups: list[tuple[int, str | None]] = []
+    for k in OBJECTS:
+        have = {row_layouts(r) for r in rows if r["objects"] == k}
+        groups += [(k, name) for name in LAYOUTS[k] if name == default_layouts(k) or name in have]
+        groups.append((k, None))
+    return groups
+
+
+def group_label(objects: int, layouts: str | None) -> str:
+    """'2 obj' (the default distribution), '2 obj sides' (another), '2 obj paper' (None)."""
+    if layouts is None:
+        return f"{objects} obj paper"
+    return f"{objects} obj" if layouts == default_layouts(objects) else f"{objects} obj {layouts}"
 
 
 def method_key(method: str) -> tuple[int, str]:
@@ -75,7 +119,8 @@ def method_key(method: str) -> tuple[int, str]:
 
 
 def load_eval_rows(paths: Iterable[str | Path]) -> list[dict]:
-    """Read eval JSON files, check their shape, add ``"paper"`` (or None), sort by method and objects."""
+    """Read eval JSON files, check their shape, add ``"layouts"`` where missing and ``"paper"``
+    (or None), sort by method, objects and layouts."""
     rows, seen = [], {}
     for path in paths:
         path = Path(path)
@@ -84,12 +129,12 @@ def load_eval_rows(paths: Iterable[str | Path]) -> list[dict]:
         except json.JSONDecodeError as e:
             raise ValueError(f"{path}: not JSON ({e})") from None
         _check_row(row, str(path))
-        key = (row["method"], row["objects"])
+        key = row_key(row)
         if key in seen:
-            raise ValueError(f"{path} and {seen[key]} both hold {key[0]} with {key[1]} object(s)")
+            raise ValueError(f"{path} and {seen[key]} both hold {key[0]} with {key[1]} object(s) ({key[2]} layouts)")
         seen[key] = path
-        rows.append({**row, "paper": paper_entry(*key)})
-    return sorted(rows, key=lambda r: (method_key(r["method"]), r["objects"]))
+        rows.append({**row, "layouts": key[2], "paper": paper_entry(key[0], key[1])})
+    return sorted(rows, key=_sort_key)
 
 
 def load_eval_dir(eval_dir: str | Path) -> list[dict]:
@@ -108,23 +153,25 @@ def format_stat(stat: dict | None, percent: bool) -> str:
 def table_grid(rows: list[dict]) -> tuple[list[str], list[list[str]]]:
     """The wide table shared by Markdown and HTML: a header and one line of cells per method.
 
-    Columns: method, paper row, then for 1 and 2 objects tandem's SR, CP, ED and the paper's.
+    Columns: method, paper row, then per :func:`column_groups` SR, CP, ED: for 1 and 2 objects
+    tandem's (one group per layout distribution) and the paper's.
     """
+    groups = column_groups(rows)
     header = ["method", "paper row"]
-    for k in OBJECTS:
-        header += [f"{k} obj {METRIC_LABELS[m]}" for m in METRICS]
-        header += [f"{k} obj paper {METRIC_LABELS[m]}" for m in METRICS]
-    by_method: dict[str, dict[int, dict]] = {}
+    for k, layouts in groups:
+        header += [f"{group_label(k, layouts)} {METRIC_LABELS[m]}" for m in METRICS]
+    by_method: dict[str, dict[tuple[int, str], dict]] = {}
     for r in rows:
-        by_method.setdefault(r["method"], {})[r["objects"]] = r
+        by_method.setdefault(r["method"], {})[(r["objects"], row_layouts(r))] = r
     body = []
     for method in sorted(by_method, key=method_key):
         cells = [method, PAPER_ROWS.get(method, MISSING)]
-        for k in OBJECTS:
-            row = by_method[method].get(k)
-            paper = row["paper"] if row else paper_entry(method, k)
-            cells += [format_stat(row[m] if row else None, PERCENT[m]) for m in METRICS]
-            cells += [format_stat(paper[m] if paper else None, PERCENT[m]) for m in METRICS]
+        for k, layouts in groups:
+            if layouts is None:
+                stat = paper_entry(method, k)
+            else:
+                stat = by_method[method].get((k, layouts))
+            cells += [format_stat(stat[m] if stat else None, PERCENT[m]) for m in METRICS]
         body.append(cells)
     return header, body
 
@@ -133,7 +180,8 @@ def runs_summary(rows: list[dict]) -> str:
     """'100 episodes x 3 seeds' when every row agrees, else each distinct setting with its methods."""
     settings: dict[tuple[int, int], list[str]] = {}
     for r in rows:
-        settings.setdefault((r.get("episodes"), r.get("seeds")), []).append(f"{r['method']} {r['objects']} obj")
+        name = f"{r['method']} {group_label(r['objects'], row_layouts(r))}"
+        settings.setdefault((r.get("episodes"), r.get("seeds")), []).append(name)
     if len(settings) == 1:
         (e, s), _ = next(iter(settings.items()))
         return f"{e} episodes x {s} seeds"
@@ -165,6 +213,7 @@ def render_markdown(rows: list[dict], command: str, commit: str) -> str:
 CSV_FIELDS = (
     "method",
     "objects",
+    "layouts",
     "episodes",
     "seeds",
     *(f"{m}_{s}" for m in METRICS for s in ("mean", "std")),
@@ -182,7 +231,8 @@ def render_csv(rows: list[dict], command: str, commit: str) -> str:
     w.writeheader()
     for r in rows:
         paper = r.get("paper") or {}
-        line = {"method": r["method"], "objects": r["objects"], "episodes": r.get("episodes"), "seeds": r.get("seeds")}
+        line = {"method": r["method"], "objects": r["objects"], "layouts": row_layouts(r)}
+        line.update(episodes=r.get("episodes"), seeds=r.get("seeds"))
         for m in METRICS:
             for s in ("mean", "std"):
                 line[f"{m}_{s}"] = r[m][s]
@@ -193,9 +243,11 @@ def render_csv(rows: list[dict], command: str, commit: str) -> str:
 
 
 def write_table(rows: list[dict], out_dir: str | Path, command: str, commit: str) -> dict[str, Path]:
-    """Write ``table1.md``, ``table1.csv`` and ``table1.json`` (the rows, with ``paper``) atomically."""
+    """Write ``table1.md``, ``table1.csv`` and ``table1.json`` (the rows, with ``layouts`` and
+    ``paper``) atomically."""
     out = Path(out_dir)
     paths = {"md": out / "table1.md", "csv": out / "table1.csv", "json": out / "table1.json"}
+    rows = [{**r, "layouts": row_layouts(r)} for r in rows]
     atomic_write_text(paths["md"], render_markdown(rows, command, commit))
     atomic_write_text(paths["csv"], render_csv(rows, command, commit))
     atomic_write_text(paths["json"], json.dumps(rows, indent=2) + "\n")
