@@ -177,6 +177,9 @@ def test_each_two_object_layout_distribution_is_its_own_row_and_column_group(tmp
     (d / "again.json").write_text(json.dumps(sides))
     with pytest.raises(ValueError, match=r"both hold ours with 2 object\(s\) \(sides layouts\)"):
         load_eval_dir(d)
+    (d / "again.json").write_text(json.dumps({**sides, "split": "validation"}))
+    with pytest.raises(ValueError, match="split 'validation': Table 1 holds held-out evaluations only"):
+        load_eval_dir(d)
     (d / "again.json").write_text(json.dumps({**ROWS[0], "layouts": "sides"}))
     with pytest.raises(ValueError, match=r"layouts 'sides' for 1 object\(s\), accepted \['default'\]"):
         load_eval_dir(d)

@@ -73,6 +73,8 @@ def _check_row(row: dict, source: str) -> None:
         raise ValueError(f"{source}: not a `tandem eval --json` row, it lacks {missing}")
     if row["objects"] not in OBJECTS:
         raise ValueError(f"{source}: objects {row['objects']!r}, accepted {list(OBJECTS)}")
+    if row.get("split", "eval") != "eval":
+        raise ValueError(f"{source}: split {row['split']!r}: Table 1 holds held-out evaluations only (split 'eval')")
     if row_layouts(row) not in LAYOUTS[row["objects"]]:
         raise ValueError(
             f"{source}: layouts {row['layouts']!r} for {row['objects']} object(s), "
