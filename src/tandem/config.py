@@ -117,9 +117,10 @@ class SceneConfig:
     apart (a box at any yaw beside an aligned one), the first clear of the bin and the last on
     the table for a box at any yaw. Checked by inverse kinematics on the grasp poses (pad at the
     middle of each y face, at grasp height, touching and opened) with the other slot's box in
-    place, in tests/test_slots.py; measured there, both arms reach those poses for every box up
-    to x = 0.52 at any yaw. Two boxes both turned far from a lifting yaw may not fit side by
-    side (two of the largest at 45 deg need 0.43 m)."""
+    place, in tests/test_slots.py. Scanned with the same IK, both arms reach those poses for
+    every corner of the size range at any yaw up to x = 0.52 (one at 0.53 fails, as the test
+    shows). Two boxes both turned far from a lifting yaw may not fit side by side (two of the
+    largest at 45 deg need 0.43 m)."""
     staging_gap: float = 0.005
     """Least free space, m, left by the staging-slot rules: between a box at any yaw in one
     slot and an aligned box in the next, and between a box at any yaw and the bin wall."""
