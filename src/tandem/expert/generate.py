@@ -19,10 +19,9 @@ from tandem.expert.planner import Expert, ExpertConfig, Mode
 from tandem.skills import registry
 from tandem.task.contracts import EpisodeResult
 from tandem.task.executor import Executor
-from tandem.task.layouts import task_layouts
+from tandem.task.layouts import resolve_layouts, task_layouts
 from tandem.task.library import SkillLibrary
 from tandem.task.observation import task_obs_dim
-from tandem.task.spec import check_objects
 from tandem.util import git_commit
 
 SINGLE_ARM_STAGE = 2
@@ -38,6 +37,9 @@ class GenDemosArgs:
 
     objects: int = 1
     """1 or 2 objects."""
+    layouts: str | None = None
+    """Layout distribution (tandem.task.layouts.LAYOUTS): 1 object: default; 2 objects: mixed
+    (the default) or sides. Stored in the file; a resume must ask for the same."""
     n: int = 1000
     """Successful demos the file should hold when done."""
     mode: Literal["parallel", "sequential", "single-arm"] = "parallel"
@@ -65,7 +67,7 @@ def keep(result: EpisodeResult, mode: Mode) -> bool:
 
 def generate(args: GenDemosArgs, library: SkillLibrary | None = None, progress: bool = True) -> dict:
     mode = Mode(args.mode)
-    check_objects(args.objects, "--objects")
+    layouts = resolve_layouts(args.layouts, args.objects)  # also checks --objects
     library = library or SkillLibrary.load(args.skills)
     probe = Executor(library, n_objects=args.objects, num_envs=1)
     meta = {
@@ -78,6 +80,7 @@ def generate(args: GenDemosArgs, library: SkillLibrary | None = None, progress: 
         },
         "mode": mode.value,
         "n_objects": args.objects,
+        "layouts": layouts,
         "seed": args.seed,
         "code_version": git_commit(),
         "window": args.window,
@@ -103,9 +106,9 @@ def generate(args: GenDemosArgs, library: SkillLibrary | None = None, progress: 
             window=args.window,
             low_level_every=args.low_level_every,
         )
-        layouts = task_layouts(ex.scene, "train", args.seed, first, args.num_envs)
+        lays = task_layouts(ex.scene, "train", args.seed, first, args.num_envs, layouts)
         expert = Expert(ex.scene, ExpertConfig(mode=mode), seed=args.seed * 104729 + first)
-        results = ex.run(expert, layouts, record_decisions=True)
+        results = ex.run(expert, lays, record_decisions=True)
         kept = [(r, first + i) for i, r in enumerate(results) if keep(r, mode)]
         room = args.n - writer.total
         kept = kept[:room]
@@ -126,6 +129,7 @@ def generate(args: GenDemosArgs, library: SkillLibrary | None = None, progress: 
     minutes = (time.time() - t0) / 60
     return {
         "file": args.out,
+        "layouts": layouts,
         "demos": writer.total,
         "attempts": writer.attempts,
         "faults": faults,
