@@ -127,6 +127,10 @@ class TrainSkillCmd:
     start_bank: str | None = None
     """Start this share of episodes (the skill's start_bank_prob) from recorded task states
     (`tandem collect-starts`); only for skills with a start_bank setting."""
+    neighbour: bool = False
+    """Train the skill's neighbour variant (its config's neighbour section, enabled: a second
+    box beside the object, in the observation, moving it penalised; tandem.skills.neighbour).
+    The default run directory is then runs/skills/<name>-neighbour."""
 
 
 def _train_skill(cmd: TrainSkillCmd) -> None:
@@ -134,17 +138,20 @@ def _train_skill(cmd: TrainSkillCmd) -> None:
 
     from tandem.config import to_dict
     from tandem.skills import registry
+    from tandem.skills.neighbour import neighbour_variant
     from tandem.skills.train import train
     from tandem.util import git_commit
 
     skill_cfg = registry.default_config(cmd.name)
+    if cmd.neighbour:
+        skill_cfg = neighbour_variant(skill_cfg, cmd.name)
     if cmd.start_bank is not None:
         import dataclasses
 
         if not hasattr(skill_cfg, "start_bank"):
             raise SystemExit(f"error: --start-bank: skill {cmd.name!r} takes no start bank (bi_pick_place does)")
         skill_cfg = dataclasses.replace(skill_cfg, start_bank=cmd.start_bank)
-    run_dir = cmd.run_dir or f"runs/skills/{cmd.name}"
+    run_dir = cmd.run_dir or f"runs/skills/{cmd.name}{'-neighbour' if cmd.neighbour else ''}"
     meta = {
         "command": " ".join(["tandem", *sys.argv[1:]]),
         "seed": cmd.ppo.seed,

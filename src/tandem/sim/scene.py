@@ -18,6 +18,8 @@ TABLE_THICKNESS = 0.05
 BOX_RGBA = ((0.80, 0.62, 0.35, 1.0), (0.35, 0.65, 0.45, 1.0))
 PARK_X = 3.0
 """Boxes are created at x = PARK_X + k until a reset places them; never seen by a policy."""
+FLOOR_Z = -0.75
+"""Height of the floor plane under the table, m (a box parked there is out of every reach)."""
 
 
 def build_spec(scene: SceneConfig, physics: PhysicsConfig) -> mujoco.MjSpec:
@@ -38,7 +40,7 @@ def build_spec(scene: SceneConfig, physics: PhysicsConfig) -> mujoco.MjSpec:
     wb.add_geom(
         name=C.FLOOR,
         type=mujoco.mjtGeom.mjGEOM_PLANE,
-        pos=(0, 0, -0.75),
+        pos=(0, 0, FLOOR_Z),
         size=(4, 4, 0.1),
         rgba=(0.82, 0.84, 0.86, 1),
         **static,

@@ -8,6 +8,13 @@ this capped depth into a capped squeeze force, ~20 N at 3 cm). Each pad's face t
 grasp yaw. Both arms receive pose targets, as in the paper; the grasp frame only couples them.
 
 Success (paper): object within 0.05 m and 0.1 rad of omega on the dimensions omega sets.
+
+With ``neighbour.enabled`` (:mod:`tandem.skills.neighbour`) each skill starts with its box
+within ``neighbour.start_radius`` of a staging slot (either slot) and, in the
+``neighbour.standing`` share of episodes, the neighbour in the other slot; bi_push's goal lies
+within ``neighbour.goal_radius`` of the box's slot, and bi_rotate keeps its box near its slot
+(not in the shared region, which slot 1 lies outside). The neighbour's pose is appended to
+the features; moving it is penalised.
 """
 
 from __future__ import annotations
@@ -28,12 +35,14 @@ from tandem.skills.base import (
     start_yaw_needing_turn,
     tanh_kernel,
 )
+from tandem.skills.neighbour import NeighbourConfig, bimanual_start, check_bimanual, neighbour_extra, slot_goal
 from tandem.skills.task import LEFT, RIGHT, StepScore, View, off_table_mask
 
 SIDE = np.array([1.0, -1.0])
 """The left pad works the grasp frame's +y side, the right pad its -y side."""
 PAD_YAW_OFFSET = np.array([-np.pi / 2, np.pi / 2])
 """Pad yaw = grasp yaw + offset: each pad's face normal along the grasp y axis (as at home)."""
+PADS = (LEFT, RIGHT)
 
 
 @dataclass(frozen=True)
@@ -205,6 +214,12 @@ class BiPickPlaceConfig:
     """start_q_noise 0.15 rad: in the task the arms start a pick-up in whatever posture the
     skills before left them (0.07-0.33 rad from home measured), and more of those carries
     tipped the box over."""
+    neighbour: NeighbourConfig = field(default_factory=lambda: NeighbourConfig(standing=0.7))
+    """The neighbour variant (off by default): the box starts at a staging slot, a second box
+    stands in the other slot in the ``standing`` share of episodes (tandem.skills.neighbour);
+    episodes from ``start_bank`` get it in the slot farthest from their box, if it fits (beside
+    46 % of the shipped bank's boxes, which the one-slot expert left mid-shared; measured with
+    random neighbour sizes)."""
 
 
 class BiPickPlaceSpec:
@@ -227,6 +242,7 @@ class BiPickPlaceSpec:
     action_dim = 6
 
     def __init__(self, cfg: BiPickPlaceConfig):
+        check_bimanual(cfg.neighbour, self.name)
         self.cfg = cfg
         self.timeout_s = cfg.timeout_s
         self.start_bank_prob = cfg.start_bank_prob
@@ -235,6 +251,10 @@ class BiPickPlaceSpec:
         scene = self.cfg.env.scene
         lay = sample_layout(rng, scene, regions=("shared",), yaw_range=(-self.cfg.start_yaw, self.cfg.start_yaw))
         return lay, self.goal(rng, lay.size[0])
+
+    def sample_with_neighbour(self, rng):
+        """The box at a staging slot, the neighbour in the other or absent: (layout, omega, plan)."""
+        return bimanual_start(rng, self.cfg.env.scene, self.cfg.neighbour, lambda: self.sample(rng), what=self.name)
 
     def goal(self, rng, size: np.ndarray) -> np.ndarray:
         """A target in the bin for a box of full sides ``size`` [3]: omega [4]."""
@@ -252,7 +272,15 @@ class BiPickPlaceSpec:
     def features(self, view: View) -> np.ndarray:
         box = view.obs["box_pos"][:, 0]
         err_yaw = view.omega[:, 3] - view.obs["box_yaw"][:, 0]
-        return bimanual_features(view, [view.omega, view.omega[:, :3] - box, np.sin(err_yaw)[:, None]])
+        return bimanual_features(
+            view,
+            [
+                view.omega,
+                view.omega[:, :3] - box,
+                np.sin(err_yaw)[:, None],
+                *neighbour_extra(self.cfg.neighbour, view, PADS),
+            ],
+        )
 
     def targets(self, view, action):
         return grasp_targets(view, action, self.cfg.grasp)
@@ -311,6 +339,10 @@ class BiRotateConfig:
     grasp: GraspConfig = field(default_factory=GraspConfig)
     rewards: RewardScales = field(default_factory=lambda: RewardScales(pos=0.0, pos_coarse=0.0, rot=1.5))
     env: EnvConfig = field(default_factory=lambda: EnvConfig(scene=SceneConfig(n_boxes=1)))
+    neighbour: NeighbourConfig = field(default_factory=lambda: NeighbourConfig(standing=0.7))
+    """The neighbour variant (off by default): the box starts at a staging slot, a second box
+    stands in the other slot in the ``standing`` share of episodes (tandem.skills.neighbour);
+    ``keep_place`` then keeps the box within ``neighbour.start_radius`` of a slot."""
 
 
 class BiRotateSpec:
@@ -326,6 +358,7 @@ class BiRotateSpec:
     action_dim = 6
 
     def __init__(self, cfg: BiRotateConfig):
+        check_bimanual(cfg.neighbour, self.name)
         self.cfg = cfg
         self.timeout_s = cfg.timeout_s
 
@@ -336,9 +369,16 @@ class BiRotateSpec:
         lay.yaw[0] = start_yaw_needing_turn(rng, lay.yaw[0], target, self.cfg.min_turn)
         return lay, np.array([target])
 
+    def sample_with_neighbour(self, rng):
+        """The box at a staging slot, the neighbour in the other or absent: (layout, omega, plan)."""
+        return bimanual_start(rng, self.cfg.env.scene, self.cfg.neighbour, lambda: self.sample(rng), what=self.name)
+
     def features(self, view: View) -> np.ndarray:
         err = view.omega[:, 0] - view.obs["box_yaw"][:, 0]
-        return bimanual_features(view, [np.sin(4 * err)[:, None], np.cos(4 * err)[:, None]])
+        return bimanual_features(
+            view,
+            [np.sin(4 * err)[:, None], np.cos(4 * err)[:, None], *neighbour_extra(self.cfg.neighbour, view, PADS)],
+        )
 
     def targets(self, view, action):
         return grasp_targets(view, action, self.cfg.grasp)
@@ -350,13 +390,18 @@ class BiRotateSpec:
         d_r = angle_diff(obs["box_yaw"][:, 0], view.omega[:, 0], period=np.pi / 2)
         success = d_r < SUCCESS_ROT
         terms = reward_terms(cfg.rewards, pad_face_distance(view), np.zeros_like(d_r), d_r, success, power)
-        shared = scene.shared
-        centre = np.array([np.mean(shared.x), np.mean(shared.y)])
-        # Keep the box in the shared region (where the lift that follows starts).
-        terms["r_keep"] = cfg.keep_place * tanh_kernel(
-            np.linalg.norm(np.maximum(np.abs(box[:, :2] - centre) - [np.ptp(shared.x) / 2, shared.y[1]], 0), axis=1),
-            0.1,
-        )
+        if cfg.neighbour.enabled:
+            # Keep the box at its staging slot (slot 1 lies outside the shared region).
+            slots = np.asarray(scene.staging_slots)
+            to_slot = np.linalg.norm(box[:, None, :2] - slots[None], axis=-1).min(1)
+            outside = np.maximum(to_slot - cfg.neighbour.start_radius, 0.0)
+        else:
+            # Keep the box in the shared region (where the lift that follows starts).
+            shared = scene.shared
+            centre = np.array([np.mean(shared.x), np.mean(shared.y)])
+            half = [np.ptp(shared.x) / 2, shared.y[1]]
+            outside = np.linalg.norm(np.maximum(np.abs(box[:, :2] - centre) - half, 0), axis=1)
+        terms["r_keep"] = cfg.keep_place * tanh_kernel(outside, 0.1)
         tilted = np.abs(obs["box_quat"][:, 0, 1:3]).max(1) > np.sin(0.35 / 2)
         off = off_table_mask(box, scene.table_x, scene.table_half_width)
         return StepScore(terms=terms, success=success, dropped=tilted, off_table=off)
@@ -378,6 +423,12 @@ class BiPushConfig:
     grasp: GraspConfig = field(default_factory=GraspConfig)
     rewards: RewardScales = field(default_factory=RewardScales)
     env: EnvConfig = field(default_factory=lambda: EnvConfig(scene=SceneConfig(n_boxes=1)))
+    neighbour: NeighbourConfig = field(
+        default_factory=lambda: NeighbourConfig(standing=0.7, start_radius=0.10, goal_radius=0.10)
+    )
+    """The neighbour variant (off by default): the box starts within 0.1 m of a staging slot
+    and is sent to within 0.1 m of it, a second box stands in the other slot in the
+    ``standing`` share of episodes (tandem.skills.neighbour)."""
 
 
 class BiPushSpec:
@@ -393,6 +444,7 @@ class BiPushSpec:
     action_dim = 6
 
     def __init__(self, cfg: BiPushConfig):
+        check_bimanual(cfg.neighbour, self.name)
         self.cfg = cfg
         self.timeout_s = cfg.timeout_s
 
@@ -401,9 +453,22 @@ class BiPushSpec:
         lay = sample_layout(rng, scene, regions=("shared",))
         return lay, goal_in_region(rng, scene.shared, lay.pos[0, :2], self.cfg.min_distance)
 
+    def sample_with_neighbour(self, rng):
+        """The box near a staging slot, a goal near it, the neighbour in the other slot or
+        absent: (layout, omega, plan)."""
+        cfg = self.cfg
+        scene = cfg.env.scene
+
+        def goal(slot, start, radius):
+            return slot_goal(rng, scene, cfg.neighbour, slot, start, radius, cfg.min_distance)
+
+        return bimanual_start(rng, scene, cfg.neighbour, lambda: self.sample(rng), goal, what=self.name)
+
     def features(self, view: View) -> np.ndarray:
         box = view.obs["box_pos"][:, 0]
-        return bimanual_features(view, [view.omega, view.omega - box[:, :2]])
+        return bimanual_features(
+            view, [view.omega, view.omega - box[:, :2], *neighbour_extra(self.cfg.neighbour, view, PADS)]
+        )
 
     def targets(self, view, action):
         return grasp_targets(view, action, self.cfg.grasp)

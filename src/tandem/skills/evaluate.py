@@ -1,4 +1,12 @@
-"""``tandem eval-skill``: success rate, time to success and failure breakdown of a skill."""
+"""``tandem eval-skill``: success rate, time to success and failure breakdown of a skill.
+
+With a neighbour (``--neighbour True``, or a checkpoint trained with one) the JSON also holds
+``neighbour``: per mode (absent, standing, moving) the episodes and their success rate, and
+for the episodes with a neighbour the share in which it was displaced (moved more than
+``neighbour.displaced`` = 2 cm from where it came to rest) during the episode and up to the
+first success (what the executor sees: it ends a skill there); ``neighbour_displaced_share``
+repeats the former at the top level.
+"""
 
 from __future__ import annotations
 
@@ -13,6 +21,7 @@ from tqdm import tqdm
 
 from tandem.config import atomic_write_text
 from tandem.skills import registry
+from tandem.skills.neighbour import MODES, neighbour_variant
 from tandem.skills.policy import SkillPolicy
 from tandem.skills.task import LEFT, RIGHT
 
@@ -35,11 +44,25 @@ class EvalSkillArgs:
     """Write an MP4 of the first episodes of env 0 here."""
     json: str | None = None
     """Write the metrics here."""
+    neighbour: bool | None = None
+    """Evaluate on the skill's neighbour variant (True) or the one-box task (False); default:
+    as the checkpoint was trained (its config.json)."""
+
+
+def trained_with_neighbour(ckpt: Path) -> bool:
+    """Whether the checkpoint's config.json says it was trained with a neighbour."""
+    try:
+        cfg = json.loads((ckpt / "config.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return False  # the policy loader names what is wrong with the checkpoint
+    return bool(((cfg.get("skill_config") or {}).get("neighbour") or {}).get("enabled", False))
 
 
 def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
     ckpt = Path(args.checkpoint or f"checkpoints/skills/{args.name}")
+    neighbour = trained_with_neighbour(ckpt) if args.neighbour is None else args.neighbour
     cfg = registry.default_config(args.name)
+    cfg = neighbour_variant(cfg, args.name) if neighbour else cfg
     bimanual = registry.spec_class(args.name).bimanual
     if args.arm not in ("left", "right", "both"):
         raise ValueError(f"--arm {args.arm!r}: accepted left, right, both")
@@ -88,14 +111,17 @@ def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
                     if ok
                     else "timeout"
                 )
-                records.append(
-                    {
-                        "arm": "left" if arm == LEFT else "right",
-                        "success": ok,
-                        "time_to_success_s": ex["first_success_step"][i] / task.env.cfg.policy_hz if ok else None,
-                        "failure": failure,
-                    }
-                )
+                rec = {
+                    "arm": "left" if arm == LEFT else "right",
+                    "success": ok,
+                    "time_to_success_s": ex["first_success_step"][i] / task.env.cfg.policy_hz if ok else None,
+                    "failure": failure,
+                }
+                if "neighbour_mode" in ex:
+                    rec["neighbour"] = MODES[int(ex["neighbour_mode"][i])]
+                    rec["neighbour_displaced"] = bool(ex["neighbour_displaced"][i])
+                    rec["neighbour_displaced_until_success"] = bool(ex["neighbour_displaced_until_success"][i])
+                records.append(rec)
                 count[i] += 1
                 done_eps += 1
                 bar.update(1)
@@ -103,7 +129,7 @@ def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
         if renderer is not None:
             renderer.close()
     result = summarise(args.name, records)
-    result.update({"seed": args.seed, "checkpoint": str(ckpt), "deterministic": True})
+    result.update({"seed": args.seed, "checkpoint": str(ckpt), "deterministic": True, "neighbour_variant": neighbour})
     if args.video and frames:
         from tandem.sim.render import write_video
 
@@ -125,11 +151,37 @@ def summarise(name: str, records: list[dict]) -> dict:
     for arm in sorted({r["arm"] for r in records}):
         rs = [r for r in records if r["arm"] == arm]
         by_arm[arm] = sum(r["success"] for r in rs) / len(rs)
-    return {
+    out = {
         "skill": name,
         "episodes": n,
         "success_rate": len(succ) / n if n else 0.0,
         "mean_time_to_success_s": float(np.mean(times)) if times else None,
         "failures": failures,
         "success_rate_by_arm": by_arm,
+    }
+    if any("neighbour" in r for r in records):
+        out["neighbour"] = summarise_neighbour(records)
+        out["neighbour_displaced_share"] = out["neighbour"]["displaced_share"]
+    return out
+
+
+def summarise_neighbour(records: list[dict]) -> dict:
+    """Per neighbour mode: episodes and success rate; over episodes with a neighbour: the
+    share in which it was displaced (during the episode, and up to the first success)."""
+
+    def share(rs: list[dict], key: str) -> float | None:
+        return sum(r[key] for r in rs) / len(rs) if rs else None
+
+    with_one = [r for r in records if r["neighbour"] != "absent"]
+    by_mode = {}
+    for mode in MODES:
+        rs = [r for r in records if r["neighbour"] == mode]
+        by_mode[mode] = {"episodes": len(rs), "success_rate": share(rs, "success")}
+        if mode != "absent":
+            by_mode[mode]["displaced_share"] = share(rs, "neighbour_displaced")
+    return {
+        "episodes_with_neighbour": len(with_one),
+        "displaced_share": share(with_one, "neighbour_displaced"),
+        "displaced_share_until_success": share(with_one, "neighbour_displaced_until_success"),
+        "by_mode": by_mode,
     }

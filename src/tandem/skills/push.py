@@ -10,6 +10,12 @@ pre-push point behind the box on the far side from the goal (measured to the box
 calibration run learned nothing), and away from that point to a via point above the box (the
 pad otherwise learned to sit against the box's near side, 0.29 m from the pre-push point).
 In 30 % of training episodes the pad's first target is above the pre-push point.
+
+With ``neighbour.enabled`` (:mod:`tandem.skills.neighbour`): the goal lies within
+``neighbour.goal_radius`` of a staging slot's centre (either slot, drawn per episode; slot 1
+lies outside the shared region), the box starts as above, and the neighbour stands in the
+other slot, or is pushed into it meanwhile, or is absent. Its pose is appended to the
+features; moving it is penalised.
 """
 
 from __future__ import annotations
@@ -19,8 +25,18 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tandem.config import EnvConfig, SceneConfig
-from tandem.envs.layout import sample_layout
+from tandem.envs.layout import half_diagonal, sample_layout
 from tandem.skills.base import SUCCESS_POS, RewardScales, goal_in_region, reward_terms
+from tandem.skills.neighbour import (
+    NeighbourConfig,
+    draw_mode,
+    draw_neighbour,
+    first_fit,
+    neighbour_extra,
+    other_slots,
+    slot_goal,
+    with_neighbour,
+)
 from tandem.skills.task import RIGHT, SkillTask, StepScore, View, off_table_mask
 
 
@@ -52,6 +68,9 @@ class PushConfig:
     env: EnvConfig = field(default_factory=lambda: EnvConfig(scene=SceneConfig(n_boxes=1), start_q_noise=0.15))
     """start_q_noise 0.15 rad: in the task an arm starts in whatever posture earlier skills
     left; trained from home +- 0.02 rad only, success fell to about 0.6 from home +- 0.15."""
+    neighbour: NeighbourConfig = field(default_factory=lambda: NeighbourConfig(standing=0.4, moving=0.3))
+    """The neighbour variant (off by default): goals at the staging slots, a second box standing
+    in the other slot, pushed into it meanwhile, or absent (tandem.skills.neighbour)."""
 
 
 def single_arm_features(view: View, extra: list[np.ndarray]) -> np.ndarray:
@@ -106,6 +125,24 @@ class PushSpec:
         lay = sample_layout(rng, scene, regions=(str(rng.choice(self.cfg.start_regions)),))
         return lay, goal_in_region(rng, scene.shared, lay.pos[0, :2], self.cfg.min_distance)
 
+    def sample_with_neighbour(self, rng):
+        """A start and goal with the neighbour (module docstring): (layout, omega, plan)."""
+        cfg, nc = self.cfg, self.cfg.neighbour
+        scene = cfg.env.scene
+        mode = draw_mode(rng, nc)
+
+        def draw():
+            k = int(rng.integers(len(scene.staging_slots)))
+            lay = sample_layout(rng, scene, regions=(str(rng.choice(cfg.start_regions)),))
+            start, radius = lay.pos[0, :2], float(half_diagonal(lay.size[0]))
+            goal = slot_goal(rng, scene, nc, k, start, radius, cfg.min_distance)
+            if goal is None:
+                return None
+            nb = draw_neighbour(rng, scene, nc, mode, other_slots(scene, k), (start, radius), goal)
+            return None if nb is None else (with_neighbour(lay, nb), goal, nb.plan)
+
+        return first_fit(draw, "push")
+
     def prepush_point(self, view: View) -> np.ndarray:
         """Where the pad should be to push the box goal-wards: behind it, at push height [N, 3]."""
         box = view.obs["box_pos"][:, 0]
@@ -151,6 +188,7 @@ class PushSpec:
                 pad - box,
                 self.prepush_point(view) - pad,
                 self.contact_target(view) - pad,
+                *neighbour_extra(self.cfg.neighbour, view, (RIGHT,)),
             ],
         )
 

@@ -5,6 +5,10 @@ region. Goal omega = target yaw; a box looks alike every pi/2, so turns are at m
 targets are near 0 (aligned for a bimanual lift), as the long-horizon task needs them.
 Success: box yaw within 0.1 rad of the target (modulo pi/2). The contact distance d_c is
 measured to the box's surface (any face), the rotation reward carries the direction.
+
+With ``neighbour.enabled`` (:mod:`tandem.skills.neighbour`): the box starts as above and the
+neighbour stands in a staging slot clear of it, or is pushed into one meanwhile, or is
+absent. Its pose is appended to the features; moving it is penalised.
 """
 
 from __future__ import annotations
@@ -14,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tandem.config import EnvConfig, SceneConfig
-from tandem.envs.layout import sample_layout
+from tandem.envs.layout import half_diagonal, sample_layout
 from tandem.skills.base import (
     SUCCESS_ROT,
     RewardScales,
@@ -22,6 +26,14 @@ from tandem.skills.base import (
     reward_terms,
     start_yaw_needing_turn,
     tanh_kernel,
+)
+from tandem.skills.neighbour import (
+    NeighbourConfig,
+    draw_mode,
+    draw_neighbour,
+    first_fit,
+    neighbour_extra,
+    with_neighbour,
 )
 from tandem.skills.push import single_arm_features, single_arm_targets
 from tandem.skills.task import RIGHT, StepScore, View, off_table_mask
@@ -50,6 +62,9 @@ class RotateConfig:
     env: EnvConfig = field(default_factory=lambda: EnvConfig(scene=SceneConfig(n_boxes=1), start_q_noise=0.15))
     """start_q_noise 0.15 rad: in the task an arm starts in whatever posture earlier skills
     left; trained from home +- 0.02 rad only, success fell to about 0.6 from home +- 0.15."""
+    neighbour: NeighbourConfig = field(default_factory=lambda: NeighbourConfig(standing=0.4, moving=0.3))
+    """The neighbour variant (off by default): a second box standing in a staging slot, pushed
+    into one meanwhile, or absent (tandem.skills.neighbour)."""
 
 
 def distance_to_box(point: np.ndarray, box_pos: np.ndarray, box_yaw: np.ndarray, size: np.ndarray) -> np.ndarray:
@@ -82,6 +97,20 @@ class RotateSpec:
         lay.yaw[0] = start_yaw_needing_turn(rng, lay.yaw[0], target, self.cfg.min_turn)
         return lay, np.array([target, lay.pos[0, 0], lay.pos[0, 1]])
 
+    def sample_with_neighbour(self, rng):
+        """A start with the neighbour (module docstring): (layout, omega, plan)."""
+        nc, scene = self.cfg.neighbour, self.cfg.env.scene
+        mode = draw_mode(rng, nc)
+        slots = range(len(scene.staging_slots))
+
+        def draw():
+            lay, omega = self.sample(rng)
+            start = (lay.pos[0, :2], float(half_diagonal(lay.size[0])))
+            nb = draw_neighbour(rng, scene, nc, mode, slots, start)
+            return None if nb is None else (with_neighbour(lay, nb), omega, nb.plan)
+
+        return first_fit(draw, "rotate")
+
     def features(self, view: View) -> np.ndarray:
         o = view.obs
         err = view.omega[:, 0] - o["box_yaw"][:, 0]
@@ -89,7 +118,13 @@ class RotateSpec:
         pad = o["ee_pos"][:, RIGHT]
         return single_arm_features(
             view,
-            [np.sin(4 * err)[:, None], np.cos(4 * err)[:, None], pad - box, view.omega[:, 1:] - box[:, :2]],
+            [
+                np.sin(4 * err)[:, None],
+                np.cos(4 * err)[:, None],
+                pad - box,
+                view.omega[:, 1:] - box[:, :2],
+                *neighbour_extra(self.cfg.neighbour, view, (RIGHT,)),
+            ],
         )
 
     def targets(self, view, action):

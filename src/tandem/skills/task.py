@@ -22,8 +22,9 @@ import numpy as np
 
 from tandem.config import EnvConfig
 from tandem.envs.batched import BimanualEnv
-from tandem.envs.layout import Layout
+from tandem.envs.layout import Layout, half_diagonal
 from tandem.skills.base import mirror_observation
+from tandem.skills.neighbour import NEIGHBOUR, NeighbourTracker, neighbour_beside, set_box_pose, yaw_quat
 from tandem.skills.starts import load_start_bank
 
 LEFT, RIGHT = 0, 1
@@ -61,7 +62,9 @@ class SkillSpec(Protocol):
     under the policy's control and the episode clock. Optional too: a ``cfg.start_bank`` path
     (see :mod:`tandem.skills.starts`), ``start_bank_prob`` and ``goal(rng, box_size) ->
     omega``: that share of training episodes starts from a recorded state, with a goal drawn
-    for its box."""
+    for its box. A spec whose ``cfg.neighbour.enabled`` (:mod:`tandem.skills.neighbour`) runs
+    in a two-box scene and samples with ``sample_with_neighbour(rng) -> (layout, omega,
+    plan)`` instead of ``sample``."""
 
     name: str
     bimanual: bool
@@ -116,7 +119,9 @@ class SkillTask:
 
     extras per step (arrays [N]): ``success`` (this step), ``ever_succeeded`` and
     ``first_success_step`` (this episode, -1 if none), ``dropped``, ``off_table``,
-    ``physics_error``, every reward term, and ``final_obs`` [N, obs_dim].
+    ``physics_error``, every reward term, and ``final_obs`` [N, obs_dim]; with a neighbour,
+    also the ``neighbour_*`` keys of :mod:`tandem.skills.neighbour` (``self.neighbour`` is its
+    :class:`~tandem.skills.neighbour.NeighbourTracker`, None without one).
     """
 
     def __init__(self, spec: SkillSpec, num_envs: int, env_cfg: EnvConfig, seed: int = 0, arm: int = RIGHT):
@@ -126,6 +131,12 @@ class SkillTask:
         self.arm = arm
         self.mirrored = (not spec.bimanual) and arm == LEFT
         cfg = dataclasses.replace(env_cfg, num_envs=num_envs, episode_seconds=spec.timeout_s)
+        nb_cfg = getattr(getattr(spec, "cfg", None), "neighbour", None)
+        self.neighbour = None
+        if nb_cfg is not None and nb_cfg.enabled:
+            # The skill's object is box 0, its neighbour box 1.
+            cfg = dataclasses.replace(cfg, scene=dataclasses.replace(cfg.scene, n_boxes=2))
+            self.neighbour = NeighbourTracker(nb_cfg, num_envs, 1.0 / cfg.policy_hz)
         self.env = BimanualEnv(cfg, seed=seed)
         self.num_envs = num_envs
         self.action_dim = spec.action_dim
@@ -143,13 +154,18 @@ class SkillTask:
         self._rngs = [np.random.default_rng([seed, 7, i]) for i in range(self.num_envs)]
 
     def _sample(self, ids: np.ndarray) -> None:
-        layouts = []
+        layouts, plans = [], {}
         for i in ids:
-            lay, omega = self.spec.sample(self._rngs[i])
+            if self.neighbour is None:
+                lay, omega = self.spec.sample(self._rngs[i])
+            else:
+                lay, omega, plans[i] = self.spec.sample_with_neighbour(self._rngs[i])
             if self.mirrored:
                 lay.pos[:, 1] *= -1
                 lay.yaw *= -1
                 omega = mirror_omega(self.spec, omega)
+                if i in plans:
+                    plans[i] = plans[i].mirrored()
             layouts.append(lay)
             self.omega[i] = omega
         self.env.reset(ids, layouts)
@@ -178,8 +194,26 @@ class SkillTask:
                 sizes = self.env.observe()["box_size"][use, 0]
                 for i, size in zip(use, sizes, strict=True):
                     self.omega[i] = self.spec.goal(self._rngs[i], size)
+                if self.neighbour is not None:
+                    plans.update(self._place_neighbours(use))
+        if self.neighbour is not None:
+            self.neighbour.begin(self.env, ids, [plans[i] for i in ids])
         self.ever_succeeded[ids] = False
         self.first_success_step[ids] = -1
+
+    def _place_neighbours(self, ids: np.ndarray) -> dict:
+        """Beside recorded starts (restored with a stray box 1): the neighbour in the slot
+        farthest from the object, or parked; returns their plans by env id."""
+        obs, plans = self.env.observe(), {}
+        scene = self.spec.cfg.env.scene
+        for i in ids:
+            xy, radius = obs["box_pos"][i, 0, :2], float(half_diagonal(obs["box_size"][i, 0]))
+            size = self.env.layouts[i].size[NEIGHBOUR]
+            nb = neighbour_beside(self._rngs[i], scene, self.neighbour.cfg, xy, radius, size)
+            set_box_pose(self.env, np.array([i]), NEIGHBOUR, nb.pos[None], yaw_quat(np.array([nb.yaw])))
+            self.env.layouts[i].pos[NEIGHBOUR], self.env.layouts[i].yaw[NEIGHBOUR] = nb.pos, nb.yaw
+            plans[i] = nb.plan
+        return plans
 
     def reset(self, seed: int | None = None) -> np.ndarray:
         if seed is not None:
@@ -205,13 +239,20 @@ class SkillTask:
             pos[:, idle] = self.env.target_pos[:, idle]
             yaw[:, idle] = self.env.target_yaw[:, idle]
         self.env.set_targets(pos, yaw)
+        if self.neighbour is not None:
+            self.neighbour.drive(self.env)
         power, physics_error = self.env.step()
         arm_power = power.sum(1) if self.spec.bimanual else power[:, self.arm]
-        view = self.view()
+        world = self.env.observe()
+        view = make_view(self.spec, world, self.omega, self.env.target_pos, self.env.target_yaw, self.mirrored)
         score = self.spec.score(view, arm_power)
-        reward = sum(score.terms.values())
         success = score.success & ~physics_error
         first = success & ~self.ever_succeeded
+        nb_extras = {}
+        if self.neighbour is not None:
+            nb_terms, nb_extras = self.neighbour.after_step(world, physics_error, ~self.ever_succeeded)
+            score.terms.update(nb_terms)
+        reward = sum(score.terms.values())
         self.first_success_step[first] = self.env.step_count[first]
         self.ever_succeeded |= success
         terminated = (score.dropped | score.off_table) & ~physics_error
@@ -226,6 +267,7 @@ class SkillTask:
             "dropped": score.dropped & ~physics_error,
             "off_table": score.off_table & ~physics_error,
             **score.terms,
+            **nb_extras,
         }
         done = np.flatnonzero(terminated | truncated)
         if done.size:

@@ -2,7 +2,8 @@
 
 Files in the run directory (written atomically):
     config.json           resolved skill and training config
-    progress.csv          one row per PPO rollout: env steps, wall minutes, return, success, terms
+    progress.csv          one row per PPO rollout: env steps, wall minutes, return, success, terms;
+                          with a neighbour, also the share of its episodes in which it was displaced
     resume/model.zip      SB3 model (library format: only for --resume; it unpickles)
     resume/vecnormalize.pkl
     policy.safetensors    the actor weights, for use (no pickle)
@@ -29,6 +30,8 @@ from tandem.config import PPOConfig, atomic_write_text
 from tandem.envs.sb3 import SB3VecEnv
 
 INFO_KEYS = ("ever_succeeded", "first_success_step", "off_table")
+NEIGHBOUR_INFO_KEYS = ("neighbour_mode", "neighbour_displaced")
+"""Also passed on for a task with a neighbour (tandem.skills.neighbour)."""
 
 
 class _Progress(BaseCallback):
@@ -43,6 +46,7 @@ class _Progress(BaseCallback):
         save_fn,
         stop_success: float = 2.0,
         min_steps: int = 0,
+        neighbour: bool = False,
     ):
         super().__init__()
         self.stop_success, self.min_steps = stop_success, min_steps
@@ -52,6 +56,8 @@ class _Progress(BaseCallback):
         self.save_fn = save_fn
         self.ep_success: list[float] = []
         self.ep_time: list[float] = []
+        self.ep_displaced: list[float] = []
+        self.neighbour = neighbour
         self.rollouts = 0
         self.t0 = time.time()
         self.bar = None
@@ -82,6 +88,8 @@ class _Progress(BaseCallback):
             self.ep_success.append(float(ok))
             if ok:
                 self.ep_time.append(infos[i]["first_success_step"] / self.policy_hz)
+            if self.neighbour and infos[i]["neighbour_mode"] != 0:
+                self.ep_displaced.append(float(infos[i]["neighbour_displaced"]))
         self.bar.update(self.training_env.num_envs)
         return not self.stop
 
@@ -96,6 +104,8 @@ class _Progress(BaseCallback):
             "mean_time_to_success_s": float(np.mean(self.ep_time)) if self.ep_time else float("nan"),
             "mean_reward": float(np.mean(self.locals["rollout_buffer"].rewards)),
         }
+        if self.neighbour:
+            row["neighbour_displaced_share"] = float(np.mean(self.ep_displaced)) if self.ep_displaced else float("nan")
         self.bar.set_postfix(success=f"{sr:.2f}", refresh=False)
         new = not self.csv_path.exists()
         with self.csv_path.open("a", newline="") as f:
@@ -109,6 +119,7 @@ class _Progress(BaseCallback):
             self.stop = True
         self.ep_success.clear()
         self.ep_time.clear()
+        self.ep_displaced.clear()
         if self.rollouts % self.every == 0:
             self.save_fn()
 
@@ -159,7 +170,8 @@ def train(task, ppo: PPOConfig, run_dir: str | Path, resume: bool = False, confi
     run_dir = Path(run_dir)
     (run_dir / "resume").mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
-    base = SB3VecEnv(task, info_keys=INFO_KEYS)
+    neighbour = getattr(task, "neighbour", None) is not None
+    base = SB3VecEnv(task, info_keys=INFO_KEYS + (NEIGHBOUR_INFO_KEYS if neighbour else ()))
     model_path = run_dir / "resume" / "model.zip"
     norm_path = run_dir / "resume" / "vecnormalize.pkl"
     if resume and model_path.exists():
@@ -193,7 +205,14 @@ def train(task, ppo: PPOConfig, run_dir: str | Path, resume: bool = False, confi
 
     remaining = max(0, ppo.total_steps - model.num_timesteps)
     cb = _Progress(
-        run_dir, ppo.total_steps, ppo.checkpoint_every, task.env.cfg.policy_hz, save, ppo.stop_success, ppo.min_steps
+        run_dir,
+        ppo.total_steps,
+        ppo.checkpoint_every,
+        task.env.cfg.policy_hz,
+        save,
+        ppo.stop_success,
+        ppo.min_steps,
+        neighbour,
     )
     model.learn(remaining, callback=cb, reset_num_timesteps=False, progress_bar=False)
     save()

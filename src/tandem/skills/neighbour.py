@@ -1,0 +1,506 @@
+"""Skills that see their neighbour: a second box beside the skill's object (issue 15, item 3).
+
+A skill config's ``neighbour`` section (:class:`NeighbourConfig`) is off by default, so the
+shipped skills' observations and start states stay as they were trained. Turned on, the
+skill's task holds two boxes: box 0 is the skill's object, box 1 (:data:`NEIGHBOUR`) its
+neighbour, and every episode draws one of three modes:
+
+``absent``
+    The neighbour is parked on the floor beside the table, out of every reach; its
+    observation entries are zero, with the present flag 0.
+``standing``
+    It stands in a staging slot (``SceneConfig.staging_slots``) other than the one the
+    object starts in or is sent to, within ``slot_jitter`` of the slot's centre, at any yaw.
+``moving`` (one-arm skills only)
+    It is pushed from the other arm's one-arm region into such a slot at the same time,
+    standing in for the other arm's push. The push is scripted, not simulated with a pad:
+    before every policy step its centre is set ``speed`` x dt further along the straight
+    line to its slot (yaw and height kept) and its free joint's velocity to the line's, so a
+    box in its way is shoved as by a kinematic body. Once it arrives it is free and stands
+    like a ``standing`` one.
+
+Clearances at the start, m: the object's circumscribed circle (so it may turn anywhere in
+place), at its start and at its goal (push, bi_push), stays ``gap`` clear of the neighbour's
+footprint at its slot, of a moving neighbour's swept circle (the object's start only), and of
+the bin; starts and goals of the object lie at x <= ``reach_x``.
+
+The neighbour in the observation (:func:`neighbour_features`, appended to the skill's own
+features, in the skill's frame, so mirrored for a left-arm skill like the rest): present flag
+(its centre above the table top), its centre minus the object's [3], minus each pad's [3 per
+pad], sin and cos of 4 x its yaw, its sides along the wrapped yaw [3]; all zero when absent.
+
+Penalty (:func:`neighbour_terms`, named reward terms, scales here): ``c_neighbour_shift`` per m
+the neighbour's centre has moved (xy) from where it came to rest (its start, or its slot for a
+moving one), capped at ``shift_cap``, and ``c_neighbour_speed`` per m/s of its xy speed; both
+count only while it is free. Success stays the paper's (the object within 0.05 m / 0.1 rad).
+
+extras of :class:`~tandem.skills.task.SkillTask` with a neighbour (arrays [N]):
+``neighbour_mode`` (0 absent, 1 standing, 2 moving; :data:`MODES`), ``neighbour_shift`` (m,
+this step), ``neighbour_displaced`` (moved more than ``displaced`` m this episode) and
+``neighbour_displaced_until_success`` (the same, counting only steps up to the first success).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, TypeVar
+
+import numpy as np
+
+from tandem.config import ConfigError, SceneConfig
+from tandem.envs.layout import Layout, half_diagonal
+from tandem.sim.scene import FLOOR_Z, PARK_X
+
+if TYPE_CHECKING:
+    from tandem.envs.batched import BimanualEnv
+    from tandem.skills.task import View
+
+NEIGHBOUR = 1
+"""Box index of the neighbour; box 0 is the skill's object."""
+ABSENT, STANDING, MOVING = 0, 1, 2
+MODES = ("absent", "standing", "moving")
+"""Names of the modes, by their number in ``neighbour_mode``."""
+MOVER_REGION = "left_only"
+"""Where a moving neighbour starts, in the frame of a right-arm skill: the other arm's region."""
+MAX_DRAWS = 1000
+"""Attempts at a start with the clearances before a sampler gives up."""
+C = TypeVar("C")
+
+
+@dataclass(frozen=True)
+class NeighbourConfig:
+    """The neighbour variant of a skill's task (module docstring)."""
+
+    enabled: bool = False
+    """Two boxes: the skill's object and a neighbour. False: the one-box task (the shipped skills')."""
+    standing: float = 0.5
+    """Share of episodes with the neighbour standing in another staging slot."""
+    moving: float = 0.0
+    """Share of episodes with the neighbour pushed into another slot meanwhile (one-arm skills
+    only); the rest of the episodes have none (``absent``)."""
+    slot_jitter: float = 0.02
+    """The neighbour stands (or arrives) within this of its slot's centre, m."""
+    start_radius: float = 0.05
+    """Bimanual skills: the object starts within this of a slot's centre, m."""
+    goal_radius: float = 0.03
+    """push and bi_push: the goal lies within this of a slot's centre, m."""
+    reach_x: float = 0.52
+    """No start or goal of the object beyond this x, m: both arms reach the bimanual grasp
+    poses up to x = 0.52 (``SceneConfig.staging_slots``)."""
+    gap: float = 0.01
+    """Least free space at the start between the object's circumscribed circle and the
+    neighbour's footprint (or a moving one's swept circle), and between either and the bin, m."""
+    speed: tuple[float, float] = (0.12, 0.25)
+    """Range of a moving neighbour's speed, m/s (drawn per episode): a scripted one-arm push
+    of about 0.35 m in 1.4-2.9 s, as the expert's pushes take (about 2.35 s, issue 15)."""
+    shift_penalty: float = 20.0
+    """Penalty per m the neighbour's centre has moved (xy) from where it came to rest."""
+    shift_cap: float = 0.25
+    """The shift penalty stops growing beyond this shift, m."""
+    speed_penalty: float = 2.0
+    """Penalty per m/s of the neighbour's xy speed while it is free."""
+    displaced: float = 0.02
+    """A neighbour moved more than this (xy, m) from where it came to rest is displaced."""
+
+    def __post_init__(self) -> None:
+        for name in ("standing", "moving"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ConfigError(f"config field 'neighbour.{name}' = {v!r} is invalid: accepted a share in [0, 1]")
+        if self.standing + self.moving > 1.0 + 1e-12:
+            raise ConfigError(
+                f"config fields 'neighbour.standing' + 'neighbour.moving' = {self.standing + self.moving!r} "
+                "are invalid: accepted a sum <= 1 (the rest of the episodes have no neighbour)"
+            )
+        for name in ("slot_jitter", "start_radius", "goal_radius", "gap", "shift_penalty", "speed_penalty"):
+            v = getattr(self, name)
+            if v < 0:
+                raise ConfigError(f"config field 'neighbour.{name}' = {v!r} is invalid: accepted >= 0")
+        for name in ("shift_cap", "displaced"):
+            v = getattr(self, name)
+            if v <= 0:
+                raise ConfigError(f"config field 'neighbour.{name}' = {v!r} is invalid: accepted > 0 m")
+        lo, hi = self.speed
+        if not 0 < lo <= hi <= 1.0:
+            raise ConfigError(
+                f"config field 'neighbour.speed' = {self.speed!r} is invalid: "
+                "accepted (min, max) with 0 < min <= max <= 1 m/s"
+            )
+
+
+def neighbour_variant(cfg: C, skill: str) -> C:
+    """A skill config with its neighbour section enabled; refuses a skill without one."""
+    if not isinstance(getattr(cfg, "neighbour", None), NeighbourConfig):
+        raise ConfigError(f"skill {skill!r} has no neighbour variant (its {type(cfg).__name__} has no neighbour)")
+    return dataclasses.replace(cfg, neighbour=dataclasses.replace(cfg.neighbour, enabled=True))
+
+
+def check_bimanual(cfg: NeighbourConfig, skill: str) -> None:
+    """Refuse a moving neighbour for a bimanual skill: with both arms busy nobody pushes it."""
+    if cfg.enabled and cfg.moving > 0:
+        raise ConfigError(
+            f"config field 'neighbour.moving' = {cfg.moving!r} is invalid for {skill}: accepted 0 "
+            "(a bimanual skill occupies both arms, so no neighbour is pushed meanwhile)"
+        )
+
+
+@dataclass
+class NeighbourPlan:
+    """What the neighbour does in an episode (spec frame until the task mirrors it)."""
+
+    mode: int
+    """:data:`ABSENT`, :data:`STANDING` or :data:`MOVING`."""
+    end: np.ndarray
+    """[2] where it comes to rest (its start unless moving), m."""
+    speed: float = 0.0
+    """A moving neighbour's speed, m/s."""
+
+    def mirrored(self) -> NeighbourPlan:
+        """The plan in the mirror scene (about y = 0)."""
+        return NeighbourPlan(self.mode, self.end * np.array([1.0, -1.0]), self.speed)
+
+
+@dataclass
+class NeighbourBox:
+    """A drawn neighbour: its box and its plan."""
+
+    pos: np.ndarray
+    """Centre [3], m."""
+    yaw: float
+    size: np.ndarray
+    """Full sides [3], m."""
+    mass: float
+    friction: float
+    region: str
+    """``"parked"``, ``"slot<k>"`` or the region a moving neighbour starts in."""
+    plan: NeighbourPlan
+
+
+# ---------------------------------------------------------------------------- geometry
+def point_rect_distance(p: np.ndarray, centre: np.ndarray, yaw: float, half: np.ndarray) -> float:
+    """Distance from a point [2] to a rectangle (centre [2], yaw, half sides [2]), m (0 inside)."""
+    d = np.asarray(p, float) - np.asarray(centre, float)
+    c, s = np.cos(yaw), np.sin(yaw)
+    local = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
+    return float(np.linalg.norm(np.maximum(np.abs(local) - np.asarray(half, float)[:2], 0.0)))
+
+
+def point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    """Distance from a point [2] to the segment a-b, m."""
+    ab = np.asarray(b, float) - a
+    t = np.clip(np.dot(p - a, ab) / max(np.dot(ab, ab), 1e-12), 0.0, 1.0)
+    return float(np.linalg.norm(p - (a + t * ab)))
+
+
+def clear_of_bin(scene: SceneConfig, xy: np.ndarray, radius: float, gap: float) -> bool:
+    """Whether a circle (centre [2], radius) stays ``gap`` clear of the bin and its walls."""
+    half = scene.bin_half + scene.bin_wall_thickness
+    return point_rect_distance(xy, np.asarray(scene.bin_center), 0.0, half) >= radius + gap
+
+
+def in_disc(rng: np.random.Generator, centre, radius: float) -> np.ndarray:
+    """A point [2] uniform in the disc of ``radius`` around ``centre``."""
+    r = radius * np.sqrt(rng.random())
+    a = rng.uniform(-np.pi, np.pi)
+    return np.asarray(centre, float) + r * np.array([np.cos(a), np.sin(a)])
+
+
+# ---------------------------------------------------------------------------- sampling
+T = TypeVar("T")
+
+
+def first_fit(draw: Callable[[], T | None], what: str) -> T:
+    """The first of up to :data:`MAX_DRAWS` calls of ``draw`` that returns a start (not None)."""
+    for _ in range(MAX_DRAWS):
+        out = draw()
+        if out is not None:
+            return out
+    raise RuntimeError(
+        f"{what}: no start with the neighbour's clearances in {MAX_DRAWS} draws: lower neighbour.gap, "
+        "neighbour.slot_jitter or neighbour.start_radius, or shrink scene.box_footprint"
+    )
+
+
+def draw_mode(rng: np.random.Generator, cfg: NeighbourConfig) -> int:
+    """This episode's mode, with the configured shares."""
+    u = rng.random()
+    return STANDING if u < cfg.standing else MOVING if u < cfg.standing + cfg.moving else ABSENT
+
+
+def draw_neighbour(
+    rng: np.random.Generator,
+    scene: SceneConfig,
+    cfg: NeighbourConfig,
+    mode: int,
+    slots: Sequence[int],
+    start: tuple[np.ndarray, float],
+    goal: np.ndarray | None = None,
+    size: np.ndarray | None = None,
+) -> NeighbourBox | None:
+    """A neighbour in ``mode`` (spec frame) in one of ``slots`` (indices into the scene's
+    staging slots), clear of the object's circle (``start`` = (centre [2], radius)) there and
+    at ``goal`` [2]; None if this draw breaks a clearance. ``size`` [3] keeps a given box."""
+    if size is None:
+        size = np.array([rng.uniform(*scene.box_footprint), rng.uniform(*scene.box_footprint)])
+        size = np.append(size, rng.uniform(*scene.box_height))
+    mass, friction = rng.uniform(*scene.box_mass), rng.uniform(*scene.box_friction)
+    yaw = rng.uniform(-np.pi / 4, np.pi / 4)
+    if mode == ABSENT:
+        pos = np.array([PARK_X + NEIGHBOUR, 0.0, FLOOR_Z + size[2] / 2])
+        return NeighbourBox(pos, 0.0, size, mass, friction, "parked", NeighbourPlan(ABSENT, pos[:2].copy()))
+    k = int(rng.choice(np.asarray(slots)))
+    end = in_disc(rng, scene.staging_slots[k], cfg.slot_jitter)
+    r = float(half_diagonal(size))
+    xy_o, r_o = start
+    for point in [xy_o] + ([] if goal is None else [goal]):
+        if point_rect_distance(point, end, yaw, size[:2] / 2) < r_o + cfg.gap:
+            return None
+    if not clear_of_bin(scene, end, r, cfg.gap):
+        return None
+    if mode == STANDING:
+        pos = np.array([end[0], end[1], size[2] / 2])
+        return NeighbourBox(pos, yaw, size, mass, friction, f"slot{k}", NeighbourPlan(STANDING, end))
+    rect = scene.region(MOVER_REGION)
+    begin = np.array([rng.uniform(*rect.x), rng.uniform(*rect.y)])
+    if point_segment_distance(xy_o, begin, end) < r_o + r + cfg.gap:
+        return None
+    pos = np.array([begin[0], begin[1], size[2] / 2])
+    plan = NeighbourPlan(MOVING, end, float(rng.uniform(*cfg.speed)))
+    return NeighbourBox(pos, yaw, size, mass, friction, MOVER_REGION, plan)
+
+
+def with_neighbour(obj: Layout, nb: NeighbourBox) -> Layout:
+    """The two-box layout: the one-box layout ``obj``'s box, then the neighbour."""
+    return Layout(
+        pos=np.stack([obj.pos[0], nb.pos]),
+        yaw=np.array([obj.yaw[0], nb.yaw]),
+        size=np.stack([obj.size[0], nb.size]),
+        mass=np.array([obj.mass[0], nb.mass]),
+        friction=np.array([obj.friction[0], nb.friction]),
+        region=[obj.region[0], nb.region],
+    )
+
+
+def other_slots(scene: SceneConfig, slot: int) -> list[int]:
+    return [k for k in range(len(scene.staging_slots)) if k != slot]
+
+
+def move_to_slot(rng: np.random.Generator, scene: SceneConfig, cfg: NeighbourConfig, obj: Layout) -> int | None:
+    """Put the one-box layout's box within ``start_radius`` of a random slot (in place);
+    the slot, or None if the draw lies beyond ``reach_x`` or too near the bin."""
+    k = int(rng.integers(len(scene.staging_slots)))
+    xy = in_disc(rng, scene.staging_slots[k], cfg.start_radius)
+    if xy[0] > cfg.reach_x or not clear_of_bin(scene, xy, float(half_diagonal(obj.size[0])), cfg.gap):
+        return None
+    obj.pos[0, :2] = xy
+    obj.region[0] = f"slot{k}"
+    return k
+
+
+def bimanual_start(
+    rng: np.random.Generator,
+    scene: SceneConfig,
+    cfg: NeighbourConfig,
+    sample: Callable[[], tuple[Layout, np.ndarray]],
+    goal: Callable[[int, np.ndarray, float], np.ndarray | None] | None = None,
+    what: str = "bimanual skill",
+) -> tuple[Layout, np.ndarray, NeighbourPlan]:
+    """A bimanual skill's start: the spec's one-box ``sample()`` (layout, omega) moved into a
+    slot, and the neighbour in another one (or absent). ``goal(slot, start_xy, radius)``
+    gives a new omega near the slot, or None to redraw (bi_push)."""
+    mode = draw_mode(rng, cfg)
+
+    def draw():
+        lay, omega = sample()
+        k = move_to_slot(rng, scene, cfg, lay)
+        if k is None:
+            return None
+        xy, r = lay.pos[0, :2].copy(), float(half_diagonal(lay.size[0]))
+        target = None
+        if goal is not None:
+            omega = goal(k, xy, r)
+            if omega is None:
+                return None
+            target = omega[:2]
+        nb = draw_neighbour(rng, scene, cfg, mode, other_slots(scene, k), (xy, r), target)
+        return None if nb is None else (with_neighbour(lay, nb), omega, nb.plan)
+
+    return first_fit(draw, what)
+
+
+def slot_goal(
+    rng: np.random.Generator,
+    scene: SceneConfig,
+    cfg: NeighbourConfig,
+    slot: int,
+    start_xy: np.ndarray,
+    radius: float,
+    min_distance: float,
+) -> np.ndarray | None:
+    """A goal (x, y) within ``goal_radius`` of a slot's centre, at least ``min_distance`` from
+    the start, in reach and clear of the bin for a box of circumscribed ``radius``; or None."""
+    g = in_disc(rng, scene.staging_slots[slot], cfg.goal_radius)
+    ok = g[0] <= cfg.reach_x and np.linalg.norm(g - start_xy) >= min_distance
+    return g if ok and clear_of_bin(scene, g, radius, cfg.gap) else None
+
+
+def neighbour_beside(
+    rng: np.random.Generator, scene: SceneConfig, cfg: NeighbourConfig, xy: np.ndarray, radius: float, size
+) -> NeighbourBox:
+    """A neighbour of given ``size`` for a recorded start (object at ``xy`` [2]): standing in the
+    slot farthest from the object in the ``standing`` share, else (or if it does not fit) absent."""
+    far = int(np.argmax([np.linalg.norm(np.asarray(s) - xy) for s in scene.staging_slots]))
+    if draw_mode(rng, cfg) == STANDING:
+        for _ in range(50):
+            nb = draw_neighbour(rng, scene, cfg, STANDING, [far], (xy, radius), size=size)
+            if nb is not None:
+                return nb
+    return draw_neighbour(rng, scene, cfg, ABSENT, [far], (xy, radius), size=size)
+
+
+# ---------------------------------------------------------------------------- observation
+def neighbour_feature_dim(pads: int) -> int:
+    return 1 + 3 + 3 * pads + 2 + 3
+
+
+def neighbour_features(view: View, pads: Sequence[int]) -> np.ndarray:
+    """The neighbour as the skill sees it, [N, 9 + 3 len(pads)] float (module docstring)."""
+    obs = view.obs
+    n = obs["box_pos"].shape[0]
+    out = np.zeros((n, neighbour_feature_dim(len(pads))))
+    if obs["box_pos"].shape[1] <= NEIGHBOUR:
+        return out
+    nb = obs["box_pos"][:, NEIGHBOUR]
+    present = nb[:, 2] > 0.0
+    yaw = obs["box_yaw"][:, NEIGHBOUR]
+    parts = [
+        np.ones((n, 1)),
+        nb - obs["box_pos"][:, 0],
+        *(nb - obs["ee_pos"][:, p] for p in pads),
+        np.sin(4 * yaw)[:, None],
+        np.cos(4 * yaw)[:, None],
+        obs["box_size"][:, NEIGHBOUR],
+    ]
+    out[present] = np.concatenate(parts, axis=1)[present]
+    return out
+
+
+def neighbour_extra(cfg: NeighbourConfig, view: View, pads: Sequence[int]) -> list[np.ndarray]:
+    """``[neighbour_features(view, pads)]`` with the neighbour on, ``[]`` with it off."""
+    return [neighbour_features(view, pads)] if cfg.enabled else []
+
+
+# ---------------------------------------------------------------------------- reward
+def neighbour_terms(cfg: NeighbourConfig, shift: np.ndarray, speed: np.ndarray) -> dict[str, np.ndarray]:
+    """The named, scaled penalty terms [N] (negative) for a neighbour's shift (m) and speed (m/s)."""
+    return {
+        "c_neighbour_shift": -cfg.shift_penalty * np.minimum(shift, cfg.shift_cap),
+        "c_neighbour_speed": -cfg.speed_penalty * speed,
+    }
+
+
+# ---------------------------------------------------------------------------- bookkeeping
+def set_box_pose(
+    env: BimanualEnv,
+    ids: np.ndarray,
+    k: int,
+    pos: np.ndarray,
+    quat: np.ndarray,
+    linvel: np.ndarray | None = None,
+) -> None:
+    """Place box ``k`` of envs ``ids`` at centres [n, 3] and orientations [n, 4] (w, x, y, z),
+    at rest or moving at ``linvel`` [n, 2] in xy; the derived fields are recomputed."""
+    b, ix = env.backend, env.idx
+    a, d = ix.box_qpos[k], ix.box_dof[k]
+    b.qpos[ids, a : a + 3] = pos
+    b.qpos[ids, a + 3 : a + 7] = quat
+    b.qvel[ids, d : d + 6] = 0.0
+    if linvel is not None:
+        b.qvel[ids, d : d + 2] = linvel
+    b.forward(ids)
+
+
+def yaw_quat(yaw: np.ndarray) -> np.ndarray:
+    """Quaternions [n, 4] (w, x, y, z) of turns about z by ``yaw`` [n]."""
+    z = np.zeros_like(yaw)
+    return np.stack([np.cos(yaw / 2), z, z, np.sin(yaw / 2)], -1)
+
+
+class NeighbourTracker:
+    """The neighbour's bookkeeping in a :class:`~tandem.skills.task.SkillTask` (world frame):
+    its plan, the scripted motion of a moving one, where it came to rest, penalty and flags."""
+
+    def __init__(self, cfg: NeighbourConfig, num_envs: int, dt: float):
+        self.cfg, self.dt = cfg, dt
+        n = num_envs
+        self.mode = np.zeros(n, dtype=np.int64)
+        self.end = np.zeros((n, 2))
+        self.speed = np.zeros(n)
+        self.ref = np.zeros((n, 2))
+        """Where the script has put a moving neighbour, [N, 2]."""
+        self.height = np.zeros(n)
+        self.quat = np.zeros((n, 4))
+        self.free = np.ones(n, dtype=bool)
+        self.rest = np.zeros((n, 2))
+        self.displaced = np.zeros(n, dtype=bool)
+        self.displaced_until_success = np.zeros(n, dtype=bool)
+        self._arriving = np.zeros(n, dtype=bool)
+
+    def begin(self, env: BimanualEnv, ids: np.ndarray, plans: list[NeighbourPlan]) -> None:
+        """New episodes in ``ids`` (their neighbours already placed), with their plans."""
+        ids = np.asarray(ids, dtype=np.int64)
+        a = env.idx.box_qpos[NEIGHBOUR]
+        qpos = env.backend.qpos[ids, a : a + 7]
+        self.mode[ids] = [p.mode for p in plans]
+        self.end[ids] = [p.end for p in plans]
+        self.speed[ids] = [p.speed for p in plans]
+        self.ref[ids] = qpos[:, :2]
+        self.height[ids] = qpos[:, 2]
+        self.quat[ids] = qpos[:, 3:]
+        self.rest[ids] = qpos[:, :2]
+        self.free[ids] = self.mode[ids] != MOVING
+        self.displaced[ids] = False
+        self.displaced_until_success[ids] = False
+        self._arriving[ids] = False
+
+    def drive(self, env: BimanualEnv) -> None:
+        """Before a policy step: move each scripted neighbour ``speed`` x dt along its line."""
+        ids = np.flatnonzero(~self.free)
+        if ids.size == 0:
+            return
+        to_end = self.end[ids] - self.ref[ids]
+        dist = np.linalg.norm(to_end, axis=1)
+        step = self.speed[ids] * self.dt
+        direction = to_end / np.maximum(dist, 1e-9)[:, None]
+        arrive = dist <= step
+        self.ref[ids] = np.where(arrive[:, None], self.end[ids], self.ref[ids] + direction * step[:, None])
+        vel = np.where(arrive[:, None], 0.0, direction * self.speed[ids][:, None])
+        pos = np.concatenate([self.ref[ids], self.height[ids, None]], axis=1)
+        set_box_pose(env, ids, NEIGHBOUR, pos, self.quat[ids], vel)
+        self._arriving[ids] = arrive
+
+    def after_step(
+        self, obs: dict[str, np.ndarray], physics_error: np.ndarray, counting: np.ndarray
+    ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """After a policy step, from the world observation: penalty terms and extras [N] each.
+        ``counting`` [N] bool: the step is at or before the episode's first success."""
+        arrived = self._arriving & ~self.free
+        self.free |= arrived
+        self.rest[arrived] = obs["box_pos"][arrived, NEIGHBOUR, :2]
+        self._arriving[:] = False
+        active = self.free & (self.mode != ABSENT) & ~physics_error
+        xy = obs["box_pos"][:, NEIGHBOUR, :2]
+        shift = np.where(active, np.linalg.norm(xy - self.rest, axis=1), 0.0)
+        speed = np.where(active, np.linalg.norm(obs["box_linvel"][:, NEIGHBOUR, :2], axis=1), 0.0)
+        moved = shift > self.cfg.displaced
+        self.displaced |= moved
+        self.displaced_until_success |= moved & counting
+        extras = {
+            "neighbour_mode": self.mode.copy(),
+            "neighbour_shift": shift,
+            "neighbour_displaced": self.displaced.copy(),
+            "neighbour_displaced_until_success": self.displaced_until_success.copy(),
+        }
+        return neighbour_terms(self.cfg, shift, speed), extras

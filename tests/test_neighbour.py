@@ -1,0 +1,348 @@
+"""Skills that see their neighbour: off is today's task; on, the neighbour's starts, features,
+mirroring, scripted motion, penalty, flags and evaluation."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from tandem.config import ConfigError, PhysicsConfig, PPOConfig
+from tandem.envs.layout import half_diagonal
+from tandem.sim import constants as C
+from tandem.sim.scene import build_model
+from tandem.skills import registry
+from tandem.skills.base import mirror_observation
+from tandem.skills.evaluate import EvalSkillArgs, evaluate_skill, summarise
+from tandem.skills.neighbour import (
+    ABSENT,
+    MOVER_REGION,
+    MOVING,
+    NEIGHBOUR,
+    STANDING,
+    NeighbourConfig,
+    neighbour_feature_dim,
+    neighbour_terms,
+    neighbour_variant,
+    point_rect_distance,
+    set_box_pose,
+    yaw_quat,
+)
+from tandem.skills.task import LEFT, RIGHT
+
+SHIPPED = Path(__file__).resolve().parents[1] / "checkpoints" / "skills"
+ARMS = [
+    (name, arm)
+    for name in registry.names()
+    for arm in ([RIGHT] if registry.spec_class(name).bimanual else [LEFT, RIGHT])
+]
+
+TODAY = {
+    ("bi_pick_place", 1): (71, "04513938814dabe5"),
+    ("bi_push", 1): (67, "db4070d9ad7993e0"),
+    ("bi_rotate", 1): (65, "09f4c892f65f4e2e"),
+    ("push", 0): (46, "bd5f70e9253d4081"),
+    ("push", 1): (46, "230f6e0deea3d4c7"),
+    ("rotate", 0): (40, "468ec358005f8b68"),
+    ("rotate", 1): (40, "c7fcb559073e310e"),
+}
+"""(obs_dim, digest of the start features, omegas and layouts) of seeded default tasks,
+computed at f064b9f, before the neighbour variant existed."""
+
+
+def _on(name: str, **neighbour):
+    cfg = neighbour_variant(registry.default_config(name), name)
+    return dataclasses.replace(cfg, neighbour=dataclasses.replace(cfg.neighbour, **neighbour))
+
+
+def _start_digest(task) -> str:
+    feats = task.reset(seed=5)
+    h = hashlib.sha256()
+    for arr in (feats.astype(np.float64), task.omega):
+        h.update(np.round(arr, 5).tobytes())
+    for lay in task.env.layouts:
+        for arr in (lay.pos, lay.yaw, lay.size, lay.mass, lay.friction):
+            h.update(np.round(arr, 9).tobytes())
+    return h.hexdigest()[:16]
+
+
+@pytest.mark.parametrize("name,arm", ARMS)
+def test_off_by_default_gives_todays_starts_and_features(name, arm):
+    assert not registry.default_config(name).neighbour.enabled
+    task = registry.make_task(name, num_envs=6, seed=3, arm=arm)
+    assert (task.obs_dim, _start_digest(task)) == TODAY[(name, arm)]
+    assert task.neighbour is None and task.env.n_boxes == 1
+    _, _, _, _, ex = task.step(np.zeros((6, task.action_dim)))
+    assert not any(k.startswith(("neighbour", "c_neighbour")) for k in ex)
+    norm = SHIPPED / name / "obs_norm.json"
+    if norm.is_file():  # the shipped policy still fits
+        assert len(json.loads(norm.read_text())["mean"]) == task.obs_dim
+
+
+@pytest.mark.parametrize("name,arm", ARMS)
+def test_features_with_a_neighbour(name, arm):
+    bimanual = registry.spec_class(name).bimanual
+    off = registry.make_task(name, num_envs=2, seed=0, arm=arm).obs_dim
+    task = registry.make_task(name, _on(name), num_envs=8, seed=2, arm=arm)
+    feats = task.reset(seed=2)
+    width = neighbour_feature_dim(2 if bimanual else 1)
+    assert task.env.n_boxes == 2 and task.obs_dim == off + width == feats.shape[1]
+    block = feats[:, off:]
+    view = task.view()
+    present = task.neighbour.mode != ABSENT
+    assert present.any() and (~present).any()
+    np.testing.assert_array_equal(block[:, 0], present)
+    assert (block[~present] == 0).all()
+    o = view.obs
+    nb, box = o["box_pos"][:, NEIGHBOUR], o["box_pos"][:, 0]
+    pads = (LEFT, RIGHT) if bimanual else (RIGHT,)
+    want = np.concatenate(
+        [
+            np.ones((8, 1)),
+            nb - box,
+            *(nb - o["ee_pos"][:, p] for p in pads),
+            np.sin(4 * o["box_yaw"][:, NEIGHBOUR, None]),
+            np.cos(4 * o["box_yaw"][:, NEIGHBOUR, None]),
+            o["box_size"][:, NEIGHBOUR],
+        ],
+        axis=1,
+    )
+    np.testing.assert_allclose(block[present], want[present], atol=1e-6)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        obs, rew, *_, ex = task.step(rng.uniform(-1, 1, (8, task.action_dim)))
+    assert np.isfinite(obs).all() and np.isfinite(rew).all()
+    for key in ("c_neighbour_shift", "c_neighbour_speed", "neighbour_mode", "neighbour_displaced"):
+        assert ex[key].shape == (8,), key
+
+
+def _mirror_pair():
+    """Push tasks with a neighbour on the left arm in a state and on the right arm in its mirror."""
+    left = registry.make_task("push", _on("push", standing=1.0, moving=0.0), num_envs=1, seed=4, arm=LEFT)
+    right = registry.make_task("push", _on("push", standing=1.0, moving=0.0), num_envs=1, seed=4, arm=RIGHT)
+    lay = left.env.layouts[0]
+    mirrored = dataclasses.replace(
+        lay, pos=lay.pos * [1.0, -1.0, 1.0], yaw=-lay.yaw, size=lay.size.copy(), region=list(lay.region)
+    )
+    right.env.reset(np.array([0]), [mirrored])
+    rng = np.random.default_rng(3)
+    q_l, q_r = (rng.uniform(-0.3, 0.3, 7) + left.env.observe()["q"][0, a] for a in (0, 1))
+    signs = np.asarray(C.MIRROR_SIGNS)
+    for task, (a, b) in ((left, (q_l, q_r)), (right, (q_r * signs, q_l * signs))):
+        bk, ix = task.env.backend, task.env.idx
+        bk.qpos[0, ix.qpos[0]], bk.qpos[0, ix.qpos[1]] = a, b
+        bk.forward()
+    right.omega[:] = left.omega * [1.0, -1.0]
+    return left, right
+
+
+def test_neighbour_features_are_mirrored_for_the_left_arm():
+    left, right = _mirror_pair()
+    # The scene is a mirror pair: the observations agree after mirroring.
+    np.testing.assert_allclose(
+        mirror_observation(left.env.observe())["box_pos"], right.env.observe()["box_pos"], atol=1e-9
+    )
+    fl, fr = left.spec.features(left.view()), right.spec.features(right.view())
+    off = fl.shape[1] - neighbour_feature_dim(1)
+    assert fl[0, off] == 1.0  # present
+    assert abs(fl[0, off + 2]) > 0.05  # the neighbour is off the object's y: the mirror matters
+    np.testing.assert_allclose(fl, fr, atol=1e-5)
+    # Unmirrored, the y entries would have the wrong sign.
+    raw = left.env.observe()
+    assert np.sign(raw["box_pos"][0, 1, 1] - raw["box_pos"][0, 0, 1]) == -np.sign(fl[0, off + 2])
+
+
+def test_penalty_terms_and_the_displaced_flag():
+    cfg = NeighbourConfig(enabled=True, shift_penalty=20.0, shift_cap=0.25, speed_penalty=2.0)
+    t = neighbour_terms(cfg, np.array([0.0, 0.1, 0.5]), np.array([0.0, 0.2, 0.0]))
+    np.testing.assert_allclose(t["c_neighbour_shift"], [0.0, -2.0, -5.0])
+    np.testing.assert_allclose(t["c_neighbour_speed"], [0.0, -0.4, 0.0])
+    # In a task: a standing neighbour moved by hand costs more the farther it moved.
+    task = registry.make_task("push", _on("push", standing=1.0, moving=0.0), num_envs=3, seed=1)
+    task.reset(seed=1)
+    o = task.env.observe()
+    start = o["box_pos"][:, NEIGHBOUR].copy()
+    away = start[:, :2] - o["box_pos"][:, 0, :2]  # moved away from the object, so nothing hits it
+    away /= np.linalg.norm(away, axis=1, keepdims=True)
+    offset = np.zeros((3, 3))
+    offset[:, :2] = np.array([0.0, 0.01, 0.06])[:, None] * away
+    set_box_pose(task.env, np.arange(3), NEIGHBOUR, start + offset, task.neighbour.quat.copy())
+    _, rew, _, _, ex = task.step(np.zeros((3, 4)))
+    shift, cost = ex["neighbour_shift"], ex["c_neighbour_shift"]
+    np.testing.assert_allclose(shift, np.linalg.norm(offset[:, :2], axis=1), atol=3e-3)
+    assert cost[0] > cost[1] > cost[2] and cost[2] < -1.0
+    np.testing.assert_array_equal(ex["neighbour_displaced"], [False, False, True])
+    assert all(np.isfinite(ex[k]).all() for k in ("c_neighbour_shift", "c_neighbour_speed"))
+    # The flag stays set for the episode, even if the neighbour went back.
+    set_box_pose(task.env, np.arange(3), NEIGHBOUR, start, task.neighbour.quat.copy())
+    ex = task.step(np.zeros((3, 4)))[4]
+    np.testing.assert_array_equal(ex["neighbour_displaced"], [False, False, True])
+    assert ex["neighbour_shift"].max() < 0.005
+
+
+def _geom_distance(model, data, a, b) -> float:
+    return mujoco.mj_geomDistance(model, data, a, b, 0.5, None)
+
+
+@pytest.mark.parametrize("name", registry.names())
+def test_starts_lie_in_their_places_without_overlaps(name):
+    """Many starts of each spec (right-arm frame): places as documented, modes at their shares,
+    and MuJoCo's geom distances show no box touching the other or the bin."""
+    cfg = _on(name)
+    nc, scene = cfg.neighbour, cfg.env.scene
+    spec = registry.spec_class(name)(cfg)
+    slots = np.asarray(scene.staging_slots)
+    model = build_model(dataclasses.replace(scene, n_boxes=2), PhysicsConfig())
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(7)
+    modes = []
+    for _ in range(300):
+        lay, omega, plan = spec.sample_with_neighbour(rng)
+        modes.append(plan.mode)
+        obj, nb = lay.pos[0, :2], lay.pos[1, :2]
+        r_o = half_diagonal(lay.size[0])
+        if spec.bimanual:
+            k = int(np.argmin(np.linalg.norm(slots - obj, axis=1)))
+            assert np.linalg.norm(obj - slots[k]) <= nc.start_radius + 1e-9 and obj[0] <= nc.reach_x
+        else:
+            assert any(scene.region(r).contains(obj) for r in cfg.start_regions)
+            k = None
+        if name in ("push", "bi_push"):
+            g = int(np.argmin(np.linalg.norm(slots - omega, axis=1)))
+            assert np.linalg.norm(omega - slots[g]) <= nc.goal_radius + 1e-9 and omega[0] <= nc.reach_x
+            assert np.linalg.norm(omega - obj) >= cfg.min_distance
+            k = g if k is None else k
+            assert k == g  # bi_push: the goal is at the box's own slot
+        # Physics check of the start itself: MuJoCo's distances between the box geoms.
+        _place(model, data, lay)
+        boxes = [model.geom(C.box_geom(i)).id for i in range(2)]
+        bin_geoms = [model.geom(g).id for g in C.BIN_GEOMS]
+        assert min(_geom_distance(model, data, boxes[0], g) for g in bin_geoms) >= nc.gap - 1e-6
+        if plan.mode == ABSENT:
+            assert lay.pos[1, 2] < -0.5  # on the floor, out of reach
+            continue
+        assert _geom_distance(model, data, *boxes) >= nc.gap - 1e-6
+        assert min(_geom_distance(model, data, boxes[1], g) for g in bin_geoms) >= nc.gap - 1e-6
+        s = int(np.argmin(np.linalg.norm(slots - plan.end, axis=1)))
+        assert np.linalg.norm(plan.end - slots[s]) <= nc.slot_jitter + 1e-9
+        assert k is None or s != k  # the other slot
+        if plan.mode == MOVING:
+            assert scene.region(MOVER_REGION).contains(nb) and plan.speed > 0
+        else:
+            np.testing.assert_allclose(nb, plan.end)
+        # The object (at any yaw: its circle) clear of the neighbour where it rests.
+        for point in [obj] + ([omega[:2]] if name in ("push", "bi_push") else []):
+            assert point_rect_distance(point, plan.end, lay.yaw[1], lay.size[1, :2] / 2) >= r_o + nc.gap - 1e-9
+    shares = np.bincount(modes, minlength=3) / len(modes)
+    assert abs(shares[STANDING] - nc.standing) < 0.08 and abs(shares[MOVING] - nc.moving) < 0.08
+
+
+def _place(model, data, lay) -> None:
+    for k in range(2):
+        g = model.geom(C.box_geom(k)).id
+        model.geom_size[g] = lay.size[k] / 2
+        model.geom_rbound[g] = np.linalg.norm(lay.size[k] / 2)
+        model.geom_aabb[g, 3:] = lay.size[k] / 2
+        adr = model.jnt_qposadr[model.joint(C.box_joint(k)).id]
+        data.qpos[adr : adr + 3] = lay.pos[k]
+        data.qpos[adr + 3 : adr + 7] = yaw_quat(np.array([lay.yaw[k]]))[0]
+    mujoco.mj_kinematics(model, data)
+
+
+def test_a_moving_neighbour_arrives_in_its_slot_and_then_stands_free():
+    cfg = _on("push", standing=0.0, moving=1.0, speed=(0.25, 0.25))
+    task = registry.make_task("push", cfg, num_envs=4, seed=0, arm=LEFT)
+    task.reset(seed=0)
+    tr = task.neighbour
+    assert (tr.mode == MOVING).all() and not tr.free.any()
+    assert (task.env.observe()["box_pos"][:, NEIGHBOUR, 1] < 0).all()  # the right arm's region, mirrored
+    start = task.env.observe()["box_pos"][:, NEIGHBOUR, :2].copy()
+    steps = int(np.ceil(np.linalg.norm(tr.end - start, axis=1).max() / (0.25 * task.env.dt))) + 1
+    idle = np.zeros((4, 4))
+    idle[:, 2] = 1.0  # the pad rises, out of the way
+    for _ in range(steps):
+        ex = task.step(idle)[4]
+    assert tr.free.all()
+    xy = task.env.observe()["box_pos"][:, NEIGHBOUR, :2]
+    np.testing.assert_allclose(xy, tr.end, atol=0.01)
+    np.testing.assert_allclose(tr.rest, xy, atol=1e-4)  # at rest since it arrived
+    for _ in range(5):
+        ex = task.step(idle)[4]
+    assert not ex["neighbour_displaced"].any() and ex["neighbour_shift"].max() < 0.01
+
+
+def test_recorded_starts_get_a_neighbour_in_the_far_slot_or_none():
+    bank = SHIPPED / "bi_pick_place" / "start_bank.npz"
+    if not bank.is_file():
+        pytest.skip("no shipped start bank")
+    cfg = dataclasses.replace(_on("bi_pick_place", standing=1.0), start_bank=str(bank), start_bank_prob=1.0)
+    task = registry.make_task("bi_pick_place", cfg, num_envs=12, seed=0)
+    task.reset(seed=0)
+    o = task.env.observe()
+    slots = np.asarray(cfg.env.scene.staging_slots)
+    for i in range(12):
+        obj, nb = o["box_pos"][i, 0, :2], o["box_pos"][i, NEIGHBOUR]
+        if task.neighbour.mode[i] == ABSENT:
+            assert nb[2] < 0
+            continue
+        far = np.argmax(np.linalg.norm(slots - obj, axis=1))
+        assert np.linalg.norm(nb[:2] - slots[far]) <= cfg.neighbour.slot_jitter + 1e-6
+        gap = point_rect_distance(obj, nb[:2], o["box_yaw"][i, NEIGHBOUR], o["box_size"][i, NEIGHBOUR, :2] / 2)
+        assert gap >= half_diagonal(o["box_size"][i, 0]) + cfg.neighbour.gap - 1e-6
+    # The recorded boxes stand mid-shared (the one-slot expert's): a neighbour fits beside some.
+    assert (task.neighbour.mode == STANDING).any()
+
+
+def test_config_checks():
+    with pytest.raises(ConfigError, match="neighbour.standing"):
+        NeighbourConfig(standing=1.5)
+    with pytest.raises(ConfigError, match="sum <= 1"):
+        NeighbourConfig(standing=0.7, moving=0.5)
+    with pytest.raises(ConfigError, match="neighbour.speed"):
+        NeighbourConfig(speed=(0.3, 0.1))
+    with pytest.raises(ConfigError, match="bimanual skill occupies both arms"):
+        registry.make_task("bi_rotate", _on("bi_rotate", moving=0.2), num_envs=1)
+
+
+def test_summary_reports_the_displaced_share_per_mode():
+    recs = [
+        {"arm": "right", "success": True, "time_to_success_s": 1.0, "failure": None, "neighbour": m,
+         "neighbour_displaced": d, "neighbour_displaced_until_success": u}
+        for m, d, u in [("absent", False, False), ("standing", True, False), ("standing", False, False),
+                        ("moving", True, True), ("moving", False, False)]
+    ]  # fmt: skip
+    r = summarise("push", recs)
+    assert r["neighbour"]["episodes_with_neighbour"] == 4
+    assert r["neighbour_displaced_share"] == r["neighbour"]["displaced_share"] == 0.5
+    assert r["neighbour"]["displaced_share_until_success"] == 0.25
+    assert r["neighbour"]["by_mode"]["standing"] == {"episodes": 2, "success_rate": 1.0, "displaced_share": 0.5}
+    assert "neighbour" not in summarise("push", [{k: v for k, v in recs[0].items() if "neighbour" not in k}])
+
+
+def test_train_and_evaluate_with_a_neighbour(tmp_path):
+    from tandem.config import to_dict
+    from tandem.skills.train import train
+
+    cfg = _on("push")
+    task = registry.make_task("push", cfg, num_envs=4, seed=0)
+    ppo = PPOConfig(total_steps=64, n_steps=8, batch_size=16, n_epochs=1, net_arch=(16,), checkpoint_every=1)
+    train(task, ppo, tmp_path, config_dict={"skill": "push", "skill_config": to_dict(cfg)})
+    header = (tmp_path / "progress.csv").read_text().splitlines()[0]
+    assert "neighbour_displaced_share" in header
+    # eval-skill reads the variant from the checkpoint's config.json ...
+    r = evaluate_skill(EvalSkillArgs(name="push", checkpoint=str(tmp_path), episodes=8, num_envs=4), progress=False)
+    assert r["neighbour_variant"] and r["episodes"] == 8
+    n = r["neighbour"]
+    assert sum(m["episodes"] for m in n["by_mode"].values()) == 8
+    assert n["episodes_with_neighbour"] == 8 - n["by_mode"]["absent"]["episodes"]
+    # ... and refuses the one-box task for it (the observation is larger).
+    with pytest.raises(ValueError, match="expects observations of size"):
+        evaluate_skill(
+            EvalSkillArgs(name="push", checkpoint=str(tmp_path), episodes=2, num_envs=2, neighbour=False),
+            progress=False,
+        )
