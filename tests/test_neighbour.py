@@ -200,7 +200,7 @@ def test_starts_lie_in_their_places_without_overlaps(name):
     model = build_model(dataclasses.replace(scene, n_boxes=2), PhysicsConfig())
     data = mujoco.MjData(model)
     rng = np.random.default_rng(7)
-    modes = []
+    modes, object_slots = [], []
     for _ in range(300):
         lay, omega, plan = spec.sample_with_neighbour(rng)
         modes.append(plan.mode)
@@ -218,6 +218,8 @@ def test_starts_lie_in_their_places_without_overlaps(name):
             assert np.linalg.norm(omega - obj) >= cfg.min_distance
             k = g if k is None else k
             assert k == g  # bi_push: the goal is at the box's own slot
+        if k is not None:
+            object_slots.append(k)
         # Physics check of the start itself: MuJoCo's distances between the box geoms.
         _place(model, data, lay)
         boxes = [model.geom(C.box_geom(i)).id for i in range(2)]
@@ -238,6 +240,8 @@ def test_starts_lie_in_their_places_without_overlaps(name):
         # The object (at any yaw: its circle) clear of the neighbour where it rests.
         for point in [obj] + ([omega[:2]] if name in ("push", "bi_push") else []):
             assert point_rect_distance(point, plan.end, lay.yaw[1], lay.size[1, :2] / 2) >= r_o + nc.gap - 1e-9
+    if object_slots:  # either slot, about as often
+        assert abs(np.mean(object_slots) - 0.5) < 0.12
     shares = np.bincount(modes, minlength=3) / len(modes)
     assert abs(shares[STANDING] - nc.standing) < 0.08 and abs(shares[MOVING] - nc.moving) < 0.08
 

@@ -287,16 +287,15 @@ def other_slots(scene: SceneConfig, slot: int) -> list[int]:
     return [k for k in range(len(scene.staging_slots)) if k != slot]
 
 
-def move_to_slot(rng: np.random.Generator, scene: SceneConfig, cfg: NeighbourConfig, obj: Layout) -> int | None:
-    """Put the one-box layout's box within ``start_radius`` of a random slot (in place);
-    the slot, or None if the draw lies beyond ``reach_x`` or too near the bin."""
-    k = int(rng.integers(len(scene.staging_slots)))
+def move_to_slot(rng: np.random.Generator, scene: SceneConfig, cfg: NeighbourConfig, obj: Layout, k: int) -> bool:
+    """Put the one-box layout's box within ``start_radius`` of slot ``k`` (in place); False
+    (and unmoved) if the draw lies beyond ``reach_x`` or too near the bin."""
     xy = in_disc(rng, scene.staging_slots[k], cfg.start_radius)
     if xy[0] > cfg.reach_x or not clear_of_bin(scene, xy, float(half_diagonal(obj.size[0])), cfg.gap):
-        return None
+        return False
     obj.pos[0, :2] = xy
     obj.region[0] = f"slot{k}"
-    return k
+    return True
 
 
 def bimanual_start(
@@ -309,13 +308,14 @@ def bimanual_start(
 ) -> tuple[Layout, np.ndarray, NeighbourPlan]:
     """A bimanual skill's start: the spec's one-box ``sample()`` (layout, omega) moved into a
     slot, and the neighbour in another one (or absent). ``goal(slot, start_xy, radius)``
-    gives a new omega near the slot, or None to redraw (bi_push)."""
+    gives a new omega near the slot, or None to redraw (bi_push). The slot and the mode are
+    drawn once per episode (so each slot and mode keeps its share), the rest until it fits."""
     mode = draw_mode(rng, cfg)
+    k = int(rng.integers(len(scene.staging_slots)))
 
     def draw():
         lay, omega = sample()
-        k = move_to_slot(rng, scene, cfg, lay)
-        if k is None:
+        if not move_to_slot(rng, scene, cfg, lay, k):
             return None
         xy, r = lay.pos[0, :2].copy(), float(half_diagonal(lay.size[0]))
         target = None

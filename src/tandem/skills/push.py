@@ -130,9 +130,9 @@ class PushSpec:
         cfg, nc = self.cfg, self.cfg.neighbour
         scene = cfg.env.scene
         mode = draw_mode(rng, nc)
+        k = int(rng.integers(len(scene.staging_slots)))  # the goal's slot: drawn once, keeps its share
 
         def draw():
-            k = int(rng.integers(len(scene.staging_slots)))
             lay = sample_layout(rng, scene, regions=(str(rng.choice(cfg.start_regions)),))
             start, radius = lay.pos[0, :2], float(half_diagonal(lay.size[0]))
             goal = slot_goal(rng, scene, nc, k, start, radius, cfg.min_distance)
