@@ -24,7 +24,8 @@ class Layout:
     friction: np.ndarray
     """Sliding friction coefficients [K]."""
     region: list[str]
-    """Region name of each box, one of ``config.REGIONS``."""
+    """Region name of each box, one of ``config.REGIONS`` (a skill task's neighbour box also
+    ``"slot<k>"`` or ``"parked"``: ``tandem.skills.neighbour``)."""
 
 
 def half_diagonal(size: np.ndarray) -> np.ndarray:

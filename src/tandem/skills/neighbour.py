@@ -19,10 +19,15 @@ neighbour, and every episode draws one of three modes:
     box in its way is shoved as by a kinematic body. Once it arrives it is free and stands
     like a ``standing`` one.
 
-Clearances at the start, m: the object's circumscribed circle (so it may turn anywhere in
-place), at its start and at its goal (push, bi_push), stays ``gap`` clear of the neighbour's
-footprint at its slot, of a moving neighbour's swept circle (the object's start only), and of
-the bin; starts and goals of the object lie at x <= ``reach_x``.
+Each episode draws its mode and the object's slot (the goal's for push, the start's for the
+bimanual skills; either slot alike) once, then the rest (boxes, places) until these
+clearances hold, m: the object's circumscribed circle (so it may turn anywhere in place), at
+its start and at its goal (push, bi_push), stays ``gap`` clear of the neighbour's footprint at
+its slot, of a moving neighbour's swept circle (the object's start only), and of the bin;
+starts and goals of the object lie at x <= ``reach_x``. Two large boxes turned far from a
+lifting yaw do not fit side by side, so with a neighbour the boxes drawn lean slightly small:
+a mean circumscribed radius of 0.170-0.176 m for the object, 0.173-0.175 m for the neighbour,
+against 0.177 m without one (1,000 starts of each skill's defaults).
 
 The neighbour in the observation (:func:`neighbour_features`, appended to the skill's own
 features, in the skill's frame, so mirrored for a left-arm skill like the rest): present flag
@@ -66,7 +71,7 @@ MOVER_REGION = "left_only"
 """Where a moving neighbour starts, in the frame of a right-arm skill: the other arm's region."""
 MAX_DRAWS = 1000
 """Attempts at a start with the clearances before a sampler gives up."""
-C = TypeVar("C")
+CfgT = TypeVar("CfgT")
 
 
 @dataclass(frozen=True)
@@ -130,7 +135,7 @@ class NeighbourConfig:
             )
 
 
-def neighbour_variant(cfg: C, skill: str) -> C:
+def neighbour_variant(cfg: CfgT, skill: str) -> CfgT:
     """A skill config with its neighbour section enabled; refuses a skill without one."""
     if not isinstance(getattr(cfg, "neighbour", None), NeighbourConfig):
         raise ConfigError(f"skill {skill!r} has no neighbour variant (its {type(cfg).__name__} has no neighbour)")
