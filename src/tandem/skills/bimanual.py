@@ -35,7 +35,14 @@ from tandem.skills.base import (
     start_yaw_needing_turn,
     tanh_kernel,
 )
-from tandem.skills.neighbour import NeighbourConfig, bimanual_start, check_bimanual, neighbour_extra, slot_goal
+from tandem.skills.neighbour import (
+    NeighbourConfig,
+    bimanual_start,
+    check_bimanual,
+    neighbour_extra,
+    slot_distance,
+    slot_goal,
+)
 from tandem.skills.task import LEFT, RIGHT, StepScore, View, off_table_mask
 
 SIDE = np.array([1.0, -1.0])
@@ -390,20 +397,19 @@ class BiRotateSpec:
         d_r = angle_diff(obs["box_yaw"][:, 0], view.omega[:, 0], period=np.pi / 2)
         success = d_r < SUCCESS_ROT
         terms = reward_terms(cfg.rewards, pad_face_distance(view), np.zeros_like(d_r), d_r, success, power)
-        if cfg.neighbour.enabled:
-            # Keep the box at its staging slot (slot 1 lies outside the shared region).
-            slots = np.asarray(scene.staging_slots)
-            to_slot = np.linalg.norm(box[:, None, :2] - slots[None], axis=-1).min(1)
-            outside = np.maximum(to_slot - cfg.neighbour.start_radius, 0.0)
-        else:
-            # Keep the box in the shared region (where the lift that follows starts).
-            shared = scene.shared
-            centre = np.array([np.mean(shared.x), np.mean(shared.y)])
-            half = [np.ptp(shared.x) / 2, shared.y[1]]
-            outside = np.linalg.norm(np.maximum(np.abs(box[:, :2] - centre) - half, 0), axis=1)
-        terms["r_keep"] = cfg.keep_place * tanh_kernel(outside, 0.1)
+        shared = scene.shared
+        centre = np.array([np.mean(shared.x), np.mean(shared.y)])
+        # Keep the box in the shared region (where the lift that follows starts).
+        terms["r_keep"] = cfg.keep_place * tanh_kernel(
+            np.linalg.norm(np.maximum(np.abs(box[:, :2] - centre) - [np.ptp(shared.x) / 2, shared.y[1]], 0), axis=1),
+            0.1,
+        )
         tilted = np.abs(obs["box_quat"][:, 0, 1:3]).max(1) > np.sin(0.35 / 2)
         off = off_table_mask(box, scene.table_x, scene.table_half_width)
+        if cfg.neighbour.enabled:
+            # With a neighbour, keep the box at its staging slot instead (slot 1 lies outside shared).
+            outside = np.maximum(slot_distance(box[:, :2], scene) - cfg.neighbour.start_radius, 0.0)
+            terms["r_keep"] = cfg.keep_place * tanh_kernel(outside, 0.1)
         return StepScore(terms=terms, success=success, dropped=tilted, off_table=off)
 
 

@@ -205,6 +205,12 @@ def clear_of_bin(scene: SceneConfig, xy: np.ndarray, radius: float, gap: float) 
     return point_rect_distance(xy, np.asarray(scene.bin_center), 0.0, half) >= radius + gap
 
 
+def slot_distance(xy: np.ndarray, scene: SceneConfig) -> np.ndarray:
+    """Distance of points [N, 2] to the nearest staging slot's centre, [N], m."""
+    slots = np.asarray(scene.staging_slots)
+    return np.linalg.norm(np.asarray(xy)[:, None] - slots[None], axis=-1).min(1)
+
+
 def in_disc(rng: np.random.Generator, centre, radius: float) -> np.ndarray:
     """A point [2] uniform in the disc of ``radius`` around ``centre``."""
     r = radius * np.sqrt(rng.random())
