@@ -53,6 +53,7 @@ import numpy as np
 from tandem.config import ConfigError, EnvConfig, SceneConfig
 from tandem.envs.batched import BimanualEnv
 from tandem.envs.layout import Layout
+from tandem.envs.perturb import ObservationNoise, PerturbConfig
 from tandem.skills.base import tanh_kernel
 from tandem.skills.policy import SkillPolicy
 from tandem.skills.rotate import distance_to_box
@@ -311,19 +312,32 @@ def make_task(cfg: RLScratchConfig, seed: int = 0, num_envs: int | None = None) 
 class RLScratchRunner:
     """Deterministic rollouts of a trained rl-scratch policy on given layouts, by the executor's
     rules: an episode ends at its first success (every object in the bin, at rest) or at the time
-    limit; CP from the highest stage each object reached; ED the time of success or the limit."""
+    limit; CP from the highest stage each object reached; ED the time of success or the limit.
+    With ``perturb``, as the executor: perturbed physics, the policy sees noisy box poses, the
+    metrics read the true state."""
 
-    def __init__(self, policy: SkillPolicy, cfg: RLScratchConfig, num_envs: int, seed: int = 0):
+    def __init__(
+        self,
+        policy: SkillPolicy,
+        cfg: RLScratchConfig,
+        num_envs: int,
+        seed: int = 0,
+        perturb: PerturbConfig | None = None,
+    ):
         self.policy = policy
         self.spec = RLScratchSpec(cfg)
         self.time_limit = cfg.timeout_s
         self.cfg = dataclasses.replace(cfg.task_env, num_envs=num_envs, episode_seconds=self.time_limit)
         self.scene = self.cfg.scene
-        self.env = BimanualEnv(self.cfg, seed=seed)
+        perturb = perturb or PerturbConfig()
+        self.env = BimanualEnv(self.cfg, seed=seed, perturb=perturb)
+        self.perceive = ObservationNoise(perturb, seed)
         self.num_envs = num_envs
 
     @classmethod
-    def load(cls, path: str | Path, scene: SceneConfig, num_envs: int, seed: int = 0) -> RLScratchRunner:
+    def load(
+        cls, path: str | Path, scene: SceneConfig, num_envs: int, seed: int = 0, perturb: PerturbConfig | None = None
+    ) -> RLScratchRunner:
         """From a checkpoint directory written by ``tandem train-baseline rl-scratch`` (no pickle),
         for the task of ``scene`` (its ``n_boxes`` must be the checkpoint's)."""
         from tandem.baselines.registry import load_baseline_config
@@ -335,7 +349,7 @@ class RLScratchRunner:
             )
         probe = make_task(cfg, num_envs=1)
         policy = SkillPolicy.load(path, skill=NAME, obs_dim=probe.obs_dim, action_dim=probe.action_dim)
-        return cls(policy, cfg, num_envs, seed)
+        return cls(policy, cfg, num_envs, seed, perturb)
 
     def run(self, layouts: list[Layout], on_step=None) -> list[EpisodeResult]:
         """One episode per env; ``on_step(runner)`` after every policy step (e.g. to render)."""
@@ -345,8 +359,9 @@ class RLScratchRunner:
         env.reset(np.arange(n), layouts)
         spec.forget()
         goal = np.broadcast_to(np.asarray(scene.bin_center, float), (n, 2))
-        obs = env.observe()
-        max_stage = object_stage(obs["box_pos"], obs["box_yaw"], obs["box_size"], scene)
+        true = env.observe()
+        obs = self.perceive(true)
+        max_stage = object_stage(true["box_pos"], true["box_yaw"], true["box_size"], scene)
         done = np.zeros(n, dtype=bool)
         success_time = np.full(n, np.nan)
         for step in range(int(round(self.time_limit / env.dt))):
@@ -354,11 +369,12 @@ class RLScratchRunner:
             pos, yaw = spec.targets(view, self.policy.act(spec.features(view)))
             env.set_targets(pos, yaw)
             power, _ = env.step()
-            obs = env.observe()
+            true = env.observe()
+            obs = self.perceive(true)
             spec.score(make_view(spec, obs, goal, env.target_pos, env.target_yaw, False), power.sum(1))
-            stage = object_stage(obs["box_pos"], obs["box_yaw"], obs["box_size"], scene)
+            stage = object_stage(true["box_pos"], true["box_yaw"], true["box_size"], scene)
             max_stage = np.where(done[:, None], max_stage, np.maximum(max_stage, stage))
-            now_ok = task_success(obs["box_pos"], obs["box_linvel"], obs["box_size"], scene) & ~done
+            now_ok = task_success(true["box_pos"], true["box_linvel"], true["box_size"], scene) & ~done
             success_time[now_ok] = (step + 1) * env.dt
             done |= now_ok
             if on_step is not None:

@@ -38,6 +38,7 @@ from tandem.config import EnvConfig
 from tandem.control.osc import hinge_jacobian, mat_to_quat, osc_torques, yaw_down_rotation
 from tandem.control.osc_kernel import FusedOSC
 from tandem.envs.layout import Layout, sample_layout
+from tandem.envs.perturb import SHOVE_STREAM, PerturbConfig, check_boxes
 from tandem.sim import constants as C
 from tandem.sim.backend import MujocoBatchBackend, PhysicsBackend
 from tandem.sim.scene import box_inertia, build_model
@@ -60,6 +61,16 @@ def quat_yaw(quat: np.ndarray) -> np.ndarray:
     """Yaw (rotation about world z) of quaternions [..., 4] (w, x, y, z), rad."""
     w, x, y, z = quat[..., 0], quat[..., 1], quat[..., 2], quat[..., 3]
     return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def box_yaw_and_size(box_quat: np.ndarray, size: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Wrapped yaws [N, K] of boxes of orientations [N, K, 4] and full sizes [N, K, 3], and the
+    sizes along the wrapped yaw's axes [N, K, 3] (x and y swap after an odd number of quarter turns)."""
+    raw_yaw = quat_yaw(box_quat)
+    box_yaw = wrap_box_yaw(raw_yaw)
+    quarter_turns = np.rint((raw_yaw - box_yaw) / (np.pi / 2)).astype(np.int64)
+    odd = (quarter_turns % 2 == 1)[..., None]
+    return box_yaw, np.where(odd, size[..., [1, 0, 2]], size)
 
 
 @dataclass
@@ -116,9 +127,18 @@ class BimanualEnv:
     A simulation that diverges (MuJoCo error, non-finite or runaway state) is reset to a fresh
     layout, flagged in the ``physics_error`` array that ``step()`` returns and counted in
     ``physics_error_count``; the other simulations are unaffected.
+
+    ``perturb`` (default: none) scales the boxes' mass and every contact's friction at each
+    reset and shoves a box once per episode (:mod:`tandem.envs.perturb`).
     """
 
-    def __init__(self, cfg: EnvConfig, seed: int = 0, backend: PhysicsBackend | None = None):
+    def __init__(
+        self,
+        cfg: EnvConfig,
+        seed: int = 0,
+        backend: PhysicsBackend | None = None,
+        perturb: PerturbConfig | None = None,
+    ):
         self.cfg = cfg
         self.num_envs = cfg.num_envs
         self.n_boxes = cfg.scene.n_boxes
@@ -134,6 +154,9 @@ class BimanualEnv:
         self.physics_error_count = 0
         self.layouts: list[Layout | None] = [None] * self.num_envs
         self.dt = 1.0 / cfg.policy_hz
+        self.perturb = perturb or PerturbConfig()
+        check_boxes(self.perturb, self.n_boxes)
+        self._shove_step = int(round(self.perturb.shove_time / self.dt))
         ix = self.idx
         self._osc = FusedOSC(
             cfg.osc, self.num_envs, ix.qpos, ix.dof, ix.jnt, ix.mass_csr, ix.ee, HOME, self.torque_limit
@@ -146,6 +169,8 @@ class BimanualEnv:
         self._geom_friction = b.expand("geom_friction")
         self._body_mass = b.expand("body_mass")
         self._body_inertia = b.expand("body_inertia")
+        if self.perturb.friction_scale != 1.0:  # the boxes' own are set (scaled) at each reset
+            self._geom_friction[..., 0] *= self.perturb.friction_scale
         self.seed(seed)
 
     # ------------------------------------------------------------------ seeding and resets
@@ -153,6 +178,7 @@ class BimanualEnv:
         """Give every environment its own random stream: env i draws from (seed, i)."""
         self._seed = int(seed)
         self.rngs = [np.random.default_rng([self._seed, i]) for i in range(self.num_envs)]
+        self._shove_rngs = [np.random.default_rng([self._seed, i, SHOVE_STREAM]) for i in range(self.num_envs)]
 
     def reset(self, ids: np.ndarray | None = None, layouts: list[Layout] | None = None) -> None:
         """Start new episodes in ``ids`` (None: all) with sampled or given layouts."""
@@ -164,14 +190,15 @@ class BimanualEnv:
         if len(layouts) != len(ids):
             raise ValueError(f"got {len(layouts)} layouts for {len(ids)} environments")
         b, ix = self.backend, self.idx
+        mass_scale, friction_scale = self.perturb.mass_scale, self.perturb.friction_scale
         for i, lay in zip(ids, layouts, strict=False):
             self.layouts[i] = lay
             self._geom_size[i, ix.box_geom] = lay.size / 2
             self._geom_rbound[i, ix.box_geom] = np.linalg.norm(lay.size / 2, axis=-1)
             self._geom_aabb[i, ix.box_geom, 3:] = lay.size / 2
-            self._geom_friction[i, ix.box_geom, 0] = lay.friction
-            self._body_mass[i, ix.box_body] = lay.mass
-            self._body_inertia[i, ix.box_body] = box_inertia(lay.mass, lay.size)
+            self._geom_friction[i, ix.box_geom, 0] = lay.friction * friction_scale
+            self._body_mass[i, ix.box_body] = lay.mass * mass_scale
+            self._body_inertia[i, ix.box_body] = box_inertia(lay.mass * mass_scale, lay.size)
         b.set_const(ids)
         b.reset(ids)
         qn = self.cfg.start_q_noise
@@ -293,6 +320,8 @@ class BimanualEnv:
         n_sub = self.cfg.substeps_per_control
         energy = np.zeros((self.num_envs, 2))
         failed = np.zeros(self.num_envs, dtype=bool)
+        if self.perturb.shove_speed > 0:
+            self._shove(np.flatnonzero(self.step_count == self._shove_step))
         rot_t = yaw_down_rotation(self.target_yaw)
         for _ in range(self.cfg.controls_per_policy):
             tau = self.control_torques(rot_t)
@@ -313,6 +342,22 @@ class BimanualEnv:
             self.reset(ids)
         return energy, failed
 
+    def _shove(self, ids: np.ndarray) -> None:
+        """Set the horizontal velocity of box ``perturb.shove_box`` in envs ``ids`` to
+        ``perturb.shove_speed`` (m/s), in ``perturb.shove_direction`` or a direction drawn per env."""
+        if ids.size == 0:
+            return
+        p = self.perturb
+        if p.shove_direction is None:
+            angle = np.array([self._shove_rngs[i].uniform(-np.pi, np.pi) for i in ids])
+        else:
+            angle = np.full(ids.size, p.shove_direction)
+        d = self.idx.box_dof[p.shove_box]
+        qvel = self.backend.qvel
+        qvel[ids, d] = p.shove_speed * np.cos(angle)
+        qvel[ids, d + 1] = p.shove_speed * np.sin(angle)
+        self.backend.forward(ids)  # the velocity-dependent fields, as a step from this state sees them
+
     # ------------------------------------------------------------------ observations
     def observe(self) -> dict[str, np.ndarray]:
         """The observation dict documented in the module docstring (fresh arrays)."""
@@ -325,12 +370,7 @@ class BimanualEnv:
         box_quat = b.xquat[:, ix.box_body]
         dof = ix.box_dof[:, None] + np.arange(6)
         bv = b.qvel[:, dof]
-        raw_yaw = quat_yaw(box_quat)
-        box_yaw = wrap_box_yaw(raw_yaw)
-        size = 2 * self._geom_size[:, ix.box_geom]
-        quarter_turns = np.rint((raw_yaw - box_yaw) / (np.pi / 2)).astype(np.int64)
-        odd = (quarter_turns % 2 == 1)[..., None]
-        size = np.where(odd, size[..., [1, 0, 2]], size)
+        box_yaw, size = box_yaw_and_size(box_quat, 2 * self._geom_size[:, ix.box_geom])
         return {
             "q": b.qpos[:, ix.qpos],
             "qd": qd,

@@ -49,16 +49,16 @@ def _hrl(scene: SceneConfig, seed: int, checkpoint: str | None = None):
     return HRLScheduler.load(_baseline_path("hrl", scene, checkpoint), scene)
 
 
-def _rl_scratch(scene: SceneConfig, num_envs: int, seed: int, checkpoint: str | None = None):
+def _rl_scratch(scene: SceneConfig, num_envs: int, seed: int, checkpoint: str | None = None, perturb=None):
     from tandem.baselines.rl_scratch import NAME, RLScratchRunner
 
-    return RLScratchRunner.load(_baseline_path(NAME, scene, checkpoint), scene, num_envs, seed)
+    return RLScratchRunner.load(_baseline_path(NAME, scene, checkpoint), scene, num_envs, seed, perturb)
 
 
 _METHODS["hrl"] = _hrl
 _CHECKPOINTED = {"hrl"}
 """Scheduler methods whose factory takes a ``checkpoint`` directory."""
-# factory(scene, num_envs, seed, checkpoint) -> a runner: run(layouts, on_step) -> EpisodeResults
+# factory(scene, num_envs, seed, checkpoint, perturb) -> a runner: run(layouts, on_step) -> EpisodeResults
 _FLAT: dict[str, Callable] = {"rl-scratch": _rl_scratch}
 
 
@@ -87,8 +87,9 @@ def make_scheduler(name: str, scene: SceneConfig, seed: int = 0, checkpoint: str
     return _METHODS[name](scene, seed)
 
 
-def make_flat(name: str, scene: SceneConfig, num_envs: int, seed: int = 0, checkpoint: str | None = None):
-    """The runner of a non-hierarchical method for ``num_envs`` episodes at a time."""
+def make_flat(name: str, scene: SceneConfig, num_envs: int, seed: int = 0, checkpoint: str | None = None, perturb=None):
+    """The runner of a non-hierarchical method for ``num_envs`` episodes at a time (``perturb``:
+    a :class:`tandem.envs.perturb.PerturbConfig`, None for none)."""
     if name not in _FLAT:
         raise ConfigError(f"method {name!r} is not a flat method: accepted {sorted(_FLAT)}")
-    return _FLAT[name](scene, num_envs, seed, checkpoint)
+    return _FLAT[name](scene, num_envs, seed, checkpoint, perturb)

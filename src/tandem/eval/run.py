@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-from tandem.config import EnvConfig, atomic_write_text
+from tandem.config import ConfigError, EnvConfig, atomic_write_text
+from tandem.envs.perturb import PerturbConfig, check_boxes
 from tandem.eval.methods import is_flat, make_flat, make_scheduler
 from tandem.task.executor import Executor
 from tandem.task.layouts import task_layouts
@@ -28,6 +30,14 @@ class EvalArgs:
     episodes: int = 100
     """Episodes (layouts) per seed."""
     seeds: int = 3
+    """Seeds: the layout streams --first-seed .. --first-seed + seeds - 1 of the held-out evaluation split."""
+    first_seed: int = 0
+    """First seed of the held-out evaluation split (Table 1 uses seeds 0, 1, 2): another value
+    evaluates on other layouts, never those the demonstrations or training drew from; seed s
+    gives the same layouts whatever the first seed."""
+    perturb: PerturbConfig = field(default_factory=PerturbConfig)
+    """Box mass and friction scales, box-pose observation noise and a mid-episode shove
+    (tandem.envs.perturb); the defaults perturb nothing."""
     num_envs: int = 100
     skills: str = "checkpoints/skills"
     """Directory of the shipped skill checkpoints."""
@@ -40,16 +50,28 @@ class EvalArgs:
     json: str | None = None
     """Write the metrics here."""
 
+    def __post_init__(self) -> None:
+        if not isinstance(self.first_seed, int) or self.first_seed < 0:
+            raise ConfigError(f"--first-seed {self.first_seed!r}: accepted an integer >= 0")
 
-def evaluate(args: EvalArgs, library: SkillLibrary | None = None, progress: bool = True) -> dict:
+
+def evaluate(
+    args: EvalArgs,
+    library: SkillLibrary | None = None,
+    progress: bool = True,
+    progress_fn: Callable[[int], None] | None = None,
+) -> dict:
+    """SR, CP and ED over ``args.seeds`` seeds (the JSON of :func:`summarise`); a progress bar per
+    seed unless ``progress`` is False; ``progress_fn(n)``, if given, after every ``n`` episodes."""
     if args.objects not in (1, 2):
         raise ValueError(f"--objects {args.objects!r}: accepted 1 or 2")
+    check_boxes(args.perturb, args.objects)
     flat = is_flat(args.method)
     if not flat:
         library = library or SkillLibrary.load(args.skills)
     per_seed = []
     records = []
-    for seed in range(args.seeds):
+    for seed in range(args.first_seed, args.first_seed + args.seeds):
         results = []
         start = 0
         bar = tqdm(total=args.episodes, desc=f"{args.method} seed {seed}", unit="ep", disable=not progress)
@@ -58,12 +80,14 @@ def evaluate(args: EvalArgs, library: SkillLibrary | None = None, progress: bool
             if flat:
                 # Not hierarchical: the method's own rollout on the same layouts (no schedule).
                 scene = dataclasses.replace(EnvConfig().scene, n_boxes=args.objects)
-                ex = make_flat(args.method, scene, n, seed=1000 + seed, checkpoint=args.checkpoint)
+                ex = make_flat(
+                    args.method, scene, n, seed=1000 + seed, checkpoint=args.checkpoint, perturb=args.perturb
+                )
                 layouts = task_layouts(ex.scene, "eval", seed, start, n)
                 hook, frames = _video_hook(args, ex) if start == 0 else (None, None)
                 results += ex.run(layouts, on_step=hook)
             else:
-                ex = Executor(library, n_objects=args.objects, num_envs=n, seed=1000 + seed)
+                ex = Executor(library, n_objects=args.objects, num_envs=n, seed=1000 + seed, perturb=args.perturb)
                 layouts = task_layouts(ex.scene, "eval", seed, start, n)
                 scheduler = make_scheduler(args.method, ex.scene, seed=1000 + seed, checkpoint=args.checkpoint)
                 hook, frames = _video_hook(args, ex) if start == 0 else (None, None)
@@ -72,6 +96,8 @@ def evaluate(args: EvalArgs, library: SkillLibrary | None = None, progress: bool
                 _write_video(args, seed, frames, results[0], ex)
             start += n
             bar.update(n)
+            if progress_fn is not None:
+                progress_fn(n)
         bar.close()
         sr = float(np.mean([r.success for r in results]))
         cp = float(np.mean([r.cp for r in results]))
@@ -98,7 +124,8 @@ def evaluate(args: EvalArgs, library: SkillLibrary | None = None, progress: bool
 
 
 def summarise(args: EvalArgs, per_seed: list[dict]) -> dict:
-    """Mean and standard deviation over seeds of SR and CP (fractions) and ED (s)."""
+    """Mean and standard deviation over seeds of SR and CP (fractions) and ED (s), with the
+    first seed and the perturbation (all fields; ``perturbation`` its short label)."""
 
     def stat(key):
         v = np.array([p[key] for p in per_seed])
@@ -109,6 +136,9 @@ def summarise(args: EvalArgs, per_seed: list[dict]) -> dict:
         "objects": args.objects,
         "episodes": args.episodes,
         "seeds": args.seeds,
+        "first_seed": args.first_seed,
+        "perturbation": args.perturb.describe(),
+        "perturb": args.perturb.to_dict(),
         "sr": stat("sr"),
         "cp": stat("cp"),
         "ed": stat("ed"),

@@ -19,6 +19,10 @@ Rules for invalid choices (never a crash):
 
 A skill ends on success (its own criterion, on the dimensions omega sets), on its timeout, or
 on failure (object dropped or off the table); the outcome is recorded in the schedule.
+
+With a ``perturb`` config, the env perturbs the physics, and the scheduler, the expert, the
+skills and these rules see noisy box poses (``obs``); the task's stages, CP, success and ED
+are always measured on the true state (``true_obs``).
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from tqdm import tqdm
 from tandem.config import EnvConfig, SceneConfig
 from tandem.envs.batched import BimanualEnv
 from tandem.envs.layout import Layout
+from tandem.envs.perturb import ObservationNoise, PerturbConfig
 from tandem.skills import wait
 from tandem.skills.task import LEFT, RIGHT, make_view, mirror_targets
 from tandem.task.library import BIMANUAL, OMEGA_DIM, OMEGA_USED, SKILLS, WAIT, SkillLibrary
@@ -127,6 +132,7 @@ class Executor:
         env_cfg: EnvConfig | None = None,
         time_limit: float | None = None,
         low_level_every: int = 0,
+        perturb: PerturbConfig | None = None,
     ):
         if n_objects not in TIME_LIMITS:
             raise ValueError(f"n_objects={n_objects!r}: accepted {sorted(TIME_LIMITS)}")
@@ -135,7 +141,10 @@ class Executor:
         self.time_limit = time_limit or TIME_LIMITS[n_objects]
         self.cfg = dataclasses.replace(base, num_envs=num_envs, scene=scene, episode_seconds=self.time_limit)
         self.scene: SceneConfig = scene
-        self.env = BimanualEnv(self.cfg, seed=seed)
+        self.perturb = perturb or PerturbConfig()
+        self.env = BimanualEnv(self.cfg, seed=seed, perturb=self.perturb)
+        self.perceive = ObservationNoise(self.perturb, seed)
+        """The true observation -> what the methods see (itself when there is no noise)."""
         self.library = library
         self.n_objects = n_objects
         self.num_envs = num_envs
@@ -197,13 +206,13 @@ class Executor:
         self.success = np.zeros(n, dtype=bool)
         self.success_time = np.full(n, np.nan)
         self.physics_error = np.zeros(n, dtype=bool)  # [N]: blew up (and was reset) in the last step
-        self.obs = env.observe()
-        obs = self.obs
+        true = self.true_obs = env.observe()
+        self.obs = self.perceive(true)
         # [N, K]: the highest stage each object reached so far (frozen once its episode is done).
-        self.max_stage = object_stage(obs["box_pos"], obs["box_yaw"], obs["box_size"], self.scene)
+        self.max_stage = object_stage(true["box_pos"], true["box_yaw"], true["box_size"], self.scene)
         self.start_stage = self.max_stage.copy()
         self.history = History(n, self.window)
-        self.history.reset(ids, task_observation(obs, self.skill, self.scene))
+        self.history.reset(ids, task_observation(self.obs, self.skill, self.scene))
 
     @property
     def finished(self) -> bool:
@@ -248,16 +257,17 @@ class Executor:
         env, dt, step = self.env, self.env.dt, self.step_index
         self._act(self.obs)
         _, self.physics_error = env.step()
-        obs = self.obs = env.observe()
+        true = self.true_obs = env.observe()
+        obs = self.obs = self.perceive(true)
         self.history.push(task_observation(obs, self.skill, self.scene))
         if self.low_level_every and step % self.low_level_every == 0:
             flat = task_observation(obs, self.skill, self.scene)
             for e in np.flatnonzero(~self.done):
                 self.low[e].append(flat[e])
         self._end_skills(obs, step + 1, self.segments, self.done)
-        stage = object_stage(obs["box_pos"], obs["box_yaw"], obs["box_size"], self.scene)
+        stage = object_stage(true["box_pos"], true["box_yaw"], true["box_size"], self.scene)
         self.max_stage = np.where(self.done[:, None], self.max_stage, np.maximum(self.max_stage, stage))
-        now_ok = task_success(obs["box_pos"], obs["box_linvel"], obs["box_size"], self.scene) & ~self.done
+        now_ok = task_success(true["box_pos"], true["box_linvel"], true["box_size"], self.scene) & ~self.done
         self.success |= now_ok
         self.success_time[now_ok] = (step + 1) * dt
         if now_ok.any():
