@@ -320,6 +320,8 @@ class _FakeRunner:
             _mkdir(Path(argv[argv.index("--video") + 1])).joinpath(stem + ".mp4").write_bytes(b"")
         if argv[0] == "plot-schedule":
             _mkdir(Path(argv[argv.index("--out") + 1])).joinpath("seed0_layout0.png").write_bytes(b"")
+        if argv[0] == "robustness":
+            _mkdir(Path(argv[argv.index("--out") + 1])).joinpath("robustness.md").write_text("")
         return 0
 
     def commands(self, sub=None):
@@ -339,7 +341,7 @@ def test_dry_run_lists_the_pipeline(tmp_path, monkeypatch, capsys):
     assert r["dry_run"]
     stages = re.findall(r"^\[\d+/\d+\] ([\w-]+):", text, flags=re.M)
     assert stages[:6] == ["skills", "ship", "starts", "demos", "schedulers", "baselines"]
-    assert stages[6:] == ["ship-baselines", "eval", "videos", "gantt", "report"]
+    assert stages[6:] == ["ship-baselines", "eval", "videos", "gantt", "robustness", "report"]
     out = str(tmp_path / "results")
     for cmd in (
         "tandem train-skill push --resume",
@@ -356,6 +358,7 @@ def test_dry_run_lists_the_pipeline(tmp_path, monkeypatch, capsys):
         f"--records {out}/eval/ours_2obj_records.jsonl",
         f"tandem eval --method sequential --objects 1 --episodes 1 --seeds 1 --num-envs 1 --video {out}/videos",
         f"tandem plot-schedule {out}/eval/sequential_2obj_records.jsonl --out {out}/gantt/sequential_2obj",
+        f"tandem robustness --out {out} --episodes 4 --seeds 2 --methods ours sequential",
         f"tandem report --out {out} --command 'tandem reproduce' --commit abc",
     ):
         assert cmd in text, cmd
@@ -370,12 +373,12 @@ def test_reuse_runs_evaluation_only_and_skips_finished_stages(tmp_path, monkeypa
     runner = _FakeRunner()
     r = rp.reproduce(_args(tmp_path, reuse=True, methods=("expert", "ours")), "tandem reproduce", "abc", runner, False)
     assert r["ok"], r["problems"]
-    assert [c[0] for c in runner.calls] == ["eval"] * 4 + ["eval"] * 2 + ["plot-schedule"] * 2 + ["report"]
-    assert [s["name"] for s in r["stages"]] == ["eval", "videos", "gantt", "report"]
+    assert [c[0] for c in runner.calls] == ["eval"] * 6 + ["plot-schedule"] * 2 + ["robustness", "report"]
+    assert [s["name"] for s in r["stages"]] == ["eval", "videos", "gantt", "robustness", "report"]
     assert all(s["status"] == "done" for s in r["stages"])
     saved = json.loads((tmp_path / "results/reproduce.json").read_text())
     assert saved["command"] == "tandem reproduce" and saved["git_commit"] == "abc" and "wall_s" in saved["stages"][0]
-    for stage in ("eval", "videos", "gantt"):
+    for stage in ("eval", "videos", "gantt", "robustness"):
         assert (tmp_path / "state" / f"{stage}.done").is_file()
     assert not (tmp_path / "state" / "report.done").exists()  # the report always reruns
 
@@ -383,7 +386,7 @@ def test_reuse_runs_evaluation_only_and_skips_finished_stages(tmp_path, monkeypa
     again = _FakeRunner()
     r2 = rp.reproduce(_args(tmp_path, reuse=True, methods=("expert", "ours")), "tandem reproduce", "abc", again, False)
     assert r2["ok"] and [c[0] for c in again.calls] == ["report"]
-    assert [s["status"] for s in r2["stages"]] == ["done earlier"] * 3 + ["done"]
+    assert [s["status"] for s in r2["stages"]] == ["done earlier"] * 4 + ["done"]
     assert r2["stages"][0]["wall_s"] == r["stages"][0]["wall_s"]  # the wall time of the run that did it
 
     # The dry run shows them done; a lost output reruns its command and the stages after it.
@@ -396,6 +399,7 @@ def test_reuse_runs_evaluation_only_and_skips_finished_stages(tmp_path, monkeypa
     evals = [c for c in third.commands("eval") if "--records" in c]
     assert len(evals) == 1 and evals[0][2:5] == ("expert", "--objects", "2")
     assert len(third.commands("plot-schedule")) == 2  # downstream of a rerun reruns
+    assert len(third.commands("robustness")) == 1
 
     # Changed flags make different commands: the evaluation reruns.
     fourth = _FakeRunner()
@@ -422,6 +426,14 @@ def test_missing_checkpoint_in_reuse_is_reported_and_skipped(tmp_path, monkeypat
     with pytest.raises(SystemExit) as e:
         main(["reproduce", "--reuse", "--methods", "ours", "--out", "results", "--state-dir", "state2"])
     assert missing in str(e.value.code) and "finished with problems" in str(e.value.code)
+
+
+def test_reuse_without_robustness_leaves_its_stage_out(tmp_path):
+    stages = rp.build_stages(_args(tmp_path, reuse=True, robustness=False), "tandem reproduce", "abc")
+    assert "robustness" not in [s.name for s in stages]
+    # Methods outside ours, sequential and the expert have no robustness stage either.
+    stages = rp.build_stages(_args(tmp_path, reuse=True, methods=("hrl",)), "tandem reproduce", "abc")
+    assert "robustness" not in [s.name for s in stages]
 
 
 def test_reproduce_refuses_unknown_methods():

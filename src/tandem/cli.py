@@ -260,6 +260,15 @@ def _report(cmd) -> None:
         raise SystemExit(f"error: {e}") from None
 
 
+def _robustness(cmd) -> None:
+    import shlex
+    import sys
+
+    from tandem.results.robustness import run_robustness
+
+    print(f"wrote {run_robustness(cmd, command=shlex.join(['tandem', *sys.argv[1:]]))}")
+
+
 def _train_baseline(cmd) -> None:
     from tandem.baselines.train import train_baseline
 
@@ -294,6 +303,7 @@ def main(argv: list[str] | None = None) -> None:
     from tandem.expert.generate import GenDemosArgs
     from tandem.results.report import ReportArgs
     from tandem.results.reproduce import ReproduceArgs
+    from tandem.results.robustness import RobustnessArgs
     from tandem.scheduler.training import TrainSchedulerArgs
     from tandem.skills.evaluate import EvalSkillArgs
     from tandem.skills.ship import ShipSkillArgs
@@ -313,6 +323,7 @@ def main(argv: list[str] | None = None) -> None:
         "collect-starts": (CollectStartsArgs, _collect_starts),
         "eval": (EvalArgs, _eval),
         "plot-schedule": (PlotScheduleCmd, _plot_schedule),
+        "robustness": (RobustnessArgs, _robustness),
         "reproduce": (ReproduceArgs, _reproduce),
         "report": (ReportArgs, _report),
         "train-baseline": (TrainBaselineArgs, _train_baseline),

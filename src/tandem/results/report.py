@@ -7,6 +7,8 @@ the results directory, so the directory can be opened, copied or zipped as it is
       index.html            the report
       table1.md .csv .json  Table 1 (tandem beside the paper)
       eval/*.json           `tandem eval --json` rows (the inputs) and their _records.jsonl
+      robustness.md .json   ours, sequential and the expert under perturbations (`tandem robustness`)
+      robustness/*.json     its `tandem eval --json` rows, one per method, object count and condition
       plots/*.png           SR / CP / ED bar charts (tandem; tandem vs the paper)
       gantt/**/*.png        schedule charts (ours and sequential on the same layouts)
       videos/*.mp4          rollout videos, each with its schedule chart (same name, .png)
@@ -26,6 +28,7 @@ from pathlib import Path
 from urllib.parse import quote
 
 from tandem.config import atomic_write_text
+from tandem.results import robustness
 from tandem.results.reproduce import BASELINE_RUNS
 from tandem.results.table import METRIC_LABELS, METRICS, OBJECTS, load_eval_dir, table_grid, write_table
 
@@ -97,6 +100,7 @@ def build_all(args: ReportArgs) -> Path:
     write_table(rows, out, command, commit)
     plot_bars(rows, out / "plots" / "table1_bars.png")
     plot_bars(rows, out / "plots" / "table1_vs_paper.png", paper=True)
+    robustness.rebuild(out)
     collect_curves(out)
     return build_report(out, command, commit)
 
@@ -154,6 +158,39 @@ def table_html(rows: list[dict]) -> str:
         lines.append(f'<tr data-method="{_e(cells[0])}">{"".join(tds)}</tr>')
     lines.append("</tbody></table>")
     return "\n".join(lines)
+
+
+def _grid_html(table_id: str, header: list[str], body: list[list[str]]) -> str:
+    head = "".join(f"<th>{_e(h)}</th>" for h in header)
+    lines = "".join("<tr>" + "".join(f"<td>{_e(c)}</td>" for c in cells) + "</tr>" for cells in body)
+    return f'<table id="{_e(table_id)}"><thead><tr>{head}</tr></thead><tbody>{lines}</tbody></table>'
+
+
+def robustness_html(root: Path) -> str:
+    """The robustness tables from ``robustness.json`` (written by ``tandem robustness`` / the report)."""
+    path = root / "robustness.json"
+    if not path.is_file():
+        return ""
+    try:
+        r = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return ""
+    rows = r.get("rows", [])
+    if not rows:
+        return ""
+    return "\n".join(
+        [
+            "<h2>Robustness</h2>",
+            f"<p>Produced by <code>{_e(r.get('command', ''))}</code> at commit "
+            f"<code>{_e(r.get('git_commit', ''))}</code>; "
+            "the same held-out layouts under every condition, mean ± std over seeds. Pose noise changes only what "
+            'the methods observe; the metrics read the true state. <a href="robustness.md">robustness.md</a></p>',
+            "<p>Success rate (%):</p>",
+            _grid_html("robustness_sr", *robustness.sr_grid(rows)),
+            "<p>SR and CP in percent, ED in seconds:</p>",
+            _grid_html("robustness", *robustness.robustness_grid(rows)),
+        ]
+    )
 
 
 def _timing_html(root: Path) -> str:
@@ -249,6 +286,7 @@ def build_report(results_dir: str | Path, command: str | None = None, commit: st
         table_html(rows) if rows else "<p>No eval results yet.</p>",
         f"<p>{links}</p>" if links else "",
         ("<h2>Bar charts</h2>" + "".join(bars)) if bars else "",
+        robustness_html(root),
         _gantt_html(root),
         _videos_html(root),
         _images_html(root, "curves", "Training curves of the RL baselines", 560),

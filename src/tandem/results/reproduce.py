@@ -13,6 +13,7 @@ ship-baselines  ``tandem ship-baseline`` -> ``checkpoints/baselines/<method>-<K>
 eval            ``tandem eval`` per method and object count -> ``results/eval/M_Kobj.json`` + records
 videos          one ``tandem eval --video`` episode (seed 0, layout 0) of ours and sequential
 gantt           ``tandem plot-schedule`` of the same eval layouts for ours and sequential
+robustness      ``tandem robustness``: ours, sequential, expert under each perturbation -> ``results/robustness/``
 report          ``tandem report``: ``results/table1.{md,csv,json}``, bar charts, ``index.html``
 ==============  ====================================================================================
 
@@ -46,6 +47,8 @@ from pathlib import Path
 from tqdm import tqdm
 
 from tandem.config import ConfigError, atomic_write_text
+from tandem.results.robustness import METHODS as ROBUSTNESS_METHODS
+from tandem.results.robustness import PERTURBATIONS
 
 # ---------------------------------------------------------------------------------------------
 # What the pipeline runs. The flags are those of the shipped checkpoints' own config.json
@@ -185,6 +188,8 @@ class ReproduceArgs:
     """Done markers and per-stage logs."""
     dry_run: bool = False
     """Print the stages and commands (and which are done) without running anything."""
+    robustness: bool = True
+    """Also evaluate ours, sequential and the expert under each perturbation (`tandem robustness`)."""
 
     def __post_init__(self) -> None:
         bad = [m for m in self.methods if m not in METHODS]
@@ -314,10 +319,19 @@ def _evaluation_stages(methods: list[str], args: ReproduceArgs) -> list[Stage]:
             argv = ("plot-schedule", records, "--out", f"{out}/gantt/{m}_{k}obj", "--first", str(GANTT_LAYOUTS))
             argv += ("--time-limit", str(TIME_LIMITS[k]))
             gantt.append(Step(argv, 5.0, needs=(records,), outputs=(f"{out}/gantt/{m}_{k}obj/seed0_layout0.png",)))
+    robust = []
+    robust_methods = [m for m in ROBUSTNESS_METHODS if m in methods]
+    if args.robustness and robust_methods:
+        argv = ("robustness", "--out", out, "--episodes", str(args.episodes), "--seeds", str(args.seeds))
+        argv += ("--methods", *robust_methods)
+        est = args.episodes * args.seeds * 3 * EVAL_S_PER_EPISODE_OBJECT * len(PERTURBATIONS) * len(robust_methods)
+        needs = tuple(dict.fromkeys(p for m in robust_methods for k in (1, 2) for p in required_checkpoints(m, k)))
+        robust.append(Step(argv, est, needs=needs, outputs=(f"{out}/robustness.md",)))
     stages = [
         Stage("eval", "evaluate every method on held-out layouts", tuple(evals), keep_going=True),
         Stage("videos", "rollout videos of seed 0, layout 0", tuple(videos), keep_going=True),
         Stage("gantt", "schedule charts of the same eval layouts", tuple(gantt), keep_going=True),
+        Stage("robustness", "ours, sequential and the expert under perturbations", tuple(robust), keep_going=True),
     ]
     return [s for s in stages if s.steps]
 
