@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from tandem.config import REGIONS, ConfigError, EnvConfig, SceneConfig
-from tandem.envs.batched import BimanualEnv, quat_yaw, wrap_box_yaw
+from tandem.envs.batched import BimanualEnv
+from tandem.envs.box_pose import quat_yaw, wrap_box_yaw
 from tandem.envs.layout import half_diagonal, sample_layout
 from tandem.envs.scripted import sweep_targets
 

@@ -142,7 +142,9 @@ register(
         make_runner=lambda cfg, library, seed: rl_scratch.make_task(cfg, seed=seed),
         train=train,
         ppo=_rl_scratch_ppo,
-        load=lambda path, scene, num_envs, seed: rl_scratch.RLScratchRunner.load(path, scene, num_envs, seed),
+        load=lambda path, scene, num_envs, seed, perturb=None: rl_scratch.RLScratchRunner.load(
+            path, scene, num_envs, seed, perturb
+        ),
         flat=True,
         default_steps=_library_budget,
     )

@@ -92,10 +92,12 @@ def _learned(name: str, allowed: list[str] | None = None, one_at_a_time: bool = 
 def _baseline(name: str):
     entry = baselines.get(name)
 
-    def factory(scene: SceneConfig, *args, checkpoint: str | None = None):
-        # scheduler: (scene, seed); flat: (scene, num_envs, seed)
+    def factory(scene: SceneConfig, *args, checkpoint: str | None = None, perturb=None):
+        # scheduler: (scene, seed); flat: (scene, num_envs, seed), with perturb for its own env
         num_envs, seed = (args[0], args[1]) if entry.flat else (None, args[0])
         path = checkpoint or str(entry.checkpoint(scene.n_boxes))
+        if entry.flat:
+            return entry.load(path, scene, num_envs, seed, perturb)
         return entry.load(path, scene, num_envs, seed)
 
     return factory
@@ -144,10 +146,11 @@ def make_scheduler(name: str, scene: SceneConfig, seed: int = 0, checkpoint: str
     return method.make(scene, seed, checkpoint=checkpoint)
 
 
-def make_flat(name: str, scene: SceneConfig, num_envs: int, seed: int = 0, checkpoint: str | None = None):
-    """The runner of a non-hierarchical method for ``num_envs`` episodes at a time."""
+def make_flat(name: str, scene: SceneConfig, num_envs: int, seed: int = 0, checkpoint: str | None = None, perturb=None):
+    """The runner of a non-hierarchical method for ``num_envs`` episodes at a time (``perturb``:
+    a :class:`tandem.envs.perturb.PerturbConfig`, None for none)."""
     method = get(name)
     if not method.flat:
         flat = sorted(m.name for m in _METHODS.values() if m.flat)
         raise ConfigError(f"method {name!r} is not a flat method: accepted {flat}")
-    return method.make(scene, num_envs, seed, checkpoint=checkpoint)
+    return method.make(scene, num_envs, seed, checkpoint=checkpoint, perturb=perturb)

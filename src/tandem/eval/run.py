@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
@@ -12,6 +13,7 @@ import numpy as np
 from tqdm import tqdm
 
 from tandem.config import ConfigError, EnvConfig, atomic_write_text
+from tandem.envs.perturb import PerturbConfig, check_boxes
 from tandem.eval.methods import is_flat, make_flat, make_scheduler
 from tandem.task.executor import Executor
 from tandem.task.layouts import resolve_layouts, task_layouts
@@ -37,6 +39,9 @@ class EvalArgs:
     """The first seed. Splits never share layouts, so validation seed 0 is not eval seed 0."""
     split: Literal["eval", "validation"] = "eval"
     """Layout stream: eval (held out: final numbers only) or validation (to iterate on)."""
+    perturb: PerturbConfig = field(default_factory=PerturbConfig)
+    """Box mass and friction scales, box-pose observation noise and a mid-episode shove
+    (tandem.envs.perturb); the defaults perturb nothing."""
     num_envs: int = 100
     skills: str = "checkpoints/skills"
     """Directory of the shipped skill checkpoints."""
@@ -49,11 +54,23 @@ class EvalArgs:
     json: str | None = None
     """Write the metrics here."""
 
+    def __post_init__(self) -> None:
+        if not isinstance(self.first_seed, int) or self.first_seed < 0:
+            raise ConfigError(f"--first-seed {self.first_seed!r}: accepted an integer >= 0")
 
-def evaluate(args: EvalArgs, library: SkillLibrary | None = None, progress: bool = True) -> dict:
+
+def evaluate(
+    args: EvalArgs,
+    library: SkillLibrary | None = None,
+    progress: bool = True,
+    progress_fn: Callable[[int], None] | None = None,
+) -> dict:
+    """SR, CP and ED over ``args.seeds`` seeds (the JSON of :func:`summarise`); a progress bar per
+    seed unless ``progress`` is False; ``progress_fn(n)``, if given, after every ``n`` episodes."""
     layouts = resolve_layouts(args.layouts, args.objects)  # also checks --objects
     if args.split not in ("eval", "validation"):
         raise ConfigError(f"--split {args.split!r}: accepted eval, validation")
+    check_boxes(args.perturb, args.objects)
     flat = is_flat(args.method)
     if not flat:
         library = library or SkillLibrary.load(args.skills)
@@ -68,12 +85,14 @@ def evaluate(args: EvalArgs, library: SkillLibrary | None = None, progress: bool
             if flat:
                 # Not hierarchical: the method's own rollout on the same layouts (no schedule).
                 scene = dataclasses.replace(EnvConfig().scene, n_boxes=args.objects)
-                ex = make_flat(args.method, scene, n, seed=1000 + seed, checkpoint=args.checkpoint)
+                ex = make_flat(
+                    args.method, scene, n, seed=1000 + seed, checkpoint=args.checkpoint, perturb=args.perturb
+                )
                 lays = task_layouts(ex.scene, args.split, seed, start, n, layouts)
                 hook, frames = _video_hook(args, ex) if start == 0 else (None, None)
                 results += ex.run(lays, on_step=hook)
             else:
-                ex = Executor(library, n_objects=args.objects, num_envs=n, seed=1000 + seed)
+                ex = Executor(library, n_objects=args.objects, num_envs=n, seed=1000 + seed, perturb=args.perturb)
                 lays = task_layouts(ex.scene, args.split, seed, start, n, layouts)
                 scheduler = make_scheduler(args.method, ex.scene, seed=1000 + seed, checkpoint=args.checkpoint)
                 hook, frames = _video_hook(args, ex) if start == 0 else (None, None)
@@ -82,6 +101,8 @@ def evaluate(args: EvalArgs, library: SkillLibrary | None = None, progress: bool
                 _write_video(args, seed, frames, results[0], ex)
             start += n
             bar.update(n)
+            if progress_fn is not None:
+                progress_fn(n)
         bar.close()
         sr = float(np.mean([r.success for r in results]))
         cp = float(np.mean([r.cp for r in results]))
@@ -110,7 +131,8 @@ def evaluate(args: EvalArgs, library: SkillLibrary | None = None, progress: bool
 
 
 def summarise(args: EvalArgs, per_seed: list[dict]) -> dict:
-    """Mean and standard deviation over seeds of SR and CP (fractions) and ED (s)."""
+    """Mean and standard deviation over seeds of SR and CP (fractions) and ED (s), with the
+    first seed and the perturbation (all fields; ``perturbation`` its short label)."""
 
     def stat(key):
         v = np.array([p[key] for p in per_seed])
@@ -124,6 +146,8 @@ def summarise(args: EvalArgs, per_seed: list[dict]) -> dict:
         "episodes": args.episodes,
         "seeds": args.seeds,
         "first_seed": args.first_seed,
+        "perturbation": args.perturb.describe(),
+        "perturb": args.perturb.to_dict(),
         "sr": stat("sr"),
         "cp": stat("cp"),
         "ed": stat("ed"),

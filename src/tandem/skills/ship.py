@@ -22,7 +22,7 @@ from tandem.viz.curves import plot_training_curve
 
 SHIPPED_FILES = ("policy.safetensors", "obs_norm.json", "config.json", "progress.csv")
 OPTIONAL_FILES = ("start_bank.npz",)
-"""Shipped too when the run has them: the start-state bank it trained from (tandem.skills.start_bank; collected by tandem.expert.starts)."""
+"""Shipped too when the run has them: the start-state bank it trained from (tandem.skills.start_bank)."""
 
 
 @dataclass
