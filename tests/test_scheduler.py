@@ -212,7 +212,7 @@ def test_tiny_model_overfits_a_handful_of_demos_and_round_trips(tmp_path):
     cfg = json.loads((out / "config.json").read_text())
     cfg["model"]["d_model"] = 64
     (out / "config.json").write_text(json.dumps(cfg))
-    with pytest.raises(CheckpointError, match="do not load"):
+    with pytest.raises(CheckpointError, match="config_hash"):  # not the config the weights were trained with
         LearnedScheduler.load(out)
     (out / "model.safetensors").write_bytes(b"garbage")
     with pytest.raises(CheckpointError):

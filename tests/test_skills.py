@@ -101,6 +101,11 @@ def test_tiny_training_run_changes_weights_and_exports(tmp_path):
     model = train(task, ppo, tmp_path, config_dict={"skill": "push"})
     weights = load_file(str(tmp_path / "policy.safetensors"))
     assert any(k.startswith("mlp_extractor") for k in weights)
+    from tandem.checkpoint import config_hash, read
+
+    header = read(tmp_path / "policy.safetensors")[1]  # the export names the weights
+    assert (header.kind, header.name, header.obs_dim, header.action_dim) == ("skill", "push", task.obs_dim, 4)
+    assert header.config_hash == config_hash({"skill": "push"})
     norm = json.loads((tmp_path / "obs_norm.json").read_text())
     assert len(norm["mean"]) == task.obs_dim
     assert (tmp_path / "progress.csv").read_text().count("\n") >= 2

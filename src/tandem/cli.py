@@ -285,6 +285,13 @@ def _collect_starts(cmd) -> None:
     print(f"wrote {collect_starts(cmd, command=shlex.join(['tandem', *sys.argv[1:]]))}")
 
 
+def _stamp_checkpoints(cmd) -> None:
+    from tandem.stamp_checkpoints import stamp_checkpoints
+
+    for folder, what in stamp_checkpoints(cmd).items():
+        print(f"{what}: {folder}")
+
+
 def main(argv: list[str] | None = None) -> None:
     from tandem.baselines.ship import ShipBaselineArgs
     from tandem.baselines.train import TrainBaselineArgs
@@ -298,6 +305,7 @@ def main(argv: list[str] | None = None) -> None:
     from tandem.skills.evaluate import EvalSkillArgs
     from tandem.skills.ship import ShipSkillArgs
     from tandem.skills.starts import CollectStartsArgs
+    from tandem.stamp_checkpoints import StampCheckpointsArgs
 
     commands = {
         "scene": (SceneCmd, _scene),
@@ -317,6 +325,7 @@ def main(argv: list[str] | None = None) -> None:
         "report": (ReportArgs, _report),
         "train-baseline": (TrainBaselineArgs, _train_baseline),
         "ship-baseline": (ShipBaselineArgs, _ship_baseline),
+        "stamp-checkpoints": (StampCheckpointsArgs, _stamp_checkpoints),
     }
     union = tyro.conf.OmitSubcommandPrefixes[
         Union[tuple(Annotated[cls, tyro.conf.subcommand(name)] for name, (cls, _) in commands.items())]  # noqa: UP007

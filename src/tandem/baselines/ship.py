@@ -18,6 +18,7 @@ import tyro
 
 from tandem.baselines.registry import checkpoint_dir, plot_curve, run_dir
 from tandem.config import atomic_write_text
+from tandem.skills.policy import stamp_folder
 from tandem.skills.ship import SHIPPED_FILES
 
 
@@ -56,6 +57,7 @@ def ship_baseline(args: ShipBaselineArgs, progress: bool = True) -> dict:
     tmp.mkdir(parents=True)
     for f in SHIPPED_FILES:
         shutil.copy2(run / f, tmp / f)
+    stamp_folder(tmp)  # a run exported before checkpoint headers existed gets its header here
     plot_curve(args.name, args.objects, tmp / "progress.csv", tmp / "training_curve.png")
     result: dict = {"checkpoint": str(out)}
     if args.episodes > 0:

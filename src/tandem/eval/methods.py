@@ -26,7 +26,9 @@ def _learned(name: str, allowed: list[str] | None = None, one_at_a_time: bool = 
         from tandem.task.library import skill_id
 
         ids = None if allowed is None else [skill_id(s) for s in allowed]
-        return LearnedScheduler.load(f"checkpoints/scheduler/{name}", allowed_skills=ids, one_at_a_time=one_at_a_time)
+        return LearnedScheduler.load(
+            f"checkpoints/scheduler/{name}", allowed_skills=ids, one_at_a_time=one_at_a_time, name=name
+        )
 
     return factory
 

@@ -46,6 +46,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from tandem.config import ConfigError, atomic_write_text
+from tandem.scheduler.configuration import SCHEDULER_DEMOS
 
 # ---------------------------------------------------------------------------------------------
 # What the pipeline runs. The flags are those of the shipped checkpoints' own config.json
@@ -122,8 +123,6 @@ DEMO_RUNS = (
     DemoRun("single-arm", 2, 500, 5.8),
 )
 
-SCHEDULER_DEMOS = {"ours": "parallel", "sequential": "sequential", "single-arm": "single-arm"}
-"""Transformer-scheduler method -> the expert mode of its demos."""
 SCHEDULER_MINUTES = 3.0
 
 

@@ -6,6 +6,9 @@ from dataclasses import dataclass
 
 from tandem.config import ConfigError
 
+SCHEDULER_DEMOS = {"ours": "parallel", "sequential": "sequential", "single-arm": "single-arm"}
+"""Transformer-scheduler method -> the expert mode of its demos."""
+
 
 @dataclass(frozen=True)
 class SchedulerConfig:

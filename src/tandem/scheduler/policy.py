@@ -1,4 +1,9 @@
-"""The trained scheduler as an executor :class:`~tandem.task.executor.Scheduler`."""
+"""The trained scheduler as an executor :class:`~tandem.task.executor.Scheduler`.
+
+Its checkpoint (``model.safetensors``, ``normalization.json``, ``config.json``) carries the
+header of :mod:`tandem.checkpoint` (:func:`scheduler_header`); loading refuses weights whose
+header does not match the folder or the scheduler asked for.
+"""
 
 from __future__ import annotations
 
@@ -7,16 +12,56 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors import SafetensorError
-from safetensors.torch import load_file
 
+from tandem import checkpoint
+from tandem.checkpoint import CheckpointError, Header
 from tandem.config import from_dict
-from tandem.scheduler.configuration import SchedulerConfig
+from tandem.scheduler.configuration import SCHEDULER_DEMOS, SchedulerConfig
 from tandem.scheduler.modeling import SchedulerModel, decode
-from tandem.skills.policy import CheckpointError
 from tandem.task.executor import Decision, DecisionRequest
 from tandem.task.library import BIMANUAL, WAIT
 from tandem.task.observation import ARM_DIM, MAX_OBJECTS, OBJ_DIM
+
+
+def scheduler_name(cfg: dict) -> str:
+    """A scheduler's name from its config.json: the method whose demos' expert mode
+    (``SCHEDULER_DEMOS``) all its training files share; otherwise ``mixed:<modes>``."""
+    modes = sorted({d.get("mode") for d in cfg.get("data", [])} - {None})
+    names = [m for m, mode in SCHEDULER_DEMOS.items() if modes == [mode]]
+    return names[0] if names else "mixed:" + ",".join(modes)
+
+
+def scheduler_header(cfg: dict, norm: dict, tensors: dict[str, torch.Tensor], where: str = "checkpoint") -> Header:
+    """The header of a scheduler checkpoint. obs_dim: features per frame (the embedding's
+    input); action_dim: one arm's head outputs, skill logits S + object logits K + omega
+    S x OMEGA_DIM (32 for 6 skills, 2 objects and 4 omega dimensions)."""
+    try:
+        obs_dim = int(tensors["embed.weight"].shape[1])
+        action_dim = sum(int(tensors[f"{h}_head.weight"].shape[0]) // 2 for h in ("skill", "object", "omega"))
+    except KeyError as e:
+        raise CheckpointError(f"{where}: missing tensor {e}") from None
+    return Header(
+        kind="scheduler",
+        name=scheduler_name(cfg),
+        obs_dim=obs_dim,
+        action_dim=action_dim,
+        config_hash=checkpoint.config_hash(cfg),
+        norm_hash=checkpoint.json_hash(norm),
+    )
+
+
+def stamp_folder(path: str | Path) -> bool:
+    """Write the header into a scheduler checkpoint from its own ``config.json`` and
+    ``normalization.json`` (for files written before headers); same tensors. Returns whether
+    the file changed; a file whose header disagrees with its folder is refused."""
+    path = Path(path)
+    try:
+        cfg = json.loads((path / "config.json").read_text())
+        norm = json.loads((path / "normalization.json").read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise CheckpointError(f"scheduler checkpoint {str(path)!r}: unreadable config or normalisation ({e})") from None
+    tensors, _ = checkpoint.read(path / "model.safetensors")
+    return checkpoint.stamp(path / "model.safetensors", scheduler_header(cfg, norm, tensors, str(path)))
 
 
 class LearnedScheduler:
@@ -47,25 +92,37 @@ class LearnedScheduler:
 
     @classmethod
     def load(
-        cls, path: str | Path, allowed_skills: list[int] | None = None, one_at_a_time: bool = False
+        cls,
+        path: str | Path,
+        allowed_skills: list[int] | None = None,
+        one_at_a_time: bool = False,
+        name: str | None = None,
     ) -> LearnedScheduler:
+        """From a checkpoint of ``tandem train-scheduler``; ``name``: the scheduler it must be
+        (ours, sequential, single-arm; None: any)."""
         path = Path(path)
-        for name in ("model.safetensors", "normalization.json", "config.json"):
-            if not (path / name).is_file():
-                raise CheckpointError(f"scheduler checkpoint {str(path)!r} has no {name}")
+        for file in ("model.safetensors", "normalization.json", "config.json"):
+            if not (path / file).is_file():
+                raise CheckpointError(f"scheduler checkpoint {str(path)!r} has no {file}")
+        where = f"scheduler checkpoint {str(path)!r}"
         try:
             cfg_all = json.loads((path / "config.json").read_text())
             cfg = from_dict(SchedulerConfig, cfg_all["model"])
             norm = json.loads((path / "normalization.json").read_text())
             mean, std = np.asarray(norm["mean"], float), np.asarray(norm["std"], float)
         except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
-            raise CheckpointError(f"scheduler checkpoint {str(path)!r}: unreadable config ({e})") from None
+            raise CheckpointError(f"{where}: unreadable config ({e})") from None
+        found = scheduler_name(cfg_all)
+        if name is not None and found != name:
+            raise CheckpointError(f"{where} is for scheduler {found!r} (from its config.json), not {name!r}")
+        state, header = checkpoint.read(path / "model.safetensors")
+        expected = scheduler_header(cfg_all, norm, state, where)
+        checkpoint.check(path / "model.safetensors", header, expected)
         model = SchedulerModel(cfg, int(mean.shape[0]))
         try:
-            state = load_file(str(path / "model.safetensors"))
             model.load_state_dict(state)
-        except (SafetensorError, OSError, RuntimeError) as e:
-            raise CheckpointError(f"scheduler checkpoint {str(path)!r}: weights do not load ({e})") from None
+        except RuntimeError as e:
+            raise CheckpointError(f"{where}: weights do not load ({e})") from None
         allowed = None if allowed_skills is None else np.asarray(allowed_skills)
         return cls(model, mean, std, allowed, one_at_a_time)
 

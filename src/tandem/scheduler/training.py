@@ -1,7 +1,7 @@
 """``tandem train-scheduler``: behaviour cloning of the Transformer scheduler on demo files.
 
 Run directory (files written atomically):
-    model.safetensors     weights (no pickle)
+    model.safetensors     weights (no pickle), with a header naming them (tandem.checkpoint)
     normalization.json    per-feature mean / std of the observation history
     config.json           scheduler and training config, data description, command, commit
     metrics.csv           per epoch: losses, skill accuracy per arm, object accuracy, omega error
@@ -18,13 +18,15 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file
 from tqdm import tqdm
 
+from tandem import checkpoint
 from tandem.config import atomic_write_text, to_dict
 from tandem.data.demos import DemoDataset
 from tandem.scheduler.configuration import SchedulerConfig, TrainConfig
 from tandem.scheduler.modeling import NOT_CHOSEN, OMEGA_MASK, SchedulerModel, bc_loss
+from tandem.scheduler.policy import scheduler_header
 from tandem.task.observation import TASK_OBS_DIM
 
 
@@ -128,7 +130,8 @@ def train_scheduler(args: TrainSchedulerArgs, progress: bool = True, meta: dict 
         mean, std = np.asarray(norm["mean"], np.float32), np.asarray(norm["std"], np.float32)
     else:
         (out / "metrics.csv").unlink(missing_ok=True)
-    atomic_write_text(out / "normalization.json", json.dumps({"mean": mean.tolist(), "std": std.tolist()}) + "\n")
+    norm_text = json.dumps({"mean": mean.tolist(), "std": std.tolist()})
+    atomic_write_text(out / "normalization.json", norm_text + "\n")
     config = {
         "model": to_dict(cfg),
         "train": to_dict(tc),
@@ -139,6 +142,8 @@ def train_scheduler(args: TrainSchedulerArgs, progress: bool = True, meta: dict 
         **(meta or {}),
     }
     atomic_write_text(out / "config.json", json.dumps(config, indent=2) + "\n")
+    # The header hashes what a loader reads back: the files' parsed JSON.
+    described = (json.loads(json.dumps(config)), json.loads(norm_text))
     train_t = _tensors(d, tr_idx, mean, std)
     val_t = _tensors(d, va_idx, mean, std) if va_idx.size else None
     bar = tqdm(range(start_epoch, tc.epochs), desc="train-scheduler", unit="epoch", disable=not progress)
@@ -157,7 +162,7 @@ def train_scheduler(args: TrainSchedulerArgs, progress: bool = True, meta: dict 
         row.update({f"train_{k}": v for k, v in _metrics(model, cfg, [t[:4096] for t in train_t]).items()})
         if val_t is not None:
             row.update({f"val_{k}": v for k, v in _metrics(model, cfg, val_t).items()})
-        _save(model, opt, epoch + 1, out, row)
+        _save(model, opt, epoch + 1, out, row, described)
         bar.set_postfix(loss=f"{row['train_loss']:.3f}", val_acc=f"{row.get('val_skill_acc_right', float('nan')):.2f}")
     from tandem.viz.curves import plot_scheduler_curve
 
@@ -167,10 +172,11 @@ def train_scheduler(args: TrainSchedulerArgs, progress: bool = True, meta: dict 
     return out
 
 
-def _save(model, opt, epoch: int, out: Path, row: dict) -> None:
-    tmp = out / ".model.tmp.safetensors"
-    save_file({k: v.contiguous() for k, v in model.state_dict().items()}, str(tmp))
-    os.replace(tmp, out / "model.safetensors")
+def _save(model, opt, epoch: int, out: Path, row: dict, described: tuple[dict, dict]) -> None:
+    """Weights (with their header; ``described``: the config and normalisation they were
+    trained with), optimiser state and the epoch's metrics row."""
+    state = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
+    checkpoint.write(out / "model.safetensors", state, scheduler_header(*described, state, str(out)))
     tmp = out / "resume" / ".state.tmp.pt"
     torch.save({"optimizer": opt.state_dict(), "epoch": epoch}, tmp)
     os.replace(tmp, out / "resume" / "state.pt")

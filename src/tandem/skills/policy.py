@@ -1,9 +1,11 @@
 """Load a trained skill for use: safetensors weights + JSON normalisation, never a pickle.
 
-A skill checkpoint directory holds ``policy.safetensors`` (the SB3 actor's tensors),
+A skill checkpoint directory holds ``policy.safetensors`` (the SB3 actor's tensors, with the
+header of :mod:`tandem.checkpoint`: kind, name, sizes, config and normalisation hashes),
 ``obs_norm.json`` (observation mean, variance, clip, epsilon) and ``config.json`` (the
 resolved training config, naming the skill). :class:`SkillPolicy` rebuilds the actor
-(tanh MLP, then the action head) and returns deterministic actions in [-1, 1].
+(tanh MLP, then the action head) and returns deterministic actions in [-1, 1]. The RL
+baselines' checkpoints have the same files (``config.json`` names the baseline).
 """
 
 from __future__ import annotations
@@ -14,12 +16,65 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors import SafetensorError
-from safetensors.torch import load_file
+
+from tandem import checkpoint
+from tandem.checkpoint import CheckpointError, Header
+
+__all__ = ["CheckpointError", "SkillPolicy", "actor_tensors", "skill_header", "stamp_folder"]
 
 
-class CheckpointError(ValueError):
-    """A skill checkpoint is missing, corrupt, or does not fit the skill it is loaded for."""
+def actor_tensors(
+    tensors: dict[str, torch.Tensor], where: str
+) -> tuple[list[tuple[torch.Tensor, torch.Tensor]], tuple[torch.Tensor, torch.Tensor]]:
+    """The SB3 actor's hidden layers [(W [out, in], b [out]), ...] and action head (W, b)."""
+    idx = sorted({int(m.group(1)) for k in tensors if (m := re.match(r"mlp_extractor\.policy_net\.(\d+)\.weight", k))})
+    try:
+        layers = [
+            (tensors[f"mlp_extractor.policy_net.{i}.weight"], tensors[f"mlp_extractor.policy_net.{i}.bias"])
+            for i in idx
+        ]
+        head = (tensors["action_net.weight"], tensors["action_net.bias"])
+    except KeyError as e:
+        raise CheckpointError(f"{where}: missing tensor {e}") from None
+    return layers, head
+
+
+def skill_header(cfg: dict, norm: dict, tensors: dict[str, torch.Tensor], where: str = "checkpoint") -> Header:
+    """The header a skill or baseline actor has: name from ``cfg`` (its config.json; a
+    ``baseline`` key makes it a baseline), sizes from the actor's tensors."""
+    kind = "baseline" if "baseline" in cfg else "skill"
+    name = cfg.get(kind)
+    if not isinstance(name, str):
+        raise CheckpointError(f"{where}: config.json names no skill or baseline (a 'skill' or 'baseline' key)")
+    layers, head = actor_tensors(tensors, where)
+    return Header(
+        kind=kind,
+        name=name,
+        obs_dim=int((layers[0][0] if layers else head[0]).shape[1]),
+        action_dim=int(head[0].shape[0]),
+        config_hash=checkpoint.config_hash(cfg),
+        norm_hash=checkpoint.json_hash(norm),
+    )
+
+
+def _read_json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise CheckpointError(f"{str(path)!r} does not exist") from None
+    except json.JSONDecodeError as e:
+        raise CheckpointError(f"{str(path)!r} is not valid JSON ({e})") from None
+
+
+def stamp_folder(path: str | Path) -> bool:
+    """Write the header into a skill or baseline checkpoint from its own ``config.json`` and
+    ``obs_norm.json`` (for files written before headers); same tensors. Returns whether the
+    file changed; a file whose header disagrees with its folder is refused, not re-stamped."""
+    path = Path(path)
+    weights = path / "policy.safetensors"
+    cfg, norm = _read_json(path / "config.json"), _read_json(path / "obs_norm.json")
+    tensors, _ = checkpoint.read(weights)
+    return checkpoint.stamp(weights, skill_header(cfg, norm, tensors, str(path)))
 
 
 class SkillPolicy:
@@ -65,27 +120,14 @@ class SkillPolicy:
             clip, eps = float(norm["clip_obs"]), float(norm["epsilon"])
         except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
             raise CheckpointError(f"skill checkpoint {str(path)!r}: unreadable config or normalisation ({e})") from None
-        try:
-            tensors = load_file(str(files["policy.safetensors"]))
-        except (SafetensorError, OSError, ValueError) as e:
-            raise CheckpointError(f"skill checkpoint {str(path)!r}: corrupt policy.safetensors ({e})") from None
+        where = f"skill checkpoint {str(path)!r}"
+        tensors, found_header = checkpoint.read(files["policy.safetensors"])
         found = cfg.get("skill")
         if skill is not None and found != skill:
             raise CheckpointError(f"checkpoint {str(path)!r} is for skill {found!r}, not {skill!r}")
-        idx = sorted(
-            {int(m.group(1)) for k in tensors if (m := re.match(r"mlp_extractor\.policy_net\.(\d+)\.weight", k))}
-        )
-        try:
-            layers = [
-                (
-                    tensors[f"mlp_extractor.policy_net.{i}.weight"],
-                    tensors[f"mlp_extractor.policy_net.{i}.bias"],
-                )
-                for i in idx
-            ]
-            head = (tensors["action_net.weight"], tensors["action_net.bias"])
-        except KeyError as e:
-            raise CheckpointError(f"skill checkpoint {str(path)!r}: missing tensor {e}") from None
+        expected = skill_header(cfg, norm, tensors, where)
+        checkpoint.check(files["policy.safetensors"], found_header, expected)
+        layers, head = actor_tensors(tensors, where)
         first_in = layers[0][0].shape[1] if layers else head[0].shape[1]
         if first_in != mean.shape[0]:
             raise CheckpointError(

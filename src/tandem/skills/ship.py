@@ -18,6 +18,7 @@ import tyro
 
 from tandem.config import atomic_write_text
 from tandem.skills.evaluate import EvalSkillArgs, evaluate_skill
+from tandem.skills.policy import stamp_folder
 from tandem.viz.curves import plot_training_curve
 
 SHIPPED_FILES = ("policy.safetensors", "obs_norm.json", "config.json", "progress.csv")
@@ -49,6 +50,7 @@ def ship_skill(args: ShipSkillArgs) -> dict:
     tmp.mkdir(parents=True)
     for f in SHIPPED_FILES + tuple(f for f in OPTIONAL_FILES if (run / f).is_file()):
         shutil.copy2(run / f, tmp / f)
+    stamp_folder(tmp)  # a run exported before checkpoint headers existed gets its header here
     plot_training_curve(tmp / "progress.csv", tmp / "training_curve.png", title=f"{args.name}: PPO training")
     result = evaluate_skill(
         EvalSkillArgs(

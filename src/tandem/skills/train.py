@@ -5,7 +5,8 @@ Files in the run directory (written atomically):
     progress.csv          one row per PPO rollout: env steps, wall minutes, return, success, terms
     resume/model.zip      SB3 model (library format: only for --resume; it unpickles)
     resume/vecnormalize.pkl
-    policy.safetensors    the actor weights, for use (no pickle)
+    policy.safetensors    the actor weights, for use (no pickle), with a header naming them
+                          (tandem.checkpoint)
     obs_norm.json         observation normalisation (mean, var, clip, epsilon)
 """
 
@@ -19,14 +20,15 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors.torch import save_file
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecNormalize
 from tqdm import tqdm
 
+from tandem import checkpoint
 from tandem.config import PPOConfig, atomic_write_text
 from tandem.envs.sb3 import SB3VecEnv
+from tandem.skills.policy import CheckpointError, skill_header
 
 INFO_KEYS = ("ever_succeeded", "first_success_step", "off_table")
 
@@ -117,25 +119,20 @@ class _Progress(BaseCallback):
 
 
 def export_policy(model: PPO, venv: VecNormalize, run_dir: Path) -> None:
-    """Write the actor as safetensors and the observation normalisation as JSON."""
+    """Write the actor as safetensors, with the header that names it (``tandem.checkpoint``:
+    skill or baseline name and sizes, hashes of ``run_dir/config.json`` and of the
+    normalisation), and the observation normalisation as JSON."""
+    cfg_path = run_dir / "config.json"
+    if not cfg_path.is_file():
+        raise CheckpointError(f"cannot export to {str(run_dir)!r}: it has no config.json to name the weights")
     state = {k: v.detach().cpu().contiguous() for k, v in model.policy.state_dict().items()}
-    tmp = run_dir / ".policy.safetensors.tmp"
-    save_file(state, str(tmp))
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, run_dir / "policy.safetensors")
     rms = venv.obs_rms
-    atomic_write_text(
-        run_dir / "obs_norm.json",
-        json.dumps(
-            {
-                "mean": rms.mean.tolist(),
-                "var": rms.var.tolist(),
-                "clip_obs": venv.clip_obs,
-                "epsilon": venv.epsilon,
-            }
-        )
-        + "\n",
+    norm_text = json.dumps(
+        {"mean": rms.mean.tolist(), "var": rms.var.tolist(), "clip_obs": venv.clip_obs, "epsilon": venv.epsilon}
     )
+    header = skill_header(json.loads(cfg_path.read_text()), json.loads(norm_text), state, str(run_dir))
+    checkpoint.write(run_dir / "policy.safetensors", state, header)
+    atomic_write_text(run_dir / "obs_norm.json", norm_text + "\n")
 
 
 def ppo_kwargs(ppo: PPOConfig) -> dict:
