@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from tqdm import tqdm
 
+from tandem.cli_errors import check_arg
 from tandem.config import EnvConfig, atomic_write_text
 from tandem.envs.batched import BimanualEnv
 from tandem.envs.scripted import sweep_targets
@@ -32,6 +33,14 @@ class BenchArgs:
     per env in batches of ``env.num_envs``) on observation histories of real layouts."""
     decisions: int = 300
     """Timed decisions for --scheduler."""
+
+    def __post_init__(self) -> None:
+        for flag, v, lo in (
+            ("--steps", self.steps, 1),
+            ("--warmup", self.warmup, 0),
+            ("--decisions", self.decisions, 1),
+        ):
+            check_arg(v >= lo, flag, v, f">= {lo}")
 
 
 def run_bench(args: BenchArgs, progress: bool = True) -> dict:

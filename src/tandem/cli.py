@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import json
+import sys
 from dataclasses import dataclass, field
-from typing import Annotated, Union
+from typing import Annotated, NoReturn, Union
 
 import tyro
 
+from tandem.cli_errors import UsageError, check_arg, one_line_parse_errors
 from tandem.config import ConfigError, PhysicsConfig, PPOConfig, SceneConfig
 
 
@@ -126,6 +128,9 @@ class TrainSkillCmd:
     """Start this share of episodes (the skill's start_bank_prob) from recorded task states
     (`tandem collect-starts`); only for skills with a start_bank setting."""
 
+    def __post_init__(self) -> None:
+        check_arg(self.num_envs >= 1, "--num-envs", self.num_envs, ">= 1")
+
 
 def _train_skill(cmd: TrainSkillCmd) -> None:
     import sys
@@ -184,12 +189,18 @@ class PlotScheduleCmd:
     """Draw this many episodes."""
     time_limit: float | None = None
 
+    def __post_init__(self) -> None:
+        check_arg(self.first >= 1, "--first", self.first, ">= 1")
+        check_arg(self.time_limit is None or self.time_limit > 0, "--time-limit", self.time_limit, "> 0 s")
+
 
 def _plot_schedule(cmd: PlotScheduleCmd) -> None:
     from pathlib import Path
 
     from tandem.viz.gantt import plot_schedule
 
+    if not Path(cmd.records).is_file():
+        raise ConfigError(f"records file {cmd.records!r} does not exist: write one with `tandem eval --records FILE`")
     lines = Path(cmd.records).read_text().splitlines()
     for line in lines[: cmd.first]:
         r = json.loads(line)
@@ -330,14 +341,37 @@ def main(argv: list[str] | None = None) -> None:
     union = tyro.conf.OmitSubcommandPrefixes[
         Union[tuple(Annotated[cls, tyro.conf.subcommand(name)] for name, (cls, _) in commands.items())]  # noqa: UP007
     ]
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and not argv[0].startswith("-") and argv[0] not in commands:
+        _fail(f"unknown command {argv[0]!r}: accepted {', '.join(commands)}", 2)
+    sub = argv[0] if argv and argv[0] in commands else ""
     try:
-        cmd = tyro.cli(union, args=argv)
+        with one_line_parse_errors(f"tandem {sub}".strip()):
+            cmd = tyro.cli(union, args=argv, prog="tandem")
+    except UsageError as e:
+        _fail(str(e), 2)
+    try:
         for cls, fn in commands.values():
             if isinstance(cmd, cls):
                 fn(cmd)
                 return
-    except ConfigError as e:
-        raise SystemExit(f"error: {e}") from None
+    except Exception as e:
+        if isinstance(e, _user_errors()):
+            _fail(str(e), 1)
+        raise
+
+
+def _user_errors() -> tuple[type[Exception], ...]:
+    """Errors that report bad input (a value, a file, a checkpoint), not a bug: one line each."""
+    from tandem.checkpoint import CheckpointError
+    from tandem.data.demos import DatasetError
+
+    return (ConfigError, CheckpointError, DatasetError, OSError)
+
+
+def _fail(message: str, code: int) -> NoReturn:
+    print(f"error: {message}", file=sys.stderr)
+    raise SystemExit(code)
 
 
 if __name__ == "__main__":

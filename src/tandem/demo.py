@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from tandem.cli_errors import check_arg
 from tandem.config import EnvConfig, SceneConfig
 from tandem.envs.batched import BimanualEnv
 from tandem.envs.layout import sample_layout
@@ -35,6 +36,13 @@ class DemoArgs:
     """MJCF camera name: front or top."""
     width: int = 640
     height: int = 480
+
+    def __post_init__(self) -> None:
+        check_arg(self.objects in (1, 2), "--objects", self.objects, "1 or 2")
+        check_arg(self.camera in ("front", "top"), "--camera", self.camera, "front, top")
+        check_arg(self.seconds > 0, "--seconds", self.seconds, "> 0")
+        for flag, v in (("--episodes", self.episodes), ("--width", self.width), ("--height", self.height)):
+            check_arg(v >= 1, flag, v, ">= 1")
 
 
 def run_demo(args: DemoArgs) -> Path:

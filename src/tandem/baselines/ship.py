@@ -17,6 +17,7 @@ from typing import Annotated, Literal
 import tyro
 
 from tandem.baselines.registry import checkpoint_dir, plot_curve, run_dir
+from tandem.cli_errors import check_arg
 from tandem.config import atomic_write_text
 from tandem.skills.policy import stamp_folder
 from tandem.skills.ship import SHIPPED_FILES
@@ -39,6 +40,11 @@ class ShipBaselineArgs:
     seeds: int = 3
     skills: str = "checkpoints/skills"
     """The skill library hrl runs on."""
+
+    def __post_init__(self) -> None:
+        check_arg(self.objects in (1, 2), "--objects", self.objects, "1 or 2")
+        check_arg(self.episodes >= 0, "--episodes", self.episodes, ">= 0 (0: no evaluation)")
+        check_arg(self.seeds >= 1, "--seeds", self.seeds, ">= 1")
 
 
 def ship_baseline(args: ShipBaselineArgs, progress: bool = True) -> dict:

@@ -24,7 +24,8 @@ import tyro
 
 from tandem.baselines import hrl, rl_scratch
 from tandem.baselines.registry import HRL_DEFAULT_DECISIONS, default_ppo, library_env_steps, run_dir
-from tandem.config import ConfigError, PPOConfig, to_dict
+from tandem.cli_errors import check_arg
+from tandem.config import PPOConfig, to_dict
 from tandem.task.library import SkillLibrary
 from tandem.util import git_commit
 
@@ -53,6 +54,11 @@ class TrainBaselineArgs:
     note: str = ""
     """Free text kept in the run's config.json."""
 
+    def __post_init__(self) -> None:
+        check_arg(self.objects in (1, 2), "--objects", self.objects, "1 or 2")
+        for flag, v in (("--total-steps", self.total_steps), ("--num-envs", self.num_envs)):
+            check_arg(v is None or v >= 1, flag, v, ">= 1")
+
 
 def budget(args: TrainBaselineArgs) -> tuple[int, str]:
     """The run's total PPO steps and a sentence saying where the number comes from."""
@@ -73,8 +79,6 @@ def train_baseline(args: TrainBaselineArgs, ppo: PPOConfig | None = None, librar
     ``ppo`` replaces the baseline's PPO settings (its total_steps wins over the budget);
     ``library`` the shipped skills hrl runs (tests use stand-ins).
     """
-    if args.objects not in (1, 2):
-        raise ConfigError(f"--objects {args.objects!r}: accepted 1 or 2")
     out = Path(args.run_dir) if args.run_dir else run_dir(args.name, args.objects)
     total, why = budget(args) if ppo is None else (ppo.total_steps, f"{ppo.total_steps:,} (given PPO settings)")
     ppo = ppo or default_ppo(args.name, total, args.seed)

@@ -10,8 +10,9 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from tandem.config import EnvConfig, atomic_write_text
-from tandem.eval.methods import is_flat, make_flat, make_scheduler
+from tandem.cli_errors import check_arg
+from tandem.config import ConfigError, EnvConfig, atomic_write_text
+from tandem.eval.methods import is_flat, make_flat, make_scheduler, names
 from tandem.task.executor import Executor
 from tandem.task.layouts import task_layouts
 from tandem.task.library import SkillLibrary
@@ -40,10 +41,16 @@ class EvalArgs:
     json: str | None = None
     """Write the metrics here."""
 
+    def __post_init__(self) -> None:
+        check_arg(self.method in names(), "--method", self.method, ", ".join(names()))
+        check_arg(self.objects in (1, 2), "--objects", self.objects, "1 or 2")
+        for flag, v in (("--episodes", self.episodes), ("--seeds", self.seeds), ("--num-envs", self.num_envs)):
+            check_arg(v >= 1, flag, v, ">= 1")
+
 
 def evaluate(args: EvalArgs, library: SkillLibrary | None = None, progress: bool = True) -> dict:
-    if args.objects not in (1, 2):
-        raise ValueError(f"--objects {args.objects!r}: accepted 1 or 2")
+    if args.checkpoint is not None and not Path(args.checkpoint).is_dir():
+        raise ConfigError(f"--checkpoint {args.checkpoint!r} is not a directory: accepted a checkpoint folder")
     flat = is_flat(args.method)
     if not flat:
         library = library or SkillLibrary.load(args.skills)

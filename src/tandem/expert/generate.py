@@ -13,6 +13,7 @@ from typing import Literal
 
 from tqdm import tqdm
 
+from tandem.cli_errors import check_arg
 from tandem.config import to_dict
 from tandem.data.demos import DemoWriter, policy_sha256
 from tandem.expert.planner import Expert, ExpertConfig, Mode
@@ -50,6 +51,17 @@ class GenDemosArgs:
     max_attempts: int = 0
     """Give up after this many episodes in this run (0: 20 x n); reported, not an error."""
 
+    def __post_init__(self) -> None:
+        check_arg(self.objects in (1, 2), "--objects", self.objects, "1 or 2")
+        for flag, v, lo in (
+            ("--n", self.n, 1),
+            ("--num-envs", self.num_envs, 1),
+            ("--window", self.window, 1),
+            ("--low-level-every", self.low_level_every, 0),
+            ("--max-attempts", self.max_attempts, 0),
+        ):
+            check_arg(v >= lo, flag, v, f">= {lo}")
+
 
 def keep(result: EpisodeResult, mode: Mode) -> bool:
     """Whether an expert rollout becomes a demo."""
@@ -60,8 +72,6 @@ def keep(result: EpisodeResult, mode: Mode) -> bool:
 
 def generate(args: GenDemosArgs, library: SkillLibrary | None = None, progress: bool = True) -> dict:
     mode = Mode(args.mode)
-    if args.objects not in (1, 2):
-        raise ValueError(f"--objects {args.objects!r}: accepted 1 or 2")
     library = library or SkillLibrary.load(args.skills)
     probe = Executor(library, n_objects=args.objects, num_envs=1)
     meta = {

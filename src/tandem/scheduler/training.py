@@ -22,6 +22,7 @@ from safetensors.torch import load_file
 from tqdm import tqdm
 
 from tandem import checkpoint
+from tandem.cli_errors import check_arg
 from tandem.config import atomic_write_text, to_dict
 from tandem.data.demos import DemoDataset
 from tandem.scheduler.configuration import SchedulerConfig, TrainConfig
@@ -40,6 +41,9 @@ class TrainSchedulerArgs:
     resume: bool = False
     model: SchedulerConfig = field(default_factory=SchedulerConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+
+    def __post_init__(self) -> None:
+        check_arg(len(self.data) >= 1, "--data", self.data, "one or more demo files")
 
 
 def load_arrays(paths: tuple[str, ...], window: int) -> dict[str, np.ndarray]:

@@ -11,6 +11,7 @@ import numpy as np
 import tyro
 from tqdm import tqdm
 
+from tandem.cli_errors import check_arg
 from tandem.config import atomic_write_text
 from tandem.skills import registry
 from tandem.skills.policy import SkillPolicy
@@ -36,13 +37,17 @@ class EvalSkillArgs:
     json: str | None = None
     """Write the metrics here."""
 
+    def __post_init__(self) -> None:
+        check_arg(self.name in registry.names(), "name", self.name, ", ".join(registry.names()))
+        check_arg(self.arm in ("left", "right", "both"), "--arm", self.arm, "left, right, both")
+        for flag, v in (("--episodes", self.episodes), ("--num-envs", self.num_envs)):
+            check_arg(v >= 1, flag, v, ">= 1")
+
 
 def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
     ckpt = Path(args.checkpoint or f"checkpoints/skills/{args.name}")
     cfg = registry.default_config(args.name)
     bimanual = registry.spec_class(args.name).bimanual
-    if args.arm not in ("left", "right", "both"):
-        raise ValueError(f"--arm {args.arm!r}: accepted left, right, both")
     arms = [RIGHT] if bimanual or args.arm == "right" else [LEFT] if args.arm == "left" else [LEFT, RIGHT]
     per_arm = [args.episodes // len(arms) + (1 if i < args.episodes % len(arms) else 0) for i in range(len(arms))]
     records: list[dict] = []

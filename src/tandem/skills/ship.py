@@ -16,7 +16,9 @@ from typing import Annotated
 
 import tyro
 
+from tandem.cli_errors import check_arg
 from tandem.config import atomic_write_text
+from tandem.skills import registry
 from tandem.skills.evaluate import EvalSkillArgs, evaluate_skill
 from tandem.skills.policy import stamp_folder
 from tandem.viz.curves import plot_training_curve
@@ -37,6 +39,10 @@ class ShipSkillArgs:
     """Destination (default checkpoints/skills/<name>)."""
     episodes: int = 500
     seed: int = 1000
+
+    def __post_init__(self) -> None:
+        check_arg(self.name in registry.names(), "name", self.name, ", ".join(registry.names()))
+        check_arg(self.episodes >= 1, "--episodes", self.episodes, ">= 1")
 
 
 def ship_skill(args: ShipSkillArgs) -> dict:

@@ -22,6 +22,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from tandem.cli_errors import check_arg
+
 BANK_KEYS = (
     "arm_qpos",
     "arm_qvel",
@@ -86,6 +88,11 @@ class CollectStartsArgs:
     """Training-split layouts of this seed (disjoint from evaluation layouts)."""
     skills: str = "checkpoints/skills"
 
+    def __post_init__(self) -> None:
+        check_arg(bool(self.objects) and set(self.objects) <= {1, 2}, "--objects", self.objects, "1 and/or 2")
+        for flag, v in (("--episodes", self.episodes), ("--num-envs", self.num_envs)):
+            check_arg(v >= 1, flag, v, ">= 1")
+
 
 class _Recorder:
     """A scheduler wrapper: passes the expert's decisions on and snapshots the envs where it
@@ -112,12 +119,10 @@ def collect_starts(args: CollectStartsArgs, command: str = "") -> Path:
     from tandem.eval.methods import make_scheduler
     from tandem.task.executor import Executor
     from tandem.task.layouts import task_layouts
-    from tandem.task.library import SkillLibrary, skill_id
+    from tandem.task.library import SKILLS, SkillLibrary, skill_id
     from tandem.util import git_commit
 
-    for k in args.objects:
-        if k not in (1, 2):
-            raise ValueError(f"--objects {args.objects!r}: accepted 1 and/or 2")
+    check_arg(args.skill in SKILLS[1:], "--skill", args.skill, ", ".join(SKILLS[1:]))
     library = SkillLibrary.load(args.skills)
     rows: list[dict[str, np.ndarray]] = []
     per = args.episodes // len(args.objects)

@@ -1,0 +1,99 @@
+"""One-line command-line errors: the value, what is accepted, no traceback, no tyro internals.
+
+Two kinds of bad input reach ``tandem``: flags tyro cannot parse or that a config's
+``__post_init__`` refuses (tyro reports both in a box, naming its internal wrapper fields
+``__tyro-dummy-inner__...``), and values a command refuses once it runs (a missing
+checkpoint, a corrupt demo file). :func:`one_line_parse_errors` turns the first kind into a
+:class:`UsageError` through tyro's parse-error hook; ``tandem.cli.main`` prints either kind as
+one ``error: ...`` line. :func:`check_arg` is the check a command's argument dataclass runs in
+``__post_init__``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import re
+from collections.abc import Iterator
+from typing import Any
+
+from tandem.config import ConfigError
+
+INTERNAL_PREFIX = "__tyro-dummy-inner__."
+_CONVERSION = re.compile(r"^(?:invalid literal for int\(\) with base 10|could not convert string to float): (.*)$")
+_KINDS = {"INT": "an integer", "FLOAT": "a number", "STR": "a string", "PATH": "a path"}
+
+
+class UsageError(Exception):
+    """A command line tyro refused, as one line."""
+
+
+def check_arg(ok: bool, flag: str, value: Any, accepted: str) -> None:
+    """Refuse a command argument: ``--flag = value is invalid: accepted ...``."""
+    if not ok:
+        raise ConfigError(f"{flag} = {value!r} is invalid: accepted {accepted}")
+
+
+def _name(arg) -> str:
+    """How the user spells an argument: its flag, or a positional's field name."""
+    names = [n.removeprefix(INTERNAL_PREFIX) for n in arg.lowered.name_or_flags]
+    return "/".join(names) if names else str(arg.lowered.metavar)
+
+
+def _accepted(metavar: Any) -> str:
+    metavar = str(metavar)
+    if metavar.startswith("{") and metavar.endswith("}"):
+        return ", ".join(metavar[1:-1].split(","))
+    return _KINDS.get(metavar, metavar)
+
+
+def one_line(event: Any, command: str) -> str | None:
+    """The one-line message for a tyro parse-error event (None: an event this does not know,
+    left to tyro). ``command``: ``tandem`` and the subcommand, for the help hint."""
+    from tyro import _errors as E  # tyro's hook events (private module: see one_line_parse_errors)
+
+    hint = f"see `{command} --help`"
+    if isinstance(event, E.InstantiationFailure):
+        if event.argument is None:  # a config's __post_init__: its message names field, value, range
+            return event.message
+        m = _CONVERSION.match(event.message)
+        value = m.group(1) if m else None
+        accepted = _accepted(event.argument.lowered.metavar)
+        if value is not None:
+            return f"{_name(event.argument)} = {value} is invalid: accepted {accepted}"
+        return f"{_name(event.argument)}: {event.message} (accepted {accepted})"
+    if isinstance(event, E.InvalidChoice):
+        return f"{_name(event.argument)} = {event.value!r} is invalid: accepted {', '.join(event.choices)}"
+    if isinstance(event, E.UnrecognizedArgs):
+        return f"unrecognized arguments {' '.join(event.tokens)}: {hint}"
+    if isinstance(event, E.MissingArgs):
+        missing = ", ".join(f"{_name(a.arg)} ({_accepted(a.arg.lowered.metavar)})" for a in event.missing_arguments)
+        return f"missing {missing}: {hint}"
+    if isinstance(event, E.BadValue):
+        if event.reason == "too_few_values":
+            return f"{_name(event.argument)} needs a value: accepted {_accepted(event.argument.lowered.metavar)}"
+        return f"{_name(event.argument)} takes no value, got {event.offending_value!r}: {hint}"
+    if isinstance(event, E.MissingSubcommand):
+        names = ", ".join(event.subcommand_spec.parser_from_name)
+        return f"a command is required: accepted {names}"
+    return None
+
+
+@contextlib.contextmanager
+def one_line_parse_errors(command: str) -> Iterator[None]:
+    """Within the block, tyro's parse errors raise :class:`UsageError` (one line) instead of
+    printing a box. Uses tyro's parse-error hook (``tyro._errors.on_parse_error``, private in
+    tyro 1.0: pinned in pyproject.toml, and ``tests/test_cli_errors.py`` fails if it changes);
+    without it tyro's own output stands."""
+    try:
+        from tyro._errors import on_parse_error
+    except ImportError:
+        yield
+        return
+
+    def hook(event) -> None:
+        msg = one_line(event, command)
+        if msg is not None:
+            raise UsageError(msg)
+
+    with on_parse_error(hook):
+        yield

@@ -1,0 +1,76 @@
+"""Every bad command-line value: one line naming the value and what is accepted, no traceback."""
+
+import subprocess
+import sys
+
+import h5py
+import pytest
+
+from tandem.cli import main
+
+
+def _error(capsys, argv: list[str]) -> tuple[int, str]:
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    err = capsys.readouterr().err.strip()
+    return e.value.code, err
+
+
+CASES = [
+    # argv, text the line must hold (the value, then what is accepted)
+    (["eval", "--objects", "3"], ["--objects = 3", "accepted 1 or 2"]),
+    (["eval", "--objects", "abc"], ["'abc'", "accepted an integer"]),
+    (["eval", "--episodes", "0"], ["--episodes = 0", ">= 1"]),
+    (["eval", "--method", "nope"], ["'nope'", "expert", "ours"]),
+    (["train-skill", "nope"], ["'nope'", "push"]),
+    (["eval-skill", "push", "--arm", "middle"], ["'middle'", "left, right, both"]),
+    (["gen-demos", "--mode", "foo"], ["'foo'", "parallel, sequential, single-arm"]),
+    (["gen-demos", "--objects", "0"], ["--objects = 0", "1 or 2"]),
+    (["bench", "--env.physics.cone", "foo"], ["'foo'", "elliptic, pyramidal"]),
+    (["bench", "--env.num-envs", "0"], ["num_envs", "= 0", ">= 1"]),
+    (["train-baseline", "nope"], ["'nope'", "rl-scratch, hrl"]),
+    (["train-baseline", "hrl", "--objects", "3"], ["--objects = 3", "1 or 2"]),
+    (["reproduce", "--methods", "nope"], ["'nope'", "expert"]),
+    (["demo", "--camera", "side"], ["'side'", "front, top"]),
+    (["nosuchcmd"], ["'nosuchcmd'", "eval"]),
+    (["eval", "--bogus", "1"], ["--bogus", "tandem eval --help"]),
+    (["plot-schedule"], ["missing records"]),
+]
+
+
+@pytest.mark.parametrize(("argv", "wants"), CASES, ids=[" ".join(a) for a, _ in CASES])
+def test_bad_values_give_one_line(capsys, argv, wants):
+    code, err = _error(capsys, argv)
+    assert code in (1, 2)
+    assert len(err.splitlines()) == 1 and err.startswith("error: "), err
+    for w in wants:
+        assert w in err, (w, err)
+    assert "Traceback" not in err and "__tyro" not in err and "╭" not in err
+
+
+def test_missing_and_corrupt_files_give_one_line(capsys, tmp_path):
+    bad = tmp_path / "bad.hdf5"
+    bad.write_bytes(b"not an hdf5 file")
+    cases = [
+        (["eval", "--method", "ours", "--skills", str(tmp_path / "nope")], "has no policy.safetensors"),
+        (["eval", "--method", "hrl", "--checkpoint", str(tmp_path / "nope")], "is not a directory"),
+        (["bench", "--scheduler", str(tmp_path / "nope")], "has no model.safetensors"),
+        (["inspect-demos", str(bad)], "not an HDF5 file or is corrupt"),
+        (["inspect-demos", str(tmp_path / "none.hdf5")], "does not exist"),
+        (["plot-schedule", str(tmp_path / "none.jsonl")], "does not exist"),
+    ]
+    with h5py.File(tmp_path / "empty.hdf5", "w"):
+        pass  # an HDF5 file that is not a demo file
+    cases.append((["train-scheduler", "--data", str(tmp_path / "empty.hdf5")], "empty.hdf5"))
+    for argv, want in cases:
+        code, err = _error(capsys, argv)
+        assert code == 1 and len(err.splitlines()) == 1 and err.startswith("error: "), (argv, err)
+        assert want in err and str(tmp_path) in err, (argv, err)
+
+
+def test_the_installed_command_prints_no_traceback():
+    r = subprocess.run(
+        [sys.executable, "-m", "tandem.cli", "eval", "--objects", "3"], capture_output=True, text=True, timeout=120
+    )
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr.strip() == "error: --objects = 3 is invalid: accepted 1 or 2"
