@@ -9,6 +9,7 @@ from typing import Annotated, NoReturn, Union
 
 import tyro
 
+from tandem import numerics
 from tandem.cli_errors import UsageError, check_arg, one_line_parse_errors
 from tandem.config import ConfigError, PhysicsConfig, PPOConfig, SceneConfig
 
@@ -303,6 +304,10 @@ def _stamp_checkpoints(cmd) -> None:
         print(f"{what}: {folder}")
 
 
+TRAINING_COMMANDS = ("train-skill", "train-baseline", "train-scheduler")
+"""Commands that run with torch's native kernels (tandem.numerics.release_torch)."""
+
+
 def main(argv: list[str] | None = None) -> None:
     from tandem.baselines.ship import ShipBaselineArgs
     from tandem.baselines.train import TrainBaselineArgs
@@ -345,6 +350,8 @@ def main(argv: list[str] | None = None) -> None:
     if argv and not argv[0].startswith("-") and argv[0] not in commands:
         _fail(f"unknown command {argv[0]!r}: accepted {', '.join(commands)}", 2)
     sub = argv[0] if argv and argv[0] in commands else ""
+    if sub in TRAINING_COMMANDS:
+        numerics.release_torch()  # native torch kernels for training (tandem.numerics)
     try:
         with one_line_parse_errors(f"tandem {sub}".strip()):
             cmd = tyro.cli(union, args=argv, prog="tandem")
