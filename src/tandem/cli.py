@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import json
+import sys
 from dataclasses import dataclass, field
-from typing import Annotated, Union
+from typing import Annotated, NoReturn, Union
 
 import tyro
 
+from tandem import numerics
+from tandem.cli_errors import UsageError, check_arg, one_line_parse_errors
 from tandem.config import ConfigError, PhysicsConfig, PPOConfig, SceneConfig
 
 
@@ -132,6 +135,9 @@ class TrainSkillCmd:
     box beside the object, in the observation, moving it penalised; tandem.skills.neighbour).
     The default run directory is then runs/skills/<name>-neighbour."""
 
+    def __post_init__(self) -> None:
+        check_arg(self.num_envs >= 1, "--num-envs", self.num_envs, ">= 1")
+
 
 def _train_skill(cmd: TrainSkillCmd) -> None:
     import sys
@@ -193,12 +199,18 @@ class PlotScheduleCmd:
     """Draw this many episodes."""
     time_limit: float | None = None
 
+    def __post_init__(self) -> None:
+        check_arg(self.first >= 1, "--first", self.first, ">= 1")
+        check_arg(self.time_limit is None or self.time_limit > 0, "--time-limit", self.time_limit, "> 0 s")
+
 
 def _plot_schedule(cmd: PlotScheduleCmd) -> None:
     from pathlib import Path
 
     from tandem.viz.gantt import plot_schedule
 
+    if not Path(cmd.records).is_file():
+        raise ConfigError(f"records file {cmd.records!r} does not exist: write one with `tandem eval --records FILE`")
     lines = Path(cmd.records).read_text().splitlines()
     for line in lines[: cmd.first]:
         r = json.loads(line)
@@ -315,6 +327,17 @@ def _collect_starts(cmd) -> None:
     print(f"wrote {collect_starts(cmd, command=shlex.join(['tandem', *sys.argv[1:]]))}")
 
 
+def _stamp_checkpoints(cmd) -> None:
+    from tandem.stamp_checkpoints import stamp_checkpoints
+
+    for folder, what in stamp_checkpoints(cmd).items():
+        print(f"{what}: {folder}")
+
+
+TRAINING_COMMANDS = ("train-skill", "train-baseline", "train-scheduler")
+"""Commands that run with torch's native kernels (tandem.numerics.release_torch)."""
+
+
 def main(argv: list[str] | None = None) -> None:
     from tandem.baselines.ship import ShipBaselineArgs
     from tandem.baselines.train import TrainBaselineArgs
@@ -329,6 +352,7 @@ def main(argv: list[str] | None = None) -> None:
     from tandem.scheduler.training import TrainSchedulerArgs
     from tandem.skills.evaluate import EvalSkillArgs
     from tandem.skills.ship import ShipSkillArgs
+    from tandem.stamp_checkpoints import StampCheckpointsArgs
 
     commands = {
         "scene": (SceneCmd, _scene),
@@ -349,18 +373,44 @@ def main(argv: list[str] | None = None) -> None:
         "report": (ReportArgs, _report),
         "train-baseline": (TrainBaselineArgs, _train_baseline),
         "ship-baseline": (ShipBaselineArgs, _ship_baseline),
+        "stamp-checkpoints": (StampCheckpointsArgs, _stamp_checkpoints),
     }
     union = tyro.conf.OmitSubcommandPrefixes[
         Union[tuple(Annotated[cls, tyro.conf.subcommand(name)] for name, (cls, _) in commands.items())]  # noqa: UP007
     ]
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and not argv[0].startswith("-") and argv[0] not in commands:
+        _fail(f"unknown command {argv[0]!r}: accepted {', '.join(commands)}", 2)
+    sub = argv[0] if argv and argv[0] in commands else ""
+    if sub in TRAINING_COMMANDS:
+        numerics.release_torch()  # native torch kernels for training (tandem.numerics)
     try:
-        cmd = tyro.cli(union, args=argv)
+        with one_line_parse_errors(f"tandem {sub}".strip()):
+            cmd = tyro.cli(union, args=argv, prog="tandem")
+    except UsageError as e:
+        _fail(str(e), 2)
+    try:
         for cls, fn in commands.values():
             if isinstance(cmd, cls):
                 fn(cmd)
                 return
-    except ConfigError as e:
-        raise SystemExit(f"error: {e}") from None
+    except Exception as e:
+        if isinstance(e, _user_errors()):
+            _fail(str(e), 1)
+        raise
+
+
+def _user_errors() -> tuple[type[Exception], ...]:
+    """Errors that report bad input (a value, a file, a checkpoint), not a bug: one line each."""
+    from tandem.checkpoint import CheckpointError
+    from tandem.data.demos import DatasetError
+
+    return (ConfigError, CheckpointError, DatasetError, OSError)
+
+
+def _fail(message: str, code: int) -> NoReturn:
+    print(f"error: {message}", file=sys.stderr)
+    raise SystemExit(code)
 
 
 if __name__ == "__main__":

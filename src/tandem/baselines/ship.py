@@ -21,7 +21,9 @@ import tyro
 from tandem.baselines.checkpoint import checkpoint_dir, run_dir
 from tandem.baselines.registry import plot_curve
 from tandem.baselines.train import BaselineName
+from tandem.cli_errors import check_arg
 from tandem.config import atomic_write_text
+from tandem.skills.policy import stamp_folder
 from tandem.skills.ship import SHIPPED_FILES
 
 
@@ -43,6 +45,11 @@ class ShipBaselineArgs:
     skills: str = "checkpoints/skills"
     """The skill library hrl runs on."""
 
+    def __post_init__(self) -> None:
+        check_arg(self.objects in (1, 2), "--objects", self.objects, "1 or 2")
+        check_arg(self.episodes >= 0, "--episodes", self.episodes, ">= 0 (0: no evaluation)")
+        check_arg(self.seeds >= 1, "--seeds", self.seeds, ">= 1")
+
 
 def ship_baseline(args: ShipBaselineArgs, evaluate: Callable[[str], dict] | None = None) -> dict:
     """Ship the run; ``evaluate(checkpoint_dir) -> metrics`` scores the copy (skipped if None
@@ -60,6 +67,7 @@ def ship_baseline(args: ShipBaselineArgs, evaluate: Callable[[str], dict] | None
     tmp.mkdir(parents=True)
     for f in SHIPPED_FILES:
         shutil.copy2(run / f, tmp / f)
+    stamp_folder(tmp)  # a run exported before checkpoint headers existed gets its header here
     plot_curve(args.name, args.objects, tmp / "progress.csv", tmp / "training_curve.png")
     result: dict = {"checkpoint": str(out)}
     if args.episodes > 0 and evaluate is not None:

@@ -25,6 +25,7 @@ import tyro
 
 from tandem.baselines import registry
 from tandem.baselines.checkpoint import run_dir
+from tandem.cli_errors import check_arg
 from tandem.config import PPOConfig, to_dict
 from tandem.task.library import SkillLibrary
 from tandem.task.spec import check_objects
@@ -57,6 +58,11 @@ class TrainBaselineArgs:
     """The shipped skill library (hrl runs it; rl-scratch's default budget is its env steps)."""
     note: str = ""
     """Free text kept in the run's config.json."""
+
+    def __post_init__(self) -> None:
+        check_arg(self.objects in (1, 2), "--objects", self.objects, "1 or 2")
+        for flag, v in (("--total-steps", self.total_steps), ("--num-envs", self.num_envs)):
+            check_arg(v is None or v >= 1, flag, v, ">= 1")
 
 
 def budget(args: TrainBaselineArgs) -> tuple[int, str]:

@@ -84,7 +84,9 @@ def _expert(mode: Mode):
 def _learned(name: str, allowed: list[str] | None = None, one_at_a_time: bool = False):
     def factory(scene, seed, checkpoint=None):
         ids = None if allowed is None else [skills.skill_id(s) for s in allowed]
-        return LearnedScheduler.load(f"checkpoints/scheduler/{name}", allowed_skills=ids, one_at_a_time=one_at_a_time)
+        return LearnedScheduler.load(
+            f"checkpoints/scheduler/{name}", allowed_skills=ids, one_at_a_time=one_at_a_time, name=name
+        )
 
     return factory
 

@@ -12,12 +12,14 @@ from typing import Literal
 import numpy as np
 from tqdm import tqdm
 
+from tandem.cli_errors import check_arg
 from tandem.config import ConfigError, EnvConfig, atomic_write_text
 from tandem.envs.perturb import PerturbConfig, check_boxes
-from tandem.eval.methods import is_flat, make_flat, make_scheduler
+from tandem.eval.methods import is_flat, make_flat, make_scheduler, names
 from tandem.task.executor import Executor
 from tandem.task.layouts import resolve_layouts, task_layouts
 from tandem.task.library import SkillLibrary
+from tandem.task.spec import check_objects
 
 
 @dataclass
@@ -57,6 +59,10 @@ class EvalArgs:
     def __post_init__(self) -> None:
         if not isinstance(self.first_seed, int) or self.first_seed < 0:
             raise ConfigError(f"--first-seed {self.first_seed!r}: accepted an integer >= 0")
+        check_arg(self.method in names(), "--method", self.method, ", ".join(names()))
+        check_objects(self.objects, "--objects")
+        for flag, v in (("--episodes", self.episodes), ("--seeds", self.seeds), ("--num-envs", self.num_envs)):
+            check_arg(v >= 1, flag, v, ">= 1")
 
 
 def evaluate(
@@ -71,6 +77,8 @@ def evaluate(
     if args.split not in ("eval", "validation"):
         raise ConfigError(f"--split {args.split!r}: accepted eval, validation")
     check_boxes(args.perturb, args.objects)
+    if args.checkpoint is not None and not Path(args.checkpoint).is_dir():
+        raise ConfigError(f"--checkpoint {args.checkpoint!r} is not a directory: accepted a checkpoint folder")
     flat = is_flat(args.method)
     if not flat:
         library = library or SkillLibrary.load(args.skills)

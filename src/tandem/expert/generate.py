@@ -13,6 +13,7 @@ from typing import Literal
 
 from tqdm import tqdm
 
+from tandem.cli_errors import check_arg
 from tandem.config import to_dict
 from tandem.data.demos import DemoWriter, policy_sha256
 from tandem.expert.planner import Expert, ExpertConfig, Mode
@@ -54,6 +55,17 @@ class GenDemosArgs:
     skills: str = "checkpoints/skills"
     max_attempts: int = 0
     """Give up after this many episodes in this run (0: 20 x n); reported, not an error."""
+
+    def __post_init__(self) -> None:
+        check_arg(self.objects in (1, 2), "--objects", self.objects, "1 or 2")
+        for flag, v, lo in (
+            ("--n", self.n, 1),
+            ("--num-envs", self.num_envs, 1),
+            ("--window", self.window, 1),
+            ("--low-level-every", self.low_level_every, 0),
+            ("--max-attempts", self.max_attempts, 0),
+        ):
+            check_arg(v >= lo, flag, v, f">= {lo}")
 
 
 def keep(result: EpisodeResult, mode: Mode) -> bool:

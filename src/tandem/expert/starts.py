@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from tandem.cli_errors import check_arg
 from tandem.expert.planner import Expert, ExpertConfig, Mode
 from tandem.skills import registry
 from tandem.skills.start_bank import BANK_KEYS
@@ -39,6 +40,13 @@ class CollectStartsArgs:
     """Training-split layouts of this seed (disjoint from evaluation layouts)."""
     skills: str = "checkpoints/skills"
 
+    def __post_init__(self) -> None:
+        check_arg(bool(self.objects), "--objects", self.objects, "one or more object counts")
+        for k in self.objects:
+            check_objects(k, "--objects")
+        for flag, v in (("--episodes", self.episodes), ("--num-envs", self.num_envs)):
+            check_arg(v >= 1, flag, v, ">= 1")
+
 
 class _Recorder:
     """A scheduler wrapper: passes the expert's decisions on and snapshots the envs where it
@@ -62,8 +70,7 @@ class _Recorder:
 
 
 def collect_starts(args: CollectStartsArgs, command: str = "") -> Path:
-    for k in args.objects:
-        check_objects(k, "--objects")
+    check_arg(args.skill in registry.learned(), "--skill", args.skill, ", ".join(registry.learned()))
     library = SkillLibrary.load(args.skills)
     rows: list[dict[str, np.ndarray]] = []
     per = args.episodes // len(args.objects)

@@ -19,6 +19,7 @@ import numpy as np
 import tyro
 from tqdm import tqdm
 
+from tandem.cli_errors import check_arg
 from tandem.config import atomic_write_text
 from tandem.skills import registry
 from tandem.skills.neighbour import MODES, neighbour_variant
@@ -57,6 +58,12 @@ def trained_with_neighbour(ckpt: Path) -> bool:
         return False  # the policy loader names what is wrong with the checkpoint
     return bool(((cfg.get("skill_config") or {}).get("neighbour") or {}).get("enabled", False))
 
+    def __post_init__(self) -> None:
+        check_arg(self.name in registry.names(), "name", self.name, ", ".join(registry.names()))
+        check_arg(self.arm in ("left", "right", "both"), "--arm", self.arm, "left, right, both")
+        for flag, v in (("--episodes", self.episodes), ("--num-envs", self.num_envs)):
+            check_arg(v >= 1, flag, v, ">= 1")
+
 
 def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
     ckpt = Path(args.checkpoint or f"checkpoints/skills/{args.name}")
@@ -64,8 +71,6 @@ def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
     cfg = registry.default_config(args.name)
     cfg = neighbour_variant(cfg, args.name) if neighbour else cfg
     bimanual = registry.spec_class(args.name).bimanual
-    if args.arm not in ("left", "right", "both"):
-        raise ValueError(f"--arm {args.arm!r}: accepted left, right, both")
     arms = [RIGHT] if bimanual or args.arm == "right" else [LEFT] if args.arm == "left" else [LEFT, RIGHT]
     per_arm = [args.episodes // len(arms) + (1 if i < args.episodes % len(arms) else 0) for i in range(len(arms))]
     records: list[dict] = []

@@ -16,8 +16,11 @@ from typing import Annotated
 
 import tyro
 
+from tandem.cli_errors import check_arg
 from tandem.config import atomic_write_text
+from tandem.skills import registry
 from tandem.skills.evaluate import EvalSkillArgs, evaluate_skill
+from tandem.skills.policy import stamp_folder
 from tandem.viz.curves import plot_training_curve
 
 SHIPPED_FILES = ("policy.safetensors", "obs_norm.json", "config.json", "progress.csv")
@@ -37,6 +40,10 @@ class ShipSkillArgs:
     episodes: int = 500
     seed: int = 1000
 
+    def __post_init__(self) -> None:
+        check_arg(self.name in registry.names(), "name", self.name, ", ".join(registry.names()))
+        check_arg(self.episodes >= 1, "--episodes", self.episodes, ">= 1")
+
 
 def ship_skill(args: ShipSkillArgs) -> dict:
     run = Path(args.run_dir or f"runs/skills/{args.name}")
@@ -49,6 +56,7 @@ def ship_skill(args: ShipSkillArgs) -> dict:
     tmp.mkdir(parents=True)
     for f in SHIPPED_FILES + tuple(f for f in OPTIONAL_FILES if (run / f).is_file()):
         shutil.copy2(run / f, tmp / f)
+    stamp_folder(tmp)  # a run exported before checkpoint headers existed gets its header here
     plot_training_curve(tmp / "progress.csv", tmp / "training_curve.png", title=f"{args.name}: PPO training")
     result = evaluate_skill(
         EvalSkillArgs(
