@@ -21,6 +21,7 @@ from typing import Any
 from tandem.baselines import registry as baselines
 from tandem.config import ConfigError, SceneConfig
 from tandem.expert.planner import Expert, ExpertConfig, Mode
+from tandem.scheduler.configuration import SCHEDULER_DEMOS
 from tandem.scheduler.policy import LearnedScheduler
 from tandem.skills import registry as skills
 
@@ -107,7 +108,7 @@ def _baseline(name: str):
 
 register(Method("expert", _expert(Mode.PARALLEL), "#7f7f7f"))
 register(Method("expert-sequential", _expert(Mode.SEQUENTIAL), "#bab0ac"))
-register(Method("ours", _learned("ours"), "#54a24b", paper_row="Ours", demos="parallel", video=True))
+register(Method("ours", _learned("ours"), "#54a24b", paper_row="Ours", demos=SCHEDULER_DEMOS["ours"], video=True))
 # The paper's sequential-only planner selects one skill per decision step: enforced, not only learned.
 register(
     Method(
@@ -115,7 +116,7 @@ register(
         _learned("sequential", one_at_a_time=True),
         "#4c78a8",
         paper_row="Sequential Planning",
-        demos="sequential",
+        demos=SCHEDULER_DEMOS["sequential"],
         video=True,
     )
 )
@@ -125,7 +126,7 @@ register(
         _learned("single-arm", ["wait", "push", "rotate"]),
         "#f58518",
         paper_row="Ours (Single Arm)",
-        demos="single-arm",
+        demos=SCHEDULER_DEMOS["single-arm"],
     )
 )
 register(Method("hrl", _baseline("hrl"), "#b279a2", paper_row="Hierarchical RL", checkpointed=True))
