@@ -110,3 +110,37 @@ def test_tiny_training_run_changes_weights_and_exports(tmp_path):
     model2 = train(PushTask(PushConfig(num_envs=4), seed=0), ppo2, tmp_path, resume=True)
     assert model2.num_timesteps >= 128
     assert not np.allclose(first.numpy(), model2.policy.state_dict()["action_net.weight"].numpy())
+
+
+@pytest.mark.parametrize("name", ["push", "bi_pick_place"])
+def test_warm_starts_are_a_training_switch_and_off_in_eval_skill(name, monkeypatch):
+    """Warm-started episodes begin with pad targets away from the pads; eval-skill has none."""
+    from tandem.skills import evaluate, registry
+
+    def warm_envs(task):
+        obs = task.env.observe()
+        return np.flatnonzero(np.abs(task.env.target_pos - obs["ee_pos"]).max((1, 2)) > 1e-6)
+
+    on = registry.make_task(name, seed=5, num_envs=24)
+    off = registry.make_task(name, seed=5, num_envs=24, warm_starts=False)
+    assert 0 < warm_envs(on).size < 24  # a share of training episodes start warm ...
+    assert warm_envs(off).size == 0  # ... and none without them
+    off.reset(seed=6)
+    assert warm_envs(off).size == 0
+
+    made = []
+    real = registry.make_task
+
+    def spy(*args, **kwargs):
+        made.append(real(*args, **kwargs))
+        return made[-1]
+
+    monkeypatch.setattr(evaluate.registry, "make_task", spy)
+
+    class Still:
+        def act(self, obs):
+            return np.zeros((obs.shape[0], made[-1].action_dim))
+
+    monkeypatch.setattr(evaluate.SkillPolicy, "load", lambda *a, **k: Still())
+    r = evaluate.evaluate_skill(evaluate.EvalSkillArgs(name=name, episodes=2, num_envs=2, arm="right"), progress=False)
+    assert made and all(not t.warm_starts for t in made) and r["warm_starts"] is False

@@ -19,7 +19,10 @@ from tandem.skills.task import LEFT, RIGHT
 
 @dataclass
 class EvalSkillArgs:
-    """Evaluate a trained skill on fresh goals from its documented distribution."""
+    """Evaluate a trained skill on fresh goals from its documented distribution.
+
+    Every episode starts from the skill's start distribution with the pads at rest: the
+    training warm starts are off (``SkillTask(warm_starts=False)``), as in the task."""
 
     name: Annotated[str, tyro.conf.Positional]
     """Skill name (see tandem.skills.registry)."""
@@ -50,7 +53,9 @@ def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
     frames: list[np.ndarray] = []
     for arm, n_eps in zip(arms, per_arm, strict=True):
         n_env = min(args.num_envs, n_eps)
-        task = registry.make_task(args.name, cfg, seed=args.seed + 97 * arm, arm=arm, num_envs=n_env)
+        task = registry.make_task(
+            args.name, cfg, seed=args.seed + 97 * arm, arm=arm, num_envs=n_env, warm_starts=False
+        )
         if policy is None:
             policy = SkillPolicy.load(ckpt, skill=args.name, obs_dim=task.obs_dim, action_dim=task.action_dim)
         renderer = None
@@ -103,7 +108,7 @@ def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
         if renderer is not None:
             renderer.close()
     result = summarise(args.name, records)
-    result.update({"seed": args.seed, "checkpoint": str(ckpt), "deterministic": True})
+    result.update({"seed": args.seed, "checkpoint": str(ckpt), "deterministic": True, "warm_starts": False})
     if args.video and frames:
         from tandem.sim.render import write_video
 

@@ -50,10 +50,18 @@ def default_config(name: str) -> Any:
     return _entry(name)[0]()
 
 
-def make_task(name: str, cfg: Any = None, seed: int = 0, arm: int = RIGHT, num_envs: int | None = None) -> SkillTask:
-    """A batched task running skill ``name``; ``arm`` 0 (left) or 1 (right) for one-arm skills."""
+def make_task(
+    name: str,
+    cfg: Any = None,
+    seed: int = 0,
+    arm: int = RIGHT,
+    num_envs: int | None = None,
+    warm_starts: bool = True,
+) -> SkillTask:
+    """A batched task running skill ``name``; ``arm`` 0 (left) or 1 (right) for one-arm skills;
+    ``warm_starts`` off for evaluation (see :class:`~tandem.skills.task.SkillTask`)."""
     cfg_cls, spec_cls = _entry(name)
     cfg = cfg if cfg is not None else cfg_cls()
     if not isinstance(cfg, cfg_cls):
         raise ConfigError(f"skill {name!r} needs a {cfg_cls.__name__}, got {type(cfg).__name__}")
-    return SkillTask(spec_cls(cfg), num_envs or cfg.num_envs, cfg.env, seed=seed, arm=arm)
+    return SkillTask(spec_cls(cfg), num_envs or cfg.num_envs, cfg.env, seed=seed, arm=arm, warm_starts=warm_starts)

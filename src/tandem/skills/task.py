@@ -117,13 +117,27 @@ class SkillTask:
     extras per step (arrays [N]): ``success`` (this step), ``ever_succeeded`` and
     ``first_success_step`` (this episode, -1 if none), ``dropped``, ``off_table``,
     ``physics_error``, every reward term, and ``final_obs`` [N, obs_dim].
+
+    ``warm_starts``: whether the spec's warm starts (``warm_start_targets``, in a
+    ``warm_start_prob`` share of episodes) apply. They are a training device: ``tandem
+    eval-skill`` turns them off, so every evaluated episode starts from the spec's start
+    distribution with the pads at rest, as the executor starts a skill in the task.
     """
 
-    def __init__(self, spec: SkillSpec, num_envs: int, env_cfg: EnvConfig, seed: int = 0, arm: int = RIGHT):
+    def __init__(
+        self,
+        spec: SkillSpec,
+        num_envs: int,
+        env_cfg: EnvConfig,
+        seed: int = 0,
+        arm: int = RIGHT,
+        warm_starts: bool = True,
+    ):
         if arm not in (LEFT, RIGHT):
             raise ValueError(f"arm must be 0 (left) or 1 (right), got {arm!r}")
         self.spec = spec
         self.arm = arm
+        self.warm_starts = warm_starts
         self.mirrored = (not spec.bimanual) and arm == LEFT
         cfg = dataclasses.replace(env_cfg, num_envs=num_envs, episode_seconds=spec.timeout_s)
         self.env = BimanualEnv(cfg, seed=seed)
@@ -153,7 +167,7 @@ class SkillTask:
             layouts.append(lay)
             self.omega[i] = omega
         self.env.reset(ids, layouts)
-        warm = getattr(self.spec, "warm_start_targets", None)
+        warm = getattr(self.spec, "warm_start_targets", None) if self.warm_starts else None
         if warm is not None and not self.mirrored:
             view = make_view(
                 self.spec,
