@@ -50,6 +50,7 @@ def _obs(box_pos, box_yaw, pads, force=(0.0, 0.0), speed=0.0):
         "box_linvel": vel,
         "ee_pos": np.asarray(pads, float),
         "pad_force": np.broadcast_to(np.asarray(force, float), (n, 2)).copy(),
+        "pad_box_contact": np.zeros((n, 2, k), dtype=bool),
     }
 
 

@@ -34,6 +34,7 @@ def test_reset_observe_shapes():
         "ee_yaw": (n, N_ARMS),
         "ee_linvel": (n, N_ARMS, 3),
         "pad_force": (n, N_ARMS),
+        "pad_box_contact": (n, N_ARMS, k),
         "box_pos": (n, k, 3),
         "box_quat": (n, k, 4),
         "box_yaw": (n, k),
@@ -54,6 +55,7 @@ def test_reset_observe_shapes():
     np.testing.assert_array_equal(obs["time"], 0.0)
     np.testing.assert_array_equal(obs["qd"], 0.0)
     np.testing.assert_array_equal(obs["pad_force"], 0.0)
+    assert not obs["pad_box_contact"].any()
     np.testing.assert_allclose(np.linalg.norm(obs["ee_quat"], axis=-1), 1.0)
     # targets start at the pads' own poses
     np.testing.assert_allclose(env.target_pos, obs["ee_pos"])

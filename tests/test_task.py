@@ -9,7 +9,14 @@ from tandem.skills import registry
 from tandem.task.executor import Decision, Executor
 from tandem.task.layouts import task_layout
 from tandem.task.library import OMEGA_DIM, LoadedSkill, SkillLibrary, skill_id
-from tandem.task.metrics import completion_progress, episode_duration, in_bin, object_stage, task_success
+from tandem.task.metrics import (
+    completion_progress,
+    episode_duration,
+    in_bin,
+    object_stage,
+    placed_in_bin,
+    task_success,
+)
 
 SCENE = SceneConfig(n_boxes=2)
 
@@ -25,25 +32,56 @@ def test_stages_and_cp_on_hand_made_objects():
         ]
     )
     yaw = np.array([0.0, 0.5, 0.05, 0.7])
-    assert object_stage(pos, yaw, size, SCENE).tolist() == [0, 1, 2, 3]
+    still, free = np.zeros((4, 3)), np.zeros((2, 4), dtype=bool)
+    placed = placed_in_bin(pos, still, size, free, SCENE)
+    assert placed.tolist() == [False, False, False, True]
+    assert object_stage(pos, yaw, placed, SCENE).tolist() == [0, 1, 2, 3]
     assert in_bin(pos, size, SCENE).tolist() == [False, False, False, True]
     # A box held above the bin is not in it.
     assert not in_bin(np.array([[-0.30, 0.0, 0.30]]), size[:1], SCENE)[0]
     assert completion_progress(np.array([[3, 3], [2, 0], [0, 0]])).tolist() == [1.0, pytest.approx(1 / 3), 0.0]
 
 
+def test_a_box_inside_the_bin_is_placed_only_at_rest_and_released():
+    """Stage 3 is the task's success for one box: inside and set down, at rest, no paddle on it."""
+    size = np.array([[0.25, 0.25, 0.14]])
+    pos = np.array([[-0.30, 0.00, 0.09]])  # inside the walls, bottom below the set-down height
+    still, free = np.zeros((1, 3)), np.zeros((2, 1), dtype=bool)
+    moving = np.array([[0.0, 0.0, -0.2]])
+    held = np.array([[True], [False]])  # the left paddle still touches it
+    assert in_bin(pos, size, SCENE)[0]  # the geometric test (observation, rule 3) holds for all
+    assert placed_in_bin(pos, still, size, free, SCENE)[0]
+    assert not placed_in_bin(pos, moving, size, free, SCENE)[0]
+    assert not placed_in_bin(pos, still, size, held, SCENE)[0]
+    assert not placed_in_bin(pos, still, size, held[::-1], SCENE)[0]  # either arm
+    for vel, contact in ((still, free), (moving, free), (still, held)):
+        placed = placed_in_bin(pos, vel, size, contact, SCENE)
+        stage = object_stage(pos, np.zeros(1), placed, SCENE)
+        # CP and SR agree on the box: stage 3 exactly when the task counts it done.
+        assert (stage[0] == 3) == bool(task_success(placed))
+    # One paddle on box 1 does not hold box 0.
+    two = np.array([[-0.30, -0.15, 0.09], [-0.30, 0.15, 0.09]])
+    placed = placed_in_bin(two, np.zeros((2, 3)), np.tile(size, (2, 1)), np.array([[False, True], [False, False]]), SCENE)
+    assert placed.tolist() == [True, False] and not task_success(placed)
+
+
 def test_success_needs_every_object_in_the_bin_and_at_rest():
     size = np.array([[[0.25, 0.25, 0.14], [0.2, 0.2, 0.12]]])
     pos = np.array([[[-0.30, 0.05, 0.09], [-0.28, -0.08, 0.08]]])
     still = np.zeros((1, 2, 3))
-    assert task_success(pos, still, size, SCENE)[0]
+    free = np.zeros((1, 2, 2), dtype=bool)
+
+    def success(p, v):
+        return task_success(placed_in_bin(p, v, size, free, SCENE))[0]
+
+    assert success(pos, still)
     moving = still.copy()
     moving[0, 1, 2] = -0.3
-    assert not task_success(pos, moving, size, SCENE)[0]
+    assert not success(pos, moving)
     pos2 = pos.copy()
     pos2[0, 1] = [0.25, 0.0, 0.06]
-    assert not task_success(pos2, still, size, SCENE)[0]
-    np.testing.assert_allclose(episode_duration(np.array([6.2, np.nan]), 10.0), [6.2, 10.0])
+    assert not success(pos2, still)
+    np.testing.assert_allclose(episode_duration(np.array([6.2, np.nan, 12.0]), 10.0), [6.2, 10.0, 10.0])
 
 
 def test_layout_splits_are_reproducible_and_disjoint():

@@ -33,7 +33,7 @@ r_lift     once m_k >= 2, next object: box bottom height / lift_height (capped a
            pads press (force > squeeze_force); 1 over the bin or in it; 0 before
 r_bin      once m_k >= 2: kernel(xy distance of the box to the bin centre, sigma_bin); 1 in the
            bin; 0 before
-r_suc      success: every object in the bin and at rest (the task's success)
+r_suc      success: every object placed in the bin (in, at rest, released: the task's success)
 c_energy   -energy x sum over both arms' joints of |tau qd| (W), as the skills
 =========  ============================================================================
 
@@ -59,7 +59,7 @@ from tandem.skills.rotate import distance_to_box
 from tandem.skills.task import LEFT, RIGHT, SkillTask, StepScore, View, make_view, off_table_mask
 from tandem.task.executor import TIME_LIMITS, EpisodeResult
 from tandem.task.layouts import task_layout
-from tandem.task.metrics import completion_progress, in_bin, object_stage, task_success
+from tandem.task.metrics import completion_progress, episode_duration, in_bin, observed_stage_and_success
 
 NAME = "rl-scratch"
 
@@ -183,7 +183,7 @@ def reward_terms(
     lifted = np.clip(bottom / scales.lift_height, 0.0, 1.0) * squeezing * is_next
     lift = np.where(inside | (passed2 & over_bin), 1.0, np.where(passed2, lifted, 0.0))
     to_bin = np.where(inside, 1.0, np.where(passed2, tanh_kernel(d_bin, scales.sigma_bin), 0.0))
-    solved = task_success(box, obs["box_linvel"], size, scene)
+    _, solved = observed_stage_and_success(obs, scene)
     return {
         "r_stage": scales.stage * completion_progress(max_stage),
         "r_reach": scales.reach * reach.mean(1),
@@ -279,7 +279,7 @@ class RLScratchSpec:
     def max_stage(self, view: View) -> np.ndarray:
         """[N, K] highest stage reached in each env's episode, the state of ``view`` included."""
         obs = view.obs
-        now = object_stage(obs["box_pos"], obs["box_yaw"], obs["box_size"], self.scene)
+        now, _ = observed_stage_and_success(obs, self.scene)
         if self._max_stage is None or self._max_stage.shape != now.shape:
             return now
         fresh = obs["time"] < 1.5 * self.dt
@@ -295,7 +295,7 @@ class RLScratchSpec:
         self._max_stage = m = self.max_stage(view)
         obs = view.obs
         terms = reward_terms(self.cfg.rewards, self.scene, obs, m, power)
-        success = task_success(obs["box_pos"], obs["box_linvel"], obs["box_size"], self.scene)
+        _, success = observed_stage_and_success(obs, self.scene)
         sc = self.scene
         off = np.stack(
             [off_table_mask(obs["box_pos"][:, j], sc.table_x, sc.table_half_width) for j in range(self.cfg.objects)], 1
@@ -310,7 +310,7 @@ def make_task(cfg: RLScratchConfig, seed: int = 0, num_envs: int | None = None) 
 
 class RLScratchRunner:
     """Deterministic rollouts of a trained rl-scratch policy on given layouts, by the executor's
-    rules: an episode ends at its first success (every object in the bin, at rest) or at the time
+    rules: an episode ends at its first success (every object placed in the bin) or at the time
     limit; CP from the highest stage each object reached; ED the time of success or the limit."""
 
     def __init__(self, policy: SkillPolicy, cfg: RLScratchConfig, num_envs: int, seed: int = 0):
@@ -346,7 +346,7 @@ class RLScratchRunner:
         spec.forget()
         goal = np.broadcast_to(np.asarray(scene.bin_center, float), (n, 2))
         obs = env.observe()
-        max_stage = object_stage(obs["box_pos"], obs["box_yaw"], obs["box_size"], scene)
+        max_stage, _ = observed_stage_and_success(obs, scene)
         done = np.zeros(n, dtype=bool)
         success_time = np.full(n, np.nan)
         for step in range(int(round(self.time_limit / env.dt))):
@@ -356,9 +356,9 @@ class RLScratchRunner:
             power, _ = env.step()
             obs = env.observe()
             spec.score(make_view(spec, obs, goal, env.target_pos, env.target_yaw, False), power.sum(1))
-            stage = object_stage(obs["box_pos"], obs["box_yaw"], obs["box_size"], scene)
+            stage, success = observed_stage_and_success(obs, scene)
             max_stage = np.where(done[:, None], max_stage, np.maximum(max_stage, stage))
-            now_ok = task_success(obs["box_pos"], obs["box_linvel"], obs["box_size"], scene) & ~done
+            now_ok = success & ~done
             success_time[now_ok] = (step + 1) * env.dt
             done |= now_ok
             if on_step is not None:
@@ -366,7 +366,7 @@ class RLScratchRunner:
             if done.all():
                 break
         cp = completion_progress(max_stage)
-        ed = np.where(done, success_time, self.time_limit)
+        ed = episode_duration(success_time, self.time_limit)
         return [
             EpisodeResult(success=bool(done[e]), cp=float(cp[e]), ed=float(ed[e]), schedule=[[], []]) for e in range(n)
         ]

@@ -16,6 +16,7 @@ ee_quat        [N, A, 4]       pad orientation (w, x, y, z)
 ee_yaw         [N, A]          yaw of the pad's face normal (the end-effector x axis)
 ee_linvel      [N, A, 3]       pad-centre linear velocity
 pad_force      [N, A]          normal contact force on the pad's faces
+pad_box_contact [N, A, K]      bool: arm A's paddle (pad or bar) touches box K
 box_pos        [N, K, 3]       box centre
 box_quat       [N, K, 4]       box orientation (w, x, y, z)
 box_yaw        [N, K]          box yaw, wrapped to [-pi/4, pi/4) (square symmetry)
@@ -72,6 +73,7 @@ class Indices:
     act: np.ndarray  # [A, 7] actuator ids
     ee: np.ndarray  # [A] end-effector site ids
     touch: np.ndarray  # [A] sensordata addresses of the pad touch sensors
+    paddle_box: np.ndarray  # [A, K] sensordata addresses of the paddle-box contact sensors
     mass_csr: np.ndarray  # [A, 7, 7] positions in the CSR mass matrix of each arm's block
     box_body: np.ndarray  # [K]
     box_qpos: np.ndarray  # [K] first qpos address of each box's free joint
@@ -98,6 +100,10 @@ class Indices:
             act=np.array([[model.actuator(C.actuator(a, i)).id for i in range(1, 8)] for a in C.ARMS]),
             ee=np.array([model.site(C.ee_site(a)).id for a in C.ARMS]),
             touch=np.array([model.sensor_adr[model.sensor(C.pad_touch(a)).id] for a in C.ARMS]),
+            paddle_box=np.array(
+                [[model.sensor_adr[model.sensor(C.paddle_box_contact(a, k)).id] for k in range(n_boxes)] for a in C.ARMS],
+                dtype=np.int64,
+            ).reshape(len(C.ARMS), n_boxes),
             mass_csr=mass_csr,
             box_body=np.array([model.body(C.box_body(k)).id for k in range(n_boxes)], dtype=np.int64),
             box_qpos=model.jnt_qposadr[box_jnt],
@@ -339,6 +345,7 @@ class BimanualEnv:
             "ee_yaw": np.arctan2(rot[..., 1, 0], rot[..., 0, 0]),
             "ee_linvel": (jac[..., :3, :] @ qd[..., None])[..., 0],
             "pad_force": b.sensordata[:, ix.touch],
+            "pad_box_contact": b.sensordata[:, ix.paddle_box] > 0,
             "box_pos": b.xpos[:, ix.box_body].copy(),
             "box_quat": box_quat.copy(),
             "box_yaw": box_yaw,

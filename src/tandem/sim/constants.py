@@ -55,6 +55,16 @@ def pad_geom(arm: str) -> str:
     return f"{arm}/pad"
 
 
+def paddle_body(arm: str) -> str:
+    """The body of ``arm``'s paddle: the bar from the flange and the pad at its end."""
+    return f"{arm}/paddle"
+
+
+def paddle_box_contact(arm: str, k: int) -> str:
+    """Contact sensor: how many contacts ``arm``'s paddle (bar or pad) has with box ``k``."""
+    return f"{arm}/paddle_box{k}"
+
+
 def pad_touch(arm: str) -> str:
     """Touch sensor of ``arm``'s pad: summed normal contact force, N."""
     return f"{arm}/pad_touch"

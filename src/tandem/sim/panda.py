@@ -226,7 +226,7 @@ def add_panda(
 def _add_paddle(spec, link7, arm: str, bit: int, affinity: int, friction: float) -> None:
     flange = FLANGE_OFFSET
     pad_z = flange + PAD_DEPTH_BELOW_FLANGE
-    paddle = link7.add_body(name=f"{arm}/paddle", pos=(0, 0, 0))
+    paddle = link7.add_body(name=C.paddle_body(arm), pos=(0, 0, 0))
     paddle.explicitinertial = True
     paddle.mass = PADDLE_MASS
     paddle.ipos = (0, 0, flange + 0.1)

@@ -58,6 +58,7 @@ def build_spec(scene: SceneConfig, physics: PhysicsConfig) -> mujoco.MjSpec:
         add_panda(spec, arm, (scene.arm_base_x, sign * scene.arm_base_y, 0.0), -sign * np.pi / 2, physics.friction)
     for k in range(scene.n_boxes):
         _add_box(wb, scene, k)
+    _add_paddle_box_sensors(spec, scene.n_boxes)
     wb.add_camera(name="front", pos=(1.75, 0.0, 1.2), xyaxes=(0, 1, 0, -0.55, 0, 0.84), fovy=50)
     wb.add_camera(name="top", pos=(0.05, 0.0, 2.5), xyaxes=(0, 1, 0, -1, 0, 0), fovy=45)
     return spec
@@ -138,6 +139,26 @@ def _add_box(wb, scene: SceneConfig, k: int) -> None:
         contype=C.BIT_BOX,
         conaffinity=C.BIT_STATIC | C.BIT_BOX | C.BIT_LEFT | C.BIT_RIGHT,
     )
+
+
+def _add_paddle_box_sensors(spec: mujoco.MjSpec, n_boxes: int) -> None:
+    """A contact sensor per (arm, box): the number of contacts between the arm's paddle and the
+    box, so the task can tell a box let go of from one a pad still touches (read only; the
+    physics is unchanged)."""
+    found = 1 << int(mujoco.mjtConDataField.mjCONDATA_FOUND)
+    for arm in C.ARMS:
+        for k in range(n_boxes):
+            sensor = spec.add_sensor(
+                name=C.paddle_box_contact(arm, k),
+                type=mujoco.mjtSensor.mjSENS_CONTACT,
+                objtype=mujoco.mjtObj.mjOBJ_BODY,
+                objname=C.paddle_body(arm),
+                reftype=mujoco.mjtObj.mjOBJ_GEOM,
+                refname=C.box_geom(k),
+            )
+            sensor.intprm[0] = found  # data: the count of matching contacts
+            sensor.intprm[1] = 0  # no reduction
+            sensor.intprm[2] = 1  # one slot
 
 
 def box_inertia(mass, size) -> np.ndarray:

@@ -119,7 +119,7 @@ def mirror_observation(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
             out[key] = v[:, ::-1] * _Q_SIGN
         elif key == "ee_yaw":
             out[key] = -v[:, ::-1]
-        elif key == "pad_force":
+        elif key in ("pad_force", "pad_box_contact"):
             out[key] = v[:, ::-1]
         elif key in ("box_pos", "box_linvel"):
             out[key] = v * _Y_SIGN

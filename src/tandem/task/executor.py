@@ -36,7 +36,7 @@ from tandem.envs.layout import Layout
 from tandem.skills import wait
 from tandem.skills.task import LEFT, RIGHT, make_view, mirror_targets
 from tandem.task.library import BIMANUAL, OMEGA_DIM, OMEGA_USED, SKILLS, WAIT, SkillLibrary
-from tandem.task.metrics import completion_progress, in_bin, object_stage, task_success
+from tandem.task.metrics import completion_progress, episode_duration, in_bin, observed_stage_and_success
 from tandem.task.observation import History, task_observation
 
 WAIT_S = wait.TIMEOUT_S
@@ -200,7 +200,7 @@ class Executor:
         self.obs = env.observe()
         obs = self.obs
         # [N, K]: the highest stage each object reached so far (frozen once its episode is done).
-        self.max_stage = object_stage(obs["box_pos"], obs["box_yaw"], obs["box_size"], self.scene)
+        self.max_stage, _ = observed_stage_and_success(obs, self.scene)
         self.start_stage = self.max_stage.copy()
         self.history = History(n, self.window)
         self.history.reset(ids, task_observation(obs, self.skill, self.scene))
@@ -255,9 +255,9 @@ class Executor:
             for e in np.flatnonzero(~self.done):
                 self.low[e].append(flat[e])
         self._end_skills(obs, step + 1, self.segments, self.done)
-        stage = object_stage(obs["box_pos"], obs["box_yaw"], obs["box_size"], self.scene)
+        stage, success = observed_stage_and_success(obs, self.scene)
         self.max_stage = np.where(self.done[:, None], self.max_stage, np.maximum(self.max_stage, stage))
-        now_ok = task_success(obs["box_pos"], obs["box_linvel"], obs["box_size"], self.scene) & ~self.done
+        now_ok = success & ~self.done
         self.success |= now_ok
         self.success_time[now_ok] = (step + 1) * dt
         if now_ok.any():
@@ -269,7 +269,7 @@ class Executor:
         """Close the episodes still running at the time limit; one result per env."""
         self._close_all(np.flatnonzero(~self.done), self.time_limit, self.segments, "unfinished")
         cp = completion_progress(self.max_stage)
-        ed = np.where(self.success, self.success_time, self.time_limit)
+        ed = episode_duration(self.success_time, self.time_limit)
         return [
             EpisodeResult(
                 success=bool(self.success[e]),

@@ -4,15 +4,22 @@ Stages of one object, in their optimal order (the order the task has to achieve 
 
 1. ``reachable``: the object's centre is in the shared region (both arms reach it);
 2. ``aligned``: its yaw is within 0.1 rad of a lifting yaw (0 modulo pi/2);
-3. ``in_bin``: it rests inside the bin (on its floor, or on the other box).
+3. ``in_bin``: it is placed in the bin (:func:`placed_in_bin`): inside the bin's walls and set
+   down (on its floor, or on the other box), at rest, and released (no paddle touches it).
+   This is exactly what the task's success asks of each box, so a finished box counts the
+   same for CP and SR: success is every box placed at once (:func:`task_success`).
 
-An object reaches stage k when stages 1..k all hold at once; an object in the bin has all
-three (it was necessarily lifted from the shared region). A stage that already holds at the
-start of an episode counts as completed: an object that starts in the shared region and
-aligned has 2 of its 3 stages done before any skill runs. CP of an episode is the mean over
-objects of (highest stage reached during the episode) / 3, so CP is 1 exactly when every
-object reached the bin. Success is all objects in the bin, at rest, by the time limit. ED is
-the time of success, or the time limit on failure.
+An object reaches stage k when stages 1..k all hold at once; a placed object has all three
+(it was necessarily lifted from the shared region). A stage that already holds at the start
+of an episode counts as completed: an object that starts in the shared region and aligned has
+2 of its 3 stages done before any skill runs. CP of an episode is the mean over objects of
+(highest stage reached during the episode) / 3, so CP is 1 exactly when every object was
+placed in the bin at some point. ED is the time of success, or the time limit on failure.
+
+:func:`in_bin` alone (inside the walls and set down, held or not) is the looser, geometric
+test that the scheduler's task observation and executor rule 3 read: the shipped schedulers
+were trained on that feature, and a skill on a box lowered into the bin but still held is
+pointless either way. It is not the stage.
 """
 
 from __future__ import annotations
@@ -42,13 +49,36 @@ def in_bin(box_pos: np.ndarray, box_size: np.ndarray, scene: SceneConfig) -> np.
     return (d < half).all(-1) & low
 
 
-def object_stage(box_pos: np.ndarray, box_yaw: np.ndarray, box_size: np.ndarray, scene: SceneConfig) -> np.ndarray:
-    """Highest stage each object holds now, [..., K] int in 0..3 (0: not even reachable)."""
+def at_rest(box_linvel: np.ndarray) -> np.ndarray:
+    """[..., K] bool: box linear velocities [..., K, 3] below REST_SPEED."""
+    return np.linalg.norm(box_linvel, axis=-1) < REST_SPEED
+
+
+def released(pad_box_contact: np.ndarray) -> np.ndarray:
+    """[..., K] bool: no arm's paddle touches the box; from contacts [..., A, K] (arm, box)."""
+    return ~np.asarray(pad_box_contact, dtype=bool).any(-2)
+
+
+def placed_in_bin(
+    box_pos: np.ndarray, box_linvel: np.ndarray, box_size: np.ndarray, pad_box_contact: np.ndarray, scene: SceneConfig
+) -> np.ndarray:
+    """[..., K] bool: each box done as the task means it: :func:`in_bin`, at rest and released.
+
+    box_pos, box_linvel [..., K, 3]; box_size [..., K, 3] full sides; pad_box_contact [..., A, K].
+    """
+    return in_bin(box_pos, box_size, scene) & at_rest(box_linvel) & released(pad_box_contact)
+
+
+def object_stage(box_pos: np.ndarray, box_yaw: np.ndarray, placed: np.ndarray, scene: SceneConfig) -> np.ndarray:
+    """Highest stage each object holds now, [..., K] int in 0..3 (0: not even reachable).
+
+    box_pos [..., K, 3]; box_yaw [..., K] wrapped to [-pi/4, pi/4); placed [..., K] from
+    :func:`placed_in_bin` (stage 3).
+    """
     shared = scene.shared.contains(box_pos[..., :2])
-    aligned = np.abs(box_yaw) < ALIGN_TOL  # box_yaw is already wrapped to [-pi/4, pi/4)
-    inside = in_bin(box_pos, box_size, scene)
+    aligned = np.abs(box_yaw) < ALIGN_TOL
     stage = np.where(shared, 1, 0) + np.where(shared & aligned, 1, 0)
-    return np.where(inside, 3, stage)
+    return np.where(placed, 3, stage)
 
 
 def completion_progress(max_stage: np.ndarray) -> np.ndarray:
@@ -56,10 +86,15 @@ def completion_progress(max_stage: np.ndarray) -> np.ndarray:
     return np.asarray(max_stage, dtype=float).mean(-1) / len(STAGES)
 
 
-def task_success(box_pos: np.ndarray, box_linvel: np.ndarray, box_size: np.ndarray, scene: SceneConfig) -> np.ndarray:
-    """[...] bool: every object in the bin and at rest."""
-    rest = np.linalg.norm(box_linvel, axis=-1) < REST_SPEED
-    return (in_bin(box_pos, box_size, scene) & rest).all(-1)
+def task_success(placed: np.ndarray) -> np.ndarray:
+    """[...] bool: every object placed in the bin (``placed`` [..., K] from :func:`placed_in_bin`)."""
+    return np.asarray(placed, dtype=bool).all(-1)
+
+
+def observed_stage_and_success(obs: dict[str, np.ndarray], scene: SceneConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Stages [N, K] and task success [N] of a state, from a ``BimanualEnv.observe()`` dict."""
+    placed = placed_in_bin(obs["box_pos"], obs["box_linvel"], obs["box_size"], obs["pad_box_contact"], scene)
+    return object_stage(obs["box_pos"], obs["box_yaw"], placed, scene), task_success(placed)
 
 
 def episode_duration(success_time: np.ndarray, time_limit: float) -> np.ndarray:
