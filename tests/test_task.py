@@ -61,7 +61,9 @@ def test_a_box_inside_the_bin_is_placed_only_at_rest_and_released():
         assert (stage[0] == 3) == bool(task_success(placed))
     # One paddle on box 1 does not hold box 0.
     two = np.array([[-0.30, -0.15, 0.09], [-0.30, 0.15, 0.09]])
-    placed = placed_in_bin(two, np.zeros((2, 3)), np.tile(size, (2, 1)), np.array([[False, True], [False, False]]), SCENE)
+    placed = placed_in_bin(
+        two, np.zeros((2, 3)), np.tile(size, (2, 1)), np.array([[False, True], [False, False]]), SCENE
+    )
     assert placed.tolist() == [True, False] and not task_success(placed)
 
 
@@ -340,3 +342,64 @@ def test_expert_counts_a_box_as_crowded_only_in_a_pads_lane():
     assert crowded([0.25, 0.30, 0.07])  # 6 cm beside the left grasp face: no room for a pad
     assert not crowded([0.45, 0.28, 0.07])  # as close across y, but off the pad's lane
     assert not crowded([0.25, 0.40, 0.07])  # in the lane, with room to spare
+
+
+def _two_box_layout(box0_in_bin: bool = False):
+    """Two boxes far from both arms' paths (left-only region); box 0 optionally set in the bin."""
+    scene = SceneConfig(n_boxes=2)
+    lay = sample_layout(np.random.default_rng(1), scene, regions=("left_only", "right_only"))
+    lay.yaw[:] = 0.6
+    if box0_in_bin:
+        bx, by = scene.bin_center
+        lay.pos[0] = [bx, by - 0.15, scene.bin_wall_thickness + lay.size[0, 2] / 2]
+    return lay
+
+
+def _first_skills(res):
+    return res.schedule[0][0].skill, res.schedule[1][0].skill
+
+
+@pytest.mark.parametrize(
+    ("skills", "objs", "started"),
+    [
+        (("bi_rotate", "bi_rotate"), (0, 1), False),  # rule 2: the same skill on different objects
+        (("bi_rotate", "bi_push"), (1, 1), False),  # rule 2: different bimanual skills
+        (("bi_rotate", "bi_rotate"), (1, 1), True),  # agreement: it starts
+    ],
+)
+def test_rule_2_a_bimanual_skill_needs_both_arms_on_the_same_skill_and_object(skills, objs, started):
+    lib = _library({"bi_rotate": 2.0, "bi_push": 2.0})
+    sched = _Script([(tuple(skill_id(s) for s in skills), objs)])
+    ex = Executor(lib, n_objects=2, num_envs=1, time_limit=0.3)
+    res = ex.run(sched, [_two_box_layout()])[0]
+    assert _first_skills(res) == (skills if started else ("wait", "wait"))
+    if started:
+        assert res.schedule[0][0].obj == res.schedule[1][0].obj == 1
+
+
+def test_rule_3_a_skill_on_a_box_already_in_the_bin_becomes_wait():
+    push, rotate, bi_rot = skill_id("push"), skill_id("rotate"), skill_id("bi_rotate")
+    lib = _library({"push": 2.0, "rotate": 2.0, "bi_rotate": 2.0})
+    lay = _two_box_layout(box0_in_bin=True)
+    # left: push box 0 (in the bin) -> wait; right: rotate box 1 (on the table) -> runs
+    ex = Executor(lib, n_objects=2, num_envs=1, time_limit=0.3)
+    res = ex.run(_Script([((push, rotate), (0, 1))]), [lay])[0]
+    assert _first_skills(res) == ("wait", "rotate")
+    # and a bimanual skill on it: both arms wait
+    ex = Executor(lib, n_objects=2, num_envs=1, time_limit=0.3)
+    res = ex.run(_Script([((bi_rot, bi_rot), (0, 0))]), [lay])[0]
+    assert _first_skills(res) == ("wait", "wait")
+
+
+def test_rule_4_a_wait_asks_again_after_wait_s():
+    from tandem.task.executor import WAIT_S
+
+    lib = _library({"push": 1.0})
+    sched = _Script(lambda t: ((0, 0), (0, 0)))
+    ex = Executor(lib, n_objects=1, num_envs=1, time_limit=1.6)
+    res = ex.run(sched, [_far_layout()])[0]
+    times = [t for t, _ in sched.calls]
+    assert times == pytest.approx([0.0, WAIT_S, 2 * WAIT_S, 3 * WAIT_S])
+    assert all(f.tolist() == [True, True] for _, f in sched.calls)
+    # back-to-back waits of one arm merge into one segment
+    assert [(s.skill, s.start, s.end) for s in res.schedule[0]] == [("wait", 0.0, pytest.approx(1.6))]

@@ -101,7 +101,10 @@ class Indices:
             ee=np.array([model.site(C.ee_site(a)).id for a in C.ARMS]),
             touch=np.array([model.sensor_adr[model.sensor(C.pad_touch(a)).id] for a in C.ARMS]),
             paddle_box=np.array(
-                [[model.sensor_adr[model.sensor(C.paddle_box_contact(a, k)).id] for k in range(n_boxes)] for a in C.ARMS],
+                [
+                    [model.sensor_adr[model.sensor(C.paddle_box_contact(a, k)).id] for k in range(n_boxes)]
+                    for a in C.ARMS
+                ],
                 dtype=np.int64,
             ).reshape(len(C.ARMS), n_boxes),
             mass_csr=mass_csr,

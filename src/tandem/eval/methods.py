@@ -1,6 +1,7 @@
 """Method registry: name -> a scheduler factory for the executor, with errors listing names.
 
-Hierarchical methods are schedulers run by the executor; ``rl-scratch`` is not hierarchical
+Hierarchical methods are schedulers run by the executor (``do-nothing``, both arms waiting
+throughout, calibrates CP); ``rl-scratch`` is not hierarchical
 and has its own rollout (a "flat" method: :func:`make_flat`). The RL baselines load
 ``checkpoints/baselines/<name>-<K>obj`` for the task's K objects, or the given checkpoint.
 """
@@ -9,14 +10,35 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import numpy as np
+
 from tandem.config import ConfigError, SceneConfig
 from tandem.expert.planner import Expert, ExpertConfig, Mode
+from tandem.task.executor import Decision, DecisionRequest
+from tandem.task.library import OMEGA_DIM, WAIT
+
+
+class DoNothing:
+    """Both arms wait at every decision: the floor of Table 1. Its CP is what the stages that
+    hold at an episode's start give every method for free (a box that starts in the shared
+    region, aligned, has 2 of its 3 stages)."""
+
+    def reset(self, env_ids: np.ndarray, layouts: list) -> None:
+        pass
+
+    def decide(self, req: DecisionRequest) -> Decision:
+        n = req.env_ids.size
+        return Decision(
+            skill=np.full((n, 2), WAIT), obj=np.zeros((n, 2), dtype=np.int64), omega=np.zeros((n, 2, OMEGA_DIM))
+        )
+
 
 # factory(scene, seed) -> Scheduler
 _METHODS: dict[str, Callable] = {
     "expert": lambda scene, seed: Expert(scene, ExpertConfig(mode=Mode.PARALLEL), seed=seed),
     "expert-sequential": lambda scene, seed: Expert(scene, ExpertConfig(mode=Mode.SEQUENTIAL), seed=seed),
     "expert-single-arm": lambda scene, seed: Expert(scene, ExpertConfig(mode=Mode.SINGLE_ARM), seed=seed),
+    "do-nothing": lambda scene, seed: DoNothing(),
 }
 
 

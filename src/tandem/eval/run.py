@@ -97,12 +97,18 @@ def evaluate(args: EvalArgs, library: SkillLibrary | None = None, progress: bool
     return result
 
 
+STD = "population"
+"""The spread reported beside each mean: the population standard deviation over seeds
+(numpy's default, ddof = 0; with 3 seeds it is sqrt(2/3) of the sample std, ddof = 1)."""
+
+
 def summarise(args: EvalArgs, per_seed: list[dict]) -> dict:
-    """Mean and standard deviation over seeds of SR and CP (fractions) and ED (s)."""
+    """Mean and population standard deviation (:data:`STD`) over seeds of each seed's SR and CP
+    (fractions) and ED (s), which are means over that seed's episodes."""
 
     def stat(key):
         v = np.array([p[key] for p in per_seed])
-        return {"mean": float(v.mean()), "std": float(v.std())}
+        return {"mean": float(v.mean()), "std": float(v.std(ddof=0))}
 
     return {
         "method": args.method,
@@ -112,6 +118,7 @@ def summarise(args: EvalArgs, per_seed: list[dict]) -> dict:
         "sr": stat("sr"),
         "cp": stat("cp"),
         "ed": stat("ed"),
+        "std": STD,
         "per_seed": per_seed,
     }
 

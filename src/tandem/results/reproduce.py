@@ -53,7 +53,7 @@ from tandem.config import ConfigError, atomic_write_text
 # ---------------------------------------------------------------------------------------------
 
 SKILLS = ("push", "rotate", "bi_push", "bi_rotate", "bi_pick_place")
-METHODS = ("expert", "expert-sequential", "ours", "sequential", "single-arm", "hrl", "rl-scratch")
+METHODS = ("expert", "expert-sequential", "ours", "sequential", "single-arm", "hrl", "rl-scratch", "do-nothing")
 """Every method ``tandem reproduce`` evaluates (``--methods`` picks a subset)."""
 TIME_LIMITS = {1: 10.0, 2: 20.0}
 """Episode time limits (s), as ``tandem.task.executor.TIME_LIMITS``: the Gantt charts' x range."""

@@ -23,7 +23,7 @@ METRIC_LABELS = {"sr": "SR (%)", "cp": "CP (%)", "ed": "ED (s)"}
 PERCENT = {"sr": True, "cp": True, "ed": False}
 OBJECTS = (1, 2)
 
-METHOD_ORDER = ("expert", "expert-sequential", "ours", "sequential", "single-arm", "hrl", "rl-scratch")
+METHOD_ORDER = ("expert", "expert-sequential", "ours", "sequential", "single-arm", "hrl", "rl-scratch", "do-nothing")
 """Row order of the table; methods not listed follow in name order."""
 
 PAPER_ROWS = {

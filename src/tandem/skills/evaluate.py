@@ -53,9 +53,7 @@ def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
     frames: list[np.ndarray] = []
     for arm, n_eps in zip(arms, per_arm, strict=True):
         n_env = min(args.num_envs, n_eps)
-        task = registry.make_task(
-            args.name, cfg, seed=args.seed + 97 * arm, arm=arm, num_envs=n_env, warm_starts=False
-        )
+        task = registry.make_task(args.name, cfg, seed=args.seed + 97 * arm, arm=arm, num_envs=n_env, warm_starts=False)
         if policy is None:
             policy = SkillPolicy.load(ckpt, skill=args.name, obs_dim=task.obs_dim, action_dim=task.action_dim)
         renderer = None

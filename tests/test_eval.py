@@ -1,0 +1,140 @@
+"""``tandem eval``: the seed aggregation against hand-computed numbers, and each method's wiring."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from tandem.config import SceneConfig
+from tandem.eval.methods import make_scheduler
+from tandem.eval.run import EvalArgs, evaluate, summarise
+from tandem.task.executor import DecisionRequest
+from tandem.task.layouts import task_layouts
+from tandem.task.library import BIMANUAL, SKILLS, WAIT, SkillLibrary, skill_id
+from tandem.task.metrics import completion_progress, object_stage
+from tandem.task.observation import ARM_DIM, TASK_OBS_DIM
+
+ROOT = Path(__file__).resolve().parents[1]
+PUSH, ROTATE, BI_ROTATE = skill_id("push"), skill_id("rotate"), skill_id("bi_rotate")
+
+
+class _Zero:
+    def __init__(self, dim):
+        self.dim = dim
+
+    def act(self, feats):
+        return np.zeros((feats.shape[0], self.dim))
+
+
+LIB = SkillLibrary.with_policies(
+    {"push": _Zero(4), "rotate": _Zero(4), "bi_push": _Zero(6), "bi_rotate": _Zero(6), "bi_pick_place": _Zero(6)}
+)
+
+
+def test_summarise_gives_the_mean_and_the_population_std_over_seeds():
+    per_seed = [
+        {"seed": 0, "sr": 1.0, "cp": 1.0, "ed": 4.0},
+        {"seed": 1, "sr": 0.5, "cp": 0.75, "ed": 7.0},
+        {"seed": 2, "sr": 0.0, "cp": 0.5, "ed": 10.0},
+    ]
+    r = summarise(EvalArgs(method="x", objects=1, episodes=2, seeds=3), per_seed)
+    # sr: mean 0.5; deviations 0.5, 0, -0.5: population variance 0.5 / 3
+    assert r["sr"] == {"mean": pytest.approx(0.5), "std": pytest.approx(np.sqrt(0.5 / 3))}
+    assert r["cp"] == {"mean": pytest.approx(0.75), "std": pytest.approx(np.sqrt(0.125 / 3))}
+    assert r["ed"] == {"mean": pytest.approx(7.0), "std": pytest.approx(np.sqrt(18 / 3))}
+    assert r["std"] == "population"
+    assert r["per_seed"] == per_seed and (r["method"], r["objects"], r["episodes"], r["seeds"]) == ("x", 1, 2, 3)
+
+
+def test_eval_averages_episodes_per_seed_then_seeds(tmp_path):
+    """do-nothing: SR 0, ED the time limit, and CP the start stages, known from the layouts."""
+    import json
+
+    rec = tmp_path / "r.jsonl"
+    args = EvalArgs(method="do-nothing", objects=1, episodes=6, seeds=2, num_envs=3, records=str(rec))
+    r = evaluate(args, library=LIB, progress=False)
+    scene = SceneConfig(n_boxes=1)
+    cp = []
+    for seed in range(2):
+        lays = task_layouts(scene, "eval", seed, 0, 6)
+        start = [object_stage(lay.pos, lay.yaw, np.zeros(1, bool), scene) for lay in lays]
+        cp.append(float(np.mean(completion_progress(np.array(start)))))
+    assert cp[0] != cp[1]  # the seeds differ, so a mean that took one seed's value would show
+    assert [p["cp"] for p in r["per_seed"]] == pytest.approx(cp)
+    assert [p["sr"] for p in r["per_seed"]] == [0.0, 0.0] and [p["ed"] for p in r["per_seed"]] == [10.0, 10.0]
+    assert r["cp"]["mean"] == pytest.approx(np.mean(cp)) and r["cp"]["std"] == pytest.approx(np.std(cp))
+    lines = [json.loads(x) for x in rec.read_text().splitlines()]
+    assert [(x["seed"], x["layout"]) for x in lines] == [(s, i) for s in range(2) for i in range(6)]
+    for seed in range(2):
+        assert np.mean([x["cp"] for x in lines if x["seed"] == seed]) == pytest.approx(cp[seed])
+
+
+# ------------------------------------------------------------------------------ method wiring
+def test_expert_methods_run_their_modes_and_do_nothing_waits():
+    from tandem.expert.planner import Mode
+
+    scene = SceneConfig(n_boxes=1)
+    assert make_scheduler("expert", scene).cfg.mode == Mode.PARALLEL
+    assert make_scheduler("expert-sequential", scene).cfg.mode == Mode.SEQUENTIAL
+    assert make_scheduler("expert-single-arm", scene).cfg.mode == Mode.SINGLE_ARM
+    dec = make_scheduler("do-nothing", scene).decide(_request(np.ones((2, 2), bool)))
+    assert (dec.skill == WAIT).all()
+
+
+class _Tables:
+    """A stand-in scheduler model whose decision tables are fixed logits, independent arms:
+    row 0 prefers one bimanual turn on both arms, row 1 a left push beside a right rotate."""
+
+    def decision_tables(self, x):
+        n, s = x.shape[0], len(SKILLS)
+        skill = np.full((n, 2, s), -5.0)
+        skill[0, :, BI_ROTATE] = 3.0
+        skill[:, 0, PUSH], skill[:, 1, ROTATE] = 2.0, 2.0
+        skill[:, :, WAIT] = 0.0
+        out = {
+            "skill": skill,
+            "object": np.zeros((n, 2, 2)),
+            "omega": np.zeros((n, 2, s, 4)),
+        }
+        for k in ("skill", "object", "omega"):
+            out[f"{k}_given"] = np.repeat(out[k][:, 1:2], s + 1, 1)
+        return {k: torch.from_numpy(v) for k, v in out.items()}
+
+
+def _request(free, running=None):
+    n = free.shape[0]
+    history = np.zeros((n, 10, TASK_OBS_DIM), dtype=np.float32)
+    history[:, :, 2 * ARM_DIM] = 1.0  # object 0 present
+    running = np.where(free, -1, PUSH) if running is None else running
+    return DecisionRequest(np.arange(n), free, history, {}, np.zeros(n), running, np.zeros((n, 2), dtype=np.int64))
+
+
+def _learned(method):
+    if not (ROOT / "checkpoints" / "scheduler" / method / "model.safetensors").exists():
+        pytest.skip(f"no shipped scheduler {method!r}")
+    sched = make_scheduler(method, SceneConfig(n_boxes=1))
+    sched.model = _Tables()
+    return sched
+
+
+def test_ours_may_choose_bimanual_and_parallel_skills():
+    dec = _learned("ours").decide(_request(np.ones((2, 2), bool)))
+    assert dec.skill.tolist() == [[BI_ROTATE, BI_ROTATE], [PUSH, ROTATE]]
+    dec = _learned("ours").decide(_request(np.array([[True, False]])))
+    assert dec.skill[0, 0] == PUSH  # beside the right arm's running push
+
+
+def test_sequential_starts_one_skill_at_a_time():
+    sched = _learned("sequential")
+    dec = sched.decide(_request(np.ones((2, 2), bool)))
+    assert dec.skill[0].tolist() == [BI_ROTATE, BI_ROTATE]  # one bimanual skill is one skill
+    assert sorted(dec.skill[1].tolist()) in ([WAIT, PUSH], [WAIT, ROTATE])  # never both in parallel
+    dec = sched.decide(_request(np.array([[True, False]])))
+    assert dec.skill[0, 0] == WAIT  # a free arm waits while the other runs a skill
+
+
+def test_single_arm_never_chooses_a_bimanual_skill():
+    dec = _learned("single-arm").decide(_request(np.ones((2, 2), bool)))
+    assert not BIMANUAL[dec.skill].any()
+    assert set(dec.skill.ravel().tolist()) <= {WAIT, PUSH, ROTATE}
