@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench lint clean
+.PHONY: demo test bench lint mutate clean
 
 $(STAMP): pyproject.toml
 	@command -v $(PY) >/dev/null 2>&1 || { echo "need $(PY) on PATH"; exit 1; }
@@ -25,8 +25,14 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/tandem bench --json runs/bench.json
 
+# Mutation testing of task/metrics.py, task/executor.py and eval/run.py ([tool.mutmut] in
+# pyproject.toml): lists the mutants the tests let survive. Long: about an hour on 2 cores.
+mutate: $(STAMP)
+	MUJOCO_GL=egl $(BIN)/mutmut run --max-children 2
+	$(BIN)/mutmut results
+
 lint: $(STAMP)
 	$(BIN)/ruff check src tests
 
 clean:
-	rm -rf $(VENV) runs
+	rm -rf $(VENV) runs mutants

@@ -352,3 +352,17 @@ def test_yaw_helpers():
     np.testing.assert_allclose(w[[0, 1, 2, 3]], [0.0, -np.pi / 4, -np.pi / 4, 0.1], atol=1e-12)
     quat = np.stack([np.cos(yaw / 2), 0 * yaw, 0 * yaw, np.sin(yaw / 2)], -1)
     np.testing.assert_allclose(np.exp(1j * quat_yaw(quat)), np.exp(1j * yaw), atol=1e-12)
+
+
+def test_bench_json_names_the_machine(tmp_path):
+    import json
+    import os
+
+    from tandem.bench import BenchArgs, cpu_model, run_bench
+
+    out = tmp_path / "bench.json"
+    r = run_bench(BenchArgs(env=EnvConfig(num_envs=2), steps=2, warmup=1, json=str(out)), progress=False)
+    data = json.loads(out.read_text())
+    assert data["env_policy_steps_per_s"] == r["env_policy_steps_per_s"] > 0
+    m = data["machine"]
+    assert m["cpu_model"] == cpu_model() and m["cpu_count"] == os.cpu_count() and len(m["load_average"]) == 3

@@ -229,4 +229,6 @@ def test_bench_times_the_shipped_scheduler(tmp_path):
         progress=False,
     )
     assert r["ms_per_decision_one_env"] > 0 and r["batch_envs"] == 4
-    assert json.loads(out.read_text())["ms_per_batch"] == r["ms_per_batch"]
+    data = json.loads(out.read_text())
+    assert data["ms_per_batch"] == r["ms_per_batch"]
+    assert data["machine"]["cpu_count"] >= 1 and data["machine"]["cpu_model"]

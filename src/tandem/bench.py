@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import platform
+import sys
 import time
 from dataclasses import dataclass, field
 
@@ -34,10 +37,46 @@ class BenchArgs:
     """Timed decisions for --scheduler."""
 
 
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo`` on Linux, else ``platform.processor()``)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def machine_info() -> dict:
+    """Where a benchmark ran: CPU model, logical cores, load, library versions, commit, time.
+
+    ``load_average`` (1, 5, 15 min, before the timed part) says how busy the machine was: other
+    work on the cores slows every figure."""
+    import mujoco
+    import torch
+
+    from tandem.util import git_commit
+
+    return {
+        "cpu_model": cpu_model(),
+        "cpu_count": os.cpu_count(),
+        "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+        "platform": platform.platform(),
+        "python": sys.version.split()[0],
+        "mujoco": mujoco.__version__,
+        "torch": torch.__version__,
+        "git_commit": git_commit(),
+        "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+
+
 def run_bench(args: BenchArgs, progress: bool = True) -> dict:
     """Run the benchmark; returns the metrics dict (also written to ``args.json``)."""
     if args.scheduler:
         return _bench_scheduler(args, progress)
+    machine = machine_info()
     env = BimanualEnv(args.env, seed=args.seed)
     env.reset()
     for i in range(args.warmup):
@@ -72,6 +111,7 @@ def run_bench(args: BenchArgs, progress: bool = True) -> dict:
         "physics_steps_per_policy_step": n_sub,
         "mean_contacts_per_env": float(np.mean(contacts)) if contacts else 0.0,
         "physics_errors": int(env.physics_error_count),
+        "machine": machine,
         "config": dataclasses.asdict(args.env),
     }
     if args.json:
@@ -82,10 +122,13 @@ def run_bench(args: BenchArgs, progress: bool = True) -> dict:
 def _bench_scheduler(args: BenchArgs, progress: bool) -> dict:
     """Decision latency of a learned scheduler on histories from the reset states of real
     two-object layouts (what the model sees does not change its cost)."""
+    import torch
+
     from tandem.scheduler.policy import LearnedScheduler
     from tandem.task.executor import DecisionRequest
     from tandem.task.observation import History, task_observation
 
+    machine = machine_info()
     sched = LearnedScheduler.load(args.scheduler)
     n = args.env.num_envs
     cfg = dataclasses.replace(args.env, scene=dataclasses.replace(args.env.scene, n_boxes=2))
@@ -124,6 +167,8 @@ def _bench_scheduler(args: BenchArgs, progress: bool) -> dict:
         "batch_envs": n,
         "ms_per_batch": batch_ms,
         "ms_per_env_in_batch": batch_ms / n,
+        "torch_threads": torch.get_num_threads(),
+        "machine": machine,
     }
     if args.json:
         atomic_write_text(args.json, json.dumps(result, indent=2) + "\n")

@@ -91,7 +91,9 @@ def _bench(cmd) -> None:
     from tandem.bench import run_bench
 
     r = run_bench(cmd)
-    print(json.dumps({k: v for k, v in r.items() if k != "config"}, indent=2))
+    print(json.dumps({k: v for k, v in r.items() if k not in ("config", "machine")}, indent=2))
+    m = r["machine"]
+    print(f"on {m['cpu_model']} ({m['cpu_count']} logical cores, load {m['load_average']})")
     if cmd.scheduler:
         print(f"{r['ms_per_decision_one_env']:.2f} ms per decision (one env)")
         return
