@@ -79,7 +79,7 @@ def plot_bars(rows: list[dict], out: str | Path, paper: bool = False, title: str
         ax.grid(axis="y", alpha=0.3)
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, ncol=min(len(labels), 6), fontsize=8, loc="lower center", bbox_to_anchor=(0.5, -0.02))
-    fig.suptitle(title or ("tandem vs the paper (hatched)" if paper else "tandem, mean ± std over seeds"))
+    fig.suptitle(title or ("tandem vs the paper (hatched)" if paper else "tandem, mean ± population std over seeds"))
     fig.tight_layout(rect=(0, 0.1 if len(labels) <= 6 else 0.16, 1, 1))
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -30,7 +30,7 @@ from tandem.results.reproduce import BASELINE_RUNS
 from tandem.results.table import METRIC_LABELS, METRICS, OBJECTS, load_eval_dir, table_grid, write_table
 
 PAPER_CLASS = ' class="paper"'
-BAR_CHARTS = {"table1_bars.png": "tandem: mean ± std over seeds", "table1_vs_paper.png": "tandem beside the paper"}
+BAR_CHARTS = {"table1_bars.png": "tandem: mean ± population std over seeds", "table1_vs_paper.png": "tandem beside the paper"}
 
 
 @dataclass
@@ -244,7 +244,7 @@ def build_report(results_dir: str | Path, command: str | None = None, commit: st
         "<h1>tandem: Table 1 and results</h1>",
         f"<p>Produced by <code>{_e(command)}</code> at commit <code>{_e(commit)}</code>; page built {_e(now)}.</p>",
         "<h2>Table 1</h2>",
-        "<p>SR and CP in percent, ED in seconds; tandem: mean ± std over seeds; "
+        "<p>SR and CP in percent, ED in seconds; tandem: mean ± population std (ddof 0) over seeds; "
         "paper: Wan et al., Table 1 (mean ± std over 100 rollouts).</p>",
         table_html(rows) if rows else "<p>No eval results yet.</p>",
         f"<p>{links}</p>" if links else "",

@@ -148,7 +148,7 @@ def render_markdown(rows: list[dict], command: str, commit: str) -> str:
         "",
         f"Produced by `{command}` at commit `{commit}`.",
         "",
-        f"SR and CP in percent, ED in seconds; tandem: mean ± std over seeds ({runs_summary(rows)}); "
+        f"SR and CP in percent, ED in seconds; tandem: mean ± population std (ddof 0) over seeds ({runs_summary(rows)}); "
         "paper: Wan et al., Table 1 (mean ± std over 100 rollouts). "
         "`table1.json` holds the same rows with SR and CP as fractions.",
         "",
