@@ -22,8 +22,10 @@ demo: $(STAMP)
 test: $(STAMP)
 	MUJOCO_GL=egl $(BIN)/python -m pytest -q
 
+# The README's speed and latency figures: results/bench/*.json (CPU model, cores and load inside).
 bench: $(STAMP)
-	$(BIN)/tandem bench --json runs/bench.json
+	$(BIN)/tandem bench --json results/bench/env.json
+	$(BIN)/tandem bench --scheduler checkpoints/scheduler/ours --env.num-envs 128 --json results/bench/scheduler_ours.json
 
 # Mutation testing of task/metrics.py, task/executor.py and eval/run.py ([tool.mutmut] in
 # pyproject.toml): lists the mutants the tests let survive. Long: about an hour on 2 cores.

@@ -138,3 +138,100 @@ def test_single_arm_never_chooses_a_bimanual_skill():
     dec = _learned("single-arm").decide(_request(np.ones((2, 2), bool)))
     assert not BIMANUAL[dec.skill].any()
     assert set(dec.skill.ravel().tolist()) <= {WAIT, PUSH, ROTATE}
+
+
+# ------------------------------------------------------------------------------ evaluate's wiring
+def test_eval_refuses_a_task_it_does_not_have():
+    with pytest.raises(ValueError, match=r"--objects 3: accepted 1 or 2"):
+        evaluate(EvalArgs(method="do-nothing", objects=3), library=LIB, progress=False)
+
+
+def _result(cp, ed, success=False):
+    from tandem.task.executor import EpisodeResult, Segment
+
+    return EpisodeResult(success, cp, ed, [[Segment("wait", 0, [], 0.0, ed, "unfinished")], []])
+
+
+def test_eval_gives_each_seed_its_layouts_seed_and_batches(monkeypatch, tmp_path):
+    """A flat method (its own rollout) and a scheduler, seen through stand-ins: the layouts of
+    split eval for (seed, index), batches of num_envs, seed 1000 + s, results kept in order."""
+    import json
+
+    from tandem.eval import run
+
+    calls = []
+
+    class FlatRunner:
+        def __init__(self, scene, n, seed):
+            self.scene, self.n, self.seed = scene, n, seed
+
+        def run(self, layouts, on_step=None):
+            calls.append(("flat", self.scene.n_boxes, self.n, self.seed, [lay.pos.tolist() for lay in layouts]))
+            return [_result(0.1 * len(calls), 5.0 + i, success=i == 0) for i in range(self.n)]
+
+    monkeypatch.setattr(run, "is_flat", lambda name: name == "flat")
+    monkeypatch.setattr(run, "make_flat", lambda name, scene, n, seed, checkpoint: FlatRunner(scene, n, seed))
+    out, rec = tmp_path / "m.json", tmp_path / "r.jsonl"
+    args = EvalArgs(method="flat", objects=2, episodes=5, seeds=2, num_envs=3, json=str(out), records=str(rec))
+    r = evaluate(args, progress=False)
+    scene = SceneConfig(n_boxes=2)
+    for (kind, k, n, seed, pos), (s, start, count) in zip(
+        calls, [(0, 0, 3), (0, 3, 2), (1, 0, 3), (1, 3, 2)], strict=True
+    ):
+        assert (kind, k, n, seed) == ("flat", 2, count, 1000 + s)
+        assert pos == [lay.pos.tolist() for lay in task_layouts(scene, "eval", s, start, count)]
+    # seed 0: cp 0.1 x3 and 0.2 x2, ed 5, 6, 7, 5, 6, one success in each batch
+    assert r["per_seed"][0] == {
+        "seed": 0,
+        "sr": pytest.approx(0.4),
+        "cp": pytest.approx(0.14),
+        "ed": pytest.approx(5.8),
+    }
+    assert r["per_seed"][1]["cp"] == pytest.approx(0.34)
+    assert json.loads(out.read_text()) == r
+    lines = [json.loads(x) for x in rec.read_text().splitlines()]
+    assert [x["layout"] for x in lines] == [0, 1, 2, 3, 4] * 2 and lines[0]["success"] and not lines[1]["success"]
+    assert lines[3]["cp"] == pytest.approx(0.2) and lines[4]["ed"] == 6.0
+    assert lines[0]["schedule"] == [
+        [{"skill": "wait", "obj": 0, "omega": [], "start": 0.0, "end": 5.0, "outcome": "unfinished"}],
+        [],
+    ]
+
+    seen = []
+    real = run.make_scheduler
+
+    def spy(name, scene, seed=0, checkpoint=None):
+        seen.append((name, scene.n_boxes, seed, checkpoint))
+        return real(name, scene, seed=seed, checkpoint=checkpoint)
+
+    monkeypatch.setattr(run, "make_scheduler", spy)
+    evaluate(EvalArgs(method="do-nothing", objects=1, episodes=2, seeds=2, num_envs=2), library=LIB, progress=False)
+    assert seen == [("do-nothing", 1, 1000, None), ("do-nothing", 1, 1001, None)]
+
+
+def test_eval_writes_a_video_and_a_schedule_chart_of_each_seeds_first_episode(monkeypatch, tmp_path):
+    import tandem.sim.render as render
+    import tandem.viz.gantt as gantt
+
+    frames_of, charts = [], []
+
+    class Renderer:
+        def __init__(self, backend, sim):
+            assert sim == 0
+
+        def frame(self):
+            return np.zeros((4, 4, 3), np.uint8)
+
+    monkeypatch.setattr(render, "SimRenderer", Renderer)
+    monkeypatch.setattr(
+        render, "write_video", lambda path, frames, fps: frames_of.append((Path(path), len(frames), fps))
+    )
+    monkeypatch.setattr(
+        gantt, "plot_schedule", lambda sched, path, title, time_limit: charts.append((Path(path), title))
+    )
+    args = EvalArgs(method="do-nothing", objects=1, episodes=3, seeds=1, num_envs=2, video=str(tmp_path))
+    evaluate(args, library=LIB, progress=False)
+    steps = 200  # 10 s at 20 Hz: one frame per policy step of the first batch only
+    assert frames_of == [(tmp_path / "do-nothing_obj1_seed0.mp4", steps, 20)]
+    assert [c[0] for c in charts] == [tmp_path / "do-nothing_obj1_seed0.png"]
+    assert charts[0][1] == "do-nothing, 1 object(s), seed 0: failure, 10.0 s"
