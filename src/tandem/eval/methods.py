@@ -1,8 +1,8 @@
 """Method registry: name -> a scheduler factory for the executor, with errors listing names.
 
 Hierarchical methods are schedulers run by the executor (``do-nothing``, both arms waiting
-throughout, calibrates CP); ``rl-scratch`` is not hierarchical
-and has its own rollout (a "flat" method: :func:`make_flat`). The RL baselines load
+throughout, calibrates CP); ``rl-scratch`` is not hierarchical and has its own rollout (a
+"flat" method: :func:`make_flat`). The RL baselines load
 ``checkpoints/baselines/<name>-<K>obj`` for the task's K objects, or the given checkpoint.
 """
 

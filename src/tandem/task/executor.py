@@ -10,8 +10,9 @@ Rules for invalid choices (never a crash):
 1. Only free arms take new choices; entries for a busy arm are ignored.
 2. A bimanual skill starts only when both arms are free and both chose it on the same object;
    otherwise each arm that chose a bimanual skill waits instead.
-3. A skill on an object that is already in the bin, or on an object id that does not exist,
-   or an unknown skill id, becomes ``wait``.
+3. A skill on an object that is already in the bin (``metrics.in_bin``: inside and set down,
+   held or not), or on an object id that does not exist, or an unknown skill id, becomes
+   ``wait``.
 4. ``wait`` brings the arm's pad back to its rest pose above the table (where every skill
    was trained to start; from low down it first rises and backs out sideways, clear of the
    box it worked on) and holds it there, for ``WAIT_S`` or until the other arm's skill
