@@ -403,3 +403,18 @@ def test_rule_4_a_wait_asks_again_after_wait_s():
     assert all(f.tolist() == [True, True] for _, f in sched.calls)
     # back-to-back waits of one arm merge into one segment
     assert [(s.skill, s.start, s.end) for s in res.schedule[0]] == [("wait", 0.0, pytest.approx(1.6))]
+
+
+def test_rule_4_a_wait_ends_when_the_other_arms_skill_ends():
+    from tandem.task.executor import WAIT_S
+
+    push = skill_id("push")
+    lib = _library({"push": 0.7})
+    # left pushes (its timeout, 0.7 s, is not a multiple of WAIT_S), right waits
+    sched = _Script(lambda t: ((push, 0), (0, 0)) if t == 0 else ((0, 0), (0, 0)))
+    ex = Executor(lib, n_objects=1, num_envs=1, time_limit=0.9)
+    res = ex.run(sched, [_far_layout()])[0]
+    times = [t for t, _ in sched.calls]
+    assert times[:3] == pytest.approx([0.0, WAIT_S, 0.7])  # the right wait re-plans at 0.5 s, then is cut short
+    assert sched.calls[1][1].tolist() == [False, True] and sched.calls[2][1].tolist() == [True, True]
+    assert res.schedule[0][0].end == pytest.approx(0.7) and res.schedule[1][0].skill == "wait"
