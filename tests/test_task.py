@@ -418,3 +418,33 @@ def test_rule_4_a_wait_ends_when_the_other_arms_skill_ends():
     assert times[:3] == pytest.approx([0.0, WAIT_S, 0.7])  # the right wait re-plans at 0.5 s, then is cut short
     assert sched.calls[1][1].tolist() == [False, True] and sched.calls[2][1].tolist() == [True, True]
     assert res.schedule[0][0].end == pytest.approx(0.7) and res.schedule[1][0].skill == "wait"
+
+
+def test_the_executor_records_decisions_segments_and_low_level_steps():
+    """What demonstrations are made of: each decision's step, history, free arms and labels;
+    each segment's omega; task observations every ``low_level_every`` steps; scheduler resets."""
+    from tandem.task.observation import TASK_OBS_DIM
+
+    push, rotate = skill_id("push"), skill_id("rotate")
+    lib = _library({"push": 0.5, "rotate": 0.5})
+
+    class Recording(_Script):
+        def reset(self, env_ids, layouts):
+            self.resets = (env_ids.tolist(), layouts)
+
+    sched = Recording([((push, rotate), (0, 0))])
+    ex = Executor(lib, n_objects=1, num_envs=1, time_limit=1.0, low_level_every=4)
+    lay = _far_layout()
+    res = ex.run(sched, [lay], record_decisions=True)[0]
+    assert sched.resets == ([0], [lay])
+    first = res.decisions[0]
+    assert set(first) == {"step", "history", "free", "skill", "obj", "omega"} and first["step"] == 0
+    assert first["history"].shape == (10, TASK_OBS_DIM) and first["free"].tolist() == [True, True]
+    assert first["skill"].tolist() == [push, rotate] and first["obj"].tolist() == [0, 0]
+    np.testing.assert_allclose(first["omega"][0], [0.25, 0.0, 0.0, 0.0])  # push: the goal (x, y)
+    # rotate anchors its stay-in-place term at the box's position when it starts
+    np.testing.assert_allclose(first["omega"][1, 1:3], lay.pos[0, :2], atol=1e-3)
+    assert [d["step"] for d in res.decisions] == [0, 10]  # both skills time out at 0.5 s together
+    left, right = res.schedule
+    assert left[0].omega == [0.25, 0.0] and right[0].omega == [0.25]  # the dims each skill reads
+    assert res.low_level.shape == (5, TASK_OBS_DIM)  # steps 0, 4, 8, 12, 16 of 20
