@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench lint clean
+.PHONY: demo test bench lint mutate clean
 
 $(STAMP): pyproject.toml
 	@command -v $(PY) >/dev/null 2>&1 || { echo "need $(PY) on PATH"; exit 1; }
@@ -22,11 +22,19 @@ demo: $(STAMP)
 test: $(STAMP)
 	MUJOCO_GL=egl $(BIN)/python -m pytest -q
 
+# The README's speed and latency figures: results/bench/*.json (CPU model, cores and load inside).
 bench: $(STAMP)
-	$(BIN)/tandem bench --json runs/bench.json
+	$(BIN)/tandem bench --json results/bench/env.json
+	$(BIN)/tandem bench --scheduler checkpoints/scheduler/ours --env.num-envs 128 --json results/bench/scheduler_ours.json
+
+# Mutation testing of task/metrics.py, task/executor.py and eval/run.py ([tool.mutmut] in
+# pyproject.toml): lists the mutants the tests let survive. Long: about an hour on 2 cores.
+mutate: $(STAMP)
+	MUJOCO_GL=egl $(BIN)/mutmut run --max-children 2
+	$(BIN)/mutmut results
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests
 
 clean:
-	rm -rf $(VENV) runs
+	rm -rf $(VENV) runs mutants

@@ -10,7 +10,14 @@ from tandem.task.contracts import Decision
 from tandem.task.executor import Executor
 from tandem.task.layouts import task_layout
 from tandem.task.library import LoadedSkill, SkillLibrary
-from tandem.task.metrics import completion_progress, episode_duration, in_bin, object_stage, task_success
+from tandem.task.metrics import (
+    completion_progress,
+    episode_duration,
+    in_bin,
+    object_stage,
+    placed_in_bin,
+    task_success,
+)
 
 OMEGA_DIM, skill_id = registry.omega_dim(), registry.skill_id
 
@@ -28,25 +35,58 @@ def test_stages_and_cp_on_hand_made_objects():
         ]
     )
     yaw = np.array([0.0, 0.5, 0.05, 0.7])
-    assert object_stage(pos, yaw, size, SCENE).tolist() == [0, 1, 2, 3]
+    still, free = np.zeros((4, 3)), np.zeros((2, 4), dtype=bool)
+    placed = placed_in_bin(pos, still, size, free, SCENE)
+    assert placed.tolist() == [False, False, False, True]
+    assert object_stage(pos, yaw, placed, SCENE).tolist() == [0, 1, 2, 3]
     assert in_bin(pos, size, SCENE).tolist() == [False, False, False, True]
     # A box held above the bin is not in it.
     assert not in_bin(np.array([[-0.30, 0.0, 0.30]]), size[:1], SCENE)[0]
     assert completion_progress(np.array([[3, 3], [2, 0], [0, 0]])).tolist() == [1.0, pytest.approx(1 / 3), 0.0]
 
 
+def test_a_box_inside_the_bin_is_placed_only_at_rest_and_released():
+    """Stage 3 is the task's success for one box: inside and set down, at rest, no paddle on it."""
+    size = np.array([[0.25, 0.25, 0.14]])
+    pos = np.array([[-0.30, 0.00, 0.09]])  # inside the walls, bottom below the set-down height
+    still, free = np.zeros((1, 3)), np.zeros((2, 1), dtype=bool)
+    moving = np.array([[0.0, 0.0, -0.2]])
+    held = np.array([[True], [False]])  # the left paddle still touches it
+    assert in_bin(pos, size, SCENE)[0]  # the geometric test (observation, rule 3) holds for all
+    assert placed_in_bin(pos, still, size, free, SCENE)[0]
+    assert not placed_in_bin(pos, moving, size, free, SCENE)[0]
+    assert not placed_in_bin(pos, still, size, held, SCENE)[0]
+    assert not placed_in_bin(pos, still, size, held[::-1], SCENE)[0]  # either arm
+    for vel, contact in ((still, free), (moving, free), (still, held)):
+        placed = placed_in_bin(pos, vel, size, contact, SCENE)
+        stage = object_stage(pos, np.zeros(1), placed, SCENE)
+        # CP and SR agree on the box: stage 3 exactly when the task counts it done.
+        assert (stage[0] == 3) == bool(task_success(placed))
+    # One paddle on box 1 does not hold box 0.
+    two = np.array([[-0.30, -0.15, 0.09], [-0.30, 0.15, 0.09]])
+    placed = placed_in_bin(
+        two, np.zeros((2, 3)), np.tile(size, (2, 1)), np.array([[False, True], [False, False]]), SCENE
+    )
+    assert placed.tolist() == [True, False] and not task_success(placed)
+
+
 def test_success_needs_every_object_in_the_bin_and_at_rest():
     size = np.array([[[0.25, 0.25, 0.14], [0.2, 0.2, 0.12]]])
     pos = np.array([[[-0.30, 0.05, 0.09], [-0.28, -0.08, 0.08]]])
     still = np.zeros((1, 2, 3))
-    assert task_success(pos, still, size, SCENE)[0]
+    free = np.zeros((1, 2, 2), dtype=bool)
+
+    def success(p, v):
+        return task_success(placed_in_bin(p, v, size, free, SCENE))[0]
+
+    assert success(pos, still)
     moving = still.copy()
     moving[0, 1, 2] = -0.3
-    assert not task_success(pos, moving, size, SCENE)[0]
+    assert not success(pos, moving)
     pos2 = pos.copy()
     pos2[0, 1] = [0.25, 0.0, 0.06]
-    assert not task_success(pos2, still, size, SCENE)[0]
-    np.testing.assert_allclose(episode_duration(np.array([6.2, np.nan]), 10.0), [6.2, 10.0])
+    assert not success(pos2, still)
+    np.testing.assert_allclose(episode_duration(np.array([6.2, np.nan, 12.0]), 10.0), [6.2, 10.0, 10.0])
 
 
 def test_layout_splits_are_reproducible_and_disjoint():
@@ -305,3 +345,109 @@ def test_expert_counts_a_box_as_crowded_only_in_a_pads_lane():
     assert crowded([0.25, 0.30, 0.07])  # 6 cm beside the left grasp face: no room for a pad
     assert not crowded([0.45, 0.28, 0.07])  # as close across y, but off the pad's lane
     assert not crowded([0.25, 0.40, 0.07])  # in the lane, with room to spare
+
+
+def _two_box_layout(box0_in_bin: bool = False):
+    """Two boxes far from both arms' paths (left-only region); box 0 optionally set in the bin."""
+    scene = SceneConfig(n_boxes=2)
+    lay = sample_layout(np.random.default_rng(1), scene, regions=("left_only", "right_only"))
+    lay.yaw[:] = 0.6
+    if box0_in_bin:
+        bx, by = scene.bin_center
+        lay.pos[0] = [bx, by - 0.15, scene.bin_wall_thickness + lay.size[0, 2] / 2]
+    return lay
+
+
+def _first_skills(res):
+    return res.schedule[0][0].skill, res.schedule[1][0].skill
+
+
+@pytest.mark.parametrize(
+    ("skills", "objs", "started"),
+    [
+        (("bi_rotate", "bi_rotate"), (0, 1), False),  # rule 2: the same skill on different objects
+        (("bi_rotate", "bi_push"), (1, 1), False),  # rule 2: different bimanual skills
+        (("bi_rotate", "bi_rotate"), (1, 1), True),  # agreement: it starts
+    ],
+)
+def test_rule_2_a_bimanual_skill_needs_both_arms_on_the_same_skill_and_object(skills, objs, started):
+    lib = _library({"bi_rotate": 2.0, "bi_push": 2.0})
+    sched = _Script([(tuple(skill_id(s) for s in skills), objs)])
+    ex = Executor(lib, n_objects=2, num_envs=1, time_limit=0.3)
+    res = ex.run(sched, [_two_box_layout()])[0]
+    assert _first_skills(res) == (skills if started else ("wait", "wait"))
+    if started:
+        assert res.schedule[0][0].obj == res.schedule[1][0].obj == 1
+
+
+def test_rule_3_a_skill_on_a_box_already_in_the_bin_becomes_wait():
+    push, rotate, bi_rot = skill_id("push"), skill_id("rotate"), skill_id("bi_rotate")
+    lib = _library({"push": 2.0, "rotate": 2.0, "bi_rotate": 2.0})
+    lay = _two_box_layout(box0_in_bin=True)
+    # left: push box 0 (in the bin) -> wait; right: rotate box 1 (on the table) -> runs
+    ex = Executor(lib, n_objects=2, num_envs=1, time_limit=0.3)
+    res = ex.run(_Script([((push, rotate), (0, 1))]), [lay])[0]
+    assert _first_skills(res) == ("wait", "rotate")
+    # and a bimanual skill on it: both arms wait
+    ex = Executor(lib, n_objects=2, num_envs=1, time_limit=0.3)
+    res = ex.run(_Script([((bi_rot, bi_rot), (0, 0))]), [lay])[0]
+    assert _first_skills(res) == ("wait", "wait")
+
+
+def test_rule_4_a_wait_asks_again_after_wait_s():
+    from tandem.task.executor import WAIT_S
+
+    lib = _library({"push": 1.0})
+    sched = _Script(lambda t: ((0, 0), (0, 0)))
+    ex = Executor(lib, n_objects=1, num_envs=1, time_limit=1.6)
+    res = ex.run(sched, [_far_layout()])[0]
+    times = [t for t, _ in sched.calls]
+    assert times == pytest.approx([0.0, WAIT_S, 2 * WAIT_S, 3 * WAIT_S])
+    assert all(f.tolist() == [True, True] for _, f in sched.calls)
+    # back-to-back waits of one arm merge into one segment
+    assert [(s.skill, s.start, s.end) for s in res.schedule[0]] == [("wait", 0.0, pytest.approx(1.6))]
+
+
+def test_rule_4_a_wait_ends_when_the_other_arms_skill_ends():
+    from tandem.task.executor import WAIT_S
+
+    push = skill_id("push")
+    lib = _library({"push": 0.7})
+    # left pushes (its timeout, 0.7 s, is not a multiple of WAIT_S), right waits
+    sched = _Script(lambda t: ((push, 0), (0, 0)) if t == 0 else ((0, 0), (0, 0)))
+    ex = Executor(lib, n_objects=1, num_envs=1, time_limit=0.9)
+    res = ex.run(sched, [_far_layout()])[0]
+    times = [t for t, _ in sched.calls]
+    assert times[:3] == pytest.approx([0.0, WAIT_S, 0.7])  # the right wait re-plans at 0.5 s, then is cut short
+    assert sched.calls[1][1].tolist() == [False, True] and sched.calls[2][1].tolist() == [True, True]
+    assert res.schedule[0][0].end == pytest.approx(0.7) and res.schedule[1][0].skill == "wait"
+
+
+def test_the_executor_records_decisions_segments_and_low_level_steps():
+    """What demonstrations are made of: each decision's step, history, free arms and labels;
+    each segment's omega; task observations every ``low_level_every`` steps; scheduler resets."""
+    from tandem.task.observation import TASK_OBS_DIM
+
+    push, rotate = skill_id("push"), skill_id("rotate")
+    lib = _library({"push": 0.5, "rotate": 0.5})
+
+    class Recording(_Script):
+        def reset(self, env_ids, layouts):
+            self.resets = (env_ids.tolist(), layouts)
+
+    sched = Recording([((push, rotate), (0, 0))])
+    ex = Executor(lib, n_objects=1, num_envs=1, time_limit=1.0, low_level_every=4)
+    lay = _far_layout()
+    res = ex.run(sched, [lay], record_decisions=True)[0]
+    assert sched.resets == ([0], [lay])
+    first = res.decisions[0]
+    assert set(first) == {"step", "history", "free", "skill", "obj", "omega"} and first["step"] == 0
+    assert first["history"].shape == (10, TASK_OBS_DIM) and first["free"].tolist() == [True, True]
+    assert first["skill"].tolist() == [push, rotate] and first["obj"].tolist() == [0, 0]
+    np.testing.assert_allclose(first["omega"][0], [0.25, 0.0, 0.0, 0.0])  # push: the goal (x, y)
+    # rotate anchors its stay-in-place term at the box's position when it starts
+    np.testing.assert_allclose(first["omega"][1, 1:3], lay.pos[0, :2], atol=1e-3)
+    assert [d["step"] for d in res.decisions] == [0, 10]  # both skills time out at 0.5 s together
+    left, right = res.schedule
+    assert left[0].omega == [0.25, 0.0] and right[0].omega == [0.25]  # the dims each skill reads
+    assert res.low_level.shape == (5, TASK_OBS_DIM)  # steps 0, 4, 8, 12, 16 of 20

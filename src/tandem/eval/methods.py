@@ -6,8 +6,9 @@ schedulers the demos it is trained on. ``tandem eval``, ``tandem reproduce``, th
 bar charts and the report read it, and so do the RL baselines' entries
 (:mod:`tandem.baselines.registry`), which add the trainer and the checkpoint loader.
 
-Hierarchical methods are schedulers run by the executor; ``rl-scratch`` is not hierarchical
-and has its own rollout (a "flat" method: :func:`make_flat`). The RL baselines load
+Hierarchical methods are schedulers run by the executor (``do-nothing``, both arms waiting
+throughout, calibrates CP); ``rl-scratch`` is not hierarchical and has its own rollout (a
+"flat" method: :func:`make_flat`). The RL baselines load
 ``checkpoints/baselines/<name>-<K>obj`` for the task's K objects, or the given checkpoint.
 To add a method: one :func:`register` call (``docs/ARCHITECTURE.md``, *Adding a method*).
 """
@@ -18,12 +19,32 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from tandem.baselines import registry as baselines
 from tandem.config import ConfigError, SceneConfig
 from tandem.expert.planner import Expert, ExpertConfig, Mode
 from tandem.scheduler.configuration import SCHEDULER_DEMOS
 from tandem.scheduler.policy import LearnedScheduler
 from tandem.skills import registry as skills
+from tandem.task.contracts import Decision, DecisionRequest
+
+
+class DoNothing:
+    """Both arms wait at every decision: the floor of Table 1. Its CP is what the stages that
+    hold at an episode's start give every method for free (a box that starts in the shared
+    region, aligned, has 2 of its 3 stages)."""
+
+    def reset(self, env_ids: np.ndarray, layouts: list) -> None:
+        pass
+
+    def decide(self, req: DecisionRequest) -> Decision:
+        n = req.env_ids.size
+        return Decision(
+            skill=np.full((n, 2), skills.wait_id()),
+            obj=np.zeros((n, 2), dtype=np.int64),
+            omega=np.zeros((n, 2, skills.omega_dim())),
+        )
 
 
 @dataclass(frozen=True)
@@ -131,6 +152,7 @@ register(
 )
 register(Method("hrl", _baseline("hrl"), "#b279a2", paper_row="Hierarchical RL", checkpointed=True))
 register(Method("rl-scratch", _baseline("rl-scratch"), "#e45756", paper_row="RL-Scratch", flat=True, checkpointed=True))
+register(Method("do-nothing", lambda scene, seed, checkpoint=None: DoNothing(), "#d9d9d9"))
 register(Method("expert-single-arm", _expert(Mode.SINGLE_ARM), "#c7c7c7", in_table=False))
 
 

@@ -10,8 +10,9 @@ Rules for invalid choices (never a crash):
 1. Only free arms take new choices; entries for a busy arm are ignored.
 2. A bimanual skill starts only when both arms are free and both chose it on the same object;
    otherwise each arm that chose a bimanual skill waits instead.
-3. A skill on an object that is already in the bin, or on an object id that does not exist,
-   or an unknown skill id, becomes ``wait``.
+3. A skill on an object that is already in the bin (``metrics.in_bin``: inside and set down,
+   held or not), or on an object id that does not exist, or an unknown skill id, becomes
+   ``wait``.
 4. ``wait`` brings the arm's pad back to its rest pose above the table (where every skill
    was trained to start; from low down it first rises and backs out sideways, clear of the
    box it worked on) and holds it there, for ``WAIT_S`` or until the other arm's skill
@@ -45,7 +46,7 @@ from tandem.skills import registry, wait
 from tandem.skills.task import LEFT, RIGHT, make_view, mirror_targets
 from tandem.task.contracts import Decision, DecisionRequest, EpisodeResult, Scheduler, Segment
 from tandem.task.library import SkillLibrary
-from tandem.task.metrics import completion_progress, in_bin, object_stage, task_success
+from tandem.task.metrics import completion_progress, episode_duration, in_bin, observed_stage_and_success
 from tandem.task.observation import History, task_observation
 from tandem.task.spec import TaskSpec
 
@@ -150,7 +151,7 @@ class Executor:
         true = self.true_obs = env.observe()
         self.obs = self.perceive(true)
         # [N, K]: the highest stage each object reached so far (frozen once its episode is done).
-        self.max_stage = object_stage(true["box_pos"], true["box_yaw"], true["box_size"], self.scene)
+        self.max_stage, _ = observed_stage_and_success(true, self.scene)
         self.start_stage = self.max_stage.copy()
         self.history = History(n, self.window)
         self.history.reset(ids, task_observation(self.obs, self.skill, self.scene))
@@ -190,8 +191,9 @@ class Executor:
         self.success_time[ids] = np.nan
         self.physics_error[ids] = False
         self.fault[ids] = False
-        obs = self.obs = env.observe()
-        stage = object_stage(obs["box_pos"][ids], obs["box_yaw"][ids], obs["box_size"][ids], self.scene)
+        true = self.true_obs = env.observe()
+        obs = self.obs = self.perceive(true)
+        stage, _ = observed_stage_and_success(_subset(true, ids), self.scene)
         self.max_stage[ids] = stage
         self.start_stage[ids] = stage
         self.history.reset(ids, task_observation(_subset(obs, ids), self.skill[ids], self.scene))
@@ -252,9 +254,9 @@ class Executor:
             for e in np.flatnonzero(~self.done):
                 self.low[e].append(flat[e])
         self._end_skills(obs, step + 1, self.segments, self.done)
-        stage = object_stage(true["box_pos"], true["box_yaw"], true["box_size"], self.scene)
+        stage, success = observed_stage_and_success(true, self.scene)
         self.max_stage = np.where(self.done[:, None], self.max_stage, np.maximum(self.max_stage, stage))
-        now_ok = task_success(true["box_pos"], true["box_linvel"], true["box_size"], self.scene) & ~self.done
+        now_ok = success & ~self.done
         self.success |= now_ok
         self.success_time[now_ok] = (step + 1) * dt
         if now_ok.any():
@@ -266,7 +268,7 @@ class Executor:
         """Close the episodes still running at the time limit; one result per env."""
         self._close_all(np.flatnonzero(~self.done), self.time_limit, self.segments, "unfinished")
         cp = completion_progress(self.max_stage)
-        ed = np.where(self.success, self.success_time, self.time_limit)
+        ed = episode_duration(self.success_time, self.time_limit)
         return [
             EpisodeResult(
                 success=bool(self.success[e]),
