@@ -28,7 +28,7 @@ CASES = [
     (["gen-demos", "--objects", "0"], ["--objects = 0", "1 or 2"]),
     (["bench", "--env.physics.cone", "foo"], ["'foo'", "elliptic, pyramidal"]),
     (["bench", "--env.num-envs", "0"], ["num_envs", "= 0", ">= 1"]),
-    (["train-baseline", "nope"], ["'nope'", "rl-scratch, hrl"]),
+    (["train-baseline", "nope"], ["'nope'", "hrl, rl-scratch"]),
     (["train-baseline", "hrl", "--objects", "3"], ["--objects = 3", "1 or 2"]),
     (["reproduce", "--methods", "nope"], ["'nope'", "expert"]),
     (["demo", "--camera", "side"], ["'side'", "front, top"]),
@@ -73,4 +73,4 @@ def test_the_installed_command_prints_no_traceback():
         [sys.executable, "-m", "tandem.cli", "eval", "--objects", "3"], capture_output=True, text=True, timeout=120
     )
     assert r.returncode == 2 and r.stdout == ""
-    assert r.stderr.strip() == "error: --objects = 3 is invalid: accepted 1 or 2"
+    assert r.stderr.strip() == "error: --objects = 3 is invalid: accepted 1 or 2 (objects in the bin task)"

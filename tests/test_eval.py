@@ -9,11 +9,15 @@ import torch
 from tandem.config import SceneConfig
 from tandem.eval.methods import make_scheduler
 from tandem.eval.run import EvalArgs, evaluate, summarise
-from tandem.task.executor import DecisionRequest
+from tandem.skills import registry as _skills
+from tandem.task.contracts import DecisionRequest
 from tandem.task.layouts import task_layouts
-from tandem.task.library import BIMANUAL, SKILLS, WAIT, SkillLibrary, skill_id
+from tandem.task.library import SkillLibrary
 from tandem.task.metrics import completion_progress, object_stage
-from tandem.task.observation import ARM_DIM, TASK_OBS_DIM
+from tandem.task.observation import ARM_DIM, task_obs_dim
+
+BIMANUAL, SKILLS, WAIT, skill_id = _skills.bimanual_mask(), _skills.skills(), _skills.wait_id(), _skills.skill_id
+TASK_OBS_DIM = task_obs_dim()
 
 ROOT = Path(__file__).resolve().parents[1]
 PUSH, ROTATE, BI_ROTATE = skill_id("push"), skill_id("rotate"), skill_id("bi_rotate")
@@ -38,13 +42,13 @@ def test_summarise_gives_the_mean_and_the_population_std_over_seeds():
         {"seed": 1, "sr": 0.5, "cp": 0.75, "ed": 7.0},
         {"seed": 2, "sr": 0.0, "cp": 0.5, "ed": 10.0},
     ]
-    r = summarise(EvalArgs(method="x", objects=1, episodes=2, seeds=3), per_seed)
+    r = summarise(EvalArgs(method="do-nothing", objects=1, episodes=2, seeds=3), per_seed)
     # sr: mean 0.5; deviations 0.5, 0, -0.5: population variance 0.5 / 3
     assert r["sr"] == {"mean": pytest.approx(0.5), "std": pytest.approx(np.sqrt(0.5 / 3))}
     assert r["cp"] == {"mean": pytest.approx(0.75), "std": pytest.approx(np.sqrt(0.125 / 3))}
     assert r["ed"] == {"mean": pytest.approx(7.0), "std": pytest.approx(np.sqrt(18 / 3))}
     assert r["std"] == "population"
-    assert r["per_seed"] == per_seed and (r["method"], r["objects"], r["episodes"], r["seeds"]) == ("x", 1, 2, 3)
+    assert r["per_seed"] == per_seed and (r["method"], r["objects"], r["episodes"], r["seeds"]) == ("do-nothing", 1, 2, 3)
 
 
 def test_eval_averages_episodes_per_seed_then_seeds(tmp_path):
@@ -142,12 +146,12 @@ def test_single_arm_never_chooses_a_bimanual_skill():
 
 # ------------------------------------------------------------------------------ evaluate's wiring
 def test_eval_refuses_a_task_it_does_not_have():
-    with pytest.raises(ValueError, match=r"--objects 3: accepted 1 or 2"):
+    with pytest.raises(ValueError, match=r"--objects = 3 is invalid: accepted 1 or 2"):
         evaluate(EvalArgs(method="do-nothing", objects=3), library=LIB, progress=False)
 
 
 def _result(cp, ed, success=False):
-    from tandem.task.executor import EpisodeResult, Segment
+    from tandem.task.contracts import EpisodeResult, Segment
 
     return EpisodeResult(success, cp, ed, [[Segment("wait", 0, [], 0.0, ed, "unfinished")], []])
 
@@ -169,10 +173,10 @@ def test_eval_gives_each_seed_its_layouts_seed_and_batches(monkeypatch, tmp_path
             calls.append(("flat", self.scene.n_boxes, self.n, self.seed, [lay.pos.tolist() for lay in layouts]))
             return [_result(0.1 * len(calls), 5.0 + i, success=i == 0) for i in range(self.n)]
 
-    monkeypatch.setattr(run, "is_flat", lambda name: name == "flat")
-    monkeypatch.setattr(run, "make_flat", lambda name, scene, n, seed, checkpoint: FlatRunner(scene, n, seed))
+    monkeypatch.setattr(run, "is_flat", lambda name: name == "rl-scratch")
+    monkeypatch.setattr(run, "make_flat", lambda name, scene, n, seed, checkpoint, **kw: FlatRunner(scene, n, seed))
     out, rec = tmp_path / "m.json", tmp_path / "r.jsonl"
-    args = EvalArgs(method="flat", objects=2, episodes=5, seeds=2, num_envs=3, json=str(out), records=str(rec))
+    args = EvalArgs(method="rl-scratch", objects=2, episodes=5, seeds=2, num_envs=3, json=str(out), records=str(rec))
     r = evaluate(args, progress=False)
     scene = SceneConfig(n_boxes=2)
     for (kind, k, n, seed, pos), (s, start, count) in zip(
@@ -186,6 +190,7 @@ def test_eval_gives_each_seed_its_layouts_seed_and_batches(monkeypatch, tmp_path
         "sr": pytest.approx(0.4),
         "cp": pytest.approx(0.14),
         "ed": pytest.approx(5.8),
+        "faults": 0,
     }
     assert r["per_seed"][1]["cp"] == pytest.approx(0.34)
     assert json.loads(out.read_text()) == r
@@ -234,4 +239,4 @@ def test_eval_writes_a_video_and_a_schedule_chart_of_each_seeds_first_episode(mo
     steps = 200  # 10 s at 20 Hz: one frame per policy step of the first batch only
     assert frames_of == [(tmp_path / "do-nothing_obj1_seed0.mp4", steps, 20)]
     assert [c[0] for c in charts] == [tmp_path / "do-nothing_obj1_seed0.png"]
-    assert charts[0][1] == "do-nothing, 1 object(s), seed 0: failure, 10.0 s"
+    assert charts[0][1] == "do-nothing, 1 object(s) (default layouts), seed 0: failure, 10.0 s"

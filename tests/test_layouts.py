@@ -13,7 +13,7 @@ import pytest
 from tandem.cli import main
 from tandem.config import ConfigError, EnvConfig, SceneConfig
 from tandem.data.demos import DatasetError, DemoDataset
-from tandem.task.executor import EpisodeResult
+from tandem.task.contracts import EpisodeResult
 from tandem.task.layouts import LAYOUTS, SPLIT_SEEDS, resolve_layouts, task_layout, task_layouts
 
 ONE, TWO = SceneConfig(n_boxes=1), SceneConfig(n_boxes=2)
@@ -82,10 +82,11 @@ def test_unknown_or_mismatched_layouts_are_refused_with_the_accepted_names():
 
 
 @pytest.mark.parametrize("cmd", ["eval", "gen-demos"])
-def test_cli_gives_a_one_line_error_for_bad_layouts(cmd):
+def test_cli_gives_a_one_line_error_for_bad_layouts(cmd, capsys):
     with pytest.raises(SystemExit) as e:
         main([cmd, "--objects", "2", "--layouts", "diagonal"])
-    msg = str(e.value.code)
+    msg = capsys.readouterr().err.strip()
+    assert e.value.code in (1, 2)
     assert "\n" not in msg and msg.startswith("error: --layouts 'diagonal'") and "accepted mixed, sides" in msg
 
 

@@ -15,8 +15,10 @@ import pytest
 
 from tandem.config import SceneConfig
 from tandem.envs.layout import Layout
-from tandem.task.executor import Decision, Executor
-from tandem.task.library import OMEGA_DIM, SkillLibrary, skill_id
+from tandem.skills import registry as _skills
+from tandem.task.contracts import Decision
+from tandem.task.executor import Executor
+from tandem.task.library import SkillLibrary
 from tandem.task.metrics import (
     ALIGN_TOL,
     completion_progress,
@@ -24,6 +26,8 @@ from tandem.task.metrics import (
     observed_stage_and_success,
     placed_in_bin,
 )
+
+OMEGA_DIM, skill_id = _skills.omega_dim(), _skills.skill_id
 
 ROOT = Path(__file__).resolve().parents[1] / "checkpoints" / "skills"
 WAIT, BI_ROTATE, BI_PICK = skill_id("wait"), skill_id("bi_rotate"), skill_id("bi_pick_place")

@@ -15,9 +15,13 @@ from tandem.envs.layout import sample_layout
 from tandem.envs.perturb import ObservationNoise, PerturbConfig
 from tandem.envs.scripted import sweep_targets
 from tandem.eval.run import EvalArgs, evaluate
-from tandem.task.executor import Decision, Executor
+from tandem.skills import registry as _skills
+from tandem.task.contracts import Decision
+from tandem.task.executor import Executor
 from tandem.task.layouts import task_layouts
-from tandem.task.library import OMEGA_DIM, WAIT, SkillLibrary
+from tandem.task.library import SkillLibrary
+
+OMEGA_DIM, WAIT = _skills.omega_dim(), _skills.wait_id()
 
 
 class _Zero:

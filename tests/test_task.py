@@ -426,7 +426,9 @@ def test_rule_4_a_wait_ends_when_the_other_arms_skill_ends():
 def test_the_executor_records_decisions_segments_and_low_level_steps():
     """What demonstrations are made of: each decision's step, history, free arms and labels;
     each segment's omega; task observations every ``low_level_every`` steps; scheduler resets."""
-    from tandem.task.observation import TASK_OBS_DIM
+    from tandem.task.observation import task_obs_dim
+
+    TASK_OBS_DIM = task_obs_dim()
 
     push, rotate = skill_id("push"), skill_id("rotate")
     lib = _library({"push": 0.5, "rotate": 0.5})

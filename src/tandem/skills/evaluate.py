@@ -52,6 +52,12 @@ class EvalSkillArgs:
     """Evaluate on the skill's neighbour variant (True) or the one-box task (False); default:
     as the checkpoint was trained (its config.json)."""
 
+    def __post_init__(self) -> None:
+        check_arg(self.name in registry.names(), "name", self.name, ", ".join(registry.names()))
+        check_arg(self.arm in ("left", "right", "both"), "--arm", self.arm, "left, right, both")
+        for flag, v in (("--episodes", self.episodes), ("--num-envs", self.num_envs)):
+            check_arg(v >= 1, flag, v, ">= 1")
+
 
 def trained_with_neighbour(ckpt: Path) -> bool:
     """Whether the checkpoint's config.json says it was trained with a neighbour."""
@@ -60,12 +66,6 @@ def trained_with_neighbour(ckpt: Path) -> bool:
     except (OSError, json.JSONDecodeError):
         return False  # the policy loader names what is wrong with the checkpoint
     return bool(((cfg.get("skill_config") or {}).get("neighbour") or {}).get("enabled", False))
-
-    def __post_init__(self) -> None:
-        check_arg(self.name in registry.names(), "name", self.name, ", ".join(registry.names()))
-        check_arg(self.arm in ("left", "right", "both"), "--arm", self.arm, "left, right, both")
-        for flag, v in (("--episodes", self.episodes), ("--num-envs", self.num_envs)):
-            check_arg(v >= 1, flag, v, ">= 1")
 
 
 def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:

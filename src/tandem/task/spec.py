@@ -21,7 +21,8 @@ trained with; fixed (not the task's own limit) so one model reads one- and two-o
 def check_objects(n_objects: int, name: str = "objects") -> int:
     """``n_objects`` if the scene can hold that many boxes; a ConfigError naming ``name`` if not."""
     if not isinstance(n_objects, int) or isinstance(n_objects, bool) or not 1 <= n_objects <= MAX_BOXES:
-        raise ConfigError(f"{name} = {n_objects!r} is invalid: accepted 1 to {MAX_BOXES} (objects in the bin task)")
+        accepted = " or ".join(map(str, range(1, MAX_BOXES + 1))) if MAX_BOXES <= 3 else f"1 to {MAX_BOXES}"
+        raise ConfigError(f"{name} = {n_objects!r} is invalid: accepted {accepted} (objects in the bin task)")
     return n_objects
 
 
