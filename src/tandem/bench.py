@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from tqdm import tqdm
 
-from tandem.config import EnvConfig, atomic_write_text
+from tandem.config import EnvConfig, PPOConfig, atomic_write_text
 from tandem.envs.batched import BimanualEnv
 from tandem.envs.scripted import sweep_targets
 
@@ -32,12 +32,30 @@ class BenchArgs:
     per env in batches of ``env.num_envs``) on observation histories of real layouts."""
     decisions: int = 300
     """Timed decisions for --scheduler."""
+    train: str | None = None
+    """Instead: PPO training throughput of this skill (see :mod:`tandem.bench_train`): env-only
+    steps/s with the policy's forward pass, PPO's env-steps/s with updates, their ratio, and
+    where the time goes. The skill's own config is used (the env.* flags do not apply)."""
+    rollouts: int = 20
+    """Timed PPO rollouts for --train (as many env-only rollouts interleaved with them)."""
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    """PPO settings for --train (as in `tandem train-skill`)."""
+    start_bank: str | None = None
+    """For --train bi_pick_place: start this share of episodes from recorded task states, as
+    `tandem train-skill --start-bank` does."""
 
 
 def run_bench(args: BenchArgs, progress: bool = True) -> dict:
     """Run the benchmark; returns the metrics dict (also written to ``args.json``)."""
     if args.scheduler:
         return _bench_scheduler(args, progress)
+    if args.train:
+        from tandem.bench_train import bench_train
+
+        result = bench_train(args.train, args.ppo, args.rollouts, seed=args.seed, start_bank=args.start_bank)
+        if args.json:
+            atomic_write_text(args.json, json.dumps(result, indent=2) + "\n")
+        return result
     env = BimanualEnv(args.env, seed=args.seed)
     env.reset()
     for i in range(args.warmup):

@@ -95,6 +95,12 @@ def _bench(cmd) -> None:
     if cmd.scheduler:
         print(f"{r['ms_per_decision_one_env']:.2f} ms per decision (one env)")
         return
+    if cmd.train:
+        print(
+            f"env-only steps/s {r['env_steps_per_s']:.0f}   PPO env-steps/s {r['train_steps_per_s']:.0f}   "
+            f"ratio {r['ratio']:.2f}   (load {r['load_avg_1_5_15_before'][0]:.2f}, {r['cpu_cores']} x {r['cpu_model']})"
+        )
+        return
     print(
         f"env-policy-steps/s {r['env_policy_steps_per_s']:.0f}   raw mj_step/s "
         f"{r['physics_steps_per_s']:.0f}   ratio {r['ratio']:.2f}"

@@ -333,6 +333,26 @@ class PPOConfig:
     min_steps: int = 1_000_000
     """No early stop before this many env steps."""
     seed: int = 0
+    lr_schedule: str = "constant"
+    """"constant" (``learning_rate`` throughout) or "adaptive": after each update the rate is
+    divided by 1.5 if the update's mean approximate KL exceeded 2 x ``target_kl`` and multiplied
+    by 1.5 if it stayed under half of it, within [1e-5, 1e-2] (``learning_rate`` is the start)."""
+    target_kl: float = 0.01
+    """The KL the adaptive schedule steers to."""
+    update_threads: int = 1
+    """torch threads for gradient updates (rollouts use 1: MuJoCo's batch has the cores then)."""
+
+    def __post_init__(self) -> None:
+        _check(self.lr_schedule in PPO_LR_SCHEDULES, "ppo.lr_schedule", self.lr_schedule, str(PPO_LR_SCHEDULES))
+        _check(self.target_kl > 0, "ppo.target_kl", self.target_kl, "> 0")
+        _check(self.update_threads >= 1, "ppo.update_threads", self.update_threads, ">= 1")
+        _check(self.n_steps >= 1, "ppo.n_steps", self.n_steps, ">= 1")
+        _check(self.batch_size >= 1, "ppo.batch_size", self.batch_size, ">= 1")
+        _check(self.n_epochs >= 1, "ppo.n_epochs", self.n_epochs, ">= 1")
+        _check(self.learning_rate > 0, "ppo.learning_rate", self.learning_rate, "> 0")
+
+
+PPO_LR_SCHEDULES = ("constant", "adaptive")
 
 
 def _divides(a: float, b: float) -> bool:

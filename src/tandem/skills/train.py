@@ -138,12 +138,70 @@ def export_policy(model: PPO, venv: VecNormalize, run_dir: Path) -> None:
     )
 
 
+LR_BOUNDS = (1e-5, 1e-2)
+"""The adaptive learning rate stays within these."""
+
+
+class AdaptiveLR:
+    """A learning rate steered by each update's KL (``PPOConfig.lr_schedule = "adaptive"``).
+
+    SB3 calls it like a schedule (with its progress, which it ignores) before each update;
+    :meth:`update` moves it after each. Its state pickles with the model, so --resume goes on
+    from the rate it had.
+    """
+
+    def __init__(self, start: float, target_kl: float, bounds: tuple[float, float] = LR_BOUNDS):
+        self.lr, self.target_kl, self.bounds = float(start), float(target_kl), bounds
+
+    def __call__(self, progress_remaining: float) -> float:
+        return self.lr
+
+    def update(self, kl: float) -> None:
+        """Divide by 1.5 after a mean approximate KL above 2 x target, multiply below half of it."""
+        if kl > 2.0 * self.target_kl:
+            self.lr = max(self.bounds[0], self.lr / 1.5)
+        elif kl < 0.5 * self.target_kl:
+            self.lr = min(self.bounds[1], self.lr * 1.5)
+
+    def __repr__(self) -> str:
+        return f"AdaptiveLR(lr={self.lr:.3g}, target_kl={self.target_kl})"
+
+
+class TandemPPO(PPO):
+    """stable-baselines3 PPO with gradient updates on ``update_threads`` torch threads (rollouts
+    keep one) and the adaptive learning rate. Loads checkpoints written by plain ``PPO``."""
+
+    def __init__(self, *args, update_threads: int = 1, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.update_threads = update_threads
+
+    def train(self) -> None:
+        before = torch.get_num_threads()
+        torch.set_num_threads(getattr(self, "update_threads", 1))
+        try:
+            super().train()
+        finally:
+            torch.set_num_threads(before)
+        if isinstance(self.learning_rate, AdaptiveLR):
+            kl = self.logger.name_to_value.get("train/approx_kl")
+            if kl is not None and np.isfinite(kl):
+                self.learning_rate.update(float(kl))
+            self.logger.record("train/adaptive_lr", self.learning_rate.lr)
+
+
+def learning_rate(ppo: PPOConfig):
+    """The SB3 ``learning_rate`` argument: a float, or an :class:`AdaptiveLR`."""
+    if ppo.lr_schedule == "adaptive":
+        return AdaptiveLR(ppo.learning_rate, ppo.target_kl)
+    return ppo.learning_rate
+
+
 def ppo_kwargs(ppo: PPOConfig) -> dict:
     """The SB3 ``PPO`` arguments every tandem PPO run takes from its config."""
     return {
         "batch_size": ppo.batch_size,
         "n_epochs": ppo.n_epochs,
-        "learning_rate": ppo.learning_rate,
+        "learning_rate": learning_rate(ppo),
         "gamma": ppo.gamma,
         "gae_lambda": ppo.gae_lambda,
         "clip_range": ppo.clip_range,
@@ -154,42 +212,62 @@ def ppo_kwargs(ppo: PPOConfig) -> dict:
     }
 
 
+def build(task, ppo: PPOConfig, run_dir: str | Path | None = None, resume: bool = False):
+    """The PPO model and its normalising env on ``task`` (fresh, or loaded from
+    ``run_dir/resume`` with ``resume``); what :func:`train` runs and ``tandem bench --train`` times."""
+    torch.set_num_threads(1)
+    base = SB3VecEnv(task, info_keys=INFO_KEYS)
+    resume_dir = Path(run_dir) / "resume" if run_dir is not None else None
+    if resume and resume_dir is not None and (resume_dir / "model.zip").exists():
+        venv = VecNormalize.load(str(resume_dir / "vecnormalize.pkl"), base)
+        model = TandemPPO.load(str(resume_dir / "model.zip"), env=venv, device="cpu")
+        model.update_threads = ppo.update_threads  # a property of this machine, not of the run
+        return model, venv
+    if resume:
+        print(f"no checkpoint at {resume_dir / 'model.zip' if resume_dir else None}: starting fresh")
+    venv = VecNormalize(base, norm_obs=True, norm_reward=True, gamma=ppo.gamma, clip_obs=10.0)
+    model = TandemPPO(
+        "MlpPolicy",
+        venv,
+        n_steps=ppo.n_steps,
+        policy_kwargs={
+            "net_arch": list(ppo.net_arch),
+            "log_std_init": ppo.log_std_init,
+            # SB3's Adam eps for PPO; the fused kernel does the same update in one pass.
+            "optimizer_kwargs": {"eps": 1e-5, "fused": True},
+        },
+        update_threads=ppo.update_threads,
+        **ppo_kwargs(ppo),
+    )
+    return model, venv
+
+
+def checkpoint(model: TandemPPO, venv: VecNormalize, run_dir: Path) -> None:
+    """Write the resume files (model, normalisation) and the exported policy, atomically."""
+    tmp = run_dir / "resume" / ".model.tmp.zip"
+    model.save(str(tmp))
+    os.replace(tmp, run_dir / "resume" / "model.zip")
+    tmpn = run_dir / "resume" / ".vecnormalize.tmp.pkl"
+    venv.save(str(tmpn))
+    os.replace(tmpn, run_dir / "resume" / "vecnormalize.pkl")
+    export_policy(model, venv, run_dir)
+
+
 def train(task, ppo: PPOConfig, run_dir: str | Path, resume: bool = False, config_dict: dict | None = None):
     """Train PPO on ``task`` (a VecTask) into ``run_dir``; returns the model."""
     run_dir = Path(run_dir)
     (run_dir / "resume").mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(1)
-    base = SB3VecEnv(task, info_keys=INFO_KEYS)
-    model_path = run_dir / "resume" / "model.zip"
-    norm_path = run_dir / "resume" / "vecnormalize.pkl"
-    if resume and model_path.exists():
-        venv = VecNormalize.load(str(norm_path), base)
-        model = PPO.load(str(model_path), env=venv, device="cpu")
+    resuming = resume and (run_dir / "resume" / "model.zip").exists()
+    model, venv = build(task, ppo, run_dir, resume)
+    if resuming:
         _truncate_log(run_dir / "progress.csv", model.num_timesteps)
     else:
-        if resume:
-            print(f"no checkpoint at {model_path}: starting fresh")
-        venv = VecNormalize(base, norm_obs=True, norm_reward=True, gamma=ppo.gamma, clip_obs=10.0)
-        model = PPO(
-            "MlpPolicy",
-            venv,
-            n_steps=ppo.n_steps,
-            policy_kwargs={"net_arch": list(ppo.net_arch), "log_std_init": ppo.log_std_init},
-            **ppo_kwargs(ppo),
-        )
-        for stale in ("progress.csv",):
-            (run_dir / stale).unlink(missing_ok=True)
+        (run_dir / "progress.csv").unlink(missing_ok=True)
     if config_dict is not None:
         atomic_write_text(run_dir / "config.json", json.dumps(config_dict, indent=2, default=str) + "\n")
 
     def save() -> None:
-        tmp = run_dir / "resume" / ".model.tmp.zip"
-        model.save(str(tmp))
-        os.replace(tmp, model_path)
-        tmpn = run_dir / "resume" / ".vecnormalize.tmp.pkl"
-        venv.save(str(tmpn))
-        os.replace(tmpn, norm_path)
-        export_policy(model, venv, run_dir)
+        checkpoint(model, venv, run_dir)
 
     remaining = max(0, ppo.total_steps - model.num_timesteps)
     cb = _Progress(
