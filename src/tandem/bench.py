@@ -35,7 +35,8 @@ class BenchArgs:
     train: str | None = None
     """Instead: PPO training throughput of this skill (see :mod:`tandem.bench_train`): env-only
     steps/s with the policy's forward pass, PPO's env-steps/s with updates, their ratio, and
-    where the time goes. The skill's own config is used (the env.* flags do not apply)."""
+    where the time goes. The skill's own config is used with ``env.num_envs`` envs (128, as
+    `tandem train-skill`; the other env.* flags do not apply)."""
     rollouts: int = 20
     """Timed PPO rollouts for --train (as many env-only rollouts interleaved with them)."""
     ppo: PPOConfig = field(default_factory=PPOConfig)
@@ -52,7 +53,9 @@ def run_bench(args: BenchArgs, progress: bool = True) -> dict:
     if args.train:
         from tandem.bench_train import bench_train
 
-        result = bench_train(args.train, args.ppo, args.rollouts, seed=args.seed, start_bank=args.start_bank)
+        result = bench_train(
+            args.train, args.ppo, args.rollouts, seed=args.seed, start_bank=args.start_bank, num_envs=args.env.num_envs
+        )
         if args.json:
             atomic_write_text(args.json, json.dumps(result, indent=2) + "\n")
         return result

@@ -23,6 +23,7 @@ checkpoints, SB3's episode-info buffer) and the rest (SB3's rollout loop).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import tempfile
@@ -50,50 +51,51 @@ PARTS_TRAIN = PARTS_ENV + (
 
 
 class _Timers:
-    """Exclusive wall time per (phase, part) of wrapped bound methods."""
+    """Exclusive wall and process-CPU time per (phase, part) of wrapped bound methods."""
 
     def __init__(self) -> None:
         self.phase = "train"
         self.seconds: dict[tuple[str, str], float] = defaultdict(float)
+        self.cpu: dict[tuple[str, str], float] = defaultdict(float)
         self.calls: dict[tuple[str, str], int] = defaultdict(int)
-        self._stack: list[float] = []
+        self._stack: list[list[float]] = []
         self._wrapped: list[tuple[object, str]] = []
 
     def wrap(self, obj: object, attr: str, part: str) -> None:
         fn = getattr(obj, attr)
 
         def timed(*args, **kwargs):
-            self._stack.append(0.0)
-            t0 = time.perf_counter()
+            self._stack.append([0.0, 0.0])
+            t0, c0 = time.perf_counter(), time.process_time()
             try:
                 return fn(*args, **kwargs)
             finally:
-                dt = time.perf_counter() - t0
+                dt, dc = time.perf_counter() - t0, time.process_time() - c0
                 inner = self._stack.pop()
                 key = (self.phase, part)
-                self.seconds[key] += dt - inner
+                self.seconds[key] += dt - inner[0]
+                self.cpu[key] += dc - inner[1]
                 self.calls[key] += 1
                 if self._stack:
-                    self._stack[-1] += dt
+                    self._stack[-1][0] += dt
+                    self._stack[-1][1] += dc
 
         setattr(obj, attr, timed)
         self._wrapped.append((obj, attr))
 
-    def unwrap(self, obj: object) -> list[tuple[str, object]]:
-        """Remove the wrappers set on ``obj`` (e.g. before pickling it); returns them for :meth:`rewrap`."""
-        out = []
-        for o, attr in self._wrapped:
-            if o is obj and attr in vars(o):
-                out.append((attr, vars(o).pop(attr)))
-        return out
-
-    @staticmethod
-    def rewrap(obj: object, saved: list[tuple[str, object]]) -> None:
-        for attr, fn in saved:
-            setattr(obj, attr, fn)
+    @contextlib.contextmanager
+    def suspended(self):
+        """Without the wrappers (e.g. while the model and normaliser pickle themselves)."""
+        saved = [(o, a, vars(o).pop(a)) for o, a in self._wrapped if a in vars(o)]
+        try:
+            yield
+        finally:
+            for o, a, fn in saved:
+                setattr(o, a, fn)
 
     def reset(self) -> None:
         self.seconds.clear()
+        self.cpu.clear()
         self.calls.clear()
 
 
@@ -114,25 +116,24 @@ class _Interleave(BaseCallback):
         self.probe, self.venv, self.timers, self.steps = probe, venv, timers, steps
         self.obs = probe.reset()
         self.seconds: list[float] = []
-        self.active = True
+        self.cpu_seconds: list[float] = []
 
-    def run(self, steps: int) -> float:
-        """Step the probe; returns the wall time."""
+    def run(self, steps: int) -> None:
+        """Step the probe; records the wall and process-CPU time."""
         policy = self.model.policy
         self.timers.phase = "env"
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for _ in range(steps):
             with torch.no_grad():
                 obs = obs_as_tensor(self.venv.normalize_obs(self.obs), "cpu")
                 actions, _, _ = policy(obs)
             self.obs, *_ = self.probe.step(np.clip(actions.numpy(), -1.0, 1.0))
-        dt = time.perf_counter() - t0
+        self.seconds.append(time.perf_counter() - t0)
+        self.cpu_seconds.append(time.process_time() - c0)
         self.timers.phase = "train"
-        return dt
 
     def _on_rollout_start(self) -> None:
-        if self.active:
-            self.seconds.append(self.run(self.steps))
+        self.run(self.steps)
 
     def _on_step(self) -> bool:
         return True
@@ -195,11 +196,8 @@ def bench_train(
         (run_dir / "resume").mkdir()
 
         def save() -> None:
-            saved = timers.unwrap(model)  # the model pickles its attributes
-            try:
+            with timers.suspended():  # the model and the normaliser pickle their attributes
                 checkpoint(model, venv, run_dir)
-            finally:
-                timers.rewrap(model, saved)
 
         total_steps = per_rollout * (rollouts + 1)
         log = _Progress(run_dir, total_steps, ppo.checkpoint_every, cfg.env.policy_hz, save, 2.0, 0)
@@ -209,27 +207,26 @@ def bench_train(
         # Warm-up (untimed): one PPO rollout and update, and env-only steps, compile and fill caches.
         model.learn(per_rollout, callback=CallbackList([inter]), reset_num_timesteps=True, progress_bar=False)
         inter.seconds.clear()
+        inter.cpu_seconds.clear()
         timers.reset()
         load_before = os.getloadavg()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         model.learn(
             per_rollout * rollouts, callback=CallbackList([log, inter]), reset_num_timesteps=False, progress_bar=False
         )
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         load_after = os.getloadavg()
-    env_wall = float(np.sum(inter.seconds))
-    train_wall = wall - env_wall
+    env_wall, env_cpu = float(np.sum(inter.seconds)), float(np.sum(inter.cpu_seconds))
+    train_wall, train_cpu = wall - env_wall, cpu - env_cpu
     steps = per_rollout * rollouts
-    env_rate = per_rollout * len(inter.seconds) / env_wall
+    env_rate = steps / env_wall
     train_rate = steps / train_wall
 
-    def parts(phase: str, names: tuple[str, ...], total: float, n: int) -> dict:
-        out = {p: timers.seconds.get((phase, p), 0.0) for p in names}
+    def parts(table: dict, phase: str, names: tuple[str, ...], total: float) -> dict:
+        out = {p: table.get((phase, p), 0.0) for p in names}
         out["other"] = total - sum(out.values())
-        return {p: 1e6 * s / n for p, s in out.items()}
+        return {p: 1e6 * s / steps for p, s in out.items()}
 
-    env_parts = parts("env", PARTS_ENV, env_wall, per_rollout * len(inter.seconds))
-    train_parts = parts("train", PARTS_TRAIN, train_wall, steps)
     updates = timers.calls.get(("train", "gradient_updates"), 0)
     minibatches = ppo.n_epochs * -(-per_rollout // ppo.batch_size)
     return {
@@ -237,14 +234,24 @@ def bench_train(
         "env_steps_per_s": env_rate,
         "train_steps_per_s": train_rate,
         "ratio": train_rate / env_rate,
-        "ms_per_1k_steps": {"env_only": env_parts, "train": train_parts},
-        "ms_per_1k_steps_total": {"env_only": 1e3 / env_rate * 1e3, "train": 1e3 / train_rate * 1e3},
+        "ms_per_1k_steps": {
+            "env_only": parts(timers.seconds, "env", PARTS_ENV, env_wall),
+            "train": parts(timers.seconds, "train", PARTS_TRAIN, train_wall),
+        },
+        "ms_per_1k_steps_total": {"env_only": 1e6 * env_wall / steps, "train": 1e6 * train_wall / steps},
+        "cpu_ms_per_1k_steps": {
+            "env_only": parts(timers.cpu, "env", PARTS_ENV, env_cpu),
+            "train": parts(timers.cpu, "train", PARTS_TRAIN, train_cpu),
+        },
+        "cpu_ms_per_1k_steps_total": {"env_only": 1e6 * env_cpu / steps, "train": 1e6 * train_cpu / steps},
+        "ratio_cpu": env_cpu / train_cpu,
         "gradient_update_s_per_rollout": timers.seconds.get(("train", "gradient_updates"), 0.0) / max(updates, 1),
         "minibatches_per_rollout": minibatches,
         "rollouts": rollouts,
         "steps_per_rollout": per_rollout,
         "num_envs": n_envs,
         "per_rollout_env_only_s": inter.seconds,
+        "wall_s": wall,
         "mujoco_threads": task.env.backend.nthread,
         "torch_threads": torch.get_num_threads(),
         "torch_interop_threads": torch.get_num_interop_threads(),

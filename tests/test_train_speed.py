@@ -1,0 +1,96 @@
+"""Training throughput: `tandem bench --train`, the PPO subclass's threads and adaptive rate."""
+
+import json
+
+import pytest
+import torch
+
+from tandem.config import ConfigError, PPOConfig
+
+TINY = {"n_steps": 8, "batch_size": 16, "n_epochs": 1, "net_arch": (16,), "checkpoint_every": 1}
+
+
+def test_bench_train_reports_rates_ratio_and_parts(tmp_path):
+    from tandem.bench import BenchArgs, run_bench
+    from tandem.bench_train import PARTS_ENV, PARTS_TRAIN
+    from tandem.config import EnvConfig
+
+    out = tmp_path / "bench.json"
+    args = BenchArgs(env=EnvConfig(num_envs=4), train="push", rollouts=2, ppo=PPOConfig(**TINY), json=str(out))
+    r = run_bench(args, progress=False)
+    assert json.loads(out.read_text())["ratio"] == pytest.approx(r["ratio"])
+    assert r["env_steps_per_s"] > 0 and r["train_steps_per_s"] > 0
+    assert r["ratio"] == pytest.approx(r["train_steps_per_s"] / r["env_steps_per_s"])
+    assert r["steps_per_rollout"] == 32 and len(r["per_rollout_env_only_s"]) == 2
+    assert r["cpu_cores"] >= 1 and r["cpu_model"]
+    for table in ("ms_per_1k_steps", "cpu_ms_per_1k_steps"):
+        env, train = r[table]["env_only"], r[table]["train"]
+        assert set(env) == {*PARTS_ENV, "other"} and set(train) == {*PARTS_TRAIN, "other"}
+        # The parts add up to the whole, and each timed part took time.
+        assert sum(env.values()) == pytest.approx(r[f"{table}_total"]["env_only"])
+        assert sum(train.values()) == pytest.approx(r[f"{table}_total"]["train"])
+    wall = r["ms_per_1k_steps"]
+    assert all(wall["env_only"][p] > 0 for p in PARTS_ENV)
+    assert all(wall["train"][p] > 0 for p in PARTS_TRAIN)
+    # Updates happen only in PPO's phase, simulation in both, at like cost per step.
+    assert wall["train"]["gradient_updates"] > 0.0
+    sim_e, sim_t = wall["env_only"]["simulation"], wall["train"]["simulation"]
+    assert 0.2 < sim_e / sim_t < 5.0
+
+
+def test_bench_train_refuses_bad_input():
+    from tandem.bench_train import bench_train
+
+    with pytest.raises(ConfigError, match="rollouts"):
+        bench_train("push", PPOConfig(**TINY), rollouts=0, num_envs=2)
+    with pytest.raises(ConfigError, match="takes no start bank"):
+        bench_train("push", PPOConfig(**TINY), rollouts=1, num_envs=2, start_bank="x.npz")
+    with pytest.raises(ConfigError, match="unknown skill"):
+        bench_train("jump", PPOConfig(**TINY), rollouts=1, num_envs=2)
+
+
+def test_adaptive_lr_follows_kl_within_bounds():
+    from tandem.skills.train import LR_BOUNDS, AdaptiveLR
+
+    lr = AdaptiveLR(1e-3, target_kl=0.01)
+    lr.update(0.03)  # above 2 x target: down
+    assert lr(1.0) == pytest.approx(1e-3 / 1.5)
+    lr.update(0.01)  # within [target / 2, 2 x target]: kept
+    assert lr(0.5) == pytest.approx(1e-3 / 1.5)
+    lr.update(0.001)  # below half: up
+    assert lr(0.0) == pytest.approx(1e-3)
+    for _ in range(50):
+        lr.update(0.0)
+    assert lr.lr == LR_BOUNDS[1]
+    for _ in range(50):
+        lr.update(1.0)
+    assert lr.lr == LR_BOUNDS[0]
+
+
+def test_ppo_config_refuses_unknown_schedule_and_threads():
+    with pytest.raises(ConfigError, match="lr_schedule"):
+        PPOConfig(lr_schedule="cosine")
+    with pytest.raises(ConfigError, match="update_threads"):
+        PPOConfig(update_threads=0)
+
+
+def test_adaptive_rate_moves_and_resumes_and_threads_are_restored(tmp_path):
+    from tandem.skills import registry
+    from tandem.skills.train import AdaptiveLR, TandemPPO, build, train
+
+    torch.set_num_threads(1)
+    ppo = PPOConfig(total_steps=64, lr_schedule="adaptive", learning_rate=1e-4, update_threads=2, **TINY)
+    model = train(registry.make_task("push", num_envs=4, seed=0), ppo, tmp_path, config_dict={"skill": "push"})
+    assert isinstance(model, TandemPPO) and isinstance(model.learning_rate, AdaptiveLR)
+    moved = model.learning_rate.lr
+    assert moved != pytest.approx(1e-4)  # two updates of a fresh policy: the KL is far from 0.01
+    assert torch.get_num_threads() == 1  # rollouts keep one thread after the 2-thread updates
+    saved = TandemPPO.load(str(tmp_path / "resume" / "model.zip"), device="cpu")
+    assert saved.learning_rate.lr == pytest.approx(moved)
+    # --resume continues from the adapted rate, not from the config's start.
+    ppo2 = PPOConfig(total_steps=96, lr_schedule="adaptive", learning_rate=1e-4, **TINY)
+    resumed, _ = build(registry.make_task("push", num_envs=4, seed=0), ppo2, tmp_path, resume=True)
+    assert resumed.learning_rate.lr == pytest.approx(moved)
+    assert resumed.lr_schedule(1.0) == pytest.approx(moved)
+    model2 = train(registry.make_task("push", num_envs=4, seed=0), ppo2, tmp_path, resume=True)
+    assert model2.num_timesteps >= 96
