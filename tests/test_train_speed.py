@@ -71,7 +71,7 @@ def test_ppo_config_refuses_unknown_schedule_and_threads():
     with pytest.raises(ConfigError, match="lr_schedule"):
         PPOConfig(lr_schedule="cosine")
     with pytest.raises(ConfigError, match="update_threads"):
-        PPOConfig(update_threads=0)
+        PPOConfig(update_threads=-1)
 
 
 def test_adaptive_rate_moves_and_resumes_and_threads_are_restored(tmp_path):

@@ -339,13 +339,16 @@ class PPOConfig:
     by 1.5 if it stayed under half of it, within [1e-5, 1e-2] (``learning_rate`` is the start)."""
     target_kl: float = 0.01
     """The KL the adaptive schedule steers to."""
-    update_threads: int = 1
-    """torch threads for gradient updates (rollouts use 1: MuJoCo's batch has the cores then)."""
+    update_threads: int = 0
+    """torch threads for gradient updates; 0 means one per CPU core (MuJoCo's batch threads are
+    idle then). Rollouts use 1 (the batch has the cores). tandem makes waiting OpenMP threads
+    sleep (``OMP_WAIT_POLICY=PASSIVE``, set when tandem is imported before torch): spinning,
+    2 threads on the shared 2-core machine took 5-10 x longer than 1."""
 
     def __post_init__(self) -> None:
         _check(self.lr_schedule in PPO_LR_SCHEDULES, "ppo.lr_schedule", self.lr_schedule, str(PPO_LR_SCHEDULES))
         _check(self.target_kl > 0, "ppo.target_kl", self.target_kl, "> 0")
-        _check(self.update_threads >= 1, "ppo.update_threads", self.update_threads, ">= 1")
+        _check(self.update_threads >= 0, "ppo.update_threads", self.update_threads, ">= 0 (0: one per core)")
         _check(self.n_steps >= 1, "ppo.n_steps", self.n_steps, ">= 1")
         _check(self.batch_size >= 1, "ppo.batch_size", self.batch_size, ">= 1")
         _check(self.n_epochs >= 1, "ppo.n_epochs", self.n_epochs, ">= 1")

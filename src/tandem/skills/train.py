@@ -177,7 +177,7 @@ class TandemPPO(PPO):
 
     def train(self) -> None:
         before = torch.get_num_threads()
-        torch.set_num_threads(getattr(self, "update_threads", 1))
+        torch.set_num_threads(getattr(self, "update_threads", 1) or os.cpu_count() or 1)
         try:
             super().train()
         finally:
