@@ -94,3 +94,25 @@ def test_adaptive_rate_moves_and_resumes_and_threads_are_restored(tmp_path):
     assert resumed.lr_schedule(1.0) == pytest.approx(moved)
     model2 = train(registry.make_task("push", num_envs=4, seed=0), ppo2, tmp_path, resume=True)
     assert model2.num_timesteps >= 96
+
+
+def test_progress_log_has_the_learning_rate_and_an_old_log_keeps_its_columns(tmp_path):
+    import csv
+
+    from tandem.skills import registry
+    from tandem.skills.train import train
+
+    ppo = PPOConfig(total_steps=64, lr_schedule="adaptive", learning_rate=1e-4, **TINY)
+    train(registry.make_task("push", num_envs=4, seed=0), ppo, tmp_path, config_dict={"skill": "push"})
+    rows = list(csv.DictReader((tmp_path / "progress.csv").open()))
+    assert float(rows[0]["learning_rate"]) == pytest.approx(1e-4)  # before the first update
+    assert float(rows[-1]["learning_rate"]) != pytest.approx(1e-4)
+    # A log written before the column existed: resumed rows keep its header, aligned.
+    old = tmp_path / "progress.csv"
+    lines = old.read_text().splitlines()
+    old.write_text("\n".join(",".join(ln.split(",")[:-1]) for ln in lines) + "\n")
+    ppo2 = PPOConfig(total_steps=96, lr_schedule="adaptive", learning_rate=1e-4, **TINY)
+    train(registry.make_task("push", num_envs=4, seed=0), ppo2, tmp_path, resume=True)
+    rows = list(csv.DictReader(old.open()))
+    assert "learning_rate" not in rows[0] and None not in rows[-1]
+    assert int(rows[-1]["env_steps"]) >= 96

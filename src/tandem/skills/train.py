@@ -95,11 +95,15 @@ class _Progress(BaseCallback):
             "episodes": len(self.ep_success),
             "mean_time_to_success_s": float(np.mean(self.ep_time)) if self.ep_time else float("nan"),
             "mean_reward": float(np.mean(self.locals["rollout_buffer"].rewards)),
+            # The rate of this rollout's update (the adaptive schedule moves it).
+            "learning_rate": float(self.model.lr_schedule(self.model._current_progress_remaining)),
         }
         self.bar.set_postfix(success=f"{sr:.2f}", refresh=False)
         new = not self.csv_path.exists()
+        # A resumed log keeps the columns it began with (logs from before a column was added).
+        fields = list(row) if new else self.csv_path.open().readline().strip().split(",")
         with self.csv_path.open("a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(row))
+            w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
             if new:
                 w.writeheader()
             w.writerow(row)
