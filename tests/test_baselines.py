@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from safetensors.torch import load_file
+from stand_ins import zero_library
 
 from tandem.baselines import hrl, rl_scratch
 from tandem.baselines.checkpoint import checkpoint_dir, library_env_steps
@@ -16,7 +17,6 @@ from tandem.eval.run import EvalArgs, evaluate
 from tandem.skills import registry
 from tandem.skills.base import tanh_kernel
 from tandem.skills.rotate import distance_to_box
-from tandem.task.library import SkillLibrary
 from tandem.task.observation import ARM_DIM, OBJ_DIM, task_obs_dim
 
 OMEGA_DIM, SKILLS, skill_id, TASK_OBS_DIM = registry.omega_dim(), registry.skills(), registry.skill_id, task_obs_dim()
@@ -26,17 +26,7 @@ SCENE2 = SceneConfig(n_boxes=2)
 SIZE = (0.24, 0.26, 0.14)
 
 
-class _Zero:
-    def __init__(self, dim):
-        self.dim = dim
-
-    def act(self, feats):
-        return np.zeros((feats.shape[0], self.dim))
-
-
-LIB = SkillLibrary.with_policies(
-    {"push": _Zero(4), "rotate": _Zero(4), "bi_push": _Zero(6), "bi_rotate": _Zero(6), "bi_pick_place": _Zero(6)}
-)
+LIB = zero_library()
 TINY = {"n_steps": 8, "batch_size": 16, "n_epochs": 1, "net_arch": (16,), "checkpoint_every": 1, "stop_success": 2.0}
 
 

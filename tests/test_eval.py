@@ -5,6 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from stand_ins import zero_library
 
 from tandem.config import SceneConfig
 from tandem.eval.methods import make_scheduler
@@ -12,7 +13,6 @@ from tandem.eval.run import EvalArgs, evaluate, summarise
 from tandem.skills import registry as _skills
 from tandem.task.contracts import DecisionRequest
 from tandem.task.layouts import task_layouts
-from tandem.task.library import SkillLibrary
 from tandem.task.metrics import completion_progress, object_stage
 from tandem.task.observation import ARM_DIM, task_obs_dim
 
@@ -23,17 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PUSH, ROTATE, BI_ROTATE = skill_id("push"), skill_id("rotate"), skill_id("bi_rotate")
 
 
-class _Zero:
-    def __init__(self, dim):
-        self.dim = dim
-
-    def act(self, feats):
-        return np.zeros((feats.shape[0], self.dim))
-
-
-LIB = SkillLibrary.with_policies(
-    {"push": _Zero(4), "rotate": _Zero(4), "bi_push": _Zero(6), "bi_rotate": _Zero(6), "bi_pick_place": _Zero(6)}
-)
+LIB = zero_library()
 
 
 def test_summarise_gives_the_mean_and_the_population_std_over_seeds():
@@ -48,7 +38,12 @@ def test_summarise_gives_the_mean_and_the_population_std_over_seeds():
     assert r["cp"] == {"mean": pytest.approx(0.75), "std": pytest.approx(np.sqrt(0.125 / 3))}
     assert r["ed"] == {"mean": pytest.approx(7.0), "std": pytest.approx(np.sqrt(18 / 3))}
     assert r["std"] == "population"
-    assert r["per_seed"] == per_seed and (r["method"], r["objects"], r["episodes"], r["seeds"]) == ("do-nothing", 1, 2, 3)
+    assert r["per_seed"] == per_seed and (r["method"], r["objects"], r["episodes"], r["seeds"]) == (
+        "do-nothing",
+        1,
+        2,
+        3,
+    )
 
 
 def test_eval_averages_episodes_per_seed_then_seeds(tmp_path):

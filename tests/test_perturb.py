@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from stand_ins import zero_library
 
 from tandem.cli import main
 from tandem.config import ConfigError, EnvConfig, SceneConfig
@@ -19,22 +20,11 @@ from tandem.skills import registry as _skills
 from tandem.task.contracts import Decision
 from tandem.task.executor import Executor
 from tandem.task.layouts import task_layouts
-from tandem.task.library import SkillLibrary
 
 OMEGA_DIM, WAIT = _skills.omega_dim(), _skills.wait_id()
 
 
-class _Zero:
-    def __init__(self, dim):
-        self.dim = dim
-
-    def act(self, feats):
-        return np.zeros((feats.shape[0], self.dim))
-
-
-LIB = SkillLibrary.with_policies(
-    {"push": _Zero(4), "rotate": _Zero(4), "bi_push": _Zero(6), "bi_rotate": _Zero(6), "bi_pick_place": _Zero(6)}
-)
+LIB = zero_library()
 POSE_KEYS = {"box_pos", "box_quat", "box_yaw", "box_size"}
 
 

@@ -2,24 +2,12 @@
 
 import json
 
-import numpy as np
+from stand_ins import zero_library
 
 from tandem.eval.run import EvalArgs, evaluate
 from tandem.expert.generate import GenDemosArgs, generate
-from tandem.task.library import SkillLibrary
 
-
-class _Zero:
-    def __init__(self, dim):
-        self.dim = dim
-
-    def act(self, feats):
-        return np.zeros((feats.shape[0], self.dim))
-
-
-LIB = SkillLibrary.with_policies(
-    {"push": _Zero(4), "rotate": _Zero(4), "bi_push": _Zero(6), "bi_rotate": _Zero(6), "bi_pick_place": _Zero(6)}
-)
+LIB = zero_library()
 
 
 def test_eval_writes_the_documented_json(tmp_path):
