@@ -313,12 +313,16 @@ class PPOConfig:
     """Environment steps to train for (over all envs)."""
     n_steps: int = 32
     """Steps per env per rollout."""
-    batch_size: int = 1024
-    """Minibatch size: 4 minibatches of a 128 x 32 rollout, 20 gradient steps per rollout with
-    n_epochs = 5 (a single full-rollout minibatch gave only 5, and push had not learned at
-    1.35 M steps)."""
-    n_epochs: int = 5
+    batch_size: int = 2048
+    """Minibatch size: 2 minibatches of a 128 x 32 rollout, 8 gradient steps per rollout with
+    n_epochs = 4. Against the earlier 4 x 1024 and 5 epochs (20 steps) push from scratch
+    succeeded in 44 % of training episodes at 0.75-1.0 M steps against 28 % (0.61 against 0.46
+    on 200 fresh goals at 1 M), with 0.8 x the update work; 3 epochs fell to 7 % (README,
+    *Speed*). (A single full-rollout minibatch, 5 steps per rollout, had not learned push at
+    1.35 M steps.)"""
+    n_epochs: int = 4
     learning_rate: float = 3e-4
+    """The rate, or with the adaptive schedule the rate it starts from."""
     gamma: float = 0.97
     gae_lambda: float = 0.95
     clip_range: float = 0.2
@@ -333,12 +337,13 @@ class PPOConfig:
     min_steps: int = 1_000_000
     """No early stop before this many env steps."""
     seed: int = 0
-    lr_schedule: str = "constant"
+    lr_schedule: str = "adaptive"
     """"constant" (``learning_rate`` throughout) or "adaptive": after each update the rate is
     divided by 1.5 if the update's mean approximate KL exceeded 2 x ``target_kl`` and multiplied
     by 1.5 if it stayed under half of it, within [1e-5, 1e-2] (``learning_rate`` is the start)."""
     target_kl: float = 0.01
-    """The KL the adaptive schedule steers to."""
+    """The KL the adaptive schedule steers to. (At 0.02 the rate rose to 6.75e-4 and push
+    learned slower: 30 % at 0.75-1.0 M steps against 44 %.)"""
     update_threads: int = 0
     """torch threads for gradient updates; 0 means one per CPU core (MuJoCo's batch threads are
     idle then). Rollouts use 1 (the batch has the cores). tandem makes waiting OpenMP threads
