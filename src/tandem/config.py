@@ -337,13 +337,15 @@ class PPOConfig:
     min_steps: int = 1_000_000
     """No early stop before this many env steps."""
     seed: int = 0
-    lr_schedule: str = "adaptive"
+    lr_schedule: str = "constant"
     """"constant" (``learning_rate`` throughout) or "adaptive": after each update the rate is
     divided by 1.5 if the update's mean approximate KL exceeded 2 x ``target_kl`` and multiplied
     by 1.5 if it stayed under half of it, within [1e-5, 1e-2] (``learning_rate`` is the start)."""
     target_kl: float = 0.01
-    """The KL the adaptive schedule steers to. (At 0.02 the rate rose to 6.75e-4 and push
-    learned slower: 30 % at 0.75-1.0 M steps against 44 %.)"""
+    """The KL the adaptive schedule steers to. On push at 0.01 the rate stayed near 3e-4; at 0.02
+    it rose to 6.75e-4 and push learned slower (30 % at 0.75-1.0 M steps against 44 %); on
+    bi_pick_place at 0.01 it fell to 1.3e-4 by 0.5 M steps and 6e-5 by 5.4 M, and no episode
+    succeeded in 6 M steps. Hence the constant default."""
     update_threads: int = 0
     """torch threads for gradient updates; 0 means one per CPU core (MuJoCo's batch threads are
     idle then). Rollouts use 1 (the batch has the cores). tandem makes waiting OpenMP threads

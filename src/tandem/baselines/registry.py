@@ -51,14 +51,7 @@ def default_ppo(name: str, total_steps: int, seed: int) -> PPOConfig:
     early: each trains for its whole budget.
     """
     check_name(name)
-    common = {
-        "total_steps": total_steps,
-        "gamma": 0.99,
-        "gae_lambda": 0.95,
-        "stop_success": 2.0,
-        "min_steps": 0,
-        "lr_schedule": "constant",  # as the shipped baselines were trained
-    }
+    common = {"total_steps": total_steps, "gamma": 0.99, "gae_lambda": 0.95, "stop_success": 2.0, "min_steps": 0}
     if name == "rl-scratch":
         return PPOConfig(
             n_steps=64, batch_size=2048, n_epochs=5, ent_coef=0.0, checkpoint_every=10, seed=seed, **common
