@@ -346,11 +346,12 @@ class PPOConfig:
     it rose to 6.75e-4 and push learned slower (30 % at 0.75-1.0 M steps against 44 %); on
     bi_pick_place at 0.01 it fell to 1.3e-4 by 0.5 M steps and 6e-5 by 5.4 M, and no episode
     succeeded in 6 M steps. Hence the constant default."""
-    update_threads: int = 0
+    update_threads: int = 1
     """torch threads for gradient updates; 0 means one per CPU core (MuJoCo's batch threads are
-    idle then). Rollouts use 1 (the batch has the cores). tandem makes waiting OpenMP threads
-    sleep (``OMP_WAIT_POLICY=PASSIVE``, set when tandem is imported before torch): spinning,
-    2 threads on the shared 2-core machine took 5-10 x longer than 1."""
+    idle then). Rollouts use 1 (the batch has the cores). On the 2-core machine 2 threads were
+    no faster (0.200 against 0.194 s per push update, nothing else running), so 1. tandem makes
+    waiting OpenMP threads sleep (``OMP_WAIT_POLICY=PASSIVE``, set when tandem is imported
+    before torch): spinning, 2 threads took 5-10 x longer than 1 under load."""
 
     def __post_init__(self) -> None:
         _check(self.lr_schedule in PPO_LR_SCHEDULES, "ppo.lr_schedule", self.lr_schedule, str(PPO_LR_SCHEDULES))
