@@ -59,11 +59,12 @@ class _Choose:
 
 def test_a_registered_skill_runs_everywhere_with_no_other_edit(tmp_path):
     before = registry.count()
+    names_before = registry.skills()
     dim_before = task_obs_dim()
     with registry.registered(NUDGE):
         k = registry.skill_id("nudge")
         assert k == before and registry.count() == before + 1
-        assert registry.skills()[:before] == registry.skills()[:before]  # earlier ids unchanged
+        assert registry.skills()[:before] == names_before  # earlier ids unchanged
         assert not registry.bimanual_mask()[k] and registry.omega_used_mask()[k].tolist() == [True, True, False, False]
         # task observation: one more skill one-hot per arm
         assert task_obs_dim() == dim_before + 2

@@ -80,15 +80,6 @@ def get(name: str) -> Baseline:
     return _BASELINES[name]
 
 
-def check_name(name: str) -> None:
-    get(name)
-
-
-def default_ppo(name: str, total_steps: int, seed: int) -> PPOConfig:
-    """PPO settings of baseline ``name`` (stable-baselines3 names)."""
-    return get(name).ppo(total_steps, seed)
-
-
 HRL_DEFAULT_DECISIONS = 300_000
 """hrl's default budget, decisions (see ``tandem train-baseline --help``)."""
 _COMMON = {"gamma": 0.99, "gae_lambda": 0.95, "stop_success": 2.0, "min_steps": 0}

@@ -189,6 +189,16 @@ def faults_html(rows: list[dict]) -> str:
     )
 
 
+def _read_json(path: Path) -> dict | None:
+    """The JSON object at ``path``; None if it is missing or unreadable (its section is left out)."""
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return None
+
+
 def _grid_html(table_id: str, header: list[str], body: list[list[str]]) -> str:
     head = "".join(f"<th>{_e(h)}</th>" for h in header)
     lines = "".join("<tr>" + "".join(f"<td>{_e(c)}</td>" for c in cells) + "</tr>" for cells in body)
@@ -197,14 +207,8 @@ def _grid_html(table_id: str, header: list[str], body: list[list[str]]) -> str:
 
 def robustness_html(root: Path) -> str:
     """The robustness tables from ``robustness.json`` (written by ``tandem robustness`` / the report)."""
-    path = root / "robustness.json"
-    if not path.is_file():
-        return ""
-    try:
-        r = json.loads(path.read_text())
-    except json.JSONDecodeError:
-        return ""
-    rows = r.get("rows", [])
+    r = _read_json(root / "robustness.json")
+    rows = r.get("rows", []) if r else []
     if not rows:
         return ""
     return "\n".join(
@@ -223,12 +227,8 @@ def robustness_html(root: Path) -> str:
 
 
 def _timing_html(root: Path) -> str:
-    path = root / "reproduce.json"
-    if not path.is_file():
-        return ""
-    try:
-        r = json.loads(path.read_text())
-    except json.JSONDecodeError:
+    r = _read_json(root / "reproduce.json")
+    if r is None:
         return ""
     rows = "".join(
         f"<tr><td>{_e(s.get('name', ''))}</td><td>{_e(s.get('title', ''))}</td>"
