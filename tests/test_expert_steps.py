@@ -22,12 +22,14 @@ from tandem.expert.planner import (
     box_region,
     box_symbols,
     drop_lone_prealigns,
+    far_slot_free,
     next_steps,
     open_objects,
     retry_alternatives,
     running_work,
     shared_region_state,
     single_arm_steps,
+    waits_behind,
 )
 from tandem.skills.task import LEFT, RIGHT, TILT_LIMIT, is_tilted
 
@@ -128,12 +130,52 @@ def test_shared_region_state():
 
 
 # ------------------------------------------------------------------ what each object needs
-def _steps(region, aligned, crowded=(), tries=None, pushing=False, prealign=False):
+def _steps(region, aligned, crowded=(), tries=None, pushing=False, prealign=False, far_slot=False, behind=()):
     todo = list(range(len(region)))
     in_shared, shared_busy = shared_region_state(region, pushing)
     return next_steps(
-        todo, region, np.array(aligned), set(crowded), tries or {}, pushing, in_shared, shared_busy, prealign
+        todo,
+        region,
+        np.array(aligned),
+        set(crowded),
+        tries or {},
+        pushing,
+        in_shared,
+        shared_busy,
+        prealign,
+        far_slot,
+        frozenset(behind),
     )
+
+
+def test_next_steps_far_slot_push_only_beside_a_push_into_the_shared_region():
+    # both boxes in one-arm regions: one into the near slot, the other to the far slot at once
+    assert _steps(["right", "left"], [True, True], far_slot=True) == {0: Need(PUSH, RIGHT), 1: Need(PUSH, LEFT, 1)}
+    # beside a push that is running already
+    assert _steps(["left"], [True], pushing=True, far_slot=True) == {0: Need(PUSH, LEFT, 1)}
+    # not beside bimanual work on a box in the shared region: that needs both arms
+    assert _steps(["shared", "left"], [True, True], far_slot=True) == {0: Need(BI_PICK, None), 1: None}
+    # one box to the far slot at most, and only while it is free
+    assert _steps(["right", "left", "left"], [True] * 3, far_slot=True)[2] is None
+    assert _steps(["right", "left"], [True, True], far_slot=False) == {0: Need(PUSH, RIGHT), 1: None}
+
+
+def test_far_slot_free_and_boxes_waiting_behind():
+    pos = np.array([[0.15, 0.0, 0.07], [0.50, 0.0, 0.07]])
+    idle = np.array([-1, -1]), np.array([0, 0])
+    assert not far_slot_free([0, 1], ["shared", "near"], pos, set(), *idle, {}, SCENE)  # a box stands there
+    assert far_slot_free([0], ["shared"], pos, set(), *idle, {}, SCENE)  # the other is done
+    # a push running to the far slot holds it; one to the near slot does not
+    pushing_left = np.array([PUSH, -1]), np.array([1, 0])
+    far = np.array([[0.15, 0.0, 0.07], [0.40, 0.3, 0.07]])
+    assert not far_slot_free([0, 1], ["shared", "left"], far, {1}, *pushing_left, {1: (1, 0.5)}, SCENE)
+    assert far_slot_free([0, 1], ["shared", "left"], far, {1}, *pushing_left, {1: (0, 0.15)}, SCENE)
+    # two boxes in the shared region: the one farther from the bin waits
+    inside = np.array([[0.15, 0.0, 0.07], [0.40, 0.0, 0.07]])
+    assert waits_behind([0, 1], ["shared", "shared"], inside) == [1]
+    assert waits_behind([0, 1], ["shared", "shared"], inside[::-1].copy()) == [0]
+    assert waits_behind([0, 1], ["shared", "left"], inside) == []
+    assert _steps(["shared", "shared"], [True, True], behind=[1]) == {0: Need(BI_PICK, None), 1: None}
 
 
 def test_next_steps_one_box_at_a_time_into_the_shared_region():

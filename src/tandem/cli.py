@@ -96,9 +96,10 @@ def _bench(cmd) -> None:
     from tandem.bench import run_bench
 
     r = run_bench(cmd)
-    print(json.dumps({k: v for k, v in r.items() if k not in ("config", "machine")}, indent=2))
-    m = r["machine"]
-    print(f"on {m['cpu_model']} ({m['cpu_count']} logical cores, load {m['load_average']})")
+    print(json.dumps({k: v for k, v in r.items() if k not in ("config", "machine", "ppo")}, indent=2))
+    if "machine" in r:  # the env and scheduler benches; --train records the machine at top level
+        m = r["machine"]
+        print(f"on {m['cpu_model']} ({m['cpu_count']} logical cores, load {m['load_average']})")
     if cmd.scheduler:
         print(f"{r['ms_per_decision_one_env']:.2f} ms per decision (one env)")
         return
@@ -343,7 +344,8 @@ def _stamp_checkpoints(cmd) -> None:
 
 
 TRAINING_COMMANDS = ("train-skill", "train-baseline", "train-scheduler")
-"""Commands that run with torch's native kernels (tandem.numerics.release_torch)."""
+"""Commands that run with torch's native kernels (tandem.numerics.release_torch); so does
+``bench --train``, which times the training path as ``train-skill`` runs it."""
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -390,7 +392,7 @@ def main(argv: list[str] | None = None) -> None:
     if argv and not argv[0].startswith("-") and argv[0] not in commands:
         _fail(f"unknown command {argv[0]!r}: accepted {', '.join(commands)}", 2)
     sub = argv[0] if argv and argv[0] in commands else ""
-    if sub in TRAINING_COMMANDS:
+    if sub in TRAINING_COMMANDS or (sub == "bench" and any(a == "--train" or a.startswith("--train=") for a in argv)):
         numerics.release_torch()  # native torch kernels for training (tandem.numerics)
     try:
         with one_line_parse_errors(f"tandem {sub}".strip()):

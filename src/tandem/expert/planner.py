@@ -113,6 +113,24 @@ class ExpertConfig:
     whenever the shared region was busy); 0.955 with 0.25 once only beside a push."""
     bin_middle: float = 0.08
     """A box going into an empty bin of the one-object task: y within +- this, m."""
+    two_slots: bool = False
+    """Parallel mode: while one arm pushes a box into the near staging slot (the shared
+    region's inner end), the other pushes a second box towards the far slot at the same time,
+    packed along x beyond the first (:meth:`Expert._far_x`); it is lifted after the first.
+    False (the default): the shared region holds one box and the second waits. Off because the
+    shipped skills were trained without a neighbour and with push goals inside the shared
+    region: on 50 validation ``sides`` layouts (seed 0) half the far-slot pushes timed out and
+    SR fell to 0.42 from 0.90 (sequential expert, ED 12.65 s); with far goals capped at
+    x <= 0.44 (``far_x_max``) few boxes fit and 200 layouts gave SR 0.885, ED 12.67 s against
+    0.895, 12.60 s sequential. It waits for skills trained with a neighbour (issue 15)."""
+    slot_gap: float = 0.04
+    """Room left between the two boxes' footprints along x when a box is pushed to the far
+    slot, m (pushes leave a box within 0.05 m of its goal and turn it a little)."""
+    slot_y_jitter: float = 0.03
+    """Far-slot push targets: y = the slot's +- this, m."""
+    far_x_max: float = 0.51
+    """Far-slot pushes only to goals at x up to this, m (push learned goals in the shared
+    region, x <= 0.40); a box that would need more waits for the near slot instead."""
 
 
 class Expert:
@@ -130,6 +148,8 @@ class Expert:
         """Per env: how often each (object, skill) was started this episode."""
         self.resting: dict[int, np.ndarray] = {}
         """Per env and arm: since when (s) the arm has been waiting to get back to rest."""
+        self.pushed: dict[int, dict[int, tuple[int, float]]] = {}
+        """Per env: object -> (staging slot, goal x) of the last push started on it."""
 
     def reset(self, env_ids: np.ndarray, layouts: list[Layout]) -> None:
         for e, lay in zip(env_ids, layouts, strict=True):
@@ -139,6 +159,7 @@ class Expert:
             self.rngs[int(e)] = rng
             self.resting.pop(int(e), None)
             self.tries[int(e)] = {}
+            self.pushed[int(e)] = {}
             self.styles[int(e)] = Style(
                 order=rng.permutation(k),
                 prealign=bool(rng.random() < self.cfg.prealign),
@@ -172,20 +193,36 @@ class Expert:
         claimed, pushing = running_work(req.free[j], req.running[j], req.running_obj[j])
         todo = open_objects(style.order, done, region, obs["box_pos"][j], self.scene, cfg.mode is Mode.SINGLE_ARM)
         in_shared, shared_busy = shared_region_state([region[k] for k in todo], pushing)
+        pushed = self.pushed.setdefault(e, {})
+        two_slots = cfg.mode is Mode.PARALLEL and cfg.two_slots
+        far_slot = two_slots and far_slot_free(
+            todo, region, obs["box_pos"][j], claimed, req.running[j], req.running_obj[j], pushed, self.scene
+        )
+        behind = frozenset(waits_behind(todo, region, obs["box_pos"][j]) if two_slots else ())
         todo = [k for k in todo if k not in claimed]
         crowded = {k for k in todo if region[k] == "shared" and self._crowded(obs, j, k, done)}
         tries = self.tries.setdefault(e, {})
         prealign = style.prealign and cfg.mode is not Mode.SEQUENTIAL
-        needs = next_steps(todo, region, aligned, crowded, tries, pushing, in_shared, shared_busy, prealign)
+        needs = next_steps(
+            todo, region, aligned, crowded, tries, pushing, in_shared, shared_busy, prealign, far_slot, behind
+        )
+        for k, need in needs.items():
+            if need is not None and need.slot == 1 and self._far_x(k, req, j) > cfg.far_x_max:
+                needs[k] = None  # it would not fit beside the near box: it waits for the near slot
         needs = drop_lone_prealigns(needs, pushing)
         needs = retry_alternatives(needs, tries, region, obs["box_pos"][j][:, 1])
         if cfg.mode is Mode.SINGLE_ARM:
             needs = single_arm_steps(needs)
         starts = assign_arms(todo, needs, req.free[j], far, cfg.mode is Mode.SEQUENTIAL, cfg.rest_before_pick)
-        for s, k, arm in starts:
+        for s, k, arm, slot in starts:
             arms = slice(None) if arm is None else arm
             skill[arms], obj[arms] = s, k
-            omega[arms] = self._omega(s, k, req, j, self.rngs[e])
+            if s == PUSH and slot == 1:
+                omega[arms] = self._far_slot_omega(k, req, j, self.rngs[e])
+            else:
+                omega[arms] = self._omega(s, k, req, j, self.rngs[e])
+            if s == PUSH:
+                pushed[k] = (slot, float(omega[arm][0]))
             tries[(k, s)] = tries.get((k, s), 0) + 1
 
     def _crowded(self, obs: dict, j: int, k: int, inside: np.ndarray) -> bool:
@@ -212,6 +249,36 @@ class Expert:
         if any(pos[o, 0] > sh.x[0] + 0.5 * (sh.x[1] - sh.x[0]) for o in others):
             return sh.x[0] + 0.02, sh.x[0] + m
         return sh.x[0] + m, sh.x[1] - m
+
+    def _far_x(self, k: int, req: DecisionRequest, j: int) -> float:
+        """The x a push of box k to the far staging slot aims at: just beyond the other box in
+        (or on its way to) the near slot, ``slot_gap`` between their footprints along x at their
+        present yaws, and not short of the shared region's far end, m."""
+        pos, size, yaw = req.obs["box_pos"][j], req.obs["box_size"][j], req.obs["box_yaw"][j]
+        ext = box_extent_along(size, yaw, 0.0)
+        pushed = self.pushed.get(int(req.env_ids[j]), {})
+        inside = in_bin(pos, size, self.scene)
+        x = self.scene.shared.x[1]
+        for o in range(len(pos)):
+            if o == k or inside[o]:
+                continue
+            if self.scene.shared.contains(pos[o, :2]):
+                x_o = pos[o, 0]
+            elif o in pushed and pushed[o][0] == 0:
+                x_o = pushed[o][1]  # on its way to the near slot
+            else:
+                x_o = self._clear_x(req.obs, j, o)[1]  # about to be pushed there
+            x = max(x, x_o + ext[o] + ext[k] + self.cfg.slot_gap)
+        return float(x)
+
+    def _far_slot_omega(self, k: int, req: DecisionRequest, j: int, rng) -> np.ndarray:
+        """A push of box k to the far staging slot: x from :meth:`_far_x`, at most the far
+        slot's centre; y at the slot's, +- ``slot_y_jitter``."""
+        om = np.zeros(registry.omega_dim())
+        slot_x, slot_y = self.scene.staging_slots[1]
+        om[0] = min(self._far_x(k, req, j), slot_x)
+        om[1] = slot_y + rng.uniform(-self.cfg.slot_y_jitter, self.cfg.slot_y_jitter)
+        return om
 
     def _omega(self, s: int, k: int, req: DecisionRequest, j: int, rng) -> np.ndarray:
         cfg, sc = self.cfg, self.scene
@@ -245,18 +312,22 @@ class Expert:
 
 # ------------------------------------------------------------------ the steps of a decision
 class Need(NamedTuple):
-    """The next step an object needs: a skill id and the arm that runs it (None: both arms)."""
+    """The next step an object needs: a skill id, the arm that runs it (None: both arms) and,
+    for a push, the staging slot it goes to (``SceneConfig.staging_slots``)."""
 
     skill: int
     arm: int | None
+    slot: int = 0
 
 
 class Start(NamedTuple):
-    """A skill to start now: skill id, object, and the arm that runs it (None: both arms)."""
+    """A skill to start now: skill id, object, the arm that runs it (None: both arms) and, for
+    a push, the staging slot it goes to."""
 
     skill: int
     obj: int
     arm: int | None
+    slot: int = 0
 
 
 ONE_ARM_FOR = {BI_PUSH: PUSH, BI_ROTATE: ROTATE}
@@ -364,6 +435,8 @@ def next_steps(
     in_shared: bool,
     shared_busy: bool,
     prealign: bool,
+    far_slot: bool = False,
+    behind: frozenset[int] = frozenset(),
 ) -> dict[int, Need | None]:
     """The next step each object of ``todo`` (unclaimed, in priority order) needs; None: it waits.
 
@@ -371,9 +444,12 @@ def next_steps(
       slide it in (``bi_push``), unless a box is in the shared region or pushed there; either
       way the region is now taken.
     - in an arm's region: that arm pushes it in if the shared region is free (then it is busy:
-      one box at a time); else, with ``prealign`` (this episode's style, not sequential), that
+      one box at a time); else, with ``far_slot`` (the far staging slot is free, parallel mode)
+      and a push into the shared region running or planned, that arm pushes it to the far slot
+      at the same time; else, with ``prealign`` (this episode's style, not sequential), that
       arm turns it if it is not aligned and ``rotate`` fell short on it under ``RETRIES`` times;
       else it waits for the shared region to clear.
+    - in the shared region and in ``behind`` (another box stands in it nearer the bin): it waits;
     - in the shared region: in ``crowded`` (a pad would squeeze in beside the other box) and
       ``bi_push`` tried under ``RETRIES`` times: both arms slide it clear; else not aligned:
       both arms turn it (a one-arm rotate there moved boxes out of it in trials); else both
@@ -382,6 +458,7 @@ def next_steps(
     region [K], aligned [K]; tries: how often each (object, skill) was started this episode.
     """
     needs: dict[int, Need | None] = {}
+    near_push = pushing
     for k in todo:
         if region[k] == "near":
             needs[k] = Need(BI_PUSH, None) if not (pushing or in_shared) else None
@@ -390,11 +467,16 @@ def next_steps(
             arm = LEFT if region[k] == "left" else RIGHT
             if not shared_busy:
                 needs[k] = Need(PUSH, arm)
-                shared_busy = True  # the next box waits or pre-aligns
+                shared_busy = near_push = True  # the next box waits, pre-aligns or takes the far slot
+            elif far_slot and near_push:
+                needs[k] = Need(PUSH, arm, slot=1)
+                far_slot = False
             elif not aligned[k] and prealign and tries.get((k, ROTATE), 0) < RETRIES:
                 needs[k] = Need(ROTATE, arm)
             else:
                 needs[k] = None
+        elif k in behind:
+            needs[k] = None
         elif k in crowded and tries.get((k, BI_PUSH), 0) < RETRIES:
             needs[k] = Need(BI_PUSH, None)
         elif not aligned[k]:
@@ -402,6 +484,38 @@ def next_steps(
         else:
             needs[k] = Need(BI_PICK, None)
     return needs
+
+
+def far_slot_free(
+    todo: list[int],
+    region: list[str],
+    pos: np.ndarray,
+    claimed: set[int],
+    running: np.ndarray,
+    running_obj: np.ndarray,
+    pushed: dict[int, tuple[int, float]],
+    scene: SceneConfig,
+) -> bool:
+    """The far staging slot is free: no open box stands beyond the shared region's far end
+    (where the far slot lies, "near" or at the region's slack), and no running push goes there.
+    todo: the open objects (claimed ones included); pos [K, 3] m; running, running_obj [2];
+    pushed: object -> (slot, goal x) of the last push started on it."""
+    for k in todo:
+        if region[k] in ("near", "shared") and pos[k, 0] > scene.shared.x[1]:
+            return False
+    for a in (LEFT, RIGHT):
+        k = int(running_obj[a])
+        if running[a] == PUSH and k in claimed and pushed.get(k, (0, 0.0))[0] == 1:
+            return False
+    return True
+
+
+def waits_behind(todo: list[int], region: list[str], pos: np.ndarray, apart: float = 0.15) -> list[int]:
+    """Boxes in the shared region with another open box in it nearer the bin (smaller x, by
+    more than ``apart`` m): the staging slots empty in order, the near one first, so that no
+    box is carried over another. pos [K, 3] m."""
+    inside = [k for k in todo if region[k] == "shared"]
+    return [k for k in inside if any(pos[o, 0] < pos[k, 0] - apart for o in inside if o != k)]
 
 
 def drop_lone_prealigns(needs: dict[int, Need | None], pushing: bool) -> dict[int, Need | None]:
@@ -490,7 +604,7 @@ def assign_arms(
             assigned[need.arm] = True
             if far[need.arm]:
                 continue  # wait: back to rest first
-            starts.append(Start(need.skill, k, need.arm))
+            starts.append(Start(need.skill, k, need.arm, need.slot))
             if sequential:
                 return starts
     return starts
