@@ -350,3 +350,30 @@ def test_train_and_evaluate_with_a_neighbour(tmp_path):
             EvalSkillArgs(name="push", checkpoint=str(tmp_path), episodes=2, num_envs=2, neighbour=False),
             progress=False,
         )
+
+
+def test_the_task_library_loads_a_neighbour_checkpoint_as_its_variant(tmp_path):
+    import shutil
+
+    from tandem.config import to_dict
+    from tandem.skills.train import train
+    from tandem.task.library import SkillLibrary
+
+    cfg = _on("push")
+    task = registry.make_task("push", cfg, num_envs=4, seed=0)
+    ppo = PPOConfig(total_steps=32, n_steps=8, batch_size=16, n_epochs=1, net_arch=(16,), checkpoint_every=1)
+    run = tmp_path / "run"
+    train(task, ppo, run, config_dict={"skill": "push", "skill_config": to_dict(cfg)})
+    shutil.copytree(run, tmp_path / "lib" / "push", ignore=shutil.ignore_patterns("resume"))
+    loaded = SkillLibrary.load(tmp_path / "lib", names=("push",)).skills["push"]
+    assert loaded.spec.cfg.neighbour.enabled
+    # The executor puts the skill's object first and the other box second: its features are
+    # the neighbour's, and the policy takes them.
+    feats = loaded.spec.features(task.view())
+    assert feats.shape == (4, task.obs_dim)
+    assert np.isfinite(loaded.policy.act(feats)).all()
+    # A checkpoint trained without one keeps the one-box features.
+    if (SHIPPED / "push" / "policy.safetensors").is_file():
+        shipped = SkillLibrary.load(SHIPPED, names=("push",)).skills["push"]
+        assert not shipped.spec.cfg.neighbour.enabled
+        assert shipped.spec.features(task.view()).shape[1] == task.obs_dim - neighbour_feature_dim(1)

@@ -22,7 +22,7 @@ from tqdm import tqdm
 from tandem.cli_errors import check_arg
 from tandem.config import atomic_write_text
 from tandem.skills import registry
-from tandem.skills.neighbour import MODES, neighbour_variant
+from tandem.skills.neighbour import MODES, neighbour_variant, trained_with_neighbour
 from tandem.skills.policy import SkillPolicy
 from tandem.skills.task import LEFT, RIGHT
 
@@ -57,15 +57,6 @@ class EvalSkillArgs:
         check_arg(self.arm in ("left", "right", "both"), "--arm", self.arm, "left, right, both")
         for flag, v in (("--episodes", self.episodes), ("--num-envs", self.num_envs)):
             check_arg(v >= 1, flag, v, ">= 1")
-
-
-def trained_with_neighbour(ckpt: Path) -> bool:
-    """Whether the checkpoint's config.json says it was trained with a neighbour."""
-    try:
-        cfg = json.loads((ckpt / "config.json").read_text())
-    except (OSError, json.JSONDecodeError):
-        return False  # the policy loader names what is wrong with the checkpoint
-    return bool(((cfg.get("skill_config") or {}).get("neighbour") or {}).get("enabled", False))
 
 
 def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:

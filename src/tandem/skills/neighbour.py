@@ -48,8 +48,11 @@ this step), ``neighbour_displaced`` (moved more than ``displaced`` m this episod
 from __future__ import annotations
 
 import dataclasses
+import json
+import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, TypeVar
 
 import numpy as np
@@ -140,6 +143,15 @@ def neighbour_variant(cfg: CfgT, skill: str) -> CfgT:
     if not isinstance(getattr(cfg, "neighbour", None), NeighbourConfig):
         raise ConfigError(f"skill {skill!r} has no neighbour variant (its {type(cfg).__name__} has no neighbour)")
     return dataclasses.replace(cfg, neighbour=dataclasses.replace(cfg.neighbour, enabled=True))
+
+
+def trained_with_neighbour(ckpt: str | os.PathLike) -> bool:
+    """Whether the checkpoint's config.json says it was trained with a neighbour."""
+    try:
+        cfg = json.loads((Path(ckpt) / "config.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return False  # the policy loader names what is wrong with the checkpoint
+    return bool(((cfg.get("skill_config") or {}).get("neighbour") or {}).get("enabled", False))
 
 
 def check_bimanual(cfg: NeighbourConfig, skill: str) -> None:

@@ -1,6 +1,10 @@
 """The skill library the executor runs: the learned skills' specs and policies, loaded from
 their checkpoints. Skill ids, which arms a skill occupies and its omega layout are the skill
 registry's (:mod:`tandem.skills.registry`); decisions pad omega to ``registry.omega_dim()``.
+
+A checkpoint trained with a neighbour (its config.json's ``skill_config.neighbour.enabled``,
+:mod:`tandem.skills.neighbour`) gets its skill's neighbour variant: its features append the
+other box (the executor puts the skill's object first), all zero in a one-object task.
 """
 
 from __future__ import annotations
@@ -9,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from tandem.skills import registry
+from tandem.skills.neighbour import neighbour_variant, trained_with_neighbour
 from tandem.skills.policy import SkillPolicy
 
 
@@ -33,9 +38,12 @@ class SkillLibrary:
         root = Path(root)
         skills = {}
         for name in registry.learned() if names is None else names:
+            neighbour = trained_with_neighbour(root / name)
             cfg = registry.default_config(name)
+            if neighbour:
+                cfg = neighbour_variant(cfg, name)
             spec = registry.spec_class(name)(cfg)
-            task_dims = _dims(name)
+            task_dims = _dims(name, neighbour)
             policy = SkillPolicy.load(root / name, skill=name, obs_dim=task_dims[0], action_dim=task_dims[1])
             skills[name] = LoadedSkill(name, spec, policy, cfg.timeout_s)
         return cls(skills)
@@ -50,12 +58,13 @@ class SkillLibrary:
         return cls(skills)
 
 
-_DIM_CACHE: dict[str, tuple[int, int]] = {}
+_DIM_CACHE: dict[tuple[str, bool], tuple[int, int]] = {}
 
 
-def _dims(name: str) -> tuple[int, int]:
-    """(obs_dim, action_dim) of a skill, from a 1-env task (cached)."""
-    if name not in _DIM_CACHE:
-        task = registry.make_task(name, num_envs=1)
-        _DIM_CACHE[name] = (task.obs_dim, task.action_dim)
-    return _DIM_CACHE[name]
+def _dims(name: str, neighbour: bool = False) -> tuple[int, int]:
+    """(obs_dim, action_dim) of a skill or its neighbour variant, from a 1-env task (cached)."""
+    if (name, neighbour) not in _DIM_CACHE:
+        cfg = registry.default_config(name)
+        task = registry.make_task(name, neighbour_variant(cfg, name) if neighbour else cfg, num_envs=1)
+        _DIM_CACHE[name, neighbour] = (task.obs_dim, task.action_dim)
+    return _DIM_CACHE[name, neighbour]
