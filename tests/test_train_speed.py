@@ -116,3 +116,26 @@ def test_progress_log_has_the_learning_rate_and_an_old_log_keeps_its_columns(tmp
     rows = list(csv.DictReader(old.open()))
     assert "learning_rate" not in rows[0] and None not in rows[-1]
     assert int(rows[-1]["env_steps"]) >= 96
+
+
+def test_bench_train_from_the_command_line_runs_the_training_kernels(tmp_path, capsys, monkeypatch):
+    from tandem import cli
+    from tandem.cli import main, native_torch
+
+    released = []
+    monkeypatch.setattr(cli.numerics, "release_torch", lambda: released.append(True))  # keep this process's pins
+
+    # bench --train times training as train-skill runs it: with torch's native kernels
+    assert native_torch(["bench", "--train", "push"]) and native_torch(["bench", "--train=push"])
+    assert native_torch(["train-skill", "push"]) and not native_torch(["bench"])
+    assert not native_torch(["eval", "--method", "expert"])
+    out = tmp_path / "b.json"
+    main(
+        ["bench", "--train", "push", "--rollouts", "1", "--env.num-envs", "4", "--ppo.n-steps", "8"]
+        + ["--ppo.batch-size", "16", "--ppo.n-epochs", "1", "--ppo.net-arch", "16", "--json", str(out)]
+    )
+    assert released == [True]
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    r = json.loads(out.read_text())
+    assert line.startswith("env-only steps/s") and f"ratio {r['ratio']:.2f}" in line
+    assert r["git_commit"] and r["versions"]["torch"] == torch.__version__

@@ -32,12 +32,15 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
+import mujoco
 import numpy as np
 import torch
+from stable_baselines3 import __version__ as sb3_version
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.utils import obs_as_tensor
 
 from tandem.config import ConfigError, PPOConfig, to_dict
+from tandem.util import git_commit
 
 PARTS_ENV = ("simulation", "controller", "env_bookkeeping", "observation_reward", "policy_forward")
 """The env-only loop's parts (its remainder is ``other``)."""
@@ -260,6 +263,10 @@ def bench_train(
         "torch_threads": torch.get_num_threads(),
         "torch_interop_threads": torch.get_num_interop_threads(),
         **cpu_info(),
+        "git_commit": git_commit(),
+        "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "versions": {"torch": torch.__version__, "mujoco": mujoco.__version__, "stable_baselines3": sb3_version},
+        "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "load_avg_1_5_15_before": list(load_before),
         "load_avg_1_5_15_after": list(load_after),
         "ppo": to_dict(ppo),

@@ -348,6 +348,14 @@ TRAINING_COMMANDS = ("train-skill", "train-baseline", "train-scheduler")
 ``bench --train``, which times the training path as ``train-skill`` runs it."""
 
 
+def native_torch(argv: list[str]) -> bool:
+    """Whether the command line runs with torch's native kernels: a training command, or
+    ``bench --train`` (which times the training path as ``train-skill`` runs it)."""
+    sub = argv[0] if argv else ""
+    train_bench = sub == "bench" and any(a == "--train" or a.startswith("--train=") for a in argv)
+    return sub in TRAINING_COMMANDS or train_bench
+
+
 def main(argv: list[str] | None = None) -> None:
     from tandem.baselines.ship import ShipBaselineArgs
     from tandem.baselines.train import TrainBaselineArgs
@@ -392,7 +400,7 @@ def main(argv: list[str] | None = None) -> None:
     if argv and not argv[0].startswith("-") and argv[0] not in commands:
         _fail(f"unknown command {argv[0]!r}: accepted {', '.join(commands)}", 2)
     sub = argv[0] if argv and argv[0] in commands else ""
-    if sub in TRAINING_COMMANDS or (sub == "bench" and any(a == "--train" or a.startswith("--train=") for a in argv)):
+    if native_torch(argv):
         numerics.release_torch()  # native torch kernels for training (tandem.numerics)
     try:
         with one_line_parse_errors(f"tandem {sub}".strip()):
