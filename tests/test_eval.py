@@ -200,9 +200,10 @@ def test_eval_gives_each_seed_its_layouts_seed_and_batches(monkeypatch, tmp_path
     seen = []
     real = run.make_scheduler
 
-    def spy(name, scene, seed=0, checkpoint=None):
+    def spy(name, scene, seed=0, checkpoint=None, library=None):
         seen.append((name, scene.n_boxes, seed, checkpoint))
-        return real(name, scene, seed=seed, checkpoint=checkpoint)
+        assert library is LIB  # the library it will run, for the methods that plan for it
+        return real(name, scene, seed=seed, checkpoint=checkpoint, library=library)
 
     monkeypatch.setattr(run, "make_scheduler", spy)
     evaluate(EvalArgs(method="do-nothing", objects=1, episodes=2, seeds=2, num_envs=2), library=LIB, progress=False)

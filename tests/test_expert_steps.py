@@ -168,8 +168,8 @@ def test_far_slot_free_and_boxes_waiting_behind():
     # a push running to the far slot holds it; one to the near slot does not
     pushing_left = np.array([PUSH, -1]), np.array([1, 0])
     far = np.array([[0.15, 0.0, 0.07], [0.40, 0.3, 0.07]])
-    assert not far_slot_free([0, 1], ["shared", "left"], far, {1}, *pushing_left, {1: (1, 0.5)}, SCENE)
-    assert far_slot_free([0, 1], ["shared", "left"], far, {1}, *pushing_left, {1: (0, 0.15)}, SCENE)
+    assert not far_slot_free([0, 1], ["shared", "left"], far, {1}, *pushing_left, {1: 1}, SCENE)
+    assert far_slot_free([0, 1], ["shared", "left"], far, {1}, *pushing_left, {1: 0}, SCENE)
     # two boxes in the shared region: the one farther from the bin waits
     inside = np.array([[0.15, 0.0, 0.07], [0.40, 0.0, 0.07]])
     assert waits_behind([0, 1], ["shared", "shared"], inside) == [1]

@@ -357,6 +357,7 @@ def test_the_task_library_loads_a_neighbour_checkpoint_as_its_variant(tmp_path):
 
     from tandem.config import to_dict
     from tandem.skills.train import train
+    from tandem.expert.planner import Mode, expert_config
     from tandem.task.library import SkillLibrary
 
     cfg = _on("push")
@@ -365,8 +366,11 @@ def test_the_task_library_loads_a_neighbour_checkpoint_as_its_variant(tmp_path):
     run = tmp_path / "run"
     train(task, ppo, run, config_dict={"skill": "push", "skill_config": to_dict(cfg)})
     shutil.copytree(run, tmp_path / "lib" / "push", ignore=shutil.ignore_patterns("resume"))
-    loaded = SkillLibrary.load(tmp_path / "lib", names=("push",)).skills["push"]
+    library = SkillLibrary.load(tmp_path / "lib", names=("push",))
+    loaded = library.skills["push"]
     assert loaded.spec.cfg.neighbour.enabled
+    # ... and the expert plans with the staging slots for it, in either mode
+    assert expert_config(Mode.PARALLEL, library).two_slots and expert_config(Mode.SEQUENTIAL, library).two_slots
     # The executor puts the skill's object first and the other box second: its features are
     # the neighbour's, and the policy takes them.
     feats = loaded.spec.features(task.view())
@@ -376,4 +380,5 @@ def test_the_task_library_loads_a_neighbour_checkpoint_as_its_variant(tmp_path):
     if (SHIPPED / "push" / "policy.safetensors").is_file():
         shipped = SkillLibrary.load(SHIPPED, names=("push",)).skills["push"]
         assert not shipped.spec.cfg.neighbour.enabled
+        assert not expert_config(Mode.PARALLEL, SkillLibrary.load(SHIPPED, names=("push",))).two_slots
         assert shipped.spec.features(task.view()).shape[1] == task.obs_dim - neighbour_feature_dim(1)

@@ -23,7 +23,7 @@ import numpy as np
 
 from tandem.baselines import registry as baselines
 from tandem.config import ConfigError, SceneConfig
-from tandem.expert.planner import Expert, ExpertConfig, Mode
+from tandem.expert.planner import Expert, Mode, expert_config
 from tandem.scheduler.configuration import SCHEDULER_DEMOS
 from tandem.scheduler.policy import LearnedScheduler
 from tandem.skills import registry as skills
@@ -68,6 +68,9 @@ class Method:
     """Learned schedulers: the expert mode of the demos they are trained on."""
     video: bool = False
     """``tandem reproduce`` records its rollout videos and Gantt charts."""
+    reads_library: bool = False
+    """Its scheduler is made for the skill library it runs (``make(..., library=)``): the expert
+    plans with staging slots when the skills were trained with a neighbour."""
 
 
 _METHODS: dict[str, Method] = {}
@@ -100,7 +103,10 @@ def order() -> tuple[str, ...]:
 
 
 def _expert(mode: Mode):
-    return lambda scene, seed, checkpoint=None: Expert(scene, ExpertConfig(mode=mode), seed=seed)
+    def factory(scene, seed, checkpoint=None, library=None):
+        return Expert(scene, expert_config(mode, library), seed=seed)
+
+    return factory
 
 
 def _learned(name: str, allowed: list[str] | None = None, one_at_a_time: bool = False):
@@ -127,8 +133,8 @@ def _baseline(name: str):
     return factory
 
 
-register(Method("expert", _expert(Mode.PARALLEL), "#7f7f7f"))
-register(Method("expert-sequential", _expert(Mode.SEQUENTIAL), "#bab0ac"))
+register(Method("expert", _expert(Mode.PARALLEL), "#7f7f7f", reads_library=True))
+register(Method("expert-sequential", _expert(Mode.SEQUENTIAL), "#bab0ac", reads_library=True))
 register(Method("ours", _learned("ours"), "#54a24b", paper_row="Ours", demos=SCHEDULER_DEMOS["ours"], video=True))
 # The paper's sequential-only planner selects one skill per decision step: enforced, not only learned.
 register(
@@ -153,7 +159,7 @@ register(
 register(Method("hrl", _baseline("hrl"), "#b279a2", paper_row="Hierarchical RL", checkpointed=True))
 register(Method("rl-scratch", _baseline("rl-scratch"), "#e45756", paper_row="RL-Scratch", flat=True, checkpointed=True))
 register(Method("do-nothing", lambda scene, seed, checkpoint=None: DoNothing(), "#d9d9d9"))
-register(Method("expert-single-arm", _expert(Mode.SINGLE_ARM), "#c7c7c7", in_table=False))
+register(Method("expert-single-arm", _expert(Mode.SINGLE_ARM), "#c7c7c7", in_table=False, reads_library=True))
 
 
 def is_flat(name: str) -> bool:
@@ -161,13 +167,17 @@ def is_flat(name: str) -> bool:
     return get(name).flat
 
 
-def make_scheduler(name: str, scene: SceneConfig, seed: int = 0, checkpoint: str | None = None):
+def make_scheduler(name: str, scene: SceneConfig, seed: int = 0, checkpoint: str | None = None, library=None):
+    """The scheduler of method ``name``; ``library``: the skill library it will run (read by the
+    methods that plan for it, ``Method.reads_library``)."""
     method = get(name)
     if method.flat:
         raise ConfigError(f"method {name!r} is not a scheduler: it runs on its own (make_flat)")
     if checkpoint is not None and not method.checkpointed:
         accepted = sorted(m.name for m in _METHODS.values() if m.checkpointed)
         raise ConfigError(f"method {name!r} takes no checkpoint: only {accepted} do")
+    if method.reads_library:
+        return method.make(scene, seed, checkpoint=checkpoint, library=library)
     return method.make(scene, seed, checkpoint=checkpoint)
 
 

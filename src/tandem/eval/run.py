@@ -102,7 +102,9 @@ def evaluate(
             else:
                 ex = Executor(library, n_objects=args.objects, num_envs=n, seed=1000 + seed, perturb=args.perturb)
                 lays = task_layouts(ex.scene, args.split, seed, start, n, layouts)
-                scheduler = make_scheduler(args.method, ex.scene, seed=1000 + seed, checkpoint=args.checkpoint)
+                scheduler = make_scheduler(
+                    args.method, ex.scene, seed=1000 + seed, checkpoint=args.checkpoint, library=library
+                )
                 hook, frames = _video_hook(args, ex) if start == 0 else (None, None)
                 results += ex.run(scheduler, lays, on_step=hook)
             if frames:

@@ -16,7 +16,7 @@ from tqdm import tqdm
 from tandem.cli_errors import check_arg
 from tandem.config import to_dict
 from tandem.data.demos import DemoWriter, policy_sha256
-from tandem.expert.planner import Expert, ExpertConfig, Mode
+from tandem.expert.planner import Expert, Mode, expert_config
 from tandem.skills import registry
 from tandem.task.contracts import EpisodeResult
 from tandem.task.executor import Executor
@@ -119,7 +119,7 @@ def generate(args: GenDemosArgs, library: SkillLibrary | None = None, progress: 
             low_level_every=args.low_level_every,
         )
         lays = task_layouts(ex.scene, "train", args.seed, first, args.num_envs, layouts)
-        expert = Expert(ex.scene, ExpertConfig(mode=mode), seed=args.seed * 104729 + first)
+        expert = Expert(ex.scene, expert_config(mode, library), seed=args.seed * 104729 + first)
         results = ex.run(expert, lays, record_decisions=True)
         kept = [(r, first + i) for i, r in enumerate(results) if keep(r, mode)]
         room = args.n - writer.total

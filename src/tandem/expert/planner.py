@@ -36,6 +36,7 @@ from tandem.config import SceneConfig
 from tandem.envs.layout import Layout
 from tandem.skills import registry
 from tandem.skills.bimanual import box_extent_along
+from tandem.skills.neighbour import in_disc
 from tandem.skills.task import LEFT, RIGHT, is_tilted
 from tandem.task.contracts import Decision, DecisionRequest
 from tandem.task.metrics import in_bin
@@ -114,23 +115,31 @@ class ExpertConfig:
     bin_middle: float = 0.08
     """A box going into an empty bin of the one-object task: y within +- this, m."""
     two_slots: bool = False
-    """Parallel mode: while one arm pushes a box into the near staging slot (the shared
-    region's inner end), the other pushes a second box towards the far slot at the same time,
-    packed along x beyond the first (:meth:`Expert._far_x`); it is lifted after the first.
-    False (the default): the shared region holds one box and the second waits. Off because the
-    shipped skills were trained without a neighbour and with push goals inside the shared
-    region: on 50 validation ``sides`` layouts (seed 0) half the far-slot pushes timed out and
-    SR fell to 0.42 from 0.90 (sequential expert, ED 12.65 s); with far goals capped at
-    x <= 0.44 (``far_x_max``) few boxes fit and 200 layouts gave SR 0.885, ED 12.67 s against
-    0.895, 12.60 s sequential. It waits for skills trained with a neighbour (issue 15)."""
-    slot_gap: float = 0.04
-    """Room left between the two boxes' footprints along x when a box is pushed to the far
-    slot, m (pushes leave a box within 0.05 m of its goal and turn it a little)."""
-    slot_y_jitter: float = 0.03
-    """Far-slot push targets: y = the slot's +- this, m."""
-    far_x_max: float = 0.51
-    """Far-slot pushes only to goals at x up to this, m (push learned goals in the shared
-    region, x <= 0.40); a box that would need more waits for the near slot instead."""
+    """Staging-slot bookkeeping (``SceneConfig.staging_slots``), for skills trained with a
+    neighbour (:mod:`tandem.skills.neighbour`): every push and bi_push goes to a slot's centre
+    (within ``slot_radius``; the near one unless said otherwise), the slots empty in order
+    (the near one first), and in parallel mode, while one arm pushes a box into the near
+    slot, the other pushes a second box into the far one at the same time; the far box is
+    lifted after the near one, slid into the near slot first. False (the default): push goals
+    anywhere in the shared region, which holds one box; the second waits. The shipped skills
+    were trained that way, without a neighbour: with them, on 50 validation ``sides`` layouts
+    (seed 0), half the far-slot pushes timed out and SR fell to 0.42 from 0.90 (sequential,
+    ED 12.65 s)."""
+    slot_radius: float = 0.03
+    """Slot goals lie within this of the slot's centre, m (``NeighbourConfig.goal_radius``)."""
+
+
+def slot_skills(library) -> bool:
+    """Whether a skill library's push was trained with a neighbour (goals at the staging slots,
+    :mod:`tandem.skills.neighbour`): then the expert plans with the slots (``two_slots``)."""
+    push = getattr(library, "skills", {}).get("push")
+    neighbour = getattr(getattr(getattr(push, "spec", None), "cfg", None), "neighbour", None)
+    return bool(getattr(neighbour, "enabled", False))
+
+
+def expert_config(mode: Mode, library=None) -> ExpertConfig:
+    """The expert's config for ``mode`` and the skill library it runs (None: the shipped kind)."""
+    return ExpertConfig(mode=mode, two_slots=slot_skills(library))
 
 
 class Expert:
@@ -148,8 +157,8 @@ class Expert:
         """Per env: how often each (object, skill) was started this episode."""
         self.resting: dict[int, np.ndarray] = {}
         """Per env and arm: since when (s) the arm has been waiting to get back to rest."""
-        self.pushed: dict[int, dict[int, tuple[int, float]]] = {}
-        """Per env: object -> (staging slot, goal x) of the last push started on it."""
+        self.pushed: dict[int, dict[int, int]] = {}
+        """Per env: object -> the staging slot of the last push started on it."""
 
     def reset(self, env_ids: np.ndarray, layouts: list[Layout]) -> None:
         for e, lay in zip(env_ids, layouts, strict=True):
@@ -194,9 +203,13 @@ class Expert:
         todo = open_objects(style.order, done, region, obs["box_pos"][j], self.scene, cfg.mode is Mode.SINGLE_ARM)
         in_shared, shared_busy = shared_region_state([region[k] for k in todo], pushing)
         pushed = self.pushed.setdefault(e, {})
-        two_slots = cfg.mode is Mode.PARALLEL and cfg.two_slots
-        far_slot = two_slots and far_slot_free(
-            todo, region, obs["box_pos"][j], claimed, req.running[j], req.running_obj[j], pushed, self.scene
+        two_slots = cfg.two_slots
+        far_slot = (
+            two_slots
+            and cfg.mode is Mode.PARALLEL
+            and far_slot_free(
+                todo, region, obs["box_pos"][j], claimed, req.running[j], req.running_obj[j], pushed, self.scene
+            )
         )
         behind = frozenset(waits_behind(todo, region, obs["box_pos"][j]) if two_slots else ())
         todo = [k for k in todo if k not in claimed]
@@ -206,9 +219,6 @@ class Expert:
         needs = next_steps(
             todo, region, aligned, crowded, tries, pushing, in_shared, shared_busy, prealign, far_slot, behind
         )
-        for k, need in needs.items():
-            if need is not None and need.slot == 1 and self._far_x(k, req, j) > cfg.far_x_max:
-                needs[k] = None  # it would not fit beside the near box: it waits for the near slot
         needs = drop_lone_prealigns(needs, pushing)
         needs = retry_alternatives(needs, tries, region, obs["box_pos"][j][:, 1])
         if cfg.mode is Mode.SINGLE_ARM:
@@ -217,12 +227,12 @@ class Expert:
         for s, k, arm, slot in starts:
             arms = slice(None) if arm is None else arm
             skill[arms], obj[arms] = s, k
-            if s == PUSH and slot == 1:
-                omega[arms] = self._far_slot_omega(k, req, j, self.rngs[e])
+            if two_slots and s in (PUSH, BI_PUSH):
+                omega[arms] = self._slot_omega(slot, self.rngs[e])
             else:
                 omega[arms] = self._omega(s, k, req, j, self.rngs[e])
             if s == PUSH:
-                pushed[k] = (slot, float(omega[arm][0]))
+                pushed[k] = slot
             tries[(k, s)] = tries.get((k, s), 0) + 1
 
     def _crowded(self, obs: dict, j: int, k: int, inside: np.ndarray) -> bool:
@@ -250,34 +260,10 @@ class Expert:
             return sh.x[0] + 0.02, sh.x[0] + m
         return sh.x[0] + m, sh.x[1] - m
 
-    def _far_x(self, k: int, req: DecisionRequest, j: int) -> float:
-        """The x a push of box k to the far staging slot aims at: just beyond the other box in
-        (or on its way to) the near slot, ``slot_gap`` between their footprints along x at their
-        present yaws, and not short of the shared region's far end, m."""
-        pos, size, yaw = req.obs["box_pos"][j], req.obs["box_size"][j], req.obs["box_yaw"][j]
-        ext = box_extent_along(size, yaw, 0.0)
-        pushed = self.pushed.get(int(req.env_ids[j]), {})
-        inside = in_bin(pos, size, self.scene)
-        x = self.scene.shared.x[1]
-        for o in range(len(pos)):
-            if o == k or inside[o]:
-                continue
-            if self.scene.shared.contains(pos[o, :2]):
-                x_o = pos[o, 0]
-            elif o in pushed and pushed[o][0] == 0:
-                x_o = pushed[o][1]  # on its way to the near slot
-            else:
-                x_o = self._clear_x(req.obs, j, o)[1]  # about to be pushed there
-            x = max(x, x_o + ext[o] + ext[k] + self.cfg.slot_gap)
-        return float(x)
-
-    def _far_slot_omega(self, k: int, req: DecisionRequest, j: int, rng) -> np.ndarray:
-        """A push of box k to the far staging slot: x from :meth:`_far_x`, at most the far
-        slot's centre; y at the slot's, +- ``slot_y_jitter``."""
+    def _slot_omega(self, slot: int, rng) -> np.ndarray:
+        """A push or bi_push goal at staging slot ``slot``: within ``slot_radius`` of its centre."""
         om = np.zeros(registry.omega_dim())
-        slot_x, slot_y = self.scene.staging_slots[1]
-        om[0] = min(self._far_x(k, req, j), slot_x)
-        om[1] = slot_y + rng.uniform(-self.cfg.slot_y_jitter, self.cfg.slot_y_jitter)
+        om[:2] = in_disc(rng, self.scene.staging_slots[slot], self.cfg.slot_radius)
         return om
 
     def _omega(self, s: int, k: int, req: DecisionRequest, j: int, rng) -> np.ndarray:
@@ -493,19 +479,19 @@ def far_slot_free(
     claimed: set[int],
     running: np.ndarray,
     running_obj: np.ndarray,
-    pushed: dict[int, tuple[int, float]],
+    pushed: dict[int, int],
     scene: SceneConfig,
 ) -> bool:
     """The far staging slot is free: no open box stands beyond the shared region's far end
     (where the far slot lies, "near" or at the region's slack), and no running push goes there.
     todo: the open objects (claimed ones included); pos [K, 3] m; running, running_obj [2];
-    pushed: object -> (slot, goal x) of the last push started on it."""
+    pushed: object -> the slot of the last push started on it."""
     for k in todo:
         if region[k] in ("near", "shared") and pos[k, 0] > scene.shared.x[1]:
             return False
     for a in (LEFT, RIGHT):
         k = int(running_obj[a])
-        if running[a] == PUSH and k in claimed and pushed.get(k, (0, 0.0))[0] == 1:
+        if running[a] == PUSH and k in claimed and pushed.get(k, 0) == 1:
             return False
     return True
 

@@ -15,7 +15,7 @@ import numpy as np
 from tqdm import tqdm
 
 from tandem.cli_errors import check_arg
-from tandem.expert.planner import Expert, ExpertConfig, Mode
+from tandem.expert.planner import Expert, Mode, expert_config
 from tandem.skills import registry
 from tandem.skills.start_bank import BANK_KEYS
 from tandem.task.executor import Executor
@@ -80,7 +80,7 @@ def collect_starts(args: CollectStartsArgs, command: str = "") -> Path:
         while start < per:
             n = min(args.num_envs, per - start)
             ex = Executor(library, n_objects=k, num_envs=n, seed=args.seed + 17 * k + start)
-            expert = Expert(ex.scene, ExpertConfig(mode=Mode.PARALLEL), seed=args.seed + start)
+            expert = Expert(ex.scene, expert_config(Mode.PARALLEL, library), seed=args.seed + start)
             rec = _Recorder(expert, ex.env, registry.skill_id(args.skill))
             ex.run(rec, task_layouts(ex.scene, "train", args.seed + 10_000, start, n))
             rows += rec.rows
