@@ -399,7 +399,13 @@ class PPOConfig:
     gae_lambda: float = 0.95
     clip_range: float = 0.2
     ent_coef: float = 0.0
-    net_arch: tuple[int, ...] = (256, 256)
+    net_arch: tuple[int, ...] = (128, 128)
+    """Hidden layers of the actor and of the critic (separate networks). On this 2-core
+    machine, idle, ``tandem bench --train``: (256, 256) spent 47 ms of every 1,000 env steps in
+    gradient updates (each a minibatch forward and backward near the core's peak rate), with
+    PPO at 0.70 of the env-only rate on push and 0.72 on bi_pick_place; (128, 128) gives 0.82
+    and 0.84 (two update threads on (256, 256): 0.73). Learning kept pace: push from scratch
+    succeeded in 42 % of training episodes at 0.75-1.0 M steps against 44 % (README, *Speed*)."""
     log_std_init: float = -0.5
     checkpoint_every: int = 20
     """Rollouts between checkpoints."""
