@@ -185,8 +185,10 @@ def test_eval_gives_each_seed_its_layouts_seed_and_batches(monkeypatch, tmp_path
         "sr": pytest.approx(0.4),
         "cp": pytest.approx(0.14),
         "ed": pytest.approx(5.8),
+        "two_at_once": 0.0,
         "faults": 0,
     }
+    assert r["two_at_once"] == {"mean": 0.0, "std": 0.0}
     assert r["per_seed"][1]["cp"] == pytest.approx(0.34)
     assert json.loads(out.read_text()) == r
     lines = [json.loads(x) for x in rec.read_text().splitlines()]

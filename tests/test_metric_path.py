@@ -181,3 +181,18 @@ def test_a_box_held_in_the_bin_is_not_placed_until_the_paddles_let_go():
     held_inside = states[:, 2] & states[:, 0]
     assert held_inside.any() and not states[held_inside, 3].any()  # inside but held: not placed
     assert states[-1, 3] and not states[-1, 0]  # let go and at rest: placed
+
+
+def test_two_at_once_counts_only_time_with_a_one_arm_skill_on_each_arm():
+    from tandem.task.metrics import two_at_once
+
+    one_arm = {"push", "rotate"}
+    lanes = [
+        [("push", 0.0, 2.0), ("bi_rotate", 2.0, 3.0), ("wait", 3.0, 4.0), ("rotate", 4.0, 6.0)],
+        [("push", 1.0, 2.0), ("bi_rotate", 2.0, 3.0), ("push", 3.0, 5.0), ("wait", 5.0, 8.0)],
+    ]
+    # both push in [1, 2]; the bimanual skill is one skill; wait is none; rotate beside push in [4, 5]
+    assert two_at_once(lanes, 8.0, one_arm) == pytest.approx(2.0 / 8.0)
+    # a segment past the end of the episode counts up to ED only
+    assert two_at_once([[("push", 0.0, 10.0)], [("rotate", 0.0, 10.0)]], 4.0, one_arm) == pytest.approx(1.0)
+    assert two_at_once([[], []], 5.0, one_arm) == 0.0 and two_at_once(lanes, 0.0, one_arm) == 0.0

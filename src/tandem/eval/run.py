@@ -16,9 +16,11 @@ from tandem.cli_errors import check_arg
 from tandem.config import ConfigError, EnvConfig, atomic_write_text
 from tandem.envs.perturb import PerturbConfig, check_boxes
 from tandem.eval.methods import is_flat, make_flat, make_scheduler, names
+from tandem.skills import registry
 from tandem.task.executor import Executor
 from tandem.task.layouts import resolve_layouts, task_layouts
 from tandem.task.library import SkillLibrary
+from tandem.task.metrics import two_at_once
 from tandem.task.spec import check_objects
 
 
@@ -118,7 +120,8 @@ def evaluate(
         cp = float(np.mean([r.cp for r in results]))
         ed = float(np.mean([r.ed for r in results]))
         faults = int(sum(r.fault for r in results))
-        per_seed.append({"seed": seed, "sr": sr, "cp": cp, "ed": ed, "faults": faults})
+        both = float(np.mean([_two_at_once(r) for r in results])) if results else 0.0
+        per_seed.append({"seed": seed, "sr": sr, "cp": cp, "ed": ed, "two_at_once": both, "faults": faults})
         for i, r in enumerate(results):
             records.append(
                 {
@@ -140,6 +143,13 @@ def evaluate(
     return result
 
 
+def _two_at_once(r) -> float:
+    """:func:`~tandem.task.metrics.two_at_once` of an episode (0 for a flat method: no schedule)."""
+    one_arm = {n for n in registry.learned() if not registry.entry(n).bimanual}
+    lanes = [[(s.skill, s.start, s.end) for s in lane] for lane in (r.schedule or [[], []])]
+    return two_at_once(lanes, r.ed, one_arm)
+
+
 STD = "population"
 """The spread reported beside each mean: the population standard deviation over seeds
 (numpy's default, ddof = 0; with 3 seeds it is sqrt(2/3) of the sample std, ddof = 1)."""
@@ -147,7 +157,9 @@ STD = "population"
 
 def summarise(args: EvalArgs, per_seed: list[dict]) -> dict:
     """Mean and population standard deviation (:data:`STD`) over seeds of each seed's SR and CP
-    (fractions) and ED (s), which are means over that seed's episodes; with the first seed, the
+    (fractions) and ED (s), which are means over that seed's episodes, and the share of episode
+    time with two skills at once (``two_at_once``, :func:`~tandem.task.metrics.two_at_once`;
+    0 for a method without a schedule); with the first seed, the
     perturbation (all fields; ``perturbation`` its short label) and the physics faults."""
 
     def stat(key):
@@ -167,6 +179,7 @@ def summarise(args: EvalArgs, per_seed: list[dict]) -> dict:
         "sr": stat("sr"),
         "cp": stat("cp"),
         "ed": stat("ed"),
+        "two_at_once": stat("two_at_once") if all("two_at_once" in p for p in per_seed) else None,
         "faults": int(sum(p.get("faults", 0) for p in per_seed)),
         "std": STD,
         "per_seed": per_seed,

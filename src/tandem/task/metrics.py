@@ -101,3 +101,15 @@ def episode_duration(success_time: np.ndarray, time_limit: float) -> np.ndarray:
     """ED [...] in s: the time of success, or the time limit where success_time is NaN."""
     t = np.asarray(success_time, dtype=float)
     return np.where(np.isnan(t), time_limit, np.minimum(t, time_limit))
+
+
+def two_at_once(lanes: list[list[tuple[str, float, float]]], ed: float, one_arm: set[str]) -> float:
+    """Share of an episode's duration ``ed`` (s) in which the two arms run two skills at once:
+    each a one-arm skill of ``one_arm`` (``wait`` is not one; a bimanual skill is one skill on
+    both arms). ``lanes``: per arm (left, right), its segments as (skill name, start s, end s).
+    The measure of the paper's Q3: parallel scheduling shows as time with both arms at work."""
+    if ed <= 0:
+        return 0.0
+    left, right = ([(s, min(e, ed)) for name, s, e in lane if name in one_arm] for lane in lanes)
+    both = sum(max(0.0, min(e1, e2) - max(s1, s2)) for s1, e1 in left for s2, e2 in right)
+    return float(both / ed)
