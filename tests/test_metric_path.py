@@ -196,3 +196,15 @@ def test_two_at_once_counts_only_time_with_a_one_arm_skill_on_each_arm():
     # a segment past the end of the episode counts up to ED only
     assert two_at_once([[("push", 0.0, 10.0)], [("rotate", 0.0, 10.0)]], 4.0, one_arm) == pytest.approx(1.0)
     assert two_at_once([[], []], 5.0, one_arm) == 0.0 and two_at_once(lanes, 0.0, one_arm) == 0.0
+
+
+def test_the_report_shows_two_at_once_where_the_eval_measured_it():
+    from tandem.results.report import parallel_html
+
+    rows = [
+        {"method": "expert", "objects": 2, "layouts": "sides", "two_at_once": {"mean": 0.25, "std": 0.01}},
+        {"method": "hrl", "objects": 2, "layouts": "mixed"},  # an eval from before the measure
+    ]
+    html = parallel_html(rows)
+    assert "<td>expert</td><td>2</td><td>sides</td><td>25.0 ± 1.0</td>" in html and "hrl" not in html
+    assert parallel_html(rows[1:]) == ""

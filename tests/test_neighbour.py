@@ -356,8 +356,8 @@ def test_the_task_library_loads_a_neighbour_checkpoint_as_its_variant(tmp_path):
     import shutil
 
     from tandem.config import to_dict
-    from tandem.skills.train import train
     from tandem.expert.planner import Mode, expert_config
+    from tandem.skills.train import train
     from tandem.task.library import SkillLibrary
 
     cfg = _on("push")

@@ -30,7 +30,15 @@ from urllib.parse import quote
 from tandem.config import atomic_write_text
 from tandem.results import robustness
 from tandem.results.reproduce import BASELINE_RUNS
-from tandem.results.table import METRIC_LABELS, METRICS, column_groups, load_eval_dir, table_grid, write_table
+from tandem.results.table import (
+    METRIC_LABELS,
+    METRICS,
+    column_groups,
+    format_stat,
+    load_eval_dir,
+    table_grid,
+    write_table,
+)
 from tandem.task.layouts import default_layouts
 
 PAPER_CLASS = ' class="paper"'
@@ -189,6 +197,26 @@ def faults_html(rows: list[dict]) -> str:
     )
 
 
+def parallel_html(rows: list[dict]) -> str:
+    """The share of episode time with two skills at once (a one-arm skill on each arm: the
+    paper's Q3, ``two_at_once`` of the eval JSON), per method and task."""
+    shown = [r for r in rows if isinstance(r.get("two_at_once"), dict)]
+    if not shown:
+        return ""
+    cells = "".join(
+        f"<tr><td>{_e(r['method'])}</td><td>{_e(r['objects'])}</td><td>{_e(r.get('layouts', ''))}</td>"
+        f"<td>{_e(format_stat(r['two_at_once'], True))}</td></tr>"
+        for r in shown
+    )
+    return (
+        "<h2>Two skills at once</h2><p>Share of episode time (to success, or the time limit) in which "
+        "each arm runs a one-arm skill, in percent, mean ± population std over seeds; a bimanual "
+        "skill is one skill on both arms.</p>"
+        '<table id="two-at-once"><thead><tr><th>method</th><th>objects</th><th>layouts</th>'
+        f"<th>two at once (%)</th></tr></thead><tbody>{cells}</tbody></table>"
+    )
+
+
 def _read_json(path: Path) -> dict | None:
     """The JSON object at ``path``; None if it is missing or unreadable (its section is left out)."""
     if not path.is_file():
@@ -315,6 +343,7 @@ def build_report(results_dir: str | Path, command: str | None = None, commit: st
         table_html(rows) if rows else "<p>No eval results yet.</p>",
         f"<p>{links}</p>" if links else "",
         faults_html(rows),
+        parallel_html(rows),
         ("<h2>Bar charts</h2>" + "".join(bars)) if bars else "",
         robustness_html(root),
         _gantt_html(root),
