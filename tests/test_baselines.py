@@ -166,6 +166,35 @@ def test_hrl_actions_decode_into_the_expert_ranges():
     np.testing.assert_allclose(lo_hi[:, :2], [[xlo, ylo], [xhi, yhi]])
 
 
+def test_hrl_joint_bimanual_choice_runs_a_bimanual_pick_on_both_arms():
+    sizes = [(0.22, 0.28, 0.12), (0.30, 0.20, 0.16)]
+    push, pick, rot = skill_id("push"), skill_id("bi_pick_place"), skill_id("bi_rotate")
+    acts = np.array(
+        [
+            [pick, 1, 0, 2, 4, push, 0, 1, 1, 1],  # left picks bimanual: the right follows
+            [push, 0, 1, 1, 1, rot, 1, 3, 3, 3],  # right picks bimanual: the left follows
+            [pick, 1, 0, 2, 4, rot, 0, 1, 1, 1],  # both bimanual: the left's choice
+            [push, 0, 1, 1, 1, rotate_id(), 1, 3, 3, 3],  # both one-arm: unchanged
+            [pick, 1, 0, 2, 4, push, 0, 1, 1, 1],  # only the right is free: unchanged
+        ]
+    )
+    free = np.array([[True, True]] * 4 + [[False, True]])
+    joint = hrl.HRLConfig(objects=2, joint_bimanual=True)
+    dec = hrl.decode(acts, _frame(5, sizes), joint, SCENE2, free)
+    assert dec.skill.tolist() == [[pick, pick], [rot, rot], [pick, pick], [push, rotate_id()], [pick, push]]
+    assert dec.obj.tolist() == [[1, 1], [1, 1], [1, 1], [0, 1], [1, 0]]
+    np.testing.assert_array_equal(dec.omega[:3, 0], dec.omega[:3, 1])
+    # Without the option (the shipped checkpoints), or without knowing the free arms: independent.
+    for cfg, f in ((hrl.HRLConfig(objects=2), free), (joint, None)):
+        assert np.array_equal(hrl.decode(acts, _frame(5, sizes), cfg, SCENE2, f).skill, acts[:, [0, 5]])
+    with pytest.raises(ConfigError, match="--joint-bimanual"):
+        TrainBaselineArgs(name="rl-scratch", joint_bimanual=True)
+
+
+def rotate_id():
+    return skill_id("rotate")
+
+
 def test_hrl_transition_terms():
     cfg = hrl.HRLConfig(progress=2.0, success=1.5, time_cost=0.1)
     t = hrl.transition_terms(cfg, np.array([0.0, 1 / 3]), np.array([1 / 3, 1.0]), np.array([False, True]), [2.0, 0.5])

@@ -23,6 +23,11 @@ and a yaw in +-``yaw_jitter``; its height z is the box resting on the bin floor,
 sets it. Box sizes come from the observation, never the simulator.
 The executor's rules apply as to every scheduler: entries of a busy arm are ignored, a bimanual
 skill starts only when both arms choose it on the same object (the left arm's omega is used).
+With ``joint_bimanual`` the choice of a bimanual skill is joint, as ours' decoding makes it:
+when both arms are free and one of them (the left first) picks a bimanual skill, the other's
+entries become the same (skill, object, omega), so the skill starts; without it the arms
+choose independently and a bimanual skill starts only when they happen to agree (the
+checkpoints trained before the option: in 300 two-object episodes, 15 times).
 
 Observation: the last ``frames`` frames of the task observation the learned scheduler sees
 (``DecisionRequest.history``, :mod:`tandem.task.observation`) flattened, then which arms are
@@ -99,6 +104,10 @@ class HRLConfig:
     """Rotate and place yaws in +- this, rad (the expert's)."""
     bin_jitter: float = _EXPERT.bin_jitter
     """Place x at the bin centre +- this, m (the expert's)."""
+    joint_bimanual: bool = False
+    """A bimanual skill picked by one of two free arms is run by both (module docstring).
+    False keeps the independent choice the shipped checkpoints were trained with (a config
+    without the field is one of them); ``tandem train-baseline hrl --hrl.joint-bimanual``."""
 
     def __post_init__(self) -> None:
         check_objects(self.objects, "config field 'objects'")
@@ -140,12 +149,17 @@ def object_sizes(frame: np.ndarray, obj: np.ndarray) -> np.ndarray:
     return np.take_along_axis(sizes, np.clip(obj, 0, layout.max_objects - 1)[..., None], 1)
 
 
-def decode(action: np.ndarray, frame: np.ndarray, cfg: HRLConfig, scene: SceneConfig) -> Decision:
-    """A :class:`Decision` from MultiDiscrete actions [n, 2 * PER_ARM] and the newest frames [n, D]."""
+def decode(
+    action: np.ndarray, frame: np.ndarray, cfg: HRLConfig, scene: SceneConfig, free: np.ndarray | None = None
+) -> Decision:
+    """A :class:`Decision` from MultiDiscrete actions [n, 2 * PER_ARM] and the newest frames [n, D];
+    ``free`` [n, 2] bool (which arms decide) for ``cfg.joint_bimanual``."""
     a = np.asarray(action, dtype=np.int64).reshape(-1, 2, PER_ARM)
     n = a.shape[0]
     nvec = action_nvec(cfg).reshape(2, PER_ARM)
     a = np.clip(a, 0, nvec - 1)
+    if cfg.joint_bimanual and free is not None:
+        a = joint_bimanual_choice(a, free)
     skill, obj, bins = a[..., 0], a[..., 1], a[..., 2:]
     frac = bins / (cfg.omega_bins - 1)
     size = object_sizes(frame, obj)  # [n, 2, 3]
@@ -157,6 +171,19 @@ def decode(action: np.ndarray, frame: np.ndarray, cfg: HRLConfig, scene: SceneCo
     pick = np.isin(skill, [k for k, s in enumerate(registry.skills()) if registry.entry(s).goal == "bin_pose"])
     omega[..., 2] = np.where(pick, scene.bin_wall_thickness + size[..., 2] / 2, omega[..., 2])
     return Decision(skill=skill, obj=obj, omega=omega)
+
+
+def joint_bimanual_choice(a: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """Actions [n, 2, PER_ARM] with a bimanual skill chosen by one of two free arms copied to the
+    other (the left arm's choice first); ``free`` [n, 2] bool."""
+    bimanual = registry.bimanual_mask()[a[..., 0]]  # [n, 2]
+    both = free.all(1)
+    out = a.copy()
+    left = both & bimanual[:, 0]
+    right = both & ~bimanual[:, 0] & bimanual[:, 1]
+    out[left, 1] = a[left, 0]
+    out[right, 0] = a[right, 1]
+    return out
 
 
 def observation(history: np.ndarray, free: np.ndarray, frames: int) -> np.ndarray:
@@ -260,7 +287,7 @@ class DecisionCollector:
                         r["actions"].append(np.asarray(act[j]))
                         r["extras"].append({k: v[j] for k, v in extra.items()})
                         open_[e], cp0[e], t0[e] = True, completion_progress(ex.max_stage[e]), ex.step_index
-                ex.apply(req, decode(action, req.history[:, -1], cfg, self.scene))
+                ex.apply(req, decode(action, req.history[:, -1], cfg, self.scene, req.free))
             ex.step()
             for e in np.flatnonzero(ex.physics_error & ~dead):
                 if open_[e]:
@@ -322,7 +349,7 @@ class HRLScheduler:
     def decide(self, req: DecisionRequest) -> Decision:
         logits = policy_logits(self.policy, observation(req.history, req.free, self.cfg.frames))
         action = np.stack([seg.argmax(1) for seg in np.split(logits, np.cumsum(self.nvec)[:-1], axis=1)], 1)
-        return decode(action, req.history[:, -1], self.cfg, self.scene)
+        return decode(action, req.history[:, -1], self.cfg, self.scene, req.free)
 
 
 @torch.no_grad()

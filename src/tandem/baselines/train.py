@@ -58,9 +58,15 @@ class TrainBaselineArgs:
     """The shipped skill library (hrl runs it; rl-scratch's default budget is its env steps)."""
     note: str = ""
     """Free text kept in the run's config.json."""
+    joint_bimanual: bool = False
+    """hrl only: a bimanual skill picked by one of two free arms is run by both
+    (``HRLConfig.joint_bimanual``), as ours' decoding does."""
 
     def __post_init__(self) -> None:
         check_arg(self.objects in (1, 2), "--objects", self.objects, "1 or 2")
+        check_arg(
+            not self.joint_bimanual or self.name == "hrl", "--joint-bimanual", True, "with hrl only (it chooses skills)"
+        )
         for flag, v in (("--total-steps", self.total_steps), ("--num-envs", self.num_envs)):
             check_arg(v is None or v >= 1, flag, v, ">= 1")
 
@@ -88,7 +94,8 @@ def train_baseline(args: TrainBaselineArgs, ppo: PPOConfig | None = None, librar
     out = Path(args.run_dir) if args.run_dir else run_dir(args.name, args.objects)
     total, why = budget(args) if ppo is None else (ppo.total_steps, f"{ppo.total_steps:,} (given PPO settings)")
     ppo = ppo or baseline.ppo(total, args.seed)
-    cfg = baseline.config(objects=args.objects, num_envs=args.num_envs or baseline.num_envs)
+    extra = {"joint_bimanual": True} if args.joint_bimanual else {}
+    cfg = baseline.config(objects=args.objects, num_envs=args.num_envs or baseline.num_envs, **extra)
     runner = baseline.make_runner(cfg, lambda: library or SkillLibrary.load(args.skills), args.seed)
     meta = {
         "command": " ".join(["tandem", *sys.argv[1:]]),

@@ -170,7 +170,7 @@ class BinSkillsTask:
         """The executor's Decision for env rows ``rows`` from the batched action."""
         if self.action == "discrete":
             a = np.asarray(actions, dtype=np.int64).reshape(self.num_envs, -1)[rows]
-            return decode(a, self.request.history[:, -1], self.cfg, self.scene)
+            return decode(a, self.request.history[:, -1], self.cfg, self.scene, self.request.free)
         return Decision(
             skill=np.asarray(actions["skill"], dtype=np.int64).reshape(self.num_envs, 2)[rows],
             obj=np.asarray(actions["object"], dtype=np.int64).reshape(self.num_envs, 2)[rows],
