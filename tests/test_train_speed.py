@@ -139,3 +139,40 @@ def test_bench_train_from_the_command_line_runs_the_training_kernels(tmp_path, c
     r = json.loads(out.read_text())
     assert line.startswith("env-only steps/s") and f"ratio {r['ratio']:.2f}" in line
     assert r["git_commit"] and r["versions"]["torch"] == torch.__version__
+
+
+def test_posture_curriculum_ramps_the_start_noise_the_resets_use():
+    import numpy as np
+
+    from tandem.envs.batched import HOME
+    from tandem.skills import registry
+    from tandem.skills.train import posture_curriculum
+
+    task = registry.make_task("push", num_envs=8, seed=0)
+    assert posture_curriculum(task, PPOConfig()) is None  # off by default
+    ramp = posture_curriculum(task, PPOConfig(posture_ramp_steps=1000, posture_ramp_from=0.0))
+    final = task.env.cfg.start_q_noise
+    for t, want in ((0, 0.0), (500, final / 2), (1000, final), (5000, final)):
+        ramp(t)
+        assert task.env.start_q_noise == pytest.approx(want)
+    ramp(0)
+    task.reset(seed=1)
+    assert np.abs(task.env.observe()["q"] - HOME[None]).max() < 1e-6  # home exactly, noise 0
+    ramp(1000)
+    task.reset(seed=1)
+    dev = np.abs(task.env.observe()["q"] - HOME[None]).max()
+    assert 0.05 < dev <= final + 1e-9
+    with pytest.raises(ConfigError, match="posture_ramp_steps"):
+        PPOConfig(posture_ramp_steps=-1)
+
+
+def test_training_runs_the_posture_curriculum(tmp_path):
+    from tandem.skills import registry
+    from tandem.skills.train import train
+
+    task = registry.make_task("push", num_envs=4, seed=0)
+    final = task.env.cfg.start_q_noise
+    ppo = PPOConfig(**{**TINY, "total_steps": 64, "posture_ramp_steps": 64, "posture_ramp_from": 0.0})
+    train(task, ppo, tmp_path, config_dict={"skill": "push"})
+    # two rollouts of 4 x 8 steps: the second began at step 32, half way up the ramp
+    assert task.env.start_q_noise == pytest.approx(final / 2)

@@ -424,6 +424,14 @@ class PPOConfig:
     it rose to 6.75e-4 and push learned slower (30 % at 0.75-1.0 M steps against 44 %); on
     bi_pick_place at 0.01 it fell to 1.3e-4 by 0.5 M steps and 6e-5 by 5.4 M, and no episode
     succeeded in 6 M steps. Hence the constant default."""
+    posture_ramp_steps: int = 0
+    """A curriculum of arm postures: over the first this many env steps the start-posture noise
+    grows linearly from ``posture_ramp_from`` to the skill's ``env.start_q_noise``; 0: none.
+    The shipped push learned from home +- 0.02 rad for 5 M steps, then +- 0.15 (89.0 % on 500
+    goals); from scratch at +- 0.15 throughout it stalled near 77 % training success from 4 M
+    steps on and scored 78.4 % at 6 M (README, *Speed*)."""
+    posture_ramp_from: float = 0.02
+    """The start-posture noise the curriculum begins with, rad (the task's home +- 0.02)."""
     update_threads: int = 1
     """torch threads for gradient updates; 0 means one per CPU core (MuJoCo's batch threads are
     idle then). Rollouts use 1 (the batch has the cores). On the 2-core machine 2 threads were
@@ -436,6 +444,8 @@ class PPOConfig:
         _check(self.target_kl > 0, "ppo.target_kl", self.target_kl, "> 0")
         _check(self.update_threads >= 0, "ppo.update_threads", self.update_threads, ">= 0 (0: one per core)")
         _check(self.n_steps >= 1, "ppo.n_steps", self.n_steps, ">= 1")
+        _check(self.posture_ramp_steps >= 0, "ppo.posture_ramp_steps", self.posture_ramp_steps, ">= 0 (0: none)")
+        _check(self.posture_ramp_from >= 0, "ppo.posture_ramp_from", self.posture_ramp_from, ">= 0 rad")
         _check(self.batch_size >= 1, "ppo.batch_size", self.batch_size, ">= 1")
         _check(self.n_epochs >= 1, "ppo.n_epochs", self.n_epochs, ">= 1")
         _check(self.learning_rate > 0, "ppo.learning_rate", self.learning_rate, "> 0")

@@ -132,6 +132,9 @@ class BimanualEnv:
         perturb: PerturbConfig | None = None,
     ):
         self.cfg = cfg
+        self.start_q_noise = cfg.start_q_noise
+        """The arm-posture noise of the next resets, rad (``cfg.start_q_noise``; a training
+        curriculum may change it, ``PPOConfig.posture_ramp_steps``)."""
         self.num_envs = cfg.num_envs
         self.n_boxes = cfg.scene.n_boxes
         self.model = build_model(cfg.scene, cfg.physics) if backend is None else backend.model
@@ -193,7 +196,7 @@ class BimanualEnv:
             self._body_inertia[i, ix.box_body] = box_inertia(lay.mass * mass_scale, lay.size)
         b.set_const(ids)
         b.reset(ids)
-        qn = self.cfg.start_q_noise
+        qn = self.start_q_noise
         noise = np.stack([self.rngs[i].uniform(-qn, qn, (2, 7)) for i in ids])
         q = HOME[None] + noise
         qpos = b.qpos

@@ -17,6 +17,7 @@ import csv
 import json
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -50,8 +51,10 @@ class _Progress(BaseCallback):
         stop_success: float = 2.0,
         min_steps: int = 0,
         neighbour: bool = False,
+        posture: Callable[[int], None] | None = None,
     ):
         super().__init__()
+        self.posture = posture
         self.stop_success, self.min_steps = stop_success, min_steps
         self.recent: list[float] = []
         self.stop = False
@@ -95,6 +98,10 @@ class _Progress(BaseCallback):
                 self.ep_displaced.append(float(infos[i]["neighbour_displaced"]))
         self.bar.update(self.training_env.num_envs)
         return not self.stop
+
+    def _on_rollout_start(self) -> None:
+        if self.posture is not None:
+            self.posture(self.num_timesteps)
 
     def _on_rollout_end(self) -> None:
         self.rollouts += 1
@@ -286,10 +293,26 @@ def train(task, ppo: PPOConfig, run_dir: str | Path, resume: bool = False, confi
         ppo.stop_success,
         ppo.min_steps,
         neighbour,
+        posture_curriculum(task, ppo),
     )
     model.learn(remaining, callback=cb, reset_num_timesteps=False, progress_bar=False)
     save()
     return model
+
+
+def posture_curriculum(task, ppo: PPOConfig) -> Callable[[int], None] | None:
+    """The setter of the task's start-posture noise for env step t (``ppo.posture_ramp_steps``);
+    None without a curriculum. Episodes reset after it is set start from the new noise."""
+    if ppo.posture_ramp_steps <= 0:
+        return None
+    env = task.env
+    final = float(env.cfg.start_q_noise)
+
+    def set_noise(t: int) -> None:
+        frac = min(1.0, t / ppo.posture_ramp_steps)
+        env.start_q_noise = ppo.posture_ramp_from + frac * (final - ppo.posture_ramp_from)
+
+    return set_noise
 
 
 def _truncate_log(path: Path, steps: int) -> None:
