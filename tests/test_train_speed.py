@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -176,3 +177,28 @@ def test_training_runs_the_posture_curriculum(tmp_path):
     train(task, ppo, tmp_path, config_dict={"skill": "push"})
     # two rollouts of 4 x 8 steps: the second began at step 32, half way up the ramp
     assert task.env.start_q_noise == pytest.approx(final / 2)
+
+
+def test_plot_curves_compares_runs_and_refuses_missing_logs(tmp_path, capsys):
+    from tandem.cli import main
+    from tandem.viz.curves import _success_curve
+
+    log = tmp_path / "run" / "progress.csv"
+    log.parent.mkdir()
+    log.write_text(
+        "env_steps,wall_minutes,success_rate,episodes,mean_time_to_success_s,mean_reward\n"
+        "100,0.1,0.0,0,nan,0.1\n200,0.2,0.5,4,1.0,0.2\n300,0.3,1.0,2,1.0,0.3\n"
+    )
+    steps, sr = _success_curve(log, window=2)
+    assert steps.tolist() == [100, 200, 300]
+    assert np.isnan(sr[0]) and sr[1] == 0.5 and sr[2] == pytest.approx(4 / 6)  # weighted by episodes
+    out = tmp_path / "c.png"
+    main(["plot-curves", "--csv", str(log.parent), str(log), "--labels", "a", "b", "--out", str(out)])
+    assert out.stat().st_size > 0
+    for argv, says in (
+        (["--csv", str(log), "--labels", "a", "b"], "--labels"),
+        (["--csv", str(tmp_path / "nothing.csv")], "an existing progress.csv"),
+    ):
+        with pytest.raises(SystemExit):
+            main(["plot-curves", *argv])
+        assert says in capsys.readouterr().err

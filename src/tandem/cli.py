@@ -197,6 +197,37 @@ def _ship_skill(cmd) -> None:
 
 
 @dataclass
+@dataclass
+class PlotCurvesCmd:
+    """Training success of several runs against env steps in one chart (their progress.csv)."""
+
+    csv: tuple[str, ...]
+    """progress.csv files (a run directory stands for its progress.csv)."""
+    labels: tuple[str, ...] = ()
+    """One label per file (default: the run directory's name)."""
+    out: str = "runs/curves.png"
+    title: str = ""
+    window: int = 20
+    """Success over the episodes that ended in the last this many rollouts."""
+
+    def __post_init__(self) -> None:
+        check_arg(len(self.csv) >= 1, "--csv", self.csv, "one or more progress.csv files")
+        check_arg(not self.labels or len(self.labels) == len(self.csv), "--labels", self.labels, "one per --csv file")
+        check_arg(self.window >= 1, "--window", self.window, ">= 1")
+
+
+def _plot_curves(cmd: PlotCurvesCmd) -> None:
+    from pathlib import Path
+
+    from tandem.viz.curves import compare_training_curves
+
+    paths = [Path(p) / "progress.csv" if Path(p).is_dir() else Path(p) for p in cmd.csv]
+    for p in paths:
+        check_arg(p.is_file(), "--csv", str(p), "an existing progress.csv (or its run directory)")
+    labels = cmd.labels or tuple(p.parent.name for p in paths)
+    print(f"wrote {compare_training_curves(dict(zip(labels, paths, strict=True)), cmd.out, cmd.title, cmd.window)}")
+
+
 class PlotScheduleCmd:
     """Draw episode schedule records (from `tandem eval --records`) as two-lane Gantt charts."""
 
@@ -386,6 +417,7 @@ def main(argv: list[str] | None = None) -> None:
         "collect-starts": (CollectStartsArgs, _collect_starts),
         "eval": (EvalArgs, _eval),
         "plot-schedule": (PlotScheduleCmd, _plot_schedule),
+        "plot-curves": (PlotCurvesCmd, _plot_curves),
         "robustness": (RobustnessArgs, _robustness),
         "reproduce": (ReproduceArgs, _reproduce),
         "report": (ReportArgs, _report),

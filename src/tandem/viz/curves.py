@@ -12,6 +12,39 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
+def _success_curve(csv_path: str | Path, window: int) -> tuple[np.ndarray, np.ndarray]:
+    """(env steps, training success) of a progress.csv: success over the episodes that ended in
+    the last ``window`` rollouts (weighted by their counts; a resumed run's re-logged rows
+    count once)."""
+    rows = list(csv.DictReader(Path(csv_path).open()))
+    if not rows:
+        raise ValueError(f"{csv_path} has no rows")
+    rows = sorted({int(float(r["env_steps"])): r for r in rows}.values(), key=lambda r: float(r["env_steps"]))
+    steps = np.array([float(r["env_steps"]) for r in rows])
+    n = np.array([int(r["episodes"]) for r in rows], float)
+    ok = np.array([float(r["success_rate"]) if int(r["episodes"]) else 0.0 for r in rows]) * n
+    kernel = np.ones(window)
+    hits, eps = np.convolve(ok, kernel)[: len(ok)], np.convolve(n, kernel)[: len(n)]
+    return steps, np.divide(hits, eps, out=np.full_like(hits, np.nan), where=eps > 0)
+
+
+def compare_training_curves(
+    runs: dict[str, str | Path], out: str | Path, title: str = "", window: int = 20, step_unit: str = "env steps"
+) -> Path:
+    """Training success against env steps of several runs (label -> progress.csv) in one chart,
+    each smoothed over its last ``window`` rollouts."""
+    fig, ax = plt.subplots(figsize=(8, 4.2))
+    for label, path in runs.items():
+        steps, sr = _success_curve(path, window)
+        ax.plot(steps / 1e6, sr, label=label)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel(f"{step_unit} (M)")
+    ax.set_ylabel(f"training success (last {window} rollouts)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, out, title)
+
+
 def plot_training_curve(csv_path: str | Path, out: str | Path, title: str = "", step_unit: str = "env steps") -> Path:
     """Two rows (success rate, mean step reward) x two columns (steps, wall minutes);
     ``step_unit`` names what the log's ``env_steps`` column counts (hrl: decisions)."""
