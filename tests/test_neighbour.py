@@ -376,6 +376,20 @@ def test_the_task_library_loads_a_neighbour_checkpoint_as_its_variant(tmp_path):
     feats = loaded.spec.features(task.view())
     assert feats.shape == (4, task.obs_dim)
     assert np.isfinite(loaded.policy.act(feats)).all()
+    # Once the other box is in the bin it is no neighbour: the executor shows it absent.
+    from types import SimpleNamespace
+
+    from tandem.task.executor import Executor
+
+    view = task.view()
+    pos = view.obs["box_pos"].copy()
+    pos[:2, 1] = [task.env.cfg.scene.bin_center[0], 0.0, 0.1]  # envs 0 and 1: in the bin
+    pos[2:, 1] = [0.51, 0.0, 0.07]  # the others: standing in the far slot
+    view = dataclasses.replace(view, obs={**view.obs, "box_pos": pos})
+    shown = Executor._neighbour_view(SimpleNamespace(scene=task.env.cfg.scene), loaded.spec, view)
+    block = loaded.spec.features(shown)[:, -neighbour_feature_dim(1) :]
+    assert (block[:2] == 0).all() and (block[2:, 0] == 1).all()
+    assert (view.obs["box_pos"] == pos).all()  # the executor's own observation is left alone
     # A checkpoint trained without one keeps the one-box features.
     if (SHIPPED / "push" / "policy.safetensors").is_file():
         shipped = SkillLibrary.load(SHIPPED, names=("push",)).skills["push"]

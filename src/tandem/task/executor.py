@@ -353,6 +353,21 @@ class Executor:
         om = self.omega[e, a, : spec.omega_dim]
         return make_view(spec, sub, om, self.env.target_pos[e], self.env.target_yaw[e], arm == LEFT)
 
+    def _neighbour_view(self, spec, view):
+        """What a skill trained with a neighbour sees: the other box as its neighbour while that
+        stands on the table, absent (as in its training's ``absent`` mode, below the table top)
+        once it is in the bin, which no skill was trained beside."""
+        nb = getattr(getattr(spec, "cfg", None), "neighbour", None)
+        pos = view.obs["box_pos"]
+        if not getattr(nb, "enabled", False) or pos.shape[1] < 2:
+            return view
+        done = in_bin(pos[:, 1], view.obs["box_size"][:, 1], self.scene)
+        if not done.any():
+            return view
+        pos = pos.copy()
+        pos[done, 1, 2] = -1.0
+        return dataclasses.replace(view, obs={**view.obs, "box_pos": pos})
+
     def _wait_targets(self, obs: dict) -> tuple[np.ndarray, np.ndarray]:
         """Pad targets [N, 2, 3] of a waiting arm: its rest pose; from below it, first up and
         out towards its own side (a pad sent straight back dragged the box it had pressed
@@ -373,7 +388,7 @@ class Executor:
         for name, arm, e in self._groups():
             spec = self.specs[name]
             view = self._view(name, arm, e, obs)
-            action = self.library.skills[name].policy.act(spec.features(view))
+            action = self.library.skills[name].policy.act(spec.features(self._neighbour_view(spec, view)))
             p, y = spec.targets(view, np.clip(action, -1, 1))
             if arm is None:
                 pos[e], yaw[e] = p, y
