@@ -277,3 +277,13 @@ def test_assign_an_arm_far_from_rest_waits():
     assert assign_arms([0], lift, BOTH_FREE, far_left, False, True) == []
     assert assign_arms([0], lift, BOTH_FREE, far_left, False, False) == [Start(BI_PICK, 0, None)]
     assert assign_arms([0], {0: Need(BI_ROTATE, None)}, BOTH_FREE, far_left, False, True) == [Start(BI_ROTATE, 0, None)]
+
+
+def test_a_box_at_the_near_slot_counts_as_in_the_shared_region():
+    from tandem.expert.planner import SLOT_CAPTURE, at_near_slot
+
+    x0 = SCENE.staging_slots[0][0]
+    pos = np.array([[x0 - SLOT_CAPTURE + 0.01, 0.0, 0.07], [x0 - SLOT_CAPTURE - 0.01, 0.0, 0.07], [0.4, 0.3, 0.07]])
+    regions = [box_region(p, SCENE) for p in pos[:, :2]]
+    assert regions[:2] == ["near", "near"]  # outside the shared region's slack
+    assert at_near_slot(regions, pos, SCENE) == ["shared", "near", regions[2]]

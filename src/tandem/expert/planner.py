@@ -199,6 +199,8 @@ class Expert:
         region, aligned, done = box_symbols(
             obs["box_pos"][j], obs["box_yaw"][j], obs["box_size"][j], obs["box_quat"][j], self.scene
         )
+        if cfg.two_slots:
+            region = at_near_slot(region, obs["box_pos"][j], self.scene)
         claimed, pushing = running_work(req.free[j], req.running[j], req.running_obj[j])
         todo = open_objects(style.order, done, region, obs["box_pos"][j], self.scene, cfg.mode is Mode.SINGLE_ARM)
         in_shared, shared_busy = shared_region_state([region[k] for k in todo], pushing)
@@ -470,6 +472,19 @@ def next_steps(
         else:
             needs[k] = Need(BI_PICK, None)
     return needs
+
+
+SLOT_CAPTURE = 0.08
+"""With staging slots, a box this close to the near slot's centre (m) counts as in the shared
+region: the slot lies 0.02 m inside its edge, and a bimanual skill there may leave the box
+just outside the region's slack, where the expert would otherwise slide it back in."""
+
+
+def at_near_slot(region: list[str], pos: np.ndarray, scene: SceneConfig) -> list[str]:
+    """``region`` [K] with boxes within ``SLOT_CAPTURE`` of the near staging slot as "shared"."""
+    slot = np.asarray(scene.staging_slots[0])
+    near = np.linalg.norm(pos[:, :2] - slot, axis=1) < SLOT_CAPTURE
+    return ["shared" if n else r for r, n in zip(region, near, strict=True)]
 
 
 def far_slot_free(
