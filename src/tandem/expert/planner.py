@@ -215,7 +215,9 @@ class Expert:
         )
         behind = frozenset(waits_behind(todo, region, obs["box_pos"][j]) if two_slots else ())
         todo = [k for k in todo if k not in claimed]
-        crowded = {k for k in todo if region[k] == "shared" and self._crowded(obs, j, k, done)}
+        # With the slots, a box beside another is one the skills were trained beside (in the
+        # other slot): no sliding clear, which sent bi_push to the slot the box stood in.
+        crowded = set() if two_slots else {k for k in todo if region[k] == "shared" and self._crowded(obs, j, k, done)}
         tries = self.tries.setdefault(e, {})
         prealign = style.prealign and cfg.mode is not Mode.SEQUENTIAL
         needs = next_steps(
