@@ -279,11 +279,21 @@ def test_assign_an_arm_far_from_rest_waits():
     assert assign_arms([0], {0: Need(BI_ROTATE, None)}, BOTH_FREE, far_left, False, True) == [Start(BI_ROTATE, 0, None)]
 
 
-def test_a_box_at_the_near_slot_counts_as_in_the_shared_region():
-    from tandem.expert.planner import SLOT_CAPTURE, at_near_slot
+def test_a_box_at_a_staging_slot_counts_as_in_the_shared_region():
+    from tandem.expert.planner import SLOT_CAPTURE, at_slots
 
-    x0 = SCENE.staging_slots[0][0]
-    pos = np.array([[x0 - SLOT_CAPTURE + 0.01, 0.0, 0.07], [x0 - SLOT_CAPTURE - 0.01, 0.0, 0.07], [0.4, 0.3, 0.07]])
+    x0, x1 = SCENE.staging_slots[0][0], SCENE.staging_slots[1][0]
+    pos = np.array(
+        [
+            [x0 - SLOT_CAPTURE + 0.01, 0.0, 0.07],
+            [x0 - SLOT_CAPTURE - 0.01, 0.0, 0.07],
+            [x1 + SLOT_CAPTURE - 0.01, 0.0, 0.07],
+            [x1 + SLOT_CAPTURE + 0.01, 0.0, 0.07],
+            [0.4, 0.3, 0.07],
+        ]
+    )
     regions = [box_region(p, SCENE) for p in pos[:, :2]]
-    assert regions[:2] == ["near", "near"]  # outside the shared region's slack
-    assert at_near_slot(regions, pos, SCENE) == ["shared", "near", regions[2]]
+    assert "shared" not in regions  # all outside the shared region's slack
+    assert at_slots(regions, pos, SCENE) == ["shared", regions[1], "shared", regions[3], regions[4]]
+    # the far one then waits for the near one
+    assert waits_behind([0, 2], at_slots(regions, pos, SCENE), pos) == [2]

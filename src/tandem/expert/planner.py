@@ -125,6 +125,10 @@ class ExpertConfig:
     were trained that way, without a neighbour: with them, on 50 validation ``sides`` layouts
     (seed 0), half the far-slot pushes timed out and SR fell to 0.42 from 0.90 (sequential,
     ED 12.65 s)."""
+    rest_before_bimanual: bool = True
+    """With staging slots: both arms back at rest before every bimanual skill when a pad is
+    away from it (after two pushes at once both pads stand behind their boxes, a start the
+    bimanual skills were not trained from)."""
     slot_radius: float = 0.03
     """Slot goals lie within this of the slot's centre, m (``NeighbourConfig.goal_radius``)."""
 
@@ -200,7 +204,7 @@ class Expert:
             obs["box_pos"][j], obs["box_yaw"][j], obs["box_size"][j], obs["box_quat"][j], self.scene
         )
         if cfg.two_slots:
-            region = at_near_slot(region, obs["box_pos"][j], self.scene)
+            region = at_slots(region, obs["box_pos"][j], self.scene)
         claimed, pushing = running_work(req.free[j], req.running[j], req.running_obj[j])
         todo = open_objects(style.order, done, region, obs["box_pos"][j], self.scene, cfg.mode is Mode.SINGLE_ARM)
         in_shared, shared_busy = shared_region_state([region[k] for k in todo], pushing)
@@ -227,7 +231,15 @@ class Expert:
         needs = retry_alternatives(needs, tries, region, obs["box_pos"][j][:, 1])
         if cfg.mode is Mode.SINGLE_ARM:
             needs = single_arm_steps(needs)
-        starts = assign_arms(todo, needs, req.free[j], far, cfg.mode is Mode.SEQUENTIAL, cfg.rest_before_pick)
+        starts = assign_arms(
+            todo,
+            needs,
+            req.free[j],
+            far,
+            cfg.mode is Mode.SEQUENTIAL,
+            cfg.rest_before_pick,
+            two_slots and cfg.rest_before_bimanual,
+        )
         for s, k, arm, slot in starts:
             arms = slice(None) if arm is None else arm
             skill[arms], obj[arms] = s, k
@@ -477,16 +489,18 @@ def next_steps(
 
 
 SLOT_CAPTURE = 0.08
-"""With staging slots, a box this close to the near slot's centre (m) counts as in the shared
-region: the slot lies 0.02 m inside its edge, and a bimanual skill there may leave the box
-just outside the region's slack, where the expert would otherwise slide it back in."""
+"""With staging slots, a box this close to a slot's centre (m) counts as in the shared region,
+where the bimanual skills work: the skills trained with a neighbour start at either slot (the
+far one lies outside the region; the near one 0.02 m inside its edge, where a bimanual skill
+may leave a box just outside the region's slack). The far box waits for the near one
+(:func:`waits_behind`)."""
 
 
-def at_near_slot(region: list[str], pos: np.ndarray, scene: SceneConfig) -> list[str]:
-    """``region`` [K] with boxes within ``SLOT_CAPTURE`` of the near staging slot as "shared"."""
-    slot = np.asarray(scene.staging_slots[0])
-    near = np.linalg.norm(pos[:, :2] - slot, axis=1) < SLOT_CAPTURE
-    return ["shared" if n else r for r, n in zip(region, near, strict=True)]
+def at_slots(region: list[str], pos: np.ndarray, scene: SceneConfig) -> list[str]:
+    """``region`` [K] with boxes within ``SLOT_CAPTURE`` of a staging slot as "shared"."""
+    slots = np.asarray(scene.staging_slots)
+    d = np.linalg.norm(pos[:, None, :2] - slots[None], axis=2).min(1)
+    return ["shared" if c else r for r, c in zip(region, d < SLOT_CAPTURE, strict=True)]
 
 
 def far_slot_free(
@@ -579,6 +593,7 @@ def assign_arms(
     far: np.ndarray,
     sequential: bool,
     rest_before_pick: bool,
+    rest_before_bimanual: bool = False,
 ) -> list[Start]:
     """The skills to start now, in order, from the ``needs`` of ``todo`` (priority order).
 
@@ -600,7 +615,7 @@ def assign_arms(
         if need.arm is None:
             if not free.all() or any(assigned):
                 continue
-            if need.skill == BI_PICK and rest_before_pick and far.any():
+            if (rest_before_bimanual or (need.skill == BI_PICK and rest_before_pick)) and far.any():
                 return starts  # both wait: back to rest first
             return [*starts, Start(need.skill, k, None)]
         if free[need.arm] and not assigned[need.arm]:
