@@ -175,6 +175,7 @@ def test_far_slot_free_and_boxes_waiting_behind():
     assert waits_behind([0, 1], ["shared", "shared"], inside) == [1]
     assert waits_behind([0, 1], ["shared", "shared"], inside[::-1].copy()) == [0]
     assert waits_behind([0, 1], ["shared", "left"], inside) == []
+    assert waits_behind([0, 1], ["near", "shared"], inside) == [1]  # one just outside it counts
     assert _steps(["shared", "shared"], [True, True], behind=[1]) == {0: Need(BI_PICK, None), 1: None}
 
 

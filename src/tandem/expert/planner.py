@@ -528,11 +528,12 @@ def far_slot_free(
 
 
 def waits_behind(todo: list[int], region: list[str], pos: np.ndarray, apart: float = 0.15) -> list[int]:
-    """Boxes in the shared region with another open box in it nearer the bin (smaller x, by
-    more than ``apart`` m): the staging slots empty in order, the near one first, so that no
-    box is carried over another. pos [K, 3] m."""
+    """Boxes in the shared region with another open box in it or just outside it ("near")
+    nearer the bin (smaller x, by more than ``apart`` m): the staging slots empty in order, the
+    near one first, so that no box is carried over another. pos [K, 3] m."""
     inside = [k for k in todo if region[k] == "shared"]
-    return [k for k in inside if any(pos[o, 0] < pos[k, 0] - apart for o in inside if o != k)]
+    ahead = [k for k in todo if region[k] in ("shared", "near")]
+    return [k for k in inside if any(pos[o, 0] < pos[k, 0] - apart for o in ahead if o != k)]
 
 
 def drop_lone_prealigns(needs: dict[int, Need | None], pushing: bool) -> dict[int, Need | None]:
