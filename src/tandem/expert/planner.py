@@ -207,7 +207,11 @@ class Expert:
             region = at_slots(region, obs["box_pos"][j], self.scene)
         claimed, pushing = running_work(req.free[j], req.running[j], req.running_obj[j])
         todo = open_objects(style.order, done, region, obs["box_pos"][j], self.scene, cfg.mode is Mode.SINGLE_ARM)
-        in_shared, shared_busy = shared_region_state([region[k] for k in todo], pushing)
+        # With the slots the shared region's state is the near slot's: a box in the far one
+        # holds neither a push nor a slide into the near one.
+        pos_x = obs["box_pos"][j][:, 0]
+        near_slot = [k for k in todo if not (cfg.two_slots and pos_x[k] > self.scene.shared.x[1])]
+        in_shared, shared_busy = shared_region_state([region[k] for k in near_slot], pushing)
         pushed = self.pushed.setdefault(e, {})
         two_slots = cfg.two_slots
         far_slot = (
@@ -219,6 +223,10 @@ class Expert:
         )
         behind = frozenset(waits_behind(todo, region, obs["box_pos"][j]) if two_slots else ())
         todo = [k for k in todo if k not in claimed]
+        if two_slots:
+            # Nearest the bin first: into the near slot goes the box with the smaller x, so that
+            # two boxes pushed at once move apart along x instead of crossing.
+            todo = sorted(todo, key=lambda k: obs["box_pos"][j][k, 0])
         # With the slots, a box beside another is one the skills were trained beside (in the
         # other slot): no sliding clear, which sent bi_push to the slot the box stood in.
         crowded = set() if two_slots else {k for k in todo if region[k] == "shared" and self._crowded(obs, j, k, done)}
