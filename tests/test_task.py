@@ -453,3 +453,24 @@ def test_the_executor_records_decisions_segments_and_low_level_steps():
     left, right = res.schedule
     assert left[0].omega == [0.25, 0.0] and right[0].omega == [0.25]  # the dims each skill reads
     assert res.low_level.shape == (5, TASK_OBS_DIM)  # steps 0, 4, 8, 12, 16 of 20
+
+
+def test_slot_expert_pushes_at_once_and_slides_a_box_back_beside_one_in_the_far_slot():
+    from tandem.expert.planner import Expert, ExpertConfig
+
+    ex = Expert(SceneConfig(n_boxes=2), ExpertConfig(prealign=0.0, two_slots=True), seed=0)
+    ex.reset(np.array([0]), [_far_layout()])
+    ex.styles[0].order = np.array([0, 1])  # box 0 first: the slots order them by x instead
+    push, bi_push = skill_id("push"), skill_id("bi_push")
+    # one box in each one-arm region: both arms push at once, the box nearer the bin (the
+    # right one here) into the near slot, the other into the far one
+    dec = ex.decide(_expert_request([[0.46, 0.30, 0.07], [0.36, -0.30, 0.07]], [0.0, 0.0]))
+    assert dec.skill[0].tolist() == [push, push] and dec.obj[0].tolist() == [0, 1]
+    near, far = (np.asarray(s) for s in SceneConfig().staging_slots)
+    assert np.linalg.norm(dec.omega[0, 1, :2] - near) <= 0.03 and np.linalg.norm(dec.omega[0, 0, :2] - far) <= 0.03
+    # box 0 was left just outside the near slot, box 1 stands in the far one: both arms slide
+    # box 0 back (the far box neither blocks that nor is lifted first)
+    ex.reset(np.array([0]), [_far_layout()])
+    ex.styles[0].order = np.array([1, 0])  # the far box first
+    dec = ex.decide(_expert_request([[0.056, -0.041, 0.07], [0.56, 0.01, 0.07]], [0.0, 0.0]))
+    assert dec.skill[0].tolist() == [bi_push, bi_push] and dec.obj[0].tolist() == [0, 0]
