@@ -197,7 +197,6 @@ def _ship_skill(cmd) -> None:
 
 
 @dataclass
-@dataclass
 class PlotCurvesCmd:
     """Training success of several runs against env steps in one chart (their progress.csv)."""
 
@@ -228,6 +227,7 @@ def _plot_curves(cmd: PlotCurvesCmd) -> None:
     print(f"wrote {compare_training_curves(dict(zip(labels, paths, strict=True)), cmd.out, cmd.title, cmd.window)}")
 
 
+@dataclass
 class PlotScheduleCmd:
     """Draw episode schedule records (from `tandem eval --records`) as two-lane Gantt charts."""
 

@@ -136,7 +136,8 @@ class ExpertConfig:
 def slot_skills(library) -> bool:
     """Whether a skill library's push was trained with a neighbour (goals at the staging slots,
     :mod:`tandem.skills.neighbour`): then the expert plans with the slots (``two_slots``)."""
-    push = getattr(library, "skills", {}).get("push")
+    skills = getattr(library, "skills", None)
+    push = skills.get("push") if isinstance(skills, dict) else None
     neighbour = getattr(getattr(getattr(push, "spec", None), "cfg", None), "neighbour", None)
     return bool(getattr(neighbour, "enabled", False))
 
