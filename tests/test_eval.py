@@ -28,15 +28,16 @@ LIB = zero_library()
 
 def test_summarise_gives_the_mean_and_the_population_std_over_seeds():
     per_seed = [
-        {"seed": 0, "sr": 1.0, "cp": 1.0, "ed": 4.0},
-        {"seed": 1, "sr": 0.5, "cp": 0.75, "ed": 7.0},
-        {"seed": 2, "sr": 0.0, "cp": 0.5, "ed": 10.0},
+        {"seed": 0, "sr": 1.0, "cp": 1.0, "ed": 4.0, "two_at_once": 0.3},
+        {"seed": 1, "sr": 0.5, "cp": 0.75, "ed": 7.0, "two_at_once": 0.0},
+        {"seed": 2, "sr": 0.0, "cp": 0.5, "ed": 10.0, "two_at_once": 0.0},
     ]
     r = summarise(EvalArgs(method="do-nothing", objects=1, episodes=2, seeds=3), per_seed)
     # sr: mean 0.5; deviations 0.5, 0, -0.5: population variance 0.5 / 3
     assert r["sr"] == {"mean": pytest.approx(0.5), "std": pytest.approx(np.sqrt(0.5 / 3))}
     assert r["cp"] == {"mean": pytest.approx(0.75), "std": pytest.approx(np.sqrt(0.125 / 3))}
     assert r["ed"] == {"mean": pytest.approx(7.0), "std": pytest.approx(np.sqrt(18 / 3))}
+    assert r["two_at_once"] == {"mean": pytest.approx(0.1), "std": pytest.approx(np.sqrt(0.06 / 3))}
     assert r["std"] == "population"
     assert r["per_seed"] == per_seed and (r["method"], r["objects"], r["episodes"], r["seeds"]) == (
         "do-nothing",

@@ -114,7 +114,7 @@ def test_eval_runs_the_asked_layouts_and_split_and_says_so(tmp_path, monkeypatch
         method="expert", objects=2, layouts="sides", episodes=3, seeds=2, first_seed=5, split="validation"
     )
     args.json = str(tmp_path / "e.json")
-    r = run.evaluate(args, library=object(), progress=False)
+    r = run.evaluate(args, library=_Lib(), progress=False)
     assert json.loads((tmp_path / "e.json").read_text()) == r
     assert (r["layouts"], r["split"], r["first_seed"]) == ("sides", "validation", 5)
     assert [p["seed"] for p in r["per_seed"]] == [5, 6]
@@ -123,7 +123,7 @@ def test_eval_runs_the_asked_layouts_and_split_and_says_so(tmp_path, monkeypatch
     assert _digest(got) == _digest(want)
     # the default: mixed held-out layouts from seed 0, as before
     _FakeExecutor.seen = []
-    r = run.evaluate(run.EvalArgs(method="expert", objects=2, episodes=2, seeds=1), library=object(), progress=False)
+    r = run.evaluate(run.EvalArgs(method="expert", objects=2, episodes=2, seeds=1), library=_Lib(), progress=False)
     assert (r["layouts"], r["split"]) == ("mixed", "eval")
     assert _digest(_FakeExecutor.seen[0]) == _digest(task_layouts(TWO, "eval", 0, 0, 2))
 
@@ -145,4 +145,4 @@ def test_gen_demos_draws_records_and_keeps_to_its_layouts(tmp_path, monkeypatch)
 
 
 class _Lib:
-    skills = ("push",)
+    skills = {"push": None}

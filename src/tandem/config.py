@@ -403,9 +403,10 @@ class PPOConfig:
     """Hidden layers of the actor and of the critic (separate networks). On this 2-core
     machine, idle, ``tandem bench --train``: (256, 256) spent 47 ms of every 1,000 env steps in
     gradient updates (each a minibatch forward and backward near the core's peak rate), with
-    PPO at 0.70 of the env-only rate on push and 0.72 on bi_pick_place; (128, 128) gives 0.82
-    and 0.84 (two update threads on (256, 256): 0.73). Learning kept pace: push from scratch
-    succeeded in 42 % of training episodes at 0.75-1.0 M steps against 44 % (README, *Speed*)."""
+    PPO at 0.70 of the env-only rate on push and 0.72 on bi_pick_place; (128, 128) gives 0.85
+    and 0.88 (``results/bench/train_*.json``; two update threads on (256, 256): 0.73).
+    Learning kept pace: push from scratch succeeded in 42 % of training episodes at 0.75-1.0 M
+    steps against 44 % (README, *Speed*)."""
     log_std_init: float = -0.5
     checkpoint_every: int = 20
     """Rollouts between checkpoints."""
@@ -429,7 +430,7 @@ class PPOConfig:
     grows linearly from ``posture_ramp_from`` to the skill's ``env.start_q_noise``; 0: none.
     The shipped push learned from home +- 0.02 rad for 5 M steps, then +- 0.15 (89.0 % on 500
     goals); from scratch at +- 0.15 throughout it stalled near 77 % training success from 4 M
-    steps on and scored 78.4 % at 6 M (README, *Speed*)."""
+    steps on and scored 78.4 % at 6 M; ramped over 4 M steps, 85.6 % at 7.5 M (README, *Speed*)."""
     posture_ramp_from: float = 0.02
     """The start-posture noise the curriculum begins with, rad (the task's home +- 0.02)."""
     update_threads: int = 1

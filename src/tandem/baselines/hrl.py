@@ -26,8 +26,9 @@ skill starts only when both arms choose it on the same object (the left arm's om
 With ``joint_bimanual`` the choice of a bimanual skill is joint, as ours' decoding makes it:
 when both arms are free and one of them (the left first) picks a bimanual skill, the other's
 entries become the same (skill, object, omega), so the skill starts; without it the arms
-choose independently and a bimanual skill starts only when they happen to agree (the
-checkpoints trained before the option: in 300 two-object episodes, 15 times).
+choose independently and a bimanual skill starts only when they happen to agree (the shipped
+two-object checkpoint, in the 300 episodes of Table 1: 12 times, while its right arm ran
+``rotate`` 6,233 times).
 
 Observation: the last ``frames`` frames of the task observation the learned scheduler sees
 (``DecisionRequest.history``, :mod:`tandem.task.observation`) flattened, then which arms are
@@ -107,7 +108,7 @@ class HRLConfig:
     joint_bimanual: bool = False
     """A bimanual skill picked by one of two free arms is run by both (module docstring).
     False keeps the independent choice the shipped checkpoints were trained with (a config
-    without the field is one of them); ``tandem train-baseline hrl --hrl.joint-bimanual``."""
+    without the field is one of them); ``tandem train-baseline hrl --joint-bimanual``."""
 
     def __post_init__(self) -> None:
         check_objects(self.objects, "config field 'objects'")

@@ -120,7 +120,8 @@ def evaluate(
         cp = float(np.mean([r.cp for r in results]))
         ed = float(np.mean([r.ed for r in results]))
         faults = int(sum(r.fault for r in results))
-        both = float(np.mean([_two_at_once(r) for r in results])) if results else 0.0
+        one_arm = {n for n in registry.learned() if not registry.entry(n).bimanual}
+        both = float(np.mean([_two_at_once(r, one_arm) for r in results])) if results else 0.0
         per_seed.append({"seed": seed, "sr": sr, "cp": cp, "ed": ed, "two_at_once": both, "faults": faults})
         for i, r in enumerate(results):
             records.append(
@@ -143,9 +144,8 @@ def evaluate(
     return result
 
 
-def _two_at_once(r) -> float:
+def _two_at_once(r, one_arm: set[str]) -> float:
     """:func:`~tandem.task.metrics.two_at_once` of an episode (0 for a flat method: no schedule)."""
-    one_arm = {n for n in registry.learned() if not registry.entry(n).bimanual}
     lanes = [[(s.skill, s.start, s.end) for s in lane] for lane in (r.schedule or [[], []])]
     return two_at_once(lanes, r.ed, one_arm)
 
@@ -179,7 +179,7 @@ def summarise(args: EvalArgs, per_seed: list[dict]) -> dict:
         "sr": stat("sr"),
         "cp": stat("cp"),
         "ed": stat("ed"),
-        "two_at_once": stat("two_at_once") if all("two_at_once" in p for p in per_seed) else None,
+        "two_at_once": stat("two_at_once"),
         "faults": int(sum(p.get("faults", 0) for p in per_seed)),
         "std": STD,
         "per_seed": per_seed,

@@ -36,7 +36,7 @@ from tandem.config import SceneConfig
 from tandem.envs.layout import Layout
 from tandem.skills import registry
 from tandem.skills.bimanual import box_extent_along
-from tandem.skills.neighbour import in_disc
+from tandem.skills.neighbour import has_neighbour, in_disc
 from tandem.skills.task import LEFT, RIGHT, is_tilted
 from tandem.task.contracts import Decision, DecisionRequest
 from tandem.task.metrics import in_bin
@@ -117,14 +117,14 @@ class ExpertConfig:
     two_slots: bool = False
     """Staging-slot bookkeeping (``SceneConfig.staging_slots``), for skills trained with a
     neighbour (:mod:`tandem.skills.neighbour`): every push and bi_push goes to a slot's centre
-    (within ``slot_radius``; the near one unless said otherwise), the slots empty in order
-    (the near one first), and in parallel mode, while one arm pushes a box into the near
-    slot, the other pushes a second box into the far one at the same time; the far box is
-    lifted after the near one, slid into the near slot first. False (the default): push goals
-    anywhere in the shared region, which holds one box; the second waits. The shipped skills
-    were trained that way, without a neighbour: with them, on 50 validation ``sides`` layouts
-    (seed 0), half the far-slot pushes timed out and SR fell to 0.42 from 0.90 (sequential,
-    ED 12.65 s)."""
+    (within ``slot_radius``; the near one unless said otherwise), and in parallel mode, while
+    one arm pushes a box into the near slot, the other pushes a second box into the far one at
+    the same time. A box at either slot is worked on there (``at_slots``), the near one first
+    (``waits_behind``). False (the default): push goals anywhere in the shared region, which
+    holds one box; the second waits. The shipped skills were trained that way, without a
+    neighbour: with them and far-slot pushes (code of b1334b3), on 50 validation ``sides``
+    layouts (seed 0), half the far-slot pushes timed out and SR fell to 0.42 from 0.90
+    (sequential, ED 12.65 s)."""
     rest_before_bimanual: bool = True
     """With staging slots: both arms back at rest before every bimanual skill when a pad is
     away from it (after two pushes at once both pads stand behind their boxes, a start the
@@ -136,10 +136,8 @@ class ExpertConfig:
 def slot_skills(library) -> bool:
     """Whether a skill library's push was trained with a neighbour (goals at the staging slots,
     :mod:`tandem.skills.neighbour`): then the expert plans with the slots (``two_slots``)."""
-    skills = getattr(library, "skills", None)
-    push = skills.get("push") if isinstance(skills, dict) else None
-    neighbour = getattr(getattr(getattr(push, "spec", None), "cfg", None), "neighbour", None)
-    return bool(getattr(neighbour, "enabled", False))
+    push = library.skills.get("push") if library is not None else None
+    return push is not None and has_neighbour(push.spec)
 
 
 def expert_config(mode: Mode, library=None) -> ExpertConfig:
@@ -204,17 +202,17 @@ class Expert:
         region, aligned, done = box_symbols(
             obs["box_pos"][j], obs["box_yaw"][j], obs["box_size"][j], obs["box_quat"][j], self.scene
         )
-        if cfg.two_slots:
+        two_slots = cfg.two_slots
+        if two_slots:
             region = at_slots(region, obs["box_pos"][j], self.scene)
         claimed, pushing = running_work(req.free[j], req.running[j], req.running_obj[j])
         todo = open_objects(style.order, done, region, obs["box_pos"][j], self.scene, cfg.mode is Mode.SINGLE_ARM)
         # With the slots the shared region's state is the near slot's: a box in the far one
         # holds neither a push nor a slide into the near one.
         pos_x = obs["box_pos"][j][:, 0]
-        near_slot = [k for k in todo if not (cfg.two_slots and pos_x[k] > self.scene.shared.x[1])]
+        near_slot = [k for k in todo if not (two_slots and pos_x[k] > self.scene.shared.x[1])]
         in_shared, shared_busy = shared_region_state([region[k] for k in near_slot], pushing)
         pushed = self.pushed.setdefault(e, {})
-        two_slots = cfg.two_slots
         far_slot = (
             two_slots
             and cfg.mode is Mode.PARALLEL
@@ -227,7 +225,7 @@ class Expert:
         if two_slots:
             # Nearest the bin first: into the near slot goes the box with the smaller x, so that
             # two boxes pushed at once move apart along x instead of crossing.
-            todo = sorted(todo, key=lambda k: obs["box_pos"][j][k, 0])
+            todo = sorted(todo, key=lambda k: pos_x[k])
         # With the slots, a box beside another is one the skills were trained beside (in the
         # other slot): no sliding clear, which sent bi_push to the slot the box stood in.
         crowded = set() if two_slots else {k for k in todo if region[k] == "shared" and self._crowded(obs, j, k, done)}

@@ -145,6 +145,12 @@ def neighbour_variant(cfg: CfgT, skill: str) -> CfgT:
     return dataclasses.replace(cfg, neighbour=dataclasses.replace(cfg.neighbour, enabled=True))
 
 
+def has_neighbour(spec) -> bool:
+    """Whether a skill spec is its neighbour variant (its config's ``neighbour.enabled``)."""
+    nb = getattr(getattr(spec, "cfg", None), "neighbour", None)
+    return isinstance(nb, NeighbourConfig) and nb.enabled
+
+
 def trained_with_neighbour(ckpt: str | os.PathLike) -> bool:
     """Whether the checkpoint's config.json says it was trained with a neighbour."""
     try:

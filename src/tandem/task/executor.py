@@ -43,6 +43,7 @@ from tandem.envs.batched import BimanualEnv
 from tandem.envs.layout import Layout
 from tandem.envs.perturb import ObservationNoise, PerturbConfig
 from tandem.skills import registry, wait
+from tandem.skills.neighbour import has_neighbour
 from tandem.skills.task import LEFT, RIGHT, make_view, mirror_targets
 from tandem.task.contracts import Decision, DecisionRequest, EpisodeResult, Scheduler, Segment
 from tandem.task.library import SkillLibrary
@@ -357,9 +358,8 @@ class Executor:
         """What a skill trained with a neighbour sees: the other box as its neighbour while that
         stands on the table, absent (as in its training's ``absent`` mode, below the table top)
         once it is in the bin, which no skill was trained beside."""
-        nb = getattr(getattr(spec, "cfg", None), "neighbour", None)
         pos = view.obs["box_pos"]
-        if not getattr(nb, "enabled", False) or pos.shape[1] < 2:
+        if not has_neighbour(spec) or pos.shape[1] < 2:
             return view
         done = in_bin(pos[:, 1], view.obs["box_size"][:, 1], self.scene)
         if not done.any():

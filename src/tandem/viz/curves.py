@@ -12,14 +12,19 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
-def _success_curve(csv_path: str | Path, window: int) -> tuple[np.ndarray, np.ndarray]:
-    """(env steps, training success) of a progress.csv: success over the episodes that ended in
-    the last ``window`` rollouts (weighted by their counts; a resumed run's re-logged rows
-    count once)."""
+def _log_rows(csv_path: str | Path) -> list[dict]:
+    """A progress.csv's rows in step order. A resumed run re-logs the rollouts after its
+    checkpoint: the last row per step count is kept."""
     rows = list(csv.DictReader(Path(csv_path).open()))
     if not rows:
         raise ValueError(f"{csv_path} has no rows")
-    rows = sorted({int(float(r["env_steps"])): r for r in rows}.values(), key=lambda r: float(r["env_steps"]))
+    return sorted({int(float(r["env_steps"])): r for r in rows}.values(), key=lambda r: float(r["env_steps"]))
+
+
+def _success_curve(csv_path: str | Path, window: int) -> tuple[np.ndarray, np.ndarray]:
+    """(env steps, training success) of a progress.csv: success over the episodes that ended in
+    the last ``window`` rollouts (weighted by their counts)."""
+    rows = _log_rows(csv_path)
     steps = np.array([float(r["env_steps"]) for r in rows])
     n = np.array([int(r["episodes"]) for r in rows], float)
     ok = np.array([float(r["success_rate"]) if int(r["episodes"]) else 0.0 for r in rows]) * n
@@ -48,11 +53,7 @@ def compare_training_curves(
 def plot_training_curve(csv_path: str | Path, out: str | Path, title: str = "", step_unit: str = "env steps") -> Path:
     """Two rows (success rate, mean step reward) x two columns (steps, wall minutes);
     ``step_unit`` names what the log's ``env_steps`` column counts (hrl: decisions)."""
-    rows = list(csv.DictReader(Path(csv_path).open()))
-    if not rows:
-        raise ValueError(f"{csv_path} has no rows")
-    # A resumed run re-logs the rollouts after its checkpoint: keep the last row per step count.
-    rows = sorted({int(float(r["env_steps"])): r for r in rows}.values(), key=lambda r: float(r["env_steps"]))
+    rows = _log_rows(csv_path)
     steps = np.array([float(r["env_steps"]) for r in rows])
     mins = np.array([float(r["wall_minutes"]) for r in rows])
     # Success is logged per rollout over the episodes that ended in it; carry the last value
