@@ -221,6 +221,10 @@ class Expert:
             )
         )
         behind = frozenset(waits_behind(todo, region, obs["box_pos"][j]) if two_slots else ())
+        # A box at the far slot slides to the near one before anything else is done to it: the
+        # far slot lies at the arms' reach, where bi_rotate pushed boxes beyond it and
+        # bi_pick_place was not trained to start.
+        in_far = frozenset(k for k in todo if two_slots and region[k] == "shared" and pos_x[k] > self.scene.shared.x[1])
         todo = [k for k in todo if k not in claimed]
         if two_slots:
             # Nearest the bin first: into the near slot goes the box with the smaller x, so that
@@ -232,7 +236,7 @@ class Expert:
         tries = self.tries.setdefault(e, {})
         prealign = style.prealign and cfg.mode is not Mode.SEQUENTIAL
         needs = next_steps(
-            todo, region, aligned, crowded, tries, pushing, in_shared, shared_busy, prealign, far_slot, behind
+            todo, region, aligned, crowded, tries, pushing, in_shared, shared_busy, prealign, far_slot, behind, in_far
         )
         needs = drop_lone_prealigns(needs, pushing)
         needs = retry_alternatives(needs, tries, region, obs["box_pos"][j][:, 1])
@@ -446,6 +450,7 @@ def next_steps(
     prealign: bool,
     far_slot: bool = False,
     behind: frozenset[int] = frozenset(),
+    in_far: frozenset[int] = frozenset(),
 ) -> dict[int, Need | None]:
     """The next step each object of ``todo`` (unclaimed, in priority order) needs; None: it waits.
 
@@ -459,6 +464,8 @@ def next_steps(
       arm turns it if it is not aligned and ``rotate`` fell short on it under ``RETRIES`` times;
       else it waits for the shared region to clear.
     - in the shared region and in ``behind`` (another box stands in it nearer the bin): it waits;
+    - in ``in_far`` (at the far staging slot), with nothing ahead of it: both arms slide it to
+      the near slot (``bi_push``, slot 0);
     - in the shared region: in ``crowded`` (a pad would squeeze in beside the other box) and
       ``bi_push`` tried under ``RETRIES`` times: both arms slide it clear; else not aligned:
       both arms turn it (a one-arm rotate there moved boxes out of it in trials); else both
@@ -486,6 +493,8 @@ def next_steps(
                 needs[k] = None
         elif k in behind:
             needs[k] = None
+        elif k in in_far:
+            needs[k] = Need(BI_PUSH, None, slot=0)
         elif k in crowded and tries.get((k, BI_PUSH), 0) < RETRIES:
             needs[k] = Need(BI_PUSH, None)
         elif not aligned[k]:

@@ -431,11 +431,12 @@ class BiPushConfig:
     rewards: RewardScales = field(default_factory=RewardScales)
     env: EnvConfig = field(default_factory=lambda: EnvConfig(scene=SceneConfig(n_boxes=1)))
     neighbour: NeighbourConfig = field(
-        default_factory=lambda: NeighbourConfig(standing=0.7, start_radius=0.10, goal_radius=0.10)
+        default_factory=lambda: NeighbourConfig(standing=0.7, start_radius=0.10, goal_radius=0.10, cross=0.3)
     )
     """The neighbour variant (off by default): the box starts within 0.1 m of a staging slot
     and is sent to within 0.1 m of it, a second box stands in the other slot in the
-    ``standing`` share of episodes (tandem.skills.neighbour)."""
+    ``standing`` share of episodes (tandem.skills.neighbour); in the ``cross`` share it starts
+    at the far slot and goes to the near one, alone."""
 
 
 class BiPushSpec:

@@ -72,6 +72,9 @@ MODES = ("absent", "standing", "moving")
 """Names of the modes, by their number in ``neighbour_mode``."""
 MOVER_REGION = "left_only"
 """Where a moving neighbour starts, in the frame of a right-arm skill: the other arm's region."""
+ESCORT_HEIGHT, ESCORT_HOVER, ESCORT_NEAR = 0.06, 0.08, 0.15
+"""An escorting pad's push height, its hover above the box top and where it comes down, m
+(the push skill's defaults: ``PushConfig.push_height``, ``hover``, ``near``)."""
 MAX_DRAWS = 1000
 """Attempts at a start with the clearances before a sampler gives up."""
 CfgT = TypeVar("CfgT")
@@ -111,6 +114,15 @@ class NeighbourConfig:
     """Penalty per m/s of the neighbour's xy speed while it is free."""
     displaced: float = 0.02
     """A neighbour moved more than this (xy, m) from where it came to rest is displaced."""
+    cross: float = 0.0
+    """bi_push only: share of episodes that start at the far staging slot with the goal at the
+    near one and no neighbour (the far box's slide once the near one is in the bin; trained
+    without, bi_push kept a box within its slot only). The rest draw their slot as before."""
+    escort: bool = False
+    """One-arm skills: a moving neighbour comes with its pusher. The idle arm's pad follows
+    behind it at push height, as the other arm's push in the task (:meth:`NeighbourTracker.
+    escort`); without one, a push with the other arm pushing beside it timed out more than
+    half the time in the task, against 0.17 with that arm idle."""
 
     def __post_init__(self) -> None:
         for name in ("standing", "moving"):
@@ -126,6 +138,8 @@ class NeighbourConfig:
             v = getattr(self, name)
             if v < 0:
                 raise ConfigError(f"config field 'neighbour.{name}' = {v!r} is invalid: accepted >= 0")
+        if not 0.0 <= self.cross <= 1.0:
+            raise ConfigError(f"config field 'neighbour.cross' = {self.cross!r} is invalid: accepted a share in [0, 1]")
         for name in ("shift_cap", "displaced"):
             v = getattr(self, name)
             if v <= 0:
@@ -337,10 +351,14 @@ def bimanual_start(
 ) -> tuple[Layout, np.ndarray, NeighbourPlan]:
     """A bimanual skill's start: the spec's one-box ``sample()`` (layout, omega) moved into a
     slot, and the neighbour in another one (or absent). ``goal(slot, start_xy, radius)``
-    gives a new omega near the slot, or None to redraw (bi_push). The slot and the mode are
-    drawn once per episode (so each slot and mode keeps its share), the rest until it fits."""
+    gives a new omega near the slot, or None to redraw (bi_push); in the ``cross`` share it
+    starts at the far slot, its goal at the near one, with no neighbour. The slot and the mode
+    are drawn once per episode (so each slot and mode keeps its share), the rest until it fits."""
     mode = draw_mode(rng, cfg)
     k = int(rng.integers(len(scene.staging_slots)))
+    to = k  # the goal's slot
+    if goal is not None and cfg.cross > 0 and rng.random() < cfg.cross:
+        mode, k, to = ABSENT, len(scene.staging_slots) - 1, 0
 
     def draw():
         lay, omega = sample()
@@ -349,7 +367,7 @@ def bimanual_start(
         xy, r = lay.pos[0, :2].copy(), float(half_diagonal(lay.size[0]))
         target = None
         if goal is not None:
-            omega = goal(k, xy, r)
+            omega = goal(to, xy, r)
             if omega is None:
                 return None
             target = omega[:2]
@@ -509,6 +527,25 @@ class NeighbourTracker:
         pos = np.concatenate([self.ref[ids], self.height[ids, None]], axis=1)
         set_box_pose(env, ids, NEIGHBOUR, pos, self.quat[ids], vel)
         self._arriving[ids] = arrive
+
+    def escort(self, env: BimanualEnv, pos: np.ndarray, arm: int) -> None:
+        """Pad targets ``pos`` [N, 2, 3] (world, in place): arm ``arm``'s pad behind each moving
+        neighbour that is still scripted, as a pusher's: at its pre-push point (its far side
+        from its slot, half its longer side + 0.03 m back, at ``ESCORT_HEIGHT``), coming in from
+        ``ESCORT_HOVER`` above its top while farther than ``ESCORT_NEAR`` in xy (the push
+        skill's contact target). Once the neighbour arrives the pad's target stays where it was."""
+        ids = np.flatnonzero(~self.free)
+        if ids.size == 0:
+            return
+        obs = env.observe()
+        to_end = self.end[ids] - self.ref[ids]
+        direction = to_end / np.maximum(np.linalg.norm(to_end, axis=1), 1e-9)[:, None]
+        size = obs["box_size"][ids, NEIGHBOUR]
+        back = self.ref[ids] - direction * (size[:, :2].max(1) / 2 + 0.03)[:, None]
+        pad = obs["ee_pos"][ids, arm]
+        blend = np.clip(np.linalg.norm(pad[:, :2] - back, axis=1) / ESCORT_NEAR, 0.0, 1.0)
+        z = ESCORT_HEIGHT + blend * (size[:, 2] + ESCORT_HOVER - ESCORT_HEIGHT)
+        pos[ids, arm] = np.concatenate([back, z[:, None]], axis=1)
 
     def after_step(
         self, obs: dict[str, np.ndarray], physics_error: np.ndarray, counting: np.ndarray

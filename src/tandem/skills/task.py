@@ -253,6 +253,9 @@ class SkillTask:
             idle = 1 - self.arm
             pos[:, idle] = self.env.target_pos[:, idle]
             yaw[:, idle] = self.env.target_yaw[:, idle]
+            nb = self.neighbour
+            if nb is not None and nb.cfg.escort:
+                nb.escort(self.env, pos, idle)
         self.env.set_targets(pos, yaw)
         if self.neighbour is not None:
             self.neighbour.drive(self.env)
