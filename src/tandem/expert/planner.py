@@ -288,9 +288,15 @@ class Expert:
         return sh.x[0] + m, sh.x[1] - m
 
     def _slot_omega(self, slot: int, rng) -> np.ndarray:
-        """A push or bi_push goal at staging slot ``slot``: within ``slot_radius`` of its centre."""
+        """A push or bi_push goal at staging slot ``slot``: within ``slot_radius`` of its centre,
+        at the near slot on its far side from the bin (x >= the centre's): a box stopped within
+        the skills' 0.05 m of the goal then stands clear of ``SLOT_MIN_X`` more often."""
         om = np.zeros(registry.omega_dim())
-        om[:2] = in_disc(rng, self.scene.staging_slots[slot], self.cfg.slot_radius)
+        centre = np.asarray(self.scene.staging_slots[slot])
+        xy = in_disc(rng, centre, self.cfg.slot_radius)
+        if slot == 0:
+            xy[0] = centre[0] + abs(xy[0] - centre[0])
+        om[:2] = xy
         return om
 
     def _omega(self, s: int, k: int, req: DecisionRequest, j: int, rng) -> np.ndarray:
@@ -512,11 +518,23 @@ may leave a box just outside the region's slack). The far box waits for the near
 (:func:`waits_behind`)."""
 
 
+SLOT_MIN_X = 0.11
+"""With staging slots, a box nearer the bin than this x (m) is slid back to the near slot
+before a bimanual skill starts on it ("near"): the near slot is as close to the bin as a box
+at any yaw may stand, and a box pushed past it stood against the bin wall. The shipped
+bi_pick_place, trained from x >= 0.12, dropped 20 of the 93 boxes it started on in the slot
+expert's 100 validation layouts, at a median start x of 0.097 m (its successes: 0.146 m)."""
+
+
 def at_slots(region: list[str], pos: np.ndarray, scene: SceneConfig) -> list[str]:
-    """``region`` [K] with boxes within ``SLOT_CAPTURE`` of a staging slot as "shared"."""
+    """``region`` [K] with boxes within ``SLOT_CAPTURE`` of a staging slot as "shared", or as
+    "near" at x < ``SLOT_MIN_X`` (both arms slide them back)."""
     slots = np.asarray(scene.staging_slots)
     d = np.linalg.norm(pos[:, None, :2] - slots[None], axis=2).min(1)
-    return ["shared" if c else r for r, c in zip(region, d < SLOT_CAPTURE, strict=True)]
+    out = []
+    for r, c, x in zip(region, d < SLOT_CAPTURE, pos[:, 0], strict=True):
+        out.append(("near" if x < SLOT_MIN_X else "shared") if c or (r == "shared" and x < SLOT_MIN_X) else r)
+    return out
 
 
 def far_slot_free(

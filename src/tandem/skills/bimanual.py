@@ -222,7 +222,7 @@ class BiPickPlaceConfig:
     """start_q_noise 0.15 rad: in the task the arms start a pick-up in whatever posture the
     skills before left them (0.07-0.33 rad from home measured), and more of those carries
     tipped the box over."""
-    neighbour: NeighbourConfig = field(default_factory=lambda: NeighbourConfig(standing=0.7))
+    neighbour: NeighbourConfig = field(default_factory=lambda: NeighbourConfig(standing=0.5, waiting=0.25))
     """The neighbour variant (off by default): the box starts at a staging slot, a second box
     stands in the other slot in the ``standing`` share of episodes (tandem.skills.neighbour);
     episodes from ``start_bank`` get it in the slot farthest from their box, if it fits (beside
@@ -347,7 +347,7 @@ class BiRotateConfig:
     grasp: GraspConfig = field(default_factory=GraspConfig)
     rewards: RewardScales = field(default_factory=lambda: RewardScales(pos=0.0, pos_coarse=0.0, rot=1.5))
     env: EnvConfig = field(default_factory=lambda: EnvConfig(scene=SceneConfig(n_boxes=1)))
-    neighbour: NeighbourConfig = field(default_factory=lambda: NeighbourConfig(standing=0.7))
+    neighbour: NeighbourConfig = field(default_factory=lambda: NeighbourConfig(standing=0.5, waiting=0.25))
     """The neighbour variant (off by default): the box starts at a staging slot, a second box
     stands in the other slot in the ``standing`` share of episodes (tandem.skills.neighbour);
     ``keep_place`` then keeps the box within ``neighbour.start_radius`` of a slot."""
@@ -431,7 +431,7 @@ class BiPushConfig:
     rewards: RewardScales = field(default_factory=RewardScales)
     env: EnvConfig = field(default_factory=lambda: EnvConfig(scene=SceneConfig(n_boxes=1)))
     neighbour: NeighbourConfig = field(
-        default_factory=lambda: NeighbourConfig(standing=0.7, start_radius=0.10, goal_radius=0.10, cross=0.3)
+        default_factory=lambda: NeighbourConfig(standing=0.5, waiting=0.25, start_radius=0.10, goal_radius=0.10, cross=0.3)
     )
     """The neighbour variant (off by default): the box starts within 0.1 m of a staging slot
     and is sent to within 0.1 m of it, a second box stands in the other slot in the

@@ -11,6 +11,9 @@ neighbour, and every episode draws one of three modes:
 ``standing``
     It stands in a staging slot (``SceneConfig.staging_slots``) other than the one the
     object starts in or is sent to, within ``slot_jitter`` of the slot's centre, at any yaw.
+``waiting``
+    It stands in a one-arm region at any yaw, as a box waits there for its push: the other
+    arm's region for a one-arm skill, either one for a bimanual skill.
 ``moving`` (one-arm skills only)
     It is pushed from the other arm's one-arm region into such a slot at the same time,
     standing in for the other arm's push. The push is scripted, not simulated with a pad:
@@ -40,7 +43,7 @@ moving one), capped at ``shift_cap``, and ``c_neighbour_speed`` per m/s of its x
 count only while it is free. Success stays the paper's (the object within 0.05 m / 0.1 rad).
 
 extras of :class:`~tandem.skills.task.SkillTask` with a neighbour (arrays [N]):
-``neighbour_mode`` (0 absent, 1 standing, 2 moving; :data:`MODES`), ``neighbour_shift`` (m,
+``neighbour_mode`` (0 absent, 1 standing, 2 moving, 3 waiting; :data:`MODES`), ``neighbour_shift`` (m,
 this step), ``neighbour_displaced`` (moved more than ``displaced`` m this episode) and
 ``neighbour_displaced_until_success`` (the same, counting only steps up to the first success).
 """
@@ -67,8 +70,8 @@ if TYPE_CHECKING:
 
 NEIGHBOUR = 1
 """Box index of the neighbour; box 0 is the skill's object."""
-ABSENT, STANDING, MOVING = 0, 1, 2
-MODES = ("absent", "standing", "moving")
+ABSENT, STANDING, MOVING, WAITING = 0, 1, 2, 3
+MODES = ("absent", "standing", "moving", "waiting")
 """Names of the modes, by their number in ``neighbour_mode``."""
 MOVER_REGION = "left_only"
 """Where a moving neighbour starts, in the frame of a right-arm skill: the other arm's region."""
@@ -90,7 +93,12 @@ class NeighbourConfig:
     """Share of episodes with the neighbour standing in another staging slot."""
     moving: float = 0.0
     """Share of episodes with the neighbour pushed into another slot meanwhile (one-arm skills
-    only); the rest of the episodes have none (``absent``)."""
+    only)."""
+    waiting: float = 0.0
+    """Share of episodes with the neighbour standing in a one-arm region (``waiting``); the rest
+    of the episodes have none (``absent``). Without it, a skill saw a box waiting there (the
+    sequential expert's first push, the bimanual skills' start beside it) only as the start
+    of a moving one."""
     slot_jitter: float = 0.02
     """The neighbour stands (or arrives) within this of its slot's centre, m."""
     start_radius: float = 0.05
@@ -125,14 +133,15 @@ class NeighbourConfig:
     half the time in the task, against 0.17 with that arm idle."""
 
     def __post_init__(self) -> None:
-        for name in ("standing", "moving"):
+        for name in ("standing", "moving", "waiting"):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ConfigError(f"config field 'neighbour.{name}' = {v!r} is invalid: accepted a share in [0, 1]")
-        if self.standing + self.moving > 1.0 + 1e-12:
+        if self.standing + self.moving + self.waiting > 1.0 + 1e-12:
             raise ConfigError(
-                f"config fields 'neighbour.standing' + 'neighbour.moving' = {self.standing + self.moving!r} "
-                "are invalid: accepted a sum <= 1 (the rest of the episodes have no neighbour)"
+                "config fields 'neighbour.standing' + 'neighbour.moving' + 'neighbour.waiting' = "
+                f"{self.standing + self.moving + self.waiting!r} are invalid: accepted a sum <= 1 "
+                "(the rest of the episodes have no neighbour)"
             )
         for name in ("slot_jitter", "start_radius", "goal_radius", "gap", "shift_penalty", "speed_penalty"):
             v = getattr(self, name)
@@ -188,7 +197,7 @@ class NeighbourPlan:
     """What the neighbour does in an episode (spec frame until the task mirrors it)."""
 
     mode: int
-    """:data:`ABSENT`, :data:`STANDING` or :data:`MOVING`."""
+    """:data:`ABSENT`, :data:`STANDING`, :data:`MOVING` or :data:`WAITING`."""
     end: np.ndarray
     """[2] where it comes to rest (its start unless moving), m."""
     speed: float = 0.0
@@ -269,7 +278,11 @@ def first_fit(draw: Callable[[], T | None], what: str) -> T:
 def draw_mode(rng: np.random.Generator, cfg: NeighbourConfig) -> int:
     """This episode's mode, with the configured shares."""
     u = rng.random()
-    return STANDING if u < cfg.standing else MOVING if u < cfg.standing + cfg.moving else ABSENT
+    if u < cfg.standing:
+        return STANDING
+    if u < cfg.standing + cfg.moving:
+        return MOVING
+    return WAITING if u < cfg.standing + cfg.moving + cfg.waiting else ABSENT
 
 
 def draw_neighbour(
@@ -281,10 +294,13 @@ def draw_neighbour(
     start: tuple[np.ndarray, float],
     goal: np.ndarray | None = None,
     size: np.ndarray | None = None,
+    waiting_sides: int = 1,
 ) -> NeighbourBox | None:
     """A neighbour in ``mode`` (spec frame) in one of ``slots`` (indices into the scene's
     staging slots), clear of the object's circle (``start`` = (centre [2], radius)) there and
-    at ``goal`` [2]; None if this draw breaks a clearance. ``size`` [3] keeps a given box."""
+    at ``goal`` [2]; None if this draw breaks a clearance. ``size`` [3] keeps a given box.
+    A waiting one stands in the other arm's one-arm region, or (``waiting_sides`` 2, the
+    bimanual skills) in either."""
     if size is None:
         size = np.array([rng.uniform(*scene.box_footprint), rng.uniform(*scene.box_footprint)])
         size = np.append(size, rng.uniform(*scene.box_height))
@@ -293,10 +309,21 @@ def draw_neighbour(
     if mode == ABSENT:
         pos = np.array([PARK_X + NEIGHBOUR, 0.0, FLOOR_Z + size[2] / 2])
         return NeighbourBox(pos, 0.0, size, mass, friction, "parked", NeighbourPlan(ABSENT, pos[:2].copy()))
+    xy_o, r_o = start
+    if mode == WAITING:
+        rect = scene.region(MOVER_REGION)
+        if waiting_sides == 2 and rng.random() < 0.5:
+            rect = rect.mirrored()
+        at = np.array([rng.uniform(*rect.x), rng.uniform(*rect.y)])
+        for point in [xy_o] + ([] if goal is None else [goal]):
+            if point_rect_distance(point, at, yaw, size[:2] / 2) < r_o + cfg.gap:
+                return None
+        pos = np.array([at[0], at[1], size[2] / 2])
+        region = MOVER_REGION if rect == scene.region(MOVER_REGION) else "right_only"
+        return NeighbourBox(pos, yaw, size, mass, friction, region, NeighbourPlan(WAITING, at))
     k = int(rng.choice(np.asarray(slots)))
     end = in_disc(rng, scene.staging_slots[k], cfg.slot_jitter)
     r = float(half_diagonal(size))
-    xy_o, r_o = start
     for point in [xy_o] + ([] if goal is None else [goal]):
         if point_rect_distance(point, end, yaw, size[:2] / 2) < r_o + cfg.gap:
             return None
@@ -371,7 +398,7 @@ def bimanual_start(
             if omega is None:
                 return None
             target = omega[:2]
-        nb = draw_neighbour(rng, scene, cfg, mode, other_slots(scene, k), (xy, r), target)
+        nb = draw_neighbour(rng, scene, cfg, mode, other_slots(scene, k), (xy, r), target, waiting_sides=2)
         return None if nb is None else (with_neighbour(lay, nb), omega, nb.plan)
 
     return first_fit(draw, what)
