@@ -295,6 +295,40 @@ def test_a_box_at_a_staging_slot_counts_as_in_the_shared_region():
     )
     regions = [box_region(p, SCENE) for p in pos[:, :2]]
     assert "shared" not in regions  # all outside the shared region's slack
-    assert at_slots(regions, pos, SCENE) == ["shared", regions[1], "shared", regions[3], regions[4]]
+    # at the near slot but nearer the bin than SLOT_MIN_X: slid back ("near")
+    assert at_slots(regions, pos, SCENE) == ["near", regions[1], "shared", regions[3], regions[4]]
     # the far one then waits for the near one
     assert waits_behind([0, 2], at_slots(regions, pos, SCENE), pos) == [2]
+
+
+def test_near_slot_boxes_against_the_bin_are_slid_back_and_far_slot_boxes_slide_in():
+    from tandem.expert.planner import SLOT_MIN_X, at_slots
+
+    x0 = SCENE.staging_slots[0][0]
+    pos = np.array([[SLOT_MIN_X - 0.005, 0.0, 0.07], [SLOT_MIN_X + 0.005, 0.0, 0.07], [x0, 0.0, 0.07]])
+    regions = [box_region(p, SCENE) for p in pos[:, :2]]
+    assert regions == ["shared"] * 3  # within the shared region's slack
+    assert at_slots(regions, pos, SCENE) == ["near", "shared", "shared"]
+    # "near": both arms slide it (to the near slot: Need.slot 0)
+    assert _steps(["near", "right"], [True, True]) == {0: Need(BI_PUSH, None, 0), 1: None}
+    # a box at the far slot, nothing ahead of it: slid to the near slot before any turn or lift
+    steps = next_steps([0], ["shared"], np.array([False]), set(), {}, False, True, True, False, False, frozenset(), frozenset({0}))
+    assert steps == {0: Need(BI_PUSH, None, 0)}
+    # ... but it waits while another box is ahead of it
+    steps = next_steps(
+        [1, 0], ["shared", "shared"], np.array([True, False]), set(), {}, False, True, True, False, False,
+        frozenset({0}), frozenset({0}),
+    )
+    assert steps == {1: Need(BI_PICK, None), 0: None}
+
+
+def test_near_slot_goals_lie_on_the_slots_far_side_from_the_bin():
+    from tandem.expert.planner import Expert, ExpertConfig
+
+    ex = Expert(SCENE, ExpertConfig(two_slots=True))
+    rng = np.random.default_rng(0)
+    near = np.array([ex._slot_omega(0, rng)[:2] for _ in range(200)])
+    far = np.array([ex._slot_omega(1, rng)[:2] for _ in range(200)])
+    (x0, y0), (x1, _) = SCENE.staging_slots
+    assert (near[:, 0] >= x0).all() and np.linalg.norm(near - [x0, y0], axis=1).max() <= ex.cfg.slot_radius + 1e-9
+    assert (far[:, 0] < x1).any() and (far[:, 0] > x1).any()  # the far slot's whole disc

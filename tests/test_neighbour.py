@@ -25,7 +25,9 @@ from tandem.skills.neighbour import (
     MOVING,
     NEIGHBOUR,
     STANDING,
+    WAITING,
     NeighbourConfig,
+    bimanual_start,
     neighbour_feature_dim,
     neighbour_terms,
     neighbour_variant,
@@ -123,8 +125,8 @@ def test_features_with_a_neighbour(name, arm):
 
 def _mirror_pair():
     """Push tasks with a neighbour on the left arm in a state and on the right arm in its mirror."""
-    left = registry.make_task("push", _on("push", standing=1.0, moving=0.0), num_envs=1, seed=4, arm=LEFT)
-    right = registry.make_task("push", _on("push", standing=1.0, moving=0.0), num_envs=1, seed=4, arm=RIGHT)
+    left = registry.make_task("push", _on("push", standing=1.0, moving=0.0, waiting=0.0), num_envs=1, seed=4, arm=LEFT)
+    right = registry.make_task("push", _on("push", standing=1.0, moving=0.0, waiting=0.0), num_envs=1, seed=4, arm=RIGHT)
     lay = left.env.layouts[0]
     mirrored = dataclasses.replace(
         lay, pos=lay.pos * [1.0, -1.0, 1.0], yaw=-lay.yaw, size=lay.size.copy(), region=list(lay.region)
@@ -163,7 +165,7 @@ def test_penalty_terms_and_the_displaced_flag():
     np.testing.assert_allclose(t["c_neighbour_shift"], [0.0, -2.0, -5.0])
     np.testing.assert_allclose(t["c_neighbour_speed"], [0.0, -0.4, 0.0])
     # In a task: a standing neighbour moved by hand costs more the farther it moved.
-    task = registry.make_task("push", _on("push", standing=1.0, moving=0.0), num_envs=3, seed=1)
+    task = registry.make_task("push", _on("push", standing=1.0, moving=0.0, waiting=0.0), num_envs=3, seed=1)
     task.reset(seed=1)
     o = task.env.observe()
     start = o["box_pos"][:, NEIGHBOUR].copy()
@@ -216,8 +218,11 @@ def test_starts_lie_in_their_places_without_overlaps(name):
             g = int(np.argmin(np.linalg.norm(slots - omega, axis=1)))
             assert np.linalg.norm(omega - slots[g]) <= nc.goal_radius + 1e-9 and omega[0] <= nc.reach_x
             assert np.linalg.norm(omega - obj) >= cfg.min_distance
+            if k is not None and k != g:  # bi_push's cross-slot slide: far slot to near, alone
+                assert (k, g, plan.mode) == (len(slots) - 1, 0, ABSENT)
+                modes.pop()
+                continue
             k = g if k is None else k
-            assert k == g  # bi_push: the goal is at the box's own slot
         if k is not None:
             object_slots.append(k)
         # Physics check of the start itself: MuJoCo's distances between the box geoms.
@@ -229,6 +234,12 @@ def test_starts_lie_in_their_places_without_overlaps(name):
             assert lay.pos[1, 2] < -0.5  # on the floor, out of reach
             continue
         assert _geom_distance(model, data, *boxes) >= nc.gap - 1e-6
+        if plan.mode == WAITING:
+            # in a one-arm region: the other arm's for a one-arm skill, either for a bimanual one
+            regions = [MOVER_REGION] + (["right_only"] if spec.bimanual else [])
+            assert any(scene.region(r).contains(nb) for r in regions)
+            np.testing.assert_allclose(nb, plan.end)
+            continue
         assert min(_geom_distance(model, data, boxes[1], g) for g in bin_geoms) >= nc.gap - 1e-6
         s = int(np.argmin(np.linalg.norm(slots - plan.end, axis=1)))
         assert np.linalg.norm(plan.end - slots[s]) <= nc.slot_jitter + 1e-9
@@ -242,8 +253,29 @@ def test_starts_lie_in_their_places_without_overlaps(name):
             assert point_rect_distance(point, plan.end, lay.yaw[1], lay.size[1, :2] / 2) >= r_o + nc.gap - 1e-9
     if object_slots:  # either slot, about as often
         assert abs(np.mean(object_slots) - 0.5) < 0.12
-    shares = np.bincount(modes, minlength=3) / len(modes)
-    assert abs(shares[STANDING] - nc.standing) < 0.08 and abs(shares[MOVING] - nc.moving) < 0.08
+    shares = np.bincount(modes, minlength=4) / len(modes)
+    assert abs(shares[STANDING] - nc.standing) < 0.08  # the cross-slot slides left out
+    assert abs(shares[MOVING] - nc.moving) < 0.08 and abs(shares[WAITING] - nc.waiting) < 0.08
+    assert nc.waiting > 0  # every neighbour skill sees a box waiting in a one-arm region
+
+
+def test_cross_slot_slides_start_at_the_far_slot_alone_with_the_goal_at_the_near_one():
+    cfg = _on("bi_push", cross=1.0)
+    scene, nc = cfg.env.scene, cfg.neighbour
+    spec = registry.spec_class("bi_push")(cfg)
+    slots = np.asarray(scene.staging_slots)
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        lay, omega, plan = spec.sample_with_neighbour(rng)
+        assert plan.mode == ABSENT
+        assert np.linalg.norm(lay.pos[0, :2] - slots[-1]) <= nc.start_radius + 1e-9
+        assert np.linalg.norm(omega - slots[0]) <= nc.goal_radius + 1e-9
+    # off (the default share 0 elsewhere): a bimanual start's goal stays at its own slot
+    lay, omega, plan = bimanual_start(
+        rng, scene, dataclasses.replace(nc, cross=0.0), lambda: spec.sample(rng),
+        lambda k, xy, r: np.asarray(scene.staging_slots[k], dtype=float),
+    )
+    assert np.argmin(np.linalg.norm(slots - lay.pos[0, :2], axis=1)) == np.argmin(np.linalg.norm(slots - omega, axis=1))
 
 
 def _place(model, data, lay) -> None:
@@ -259,7 +291,7 @@ def _place(model, data, lay) -> None:
 
 
 def test_a_moving_neighbour_arrives_in_its_slot_and_then_stands_free():
-    cfg = _on("push", standing=0.0, moving=1.0, speed=(0.25, 0.25))
+    cfg = _on("push", standing=0.0, moving=1.0, waiting=0.0, speed=(0.25, 0.25), escort=False)
     task = registry.make_task("push", cfg, num_envs=4, seed=0, arm=LEFT)
     task.reset(seed=0)
     tr = task.neighbour
@@ -280,11 +312,41 @@ def test_a_moving_neighbour_arrives_in_its_slot_and_then_stands_free():
     assert not ex["neighbour_displaced"].any() and ex["neighbour_shift"].max() < 0.01
 
 
+def test_an_escorted_neighbour_has_the_idle_arms_pad_behind_it():
+    """With ``escort`` the idle arm follows a moving neighbour as its pusher: its pad ends
+    behind the box (on the side away from its slot) at push height; without, it stays at rest."""
+    from tandem.skills.neighbour import ESCORT_HEIGHT
+
+    def run(escort: bool):
+        cfg = _on("push", standing=0.0, moving=1.0, waiting=0.0, speed=(0.12, 0.12), escort=escort)
+        task = registry.make_task("push", cfg, num_envs=4, seed=0, arm=RIGHT)
+        task.reset(seed=0)
+        start = task.env.observe()["ee_pos"][:, LEFT].copy()
+        hold = np.zeros((4, 4))
+        hold[:, 2] = 1.0  # the skill's own pad rises, out of the way
+        for _ in range(40):
+            task.step(hold)
+        return task, start
+
+    task, _ = run(True)
+    o = task.env.observe()
+    nb, pad = o["box_pos"][:, NEIGHBOUR], o["ee_pos"][:, LEFT]
+    tr = task.neighbour
+    to_slot = (tr.end - nb[:, :2]) / np.linalg.norm(tr.end - nb[:, :2], axis=1, keepdims=True)
+    moving = ~tr.free
+    assert moving.any()
+    behind = np.einsum("ij,ij->i", pad[:, :2] - nb[:, :2], to_slot)  # < 0: on the far side from the slot
+    assert (behind[moving] < -0.08).all()
+    assert np.abs(pad[moving, 2] - ESCORT_HEIGHT).max() < 0.04
+    task, start = run(False)
+    np.testing.assert_allclose(task.env.observe()["ee_pos"][:, LEFT], start, atol=0.02)
+
+
 def test_recorded_starts_get_a_neighbour_in_the_far_slot_or_none():
     bank = SHIPPED / "bi_pick_place" / "start_bank.npz"
     if not bank.is_file():
         pytest.skip("no shipped start bank")
-    cfg = dataclasses.replace(_on("bi_pick_place", standing=1.0), start_bank=str(bank), start_bank_prob=1.0)
+    cfg = dataclasses.replace(_on("bi_pick_place", standing=1.0, waiting=0.0), start_bank=str(bank), start_bank_prob=1.0)
     task = registry.make_task("bi_pick_place", cfg, num_envs=12, seed=0)
     task.reset(seed=0)
     o = task.env.observe()
@@ -307,6 +369,10 @@ def test_config_checks():
         NeighbourConfig(standing=1.5)
     with pytest.raises(ConfigError, match="sum <= 1"):
         NeighbourConfig(standing=0.7, moving=0.5)
+    with pytest.raises(ConfigError, match="sum <= 1"):
+        NeighbourConfig(standing=0.7, waiting=0.5)
+    with pytest.raises(ConfigError, match="neighbour.cross"):
+        NeighbourConfig(cross=1.5)
     with pytest.raises(ConfigError, match="neighbour.speed"):
         NeighbourConfig(speed=(0.3, 0.1))
     with pytest.raises(ConfigError, match="bimanual skill occupies both arms"):

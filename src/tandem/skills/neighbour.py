@@ -78,6 +78,12 @@ MOVER_REGION = "left_only"
 ESCORT_HEIGHT, ESCORT_HOVER, ESCORT_NEAR = 0.06, 0.08, 0.15
 """An escorting pad's push height, its hover above the box top and where it comes down, m
 (the push skill's defaults: ``PushConfig.push_height``, ``hover``, ``near``)."""
+ESCORT_GAP = 0.06
+"""An escorting pad's target lies this far behind the face of its box, m: out of touch (the box
+is scripted, so a pad against it only shoved it on once it stopped: 1.6-2 cm past its slot
+with 0.03 m)."""
+ESCORT_BACK_OFF = 0.10
+"""Once its box has arrived, the escorting pad's target lies this far behind the box's face, m."""
 MAX_DRAWS = 1000
 """Attempts at a start with the clearances before a sampler gives up."""
 CfgT = TypeVar("CfgT")
@@ -521,6 +527,8 @@ class NeighbourTracker:
         self.displaced = np.zeros(n, dtype=bool)
         self.displaced_until_success = np.zeros(n, dtype=bool)
         self._arriving = np.zeros(n, dtype=bool)
+        self.direction = np.zeros((n, 2))
+        """A moving neighbour's direction of travel (xy unit vector), as the escort last saw it."""
 
     def begin(self, env: BimanualEnv, ids: np.ndarray, plans: list[NeighbourPlan]) -> None:
         """New episodes in ``ids`` (their neighbours already placed), with their plans."""
@@ -558,19 +566,26 @@ class NeighbourTracker:
     def escort(self, env: BimanualEnv, pos: np.ndarray, arm: int) -> None:
         """Pad targets ``pos`` [N, 2, 3] (world, in place): arm ``arm``'s pad behind each moving
         neighbour that is still scripted, as a pusher's: at its pre-push point (its far side
-        from its slot, half its longer side + 0.03 m back, at ``ESCORT_HEIGHT``), coming in from
+        from its slot, ``ESCORT_GAP`` behind half its longer side, at ``ESCORT_HEIGHT``), coming in from
         ``ESCORT_HOVER`` above its top while farther than ``ESCORT_NEAR`` in xy (the push
-        skill's contact target). Once the neighbour arrives the pad's target stays where it was."""
-        ids = np.flatnonzero(~self.free)
+        skill's contact target). Once it has arrived the pad backs off and rises to that hover,
+        as an arm does after its push (a pad left behind it ran on into the box and shoved it
+        2 cm past its slot)."""
+        moving = self.mode == MOVING
+        ids = np.flatnonzero(moving)
         if ids.size == 0:
             return
         obs = env.observe()
         to_end = self.end[ids] - self.ref[ids]
-        direction = to_end / np.maximum(np.linalg.norm(to_end, axis=1), 1e-9)[:, None]
+        dist = np.linalg.norm(to_end, axis=1)
+        scripted = ~self.free[ids]
+        self.direction[ids[scripted]] = to_end[scripted] / np.maximum(dist[scripted], 1e-9)[:, None]
         size = obs["box_size"][ids, NEIGHBOUR]
-        back = self.ref[ids] - direction * (size[:, :2].max(1) / 2 + 0.03)[:, None]
+        gap = np.where(scripted, ESCORT_GAP, ESCORT_BACK_OFF)
+        back = self.ref[ids] - self.direction[ids] * (size[:, :2].max(1) / 2 + gap)[:, None]
         pad = obs["ee_pos"][ids, arm]
         blend = np.clip(np.linalg.norm(pad[:, :2] - back, axis=1) / ESCORT_NEAR, 0.0, 1.0)
+        blend = np.where(scripted, blend, 1.0)
         z = ESCORT_HEIGHT + blend * (size[:, 2] + ESCORT_HOVER - ESCORT_HEIGHT)
         pos[ids, arm] = np.concatenate([back, z[:, None]], axis=1)
 
