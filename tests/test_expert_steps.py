@@ -316,7 +316,7 @@ def test_near_slot_boxes_against_the_bin_are_slid_back_and_far_slot_boxes_slide_
     assert steps == {0: Need(BI_PUSH, None, 0)}
     # ... but it waits while another box is ahead of it
     steps = next_steps(
-        [1, 0], ["shared", "shared"], np.array([True, False]), set(), {}, False, True, True, False, False,
+        [1, 0], ["shared", "shared"], np.array([False, True]), set(), {}, False, True, True, False, False,
         frozenset({0}), frozenset({0}),
     )
     assert steps == {1: Need(BI_PICK, None), 0: None}

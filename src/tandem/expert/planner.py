@@ -129,6 +129,9 @@ class ExpertConfig:
     """With staging slots: both arms back at rest before every bimanual skill when a pad is
     away from it (after two pushes at once both pads stand behind their boxes, a start the
     bimanual skills were not trained from)."""
+    slide_from_far: bool = True
+    """With staging slots: a box at the far slot is slid to the near one (``bi_push``) before it
+    is turned or lifted; False: it is worked on where it stands."""
     slot_radius: float = 0.03
     """Slot goals lie within this of the slot's centre, m (``NeighbourConfig.goal_radius``)."""
 
@@ -224,7 +227,11 @@ class Expert:
         # A box at the far slot slides to the near one before anything else is done to it: the
         # far slot lies at the arms' reach, where bi_rotate pushed boxes beyond it and
         # bi_pick_place was not trained to start.
-        in_far = frozenset(k for k in todo if two_slots and region[k] == "shared" and pos_x[k] > self.scene.shared.x[1])
+        in_far = frozenset(
+            k
+            for k in todo
+            if two_slots and cfg.slide_from_far and region[k] == "shared" and pos_x[k] > self.scene.shared.x[1]
+        )
         todo = [k for k in todo if k not in claimed]
         if two_slots:
             # Nearest the bin first: into the near slot goes the box with the smaller x, so that
