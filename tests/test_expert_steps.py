@@ -278,7 +278,41 @@ def test_assign_an_arm_far_from_rest_waits():
     assert assign_arms([0], lift, BOTH_FREE, far_left, False, True) == []
     assert assign_arms([0], lift, BOTH_FREE, far_left, False, False) == [Start(BI_PICK, 0, None)]
     assert assign_arms([0], {0: Need(BI_ROTATE, None)}, BOTH_FREE, far_left, False, True) == [Start(BI_ROTATE, 0, None)]
+    # rest_first (the slot expert, after a push or a lift): both wait before any bimanual step
+    turn = {0: Need(BI_ROTATE, None)}
+    assert assign_arms([0], turn, BOTH_FREE, far_left, False, True, rest_first=True) == []
 
+
+def test_the_slot_expert_rests_after_a_push_or_a_lift_not_between_turn_and_slide():
+    """The slot expert's rest rule from what each arm last ran: after bi_rotate the pads stand
+    at the faces and the next bimanual skill starts at once; after a push (or a lift) both go
+    back to rest first (a wait)."""
+    from tandem.expert.planner import BI_ROTATE as TURN
+    from tandem.expert.planner import Expert, ExpertConfig
+    from tandem.task.contracts import DecisionRequest
+
+    ex = Expert(SCENE, ExpertConfig(two_slots=True))
+    lay_pos = np.array([[[0.16, 0.0, 0.07], [0.51, 0.0, 0.07]]])
+    ex.reset(np.array([0]), [type("L", (), {"yaw": np.zeros(2)})()])
+    rest = np.array([[[0.0, 0.3, 0.4], [0.0, -0.3, 0.4]]])
+    away = rest + np.array([0.3, 0.0, -0.3])  # both pads 0.42 m from rest, e.g. at the box faces
+    obs = {
+        "ee_pos": rest, "box_pos": lay_pos, "box_yaw": np.array([[0.5, 0.0]]),
+        "box_size": np.full((1, 2, 3), 0.2), "box_quat": np.tile([1.0, 0, 0, 0], (1, 2, 1)),
+    }
+
+    def decide(t, ee):
+        req = DecisionRequest(
+            env_ids=np.array([0]), obs={**obs, "ee_pos": ee}, free=np.array([[True, True]]), history=np.zeros((1, 1, 1)),
+            running=np.array([[-1, -1]]), running_obj=np.zeros((1, 2), dtype=int), time=np.array([t]),
+        )
+        return ex.decide(req).skill[0].tolist()
+
+    assert decide(0.0, rest) == [TURN, TURN]  # the near box, not aligned: both arms turn it
+    ex.last[0][:] = TURN
+    assert decide(1.0, away) == [TURN, TURN]  # after a turn: the next bimanual skill at once
+    ex.last[0][:] = PUSH
+    assert decide(2.0, away) == [0, 0]  # after a push: both wait, back to rest
 
 def test_a_box_at_a_staging_slot_counts_as_in_the_shared_region():
     from tandem.expert.planner import SLOT_CAPTURE, at_slots

@@ -126,9 +126,12 @@ class ExpertConfig:
     layouts (seed 0), half the far-slot pushes timed out and SR fell to 0.42 from 0.90
     (sequential, ED 12.65 s)."""
     rest_before_bimanual: bool = True
-    """With staging slots: both arms back at rest before every bimanual skill when a pad is
-    away from it (after two pushes at once both pads stand behind their boxes, a start the
-    bimanual skills were not trained from)."""
+    """With staging slots: both arms back at rest before a bimanual skill when a pad that last
+    ran a skill of ``REST_AFTER`` is away from it (after two pushes at once both pads stand
+    behind their boxes, a start the bimanual skills were not trained from). After bi_rotate or
+    bi_push the pads stand at the box's faces, where the bimanual skills' warm starts begin:
+    the next one starts at once (unless ``rest_before_pick``). Resting after every bimanual skill too cost
+    a 0.5 s wait each time: 2.7 s of the parallel expert's 12.0 s on 100 validation layouts."""
     slide_from_far: bool = True
     """With staging slots: a box at the far slot is slid to the near one (``bi_push``) before it
     is turned or lifted; False: it is worked on where it stands."""
@@ -165,6 +168,8 @@ class Expert:
         """Per env and arm: since when (s) the arm has been waiting to get back to rest."""
         self.pushed: dict[int, dict[int, int]] = {}
         """Per env: object -> the staging slot of the last push started on it."""
+        self.last: dict[int, np.ndarray] = {}
+        """Per env and arm: the last skill other than ``wait`` started on it (-1: none yet)."""
 
     def reset(self, env_ids: np.ndarray, layouts: list[Layout]) -> None:
         for e, lay in zip(env_ids, layouts, strict=True):
@@ -175,6 +180,7 @@ class Expert:
             self.resting.pop(int(e), None)
             self.tries[int(e)] = {}
             self.pushed[int(e)] = {}
+            self.last[int(e)] = np.full(2, -1)
             self.styles[int(e)] = Style(
                 order=rng.permutation(k),
                 prealign=bool(rng.random() < self.cfg.prealign),
@@ -256,11 +262,12 @@ class Expert:
             far,
             cfg.mode is Mode.SEQUENTIAL,
             cfg.rest_before_pick,
-            two_slots and cfg.rest_before_bimanual,
+            two_slots and cfg.rest_before_bimanual and bool((far & np.isin(self.last[e], REST_AFTER)).any()),
         )
         for s, k, arm, slot in starts:
             arms = slice(None) if arm is None else arm
             skill[arms], obj[arms] = s, k
+            self.last[e][arms] = s
             if two_slots and s in (PUSH, BI_PUSH):
                 omega[arms] = self._slot_omega(slot, self.rngs[e])
             else:
@@ -357,6 +364,9 @@ class Start(NamedTuple):
 
 
 ONE_ARM_FOR = {BI_PUSH: PUSH, BI_ROTATE: ROTATE}
+REST_AFTER = (PUSH, ROTATE, BI_PICK)
+"""With staging slots, skills after which the arms go back to rest before a bimanual skill: the
+one-arm ones (a pad behind a box) and ``bi_pick_place`` (pads over the bin)."""
 """The one-arm skill that does a bimanual skill's step alone (the single-arm expert's)."""
 
 
@@ -635,13 +645,14 @@ def assign_arms(
     far: np.ndarray,
     sequential: bool,
     rest_before_pick: bool,
-    rest_before_bimanual: bool = False,
+    rest_first: bool = False,
 ) -> list[Start]:
     """The skills to start now, in order, from the ``needs`` of ``todo`` (priority order).
 
     A bimanual step starts when both arms are free and neither was given anything yet, and then
     nothing else does; with ``rest_before_pick``, before a ``bi_pick_place`` with an arm far
-    from rest both wait instead (back to rest, where it starts most surely). A one-arm step goes
+    from rest both wait instead (back to rest, where it starts most surely); with
+    ``rest_first``, before any bimanual step. A one-arm step goes
     to its arm if that is free and not given one yet; an arm ``far`` from rest waits instead
     (and is given nothing else). ``sequential``: nothing while an arm is busy, at most one start.
     free, far: [2] bool.
@@ -657,7 +668,7 @@ def assign_arms(
         if need.arm is None:
             if not free.all() or any(assigned):
                 continue
-            if (rest_before_bimanual or (need.skill == BI_PICK and rest_before_pick)) and far.any():
+            if rest_first or (need.skill == BI_PICK and rest_before_pick and far.any()):
                 return starts  # both wait: back to rest first
             return [*starts, Start(need.skill, k, None)]
         if free[need.arm] and not assigned[need.arm]:
