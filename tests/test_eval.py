@@ -239,3 +239,15 @@ def test_eval_writes_a_video_and_a_schedule_chart_of_each_seeds_first_episode(mo
     assert frames_of == [(tmp_path / "do-nothing_obj1_seed0.mp4", steps, 20)]
     assert [c[0] for c in charts] == [tmp_path / "do-nothing_obj1_seed0.png"]
     assert charts[0][1] == "do-nothing, 1 object(s) (default layouts), seed 0: failure, 10.0 s"
+
+
+def test_a_scheduler_method_loads_the_checkpoint_it_is_given(tmp_path):
+    """``--checkpoint`` reaches the learned schedulers (a retrained one is evaluated from its
+    own folder, not the shipped one)."""
+    from tandem.config import EnvConfig
+    from tandem.eval.methods import make_scheduler
+
+    missing = tmp_path / "no_scheduler_here"
+    for name in ("ours", "sequential", "single-arm"):
+        with pytest.raises(Exception, match="no_scheduler_here"):
+            make_scheduler(name, EnvConfig().scene, checkpoint=str(missing))

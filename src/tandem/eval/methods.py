@@ -113,7 +113,7 @@ def _learned(name: str, allowed: list[str] | None = None, one_at_a_time: bool = 
     def factory(scene, seed, checkpoint=None):
         ids = None if allowed is None else [skills.skill_id(s) for s in allowed]
         return LearnedScheduler.load(
-            f"checkpoints/scheduler/{name}", allowed_skills=ids, one_at_a_time=one_at_a_time, name=name
+            checkpoint or f"checkpoints/scheduler/{name}", allowed_skills=ids, one_at_a_time=one_at_a_time, name=name
         )
 
     return factory
@@ -135,7 +135,11 @@ def _baseline(name: str):
 
 register(Method("expert", _expert(Mode.PARALLEL), "#7f7f7f", reads_library=True))
 register(Method("expert-sequential", _expert(Mode.SEQUENTIAL), "#bab0ac", reads_library=True))
-register(Method("ours", _learned("ours"), "#54a24b", paper_row="Ours", demos=SCHEDULER_DEMOS["ours"], video=True))
+register(
+    Method(
+        "ours", _learned("ours"), "#54a24b", paper_row="Ours", demos=SCHEDULER_DEMOS["ours"], video=True, checkpointed=True
+    )
+)
 # The paper's sequential-only planner selects one skill per decision step: enforced, not only learned.
 register(
     Method(
@@ -145,6 +149,7 @@ register(
         paper_row="Sequential Planning",
         demos=SCHEDULER_DEMOS["sequential"],
         video=True,
+        checkpointed=True,
     )
 )
 register(
@@ -154,6 +159,7 @@ register(
         "#f58518",
         paper_row="Ours (Single Arm)",
         demos=SCHEDULER_DEMOS["single-arm"],
+        checkpointed=True,
     )
 )
 register(Method("hrl", _baseline("hrl"), "#b279a2", paper_row="Hierarchical RL", checkpointed=True))

@@ -50,7 +50,9 @@ class EvalArgs:
     skills: str = "checkpoints/skills"
     """Directory of the shipped skill checkpoints."""
     checkpoint: str | None = None
-    """Checkpoint of an RL baseline (hrl, rl-scratch): default checkpoints/baselines/<method>-<objects>obj."""
+    """Checkpoint folder of a learned method: an RL baseline (hrl, rl-scratch; default
+    checkpoints/baselines/<method>-<objects>obj) or a scheduler (ours, sequential, single-arm;
+    default checkpoints/scheduler/<method>)."""
     video: str | None = None
     """Directory: an MP4 and a schedule chart of the first episode of each seed go here."""
     records: str | None = None
