@@ -23,7 +23,7 @@ import numpy as np
 
 from tandem.baselines import registry as baselines
 from tandem.config import ConfigError, SceneConfig
-from tandem.expert.planner import Expert, Mode, expert_config
+from tandem.expert.planner import Expert, Mode, expert_config, slot_skills
 from tandem.scheduler.configuration import SCHEDULER_DEMOS
 from tandem.scheduler.policy import LearnedScheduler
 from tandem.skills import registry as skills
@@ -110,10 +110,15 @@ def _expert(mode: Mode):
 
 
 def _learned(name: str, allowed: list[str] | None = None, one_at_a_time: bool = False):
-    def factory(scene, seed, checkpoint=None):
+    def factory(scene, seed, checkpoint=None, library=None):
         ids = None if allowed is None else [skills.skill_id(s) for s in allowed]
+        places = scene if slot_skills(library) else None
         return LearnedScheduler.load(
-            checkpoint or f"checkpoints/scheduler/{name}", allowed_skills=ids, one_at_a_time=one_at_a_time, name=name
+            checkpoint or f"checkpoints/scheduler/{name}",
+            allowed_skills=ids,
+            one_at_a_time=one_at_a_time,
+            name=name,
+            places=places,
         )
 
     return factory
@@ -137,7 +142,14 @@ register(Method("expert", _expert(Mode.PARALLEL), "#7f7f7f", reads_library=True)
 register(Method("expert-sequential", _expert(Mode.SEQUENTIAL), "#bab0ac", reads_library=True))
 register(
     Method(
-        "ours", _learned("ours"), "#54a24b", paper_row="Ours", demos=SCHEDULER_DEMOS["ours"], video=True, checkpointed=True
+        "ours",
+        _learned("ours"),
+        "#54a24b",
+        paper_row="Ours",
+        demos=SCHEDULER_DEMOS["ours"],
+        video=True,
+        checkpointed=True,
+        reads_library=True,
     )
 )
 # The paper's sequential-only planner selects one skill per decision step: enforced, not only learned.
@@ -150,6 +162,7 @@ register(
         demos=SCHEDULER_DEMOS["sequential"],
         video=True,
         checkpointed=True,
+        reads_library=True,
     )
 )
 register(
@@ -160,6 +173,7 @@ register(
         paper_row="Ours (Single Arm)",
         demos=SCHEDULER_DEMOS["single-arm"],
         checkpointed=True,
+        reads_library=True,
     )
 )
 register(Method("hrl", _baseline("hrl"), "#b279a2", paper_row="Hierarchical RL", checkpointed=True))

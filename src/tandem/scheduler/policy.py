@@ -15,11 +15,13 @@ import torch
 
 from tandem import checkpoint
 from tandem.checkpoint import CheckpointError, Header
-from tandem.config import from_dict
+from tandem.config import SceneConfig, from_dict
 from tandem.scheduler.configuration import SCHEDULER_DEMOS, SchedulerConfig
 from tandem.scheduler.modeling import SchedulerModel, decode
 from tandem.skills import registry
 from tandem.task.contracts import Decision, DecisionRequest
+from tandem.skills.bimanual import box_extent_along
+from tandem.task.metrics import in_bin
 from tandem.task.observation import obs_layout
 
 
@@ -82,6 +84,7 @@ class LearnedScheduler:
         std: np.ndarray,
         allowed: np.ndarray | None = None,
         one_at_a_time: bool = False,
+        places: SceneConfig | None = None,
     ):
         torch.set_num_threads(1)  # one small batch per decision: threads cost more than they give
         self.model = model.eval()
@@ -89,6 +92,11 @@ class LearnedScheduler:
         self.std = std.astype(np.float32)
         self.allowed = allowed
         self.one_at_a_time = one_at_a_time
+        self.places = places
+        """The scene, when it runs a slot library: push goals decoded as staging slots
+        (:func:`slot_goals`) and bin targets as bin sides (:func:`bin_goals`); None: as regressed."""
+        self.push_slot: dict[int, np.ndarray] = {}
+        """Per env and arm: the slot of the push it started last (-1: none)."""
 
     @classmethod
     def load(
@@ -97,9 +105,11 @@ class LearnedScheduler:
         allowed_skills: list[int] | None = None,
         one_at_a_time: bool = False,
         name: str | None = None,
+        places: SceneConfig | None = None,
     ) -> LearnedScheduler:
         """From a checkpoint of ``tandem train-scheduler``; ``name``: the scheduler it must be
-        (ours, sequential, single-arm; None: any)."""
+        (ours, sequential, single-arm; None: any); ``places``: the scene, when it runs a slot
+        library (goals decoded as places: :func:`slot_goals`, :func:`bin_goals`)."""
         path = Path(path)
         for file in ("model.safetensors", "normalization.json", "config.json"):
             if not (path / file).is_file():
@@ -124,10 +134,11 @@ class LearnedScheduler:
         except RuntimeError as e:
             raise CheckpointError(f"{where}: weights do not load ({e})") from None
         allowed = None if allowed_skills is None else np.asarray(allowed_skills)
-        return cls(model, mean, std, allowed, one_at_a_time)
+        return cls(model, mean, std, allowed, one_at_a_time, places)
 
     def reset(self, env_ids, layouts) -> None:
-        pass
+        for e in env_ids:
+            self.push_slot[int(e)] = np.full(2, -1)
 
     @torch.no_grad()
     def decide(self, req: DecisionRequest) -> Decision:
@@ -145,7 +156,105 @@ class LearnedScheduler:
         skill, obj, omega = decode(out, req.free, max(n_obj, 1), bimanual, one_skill=self.one_at_a_time)
         if self.one_at_a_time:
             skill = wait_beside_a_running_skill(skill, req.free, req.running)
+        if self.places is not None:
+            held = np.stack([self.push_slot.setdefault(int(e), np.full(2, -1)) for e in req.env_ids])
+            held = np.where(~req.free & (req.running == registry.skill_id("push")), held, -1)
+            slots = np.asarray(self.places.staging_slots, dtype=np.float64)
+            omega, chosen = slot_goals(skill, obj, omega, req.obs["box_pos"], slots, held)
+            omega = bin_goals(skill, obj, omega, req.obs["box_pos"], req.obs["box_size"], req.obs["box_yaw"], self.places)
+            for j, e in enumerate(req.env_ids):
+                started = chosen[j] >= 0
+                self.push_slot[int(e)][started] = chosen[j][started]
         return Decision(skill=skill, obj=obj, omega=omega)
+
+
+SLOT_GOAL_RADIUS = 0.03
+"""A decoded slot goal keeps the regressed offset from the slot's centre up to this, m (the
+expert's ``slot_radius``)."""
+
+
+def slot_goals(
+    skill: np.ndarray,
+    obj: np.ndarray,
+    omega: np.ndarray,
+    box_pos: np.ndarray,
+    slots: np.ndarray,
+    held: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Push and bi_push goals as a discrete slot choice (issue 15, item 6): each regressed goal
+    goes to its nearest staging slot (its offset from the centre kept up to
+    ``SLOT_GOAL_RADIUS``), and two pushes never share a slot: one already running (``held``,
+    [n, 2] slot ids, -1 none) keeps it and a new one takes another; two started together on
+    one slot go in x order, the box nearer the bin to the nearer slot (the expert's rule).
+    Without it the squared-error head averaged the two goals of a decision that could go
+    either way: on 100 validation ``sides`` layouts, 136 of ours' 395 push goals lay 0.1 m or
+    more from both slots, and SR was 0.59.
+
+    skill, obj [n, 2]; omega [n, 2, O]; box_pos [n, K, 3] m; slots [S, 2] m in order of x.
+    Returns (omega, the slot of each push started [n, 2], -1 for other arms)."""
+    omega = omega.copy()
+    push, bi_push = registry.skill_id("push"), registry.skill_id("bi_push")
+    chosen = np.full(skill.shape, -1)
+    for j in range(skill.shape[0]):
+        for a in (0, 1):
+            if skill[j, a] not in (push, bi_push):
+                continue
+            d = np.linalg.norm(slots - omega[j, a, :2], axis=1)
+            chosen[j, a] = int(np.argmin(d))
+            if skill[j, a] == bi_push:
+                break  # one goal for both arms
+        pushes = [a for a in (0, 1) if skill[j, a] == push]
+        if len(pushes) == 2 and chosen[j, 0] == chosen[j, 1]:
+            by_x = sorted(pushes, key=lambda a: box_pos[j, obj[j, a], 0])
+            chosen[j, by_x[0]], chosen[j, by_x[1]] = 0, len(slots) - 1
+        for a in pushes:
+            other = held[j, 1 - a]
+            if other >= 0 and chosen[j, a] == other:
+                chosen[j, a] = len(slots) - 1 if other == 0 else 0
+        for a in (0, 1):
+            if chosen[j, a] < 0:
+                continue
+            k = chosen[j, a]
+            off = omega[j, a, :2] - slots[k]
+            off *= min(1.0, SLOT_GOAL_RADIUS / max(float(np.linalg.norm(off)), 1e-9))
+            omega[j, a, :2] = slots[k] + off
+        if skill[j, 0] == bi_push:
+            omega[j, 1, :2] = omega[j, 0, :2]
+            chosen[j, 1] = chosen[j, 0]
+    chosen = np.where(skill == push, chosen, -1)
+    return omega, chosen
+
+
+def bin_goals(
+    skill: np.ndarray,
+    obj: np.ndarray,
+    omega: np.ndarray,
+    box_pos: np.ndarray,
+    box_size: np.ndarray,
+    box_yaw: np.ndarray,
+    scene: SceneConfig,
+) -> np.ndarray:
+    """bi_pick_place targets of the two-object task as a discrete bin side: the bin holds two
+    boxes side by side along y, so the first goes to the side its regressed y leans to (+y if
+    none), the second beside the one already in, each at the outermost place a pad still fits
+    (``SceneConfig.bin_slot_y``, the expert's). The expert draws the first box's side per
+    episode, so the squared-error head averaged the two: on 100 validation ``sides`` layouts
+    ours set the first box at a median |y| of 0.048 m (the expert's: 0.222) and spent 5.1 s per
+    episode in bi_pick_place against the expert's 2.9 s, the second box then not fitting beside
+    it. x, z and yaw stay as regressed. box_pos, box_size [n, K, 3], box_yaw [n, K]."""
+    omega = omega.copy()
+    pick = registry.skill_id("bi_pick_place")
+    if box_pos.shape[1] < 2:
+        return omega
+    inside = in_bin(box_pos, box_size, scene)
+    for j in np.flatnonzero(skill[:, 0] == pick):
+        k = int(obj[j, 0])
+        yaw = np.array([omega[j, 0, 3]])
+        y_max = float(scene.bin_slot_y(box_extent_along(box_size[j, k][None], yaw, np.pi / 2)[0]))
+        others = [o for o in range(box_pos.shape[1]) if o != k and inside[j, o]]
+        side = -np.sign(box_pos[j, others[0], 1]) if others else np.sign(omega[j, 0, 1])
+        omega[j, :, 1] = (side or 1.0) * y_max
+    return omega
 
 
 def wait_beside_a_running_skill(skill: np.ndarray, free: np.ndarray, running: np.ndarray) -> np.ndarray:

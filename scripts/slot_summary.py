@@ -1,0 +1,93 @@
+"""The staging-slot task's held-out table (issue 15) from the eval JSONs and records in a folder.
+
+    python scripts/slot_summary.py results/issue15
+
+writes <folder>/summary.md and summary.json: per task (1 object; 2 objects, sides; 2 objects,
+mixed) and method, SR / CP / ED / two skills at once (mean +- population std over seeds),
+the ED ratios of the acceptance (each parallel method against its sequential counterpart on
+the same layouts), the ED ratio over the layouts both solved, and, for every method, how
+often two pushes ran at once with both goals at one staging slot (issue 15, item 6).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+TASKS = [("2obj_sides", "2 objects, sides"), ("2obj_mixed", "2 objects, mixed"), ("1obj", "1 object")]
+METHODS = ["expert", "expert-sequential", "ours", "sequential"]
+PAIRS = [("expert", "expert-sequential"), ("ours", "sequential")]
+SLOTS = ((0.14, 0.0), (0.51, 0.0))
+
+
+def _slot(omega: list[float]) -> int:
+    d = [(omega[0] - x) ** 2 + (omega[1] - y) ** 2 for x, y in SLOTS]
+    return d.index(min(d))
+
+
+def same_slot_pushes(records: list[dict]) -> tuple[int, int]:
+    """(push pairs that overlapped in time on the two arms, those with both goals at one slot)."""
+    pairs = same = 0
+    for r in records:
+        left, right = r["schedule"]
+        for a in left:
+            for b in right:
+                if a["skill"] == b["skill"] == "push" and a["start"] < b["end"] and b["start"] < a["end"]:
+                    pairs += 1
+                    same += _slot(a["omega"]) == _slot(b["omega"])
+    return pairs, same
+
+
+def both_solved_ratio(par: list[dict], seq: list[dict]) -> tuple[int, float | None]:
+    by = {(r["seed"], r["layout"]): r for r in seq}
+    both = [(r["ed"], by[(r["seed"], r["layout"])]["ed"]) for r in par if r["success"] and by.get((r["seed"], r["layout"]), {}).get("success")]
+    if not both:
+        return 0, None
+    return len(both), sum(a for a, _ in both) / sum(b for _, b in both)
+
+
+def main(folder: str) -> None:
+    root = Path(folder)
+    out: dict = {}
+    lines = ["| task | method | SR (%) | CP (%) | ED (s) | two skills at once (% of time) | pushes at once, one slot |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    for task, title in TASKS:
+        rows = {}
+        for m in METHODS:
+            f = root / f"{m}_{task}.json"
+            if not f.exists():
+                continue
+            d = json.loads(f.read_text())
+            recs = [json.loads(line) for line in (root / f"{m}_{task}_records.jsonl").read_text().splitlines()]
+            pairs, same = same_slot_pushes(recs)
+            rows[m] = {k: d[k] for k in ("sr", "cp", "ed", "two_at_once")} | {"push_pairs": pairs, "same_slot": same, "records": recs}
+            c = rows[m]
+            pct = lambda k: f"{100 * c[k]['mean']:.1f} ± {100 * c[k]['std']:.1f}"  # noqa: E731
+            lines.append(
+                f"| {title} | {m} | {pct('sr')} | {pct('cp')} | {c['ed']['mean']:.2f} ± {c['ed']['std']:.2f} | {pct('two_at_once')} | {same} of {pairs} |"
+            )
+        ratios = {}
+        for p, s in PAIRS:
+            if p in rows and s in rows:
+                n, r = both_solved_ratio(rows[p]["records"], rows[s]["records"])
+                ratios[f"{p}/{s}"] = {
+                    "ed_ratio": rows[p]["ed"]["mean"] / rows[s]["ed"]["mean"],
+                    "sr_difference": rows[p]["sr"]["mean"] - rows[s]["sr"]["mean"],
+                    "both_solved": n,
+                    "ed_ratio_both_solved": r,
+                }
+        out[task] = {"methods": {m: {k: v for k, v in c.items() if k != "records"} for m, c in rows.items()}, "ratios": ratios}
+    lines.append("")
+    lines.append("| task | pair | ED ratio | SR difference (points) | layouts both solved | ED ratio there |")
+    lines.append("| --- | --- | --- | --- | --- | --- |")
+    for task, title in TASKS:
+        for pair, r in out.get(task, {}).get("ratios", {}).items():
+            there = "-" if r["ed_ratio_both_solved"] is None else f"{r['ed_ratio_both_solved']:.3f}"
+            lines.append(f"| {title} | {pair} | {r['ed_ratio']:.3f} | {100 * r['sr_difference']:+.1f} | {r['both_solved']} | {there} |")
+    (root / "summary.md").write_text("\n".join(lines) + "\n")
+    (root / "summary.json").write_text(json.dumps(out, indent=2) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1] if len(sys.argv) > 1 else "results/issue15")
