@@ -41,16 +41,27 @@ def same_slot_pushes(records: list[dict]) -> tuple[int, int]:
 
 def both_solved_ratio(par: list[dict], seq: list[dict]) -> tuple[int, float | None]:
     by = {(r["seed"], r["layout"]): r for r in seq}
-    both = [(r["ed"], by[(r["seed"], r["layout"])]["ed"]) for r in par if r["success"] and by.get((r["seed"], r["layout"]), {}).get("success")]
+    both = [
+        (r["ed"], by[(r["seed"], r["layout"])]["ed"])
+        for r in par
+        if r["success"] and by.get((r["seed"], r["layout"]), {}).get("success")
+    ]
     if not both:
         return 0, None
     return len(both), sum(a for a, _ in both) / sum(b for _, b in both)
 
 
+def _pct(stat: dict) -> str:
+    return f"{100 * stat['mean']:.1f} ± {100 * stat['std']:.1f}"
+
+
 def main(folder: str) -> None:
     root = Path(folder)
     out: dict = {}
-    lines = ["| task | method | SR (%) | CP (%) | ED (s) | two skills at once (% of time) | pushes at once, one slot |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    lines = [
+        "| task | method | SR (%) | CP (%) | ED (s) | two skills at once (% of time) | pushes at once, one slot |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
     for task, title in TASKS:
         rows = {}
         for m in METHODS:
@@ -60,12 +71,15 @@ def main(folder: str) -> None:
             d = json.loads(f.read_text())
             recs = [json.loads(line) for line in (root / f"{m}_{task}_records.jsonl").read_text().splitlines()]
             pairs, same = same_slot_pushes(recs)
-            rows[m] = {k: d[k] for k in ("sr", "cp", "ed", "two_at_once")} | {"push_pairs": pairs, "same_slot": same, "records": recs}
+            rows[m] = {k: d[k] for k in ("sr", "cp", "ed", "two_at_once")} | {
+                "push_pairs": pairs,
+                "same_slot": same,
+                "records": recs,
+            }
             c = rows[m]
-            pct = lambda k: f"{100 * c[k]['mean']:.1f} ± {100 * c[k]['std']:.1f}"  # noqa: E731
-            lines.append(
-                f"| {title} | {m} | {pct('sr')} | {pct('cp')} | {c['ed']['mean']:.2f} ± {c['ed']['std']:.2f} | {pct('two_at_once')} | {same} of {pairs} |"
-            )
+            cells = [title, m, _pct(c["sr"]), _pct(c["cp"]), f"{c['ed']['mean']:.2f} ± {c['ed']['std']:.2f}"]
+            cells += [_pct(c["two_at_once"]), f"{same} of {pairs}"]
+            lines.append("| " + " | ".join(cells) + " |")
         ratios = {}
         for p, s in PAIRS:
             if p in rows and s in rows:
@@ -76,14 +90,19 @@ def main(folder: str) -> None:
                     "both_solved": n,
                     "ed_ratio_both_solved": r,
                 }
-        out[task] = {"methods": {m: {k: v for k, v in c.items() if k != "records"} for m, c in rows.items()}, "ratios": ratios}
+        out[task] = {
+            "methods": {m: {k: v for k, v in c.items() if k != "records"} for m, c in rows.items()},
+            "ratios": ratios,
+        }
     lines.append("")
     lines.append("| task | pair | ED ratio | SR difference (points) | layouts both solved | ED ratio there |")
     lines.append("| --- | --- | --- | --- | --- | --- |")
     for task, title in TASKS:
         for pair, r in out.get(task, {}).get("ratios", {}).items():
             there = "-" if r["ed_ratio_both_solved"] is None else f"{r['ed_ratio_both_solved']:.3f}"
-            lines.append(f"| {title} | {pair} | {r['ed_ratio']:.3f} | {100 * r['sr_difference']:+.1f} | {r['both_solved']} | {there} |")
+            ratio, dsr = f"{r['ed_ratio']:.3f}", f"{100 * r['sr_difference']:+.1f}"
+            cells = [title, pair, ratio, dsr, str(r["both_solved"]), there]
+            lines.append("| " + " | ".join(cells) + " |")
     (root / "summary.md").write_text("\n".join(lines) + "\n")
     (root / "summary.json").write_text(json.dumps(out, indent=2) + "\n")
     print("\n".join(lines))

@@ -297,14 +297,22 @@ def test_the_slot_expert_rests_after_a_push_or_a_lift_not_between_turn_and_slide
     rest = np.array([[[0.0, 0.3, 0.4], [0.0, -0.3, 0.4]]])
     away = rest + np.array([0.3, 0.0, -0.3])  # both pads 0.42 m from rest, e.g. at the box faces
     obs = {
-        "ee_pos": rest, "box_pos": lay_pos, "box_yaw": np.array([[0.5, 0.0]]),
-        "box_size": np.full((1, 2, 3), 0.2), "box_quat": np.tile([1.0, 0, 0, 0], (1, 2, 1)),
+        "ee_pos": rest,
+        "box_pos": lay_pos,
+        "box_yaw": np.array([[0.5, 0.0]]),
+        "box_size": np.full((1, 2, 3), 0.2),
+        "box_quat": np.tile([1.0, 0, 0, 0], (1, 2, 1)),
     }
 
     def decide(t, ee):
         req = DecisionRequest(
-            env_ids=np.array([0]), obs={**obs, "ee_pos": ee}, free=np.array([[True, True]]), history=np.zeros((1, 1, 1)),
-            running=np.array([[-1, -1]]), running_obj=np.zeros((1, 2), dtype=int), time=np.array([t]),
+            env_ids=np.array([0]),
+            obs={**obs, "ee_pos": ee},
+            free=np.array([[True, True]]),
+            history=np.zeros((1, 1, 1)),
+            running=np.array([[-1, -1]]),
+            running_obj=np.zeros((1, 2), dtype=int),
+            time=np.array([t]),
         )
         return ex.decide(req).skill[0].tolist()
 
@@ -313,6 +321,7 @@ def test_the_slot_expert_rests_after_a_push_or_a_lift_not_between_turn_and_slide
     assert decide(1.0, away) == [TURN, TURN]  # after a turn: the next bimanual skill at once
     ex.last[0][:] = PUSH
     assert decide(2.0, away) == [0, 0]  # after a push: both wait, back to rest
+
 
 def test_a_box_at_a_staging_slot_counts_as_in_the_shared_region():
     from tandem.expert.planner import SLOT_CAPTURE, at_slots
@@ -346,12 +355,24 @@ def test_near_slot_boxes_against_the_bin_are_slid_back_and_far_slot_boxes_slide_
     # "near": both arms slide it (to the near slot: Need.slot 0)
     assert _steps(["near", "right"], [True, True]) == {0: Need(BI_PUSH, None, 0), 1: None}
     # a box at the far slot, nothing ahead of it: slid to the near slot before any turn or lift
-    steps = next_steps([0], ["shared"], np.array([False]), set(), {}, False, True, True, False, False, frozenset(), frozenset({0}))
+    steps = next_steps(
+        [0], ["shared"], np.array([False]), set(), {}, False, True, True, False, False, frozenset(), frozenset({0})
+    )
     assert steps == {0: Need(BI_PUSH, None, 0)}
     # ... but it waits while another box is ahead of it
     steps = next_steps(
-        [1, 0], ["shared", "shared"], np.array([False, True]), set(), {}, False, True, True, False, False,
-        frozenset({0}), frozenset({0}),
+        [1, 0],
+        ["shared", "shared"],
+        np.array([False, True]),
+        set(),
+        {},
+        False,
+        True,
+        True,
+        False,
+        False,
+        frozenset({0}),
+        frozenset({0}),
     )
     assert steps == {1: Need(BI_PICK, None), 0: None}
 

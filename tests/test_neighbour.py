@@ -126,7 +126,9 @@ def test_features_with_a_neighbour(name, arm):
 def _mirror_pair():
     """Push tasks with a neighbour on the left arm in a state and on the right arm in its mirror."""
     left = registry.make_task("push", _on("push", standing=1.0, moving=0.0, waiting=0.0), num_envs=1, seed=4, arm=LEFT)
-    right = registry.make_task("push", _on("push", standing=1.0, moving=0.0, waiting=0.0), num_envs=1, seed=4, arm=RIGHT)
+    right = registry.make_task(
+        "push", _on("push", standing=1.0, moving=0.0, waiting=0.0), num_envs=1, seed=4, arm=RIGHT
+    )
     lay = left.env.layouts[0]
     mirrored = dataclasses.replace(
         lay, pos=lay.pos * [1.0, -1.0, 1.0], yaw=-lay.yaw, size=lay.size.copy(), region=list(lay.region)
@@ -272,7 +274,10 @@ def test_cross_slot_slides_start_at_the_far_slot_alone_with_the_goal_at_the_near
         assert np.linalg.norm(omega - slots[0]) <= nc.goal_radius + 1e-9
     # off (the default share 0 elsewhere): a bimanual start's goal stays at its own slot
     lay, omega, plan = bimanual_start(
-        rng, scene, dataclasses.replace(nc, cross=0.0), lambda: spec.sample(rng),
+        rng,
+        scene,
+        dataclasses.replace(nc, cross=0.0),
+        lambda: spec.sample(rng),
         lambda k, xy, r: np.asarray(scene.staging_slots[k], dtype=float),
     )
     assert np.argmin(np.linalg.norm(slots - lay.pos[0, :2], axis=1)) == np.argmin(np.linalg.norm(slots - omega, axis=1))
@@ -346,7 +351,9 @@ def test_recorded_starts_get_a_neighbour_in_the_far_slot_or_none():
     bank = SHIPPED / "bi_pick_place" / "start_bank.npz"
     if not bank.is_file():
         pytest.skip("no shipped start bank")
-    cfg = dataclasses.replace(_on("bi_pick_place", standing=1.0, waiting=0.0), start_bank=str(bank), start_bank_prob=1.0)
+    cfg = dataclasses.replace(
+        _on("bi_pick_place", standing=1.0, waiting=0.0), start_bank=str(bank), start_bank_prob=1.0
+    )
     task = registry.make_task("bi_pick_place", cfg, num_envs=12, seed=0)
     task.reset(seed=0)
     o = task.env.observe()

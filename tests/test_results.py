@@ -502,3 +502,37 @@ def test_reuse_without_robustness_leaves_its_stage_out(tmp_path):
 def test_reproduce_refuses_unknown_methods():
     with pytest.raises(ConfigError, match="accepted a non-empty subset of"):
         rp.ReproduceArgs(methods=("ours", "bogus"))
+
+
+def test_the_slot_task_summary_and_its_page_section(tmp_path):
+    """scripts/slot_summary.py turns eval JSONs and records into the slot table (ratios and
+    same-slot pushes included), and the report shows it."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "slot_summary", Path(__file__).resolve().parents[1] / "scripts" / "slot_summary.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    folder = tmp_path / "issue15"
+    folder.mkdir()
+
+    def write(method, ed, schedule, success=True):
+        stat = lambda v: {"mean": v, "std": 0.0}  # noqa: E731
+        (folder / f"{method}_2obj_sides.json").write_text(
+            json.dumps({"sr": stat(1.0), "cp": stat(1.0), "ed": stat(ed), "two_at_once": stat(0.2)})
+        )
+        rec = {"seed": 0, "layout": 0, "success": success, "ed": ed, "schedule": schedule}
+        (folder / f"{method}_2obj_sides_records.jsonl").write_text(json.dumps(rec) + "\n")
+
+    push = lambda x, t0, t1: {"skill": "push", "omega": [x, 0.0], "start": t0, "end": t1}  # noqa: E731
+    write("ours", 9.0, [[push(0.14, 0, 2)], [push(0.15, 1, 3)]])  # two at once, one slot
+    write("sequential", 12.0, [[push(0.14, 0, 2)], [push(0.51, 2, 4)]])  # one after the other
+    mod.main(str(folder))
+    out = json.loads((folder / "summary.json").read_text())["2obj_sides"]
+    assert out["methods"]["ours"]["push_pairs"] == 1 and out["methods"]["ours"]["same_slot"] == 1
+    assert out["methods"]["sequential"]["push_pairs"] == 0
+    assert out["ratios"]["ours/sequential"]["ed_ratio"] == pytest.approx(0.75)
+    assert out["ratios"]["ours/sequential"]["ed_ratio_both_solved"] == pytest.approx(0.75)
+    html = build_report(tmp_path, COMMAND, COMMIT).read_text()
+    assert "Staging slots" in html and "1 of 1" in html and "0.750" in html

@@ -234,3 +234,55 @@ def test_bench_times_the_shipped_scheduler(tmp_path):
     data = json.loads(out.read_text())
     assert data["ms_per_batch"] == r["ms_per_batch"]
     assert data["machine"]["cpu_count"] >= 1 and data["machine"]["cpu_model"]
+
+
+# ------------------------------------------------------------------ goals decoded as places
+def _ids(*names):
+    return [registry.skill_id(n) for n in names]
+
+
+def test_push_goals_decode_as_staging_slots_and_never_share_one():
+    from tandem.config import SceneConfig
+    from tandem.scheduler.policy import SLOT_GOAL_RADIUS, slot_goals
+
+    slots = np.asarray(SceneConfig().staging_slots)
+    push, wait, bi_push = _ids("push", "wait", "bi_push")
+    box = np.array([[[0.40, 0.30, 0.07], [0.36, -0.30, 0.07]]])  # box 1 nearer the bin
+    none = np.full((1, 2), -1)
+    # two pushes regressed between the slots: each to its nearest, then apart in x order
+    omega = np.zeros((1, 2, registry.omega_dim()))
+    omega[0, :, :2] = [[0.34, 0.0], [0.33, 0.01]]
+    out, chosen = slot_goals(np.array([[push, push]]), np.array([[0, 1]]), omega, box, slots, none)
+    assert chosen.tolist() == [[1, 0]]  # the left arm's box (x 0.40) to the far slot
+    assert np.linalg.norm(out[0, 0, :2] - slots[1]) <= SLOT_GOAL_RADIUS + 1e-9
+    assert np.linalg.norm(out[0, 1, :2] - slots[0]) <= SLOT_GOAL_RADIUS + 1e-9
+    # a push beside one already running to the near slot takes the far one
+    out, chosen = slot_goals(np.array([[push, wait]]), np.array([[0, 0]]), omega, box, slots, np.array([[-1, 0]]))
+    assert chosen.tolist() == [[1, -1]]
+    # a goal near a slot keeps its offset; bi_push gives both arms one slot goal
+    omega[0, :, :2] = [[0.155, 0.01], [0.9, 0.9]]
+    out, chosen = slot_goals(np.array([[bi_push, bi_push]]), np.array([[0, 0]]), omega, box, slots, none)
+    np.testing.assert_allclose(out[0, 0, :2], [0.155, 0.01])
+    np.testing.assert_allclose(out[0, 1, :2], out[0, 0, :2])
+    assert chosen.tolist() == [[-1, -1]]  # only one-arm pushes hold a slot
+
+
+def test_bin_targets_decode_as_a_bin_side():
+    from tandem.config import SceneConfig
+    from tandem.scheduler.policy import bin_goals
+
+    scene = SceneConfig(n_boxes=2)
+    pick = registry.skill_id("bi_pick_place")
+    size = np.full((1, 2, 3), 0.24)
+    omega = np.zeros((1, 2, registry.omega_dim()))
+    omega[0, :, :] = [-0.3, -0.02, 0.1, 0.0]  # regressed near the middle, leaning to -y
+    y_max = float(scene.bin_slot_y(0.12))
+    # the bin empty: the side the regression leans to, at the outermost place
+    box = np.array([[[0.15, 0.0, 0.07], [0.51, 0.0, 0.07]]])
+    out = bin_goals(np.array([[pick, pick]]), np.array([[0, 0]]), omega, box, size, np.zeros((1, 2)), scene)
+    np.testing.assert_allclose(out[0, :, 1], -y_max)
+    np.testing.assert_allclose(out[0, :, [0, 2, 3]], omega[0, :, [0, 2, 3]])  # x, z, yaw as regressed
+    # one box in the bin on the -y side: the next goes beside it, on +y
+    box[0, 1] = [-0.30, -0.2, 0.13]
+    out = bin_goals(np.array([[pick, pick]]), np.array([[0, 0]]), omega, box, size, np.zeros((1, 2)), scene)
+    np.testing.assert_allclose(out[0, :, 1], y_max)

@@ -272,14 +272,14 @@ def _timing_html(root: Path) -> str:
     )
 
 
-def _gantt_html(root: Path) -> str:
-    """Schedule charts: each subfolder of gantt/ a column, charts of the same file name side by side."""
-    gantt = root / "gantt"
+def _gantt_html(root: Path, sub: str = "gantt", title: str = "Schedules") -> str:
+    """Schedule charts: each subfolder of ``sub`` a column, charts of the same file name side by side."""
+    gantt = root / sub
     if not gantt.is_dir():
         return ""
     loose = sorted(gantt.glob("*.png"))
     folders = sorted(d for d in gantt.iterdir() if d.is_dir() and any(d.glob("*.png")))
-    parts = ["<h2>Schedules</h2>", "<p>Per-arm skill schedules; charts in one row share their eval layout.</p>"]
+    parts = [f"<h2>{_e(title)}</h2>", "<p>Per-arm skill schedules; charts in one row share their eval layout.</p>"]
     parts += [_figure(p, root, p.stem, 560) for p in loose]
     # group folders by object count (ours_2obj, sequential_2obj, ...), so the same layouts line up
     groups: dict[str, list[Path]] = {}
@@ -292,6 +292,52 @@ def _gantt_html(root: Path) -> str:
             cells = [_figure(d / name, root, f"{d.name}: {Path(name).stem}", 560) for d in dirs if (d / name).is_file()]
             parts.append(f"<div>{''.join(cells)}</div>")
     return "\n".join(parts)
+
+
+SLOT_TASKS = {"2obj_sides": "2 objects, sides", "2obj_mixed": "2 objects, mixed", "1obj": "1 object"}
+"""The staging-slot task's rows in ``issue15/summary.json`` (``scripts/slot_summary.py``)."""
+
+
+def slots_html(root: Path) -> str:
+    """The staging-slot task (issue 15): ``issue15/summary.json`` as a table (SR, CP, ED, the
+    share of time with two skills at once, the ED ratios), then its schedule charts."""
+    summary = _read_json(root / "issue15" / "summary.json")
+    if not summary:
+        return ""
+    body, ratios = [], []
+    for task, title in SLOT_TASKS.items():
+        for m, r in summary.get(task, {}).get("methods", {}).items():
+            body.append(
+                [
+                    title,
+                    m,
+                    format_stat(r["sr"], True),
+                    format_stat(r["cp"], True),
+                    format_stat(r["ed"], False),
+                    format_stat(r["two_at_once"], True),
+                    f"{r['same_slot']} of {r['push_pairs']}",
+                ]
+            )
+        for pair, r in summary.get(task, {}).get("ratios", {}).items():
+            both = "-" if r.get("ed_ratio_both_solved") is None else f"{r['ed_ratio_both_solved']:.3f}"
+            ratios.append(
+                [title, pair, f"{r['ed_ratio']:.3f}", f"{100 * r['sr_difference']:+.1f}", str(r["both_solved"]), both]
+            )
+    header = ["task", "method", "SR (%)", "CP (%)", "ED (s)", "two skills at once (%)", "pushes at once, one slot"]
+    parts = [
+        "<h2>Staging slots: parallel against sequential schedules (issue 15)</h2>",
+        "<p>The skill library of <code>checkpoints/skills_neighbour</code>, schedulers of "
+        "<code>checkpoints/scheduler_slots</code>; 100 held-out layouts x 3 seeds, mean ± population std "
+        'over seeds. <a href="issue15/summary.md">summary.md</a></p>',
+        _grid_html("slots", header, body),
+        "<p>ED of each parallel method over its sequential counterpart on the same layouts:</p>",
+        _grid_html(
+            "slot_ratios",
+            ["task", "pair", "ED ratio", "SR difference (points)", "layouts both solved", "ED ratio there"],
+            ratios,
+        ),
+    ]
+    return "\n".join([*parts, _gantt_html(root, "issue15/gantt", "Staging slots: schedules")])
 
 
 def _videos_html(root: Path) -> str:
@@ -347,6 +393,7 @@ def build_report(results_dir: str | Path, command: str | None = None, commit: st
         ("<h2>Bar charts</h2>" + "".join(bars)) if bars else "",
         robustness_html(root),
         _gantt_html(root),
+        slots_html(root),
         _videos_html(root),
         _images_html(root, "curves", "Training curves of the RL baselines", 560),
         _timing_html(root),

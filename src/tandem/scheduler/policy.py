@@ -19,8 +19,8 @@ from tandem.config import SceneConfig, from_dict
 from tandem.scheduler.configuration import SCHEDULER_DEMOS, SchedulerConfig
 from tandem.scheduler.modeling import SchedulerModel, decode
 from tandem.skills import registry
-from tandem.task.contracts import Decision, DecisionRequest
 from tandem.skills.bimanual import box_extent_along
+from tandem.task.contracts import Decision, DecisionRequest
 from tandem.task.metrics import in_bin
 from tandem.task.observation import obs_layout
 
@@ -161,7 +161,9 @@ class LearnedScheduler:
             held = np.where(~req.free & (req.running == registry.skill_id("push")), held, -1)
             slots = np.asarray(self.places.staging_slots, dtype=np.float64)
             omega, chosen = slot_goals(skill, obj, omega, req.obs["box_pos"], slots, held)
-            omega = bin_goals(skill, obj, omega, req.obs["box_pos"], req.obs["box_size"], req.obs["box_yaw"], self.places)
+            omega = bin_goals(
+                skill, obj, omega, req.obs["box_pos"], req.obs["box_size"], req.obs["box_yaw"], self.places
+            )
             for j, e in enumerate(req.env_ids):
                 started = chosen[j] >= 0
                 self.push_slot[int(e)][started] = chosen[j][started]

@@ -431,7 +431,9 @@ class BiPushConfig:
     rewards: RewardScales = field(default_factory=RewardScales)
     env: EnvConfig = field(default_factory=lambda: EnvConfig(scene=SceneConfig(n_boxes=1)))
     neighbour: NeighbourConfig = field(
-        default_factory=lambda: NeighbourConfig(standing=0.5, waiting=0.25, start_radius=0.10, goal_radius=0.10, cross=0.3)
+        default_factory=lambda: NeighbourConfig(
+            standing=0.5, waiting=0.25, start_radius=0.10, goal_radius=0.10, cross=0.3
+        )
     )
     """The neighbour variant (off by default): the box starts within 0.1 m of a staging slot
     and is sent to within 0.1 m of it, a second box stands in the other slot in the

@@ -62,7 +62,9 @@ class RotateConfig:
     env: EnvConfig = field(default_factory=lambda: EnvConfig(scene=SceneConfig(n_boxes=1), start_q_noise=0.15))
     """start_q_noise 0.15 rad: in the task an arm starts in whatever posture earlier skills
     left; trained from home +- 0.02 rad only, success fell to about 0.6 from home +- 0.15."""
-    neighbour: NeighbourConfig = field(default_factory=lambda: NeighbourConfig(standing=0.4, moving=0.3, waiting=0.15, escort=True))
+    neighbour: NeighbourConfig = field(
+        default_factory=lambda: NeighbourConfig(standing=0.4, moving=0.3, waiting=0.15, escort=True)
+    )
     """The neighbour variant (off by default): a second box standing in a staging slot, pushed
     into one meanwhile, or absent (tandem.skills.neighbour)."""
 
