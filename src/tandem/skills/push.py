@@ -69,7 +69,7 @@ class PushConfig:
     """start_q_noise 0.15 rad: in the task an arm starts in whatever posture earlier skills
     left; trained from home +- 0.02 rad only, success fell to about 0.6 from home +- 0.15."""
     neighbour: NeighbourConfig = field(
-        default_factory=lambda: NeighbourConfig(standing=0.4, moving=0.3, waiting=0.15, escort=True)
+        default_factory=lambda: NeighbourConfig(standing=0.3, moving=0.3, waiting=0.2, escort=True)
     )
     """The neighbour variant (off by default): goals at the staging slots, a second box standing
     in the other slot, pushed into it meanwhile with the other arm's pad behind it, or absent
