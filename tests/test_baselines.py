@@ -264,3 +264,15 @@ def test_baseline_methods_name_the_missing_checkpoint(tmp_path, monkeypatch):
 def test_rl_scratch_budget_is_the_skill_library_total():
     steps = library_env_steps(Path(__file__).parents[1] / "checkpoints" / "skills")
     assert set(steps) == set(SKILLS[1:]) and sum(steps.values()) > 10_000_000
+
+
+def test_hrl_push_goals_span_the_slots_for_a_slot_library():
+    from tandem.baselines.hrl import SLOT_Y, HRLConfig, omega_ranges
+    from tandem.config import SceneConfig
+
+    scene = SceneConfig(n_boxes=2)
+    push = registry.skill_id("push")
+    shared = dict((i, (lo, hi)) for i, lo, hi in omega_ranges(scene, HRLConfig(objects=2))[push])
+    slots = dict((i, (lo, hi)) for i, lo, hi in omega_ranges(scene, HRLConfig(objects=2, slot_goals=True))[push])
+    assert shared[0] == scene.shared.x  # the shipped checkpoints' ranges
+    assert slots[0] == (scene.staging_slots[0][0], scene.staging_slots[-1][0]) and slots[1] == (-SLOT_Y, SLOT_Y)

@@ -109,6 +109,11 @@ class HRLConfig:
     """A bimanual skill picked by one of two free arms is run by both (module docstring).
     False keeps the independent choice the shipped checkpoints were trained with (a config
     without the field is one of them); ``tandem train-baseline hrl --joint-bimanual``."""
+    slot_goals: bool = False
+    """Push and bi_push goals span the staging slots (``SceneConfig.staging_slots``): x from
+    the near slot's to the far one's, y within ``SLOT_Y`` of 0, for a library whose skills
+    were trained with a neighbour (goals at the slots only); set by ``tandem train-baseline``
+    from the library it runs. False: the shared region, as the shipped checkpoints."""
 
     def __post_init__(self) -> None:
         check_objects(self.objects, "config field 'objects'")
@@ -116,6 +121,11 @@ class HRLConfig:
             raise ConfigError(f"config field 'omega_bins' = {self.omega_bins!r} is invalid: accepted >= 2")
         if not 1 <= self.frames <= 10:
             raise ConfigError(f"config field 'frames' = {self.frames!r} is invalid: accepted 1 to 10")
+
+
+SLOT_Y = 0.02
+"""With ``slot_goals``, push goals lie within this of y = 0, m (the slots' y; the push trained
+with goals within 0.03 m of a slot's centre)."""
 
 
 def action_nvec(cfg: HRLConfig) -> np.ndarray:
@@ -135,6 +145,9 @@ def omega_ranges(
     """
     sh, m, yj, bj = scene.shared, cfg.push_margin, cfg.yaw_jitter, cfg.bin_jitter
     xy = [(0, sh.x[0], sh.x[1]), (1, sh.y[0] + m, sh.y[1] - m)]
+    if cfg.slot_goals:
+        xs = [x for x, _ in scene.staging_slots]
+        xy = [(0, min(xs), max(xs)), (1, -SLOT_Y, SLOT_Y)]
     yaw = [(0, -yj, yj)]
     bx, by = scene.bin_center
     y_max = np.maximum(scene.bin_slot_y(np.asarray(size_y, dtype=float) / 2), 0.0)

@@ -83,6 +83,17 @@ def budget(args: TrainBaselineArgs) -> tuple[int, str]:
     return args.total_steps, f"{args.total_steps:,} {unit} (given)"
 
 
+def _slot_library(library: SkillLibrary | None, skills: str) -> bool:
+    """Whether the library hrl will run has a push trained with a neighbour (goals at the slots)."""
+    from tandem.expert.planner import slot_skills
+    from tandem.skills.neighbour import trained_with_neighbour
+
+    if library is not None:
+        return slot_skills(library)
+    push = Path(skills) / "push"
+    return push.is_dir() and trained_with_neighbour(push)
+
+
 def train_baseline(args: TrainBaselineArgs, ppo: PPOConfig | None = None, library: SkillLibrary | None = None) -> Path:
     """Train ``args.name`` into its run directory; returns the directory.
 
@@ -95,6 +106,8 @@ def train_baseline(args: TrainBaselineArgs, ppo: PPOConfig | None = None, librar
     total, why = budget(args) if ppo is None else (ppo.total_steps, f"{ppo.total_steps:,} (given PPO settings)")
     ppo = ppo or baseline.ppo(total, args.seed)
     extra = {"joint_bimanual": True} if args.joint_bimanual else {}
+    if args.name == "hrl" and _slot_library(library, args.skills):
+        extra["slot_goals"] = True  # its push goals must be the slots its push was trained for
     cfg = baseline.config(objects=args.objects, num_envs=args.num_envs or baseline.num_envs, **extra)
     runner = baseline.make_runner(cfg, lambda: library or SkillLibrary.load(args.skills), args.seed)
     meta = {
