@@ -160,9 +160,10 @@ class LearnedScheduler:
             held = np.stack([self.push_slot.setdefault(int(e), np.full(2, -1)) for e in req.env_ids])
             held = np.where(~req.free & (req.running == registry.skill_id("push")), held, -1)
             slots = np.asarray(self.places.staging_slots, dtype=np.float64)
-            omega, chosen = slot_goals(skill, obj, omega, req.obs["box_pos"], slots, held)
+            starts = np.where(req.free, skill, registry.wait_id())  # a busy arm starts nothing
+            omega, chosen = slot_goals(starts, obj, omega, req.obs["box_pos"], slots, held)
             omega = bin_goals(
-                skill, obj, omega, req.obs["box_pos"], req.obs["box_size"], req.obs["box_yaw"], self.places
+                starts, obj, omega, req.obs["box_pos"], req.obs["box_size"], req.obs["box_yaw"], self.places
             )
             for j, e in enumerate(req.env_ids):
                 started = chosen[j] >= 0
