@@ -276,3 +276,14 @@ def test_hrl_push_goals_span_the_slots_for_a_slot_library():
     slots = dict((i, (lo, hi)) for i, lo, hi in omega_ranges(scene, HRLConfig(objects=2, slot_goals=True))[push])
     assert shared[0] == scene.shared.x  # the shipped checkpoints' ranges
     assert slots[0] == (scene.staging_slots[0][0], scene.staging_slots[-1][0]) and slots[1] == (-SLOT_Y, SLOT_Y)
+
+
+def test_train_baseline_gives_hrl_slot_goals_only_for_a_slot_library(tmp_path):
+    from tandem.baselines.train import _slot_library
+
+    root = Path(__file__).resolve().parents[1] / "checkpoints"
+    if not (root / "skills_neighbour" / "push").is_dir():
+        pytest.skip("no slot library shipped")
+    assert _slot_library(None, str(root / "skills_neighbour"))
+    assert not _slot_library(None, str(root / "skills"))
+    assert not _slot_library(None, str(tmp_path))  # no push there at all
