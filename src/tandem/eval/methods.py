@@ -140,41 +140,32 @@ def _baseline(name: str):
 
 register(Method("expert", _expert(Mode.PARALLEL), "#7f7f7f", reads_library=True))
 register(Method("expert-sequential", _expert(Mode.SEQUENTIAL), "#bab0ac", reads_library=True))
-register(
-    Method(
-        "ours",
-        _learned("ours"),
-        "#54a24b",
-        paper_row="Ours",
-        demos=SCHEDULER_DEMOS["ours"],
-        video=True,
+
+
+def _scheduler_method(name: str, factory: Callable, colour: str, paper_row: str, video: bool = False) -> Method:
+    """A learned scheduler's entry: trained on its demos, loaded from a checkpoint folder, told
+    the skill library it runs (a slot library changes how its goals are decoded)."""
+    return Method(
+        name,
+        factory,
+        colour,
+        paper_row=paper_row,
+        demos=SCHEDULER_DEMOS[name],
+        video=video,
         checkpointed=True,
         reads_library=True,
     )
-)
+
+
+register(_scheduler_method("ours", _learned("ours"), "#54a24b", "Ours", video=True))
 # The paper's sequential-only planner selects one skill per decision step: enforced, not only learned.
 register(
-    Method(
-        "sequential",
-        _learned("sequential", one_at_a_time=True),
-        "#4c78a8",
-        paper_row="Sequential Planning",
-        demos=SCHEDULER_DEMOS["sequential"],
-        video=True,
-        checkpointed=True,
-        reads_library=True,
+    _scheduler_method(
+        "sequential", _learned("sequential", one_at_a_time=True), "#4c78a8", "Sequential Planning", video=True
     )
 )
 register(
-    Method(
-        "single-arm",
-        _learned("single-arm", ["wait", "push", "rotate"]),
-        "#f58518",
-        paper_row="Ours (Single Arm)",
-        demos=SCHEDULER_DEMOS["single-arm"],
-        checkpointed=True,
-        reads_library=True,
-    )
+    _scheduler_method("single-arm", _learned("single-arm", ["wait", "push", "rotate"]), "#f58518", "Ours (Single Arm)")
 )
 register(Method("hrl", _baseline("hrl"), "#b279a2", paper_row="Hierarchical RL", checkpointed=True))
 register(Method("rl-scratch", _baseline("rl-scratch"), "#e45756", paper_row="RL-Scratch", flat=True, checkpointed=True))

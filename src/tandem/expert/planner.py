@@ -119,8 +119,9 @@ class ExpertConfig:
     neighbour (:mod:`tandem.skills.neighbour`): every push and bi_push goes to a slot's centre
     (within ``slot_radius``; the near one unless said otherwise), and in parallel mode, while
     one arm pushes a box into the near slot, the other pushes a second box into the far one at
-    the same time. A box at either slot is worked on there (``at_slots``), the near one first
-    (``waits_behind``). False (the default): push goals anywhere in the shared region, which
+    the same time. Boxes within ``SLOT_CAPTURE`` of a slot count as at it (``at_slots``); the
+    near one is worked on first (``waits_behind``), the far one then slid into the near slot
+    (``slide_from_far``). False (the default): push goals anywhere in the shared region, which
     holds one box; the second waits. The shipped skills were trained that way, without a
     neighbour: with them and far-slot pushes (code of b1334b3), on 50 validation ``sides``
     layouts (seed 0), half the far-slot pushes timed out and SR fell to 0.42 from 0.90
@@ -219,7 +220,8 @@ class Expert:
         # With the slots the shared region's state is the near slot's: a box in the far one
         # holds neither a push nor a slide into the near one.
         pos_x = obs["box_pos"][j][:, 0]
-        near_slot = [k for k in todo if not (two_slots and pos_x[k] > self.scene.shared.x[1])]
+        at_far = {k for k in todo if two_slots and pos_x[k] > self.scene.shared.x[1]}  # the far slot's side
+        near_slot = [k for k in todo if k not in at_far]
         in_shared, shared_busy = shared_region_state([region[k] for k in near_slot], pushing)
         pushed = self.pushed.setdefault(e, {})
         far_slot = (
@@ -233,11 +235,7 @@ class Expert:
         # A box at the far slot slides to the near one before anything else is done to it: the
         # far slot lies at the arms' reach, where bi_rotate pushed boxes beyond it and
         # bi_pick_place was not trained to start.
-        in_far = frozenset(
-            k
-            for k in todo
-            if two_slots and cfg.slide_from_far and region[k] == "shared" and pos_x[k] > self.scene.shared.x[1]
-        )
+        in_far = frozenset(k for k in at_far if cfg.slide_from_far and region[k] == "shared")
         todo = [k for k in todo if k not in claimed]
         if two_slots:
             # Nearest the bin first: into the near slot goes the box with the smaller x, so that
@@ -364,10 +362,10 @@ class Start(NamedTuple):
 
 
 ONE_ARM_FOR = {BI_PUSH: PUSH, BI_ROTATE: ROTATE}
+"""The one-arm skill that does a bimanual skill's step alone (the single-arm expert's)."""
 REST_AFTER = (PUSH, ROTATE, BI_PICK)
 """With staging slots, skills after which the arms go back to rest before a bimanual skill: the
 one-arm ones (a pad behind a box) and ``bi_pick_place`` (pads over the bin)."""
-"""The one-arm skill that does a bimanual skill's step alone (the single-arm expert's)."""
 
 
 def arms_to_rest(
@@ -549,8 +547,12 @@ def at_slots(region: list[str], pos: np.ndarray, scene: SceneConfig) -> list[str
     slots = np.asarray(scene.staging_slots)
     d = np.linalg.norm(pos[:, None, :2] - slots[None], axis=2).min(1)
     out = []
-    for r, c, x in zip(region, d < SLOT_CAPTURE, pos[:, 0], strict=True):
-        out.append(("near" if x < SLOT_MIN_X else "shared") if c or (r == "shared" and x < SLOT_MIN_X) else r)
+    for r, captured, x in zip(region, d < SLOT_CAPTURE, pos[:, 0], strict=True):
+        if x < SLOT_MIN_X and (captured or r == "shared"):
+            r = "near"
+        elif captured:
+            r = "shared"
+        out.append(r)
     return out
 
 

@@ -135,8 +135,9 @@ class NeighbourConfig:
     escort: bool = False
     """One-arm skills: a moving neighbour comes with its pusher. The idle arm's pad follows
     behind it at push height, as the other arm's push in the task (:meth:`NeighbourTracker.
-    escort`); without one, a push with the other arm pushing beside it timed out more than
-    half the time in the task, against 0.17 with that arm idle."""
+    escort`). Without one (stage 1 of the shipped push), 10 of 50 pushes into the near slot
+    timed out while the other arm pushed beside them (50 validation layouts of the slot
+    expert)."""
 
     def __post_init__(self) -> None:
         for name in ("standing", "moving", "waiting"):
@@ -316,23 +317,25 @@ def draw_neighbour(
         pos = np.array([PARK_X + NEIGHBOUR, 0.0, FLOOR_Z + size[2] / 2])
         return NeighbourBox(pos, 0.0, size, mass, friction, "parked", NeighbourPlan(ABSENT, pos[:2].copy()))
     xy_o, r_o = start
+    points = [xy_o] + ([] if goal is None else [goal])
+
+    def in_the_way(at: np.ndarray) -> bool:
+        """The object's circle at its start or goal comes within ``gap`` of a neighbour at ``at``."""
+        return any(point_rect_distance(p, at, yaw, size[:2] / 2) < r_o + cfg.gap for p in points)
+
     if mode == WAITING:
-        rect = scene.region(MOVER_REGION)
-        if waiting_sides == 2 and rng.random() < 0.5:
-            rect = rect.mirrored()
+        region = "right_only" if waiting_sides == 2 and rng.random() < 0.5 else MOVER_REGION
+        rect = scene.region(region)
         at = np.array([rng.uniform(*rect.x), rng.uniform(*rect.y)])
-        for point in [xy_o] + ([] if goal is None else [goal]):
-            if point_rect_distance(point, at, yaw, size[:2] / 2) < r_o + cfg.gap:
-                return None
+        if in_the_way(at):
+            return None
         pos = np.array([at[0], at[1], size[2] / 2])
-        region = MOVER_REGION if rect == scene.region(MOVER_REGION) else "right_only"
         return NeighbourBox(pos, yaw, size, mass, friction, region, NeighbourPlan(WAITING, at))
     k = int(rng.choice(np.asarray(slots)))
     end = in_disc(rng, scene.staging_slots[k], cfg.slot_jitter)
     r = float(half_diagonal(size))
-    for point in [xy_o] + ([] if goal is None else [goal]):
-        if point_rect_distance(point, end, yaw, size[:2] / 2) < r_o + cfg.gap:
-            return None
+    if in_the_way(end):
+        return None
     if not clear_of_bin(scene, end, r, cfg.gap):
         return None
     if mode == STANDING:
@@ -563,19 +566,18 @@ class NeighbourTracker:
         set_box_pose(env, ids, NEIGHBOUR, pos, self.quat[ids], vel)
         self._arriving[ids] = arrive
 
-    def escort(self, env: BimanualEnv, pos: np.ndarray, arm: int) -> None:
-        """Pad targets ``pos`` [N, 2, 3] (world, in place): arm ``arm``'s pad behind each moving
+    def escort(self, obs: dict[str, np.ndarray], pos: np.ndarray, arm: int) -> None:
+        """Pad targets ``pos`` [N, 2, 3] (world, in place), from the world observation ``obs``:
+        arm ``arm``'s pad behind each moving
         neighbour that is still scripted, as a pusher's: at its pre-push point (its far side
         from its slot, ``ESCORT_GAP`` behind half its longer side, at ``ESCORT_HEIGHT``), coming in from
         ``ESCORT_HOVER`` above its top while farther than ``ESCORT_NEAR`` in xy (the push
         skill's contact target). Once it has arrived the pad backs off and rises to that hover,
         as an arm does after its push (a pad left behind it ran on into the box and shoved it
-        2 cm past its slot)."""
-        moving = self.mode == MOVING
-        ids = np.flatnonzero(moving)
+        up to 1.6 cm past its slot)."""
+        ids = np.flatnonzero(self.mode == MOVING)
         if ids.size == 0:
             return
-        obs = env.observe()
         to_end = self.end[ids] - self.ref[ids]
         dist = np.linalg.norm(to_end, axis=1)
         scripted = ~self.free[ids]

@@ -237,15 +237,16 @@ class SkillTask:
         self._sample(np.arange(self.num_envs))
         return self.spec.features(self.view())
 
-    def view(self) -> View:
-        """The state as the spec sees it (mirrored for a left-arm single skill)."""
-        return make_view(
-            self.spec, self.env.observe(), self.omega, self.env.target_pos, self.env.target_yaw, self.mirrored
-        )
+    def view(self, world: dict | None = None) -> View:
+        """The state as the spec sees it (mirrored for a left-arm single skill), from the world
+        observation ``world`` (default: observed now)."""
+        world = self.env.observe() if world is None else world
+        return make_view(self.spec, world, self.omega, self.env.target_pos, self.env.target_yaw, self.mirrored)
 
     def step(self, actions: np.ndarray):
         act = np.clip(np.asarray(actions, dtype=np.float64).reshape(self.num_envs, self.action_dim), -1, 1)
-        pos, yaw = self.spec.targets(self.view(), act)
+        before = self.env.observe()
+        pos, yaw = self.spec.targets(self.view(before), act)
         if not self.spec.bimanual:
             # The idle arm waits: its targets stay where they are.
             if self.mirrored:
@@ -255,7 +256,7 @@ class SkillTask:
             yaw[:, idle] = self.env.target_yaw[:, idle]
             nb = self.neighbour
             if nb is not None and nb.cfg.escort:
-                nb.escort(self.env, pos, idle)
+                nb.escort(before, pos, idle)
         self.env.set_targets(pos, yaw)
         if self.neighbour is not None:
             self.neighbour.drive(self.env)
