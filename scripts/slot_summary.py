@@ -15,10 +15,12 @@ import json
 import sys
 from pathlib import Path
 
+from tandem.config import SceneConfig
+
 TASKS = [("2obj_sides", "2 objects, sides"), ("2obj_mixed", "2 objects, mixed"), ("1obj", "1 object")]
 METHODS = ["expert", "expert-sequential", "ours", "sequential", "hrl"]
 PAIRS = [("expert", "expert-sequential"), ("ours", "sequential")]
-SLOTS = ((0.14, 0.0), (0.51, 0.0))
+SLOTS = SceneConfig().staging_slots
 
 
 def _slot(omega: list[float]) -> int:
