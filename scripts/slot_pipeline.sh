@@ -2,7 +2,7 @@
 # The slot task (issue 15) from the skill library in checkpoints/skills_neighbour: expert demos
 # (parallel, sequential; 1 object, 2 objects sides and mixed), ours and sequential trained on
 # them into checkpoints/scheduler_slots, then 100 held-out layouts x 3 seeds of the experts and
-# schedulers into results/issue15 (summarise: python scripts/slot_summary.py results/issue15).
+# schedulers into results/issue15 (summarise: tandem slot-summary results/issue15).
 set -x
 cd "$(dirname "$0")/.."
 T=.venv/bin/tandem; L=checkpoints/skills_neighbour; D=runs/slots/demos; O=results/issue15

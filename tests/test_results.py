@@ -351,20 +351,29 @@ class _FakeRunner:
 
     def __init__(self):
         self.calls: list[tuple[str, ...]] = []
+        self.cwds: list[Path] = []
 
-    def __call__(self, argv, log):
+    def __call__(self, argv, log, cwd=Path(".")):
         self.calls.append(tuple(argv))
+        self.cwds.append(Path(cwd))
+
+        def at(flag):
+            return Path(cwd) / argv[argv.index(flag) + 1]
+
         for flag in ("--json", "--records"):
             if flag in argv:
-                Path(argv[argv.index(flag) + 1]).parent.mkdir(parents=True, exist_ok=True)
-                Path(argv[argv.index(flag) + 1]).write_text("{}")
+                _mkdir(at(flag).parent)
+                at(flag).write_text("{}")
         if "--video" in argv:
             stem = f"{argv[argv.index('--method') + 1]}_obj{argv[argv.index('--objects') + 1]}_seed0"
-            _mkdir(Path(argv[argv.index("--video") + 1])).joinpath(stem + ".mp4").write_bytes(b"")
+            _mkdir(at("--video")).joinpath(stem + ".mp4").write_bytes(b"")
         if argv[0] == "plot-schedule":
-            _mkdir(Path(argv[argv.index("--out") + 1])).joinpath("seed0_layout0.png").write_bytes(b"")
+            _mkdir(at("--out")).joinpath("seed0_layout0.png").write_bytes(b"")
         if argv[0] == "robustness":
-            _mkdir(Path(argv[argv.index("--out") + 1])).joinpath("robustness.md").write_text("")
+            _mkdir(at("--out")).joinpath("robustness.md").write_text("")
+        for flag in ("--run-dir", "--out"):
+            if argv[0] in ("train-skill", "ship-skill") and flag in argv:
+                _mkdir(at(flag)).joinpath("policy.safetensors").write_bytes(b"")
         return 0
 
     def commands(self, sub=None):
@@ -387,11 +396,11 @@ def test_dry_run_lists_the_pipeline(tmp_path, monkeypatch, capsys):
     assert stages[6:] == ["ship-baselines", "eval", "videos", "gantt", "robustness", "report"]
     out = str(tmp_path / "results")
     for cmd in (
-        "tandem train-skill push --resume",
+        "tandem train-skill push --resume --ppo.total-steps 7500000 --ppo.min-steps 6000000",
         "tandem train-skill bi_pick_place --resume --ppo.total-steps 6000000",
         "tandem collect-starts --skills checkpoints/skills --out runs/skills/bi_pick_place/start_bank.npz",
         "tandem ship-skill bi_rotate",
-        "tandem gen-demos --objects 2 --n 500 --mode parallel --out runs/demos/parallel_2obj.hdf5",
+        "tandem gen-demos --objects 2 --n 1000 --mode parallel --out runs/demos/parallel_2obj.hdf5",
         "tandem gen-demos --objects 1 --n 1000 --mode sequential --out runs/demos/sequential_1obj.hdf5",
         "tandem train-scheduler --data runs/demos/parallel_1obj.hdf5 runs/demos/parallel_2obj.hdf5 "
         "--out checkpoints/scheduler/ours --resume",
@@ -505,15 +514,8 @@ def test_reproduce_refuses_unknown_methods():
 
 
 def test_the_slot_task_summary_and_its_page_section(tmp_path):
-    """scripts/slot_summary.py turns eval JSONs and records into the slot table (ratios and
+    """tandem slot-summary turns eval JSONs and records into the slot table (ratios and
     same-slot pushes included), and the report shows it."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location(
-        "slot_summary", Path(__file__).resolve().parents[1] / "scripts" / "slot_summary.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
     folder = tmp_path / "issue15"
     folder.mkdir()
 
@@ -528,7 +530,7 @@ def test_the_slot_task_summary_and_its_page_section(tmp_path):
     push = lambda x, t0, t1: {"skill": "push", "omega": [x, 0.0], "start": t0, "end": t1}  # noqa: E731
     write("ours", 9.0, [[push(0.14, 0, 2)], [push(0.15, 1, 3)]])  # two at once, one slot
     write("sequential", 12.0, [[push(0.14, 0, 2)], [push(0.51, 2, 4)]])  # one after the other
-    mod.main(str(folder))
+    main(["slot-summary", str(folder)])
     out = json.loads((folder / "summary.json").read_text())["2obj_sides"]
     assert out["methods"]["ours"]["push_pairs"] == 1 and out["methods"]["ours"]["same_slot"] == 1
     assert out["methods"]["sequential"]["push_pairs"] == 0

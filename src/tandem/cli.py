@@ -143,9 +143,16 @@ class TrainSkillCmd:
     """Train the skill's neighbour variant (its config's neighbour section, enabled: a second
     box beside the object, in the observation, moving it penalised; tandem.skills.neighbour).
     The default run directory is then runs/skills/<name>-neighbour."""
+    replay: str | None = None
+    """Run a stage of a chain again (tandem.skills.stages): its skill config, PPO config and
+    env count come from this stages.json (the --ppo, --num-envs, --neighbour and --start-bank
+    flags are then not used); a stage after the first resumes --run-dir."""
+    stage: int = 1
+    """With --replay: the stage to run (1 from scratch)."""
 
     def __post_init__(self) -> None:
         check_arg(self.num_envs >= 1, "--num-envs", self.num_envs, ">= 1")
+        check_arg(self.stage >= 1, "--stage", self.stage, ">= 1")
 
 
 def _train_skill(cmd: TrainSkillCmd) -> None:
@@ -158,6 +165,9 @@ def _train_skill(cmd: TrainSkillCmd) -> None:
     from tandem.util import git_commit
 
     skill_cfg = registry.default_config(cmd.name)
+    if cmd.replay is not None:
+        _replay_stage(cmd, skill_cfg)
+        return
     if cmd.neighbour:
         skill_cfg = neighbour_variant(skill_cfg, cmd.name)
     if cmd.start_bank is not None:
@@ -180,6 +190,52 @@ def _train_skill(cmd: TrainSkillCmd) -> None:
     task = registry.make_task(cmd.name, skill_cfg, seed=cmd.ppo.seed, num_envs=cmd.num_envs)
     train(task, cmd.ppo, run_dir, resume=cmd.resume, config_dict=meta)
     print(f"trained {cmd.name}: {run_dir}")
+
+
+def _replay_stage(cmd: TrainSkillCmd, default_cfg) -> None:
+    """``train-skill NAME --replay stages.json --stage N``: stage N of a shipped chain, again."""
+    import sys
+
+    from tandem.config import to_dict
+    from tandem.skills import registry, stages
+    from tandem.skills.train import train
+    from tandem.util import git_commit
+
+    data = stages.load(cmd.replay)
+    if data["skill"] != cmd.name:
+        raise SystemExit(f"error: --replay {cmd.replay!r} holds the stages of {data['skill']!r}, not {cmd.name!r}")
+    stage = stages.stage(data, cmd.stage, cmd.replay)
+    skill_cfg, ppo, num_envs = stages.configs(data, cmd.stage, default_cfg)
+    run_dir = cmd.run_dir or f"runs/skills/{cmd.name}-replay"
+    done = stages.replayed(run_dir)
+    if any(n >= cmd.stage for n in done):
+        raise SystemExit(
+            f"error: --stage {cmd.stage}: {run_dir!r} already holds the replay of stage {max(done)}: "
+            "replay the chain into a fresh --run-dir"
+        )
+    if cmd.stage > 1 and cmd.stage - 1 not in done:
+        raise SystemExit(
+            f"error: --stage {cmd.stage} resumes stage {cmd.stage - 1}, but {run_dir!r} holds no replay of it: "
+            f"replay stage {cmd.stage - 1} into it first"
+        )
+    command = " ".join(["tandem", *sys.argv[1:]])
+    commit = git_commit()
+    meta = {
+        "command": command,
+        "seed": ppo.seed,
+        "git_commit": commit,
+        "skill": cmd.name,
+        "num_envs": num_envs,
+        "skill_config": to_dict(skill_cfg),
+        "ppo": to_dict(ppo),
+        "note": cmd.note or f"replay of stage {cmd.stage} of {cmd.replay}: {stage.get('note', '')}",
+    }
+    task = registry.make_task(cmd.name, skill_cfg, seed=ppo.seed, num_envs=num_envs)
+    # Stage 1 starts from scratch in a fresh directory; a later stage resumes the one before;
+    # any stage interrupted and run again resumes its own last checkpoint.
+    train(task, ppo, run_dir, resume=True, config_dict=meta)
+    stages.record_replay(run_dir, data, cmd.stage, command, commit)
+    print(f"replayed stage {cmd.stage} of {cmd.name}: {run_dir}")
 
 
 def _eval_skill(cmd) -> None:
@@ -367,6 +423,12 @@ def _collect_starts(cmd) -> None:
     print(f"wrote {collect_starts(cmd, command=shlex.join(['tandem', *sys.argv[1:]]))}")
 
 
+def _slot_summary(cmd) -> None:
+    from tandem.results.slots import summarise
+
+    summarise(cmd.folder)
+
+
 def _stamp_checkpoints(cmd) -> None:
     from tandem.stamp_checkpoints import stamp_checkpoints
 
@@ -398,6 +460,7 @@ def main(argv: list[str] | None = None) -> None:
     from tandem.results.report import ReportArgs
     from tandem.results.reproduce import ReproduceArgs
     from tandem.results.robustness import RobustnessArgs
+    from tandem.results.slots import SlotSummaryArgs
     from tandem.scheduler.training import TrainSchedulerArgs
     from tandem.skills.evaluate import EvalSkillArgs
     from tandem.skills.ship import ShipSkillArgs
@@ -421,6 +484,7 @@ def main(argv: list[str] | None = None) -> None:
         "robustness": (RobustnessArgs, _robustness),
         "reproduce": (ReproduceArgs, _reproduce),
         "report": (ReportArgs, _report),
+        "slot-summary": (SlotSummaryArgs, _slot_summary),
         "train-baseline": (TrainBaselineArgs, _train_baseline),
         "ship-baseline": (ShipBaselineArgs, _ship_baseline),
         "stamp-checkpoints": (StampCheckpointsArgs, _stamp_checkpoints),

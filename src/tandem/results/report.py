@@ -295,7 +295,7 @@ def _gantt_html(root: Path, sub: str = "gantt", title: str = "Schedules") -> str
 
 
 SLOT_TASKS = {"2obj_sides": "2 objects, sides", "2obj_mixed": "2 objects, mixed", "1obj": "1 object"}
-"""The staging-slot task's rows in ``issue15/summary.json`` (``scripts/slot_summary.py``)."""
+"""The staging-slot task's rows in ``issue15/summary.json`` (``tandem slot-summary``)."""
 
 
 def slots_html(root: Path) -> str:

@@ -36,6 +36,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import resource
 import shlex
 import subprocess
 import sys
@@ -44,6 +45,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Literal
 
 from tqdm import tqdm
 
@@ -79,12 +81,16 @@ class SkillRun:
 
 
 SKILL_RUNS = (
-    SkillRun("push", (), 37.4),
-    SkillRun("rotate", (), 14.8),
+    SkillRun("push", ("--ppo.total-steps", "7500000", "--ppo.min-steps", "6000000"), 55.0),
+    SkillRun("rotate", ("--ppo.total-steps", "3000000", "--ppo.min-steps", "2100000"), 20.0),
     SkillRun("bi_push", (), 10.7),
     SkillRun("bi_rotate", (), 10.5),
     SkillRun("bi_pick_place", ("--ppo.total-steps", "6000000"), 45.0),
 )
+"""The shipped skills' final step budgets (their config.json commands). Their earlier stages
+ran under code this tree no longer has (the bin was resized after them), so each trains here in
+one run to its shipped budget; the slot library's chains are replayed stage by stage instead
+(``--task slots``)."""
 SHIP_MINUTES = 1.5
 """``ship-skill`` evaluates 500 episodes."""
 START_BANK = "runs/skills/bi_pick_place/start_bank.npz"
@@ -101,7 +107,7 @@ START_BANK_STEPS = (
         "--ppo.total-steps",
         "9000000",
         "--ppo.min-steps",
-        "7000000",
+        "8000000",
     ),
     ("ship-skill", "bi_pick_place"),
 )
@@ -124,12 +130,13 @@ class DemoRun:
 
 DEMO_RUNS = (
     DemoRun("parallel", 1, 1000, 1.3),
-    DemoRun("parallel", 2, 500, 5.8),
+    DemoRun("parallel", 2, 1000, 11.6),
     DemoRun("sequential", 1, 1000, 1.3),
-    DemoRun("sequential", 2, 300, 4.0),
-    DemoRun("single-arm", 1, 1000, 1.3),  # not shipped yet: counts as for ours
+    DemoRun("sequential", 2, 1000, 13.3),
+    DemoRun("single-arm", 1, 1000, 1.3),
     DemoRun("single-arm", 2, 500, 5.8),
 )
+"""As many demos as the shipped schedulers were trained on (their config.json ``data``)."""
 
 SCHEDULER_DEMOS = {m: method_registry.get(m).demos for m in METHODS if method_registry.get(m).demos}
 """Transformer-scheduler method -> the expert mode of its demos."""
@@ -176,10 +183,20 @@ GANTT_LAYOUTS = 3
 VIDEO_METHODS = tuple(m for m in METHODS if method_registry.get(m).video)
 
 
+TASKS = ("table1", "slots")
+SCRATCH_ROOT = "runs/reproduce"
+"""A from-scratch run's tree: ``runs/reproduce/<task>``."""
+
+
 @dataclass
 class ReproduceArgs:
-    """Reproduce Table 1: train everything from scratch, or with --reuse evaluate the shipped checkpoints."""
+    """Reproduce Table 1 or the slot task: train everything from scratch into a tree of its own,
+    or with --reuse evaluate the shipped checkpoints."""
 
+    task: Literal["table1", "slots"] = "table1"
+    """table1: the paper's Table 1 (checkpoints/skills, scheduler, baselines). slots: the
+    staging-slot task of issue 15, its skills replayed stage by stage from their stages.json
+    (tandem.results.reproduce_slots)."""
     reuse: bool = False
     """Skip training (skills, demos, schedulers, baselines): evaluate the shipped checkpoints only."""
     episodes: int = 100
@@ -192,9 +209,18 @@ class ReproduceArgs:
     """Two-object layout distributions to evaluate, each its own row of Table 1 (one object has
     one distribution)."""
     out: str = "results"
-    """Results directory: eval/, videos/, gantt/, plots/, table1.*, index.html, reproduce.json."""
-    state_dir: str = "runs/reproduce"
-    """Done markers and per-stage logs."""
+    """Results directory, inside --root: eval/, videos/, gantt/, plots/, table1.*, index.html,
+    reproduce.json (slots: issue15/)."""
+    root: str | None = None
+    """The tree every command runs in: the runs/, checkpoints/ and results it writes land under
+    it. Default: the repository (.) with --reuse; runs/reproduce/<task> from scratch, so that a
+    from-scratch run trains and evaluates its own checkpoints and never overwrites the shipped ones."""
+    state_dir: str | None = None
+    """Done markers and per-stage logs (default runs/reproduce/state-<task>-<reuse|scratch>)."""
+    skills: tuple[str, ...] = ()
+    """Train and ship only these skills (default all); e.g. one skill's whole chain."""
+    stages: tuple[str, ...] = ()
+    """Run only these stages, in pipeline order (default all): e.g. skills ship."""
     dry_run: bool = False
     """Print the stages and commands (and which are done) without running anything."""
     robustness: bool = True
@@ -209,6 +235,25 @@ class ReproduceArgs:
             raise ConfigError(f"--layouts {list(self.layouts)!r}: accepted a non-empty subset of {list(LAYOUTS[2])}")
         if self.episodes < 1 or self.seeds < 1:
             raise ConfigError(f"--episodes {self.episodes} --seeds {self.seeds}: accepted >= 1 each")
+        bad = [s for s in self.skills if s not in SKILLS]
+        if bad:
+            raise ConfigError(f"--skills {list(self.skills)!r}: accepted a subset of {list(SKILLS)}")
+        if self.task not in TASKS:
+            raise ConfigError(f"--task {self.task!r}: accepted one of {list(TASKS)}")
+
+    @property
+    def tree(self) -> Path:
+        """The directory the commands run in."""
+        if self.root is not None:
+            return Path(self.root)
+        return Path(".") if self.reuse else Path(SCRATCH_ROOT) / self.task
+
+    @property
+    def state(self) -> Path:
+        """The done markers' directory."""
+        if self.state_dir is not None:
+            return Path(self.state_dir)
+        return Path(SCRATCH_ROOT) / f"state-{self.task}-{'reuse' if self.reuse else 'scratch'}"
 
 
 @dataclass(frozen=True)
@@ -255,8 +300,9 @@ def required_checkpoints(method: str, objects: int) -> tuple[str, ...]:
     return tuple(paths)
 
 
-def _training_stages(methods: list[str]) -> list[Stage]:
-    """Skills, their shipping, demos, schedulers and baselines for ``methods``."""
+def _training_stages(methods: list[str], skills: tuple[str, ...] = ()) -> list[Stage]:
+    """Skills (``skills``, default all), their shipping, demos, schedulers and baselines for ``methods``."""
+    skills = skills or SKILLS
     skill_steps = [
         Step(
             ("train-skill", s.name, "--resume", *s.flags),
@@ -264,10 +310,12 @@ def _training_stages(methods: list[str]) -> list[Stage]:
             outputs=(f"runs/skills/{s.name}/policy.safetensors",),
         )
         for s in SKILL_RUNS
+        if s.name in skills
     ]
     ship_steps = [
         Step(("ship-skill", s), SHIP_MINUTES * 60, outputs=(f"checkpoints/skills/{s}/policy.safetensors",))
         for s in SKILLS
+        if s in skills
     ]
     schedulers = [m for m in methods if m in SCHEDULER_DEMOS]
     demos = [d for d in DEMO_RUNS if d.mode in {SCHEDULER_DEMOS[m] for m in schedulers}]
@@ -291,6 +339,7 @@ def _training_stages(methods: list[str]) -> list[Stage]:
     bank_steps = [
         Step(argv, minutes * 60, outputs=(START_BANK,) if argv[0] == "collect-starts" else ())
         for argv, minutes in zip(START_BANK_STEPS, START_BANK_MINUTES, strict=True)
+        if "bi_pick_place" in skills
     ]
     stages = [
         Stage("skills", "train the five skills with PPO", tuple(skill_steps)),
@@ -353,13 +402,46 @@ def _evaluation_stages(methods: list[str], args: ReproduceArgs) -> list[Stage]:
     return [s for s in stages if s.steps]
 
 
+def _slot_stages(args: ReproduceArgs, methods: list[str]) -> list[Stage]:
+    """The slot task's stages (tandem.results.reproduce_slots)."""
+    from tandem.results import reproduce_slots as slots
+
+    stages = []
+    if not args.reuse:
+        train, ship = slots.skill_steps(Step, args.skills)
+        demos, schedulers = slots.demo_and_scheduler_steps(Step, methods)
+        baselines, ship_baselines = slots.baseline_steps(Step, methods)
+        stages += [
+            Stage("skills", "replay each slot skill's chain of training stages", tuple(train)),
+            Stage("ship", f"ship the skills to {slots.LIBRARY}", tuple(ship)),
+            Stage("demos", "generate the slot task's expert demonstrations", tuple(demos)),
+            Stage("schedulers", f"train ours and sequential into {slots.SCHEDULERS}", tuple(schedulers)),
+            Stage("baselines", "train hrl on the slot library", tuple(baselines)),
+            Stage("ship-baselines", f"ship hrl to {slots.HRL}", tuple(ship_baselines)),
+        ]
+    evals = slots.eval_steps(Step, methods, args.out, args.episodes, args.seeds)
+    stages.append(Stage("eval", "evaluate every method on the slot task's held-out layouts", tuple(evals), True))
+    summary = Step(("slot-summary", f"{args.out}/{slots.RESULTS}"), 5.0)
+    stages.append(Stage("summary", "the slot table, ED ratios and same-slot pushes", (summary,), always=True))
+    return [s for s in stages if s.steps]
+
+
 def build_stages(args: ReproduceArgs, command: str, commit: str) -> list[Stage]:
     """The stages ``args`` asks for, in order; the report names ``command`` and ``commit``."""
     methods = [m for m in METHODS if m in args.methods]
-    stages = [] if args.reuse else _training_stages(methods)
-    stages += _evaluation_stages(methods, args)
-    report = Step(("report", "--out", args.out, "--command", command, "--commit", commit), 20.0)
-    stages.append(Stage("report", "Table 1, bar charts and index.html", (report,), always=True))
+    if args.task == "slots":
+        stages = _slot_stages(args, methods)
+    else:
+        stages = [] if args.reuse else _training_stages(methods, args.skills)
+        stages += _evaluation_stages(methods, args)
+        report = Step(("report", "--out", args.out, "--command", command, "--commit", commit), 20.0)
+        stages.append(Stage("report", "Table 1, bar charts and index.html", (report,), always=True))
+    if args.stages:
+        names = [s.name for s in stages]
+        bad = [n for n in args.stages if n not in names]
+        if bad:
+            raise ConfigError(f"--stages {list(args.stages)!r}: accepted a subset of {names}")
+        stages = [s for s in stages if s.name in args.stages]
     return stages
 
 
@@ -379,18 +461,18 @@ def _step_marker(state: Path, stage: Stage, step: Step) -> Path:
     return state / "steps" / f"{stage.name}-{step.key}.done"
 
 
-def _step_done(state: Path, stage: Stage, step: Step) -> dict | None:
+def _step_done(state: Path, stage: Stage, step: Step, root: Path) -> dict | None:
     marker = _read_json(_step_marker(state, stage, step))
     if marker is None or marker.get("command") != step.command:
         return None
-    return marker if all(Path(p).exists() for p in step.outputs) else None
+    return marker if all((root / p).exists() for p in step.outputs) else None
 
 
-def _stage_done(state: Path, stage: Stage) -> bool:
+def _stage_done(state: Path, stage: Stage, root: Path) -> bool:
     marker = _read_json(state / f"{stage.name}.done")
     if stage.always or marker is None or marker.get("commands") != [s.command for s in stage.steps]:
         return False
-    return all(_step_done(state, stage, s) for s in stage.steps)
+    return all(_step_done(state, stage, s, root) for s in stage.steps)
 
 
 @dataclass
@@ -403,27 +485,29 @@ class Planned:
     previous: list[dict | None]
 
 
-def plan(stages: list[Stage], state: Path) -> list[Planned]:
-    """What a run would do: a stage whose marker holds is skipped, unless an earlier stage reruns."""
+def plan(stages: list[Stage], state: Path, root: Path = Path(".")) -> list[Planned]:
+    """What a run would do: a stage whose marker holds is skipped, unless an earlier stage
+    reruns. Outputs are looked for under ``root``, the tree the commands run in."""
     out, upstream_ran = [], False
     for stage in stages:
-        skip = not upstream_ran and _stage_done(state, stage)
+        skip = not upstream_ran and _stage_done(state, stage, root)
         fresh = upstream_ran or stage.always
-        previous = [None if fresh else _step_done(state, stage, s) for s in stage.steps]
+        previous = [None if fresh else _step_done(state, stage, s, root) for s in stage.steps]
         runs = [not skip and p is None for p in previous]
         upstream_ran = upstream_ran or any(runs)
         out.append(Planned(stage, skip, runs, previous))
     return out
 
 
-def missing_inputs(planned: list[Planned]) -> dict[str, list[str]]:
-    """Command -> its needed paths that neither exist nor come from an earlier command of the plan."""
+def missing_inputs(planned: list[Planned], root: Path = Path(".")) -> dict[str, list[str]]:
+    """Command -> its needed paths that neither exist (under ``root``) nor come from an earlier
+    command of the plan."""
     made: set[str] = set()
     missing = {}
     for p in planned:
         for step, runs in zip(p.stage.steps, p.runs, strict=True):
             if runs:
-                lacking = [n for n in step.needs if n not in made and not Path(n).exists()]
+                lacking = [n for n in step.needs if n not in made and not (root / n).exists()]
                 if lacking:
                     missing[step.command] = lacking
                 made.update(step.outputs)
@@ -434,20 +518,27 @@ def missing_inputs(planned: list[Planned]) -> dict[str, list[str]]:
 # Running
 # ---------------------------------------------------------------------------------------------
 
-Runner = Callable[[tuple[str, ...], Path], int]
-"""(tandem argv, log file) -> exit status."""
+Runner = Callable[[tuple[str, ...], Path, Path], int]
+"""(tandem argv, log file, working directory) -> exit status."""
 
 
-def run_subprocess(argv: tuple[str, ...], log: Path) -> int:
-    """Run ``tandem ARGV`` as a subprocess (this Python), appending its output to ``log``."""
+def run_subprocess(argv: tuple[str, ...], log: Path, cwd: Path = Path(".")) -> int:
+    """Run ``tandem ARGV`` as a subprocess (this Python) in ``cwd``, appending its output to ``log``."""
     env = dict(os.environ)
     env.setdefault("MUJOCO_GL", "egl")
+    cwd.mkdir(parents=True, exist_ok=True)
     with log.open("a") as f:
-        f.write(f"\n$ {shlex.join(('tandem', *argv))}\n")
+        f.write(f"\n$ (cd {shlex.quote(str(cwd))}) {shlex.join(('tandem', *argv))}\n")
         f.flush()
         return subprocess.run(
-            [sys.executable, "-m", "tandem.cli", *argv], stdout=f, stderr=subprocess.STDOUT, env=env
+            [sys.executable, "-m", "tandem.cli", *argv], stdout=f, stderr=subprocess.STDOUT, env=env, cwd=cwd
         ).returncode
+
+
+def _children_cpu_s() -> float:
+    """CPU seconds (user + system) used so far by this process's finished children."""
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
 
 
 def _now() -> str:
@@ -468,32 +559,38 @@ def describe(planned: list[Planned], missing: dict[str, list[str]]) -> str:
     return "\n".join(lines)
 
 
-def _run_stage(p: Planned, state: Path, runner: Runner, bar: tqdm, problems: list[str]) -> tuple[dict, bool]:
-    """Run a planned stage's commands; returns its record for reproduce.json and whether to stop."""
+def _run_stage(
+    p: Planned, state: Path, root: Path, runner: Runner, bar: tqdm, problems: list[str]
+) -> tuple[dict, bool]:
+    """Run a planned stage's commands in ``root``; returns its record for reproduce.json and
+    whether to stop."""
     stage = p.stage
     log = state / f"{stage.name}.log"
     steps: list[dict] = []
     stop, complete = False, True
     for step, runs, prev in zip(stage.steps, p.runs, p.previous, strict=True):
-        entry = {"command": step.command, "status": "done earlier", "wall_s": (prev or {}).get("wall_s", 0.0)}
+        prev = prev or {}
+        entry = {"command": step.command, "status": "done earlier", "wall_s": prev.get("wall_s", 0.0)}
+        entry["cpu_s"] = prev.get("cpu_s", 0.0)
         steps.append(entry)
         if not runs:
             continue
         if stop:
             entry.update(status="not reached", wall_s=0.0)
             continue
-        lacking = [n for n in step.needs if not Path(n).exists()]
+        lacking = [n for n in step.needs if not (root / n).exists()]
         if lacking:
             entry.update(status=f"skipped: missing {', '.join(lacking)}", wall_s=0.0)
             problem = f"{stage.name}: skipped `{step.command}`: missing {', '.join(lacking)}"
         else:
-            t0 = time.perf_counter()
-            rc = runner(step.argv, log)
+            t0, cpu0 = time.perf_counter(), _children_cpu_s()
+            rc = runner(step.argv, log, root)
             entry.update(status="ran" if rc == 0 else f"failed (exit {rc})", wall_s=round(time.perf_counter() - t0, 2))
+            entry["cpu_s"] = round(_children_cpu_s() - cpu0, 2)
             problem = f"{stage.name}: `{step.command}` failed (exit {rc}); its output is in {log}"
         bar.update(round(step.estimate_s))
         if entry["status"] == "ran":
-            marker = {"command": step.command, "wall_s": entry["wall_s"], "finished": _now()}
+            marker = {"command": step.command, "wall_s": entry["wall_s"], "cpu_s": entry["cpu_s"], "finished": _now()}
             atomic_write_text(_step_marker(state, stage, step), json.dumps(marker) + "\n")
             continue
         complete = False
@@ -502,6 +599,7 @@ def _run_stage(p: Planned, state: Path, runner: Runner, bar: tqdm, problems: lis
         stop = not stage.keep_going
     record = {"name": stage.name, "title": stage.title, "log": str(log), "steps": steps}
     record["wall_s"] = round(sum(e["wall_s"] for e in steps), 2)
+    record["cpu_s"] = round(sum(e["cpu_s"] for e in steps), 2)
     record["status"] = "done earlier" if p.skip_stage else ("done" if complete else "incomplete")
     if complete and not p.skip_stage and not stage.always:
         commands = [s.command for s in stage.steps]
@@ -526,22 +624,29 @@ def reproduce(
 
     commit = commit or git_commit()
     runner = runner or run_subprocess
-    state = Path(args.state_dir)
-    planned = plan(build_stages(args, command, commit), state)
-    missing = missing_inputs(planned)
+    state, root = args.state, args.tree
+    planned = plan(build_stages(args, command, commit), state, root)
+    missing = missing_inputs(planned, root)
     mode = "reuse" if args.reuse else "scratch"
     if args.dry_run:
-        print(f"{command}: {mode}, {len(planned)} stages, commit {commit}")
+        print(f"{command}: {args.task}, {mode}, {len(planned)} stages, commit {commit}, in {root}")
         print(describe(planned, missing))
         problems = [f"`{cmd}` would be skipped: missing {', '.join(paths)}" for cmd, paths in missing.items()]
         return {"ok": not missing, "dry_run": True, "problems": problems}
     for cmd, paths in missing.items():
         print(f"will skip `{cmd}`: missing {', '.join(paths)}", file=sys.stderr)
     state.mkdir(parents=True, exist_ok=True)
+    root.mkdir(parents=True, exist_ok=True)
+    if args.task == "slots" and not args.reuse:
+        from tandem.results.reproduce_slots import copy_stages
+
+        copy_stages(root)
     summary = {
         "command": command,
         "git_commit": commit,
+        "task": args.task,
         "mode": mode,
+        "root": str(root),
         "episodes": args.episodes,
         "seeds": args.seeds,
         "methods": list(args.methods),
@@ -552,7 +657,7 @@ def reproduce(
         "problems": [],
         "stages": [],
     }
-    out_json = Path(args.out) / "reproduce.json"
+    out_json = root / args.out / "reproduce.json"
     # The bar counts estimated seconds, so its ETA weighs a 40-minute training above a table.
     total = sum(s.estimate_s for p in planned for s, r in zip(p.stage.steps, p.runs, strict=True) if r)
     bar = tqdm(
@@ -568,13 +673,14 @@ def reproduce(
                 summary["stages"].append({"name": p.stage.name, "title": p.stage.title, "status": "not reached"})
                 continue
             bar.set_description(f"reproduce [{i}/{len(planned)}] {p.stage.name}")
-            record, stop = _run_stage(p, state, runner, bar, summary["problems"])
+            record, stop = _run_stage(p, state, root, runner, bar, summary["problems"])
             summary["stages"].append(record)
             summary["wall_s"] = round(time.perf_counter() - t_start, 2)
             atomic_write_text(out_json, json.dumps(summary, indent=2) + "\n")
     finally:
         bar.close()
         summary["wall_s"] = round(time.perf_counter() - t_start, 2)
+        summary["cpu_s"] = round(sum(s.get("cpu_s", 0.0) for s in summary["stages"]), 2)
         summary["finished"] = _now()
         summary["ok"] = not summary["problems"] and all(s["status"].startswith("done") for s in summary["stages"])
         atomic_write_text(out_json, json.dumps(summary, indent=2) + "\n")

@@ -24,8 +24,9 @@ from tandem.skills.policy import stamp_folder
 from tandem.viz.curves import plot_training_curve
 
 SHIPPED_FILES = ("policy.safetensors", "obs_norm.json", "config.json", "progress.csv")
-OPTIONAL_FILES = ("start_bank.npz",)
-"""Shipped too when the run has them: the start-state bank it trained from (tandem.skills.start_bank)."""
+OPTIONAL_FILES = ("start_bank.npz", "stages.json")
+"""Shipped too when the run has them: the start-state bank it trained from (tandem.skills.start_bank),
+and the chain of stages it was replayed from (tandem.skills.stages)."""
 
 
 @dataclass

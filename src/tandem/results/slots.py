@@ -1,6 +1,7 @@
-"""The staging-slot task's held-out table (issue 15) from the eval JSONs and records in a folder.
+"""``tandem slot-summary``: the staging-slot task's held-out table (issue 15) from the eval
+JSONs and records in a folder.
 
-    python scripts/slot_summary.py results/issue15
+    tandem slot-summary results/issue15
 
 writes <folder>/summary.md and summary.json: per task (1 object; 2 objects, sides; 2 objects,
 mixed) and method, SR / CP / ED / two skills at once (mean +- population std over seeds),
@@ -12,10 +13,13 @@ often two pushes ran at once with both goals at one staging slot (issue 15, item
 from __future__ import annotations
 
 import json
-import sys
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated
 
-from tandem.config import SceneConfig
+import tyro
+
+from tandem.config import SceneConfig, atomic_write_text
 
 TASKS = [("2obj_sides", "2 objects, sides"), ("2obj_mixed", "2 objects, mixed"), ("1obj", "1 object")]
 METHODS = ["expert", "expert-sequential", "ours", "sequential", "hrl"]
@@ -57,8 +61,19 @@ def _pct(stat: dict) -> str:
     return f"{100 * stat['mean']:.1f} ± {100 * stat['std']:.1f}"
 
 
-def main(folder: str) -> None:
+@dataclass
+class SlotSummaryArgs:
+    """Summarise the slot task's evaluations in a folder into summary.md and summary.json."""
+
+    folder: Annotated[str, tyro.conf.Positional] = "results/issue15"
+    """Holds <method>_<task>.json and <method>_<task>_records.jsonl (tandem eval --json, --records)."""
+
+
+def summarise(folder: str | Path) -> dict:
+    """Write ``folder/summary.{md,json}``; returns the JSON's content."""
     root = Path(folder)
+    if not root.is_dir():
+        raise FileNotFoundError(f"slot summary: {str(root)!r} is not a folder of eval JSONs")
     out: dict = {}
     lines = [
         "| task | method | SR (%) | CP (%) | ED (s) | two skills at once (% of time) | pushes at once, one slot |",
@@ -105,10 +120,7 @@ def main(folder: str) -> None:
             ratio, dsr = f"{r['ed_ratio']:.3f}", f"{100 * r['sr_difference']:+.1f}"
             cells = [title, pair, ratio, dsr, str(r["both_solved"]), there]
             lines.append("| " + " | ".join(cells) + " |")
-    (root / "summary.md").write_text("\n".join(lines) + "\n")
-    (root / "summary.json").write_text(json.dumps(out, indent=2) + "\n")
+    atomic_write_text(root / "summary.md", "\n".join(lines) + "\n")
+    atomic_write_text(root / "summary.json", json.dumps(out, indent=2) + "\n")
     print("\n".join(lines))
-
-
-if __name__ == "__main__":
-    main(sys.argv[1] if len(sys.argv) > 1 else "results/issue15")
+    return out

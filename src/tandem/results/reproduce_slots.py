@@ -1,0 +1,170 @@
+"""``tandem reproduce --task slots``: the staging-slot task (issue 15) as stages, read from
+what the shipped slot checkpoints record about how they were made.
+
+==========  ======================================================================================
+skills      every stage of each skill's ``checkpoints/skills_neighbour/NAME/stages.json``, replayed
+            in order into ``runs/skills_neighbour/NAME`` (``tandem train-skill --replay``); a skill
+            without one (rotate, the Table 1 skill) is trained with its ``config.json`` command
+ship        ``tandem ship-skill`` -> ``checkpoints/skills_neighbour/NAME`` (curve, eval.json, stages.json)
+demos       the demo files the shipped slot schedulers were trained on, with the same counts
+schedulers  ours and sequential -> ``checkpoints/scheduler_slots/M``
+baselines   hrl on two objects as shipped in ``checkpoints/baselines_slots/hrl-2obj``, and its shipping
+eval        the experts, ours, sequential and hrl on 100 held-out layouts x 3 seeds ->
+            ``results/issue15`` (JSON and records), then ``tandem slot-summary``
+==========  ======================================================================================
+
+Paths are relative to the tree the commands run in (``tandem reproduce --root``), so a
+from-scratch run builds and evaluates its own checkpoints, never the shipped ones it reads
+its recipe from. The stages files are copied into ``<root>/stages/`` before anything runs.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+from tandem.config import ConfigError
+from tandem.skills import registry as skill_registry
+from tandem.task.layouts import LAYOUTS
+
+SHIPPED = Path("checkpoints")
+"""Where the shipped slot checkpoints (the recipe) are read from, relative to the repository."""
+LIBRARY = "checkpoints/skills_neighbour"
+SCHEDULERS = "checkpoints/scheduler_slots"
+HRL = "checkpoints/baselines_slots/hrl-2obj"
+RESULTS = "issue15"
+"""Subfolder of ``--out`` the evaluations and the summary go to."""
+METHODS = ("expert", "expert-sequential", "ours", "sequential", "hrl")
+"""The methods the slot task evaluates (hrl on two objects only)."""
+TASKS = ((2, "sides"), (2, "mixed"), (1, None))
+EVAL_ENVS = 50
+SHIP_MINUTES = 1.5
+SCHEDULER_MINUTES = 4.0
+DEMOS_PER_MIN = {1: 740.0, 2: 240.0}
+"""gen-demos rate on the 2-core machine (slot pipeline, one process beside another), for the ETA."""
+HRL_MINUTES = 38.0
+
+
+def _read(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"the slot recipe needs {str(path)!r}, which does not exist") from None
+    except json.JSONDecodeError as e:
+        raise ConfigError(f"{str(path)!r} is not valid JSON: {e}") from None
+
+
+def _flags_of(command: str) -> list[str]:
+    """The flags of a recorded ``tandem <sub> NAME ...`` command, without --run-dir, --resume
+    and the free-text --note (recorded last, unquoted)."""
+    command = command.split(" --note ")[0]
+    words = command.split()[3:]
+    out, skip = [], False
+    for w in words:
+        if skip:
+            skip = False
+        elif w == "--run-dir":
+            skip = True
+        elif w != "--resume":
+            out.append(w)
+    return out
+
+
+def skill_steps(step_cls, skills: tuple[str, ...]) -> tuple[list, list]:
+    """(training steps, shipping steps) for ``skills`` (all learned skills when empty)."""
+    names = skills or skill_registry.learned()
+    train, ship = [], []
+    for name in names:
+        shipped = SHIPPED / "skills_neighbour" / name
+        run = f"runs/skills_neighbour/{name}"
+        stages_file = shipped / "stages.json"
+        if stages_file.exists():
+            chain = _read(stages_file)["stages"]
+            minutes_before = 0.0
+            for s in chain:
+                argv = ("train-skill", name, "--replay", f"stages/{name}.json", "--stage", str(s["stage"]))
+                argv += ("--run-dir", run)
+                minutes = float(s.get("wall_minutes_at_end", 30.0)) - minutes_before
+                minutes_before = float(s.get("wall_minutes_at_end", 0.0))
+                train.append(step_cls(argv, max(minutes, 1.0) * 60, outputs=(f"{run}/policy.safetensors",)))
+        else:
+            flags = _flags_of(_read(shipped / "config.json")["command"])
+            argv = ("train-skill", name, *flags, "--run-dir", run, "--resume")
+            train.append(step_cls(argv, 20 * 60, outputs=(f"{run}/policy.safetensors",)))
+        out = f"{LIBRARY}/{name}"
+        argv = ("ship-skill", name, "--run-dir", run, "--out", out)
+        ship.append(step_cls(argv, SHIP_MINUTES * 60, outputs=(f"{out}/policy.safetensors",)))
+    return train, ship
+
+
+def copy_stages(root: Path) -> None:
+    """Copy each shipped slot skill's stages.json to ``root/stages/NAME.json`` (what the replay
+    commands read)."""
+    for f in sorted((SHIPPED / "skills_neighbour").glob("*/stages.json")):
+        dst = root / "stages" / f"{f.parent.name}.json"
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        if not dst.exists() or dst.read_bytes() != f.read_bytes():
+            shutil.copyfile(f, dst)
+
+
+def _layouts_of(stem: str) -> str | None:
+    """The two-object layout distribution a demo file's name ends in (None: the default)."""
+    tail = stem.rsplit("_", 1)[-1]
+    return tail if tail in LAYOUTS[2] else None
+
+
+def demo_and_scheduler_steps(step_cls, methods: list[str]) -> tuple[list, list]:
+    """gen-demos and train-scheduler steps for ours and sequential, as their shipped configs list."""
+    demos, schedulers = {}, []
+    for m in (m for m in ("ours", "sequential") if m in methods):
+        cfg = _read(SHIPPED / "scheduler_slots" / m / "config.json")
+        data = []
+        for d in cfg["data"]:
+            layouts = _layouts_of(Path(d["file"]).stem) if d["n_objects"] == 2 else None
+            path = f"runs/demos_slots/{d['mode']}_{d['n_objects']}obj{'_' + layouts if layouts else ''}.hdf5"
+            argv = ("gen-demos", "--mode", d["mode"], "--objects", str(d["n_objects"]))
+            argv += ("--layouts", layouts) if layouts else ()
+            argv += ("--n", str(d["demos"]), "--skills", LIBRARY, "--out", path)
+            demos[path] = step_cls(argv, 60 * d["demos"] / DEMOS_PER_MIN[d["n_objects"]], outputs=(path,))
+            data.append(path)
+        out = f"{SCHEDULERS}/{m}"
+        argv = ("train-scheduler", "--data", *data, "--out", out, "--resume")
+        schedulers.append(step_cls(argv, SCHEDULER_MINUTES * 60, outputs=(f"{out}/model.safetensors",)))
+    return list(demos.values()), schedulers
+
+
+def baseline_steps(step_cls, methods: list[str]) -> tuple[list, list]:
+    """hrl on two objects: its training (the shipped command's flags) and its shipping."""
+    if "hrl" not in methods:
+        return [], []
+    flags = _flags_of(_read(SHIPPED / "baselines_slots" / "hrl-2obj" / "config.json")["command"])
+    flags = [LIBRARY if f.endswith("skills_neighbour") else f for f in flags]
+    run = "runs/baselines_slots/hrl-2obj"
+    train = step_cls(("train-baseline", "hrl", *flags, "--run-dir", run, "--resume"), HRL_MINUTES * 60)
+    argv = ("ship-baseline", "hrl", "--objects", "2", "--run-dir", run, "--out", HRL, "--skills", LIBRARY)
+    return [train], [step_cls(argv, SHIP_MINUTES * 60 * 3, outputs=(f"{HRL}/policy.safetensors",))]
+
+
+def eval_steps(step_cls, methods: list[str], out: str, episodes: int, seeds: int) -> list:
+    """Each method on each slot task -> ``out/issue15``, then the summary."""
+    steps = []
+    for m in (m for m in METHODS if m in methods):
+        for k, layouts in TASKS:
+            if m == "hrl" and k == 1:
+                continue  # hrl on one object is not trained on the slot library yet
+            stem = f"{out}/{RESULTS}/{m}_{k}obj" + (f"_{layouts}" if layouts else "")
+            argv = ("eval", "--method", m, "--objects", str(k), *(("--layouts", layouts) if layouts else ()))
+            argv += ("--episodes", str(episodes), "--seeds", str(seeds), "--num-envs", str(EVAL_ENVS))
+            argv += ("--skills", LIBRARY)
+            needs = [f"{LIBRARY}/{s}/policy.safetensors" for s in skill_registry.learned()]
+            if m in ("ours", "sequential"):
+                argv += ("--checkpoint", f"{SCHEDULERS}/{m}")
+                needs.append(f"{SCHEDULERS}/{m}/model.safetensors")
+            if m == "hrl":
+                argv += ("--checkpoint", HRL)
+                needs.append(f"{HRL}/policy.safetensors")
+            argv += ("--json", f"{stem}.json", "--records", f"{stem}_records.jsonl")
+            est = episodes * seeds * k * 0.15
+            steps.append(step_cls(argv, est, needs=tuple(needs), outputs=(f"{stem}.json", f"{stem}_records.jsonl")))
+    return steps
