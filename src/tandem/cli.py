@@ -156,7 +156,6 @@ class TrainSkillCmd:
 
 
 def _train_skill(cmd: TrainSkillCmd) -> None:
-    import sys
 
     from tandem.config import to_dict
     from tandem.skills import registry
@@ -178,7 +177,7 @@ def _train_skill(cmd: TrainSkillCmd) -> None:
         skill_cfg = dataclasses.replace(skill_cfg, start_bank=cmd.start_bank)
     run_dir = cmd.run_dir or f"runs/skills/{cmd.name}{'-neighbour' if cmd.neighbour else ''}"
     meta = {
-        "command": " ".join(["tandem", *sys.argv[1:]]),
+        "command": command_line(),
         "seed": cmd.ppo.seed,
         "git_commit": git_commit(),
         "skill": cmd.name,
@@ -194,7 +193,6 @@ def _train_skill(cmd: TrainSkillCmd) -> None:
 
 def _replay_stage(cmd: TrainSkillCmd, default_cfg) -> None:
     """``train-skill NAME --replay stages.json --stage N``: stage N of a shipped chain, again."""
-    import sys
 
     from tandem.config import to_dict
     from tandem.skills import registry, stages
@@ -218,7 +216,7 @@ def _replay_stage(cmd: TrainSkillCmd, default_cfg) -> None:
             f"error: --stage {cmd.stage} resumes stage {cmd.stage - 1}, but {run_dir!r} holds no replay of it: "
             f"replay stage {cmd.stage - 1} into it first"
         )
-    command = " ".join(["tandem", *sys.argv[1:]])
+    command = command_line()
     commit = git_commit()
     meta = {
         "command": command,
@@ -348,22 +346,19 @@ def _gen_demos(cmd) -> None:
 
 
 def _train_scheduler(cmd) -> None:
-    import sys
 
     from tandem.scheduler.training import train_scheduler
     from tandem.util import git_commit
 
-    meta = {"command": " ".join(["tandem", *sys.argv[1:]]), "git_commit": git_commit(), "seed": cmd.train.seed}
+    meta = {"command": command_line(), "git_commit": git_commit(), "seed": cmd.train.seed}
     print(f"trained scheduler: {train_scheduler(cmd, meta=meta)}")
 
 
 def _reproduce(cmd) -> None:
-    import shlex
-    import sys
 
     from tandem.results.reproduce import reproduce
 
-    r = reproduce(cmd, command=shlex.join(["tandem", *sys.argv[1:]]))
+    r = reproduce(cmd, command=command_line(quoted=True))
     if r["problems"] and not cmd.dry_run:
         raise SystemExit("tandem reproduce finished with problems:\n  " + "\n  ".join(r["problems"]))
 
@@ -378,12 +373,10 @@ def _report(cmd) -> None:
 
 
 def _robustness(cmd) -> None:
-    import shlex
-    import sys
 
     from tandem.results.robustness import run_robustness
 
-    print(f"wrote {run_robustness(cmd, command=shlex.join(['tandem', *sys.argv[1:]]))}")
+    print(f"wrote {run_robustness(cmd, command=command_line(quoted=True))}")
 
 
 def _train_baseline(cmd) -> None:
@@ -415,12 +408,10 @@ def _ship_baseline(cmd) -> None:
 
 
 def _collect_starts(cmd) -> None:
-    import shlex
-    import sys
 
     from tandem.expert.starts import collect_starts
 
-    print(f"wrote {collect_starts(cmd, command=shlex.join(['tandem', *sys.argv[1:]]))}")
+    print(f"wrote {collect_starts(cmd, command=command_line(quoted=True))}")
 
 
 def _slot_summary(cmd) -> None:
@@ -493,6 +484,7 @@ def main(argv: list[str] | None = None) -> None:
         Union[tuple(Annotated[cls, tyro.conf.subcommand(name)] for name, (cls, _) in commands.items())]  # noqa: UP007
     ]
     argv = sys.argv[1:] if argv is None else list(argv)
+    _INVOCATION[:] = argv
     if argv and not argv[0].startswith("-") and argv[0] not in commands:
         _fail(f"unknown command {argv[0]!r}: accepted {', '.join(commands)}", 2)
     sub = argv[0] if argv and argv[0] in commands else ""
@@ -520,6 +512,19 @@ def _user_errors() -> tuple[type[Exception], ...]:
     from tandem.data.demos import DatasetError
 
     return (ConfigError, CheckpointError, DatasetError, OSError)
+
+
+_INVOCATION: list[str] = []
+"""The arguments of the running ``tandem`` command (``main``'s argv)."""
+
+
+def command_line(quoted: bool = False) -> str:
+    """The running command as typed: ``tandem SUB ...`` (shell-quoted with ``quoted``), as
+    the outputs record it. From ``main``'s argv, so that a call from Python records its own."""
+    import shlex
+
+    words = ["tandem", *(_INVOCATION or sys.argv[1:])]
+    return shlex.join(words) if quoted else " ".join(words)
 
 
 def _fail(message: str, code: int) -> NoReturn:

@@ -16,7 +16,6 @@ the budget and where it came from.
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Literal
@@ -110,8 +109,10 @@ def train_baseline(args: TrainBaselineArgs, ppo: PPOConfig | None = None, librar
         extra["slot_goals"] = True  # its push goals must be the slots its push was trained for
     cfg = baseline.config(objects=args.objects, num_envs=args.num_envs or baseline.num_envs, **extra)
     runner = baseline.make_runner(cfg, lambda: library or SkillLibrary.load(args.skills), args.seed)
+    from tandem.cli import command_line
+
     meta = {
-        "command": " ".join(["tandem", *sys.argv[1:]]),
+        "command": command_line(),
         "seed": args.seed,
         "git_commit": git_commit(),
         "baseline": args.name,

@@ -1,0 +1,157 @@
+"""A skill's chain of training stages (stages.json): replayed stage by stage, and by
+``tandem reproduce --task slots`` into a tree of its own."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from tandem.cli import main
+from tandem.config import ConfigError, PPOConfig, to_dict
+from tandem.results import reproduce as rp
+from tandem.results import reproduce_slots as rs
+from tandem.skills import registry, stages
+from tandem.skills.neighbour import neighbour_variant
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _chain(tmp_path: Path) -> Path:
+    """Two tiny bi_push stages: the second resumes the first with other neighbour shares."""
+    cfg = to_dict(neighbour_variant(registry.default_config("bi_push"), "bi_push"))
+    tiny = {"n_steps": 8, "batch_size": 16, "n_epochs": 1, "net_arch": [16], "checkpoint_every": 1, "min_steps": 0}
+    one = json.loads(json.dumps(cfg))
+    one["neighbour"].update(standing=0.7, waiting=0.0)
+    two = json.loads(json.dumps(cfg))
+    two["neighbour"].update(standing=0.5, waiting=0.25)
+    data = {
+        "skill": "bi_push",
+        "stages": [
+            {"stage": 1, "skill_config": one, "ppo": to_dict(PPOConfig(total_steps=64, **tiny)), "num_envs": 4},
+            {"stage": 2, "skill_config": two, "ppo": to_dict(PPOConfig(total_steps=128, **tiny)), "num_envs": 4},
+        ],
+    }
+    for s in data["stages"]:
+        s["ppo"]["net_arch"] = [16]
+    path = tmp_path / "stages.json"
+    path.write_text(json.dumps(data))
+    return path
+
+
+def test_a_chain_replays_stage_by_stage_resuming_the_one_before(tmp_path):
+    chain = _chain(tmp_path)
+    run = tmp_path / "run"
+    argv = ["train-skill", "bi_push", "--replay", str(chain), "--run-dir", str(run)]
+    with pytest.raises(SystemExit, match="replay stage 1 into it first"):
+        main([*argv, "--stage", "2"])
+    main([*argv, "--stage", "1"])
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["skill_config"]["neighbour"]["standing"] == 0.7 and cfg["ppo"]["total_steps"] == 64
+    assert cfg["num_envs"] == 4 and "--stage 1" in cfg["command"]
+    after_one = stages.last_progress(run)[0]
+    assert after_one >= 64 and stages.replayed(run) == [1]
+    with pytest.raises(SystemExit, match="already holds the replay of stage 1"):
+        main([*argv, "--stage", "1"])
+    main([*argv, "--stage", "2"])
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["skill_config"]["neighbour"]["waiting"] == 0.25
+    rows = (run / "progress.csv").read_text().splitlines()[1:]
+    assert int(float(rows[0].split(",")[0])) < after_one  # the first stage's rows continue ...
+    assert stages.last_progress(run)[0] >= 128  # ... into the second's
+    record = json.loads((run / "stages.json").read_text())
+    assert [r["stage"] for r in record["replays"]] == [1, 2] and record["stages"] == json.loads(chain.read_text())[
+        "stages"
+    ]
+    assert record["replays"][1]["env_steps_at_end"] == stages.last_progress(run)[0]
+    # ship-skill ships the chain beside the policy
+    main(["ship-skill", "bi_push", "--run-dir", str(run), "--out", str(tmp_path / "shipped"), "--episodes", "2"])
+    assert json.loads((tmp_path / "shipped" / "stages.json").read_text())["replays"] == record["replays"]
+
+
+def test_a_bad_stages_file_is_refused_by_name(tmp_path):
+    chain = _chain(tmp_path)
+    data = json.loads(chain.read_text())
+    del data["stages"][1]["ppo"]
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(data))
+    with pytest.raises(ConfigError, match=r"stage 2 lacks \['ppo'\]"):
+        stages.load(bad)
+    with pytest.raises(ConfigError, match="does not exist"):
+        stages.load(tmp_path / "nope.json")
+    with pytest.raises(ConfigError, match="has stages 1..2"):
+        stages.stage(stages.load(chain), 3)
+    with pytest.raises(SystemExit, match="holds the stages of 'bi_push', not 'bi_rotate'"):
+        main(["train-skill", "bi_rotate", "--replay", str(chain), "--run-dir", str(tmp_path / "r")])
+
+
+@pytest.mark.parametrize("name", ["push", "bi_push", "bi_rotate", "bi_pick_place"])
+def test_every_shipped_chain_holds_configs_this_code_accepts(name):
+    data = stages.load(REPO / f"checkpoints/skills_neighbour/{name}/stages.json")
+    ends = [s["env_steps_at_end"] for s in data["stages"]]
+    assert ends == sorted(ends) and data["skill"] == name
+    for n in range(1, len(data["stages"]) + 1):
+        cfg, ppo, envs = stages.configs(data, n, registry.default_config(name))
+        assert cfg.neighbour.enabled and ppo.total_steps >= data["stages"][n - 1]["env_steps_at_end"] - 10_000
+    # the last stage is what was shipped
+    shipped = json.loads((REPO / f"checkpoints/skills_neighbour/{name}/config.json").read_text())
+    assert data["stages"][-1]["ppo"] == shipped["ppo"]
+
+
+class _Runner:
+    def __init__(self):
+        self.calls, self.cwds = [], []
+
+    def __call__(self, argv, log, cwd=Path(".")):
+        self.calls.append(tuple(argv))
+        self.cwds.append(Path(cwd))
+        if argv[0] in ("train-skill", "ship-skill"):
+            flag = "--run-dir" if argv[0] == "train-skill" else "--out"
+            out = Path(cwd) / argv[argv.index(flag) + 1]
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "policy.safetensors").write_bytes(b"")
+        return 0
+
+
+def test_reproduce_slots_replays_one_chain_into_its_own_tree(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(rs, "SHIPPED", REPO / "checkpoints")
+    args = rp.ReproduceArgs(task="slots", skills=("bi_push",), stages=("skills", "ship"))
+    runner = _Runner()
+    r = rp.reproduce(args, "tandem reproduce --task slots", "abc", runner, False)
+    assert r["ok"], r["problems"]
+    tree = Path("runs/reproduce/slots")
+    assert [c[:6] for c in runner.calls] == [
+        ("train-skill", "bi_push", "--replay", "stages/bi_push.json", "--stage", "1"),
+        ("train-skill", "bi_push", "--replay", "stages/bi_push.json", "--stage", "2"),
+        ("ship-skill", "bi_push", "--run-dir", "runs/skills_neighbour/bi_push", "--out", rs.LIBRARY + "/bi_push"),
+    ]
+    assert set(runner.cwds) == {tree}  # every command runs in the tree ...
+    assert (tree / "stages/bi_push.json").read_bytes() == (
+        REPO / "checkpoints/skills_neighbour/bi_push/stages.json"
+    ).read_bytes()
+    assert (tree / rs.LIBRARY / "bi_push/policy.safetensors").exists()  # ... and ships into it
+    assert not Path("checkpoints").exists()
+    saved = json.loads((tree / "results/reproduce.json").read_text())
+    assert saved["task"] == "slots" and saved["root"] == str(tree)
+    assert all("cpu_s" in s for st in saved["stages"] for s in st["steps"]) and "cpu_s" in saved
+    with pytest.raises(ConfigError, match="--stages \\['nope'\\]: accepted a subset of"):
+        rp.build_stages(rp.ReproduceArgs(task="slots", stages=("nope",)), "c", "abc")
+    with pytest.raises(ConfigError, match="--skills \\['fly'\\]"):
+        rp.ReproduceArgs(skills=("fly",))
+
+
+def test_reproduce_slots_reads_its_recipe_from_the_shipped_checkpoints(monkeypatch):
+    monkeypatch.setattr(rs, "SHIPPED", REPO / "checkpoints")
+    stages_ = {s.name: s for s in rp.build_stages(rp.ReproduceArgs(task="slots"), "c", "abc")}
+    assert list(stages_) == ["skills", "ship", "demos", "schedulers", "baselines", "ship-baselines", "eval", "summary"]
+    demos = [s.command for s in stages_["demos"].steps]
+    # as many demos as the shipped slot schedulers were trained on
+    ours = json.loads((REPO / "checkpoints/scheduler_slots/ours/config.json").read_text())["data"]
+    for d in ours:
+        layouts = "" if d["n_objects"] == 1 else f" --layouts {Path(d['file']).stem.rsplit('_', 1)[-1]}"
+        assert any(f"--mode parallel --objects {d['n_objects']}{layouts} --n {d['demos']} " in c for c in demos)
+    (hrl,) = stages_["baselines"].steps
+    assert hrl.argv[:5] == ("train-baseline", "hrl", "--objects", "2", "--skills") and "--joint-bimanual" in hrl.argv
+    rotate = [s for s in stages_["skills"].steps if s.argv[1] == "rotate"]
+    assert rotate and "--replay" not in rotate[0].argv  # rotate has no chain: its shipped command
+    assert stages_["summary"].steps[0].argv == ("slot-summary", "results/issue15")
