@@ -1,6 +1,15 @@
-"""``tandem reproduce``: the whole Table 1 pipeline as stages of resumable ``tandem`` commands.
+"""``tandem reproduce``: the whole Table 1 pipeline (``--task table1``) or the staging-slot
+task's (``--task slots``, :mod:`tandem.results.reproduce_slots`) as stages of resumable
+``tandem`` commands.
 
-Stages, in order (``--reuse`` runs only the last four, on the shipped checkpoints):
+Every command runs in one tree (``--root``): with ``--reuse`` the repository, so that the
+shipped checkpoints are evaluated; from scratch ``runs/reproduce/<task>``, so that the run
+trains, ships and evaluates checkpoints of its own beside the shipped ones and never over
+them (its results, ``reproduce.json`` included, land in ``<root>/results``). ``--skills`` and
+``--stages`` run a part: ``tandem reproduce --task slots --skills bi_push --stages skills ship``
+replays one skill's chain of stages and ships it into the tree.
+
+Table 1's stages, in order (``--reuse`` runs only the last four, on the shipped checkpoints):
 
 ==============  ====================================================================================
 skills          ``tandem train-skill NAME --resume`` for the five skills (:data:`SKILL_RUNS`)
@@ -22,9 +31,9 @@ Every command runs as its own subprocess and is resumable on its own (training t
 ``--resume``, ``gen-demos`` appends to its file). ``runs/reproduce/`` holds a done marker per
 command (keyed by its exact command line, so a changed flag reruns it) and per stage, and a log
 per stage; a rerun skips what is done. Once a stage reruns anything, every later stage reruns
-too, since its inputs changed. ``results/reproduce.json`` records the command line, the git
-commit and the wall time of every stage and command (a command finished by an earlier run
-keeps the wall time that run measured).
+too, since its inputs changed. ``<out>/reproduce.json`` records the command line, the git
+commit and the wall time and CPU seconds (of the command's processes) of every stage and
+command (a command finished by an earlier run keeps what that run measured).
 
 A command whose inputs are missing (a method's checkpoint, an eval's records) is skipped with
 a message naming the missing path; so is a failed evaluation, and the rest still run; the
@@ -415,9 +424,9 @@ def _slot_stages(args: ReproduceArgs, methods: list[str]) -> list[Stage]:
             Stage("skills", "replay each slot skill's chain of training stages", tuple(train)),
             Stage("ship", f"ship the skills to {slots.LIBRARY}", tuple(ship)),
             Stage("demos", "generate the slot task's expert demonstrations", tuple(demos)),
-            Stage("schedulers", f"train ours and sequential into {slots.SCHEDULERS}", tuple(schedulers)),
+            Stage("schedulers", f"train the schedulers into {slots.SCHEDULERS}", tuple(schedulers)),
             Stage("baselines", "train hrl on the slot library", tuple(baselines)),
-            Stage("ship-baselines", f"ship hrl to {slots.HRL}", tuple(ship_baselines)),
+            Stage("ship-baselines", "ship hrl to checkpoints/baselines_slots", tuple(ship_baselines)),
         ]
     evals = slots.eval_steps(Step, methods, args.out, args.episodes, args.seeds)
     stages.append(Stage("eval", "evaluate every method on the slot task's held-out layouts", tuple(evals), True))

@@ -7,12 +7,13 @@ skills      every stage of each skill's ``checkpoints/skills_neighbour/NAME/stag
             without one (rotate, the Table 1 skill) is trained with its ``config.json`` command
 ship        ``tandem ship-skill`` -> ``checkpoints/skills_neighbour/NAME`` (curve, eval.json, stages.json)
 demos       the demo files the shipped slot schedulers were trained on, with the same counts
-schedulers  ours and sequential -> ``checkpoints/scheduler_slots/M``
-baselines   hrl on two objects as shipped in ``checkpoints/baselines_slots/hrl-2obj``, and its shipping
-eval        the experts, ours, sequential and hrl on 100 held-out layouts x 3 seeds ->
+schedulers  ours, sequential and single-arm -> ``checkpoints/scheduler_slots/M``
+baselines   hrl as shipped in ``checkpoints/baselines_slots/hrl-Kobj``, and its shipping
+eval        the experts, the schedulers and hrl on 100 held-out layouts x 3 seeds ->
             ``results/issue15`` (JSON and records), then ``tandem slot-summary``
 ==========  ======================================================================================
 
+A scheduler or hrl checkpoint not shipped in the repository has no recipe and is left out.
 Paths are relative to the tree the commands run in (``tandem reproduce --root``), so a
 from-scratch run builds and evaluates its own checkpoints, never the shipped ones it reads
 its recipe from. The stages files are copied into ``<root>/stages/`` before anything runs.
@@ -32,11 +33,12 @@ SHIPPED = Path("checkpoints")
 """Where the shipped slot checkpoints (the recipe) are read from, relative to the repository."""
 LIBRARY = "checkpoints/skills_neighbour"
 SCHEDULERS = "checkpoints/scheduler_slots"
-HRL = "checkpoints/baselines_slots/hrl-2obj"
+HRL = "checkpoints/baselines_slots/hrl-{k}obj"
 RESULTS = "issue15"
 """Subfolder of ``--out`` the evaluations and the summary go to."""
-METHODS = ("expert", "expert-sequential", "ours", "sequential", "hrl")
-"""The methods the slot task evaluates (hrl on two objects only)."""
+METHODS = ("expert", "expert-sequential", "ours", "sequential", "single-arm", "hrl")
+"""The methods the slot task evaluates (those with a checkpoint only where one is shipped)."""
+SCHEDULER_METHODS = ("ours", "sequential", "single-arm")
 TASKS = ((2, "sides"), (2, "mixed"), (1, None))
 EVAL_ENVS = 50
 SHIP_MINUTES = 1.5
@@ -114,10 +116,20 @@ def _layouts_of(stem: str) -> str | None:
     return tail if tail in LAYOUTS[2] else None
 
 
+def shipped_schedulers(methods: list[str]) -> list[str]:
+    """The Transformer-scheduler methods of ``methods`` with a shipped slot checkpoint."""
+    return [m for m in SCHEDULER_METHODS if m in methods and (SHIPPED / "scheduler_slots" / m / "config.json").exists()]
+
+
+def shipped_hrl() -> list[int]:
+    """The object counts hrl has a shipped slot checkpoint for."""
+    return [k for k in (1, 2) if (SHIPPED / "baselines_slots" / f"hrl-{k}obj" / "config.json").exists()]
+
+
 def demo_and_scheduler_steps(step_cls, methods: list[str]) -> tuple[list, list]:
-    """gen-demos and train-scheduler steps for ours and sequential, as their shipped configs list."""
+    """gen-demos and train-scheduler steps for the shipped slot schedulers, as their configs list."""
     demos, schedulers = {}, []
-    for m in (m for m in ("ours", "sequential") if m in methods):
+    for m in shipped_schedulers(methods):
         cfg = _read(SHIPPED / "scheduler_slots" / m / "config.json")
         data = []
         for d in cfg["data"]:
@@ -135,35 +147,41 @@ def demo_and_scheduler_steps(step_cls, methods: list[str]) -> tuple[list, list]:
 
 
 def baseline_steps(step_cls, methods: list[str]) -> tuple[list, list]:
-    """hrl on two objects: its training (the shipped command's flags) and its shipping."""
+    """hrl per shipped object count: its training (the shipped command's flags) and its shipping."""
     if "hrl" not in methods:
         return [], []
-    flags = _flags_of(_read(SHIPPED / "baselines_slots" / "hrl-2obj" / "config.json")["command"])
-    flags = [LIBRARY if f.endswith("skills_neighbour") else f for f in flags]
-    run = "runs/baselines_slots/hrl-2obj"
-    train = step_cls(("train-baseline", "hrl", *flags, "--run-dir", run, "--resume"), HRL_MINUTES * 60)
-    argv = ("ship-baseline", "hrl", "--objects", "2", "--run-dir", run, "--out", HRL, "--skills", LIBRARY)
-    return [train], [step_cls(argv, SHIP_MINUTES * 60 * 3, outputs=(f"{HRL}/policy.safetensors",))]
+    train, ship = [], []
+    for k in shipped_hrl():
+        flags = _flags_of(_read(SHIPPED / "baselines_slots" / f"hrl-{k}obj" / "config.json")["command"])
+        flags = [LIBRARY if f.endswith("skills_neighbour") else f for f in flags]
+        run, out = f"runs/baselines_slots/hrl-{k}obj", HRL.format(k=k)
+        train.append(step_cls(("train-baseline", "hrl", *flags, "--run-dir", run, "--resume"), HRL_MINUTES * 60 * k))
+        argv = ("ship-baseline", "hrl", "--objects", str(k), "--run-dir", run, "--out", out, "--skills", LIBRARY)
+        ship.append(step_cls(argv, SHIP_MINUTES * 60 * 3, outputs=(f"{out}/policy.safetensors",)))
+    return train, ship
 
 
 def eval_steps(step_cls, methods: list[str], out: str, episodes: int, seeds: int) -> list:
     """Each method on each slot task -> ``out/issue15``, then the summary."""
     steps = []
+    learned = set(shipped_schedulers(methods))
     for m in (m for m in METHODS if m in methods):
+        if m in SCHEDULER_METHODS and m not in learned:
+            continue
         for k, layouts in TASKS:
-            if m == "hrl" and k == 1:
-                continue  # hrl on one object is not trained on the slot library yet
+            if m == "hrl" and k not in shipped_hrl():
+                continue
             stem = f"{out}/{RESULTS}/{m}_{k}obj" + (f"_{layouts}" if layouts else "")
             argv = ("eval", "--method", m, "--objects", str(k), *(("--layouts", layouts) if layouts else ()))
             argv += ("--episodes", str(episodes), "--seeds", str(seeds), "--num-envs", str(EVAL_ENVS))
             argv += ("--skills", LIBRARY)
             needs = [f"{LIBRARY}/{s}/policy.safetensors" for s in skill_registry.learned()]
-            if m in ("ours", "sequential"):
+            if m in SCHEDULER_METHODS:
                 argv += ("--checkpoint", f"{SCHEDULERS}/{m}")
                 needs.append(f"{SCHEDULERS}/{m}/model.safetensors")
             if m == "hrl":
-                argv += ("--checkpoint", HRL)
-                needs.append(f"{HRL}/policy.safetensors")
+                argv += ("--checkpoint", HRL.format(k=k))
+                needs.append(f"{HRL.format(k=k)}/policy.safetensors")
             argv += ("--json", f"{stem}.json", "--records", f"{stem}_records.jsonl")
             est = episodes * seeds * k * 0.15
             steps.append(step_cls(argv, est, needs=tuple(needs), outputs=(f"{stem}.json", f"{stem}_records.jsonl")))

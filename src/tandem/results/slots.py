@@ -22,7 +22,7 @@ import tyro
 from tandem.config import SceneConfig, atomic_write_text
 
 TASKS = [("2obj_sides", "2 objects, sides"), ("2obj_mixed", "2 objects, mixed"), ("1obj", "1 object")]
-METHODS = ["expert", "expert-sequential", "ours", "sequential", "hrl"]
+METHODS = ["expert", "expert-sequential", "ours", "sequential", "single-arm", "hrl"]
 PAIRS = [("expert", "expert-sequential"), ("ours", "sequential")]
 SLOTS = SceneConfig().staging_slots
 
