@@ -12,6 +12,7 @@ import tyro
 from tandem import numerics
 from tandem.cli_errors import UsageError, check_arg, one_line_parse_errors
 from tandem.config import ConfigError, PhysicsConfig, PPOConfig, SceneConfig
+from tandem.util import command_line, set_invocation
 
 
 @dataclass
@@ -484,7 +485,7 @@ def main(argv: list[str] | None = None) -> None:
         Union[tuple(Annotated[cls, tyro.conf.subcommand(name)] for name, (cls, _) in commands.items())]  # noqa: UP007
     ]
     argv = sys.argv[1:] if argv is None else list(argv)
-    _INVOCATION[:] = argv
+    set_invocation(argv)
     if argv and not argv[0].startswith("-") and argv[0] not in commands:
         _fail(f"unknown command {argv[0]!r}: accepted {', '.join(commands)}", 2)
     sub = argv[0] if argv and argv[0] in commands else ""
@@ -512,19 +513,6 @@ def _user_errors() -> tuple[type[Exception], ...]:
     from tandem.data.demos import DatasetError
 
     return (ConfigError, CheckpointError, DatasetError, OSError)
-
-
-_INVOCATION: list[str] = []
-"""The arguments of the running ``tandem`` command (``main``'s argv)."""
-
-
-def command_line(quoted: bool = False) -> str:
-    """The running command as typed: ``tandem SUB ...`` (shell-quoted with ``quoted``), as
-    the outputs record it. From ``main``'s argv, so that a call from Python records its own."""
-    import shlex
-
-    words = ["tandem", *(_INVOCATION or sys.argv[1:])]
-    return shlex.join(words) if quoted else " ".join(words)
 
 
 def _fail(message: str, code: int) -> NoReturn:

@@ -87,3 +87,22 @@ def atomic_write(
         tmp.unlink(missing_ok=True)
         raise
     return path
+
+
+_INVOCATION: list[str] = []
+"""The arguments of the running ``tandem`` command (``tandem.cli.main``'s argv)."""
+
+
+def set_invocation(argv: list[str]) -> None:
+    """Record the running command's arguments (``tandem.cli.main`` does, before it runs it)."""
+    _INVOCATION[:] = argv
+
+
+def command_line(quoted: bool = False) -> str:
+    """The running command as typed: ``tandem SUB ...`` (shell-quoted with ``quoted``), as the
+    outputs record it. From ``main``'s argv, so that a call from Python records its own."""
+    import shlex
+    import sys
+
+    words = ["tandem", *(_INVOCATION or sys.argv[1:])]
+    return shlex.join(words) if quoted else " ".join(words)

@@ -28,7 +28,7 @@ from tandem.cli_errors import check_arg
 from tandem.config import PPOConfig, to_dict
 from tandem.task.library import SkillLibrary
 from tandem.task.spec import check_objects
-from tandem.util import git_commit
+from tandem.util import command_line, git_commit
 
 BaselineName = Literal[tuple(registry.names())]  # type: ignore[valid-type]
 """The registered baselines' names (:mod:`tandem.baselines.registry`)."""
@@ -109,8 +109,6 @@ def train_baseline(args: TrainBaselineArgs, ppo: PPOConfig | None = None, librar
         extra["slot_goals"] = True  # its push goals must be the slots its push was trained for
     cfg = baseline.config(objects=args.objects, num_envs=args.num_envs or baseline.num_envs, **extra)
     runner = baseline.make_runner(cfg, lambda: library or SkillLibrary.load(args.skills), args.seed)
-    from tandem.cli import command_line
-
     meta = {
         "command": command_line(),
         "seed": args.seed,
