@@ -140,6 +140,11 @@ def test_reproduce_slots_replays_one_chain_into_its_own_tree(tmp_path, monkeypat
         rp.ReproduceArgs(skills=("fly",))
 
 
+def test_a_demo_files_layouts_are_read_from_its_name():
+    assert rs._layouts_of("parallel_2obj_sides_1600") == "sides" and rs._layouts_of("parallel_2obj_mixed") == "mixed"
+    assert rs._layouts_of("parallel_1obj") is None
+
+
 def test_reproduce_slots_reads_its_recipe_from_the_shipped_checkpoints(monkeypatch):
     monkeypatch.setattr(rs, "SHIPPED", REPO / "checkpoints")
     stages_ = {s.name: s for s in rp.build_stages(rp.ReproduceArgs(task="slots"), "c", "abc")}
@@ -148,10 +153,14 @@ def test_reproduce_slots_reads_its_recipe_from_the_shipped_checkpoints(monkeypat
     # as many demos as the shipped slot schedulers were trained on
     ours = json.loads((REPO / "checkpoints/scheduler_slots/ours/config.json").read_text())["data"]
     for d in ours:
-        layouts = "" if d["n_objects"] == 1 else f" --layouts {Path(d['file']).stem.rsplit('_', 1)[-1]}"
+        layouts = "" if d["n_objects"] == 1 else f" --layouts {rs._layouts_of(Path(d['file']).stem)}"
         assert any(f"--mode parallel --objects {d['n_objects']}{layouts} --n {d['demos']} " in c for c in demos)
-    (hrl,) = stages_["baselines"].steps
-    assert hrl.argv[:5] == ("train-baseline", "hrl", "--objects", "2", "--skills") and "--joint-bimanual" in hrl.argv
+    hrl = {s.argv[3]: s.argv for s in stages_["baselines"].steps}
+    assert set(hrl) == {"1", "2"}  # one run per shipped object count, as shipped
+    assert all(a[:5] == ("train-baseline", "hrl", "--objects", k, "--skills") for k, a in hrl.items())
+    assert all("--joint-bimanual" in a and a[a.index("--skills") + 1] == rs.LIBRARY for a in hrl.values())
+    evals = [s.argv for s in stages_["eval"].steps]
+    assert any(a[2] == "single-arm" for a in evals) and any(a[2] == "hrl" and a[4] == "1" for a in evals)
     rotate = [s for s in stages_["skills"].steps if s.argv[1] == "rotate"]
     assert rotate and "--replay" not in rotate[0].argv  # rotate has no chain: its shipped command
     assert stages_["summary"].steps[0].argv == ("slot-summary", "results/issue15")

@@ -111,9 +111,9 @@ def copy_stages(root: Path) -> None:
 
 
 def _layouts_of(stem: str) -> str | None:
-    """The two-object layout distribution a demo file's name ends in (None: the default)."""
-    tail = stem.rsplit("_", 1)[-1]
-    return tail if tail in LAYOUTS[2] else None
+    """The two-object layout distribution a demo file's name names, as ``gen-demos`` files were
+    named here (``parallel_2obj_sides_1600``); None: the default."""
+    return next((word for word in stem.split("_") if word in LAYOUTS[2]), None)
 
 
 def shipped_schedulers(methods: list[str]) -> list[str]:
