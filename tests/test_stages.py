@@ -148,7 +148,17 @@ def test_a_demo_files_layouts_are_read_from_its_name():
 def test_reproduce_slots_reads_its_recipe_from_the_shipped_checkpoints(monkeypatch):
     monkeypatch.setattr(rs, "SHIPPED", REPO / "checkpoints")
     stages_ = {s.name: s for s in rp.build_stages(rp.ReproduceArgs(task="slots"), "c", "abc")}
-    assert list(stages_) == ["skills", "ship", "demos", "schedulers", "baselines", "ship-baselines", "eval", "summary"]
+    assert list(stages_) == [
+        "skills",
+        "ship",
+        "demos",
+        "schedulers",
+        "baselines",
+        "ship-baselines",
+        "eval",
+        "gantt",
+        "summary",
+    ]
     demos = [s.command for s in stages_["demos"].steps]
     # as many demos as the shipped slot schedulers were trained on
     ours = json.loads((REPO / "checkpoints/scheduler_slots/ours/config.json").read_text())["data"]

@@ -430,6 +430,8 @@ def _slot_stages(args: ReproduceArgs, methods: list[str]) -> list[Stage]:
         ]
     evals = slots.eval_steps(Step, methods, args.out, args.episodes, args.seeds)
     stages.append(Stage("eval", "evaluate every method on the slot task's held-out layouts", tuple(evals), True))
+    gantt = slots.gantt_steps(Step, methods, args.out)
+    stages.append(Stage("gantt", "schedule charts of ours and sequential on the same layouts", tuple(gantt), True))
     summary = Step(("slot-summary", f"{args.out}/{slots.RESULTS}"), 5.0)
     stages.append(Stage("summary", "the slot table, ED ratios and same-slot pushes", (summary,), always=True))
     return [s for s in stages if s.steps]

@@ -10,7 +10,9 @@ demos       the demo files the shipped slot schedulers were trained on, with the
 schedulers  ours, sequential and single-arm -> ``checkpoints/scheduler_slots/M``
 baselines   hrl as shipped in ``checkpoints/baselines_slots/hrl-Kobj``, and its shipping
 eval        the experts, the schedulers and hrl on 100 held-out layouts x 3 seeds ->
-            ``results/issue15`` (JSON and records), then ``tandem slot-summary``
+            ``results/issue15`` (JSON and records)
+gantt       schedule charts of ours and sequential on the same ``sides`` layouts
+summary     ``tandem slot-summary``
 ==========  ======================================================================================
 
 A scheduler or hrl checkpoint not shipped in the repository has no recipe and is left out.
@@ -185,4 +187,29 @@ def eval_steps(step_cls, methods: list[str], out: str, episodes: int, seeds: int
             argv += ("--json", f"{stem}.json", "--records", f"{stem}_records.jsonl")
             est = episodes * seeds * k * 0.15
             steps.append(step_cls(argv, est, needs=tuple(needs), outputs=(f"{stem}.json", f"{stem}_records.jsonl")))
+    return steps
+
+
+GANTT_LAYOUTS = 4
+
+
+def gantt_steps(step_cls, methods: list[str], out: str) -> list:
+    """Schedule charts of ours and sequential on the first ``sides`` layouts of their evaluations."""
+    from tandem.task.spec import time_limit
+
+    steps = []
+    for m in (m for m in ("ours", "sequential") if m in shipped_schedulers(methods)):
+        records = f"{out}/{RESULTS}/{m}_2obj_sides_records.jsonl"
+        charts = f"{out}/{RESULTS}/gantt/{m}_2obj"
+        argv = (
+            "plot-schedule",
+            records,
+            "--out",
+            charts,
+            "--first",
+            str(GANTT_LAYOUTS),
+            "--time-limit",
+            str(time_limit(2)),
+        )
+        steps.append(step_cls(argv, 5.0, needs=(records,), outputs=(f"{charts}/seed0_layout0.png",)))
     return steps
