@@ -38,20 +38,22 @@ def _chain(tmp_path: Path) -> Path:
     return path
 
 
-def test_a_chain_replays_stage_by_stage_resuming_the_one_before(tmp_path):
+def test_a_chain_replays_stage_by_stage_resuming_the_one_before(tmp_path, capsys):
     chain = _chain(tmp_path)
     run = tmp_path / "run"
     argv = ["train-skill", "bi_push", "--replay", str(chain), "--run-dir", str(run)]
-    with pytest.raises(SystemExit, match="replay stage 1 into it first"):
+    with pytest.raises(SystemExit):
         main([*argv, "--stage", "2"])
+    assert "replay it first" in capsys.readouterr().err
     main([*argv, "--stage", "1"])
     cfg = json.loads((run / "config.json").read_text())
     assert cfg["skill_config"]["neighbour"]["standing"] == 0.7 and cfg["ppo"]["total_steps"] == 64
     assert cfg["num_envs"] == 4 and "--stage 1" in cfg["command"]
     after_one = stages.last_progress(run)[0]
     assert after_one >= 64 and stages.replayed(run) == [1]
-    with pytest.raises(SystemExit, match="already holds the replay of stage 1"):
-        main([*argv, "--stage", "1"])
+    # A stage replayed already is not trained again (a rerun after a lost state directory).
+    main([*argv, "--stage", "1"])
+    assert "replayed in" in capsys.readouterr().out and stages.last_progress(run)[0] == after_one
     main([*argv, "--stage", "2"])
     cfg = json.loads((run / "config.json").read_text())
     assert cfg["skill_config"]["neighbour"]["waiting"] == 0.25
@@ -59,13 +61,34 @@ def test_a_chain_replays_stage_by_stage_resuming_the_one_before(tmp_path):
     assert int(float(rows[0].split(",")[0])) < after_one  # the first stage's rows continue ...
     assert stages.last_progress(run)[0] >= 128  # ... into the second's
     record = json.loads((run / "stages.json").read_text())
-    assert [r["stage"] for r in record["replays"]] == [1, 2] and record["stages"] == json.loads(chain.read_text())[
-        "stages"
-    ]
+    assert [r["stage"] for r in record["replays"]] == [1, 2] and record["replaying"] is None
+    assert record["stages"] == json.loads(chain.read_text())["stages"]
     assert record["replays"][1]["env_steps_at_end"] == stages.last_progress(run)[0]
     # ship-skill ships the chain beside the policy
     main(["ship-skill", "bi_push", "--run-dir", str(run), "--out", str(tmp_path / "shipped"), "--episodes", "2"])
     assert json.loads((tmp_path / "shipped" / "stages.json").read_text())["replays"] == record["replays"]
+
+
+def test_a_replay_builds_on_nothing_but_the_stage_before_it_of_its_chain(tmp_path):
+    data = stages.load(_chain(tmp_path))
+    run = tmp_path / "run"
+    (run / "resume").mkdir(parents=True)
+    (run / "resume" / "model.zip").write_bytes(b"")
+    with pytest.raises(ConfigError, match="holds a training run that is no replay"):
+        stages.check_replay(run, data, 1)  # somebody's run, not stage 1 of this chain
+    (run / "resume" / "model.zip").unlink()
+    assert stages.check_replay(run, data, 1)
+    stages.mark_replaying(run, data, 1)
+    assert stages.check_replay(run, data, 1)  # cut short: stage 1 again resumes itself ...
+    with pytest.raises(ConfigError, match="stage 1 was cut short"):
+        stages.check_replay(run, data, 2)  # ... but stage 2 may not build on it
+    other = json.loads(json.dumps(data))
+    other["stages"][0]["ppo"]["total_steps"] = 99
+    with pytest.raises(ConfigError, match="another chain"):
+        stages.check_replay(run, other, 1)
+    (run / "stages.json").write_text("{not json")
+    with pytest.raises(ConfigError, match="is not a replay record"):
+        stages.check_replay(run, data, 1)
 
 
 def test_a_bad_stages_file_is_refused_by_name(tmp_path):
@@ -78,6 +101,9 @@ def test_a_bad_stages_file_is_refused_by_name(tmp_path):
         stages.load(bad)
     with pytest.raises(ConfigError, match="does not exist"):
         stages.load(tmp_path / "nope.json")
+    bad.write_text(json.dumps({"skill": "bi_push", "stages": [5]}))
+    with pytest.raises(ConfigError, match="stage 1 lacks .* or is numbered 5"):
+        stages.load(bad)
     with pytest.raises(ConfigError, match="has stages 1..2"):
         stages.stage(stages.load(chain), 3)
     with pytest.raises(SystemExit, match="holds the stages of 'bi_push', not 'bi_rotate'"):
@@ -114,21 +140,22 @@ class _Runner:
 
 def test_reproduce_slots_replays_one_chain_into_its_own_tree(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(rs, "SHIPPED", REPO / "checkpoints")
     args = rp.ReproduceArgs(task="slots", skills=("bi_push",), stages=("skills", "ship"))
     runner = _Runner()
     r = rp.reproduce(args, "tandem reproduce --task slots", "abc", runner, False)
     assert r["ok"], r["problems"]
     tree = Path("runs/reproduce/slots")
+    shipped = REPO / "checkpoints/skills_neighbour/bi_push/stages.json"
+    copy = rs.stages_copy(shipped)
+    assert copy.startswith("stages/bi_push-") and copy.endswith(".json")  # named by its content's hash
     assert [c[:6] for c in runner.calls] == [
-        ("train-skill", "bi_push", "--replay", "stages/bi_push.json", "--stage", "1"),
-        ("train-skill", "bi_push", "--replay", "stages/bi_push.json", "--stage", "2"),
+        ("train-skill", "bi_push", "--replay", copy, "--stage", "1"),
+        ("train-skill", "bi_push", "--replay", copy, "--stage", "2"),
         ("ship-skill", "bi_push", "--run-dir", "runs/skills_neighbour/bi_push", "--out", rs.LIBRARY + "/bi_push"),
     ]
     assert set(runner.cwds) == {tree}  # every command runs in the tree ...
-    assert (tree / "stages/bi_push.json").read_bytes() == (
-        REPO / "checkpoints/skills_neighbour/bi_push/stages.json"
-    ).read_bytes()
+    assert (tree / copy).read_bytes() == shipped.read_bytes()
+    assert (tree / "runs/reproduce/state-slots-scratch/skills.done").is_file()  # its markers too
     assert (tree / rs.LIBRARY / "bi_push/policy.safetensors").exists()  # ... and ships into it
     assert not Path("checkpoints").exists()
     saved = json.loads((tree / "results/reproduce.json").read_text())
@@ -138,6 +165,16 @@ def test_reproduce_slots_replays_one_chain_into_its_own_tree(tmp_path, monkeypat
         rp.build_stages(rp.ReproduceArgs(task="slots", stages=("nope",)), "c", "abc")
     with pytest.raises(ConfigError, match="--skills \\['fly'\\]"):
         rp.ReproduceArgs(skills=("fly",))
+    with pytest.raises(ConfigError, match="with --reuse: accepted without --reuse"):
+        rp.ReproduceArgs(skills=("push",), reuse=True)
+    monkeypatch.chdir(REPO)
+    with pytest.raises(ConfigError, match="would write over the shipped checkpoints"):
+        rp.ReproduceArgs(root=".")
+    with pytest.raises(ConfigError, match="with --reuse: accepted without --reuse"):
+        rp.ReproduceArgs(skills=("push",), reuse=True)
+    monkeypatch.chdir(REPO)
+    with pytest.raises(ConfigError, match="would write over the shipped checkpoints"):
+        rp.ReproduceArgs(root=".")
 
 
 def test_a_demo_files_layouts_are_read_from_its_name():
@@ -145,8 +182,7 @@ def test_a_demo_files_layouts_are_read_from_its_name():
     assert rs._layouts_of("parallel_1obj") is None
 
 
-def test_reproduce_slots_reads_its_recipe_from_the_shipped_checkpoints(monkeypatch):
-    monkeypatch.setattr(rs, "SHIPPED", REPO / "checkpoints")
+def test_reproduce_slots_reads_its_recipe_from_the_shipped_checkpoints():
     stages_ = {s.name: s for s in rp.build_stages(rp.ReproduceArgs(task="slots"), "c", "abc")}
     assert list(stages_) == [
         "skills",

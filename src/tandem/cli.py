@@ -145,9 +145,10 @@ class TrainSkillCmd:
     box beside the object, in the observation, moving it penalised; tandem.skills.neighbour).
     The default run directory is then runs/skills/<name>-neighbour."""
     replay: str | None = None
-    """Run a stage of a chain again (tandem.skills.stages): its skill config, PPO config and
-    env count come from this stages.json (the --ppo, --num-envs, --neighbour and --start-bank
-    flags are then not used); a stage after the first resumes --run-dir."""
+    """Run a stage of a chain again (tandem.skills.stages): its skill config, PPO config (seed
+    included) and env count come from this stages.json (the --ppo, --num-envs, --neighbour,
+    --start-bank and --resume flags are then not used); a stage after the first resumes the
+    replay of the stage before it in --run-dir, and one already replayed there is not rerun."""
     stage: int = 1
     """With --replay: the stage to run (1 from scratch)."""
 
@@ -206,17 +207,9 @@ def _replay_stage(cmd: TrainSkillCmd, default_cfg) -> None:
     stage = stages.stage(data, cmd.stage, cmd.replay)
     skill_cfg, ppo, num_envs = stages.configs(data, cmd.stage, default_cfg)
     run_dir = cmd.run_dir or f"runs/skills/{cmd.name}-replay"
-    done = stages.replayed(run_dir)
-    if any(n >= cmd.stage for n in done):
-        raise SystemExit(
-            f"error: --stage {cmd.stage}: {run_dir!r} already holds the replay of stage {max(done)}: "
-            "replay the chain into a fresh --run-dir"
-        )
-    if cmd.stage > 1 and cmd.stage - 1 not in done:
-        raise SystemExit(
-            f"error: --stage {cmd.stage} resumes stage {cmd.stage - 1}, but {run_dir!r} holds no replay of it: "
-            f"replay stage {cmd.stage - 1} into it first"
-        )
+    if not stages.check_replay(run_dir, data, cmd.stage, cmd.replay):
+        print(f"stage {cmd.stage} of {cmd.name} is replayed in {run_dir} already: nothing to do")
+        return
     command = command_line()
     commit = git_commit()
     meta = {
@@ -231,7 +224,8 @@ def _replay_stage(cmd: TrainSkillCmd, default_cfg) -> None:
     }
     task = registry.make_task(cmd.name, skill_cfg, seed=ppo.seed, num_envs=num_envs)
     # Stage 1 starts from scratch in a fresh directory; a later stage resumes the one before;
-    # any stage interrupted and run again resumes its own last checkpoint.
+    # a stage cut short and run again resumes its own last checkpoint (check_replay).
+    stages.mark_replaying(run_dir, data, cmd.stage)
     train(task, ppo, run_dir, resume=True, config_dict=meta)
     stages.record_replay(run_dir, data, cmd.stage, command, commit)
     print(f"replayed stage {cmd.stage} of {cmd.name}: {run_dir}")

@@ -193,6 +193,8 @@ VIDEO_METHODS = tuple(m for m in METHODS if method_registry.get(m).video)
 
 
 TASKS = ("table1", "slots")
+REPO = Path(__file__).resolve().parents[3]
+"""The repository (the shipped checkpoints' home)."""
 SCRATCH_ROOT = "runs/reproduce"
 """A from-scratch run's tree: ``runs/reproduce/<task>``."""
 
@@ -225,9 +227,10 @@ class ReproduceArgs:
     it. Default: the repository (.) with --reuse; runs/reproduce/<task> from scratch, so that a
     from-scratch run trains and evaluates its own checkpoints and never overwrites the shipped ones."""
     state_dir: str | None = None
-    """Done markers and per-stage logs (default runs/reproduce/state-<task>-<reuse|scratch>)."""
+    """Done markers and per-stage logs (default <root>/runs/reproduce/state-<task>-<reuse|scratch>)."""
     skills: tuple[str, ...] = ()
-    """Train and ship only these skills (default all); e.g. one skill's whole chain."""
+    """Train and ship only these skills (default all); e.g. one skill's whole chain. Not with
+    --reuse, which trains nothing."""
     stages: tuple[str, ...] = ()
     """Run only these stages, in pipeline order (default all): e.g. skills ship."""
     dry_run: bool = False
@@ -249,6 +252,15 @@ class ReproduceArgs:
             raise ConfigError(f"--skills {list(self.skills)!r}: accepted a subset of {list(SKILLS)}")
         if self.task not in TASKS:
             raise ConfigError(f"--task {self.task!r}: accepted one of {list(TASKS)}")
+        if self.skills and self.reuse:
+            raise ConfigError(
+                f"--skills {list(self.skills)!r} with --reuse: accepted without --reuse (it trains nothing)"
+            )
+        if not self.reuse and not self.dry_run and self.tree.resolve() == Path.cwd().resolve() == REPO:
+            raise ConfigError(
+                f"--root {self.root!r} from scratch in the repository: accepted another directory "
+                "(a from-scratch run would write over the shipped checkpoints)"
+            )
 
     @property
     def tree(self) -> Path:
@@ -262,7 +274,7 @@ class ReproduceArgs:
         """The done markers' directory."""
         if self.state_dir is not None:
             return Path(self.state_dir)
-        return Path(SCRATCH_ROOT) / f"state-{self.task}-{'reuse' if self.reuse else 'scratch'}"
+        return self.tree / SCRATCH_ROOT / f"state-{self.task}-{'reuse' if self.reuse else 'scratch'}"
 
 
 @dataclass(frozen=True)
@@ -539,7 +551,7 @@ def run_subprocess(argv: tuple[str, ...], log: Path, cwd: Path = Path(".")) -> i
     env.setdefault("MUJOCO_GL", "egl")
     cwd.mkdir(parents=True, exist_ok=True)
     with log.open("a") as f:
-        f.write(f"\n$ (cd {shlex.quote(str(cwd))}) {shlex.join(('tandem', *argv))}\n")
+        f.write(f"\n$ (cd {shlex.quote(str(cwd))} && {shlex.join(('tandem', *argv))})\n")
         f.flush()
         return subprocess.run(
             [sys.executable, "-m", "tandem.cli", *argv], stdout=f, stderr=subprocess.STDOUT, env=env, cwd=cwd

@@ -4,7 +4,8 @@ what the shipped slot checkpoints record about how they were made.
 ==========  ======================================================================================
 skills      every stage of each skill's ``checkpoints/skills_neighbour/NAME/stages.json``, replayed
             in order into ``runs/skills_neighbour/NAME`` (``tandem train-skill --replay``); a skill
-            without one (rotate, the Table 1 skill) is trained with its ``config.json`` command
+            without one (rotate, the Table 1 skill, fine-tuned under older code from a 1.55 M-step
+            run) trains from scratch in one run with its ``config.json`` command's budget
 ship        ``tandem ship-skill`` -> ``checkpoints/skills_neighbour/NAME`` (curve, eval.json, stages.json)
 demos       the demo files the shipped slot schedulers were trained on, with the same counts
 schedulers  ours, sequential and single-arm -> ``checkpoints/scheduler_slots/M``
@@ -18,11 +19,13 @@ summary     ``tandem slot-summary``
 A scheduler or hrl checkpoint not shipped in the repository has no recipe and is left out.
 Paths are relative to the tree the commands run in (``tandem reproduce --root``), so a
 from-scratch run builds and evaluates its own checkpoints, never the shipped ones it reads
-its recipe from. The stages files are copied into ``<root>/stages/`` before anything runs.
+its recipe from. Each stages file is copied into ``<root>/stages/NAME-<hash>.json`` before
+anything runs, the hash (of its content) in the name: a changed recipe is a new command.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
 from pathlib import Path
@@ -31,8 +34,9 @@ from tandem.config import ConfigError
 from tandem.skills import registry as skill_registry
 from tandem.task.layouts import LAYOUTS
 
-SHIPPED = Path("checkpoints")
-"""Where the shipped slot checkpoints (the recipe) are read from, relative to the repository."""
+REPO = Path(__file__).resolve().parents[3]
+SHIPPED = REPO / "checkpoints"
+"""Where the shipped slot checkpoints (the recipe) are read from: the repository's."""
 LIBRARY = "checkpoints/skills_neighbour"
 SCHEDULERS = "checkpoints/scheduler_slots"
 HRL = "checkpoints/baselines_slots/hrl-{k}obj"
@@ -87,7 +91,7 @@ def skill_steps(step_cls, skills: tuple[str, ...]) -> tuple[list, list]:
             chain = _read(stages_file)["stages"]
             minutes_before = 0.0
             for s in chain:
-                argv = ("train-skill", name, "--replay", f"stages/{name}.json", "--stage", str(s["stage"]))
+                argv = ("train-skill", name, "--replay", stages_copy(stages_file), "--stage", str(s["stage"]))
                 argv += ("--run-dir", run)
                 minutes = float(s.get("wall_minutes_at_end", 30.0)) - minutes_before
                 minutes_before = float(s.get("wall_minutes_at_end", 0.0))
@@ -98,17 +102,24 @@ def skill_steps(step_cls, skills: tuple[str, ...]) -> tuple[list, list]:
             train.append(step_cls(argv, 20 * 60, outputs=(f"{run}/policy.safetensors",)))
         out = f"{LIBRARY}/{name}"
         argv = ("ship-skill", name, "--run-dir", run, "--out", out)
-        ship.append(step_cls(argv, SHIP_MINUTES * 60, outputs=(f"{out}/policy.safetensors",)))
+        needs = (f"{run}/policy.safetensors",)
+        ship.append(step_cls(argv, SHIP_MINUTES * 60, needs=needs, outputs=(f"{out}/policy.safetensors",)))
     return train, ship
 
 
+def stages_copy(shipped: Path) -> str:
+    """Where in the tree a shipped stages.json is copied to: ``stages/NAME-<hash>.json``."""
+    digest = hashlib.sha256(shipped.read_bytes()).hexdigest()[:10]
+    return f"stages/{shipped.parent.name}-{digest}.json"
+
+
 def copy_stages(root: Path) -> None:
-    """Copy each shipped slot skill's stages.json to ``root/stages/NAME.json`` (what the replay
-    commands read)."""
+    """Copy each shipped slot skill's stages.json into the tree (:func:`stages_copy`), where
+    the replay commands read it."""
     for f in sorted((SHIPPED / "skills_neighbour").glob("*/stages.json")):
-        dst = root / "stages" / f"{f.parent.name}.json"
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        if not dst.exists() or dst.read_bytes() != f.read_bytes():
+        dst = root / stages_copy(f)
+        if not dst.exists():
+            dst.parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(f, dst)
 
 
@@ -157,7 +168,8 @@ def baseline_steps(step_cls, methods: list[str]) -> tuple[list, list]:
         flags = _flags_of(_read(SHIPPED / "baselines_slots" / f"hrl-{k}obj" / "config.json")["command"])
         flags = [LIBRARY if f.endswith("skills_neighbour") else f for f in flags]
         run, out = f"runs/baselines_slots/hrl-{k}obj", HRL.format(k=k)
-        train.append(step_cls(("train-baseline", "hrl", *flags, "--run-dir", run, "--resume"), HRL_MINUTES * 60 * k))
+        argv = ("train-baseline", "hrl", *flags, "--run-dir", run, "--resume")
+        train.append(step_cls(argv, HRL_MINUTES * 60 * k, outputs=(f"{run}/policy.safetensors",)))
         argv = ("ship-baseline", "hrl", "--objects", str(k), "--run-dir", run, "--out", out, "--skills", LIBRARY)
         ship.append(step_cls(argv, SHIP_MINUTES * 60 * 3, outputs=(f"{out}/policy.safetensors",)))
     return train, ship

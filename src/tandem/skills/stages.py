@@ -13,9 +13,12 @@ issue 15 was) also has ``stages.json``::
 Each stage holds the resolved skill and PPO configs it ran with, so that
 ``tandem train-skill NAME --replay stages.json --stage N`` runs it again under this code:
 stage 1 from scratch, every later one resuming the run directory the one before it left.
-A field added to a config after a stage ran is filled with the value that keeps that stage's
-behaviour (``filled`` names them). A replay appends what it ran and where it ended to the run
-directory's own copy of the file (``replays``), which ``tandem ship-skill`` ships.
+Where a config gained a field after a stage ran, the shipped file gives that stage the value
+that keeps its behaviour, and its ``filled`` names them (a field missing from a file takes
+the dataclass default). The run directory's own copy of the file records the replay: the
+stage under way (``replaying``), then what each stage ran and where it ended (``replays``);
+``tandem ship-skill`` ships it. :func:`check_replay` refuses a replay that would build on
+anything but the stage before it of the same chain.
 """
 
 from __future__ import annotations
@@ -46,9 +49,10 @@ def load(path: str | os.PathLike) -> dict:
     for i, s in enumerate(stages, 1):
         lacking = [k for k in STAGE_KEYS if k not in s] if isinstance(s, dict) else list(STAGE_KEYS)
         if lacking or s["stage"] != i:
+            number = s.get("stage") if isinstance(s, dict) else s
             raise ConfigError(
-                f"stages file {str(path)!r}: stage {i} lacks {lacking} or is numbered {s.get('stage')!r}: "
-                f"accepted stages numbered 1.. in order, each with {list(STAGE_KEYS)}"
+                f"stages file {str(path)!r}: stage {i} lacks {lacking} or is numbered {number!r}: "
+                f"accepted stages numbered 1.. in order, each an object with {list(STAGE_KEYS)}"
             )
     return data
 
@@ -79,23 +83,62 @@ def last_progress(run_dir: str | os.PathLike) -> tuple[int, float]:
     return int(float(rows[-1]["env_steps"])), float(rows[-1]["wall_minutes"])
 
 
+def _record(run_dir: str | os.PathLike) -> dict | None:
+    """The replay record in ``run_dir/stages.json`` (None: none); refuses a corrupt one."""
+    path = Path(run_dir) / "stages.json"
+    if not path.exists():
+        return None
+    try:
+        rec = json.loads(path.read_text())
+        [int(r["stage"]) for r in rec.get("replays", [])]
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError):
+        raise ConfigError(
+            f"{str(path)!r} is not a replay record (stages.json with replays): replay into a fresh --run-dir"
+        ) from None
+    return rec
+
+
 def replayed(run_dir: str | os.PathLike) -> list[int]:
     """The stages whose replay ``run_dir/stages.json`` records as finished."""
-    path = Path(run_dir) / "stages.json"
-    try:
-        return [int(r["stage"]) for r in json.loads(path.read_text()).get("replays", [])]
-    except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError):
-        return []
+    rec = _record(run_dir)
+    return [int(r["stage"]) for r in rec.get("replays", [])] if rec else []
+
+
+def check_replay(run_dir: str | os.PathLike, data: dict, n: int, path: str = "stages.json") -> bool:
+    """Whether stage ``n`` of chain ``data`` is still to run in ``run_dir`` (False: replayed
+    already, there or by a later stage). Refuses, naming why, a directory that holds another
+    training run or another chain's replay, and a stage whose stage before it is not replayed
+    there (or was cut short)."""
+    run = Path(run_dir)
+    rec = _record(run)
+    if rec is None and (run / "resume" / "model.zip").exists():
+        raise ConfigError(f"{str(run)!r} holds a training run that is no replay of {path!r}: use a fresh --run-dir")
+    if rec is not None and rec.get("stages") != data["stages"]:
+        raise ConfigError(f"{str(run)!r} holds the replay of another chain than {path!r}: use a fresh --run-dir")
+    done = replayed(run)
+    if any(m >= n for m in done):
+        return False
+    under_way = (rec or {}).get("replaying")
+    if under_way is not None and under_way != n:
+        raise ConfigError(f"{str(run)!r}: stage {under_way} was cut short: replay --stage {under_way} first")
+    if n > 1 and n - 1 not in done:
+        raise ConfigError(f"--stage {n} resumes stage {n - 1}, but {str(run)!r} holds no replay of it: replay it first")
+    return True
+
+
+def mark_replaying(run_dir: str | os.PathLike, data: dict, n: int) -> None:
+    """Record in ``run_dir/stages.json`` that stage ``n`` of chain ``data`` is under way."""
+    rec = _record(run_dir) or {}
+    out = {k: v for k, v in data.items() if k not in ("replays", "replaying")}
+    out.update(replays=rec.get("replays", []), replaying=n)
+    Path(run_dir).mkdir(parents=True, exist_ok=True)
+    atomic_write_text(Path(run_dir) / "stages.json", json.dumps(out, indent=1) + "\n")
 
 
 def record_replay(run_dir: str | os.PathLike, data: dict, n: int, command: str, commit: str) -> None:
-    """Write ``run_dir/stages.json``: the replayed chain with this stage's replay appended
-    (a stage replayed again after an interruption replaces its earlier entry)."""
-    path = Path(run_dir) / "stages.json"
-    try:
-        replays = json.loads(path.read_text()).get("replays", []) if path.exists() else []
-    except json.JSONDecodeError:
-        replays = []
+    """Write ``run_dir/stages.json``: the replayed chain with this stage's replay appended."""
+    rec = _record(run_dir) or {}
+    replays = rec.get("replays", [])
     steps, minutes = last_progress(run_dir)
     entry = {
         "stage": n,
@@ -106,6 +149,6 @@ def record_replay(run_dir: str | os.PathLike, data: dict, n: int, command: str, 
         "shipped_env_steps_at_end": stage(data, n).get("env_steps_at_end"),
     }
     replays = [r for r in replays if r.get("stage") != n] + [entry]
-    out = {k: v for k, v in data.items() if k != "replays"}
-    out["replays"] = sorted(replays, key=lambda r: r["stage"])
-    atomic_write_text(path, json.dumps(out, indent=1) + "\n")
+    out = {k: v for k, v in data.items() if k not in ("replays", "replaying")}
+    out.update(replays=sorted(replays, key=lambda r: r["stage"]), replaying=None)
+    atomic_write_text(Path(run_dir) / "stages.json", json.dumps(out, indent=1) + "\n")
