@@ -86,6 +86,11 @@ def test_a_replay_builds_on_nothing_but_the_stage_before_it_of_its_chain(tmp_pat
     other["stages"][0]["ppo"]["total_steps"] = 99
     with pytest.raises(ConfigError, match="another chain"):
         stages.check_replay(run, other, 1)
+    faster = json.loads(json.dumps(data))
+    faster["stages"][1]["ppo"]["learning_rate"] = 1e-3
+    with pytest.raises(ConfigError, match=r"stage 2 changes \['learning_rate'\] from stage 1"):
+        stages.check_resumable(faster, 2)
+    stages.check_resumable(data, 2)  # the chain changes only its budget
     (run / "stages.json").write_text("{not json")
     with pytest.raises(ConfigError, match="is not a replay record"):
         stages.check_replay(run, data, 1)
@@ -117,6 +122,7 @@ def test_every_shipped_chain_holds_configs_this_code_accepts(name):
     assert ends == sorted(ends) and data["skill"] == name
     for n in range(1, len(data["stages"]) + 1):
         cfg, ppo, envs = stages.configs(data, n, registry.default_config(name))
+        stages.check_resumable(data, n)
         assert cfg.neighbour.enabled and ppo.total_steps >= data["stages"][n - 1]["env_steps_at_end"] - 10_000
     # the last stage is what was shipped
     shipped = json.loads((REPO / f"checkpoints/skills_neighbour/{name}/config.json").read_text())

@@ -206,6 +206,7 @@ def _replay_stage(cmd: TrainSkillCmd, default_cfg) -> None:
         raise SystemExit(f"error: --replay {cmd.replay!r} holds the stages of {data['skill']!r}, not {cmd.name!r}")
     stage = stages.stage(data, cmd.stage, cmd.replay)
     skill_cfg, ppo, num_envs = stages.configs(data, cmd.stage, default_cfg)
+    stages.check_resumable(data, cmd.stage)
     run_dir = cmd.run_dir or f"runs/skills/{cmd.name}-replay"
     if not stages.check_replay(run_dir, data, cmd.stage, cmd.replay):
         print(f"stage {cmd.stage} of {cmd.name} is replayed in {run_dir} already: nothing to do")

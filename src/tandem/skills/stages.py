@@ -72,6 +72,27 @@ def configs(data: dict, n: int, default_skill_config: Any) -> tuple[Any, PPOConf
     return skill_cfg, from_dict(PPOConfig, s["ppo"]), int(s["num_envs"])
 
 
+RESUME_FIELDS = ("total_steps", "min_steps", "stop_success", "checkpoint_every", "update_threads")
+RESUME_FIELDS += ("posture_ramp_steps", "posture_ramp_from")
+"""PPO fields a resumed run takes from its command; the others (learning rate, rollout and
+batch sizes, nets, ...) it keeps from the checkpoint it resumes, as stable-baselines3 loads it."""
+
+
+def check_resumable(data: dict, n: int) -> None:
+    """Refuse a stage ``n`` > 1 that changes what a resumed run cannot: a PPO field outside
+    :data:`RESUME_FIELDS`, or the number of envs (the normalisation statistics are per run)."""
+    if n <= 1:
+        return
+    before, now = stage(data, n - 1), stage(data, n)
+    changed = sorted(k for k in set(before["ppo"]) | set(now["ppo"]) if before["ppo"].get(k) != now["ppo"].get(k))
+    fixed = [k for k in changed if k not in RESUME_FIELDS]
+    if fixed or before["num_envs"] != now["num_envs"]:
+        raise ConfigError(
+            f"stage {n} changes {fixed or ['num_envs']} from stage {n - 1}, which a resumed run keeps from "
+            f"its checkpoint: accepted changes to {list(RESUME_FIELDS)} only"
+        )
+
+
 def last_progress(run_dir: str | os.PathLike) -> tuple[int, float]:
     """(env steps, wall minutes) of the last row of ``run_dir/progress.csv``; (0, 0.0) without one."""
     path = Path(run_dir) / "progress.csv"
