@@ -207,7 +207,8 @@ class ReproduceArgs:
     task: Literal["table1", "slots"] = "table1"
     """table1: the paper's Table 1 (checkpoints/skills, scheduler, baselines). slots: the
     staging-slot task of issue 15, its skills replayed stage by stage from their stages.json
-    (tandem.results.reproduce_slots)."""
+    (tandem.results.reproduce_slots); it evaluates its own three tasks, so --layouts and
+    --robustness apply to table1 only."""
     reuse: bool = False
     """Skip training (skills, demos, schedulers, baselines): evaluate the shipped checkpoints only."""
     episodes: int = 100
