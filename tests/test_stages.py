@@ -216,3 +216,13 @@ def test_reproduce_slots_reads_its_recipe_from_the_shipped_checkpoints():
     rotate = [s for s in stages_["skills"].steps if s.argv[1] == "rotate"]
     assert rotate and "--replay" not in rotate[0].argv  # rotate has no chain: its shipped command
     assert stages_["summary"].steps[0].argv == ("slot-summary", "results/issue15")
+
+
+def test_a_command_runs_in_the_tree_it_is_given(tmp_path):
+    """run_subprocess starts a real ``tandem`` in ``cwd``: relative paths land in the tree."""
+    tree = tmp_path / "tree"
+    (tree / "issue15").mkdir(parents=True)
+    log = tmp_path / "log.txt"
+    assert rp.run_subprocess(("slot-summary", "issue15"), log, cwd=tree) == 0
+    assert (tree / "issue15" / "summary.md").is_file()
+    assert f"(cd {tree} && tandem slot-summary issue15)" in log.read_text()
