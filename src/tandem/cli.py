@@ -158,12 +158,8 @@ class TrainSkillCmd:
 
 
 def _train_skill(cmd: TrainSkillCmd) -> None:
-
-    from tandem.config import to_dict
     from tandem.skills import registry
     from tandem.skills.neighbour import neighbour_variant
-    from tandem.skills.train import train
-    from tandem.util import git_commit
 
     skill_cfg = registry.default_config(cmd.name)
     if cmd.replay is not None:
@@ -178,28 +174,37 @@ def _train_skill(cmd: TrainSkillCmd) -> None:
             raise SystemExit(f"error: --start-bank: skill {cmd.name!r} takes no start bank (bi_pick_place does)")
         skill_cfg = dataclasses.replace(skill_cfg, start_bank=cmd.start_bank)
     run_dir = cmd.run_dir or f"runs/skills/{cmd.name}{'-neighbour' if cmd.neighbour else ''}"
-    meta = {
-        "command": command_line(),
-        "seed": cmd.ppo.seed,
-        "git_commit": git_commit(),
-        "skill": cmd.name,
-        "num_envs": cmd.num_envs,
-        "skill_config": to_dict(skill_cfg),
-        "ppo": to_dict(cmd.ppo),
-        "note": cmd.note,
-    }
-    task = registry.make_task(cmd.name, skill_cfg, seed=cmd.ppo.seed, num_envs=cmd.num_envs)
-    train(task, cmd.ppo, run_dir, resume=cmd.resume, config_dict=meta)
+    _run_training(cmd.name, skill_cfg, cmd.ppo, cmd.num_envs, run_dir, cmd.resume, cmd.note)
     print(f"trained {cmd.name}: {run_dir}")
+
+
+def _run_training(name: str, skill_cfg, ppo: PPOConfig, num_envs: int, run_dir: str, resume: bool, note: str):
+    """Train skill ``name`` into ``run_dir``, its config.json naming this command and commit;
+    returns (command, commit)."""
+    from tandem.config import to_dict
+    from tandem.skills import registry
+    from tandem.skills.train import train
+    from tandem.util import git_commit
+
+    command, commit = command_line(), git_commit()
+    meta = {
+        "command": command,
+        "seed": ppo.seed,
+        "git_commit": commit,
+        "skill": name,
+        "num_envs": num_envs,
+        "skill_config": to_dict(skill_cfg),
+        "ppo": to_dict(ppo),
+        "note": note,
+    }
+    task = registry.make_task(name, skill_cfg, seed=ppo.seed, num_envs=num_envs)
+    train(task, ppo, run_dir, resume=resume, config_dict=meta)
+    return command, commit
 
 
 def _replay_stage(cmd: TrainSkillCmd, default_cfg) -> None:
     """``train-skill NAME --replay stages.json --stage N``: stage N of a shipped chain, again."""
-
-    from tandem.config import to_dict
-    from tandem.skills import registry, stages
-    from tandem.skills.train import train
-    from tandem.util import git_commit
+    from tandem.skills import stages
 
     data = stages.load(cmd.replay)
     if data["skill"] != cmd.name:
@@ -211,23 +216,11 @@ def _replay_stage(cmd: TrainSkillCmd, default_cfg) -> None:
     if not stages.check_replay(run_dir, data, cmd.stage, cmd.replay):
         print(f"stage {cmd.stage} of {cmd.name} is replayed in {run_dir} already: nothing to do")
         return
-    command = command_line()
-    commit = git_commit()
-    meta = {
-        "command": command,
-        "seed": ppo.seed,
-        "git_commit": commit,
-        "skill": cmd.name,
-        "num_envs": num_envs,
-        "skill_config": to_dict(skill_cfg),
-        "ppo": to_dict(ppo),
-        "note": cmd.note or f"replay of stage {cmd.stage} of {cmd.replay}: {stage.get('note', '')}",
-    }
-    task = registry.make_task(cmd.name, skill_cfg, seed=ppo.seed, num_envs=num_envs)
+    note = cmd.note or f"replay of stage {cmd.stage} of {cmd.replay}: {stage.get('note', '')}"
     # Stage 1 starts from scratch in a fresh directory; a later stage resumes the one before;
     # a stage cut short and run again resumes its own last checkpoint (check_replay).
     stages.mark_replaying(run_dir, data, cmd.stage)
-    train(task, ppo, run_dir, resume=True, config_dict=meta)
+    command, commit = _run_training(cmd.name, skill_cfg, ppo, num_envs, run_dir, True, note)
     stages.record_replay(run_dir, data, cmd.stage, command, commit)
     print(f"replayed stage {cmd.stage} of {cmd.name}: {run_dir}")
 

@@ -509,12 +509,17 @@ def save_config(cfg: Any, path: str | os.PathLike) -> None:
     atomic_write_text(path, json.dumps(to_dict(cfg), indent=2, sort_keys=True) + "\n")
 
 
+def read_json(path: str | os.PathLike, what: str = "file") -> Any:
+    """The JSON in ``path``; a missing or unreadable file is a :class:`ConfigError` naming
+    ``what`` it is and the path."""
+    try:
+        return json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{what} {str(path)!r} does not exist") from None
+    except json.JSONDecodeError as e:
+        raise ConfigError(f"{what} {str(path)!r} is not valid JSON: {e}") from None
+
+
 def load_config(cls: type[T], path: str | os.PathLike) -> T:
     """Load and validate a config saved by :func:`save_config`."""
-    try:
-        data = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"config file {str(path)!r} does not exist") from None
-    except json.JSONDecodeError as e:
-        raise ConfigError(f"config file {str(path)!r} is not valid JSON: {e}") from None
-    return from_dict(cls, data)
+    return from_dict(cls, read_json(path, "config file"))

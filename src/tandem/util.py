@@ -27,9 +27,13 @@ def random_stream(seed: int, tag: int, index: int) -> np.random.Generator:
     return np.random.default_rng([int(seed), tag, int(index)])
 
 
+REPO = Path(__file__).resolve().parents[2]
+"""The checkout tandem runs from (src/tandem/..): the shipped checkpoints' home."""
+
+
 def git_commit() -> str:
     """The checkout's commit (with '+dirty' if it has uncommitted changes), or 'unknown'."""
-    root = Path(__file__).resolve().parents[2]
+    root = REPO
     try:
         sha = subprocess.run(
             ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5

@@ -64,6 +64,7 @@ from tandem.task.layouts import task_layout
 from tandem.task.library import SkillLibrary
 from tandem.task.metrics import completion_progress
 from tandem.task.observation import task_obs_dim
+from tandem.util import REPO
 
 ACTIONS = ("discrete", "decision")
 """Action encodings (module docstring)."""
@@ -75,7 +76,7 @@ def default_skills_dir() -> Path:
     here = Path("checkpoints/skills")
     if here.is_dir():
         return here
-    return Path(__file__).resolve().parents[3] / "checkpoints" / "skills"
+    return REPO / "checkpoints" / "skills"
 
 
 @functools.cache

@@ -66,6 +66,7 @@ from tandem.results.robustness import PERTURBATIONS
 from tandem.skills import registry as skill_registry
 from tandem.task.layouts import LAYOUTS, default_layouts
 from tandem.task.spec import time_limit
+from tandem.util import REPO
 
 # ---------------------------------------------------------------------------------------------
 # What the pipeline runs. The flags are those of the shipped checkpoints' own config.json
@@ -193,8 +194,6 @@ VIDEO_METHODS = tuple(m for m in METHODS if method_registry.get(m).video)
 
 
 TASKS = ("table1", "slots")
-REPO = Path(__file__).resolve().parents[3]
-"""The repository (the shipped checkpoints' home)."""
 SCRATCH_ROOT = "runs/reproduce"
 """A from-scratch run's tree: ``runs/reproduce/<task>``."""
 
@@ -257,7 +256,7 @@ class ReproduceArgs:
             raise ConfigError(
                 f"--skills {list(self.skills)!r} with --reuse: accepted without --reuse (it trains nothing)"
             )
-        if not self.reuse and not self.dry_run and self.tree.resolve() == Path.cwd().resolve() == REPO:
+        if not self.reuse and not self.dry_run and self.tree.resolve() == REPO:
             raise ConfigError(
                 f"--root {self.root!r} from scratch in the repository: accepted another directory "
                 "(a from-scratch run would write over the shipped checkpoints)"

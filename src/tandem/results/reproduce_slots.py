@@ -26,15 +26,15 @@ anything runs, the hash (of its content) in the name: a changed recipe is a new 
 from __future__ import annotations
 
 import hashlib
-import json
 import shutil
 from pathlib import Path
 
-from tandem.config import ConfigError
+from tandem.config import read_json
 from tandem.skills import registry as skill_registry
 from tandem.task.layouts import LAYOUTS
+from tandem.task.spec import time_limit
+from tandem.util import REPO
 
-REPO = Path(__file__).resolve().parents[3]
 SHIPPED = REPO / "checkpoints"
 """Where the shipped slot checkpoints (the recipe) are read from: the repository's."""
 LIBRARY = "checkpoints/skills_neighbour"
@@ -55,12 +55,7 @@ HRL_MINUTES = 38.0
 
 
 def _read(path: Path) -> dict:
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"the slot recipe needs {str(path)!r}, which does not exist") from None
-    except json.JSONDecodeError as e:
-        raise ConfigError(f"{str(path)!r} is not valid JSON: {e}") from None
+    return read_json(path, "the slot recipe's file")
 
 
 def _flags_of(command: str) -> list[str]:
@@ -207,8 +202,6 @@ GANTT_LAYOUTS = 4
 
 def gantt_steps(step_cls, methods: list[str], out: str) -> list:
     """Schedule charts of ours and sequential on the first ``sides`` layouts of their evaluations."""
-    from tandem.task.spec import time_limit
-
     steps = []
     for m in (m for m in ("ours", "sequential") if m in shipped_schedulers(methods)):
         records = f"{out}/{RESULTS}/{m}_2obj_sides_records.jsonl"

@@ -29,7 +29,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from tandem.config import ConfigError, PPOConfig, atomic_write_text, from_dict
+from tandem.config import ConfigError, PPOConfig, atomic_write_text, from_dict, read_json
 
 STAGE_KEYS = ("stage", "skill_config", "ppo", "num_envs")
 """What a stage must hold to be replayed."""
@@ -37,12 +37,7 @@ STAGE_KEYS = ("stage", "skill_config", "ppo", "num_envs")
 
 def load(path: str | os.PathLike) -> dict:
     """Read and check a ``stages.json``; errors name the file and what is wrong."""
-    try:
-        data = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"stages file {str(path)!r} does not exist") from None
-    except json.JSONDecodeError as e:
-        raise ConfigError(f"stages file {str(path)!r} is not valid JSON: {e}") from None
+    data = read_json(path, "stages file")
     stages = data.get("stages") if isinstance(data, dict) else None
     if not isinstance(stages, list) or not stages or not isinstance(data.get("skill"), str):
         raise ConfigError(f"stages file {str(path)!r}: accepted an object with 'skill' and a non-empty 'stages' list")
@@ -147,13 +142,17 @@ def check_replay(run_dir: str | os.PathLike, data: dict, n: int, path: str = "st
     return True
 
 
-def mark_replaying(run_dir: str | os.PathLike, data: dict, n: int) -> None:
-    """Record in ``run_dir/stages.json`` that stage ``n`` of chain ``data`` is under way."""
-    rec = _record(run_dir) or {}
+def _write(run_dir: str | os.PathLike, data: dict, replays: list[dict], replaying: int | None) -> None:
+    """``run_dir/stages.json``: chain ``data`` with the replay record."""
     out = {k: v for k, v in data.items() if k not in ("replays", "replaying")}
-    out.update(replays=rec.get("replays", []), replaying=n)
+    out.update(replays=sorted(replays, key=lambda r: r["stage"]), replaying=replaying)
     Path(run_dir).mkdir(parents=True, exist_ok=True)
     atomic_write_text(Path(run_dir) / "stages.json", json.dumps(out, indent=1) + "\n")
+
+
+def mark_replaying(run_dir: str | os.PathLike, data: dict, n: int) -> None:
+    """Record in ``run_dir/stages.json`` that stage ``n`` of chain ``data`` is under way."""
+    _write(run_dir, data, (_record(run_dir) or {}).get("replays", []), n)
 
 
 def record_replay(run_dir: str | os.PathLike, data: dict, n: int, command: str, commit: str) -> None:
@@ -169,7 +168,4 @@ def record_replay(run_dir: str | os.PathLike, data: dict, n: int, command: str, 
         "wall_minutes_at_end": round(minutes, 1),
         "shipped_env_steps_at_end": stage(data, n).get("env_steps_at_end"),
     }
-    replays = [r for r in replays if r.get("stage") != n] + [entry]
-    out = {k: v for k, v in data.items() if k not in ("replays", "replaying")}
-    out.update(replays=sorted(replays, key=lambda r: r["stage"]), replaying=None)
-    atomic_write_text(Path(run_dir) / "stages.json", json.dumps(out, indent=1) + "\n")
+    _write(run_dir, data, [r for r in replays if r.get("stage") != n] + [entry], None)
