@@ -83,14 +83,18 @@ def test_expert_methods_run_their_modes_and_do_nothing_waits():
 
 
 class _Tables:
-    """A stand-in scheduler model whose decision tables are fixed logits, independent arms:
-    row 0 prefers one bimanual turn on both arms, row 1 a left push beside a right rotate."""
+    """A stand-in scheduler model whose decision tables are fixed logits, independent arms: a
+    row whose history is marked (feature 0 set, :func:`_request`) prefers one bimanual turn on
+    both arms, every other row a left push beside a right rotate."""
+
+    def __init__(self, mean, std):
+        self.mark = (0.5 - mean[0]) / std[0]  # halfway to a marked row's normalised feature 0
 
     def decision_tables(self, x):
         n, s = x.shape[0], len(SKILLS)
         skill = np.full((n, 2, s), -5.0)
-        skill[0, :, BI_ROTATE] = 3.0
         skill[:, 0, PUSH], skill[:, 1, ROTATE] = 2.0, 2.0
+        skill[x[:, -1, 0].numpy() > self.mark, :, BI_ROTATE] = 3.0
         skill[:, :, WAIT] = 0.0
         out = {
             "skill": skill,
@@ -106,6 +110,7 @@ def _request(free, running=None):
     n = free.shape[0]
     history = np.zeros((n, 10, TASK_OBS_DIM), dtype=np.float32)
     history[:, :, 2 * ARM_DIM] = 1.0  # object 0 present
+    history[0, :, 0] = 1.0  # row 0 marked (_Tables)
     running = np.where(free, -1, PUSH) if running is None else running
     return DecisionRequest(np.arange(n), free, history, {}, np.zeros(n), running, np.zeros((n, 2), dtype=np.int64))
 
@@ -114,7 +119,7 @@ def _learned(method):
     if not (ROOT / "checkpoints" / "scheduler" / method / "model.safetensors").exists():
         pytest.skip(f"no shipped scheduler {method!r}")
     sched = make_scheduler(method, SceneConfig(n_boxes=1))
-    sched.model = _Tables()
+    sched.model = _Tables(sched.mean, sched.std)
     return sched
 
 
@@ -162,23 +167,29 @@ def test_eval_gives_each_seed_its_layouts_seed_and_batches(monkeypatch, tmp_path
     calls = []
 
     class FlatRunner:
-        def __init__(self, scene, n, seed):
-            self.scene, self.n, self.seed = scene, n, seed
+        def __init__(self, scene, n, seed, first_episode):
+            self.scene, self.n, self.seed, self.first = scene, n, seed, first_episode
 
         def run(self, layouts, on_step=None):
-            calls.append(("flat", self.scene.n_boxes, self.n, self.seed, [lay.pos.tolist() for lay in layouts]))
+            calls.append(
+                ("flat", self.scene.n_boxes, self.n, self.seed, self.first, [lay.pos.tolist() for lay in layouts])
+            )
             return [_result(0.1 * len(calls), 5.0 + i, success=i == 0) for i in range(self.n)]
 
     monkeypatch.setattr(run, "is_flat", lambda name: name == "rl-scratch")
-    monkeypatch.setattr(run, "make_flat", lambda name, scene, n, seed, checkpoint, **kw: FlatRunner(scene, n, seed))
+    monkeypatch.setattr(
+        run,
+        "make_flat",
+        lambda name, scene, n, seed, checkpoint, perturb, first_episode: FlatRunner(scene, n, seed, first_episode),
+    )
     out, rec = tmp_path / "m.json", tmp_path / "r.jsonl"
     args = EvalArgs(method="rl-scratch", objects=2, episodes=5, seeds=2, num_envs=3, json=str(out), records=str(rec))
     r = evaluate(args, progress=False)
     scene = SceneConfig(n_boxes=2)
-    for (kind, k, n, seed, pos), (s, start, count) in zip(
+    for (kind, k, n, seed, first, pos), (s, start, count) in zip(
         calls, [(0, 0, 3), (0, 3, 2), (1, 0, 3), (1, 3, 2)], strict=True
     ):
-        assert (kind, k, n, seed) == ("flat", 2, count, 1000 + s)
+        assert (kind, k, n, seed, first) == ("flat", 2, count, 1000 + s, start)
         assert pos == [lay.pos.tolist() for lay in task_layouts(scene, "eval", s, start, count)]
     # seed 0: cp 0.1 x3 and 0.2 x2, ed 5, 6, 7, 5, 6, one success in each batch
     assert r["per_seed"][0] == {
@@ -203,14 +214,15 @@ def test_eval_gives_each_seed_its_layouts_seed_and_batches(monkeypatch, tmp_path
     seen = []
     real = run.make_scheduler
 
-    def spy(name, scene, seed=0, checkpoint=None, library=None):
-        seen.append((name, scene.n_boxes, seed, checkpoint))
+    def spy(name, scene, seed=0, checkpoint=None, library=None, first_episode=0):
+        seen.append((name, scene.n_boxes, seed, checkpoint, first_episode))
         assert library is LIB  # the library it will run, for the methods that plan for it
-        return real(name, scene, seed=seed, checkpoint=checkpoint, library=library)
+        return real(name, scene, seed=seed, checkpoint=checkpoint, library=library, first_episode=first_episode)
 
     monkeypatch.setattr(run, "make_scheduler", spy)
-    evaluate(EvalArgs(method="do-nothing", objects=1, episodes=2, seeds=2, num_envs=2), library=LIB, progress=False)
-    assert seen == [("do-nothing", 1, 1000, None), ("do-nothing", 1, 1001, None)]
+    evaluate(EvalArgs(method="do-nothing", objects=1, episodes=3, seeds=2, num_envs=2), library=LIB, progress=False)
+    # each batch's scheduler is told where in the seed's stream of episodes its batch starts
+    assert seen == [("do-nothing", 1, 1000 + s, None, first) for s in (0, 1) for first in (0, 2)]
 
 
 def test_eval_writes_a_video_and_a_schedule_chart_of_each_seeds_first_episode(monkeypatch, tmp_path):
@@ -251,3 +263,43 @@ def test_a_scheduler_method_loads_the_checkpoint_it_is_given(tmp_path):
     for name in ("ours", "sequential", "single-arm"):
         with pytest.raises(Exception, match="no_scheduler_here"):
             make_scheduler(name, EnvConfig().scene, checkpoint=str(missing))
+
+
+# ------------------------------------------------------------------ results independent of --num-envs
+def test_an_episode_comes_out_the_same_whatever_batch_it_runs_in(tmp_path):
+    """The shipped skills under the expert, with box-pose noise and a shove (every per-episode
+    stream: the expert's, the env's, the noise's): 3 layouts in one batch of 3 and in batches of
+    2 + 1 give the same records, bit for bit."""
+    import json
+
+    skills = ROOT / "checkpoints" / "skills"
+    if not (skills / "push" / "policy.safetensors").exists():
+        pytest.skip("no shipped skills")
+    from tandem.envs.perturb import PerturbConfig
+
+    perturb = PerturbConfig(pose_noise_pos=0.01, pose_noise_yaw=0.05, shove_speed=0.3)
+    lines = {}
+    for n in (3, 2):
+        rec = tmp_path / f"r{n}.jsonl"
+        args = EvalArgs(
+            method="expert", objects=1, episodes=3, seeds=1, num_envs=n, perturb=perturb, records=str(rec)
+        )
+        evaluate(args, progress=False)
+        lines[n] = [json.loads(x) for x in rec.read_text().splitlines()]
+    assert len(lines[3]) == 3 and lines[3] == lines[2]
+
+
+def test_a_skill_policy_acts_on_each_row_as_if_it_were_alone():
+    """A batched matmul's last bits change with the batch size (and so would the episodes):
+    each row's action is the one it gets alone, exactly."""
+    from tandem.skills.policy import SkillPolicy
+
+    path = ROOT / "checkpoints" / "skills" / "bi_pick_place"
+    if not (path / "policy.safetensors").exists():
+        pytest.skip("no shipped skills")
+    policy = SkillPolicy.load(path)
+    x = np.random.default_rng(0).normal(size=(64, policy.obs_dim))
+    out = policy.outputs(x)
+    assert np.array_equal(out[5:12], policy.outputs(x[5:12]))
+    assert all(np.array_equal(out[i], policy.outputs(x[i : i + 1])[0]) for i in (0, 17, 63))
+

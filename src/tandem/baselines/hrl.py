@@ -361,16 +361,6 @@ class HRLScheduler:
         pass
 
     def decide(self, req: DecisionRequest) -> Decision:
-        logits = policy_logits(self.policy, observation(req.history, req.free, self.cfg.frames))
+        logits = self.policy.outputs(observation(req.history, req.free, self.cfg.frames))
         action = np.stack([seg.argmax(1) for seg in np.split(logits, np.cumsum(self.nvec)[:-1], axis=1)], 1)
         return decode(action, req.history[:, -1], self.cfg, self.scene, req.free)
-
-
-@torch.no_grad()
-def policy_logits(policy: SkillPolicy, obs: np.ndarray) -> np.ndarray:
-    """The actor's raw outputs [n, out] (for a MultiDiscrete policy: the concatenated logits)."""
-    x = np.clip((np.asarray(obs, np.float32) - policy.mean) / policy.std, -policy.clip, policy.clip)
-    h = torch.from_numpy(x)
-    for w, b in policy.layers:
-        h = torch.tanh(torch.nn.functional.linear(h, w, b))
-    return torch.nn.functional.linear(h, *policy.head).numpy()

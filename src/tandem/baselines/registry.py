@@ -133,8 +133,8 @@ register(
         make_runner=lambda cfg, library, seed: rl_scratch.make_task(cfg, seed=seed),
         train=train,
         ppo=_rl_scratch_ppo,
-        load=lambda path, scene, num_envs, seed, perturb=None: rl_scratch.RLScratchRunner.load(
-            path, scene, num_envs, seed, perturb
+        load=lambda path, scene, num_envs, seed, perturb=None, first_episode=0: rl_scratch.RLScratchRunner.load(
+            path, scene, num_envs, seed, perturb, first_episode
         ),
         flat=True,
         default_steps=_library_budget,

@@ -324,6 +324,7 @@ class RLScratchRunner:
         num_envs: int,
         seed: int = 0,
         perturb: PerturbConfig | None = None,
+        first_episode: int = 0,
     ):
         self.policy = policy
         self.spec = RLScratchSpec(cfg)
@@ -331,13 +332,19 @@ class RLScratchRunner:
         self.cfg = dataclasses.replace(cfg.task_env, num_envs=num_envs, episode_seconds=self.time_limit)
         self.scene = self.cfg.scene
         perturb = perturb or PerturbConfig()
-        self.env = BimanualEnv(self.cfg, seed=seed, perturb=perturb)
-        self.perceive = ObservationNoise(perturb, seed)
+        self.env = BimanualEnv(self.cfg, seed=seed, perturb=perturb, first_episode=first_episode)
+        self.perceive = ObservationNoise(perturb, seed, first_episode)
         self.num_envs = num_envs
 
     @classmethod
     def load(
-        cls, path: str | Path, scene: SceneConfig, num_envs: int, seed: int = 0, perturb: PerturbConfig | None = None
+        cls,
+        path: str | Path,
+        scene: SceneConfig,
+        num_envs: int,
+        seed: int = 0,
+        perturb: PerturbConfig | None = None,
+        first_episode: int = 0,
     ) -> RLScratchRunner:
         """From a checkpoint directory written by ``tandem train-baseline rl-scratch`` (no pickle),
         for the task of ``scene`` (its ``n_boxes`` must be the checkpoint's)."""
@@ -348,7 +355,7 @@ class RLScratchRunner:
             )
         probe = make_task(cfg, num_envs=1)
         policy = SkillPolicy.load(path, skill=NAME, obs_dim=probe.obs_dim, action_dim=probe.action_dim)
-        return cls(policy, cfg, num_envs, seed, perturb)
+        return cls(policy, cfg, num_envs, seed, perturb, first_episode)
 
     def run(self, layouts: list[Layout], on_step=None) -> list[EpisodeResult]:
         """One episode per env; ``on_step(runner)`` after every policy step (e.g. to render)."""

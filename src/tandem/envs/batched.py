@@ -130,6 +130,7 @@ class BimanualEnv:
         seed: int = 0,
         backend: PhysicsBackend | None = None,
         perturb: PerturbConfig | None = None,
+        first_episode: int = 0,
     ):
         self.cfg = cfg
         self.start_q_noise = cfg.start_q_noise
@@ -166,14 +167,21 @@ class BimanualEnv:
         self._body_inertia = b.expand("body_inertia")
         if self.perturb.friction_scale != 1.0:  # the boxes' own are set (scaled) at each reset
             self._geom_friction[..., 0] *= self.perturb.friction_scale
-        self.seed(seed)
+        self.seed(seed, first_episode)
 
     # ------------------------------------------------------------------ seeding and resets
-    def seed(self, seed: int) -> None:
-        """Give every environment its own random stream: env i draws from (seed, i)."""
+    def seed(self, seed: int, first_episode: int = 0) -> None:
+        """Give every environment its own random stream: env i draws from (seed, first_episode + i).
+
+        An evaluation that runs episodes ``start .. start + n - 1`` of a stream in a batch of n
+        envs passes ``first_episode=start``, so each episode's draws depend on its index in the
+        stream, not on how the stream is cut into batches."""
         self._seed = int(seed)
-        self.rngs = [np.random.default_rng([self._seed, i]) for i in range(self.num_envs)]
-        self._shove_rngs = [np.random.default_rng([self._seed, i, SHOVE_STREAM]) for i in range(self.num_envs)]
+        first = int(first_episode)
+        self.rngs = [np.random.default_rng([self._seed, first + i]) for i in range(self.num_envs)]
+        self._shove_rngs = [
+            np.random.default_rng([self._seed, first + i, SHOVE_STREAM]) for i in range(self.num_envs)
+        ]
 
     def reset(self, ids: np.ndarray | None = None, layouts: list[Layout] | None = None) -> None:
         """Start new episodes in ``ids`` (None: all) with sampled or given layouts."""

@@ -146,9 +146,18 @@ class ObservationNoise:
     box's x and y sizes as a true turn would.
     """
 
-    def __init__(self, cfg: PerturbConfig, seed: int):
+    def __init__(self, cfg: PerturbConfig, seed: int, first_episode: int = 0):
         self.cfg = cfg
-        self.rng = np.random.default_rng([int(seed), NOISE_STREAM])
+        self.seed = int(seed)
+        self.first_episode = int(first_episode)
+        self.rngs: list[np.random.Generator] = []
+        """Row i of the observations draws from (seed, NOISE_STREAM, first_episode + i): an
+        episode's noise does not depend on the batch it runs in (as the env's own streams)."""
+
+    def _rng(self, n: int) -> list[np.random.Generator]:
+        while len(self.rngs) < n:
+            self.rngs.append(np.random.default_rng([self.seed, NOISE_STREAM, self.first_episode + len(self.rngs)]))
+        return self.rngs[:n]
 
     def __call__(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """A noisy copy of ``obs`` (``obs`` itself, no numbers drawn, when there is no noise)."""
@@ -158,8 +167,9 @@ class ObservationNoise:
             return obs
         pos, quat = obs["box_pos"], obs["box_quat"]
         n, k = pos.shape[:2]
-        d_pos = self.rng.normal(0.0, cfg.pose_noise_pos, (n, k, 3))
-        d_yaw = self.rng.normal(0.0, cfg.pose_noise_yaw, (n, k))
+        rngs = self._rng(n)
+        d_pos = np.stack([r.normal(0.0, cfg.pose_noise_pos, (k, 3)) for r in rngs])
+        d_yaw = np.stack([r.normal(0.0, cfg.pose_noise_yaw, k) for r in rngs])
         # The boxes' unswapped sizes: undo the swap observe() made for the true orientation.
         raw = quat_yaw(quat)
         odd = (np.rint((raw - wrap_box_yaw(raw)) / (np.pi / 2)).astype(np.int64) % 2 == 1)[..., None]

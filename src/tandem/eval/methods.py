@@ -53,8 +53,10 @@ class Method:
 
     name: str
     make: Callable[..., Any]
-    """Scheduler methods: (scene, seed, checkpoint) -> Scheduler. Flat methods:
-    (scene, num_envs, seed, checkpoint) -> a runner with ``run(layouts, on_step)``."""
+    """Scheduler methods: (scene, seed, checkpoint, first_episode=) -> Scheduler. Flat methods:
+    (scene, num_envs, seed, checkpoint, perturb=, first_episode=) -> a runner with
+    ``run(layouts, on_step)``. ``first_episode`` keys a random method's per-episode streams
+    by the episode's index in its seed's stream (:func:`tandem.eval.run.evaluate`)."""
     colour: str
     """Its colour in every chart."""
     paper_row: str | None = None
@@ -103,14 +105,15 @@ def order() -> tuple[str, ...]:
 
 
 def _expert(mode: Mode):
-    def factory(scene, seed, checkpoint=None, library=None):
-        return Expert(scene, expert_config(mode, library), seed=seed)
+    def factory(scene, seed, checkpoint=None, library=None, first_episode=0):
+        return Expert(scene, expert_config(mode, library), seed=seed, first_episode=first_episode)
 
     return factory
 
 
 def _learned(name: str, allowed: list[str] | None = None, one_at_a_time: bool = False):
-    def factory(scene, seed, checkpoint=None, library=None):
+    def factory(scene, seed, checkpoint=None, library=None, first_episode=0):
+        # Deterministic (argmax decoding): neither seed nor first_episode changes a decision.
         ids = None if allowed is None else [skills.skill_id(s) for s in allowed]
         places = scene if slot_skills(library) else None
         return LearnedScheduler.load(
@@ -127,12 +130,13 @@ def _learned(name: str, allowed: list[str] | None = None, one_at_a_time: bool = 
 def _baseline(name: str):
     entry = baselines.get(name)
 
-    def factory(scene: SceneConfig, *args, checkpoint: str | None = None, perturb=None):
-        # scheduler: (scene, seed); flat: (scene, num_envs, seed), with perturb for its own env
+    def factory(scene: SceneConfig, *args, checkpoint: str | None = None, perturb=None, first_episode=0):
+        # scheduler: (scene, seed); flat: (scene, num_envs, seed), with perturb and the first
+        # episode's index for its own env (hrl's scheduler is deterministic: it takes neither)
         num_envs, seed = (args[0], args[1]) if entry.flat else (None, args[0])
         path = checkpoint or str(entry.checkpoint(scene.n_boxes))
         if entry.flat:
-            return entry.load(path, scene, num_envs, seed, perturb)
+            return entry.load(path, scene, num_envs, seed, perturb, first_episode)
         return entry.load(path, scene, num_envs, seed)
 
     return factory
@@ -169,7 +173,7 @@ register(
 )
 register(Method("hrl", _baseline("hrl"), "#b279a2", paper_row="Hierarchical RL", checkpointed=True))
 register(Method("rl-scratch", _baseline("rl-scratch"), "#e45756", paper_row="RL-Scratch", flat=True, checkpointed=True))
-register(Method("do-nothing", lambda scene, seed, checkpoint=None: DoNothing(), "#d9d9d9"))
+register(Method("do-nothing", lambda scene, seed, checkpoint=None, first_episode=0: DoNothing(), "#d9d9d9"))
 register(Method("expert-single-arm", _expert(Mode.SINGLE_ARM), "#c7c7c7", in_table=False, reads_library=True))
 
 
@@ -178,9 +182,12 @@ def is_flat(name: str) -> bool:
     return get(name).flat
 
 
-def make_scheduler(name: str, scene: SceneConfig, seed: int = 0, checkpoint: str | None = None, library=None):
+def make_scheduler(
+    name: str, scene: SceneConfig, seed: int = 0, checkpoint: str | None = None, library=None, first_episode: int = 0
+):
     """The scheduler of method ``name``; ``library``: the skill library it will run (read by the
-    methods that plan for it, ``Method.reads_library``)."""
+    methods that plan for it, ``Method.reads_library``); ``first_episode``: the index in the
+    seed's stream of the first episode it is reset for (keys a random scheduler's streams)."""
     method = get(name)
     if method.flat:
         raise ConfigError(f"method {name!r} is not a scheduler: it runs on its own (make_flat)")
@@ -188,15 +195,24 @@ def make_scheduler(name: str, scene: SceneConfig, seed: int = 0, checkpoint: str
         accepted = sorted(m.name for m in _METHODS.values() if m.checkpointed)
         raise ConfigError(f"method {name!r} takes no checkpoint: only {accepted} do")
     if method.reads_library:
-        return method.make(scene, seed, checkpoint=checkpoint, library=library)
-    return method.make(scene, seed, checkpoint=checkpoint)
+        return method.make(scene, seed, checkpoint=checkpoint, library=library, first_episode=first_episode)
+    return method.make(scene, seed, checkpoint=checkpoint, first_episode=first_episode)
 
 
-def make_flat(name: str, scene: SceneConfig, num_envs: int, seed: int = 0, checkpoint: str | None = None, perturb=None):
+def make_flat(
+    name: str,
+    scene: SceneConfig,
+    num_envs: int,
+    seed: int = 0,
+    checkpoint: str | None = None,
+    perturb=None,
+    first_episode: int = 0,
+):
     """The runner of a non-hierarchical method for ``num_envs`` episodes at a time (``perturb``:
-    a :class:`tandem.envs.perturb.PerturbConfig`, None for none)."""
+    a :class:`tandem.envs.perturb.PerturbConfig`, None for none), env i running episode
+    ``first_episode + i`` of the seed's stream."""
     method = get(name)
     if not method.flat:
         flat = sorted(m.name for m in _METHODS.values() if m.flat)
         raise ConfigError(f"method {name!r} is not a flat method: accepted {flat}")
-    return method.make(scene, num_envs, seed, checkpoint=checkpoint, perturb=perturb)
+    return method.make(scene, num_envs, seed, checkpoint=checkpoint, perturb=perturb, first_episode=first_episode)

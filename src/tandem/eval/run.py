@@ -98,16 +98,29 @@ def evaluate(
                 # Not hierarchical: the method's own rollout on the same layouts (no schedule).
                 scene = dataclasses.replace(EnvConfig().scene, n_boxes=args.objects)
                 ex = make_flat(
-                    args.method, scene, n, seed=1000 + seed, checkpoint=args.checkpoint, perturb=args.perturb
+                    args.method,
+                    scene,
+                    n,
+                    seed=1000 + seed,
+                    checkpoint=args.checkpoint,
+                    perturb=args.perturb,
+                    first_episode=start,
                 )
                 lays = task_layouts(ex.scene, args.split, seed, start, n, layouts)
                 hook, frames = _video_hook(args, ex) if start == 0 else (None, None)
                 results += ex.run(lays, on_step=hook)
             else:
-                ex = Executor(library, n_objects=args.objects, num_envs=n, seed=1000 + seed, perturb=args.perturb)
+                ex = Executor(
+                    library, args.objects, num_envs=n, seed=1000 + seed, perturb=args.perturb, first_episode=start
+                )
                 lays = task_layouts(ex.scene, args.split, seed, start, n, layouts)
                 scheduler = make_scheduler(
-                    args.method, ex.scene, seed=1000 + seed, checkpoint=args.checkpoint, library=library
+                    args.method,
+                    ex.scene,
+                    seed=1000 + seed,
+                    checkpoint=args.checkpoint,
+                    library=library,
+                    first_episode=start,
                 )
                 hook, frames = _video_hook(args, ex) if start == 0 else (None, None)
                 results += ex.run(scheduler, lays, on_step=hook)

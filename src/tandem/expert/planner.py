@@ -155,13 +155,16 @@ def expert_config(mode: Mode, library=None) -> ExpertConfig:
 class Expert:
     """A :class:`~tandem.task.executor.Scheduler` with privileged access to the state."""
 
-    def __init__(self, scene: SceneConfig, cfg: ExpertConfig = ExpertConfig(), seed: int = 0):
+    def __init__(self, scene: SceneConfig, cfg: ExpertConfig = ExpertConfig(), seed: int = 0, first_episode: int = 0):
+        """``first_episode``: how many episodes of this seed's stream came before the first
+        :meth:`reset` (an evaluation run in batches passes each batch's first layout index);
+        the n-th episode reset draws its style and parameters from (seed, EXPERT_STREAM, n)."""
         self.scene = scene
         self.cfg = cfg
         self.seed = seed
         self.styles: dict[int, Style] = {}
         self.rngs: dict[int, np.random.Generator] = {}
-        self.episode = 0
+        self.episode = int(first_episode)
         self.rest: dict[int, np.ndarray] = {}
         self.tries: dict[int, dict[tuple[int, int], int]] = {}
         """Per env: how often each (object, skill) was started this episode."""

@@ -20,6 +20,7 @@ from tandem.scheduler.configuration import SCHEDULER_DEMOS, SchedulerConfig
 from tandem.scheduler.modeling import SchedulerModel, decode
 from tandem.skills import registry
 from tandem.skills.bimanual import box_extent_along
+from tandem.skills.policy import row_by_row
 from tandem.task.contracts import Decision, DecisionRequest
 from tandem.task.metrics import in_bin
 from tandem.task.observation import obs_layout
@@ -143,7 +144,8 @@ class LearnedScheduler:
     @torch.no_grad()
     def decide(self, req: DecisionRequest) -> Decision:
         x = torch.from_numpy(((req.history - self.mean) / self.std).astype(np.float32))
-        out = {k: v.numpy().astype(np.float64) for k, v in self.model.decision_tables(x).items()}
+        tables = row_by_row(self.model.decision_tables, x)  # a decision never depends on its batch
+        out = {k: v.numpy().astype(np.float64) for k, v in tables.items()}
         if self.allowed is not None:
             keep = np.zeros(out["skill"].shape[-1], dtype=bool)
             keep[self.allowed] = True

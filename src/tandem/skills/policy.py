@@ -20,7 +20,25 @@ import torch
 from tandem import checkpoint
 from tandem.checkpoint import CheckpointError, Header
 
-__all__ = ["CheckpointError", "SkillPolicy", "actor_tensors", "skill_header", "stamp_folder"]
+__all__ = ["CheckpointError", "SkillPolicy", "actor_tensors", "row_by_row", "skill_header", "stamp_folder"]
+
+
+def row_by_row(fn, x: torch.Tensor):
+    """``fn`` of each row of ``x`` alone (a batch of one), concatenated (a dict of tensors:
+    key by key).
+
+    What a row gets then depends on that row only. A batched matmul's kernel, and with it the
+    last bits of every row, changes with the batch's size; contact physics grows those bits
+    into a different episode. An evaluation runs its layouts in chunks of ``--num-envs`` and
+    asks for the actions and decisions of whichever envs need them at that step, so batched
+    inference would tie its results to ``--num-envs``. Small MLPs cost about 7 times the
+    batched call this way (3 ms per 100 rows here, a few % of an evaluation)."""
+    if x.shape[0] <= 1:
+        return fn(x)
+    outs = [fn(x[i : i + 1]) for i in range(x.shape[0])]
+    if isinstance(outs[0], dict):
+        return {k: torch.cat([o[k] for o in outs]) for k in outs[0]}
+    return torch.cat(outs)
 
 
 def actor_tensors(
@@ -143,12 +161,18 @@ class SkillPolicy:
             )
         return cls(layers, head, mean, var, clip, eps, str(found))
 
-    @torch.no_grad()
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Deterministic actions (the Gaussian's mean, clipped to [-1, 1]) for [N, obs_dim]."""
+        return np.clip(self.outputs(obs), -1.0, 1.0)
+
+    @torch.no_grad()
+    def outputs(self, obs: np.ndarray) -> np.ndarray:
+        """The actor's raw outputs [N, out] for [N, obs_dim] (for a MultiDiscrete policy: the
+        concatenated logits), each row computed alone (:func:`row_by_row`)."""
         x = np.clip((np.asarray(obs, np.float32) - self.mean) / self.std, -self.clip, self.clip)
-        h = torch.from_numpy(x)
+        return row_by_row(self._forward, torch.from_numpy(x)).numpy()
+
+    def _forward(self, h: torch.Tensor) -> torch.Tensor:
         for w, b in self.layers:
             h = torch.tanh(torch.nn.functional.linear(h, w, b))
-        a = torch.nn.functional.linear(h, *self.head)
-        return np.clip(a.numpy(), -1.0, 1.0)
+        return torch.nn.functional.linear(h, *self.head)

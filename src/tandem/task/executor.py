@@ -76,7 +76,12 @@ class Executor:
         time_limit: float | None = None,
         low_level_every: int = 0,
         perturb: PerturbConfig | None = None,
+        first_episode: int = 0,
     ):
+        """``first_episode``: the index, in its seed's stream of episodes, of the episode env 0
+        runs (env i runs episode ``first_episode + i``); the env's and the observation noise's
+        random streams are keyed by it, so a batch of n envs starting at episode s draws what
+        one big batch draws for those episodes."""
         self.task = TaskSpec(n_objects, time_limit or None)
         base = env_cfg or EnvConfig()
         scene = dataclasses.replace(base.scene, n_boxes=n_objects)
@@ -84,8 +89,8 @@ class Executor:
         self.cfg = dataclasses.replace(base, num_envs=num_envs, scene=scene, episode_seconds=self.time_limit)
         self.scene: SceneConfig = scene
         self.perturb = perturb or PerturbConfig()
-        self.env = BimanualEnv(self.cfg, seed=seed, perturb=self.perturb)
-        self.perceive = ObservationNoise(self.perturb, seed)
+        self.env = BimanualEnv(self.cfg, seed=seed, perturb=self.perturb, first_episode=first_episode)
+        self.perceive = ObservationNoise(self.perturb, seed, first_episode)
         """The true observation -> what the methods see (itself when there is no noise)."""
         self.library = library
         self.n_objects = n_objects
