@@ -281,9 +281,7 @@ def test_an_episode_comes_out_the_same_whatever_batch_it_runs_in(tmp_path):
     lines = {}
     for n in (3, 2):
         rec = tmp_path / f"r{n}.jsonl"
-        args = EvalArgs(
-            method="expert", objects=1, episodes=3, seeds=1, num_envs=n, perturb=perturb, records=str(rec)
-        )
+        args = EvalArgs(method="expert", objects=1, episodes=3, seeds=1, num_envs=n, perturb=perturb, records=str(rec))
         evaluate(args, progress=False)
         lines[n] = [json.loads(x) for x in rec.read_text().splitlines()]
     assert len(lines[3]) == 3 and lines[3] == lines[2]
@@ -302,4 +300,3 @@ def test_a_skill_policy_acts_on_each_row_as_if_it_were_alone():
     out = policy.outputs(x)
     assert np.array_equal(out[5:12], policy.outputs(x[5:12]))
     assert all(np.array_equal(out[i], policy.outputs(x[i : i + 1])[0]) for i in (0, 17, 63))
-

@@ -527,14 +527,26 @@ def test_the_slot_task_summary_and_its_page_section(tmp_path):
         rec = {"seed": 0, "layout": 0, "success": success, "ed": ed, "schedule": schedule}
         (folder / f"{method}_2obj_sides_records.jsonl").write_text(json.dumps(rec) + "\n")
 
-    push = lambda x, t0, t1: {"skill": "push", "omega": [x, 0.0], "start": t0, "end": t1}  # noqa: E731
-    write("ours", 9.0, [[push(0.14, 0, 2)], [push(0.15, 1, 3)]])  # two at once, one slot
-    write("sequential", 12.0, [[push(0.14, 0, 2)], [push(0.51, 2, 4)]])  # one after the other
+    def push(x, t0, t1, obj):
+        return {"skill": "push", "obj": obj, "omega": [x, 0.0], "start": t0, "end": t1}
+
+    write("ours", 9.0, [[push(0.14, 0, 2, 0)], [push(0.15, 1, 3, 1)]])  # two at once, one slot
+    write("sequential", 12.0, [[push(0.14, 0, 2, 0)], [push(0.51, 2, 4, 1)]])  # one after the other
     main(["slot-summary", str(folder)])
     out = json.loads((folder / "summary.json").read_text())["2obj_sides"]
     assert out["methods"]["ours"]["push_pairs"] == 1 and out["methods"]["ours"]["same_slot"] == 1
     assert out["methods"]["sequential"]["push_pairs"] == 0
     assert out["ratios"]["ours/sequential"]["ed_ratio"] == pytest.approx(0.75)
     assert out["ratios"]["ours/sequential"]["ed_ratio_both_solved"] == pytest.approx(0.75)
+    # ours: both push during 1-2 s, one during 0-1 and 2-3, nothing for 6 s; sequential: one at a time
+    assert out["methods"]["ours"]["time_budget_s"] == pytest.approx(
+        {"two one-arm skills": 1.0, "one-arm skill, other arm idle": 2.0, "bimanual skill": 0.0}
+        | {"both arms idle": 6.0, "pairable": 2.0}
+    )
+    seq = out["methods"]["sequential"]["time_budget_s"]
+    assert seq["one-arm skill, other arm idle"] == 4.0 and seq["both arms idle"] == 8.0 and seq["pairable"] == 2.0
+    md = (folder / "summary.md").read_text()
+    assert "| 2 objects, sides | sequential | 12.00 | 0.00 | 4.00 | 0.00 | 8.00 | 2.00 | 0.833 |" in md
     html = build_report(tmp_path, COMMAND, COMMIT).read_text()
     assert "Staging slots" in html and "1 of 1" in html and "0.750" in html
+    assert "Where the time goes" in html and "0.833" in html

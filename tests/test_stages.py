@@ -164,7 +164,8 @@ def test_reproduce_slots_replays_one_chain_into_its_own_tree(tmp_path, monkeypat
     assert (tree / "runs/reproduce/state-slots-scratch/skills.done").is_file()  # its markers too
     assert (tree / rs.LIBRARY / "bi_push/policy.safetensors").exists()  # ... and ships into it
     assert not Path("checkpoints").exists()
-    saved = json.loads((tree / "results/reproduce.json").read_text())
+    assert not (tree / "results/reproduce.json").exists()  # Table 1's record is not the slot task's
+    saved = json.loads((tree / "results/issue15/reproduce.json").read_text())
     assert saved["task"] == "slots" and saved["root"] == str(tree)
     assert all("cpu_s" in s for st in saved["stages"] for s in st["steps"]) and "cpu_s" in saved
     with pytest.raises(ConfigError, match="--stages \\['nope'\\]: accepted a subset of"):

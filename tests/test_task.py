@@ -474,3 +474,21 @@ def test_slot_expert_pushes_at_once_and_slides_a_box_back_beside_one_in_the_far_
     ex.styles[0].order = np.array([1, 0])  # the far box first
     dec = ex.decide(_expert_request([[0.056, -0.041, 0.07], [0.56, 0.01, 0.07]], [0.0, 0.0]))
     assert dec.skill[0].tolist() == [bi_push, bi_push] and dec.obj[0].tolist() == [0, 0]
+
+
+def test_time_budget_splits_an_episode_by_what_the_arms_do():
+    """Two one-arm skills at once, one beside an idle (waiting) arm, a bimanual skill (in both
+    lanes), both idle: the four spans sum to ED; time after ED does not count."""
+    from tandem.task.metrics import time_budget
+
+    left = [("push", 0.0, 2.0), ("wait", 2.0, 3.0), ("bi_rotate", 3.0, 4.0), ("push", 4.5, 9.0)]
+    right = [("rotate", 1.0, 2.5), ("bi_rotate", 3.0, 4.0), ("wait", 4.0, 6.0)]
+    b = time_budget([left, right], 6.0, {"bi_rotate"})
+    assert b == pytest.approx(
+        {
+            "two one-arm skills": 1.0,  # 1-2
+            "one-arm skill, other arm idle": 3.0,  # 0-1, 2-2.5, 4.5-6
+            "bimanual skill": 1.0,  # 3-4
+            "both arms idle": 1.0,  # 2.5-3, 4-4.5
+        }
+    )

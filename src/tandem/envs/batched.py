@@ -179,9 +179,7 @@ class BimanualEnv:
         self._seed = int(seed)
         first = int(first_episode)
         self.rngs = [np.random.default_rng([self._seed, first + i]) for i in range(self.num_envs)]
-        self._shove_rngs = [
-            np.random.default_rng([self._seed, first + i, SHOVE_STREAM]) for i in range(self.num_envs)
-        ]
+        self._shove_rngs = [np.random.default_rng([self._seed, first + i, SHOVE_STREAM]) for i in range(self.num_envs)]
 
     def reset(self, ids: np.ndarray | None = None, layouts: list[Layout] | None = None) -> None:
         """Start new episodes in ``ids`` (None: all) with sampled or given layouts."""

@@ -30,6 +30,7 @@ from urllib.parse import quote
 from tandem.config import atomic_write_text
 from tandem.results import robustness
 from tandem.results.reproduce import BASELINE_RUNS
+from tandem.results.slots import SEQUENTIAL
 from tandem.results.table import (
     METRIC_LABELS,
     METRICS,
@@ -40,6 +41,7 @@ from tandem.results.table import (
     write_table,
 )
 from tandem.task.layouts import default_layouts
+from tandem.task.metrics import ACTIVITIES
 
 PAPER_CLASS = ' class="paper"'
 BAR_CHARTS = {
@@ -304,9 +306,16 @@ def slots_html(root: Path) -> str:
     summary = _read_json(root / "issue15" / "summary.json")
     if not summary:
         return ""
-    body, ratios = [], []
+    body, ratios, budget = [], [], []
     for task, title in SLOT_TASKS.items():
         for m, r in summary.get(task, {}).get("methods", {}).items():
+            b = r.get("time_budget_s")
+            if b:
+                ed = r["ed"]["mean"]
+                bound = f"{1 - b['pairable'] / ed:.3f}" if m in SEQUENTIAL else "-"
+                budget.append(
+                    [title, m, f"{ed:.2f}", *(f"{b[a]:.2f}" for a in ACTIVITIES), f"{b['pairable']:.2f}", bound]
+                )
             body.append(
                 [
                     title,
@@ -337,6 +346,14 @@ def slots_html(root: Path) -> str:
             ratios,
         ),
     ]
+    if budget:
+        parts += [
+            "<p>Where the time goes, s per episode (the four activities sum to ED). Pairable: of a "
+            "schedule's one-arm skills, the time that could have run beside one on the other object; "
+            "for a sequential method, 1 - pairable / ED bounds the ED ratio that pairing its one-arm "
+            "skills could reach:</p>",
+            _grid_html("slot_budget", ["task", "method", "ED", *ACTIVITIES, "pairable", "1 - pairable / ED"], budget),
+        ]
     return "\n".join([*parts, _gantt_html(root, "issue15/gantt", "Staging slots: schedules")])
 
 

@@ -582,6 +582,15 @@ def describe(planned: list[Planned], missing: dict[str, list[str]]) -> str:
     return "\n".join(lines)
 
 
+def record_path(args: ReproduceArgs, root: Path) -> Path:
+    """Where the run's record goes: ``<root>/<out>/reproduce.json``, for the slot task
+    ``<root>/<out>/issue15/reproduce.json`` beside its results (never over Table 1's)."""
+    from tandem.results.reproduce_slots import RESULTS
+
+    sub = RESULTS if args.task == "slots" else ""
+    return root / args.out / sub / "reproduce.json"
+
+
 def _run_stage(
     p: Planned, state: Path, root: Path, runner: Runner, bar: tqdm, problems: list[str]
 ) -> tuple[dict, bool]:
@@ -680,7 +689,7 @@ def reproduce(
         "problems": [],
         "stages": [],
     }
-    out_json = root / args.out / "reproduce.json"
+    out_json = record_path(args, root)
     # The bar counts estimated seconds, so its ETA weighs a 40-minute training above a table.
     total = sum(s.estimate_s for p in planned for s, r in zip(p.stage.steps, p.runs, strict=True) if r)
     bar = tqdm(

@@ -7,7 +7,9 @@ writes <folder>/summary.md and summary.json: per task (1 object; 2 objects, side
 mixed) and method, SR / CP / ED / two skills at once (mean +- population std over seeds),
 the ED ratios of the acceptance (each parallel method against its sequential counterpart on
 the same layouts), the ED ratio over the layouts both solved, and, for every method, how
-often two pushes ran at once with both goals at one staging slot (issue 15, item 6).
+often two pushes ran at once with both goals at one staging slot (issue 15, item 6); then
+where each method's episode time goes (:func:`tandem.task.metrics.time_budget`) and how much
+of a sequential schedule's time pairing could save at most (:func:`pairable`).
 """
 
 from __future__ import annotations
@@ -20,10 +22,13 @@ from typing import Annotated
 import tyro
 
 from tandem.config import SceneConfig, atomic_write_text
+from tandem.skills import registry
+from tandem.task.metrics import ACTIVITIES, time_budget
 
 TASKS = [("2obj_sides", "2 objects, sides"), ("2obj_mixed", "2 objects, mixed"), ("1obj", "1 object")]
 METHODS = ["expert", "expert-sequential", "ours", "sequential", "single-arm", "hrl"]
 PAIRS = [("expert", "expert-sequential"), ("ours", "sequential")]
+SEQUENTIAL = {s for _, s in PAIRS}
 SLOTS = SceneConfig().staging_slots
 
 
@@ -55,6 +60,35 @@ def both_solved_ratio(par: list[dict], seq: list[dict]) -> tuple[int, float | No
     if not both:
         return 0, None
     return len(both), sum(a for a, _ in both) / sum(b for _, b in both)
+
+
+def pairable(record: dict) -> float:
+    """Seconds of a schedule's one-arm skills that could have run beside each other: the most,
+    over two different objects a and b, of min(the left arm's one-arm time on a, the right
+    arm's on b). Running them at once would shorten the episode by at most this (if the skills
+    ran as fast side by side); a one-arm skill with no partner on another object has none,
+    which is what a one-object episode, or a two-object one with a single push, leaves."""
+    one_arm = {n for n in registry.learned() if not registry.entry(n).bimanual}
+    time: list[dict[int, float]] = [{}, {}]
+    for arm, lane in enumerate(record["schedule"]):
+        for seg in lane:
+            if seg["skill"] in one_arm:
+                time[arm][seg["obj"]] = time[arm].get(seg["obj"], 0.0) + seg["end"] - seg["start"]
+    pairs = [min(ta, tb) for a, ta in time[0].items() for b, tb in time[1].items() if a != b]
+    return max(pairs, default=0.0)
+
+
+def budget(records: list[dict]) -> dict[str, float]:
+    """Mean seconds per episode in each of :data:`~tandem.task.metrics.ACTIVITIES` (they sum
+    to the mean ED) and of :func:`pairable` time."""
+    bimanual = {n for n in registry.learned() if registry.entry(n).bimanual}
+    out = dict.fromkeys((*ACTIVITIES, "pairable"), 0.0)
+    for r in records:
+        lanes = [[(s["skill"], s["start"], s["end"]) for s in lane] for lane in r["schedule"]]
+        for k, v in time_budget(lanes, r["ed"], bimanual).items():
+            out[k] += v / len(records)
+        out["pairable"] += pairable(r) / len(records)
+    return out
 
 
 def _pct(stat: dict) -> str:
@@ -91,6 +125,7 @@ def summarise(folder: str | Path) -> dict:
             rows[m] = {k: d[k] for k in ("sr", "cp", "ed", "two_at_once")} | {
                 "push_pairs": pairs,
                 "same_slot": same,
+                "time_budget_s": budget(recs),
                 "records": recs,
             }
             c = rows[m]
@@ -119,6 +154,24 @@ def summarise(folder: str | Path) -> dict:
             there = "-" if r["ed_ratio_both_solved"] is None else f"{r['ed_ratio_both_solved']:.3f}"
             ratio, dsr = f"{r['ed_ratio']:.3f}", f"{100 * r['sr_difference']:+.1f}"
             cells = [title, pair, ratio, dsr, str(r["both_solved"]), there]
+            lines.append("| " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "Where the time goes (s per episode, all episodes; the four activities sum to ED). "
+        "Pairable: of a schedule's one-arm skills, the time that could have run beside a one-arm "
+        "skill on the other object (`tandem.results.slots.pairable`); for the sequential methods, "
+        "1 - pairable / ED bounds the ED ratio that running their one-arm skills in pairs could "
+        "reach (if paired skills ran as fast).",
+        "",
+        "| task | method | ED | " + " | ".join(ACTIVITIES) + " | pairable | 1 - pairable / ED |",
+        "| --- | --- | --- | " + " | ".join("---" for _ in ACTIVITIES) + " | --- | --- |",
+    ]
+    for task, title in TASKS:
+        for m, c in out.get(task, {}).get("methods", {}).items():
+            b, ed = c["time_budget_s"], c["ed"]["mean"]
+            cells = [title, m, f"{ed:.2f}", *(f"{b[a]:.2f}" for a in ACTIVITIES)]
+            bound = f"{1 - b['pairable'] / ed:.3f}" if m in SEQUENTIAL else "-"
+            cells += [f"{b['pairable']:.2f}", bound]
             lines.append("| " + " | ".join(cells) + " |")
     atomic_write_text(root / "summary.md", "\n".join(lines) + "\n")
     atomic_write_text(root / "summary.json", json.dumps(out, indent=2) + "\n")

@@ -113,3 +113,28 @@ def two_at_once(lanes: list[list[tuple[str, float, float]]], ed: float, one_arm:
     left, right = ([(s, min(e, ed)) for name, s, e in lane if name in one_arm] for lane in lanes)
     both = sum(max(0.0, min(e1, e2) - max(s1, s2)) for s1, e1 in left for s2, e2 in right)
     return float(both / ed)
+
+
+ACTIVITIES = ("two one-arm skills", "one-arm skill, other arm idle", "bimanual skill", "both arms idle")
+"""What the two arms are doing at an instant (:func:`time_budget`); an arm is idle while it
+waits or runs nothing."""
+
+
+def time_budget(lanes: list[list[tuple[str, float, float]]], ed: float, bimanual: set[str]) -> dict[str, float]:
+    """Seconds of an episode's duration ``ed`` spent in each of :data:`ACTIVITIES`; they sum to
+    ``ed``. ``lanes``: per arm, its segments as (skill name, start s, end s); ``wait`` is idle,
+    a skill of ``bimanual`` is one skill on both arms (it is in both lanes), any other skill a
+    one-arm skill. The shares bound what scheduling can gain: only the time with one arm at a
+    one-arm skill while the other idles can become time with two skills at once."""
+    spans = [[(n, max(0.0, s), min(e, ed)) for n, s, e in lane if n != "wait" and min(e, ed) > s] for lane in lanes]
+    cuts = sorted({0.0, float(ed), *(t for lane in spans for _, s, e in lane for t in (s, e))})
+    out = dict.fromkeys(ACTIVITIES, 0.0)
+    for a, b in zip(cuts, cuts[1:], strict=False):
+        mid = 0.5 * (a + b)
+        doing = [next((n for n, s, e in lane if s <= mid < e), None) for lane in spans]
+        if any(n in bimanual for n in doing):
+            kind = ACTIVITIES[2]
+        else:
+            kind = {2: ACTIVITIES[0], 1: ACTIVITIES[1], 0: ACTIVITIES[3]}[sum(n is not None for n in doing)]
+        out[kind] += b - a
+    return out
