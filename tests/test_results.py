@@ -9,6 +9,7 @@ import subprocess
 from html.parser import HTMLParser
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tandem.cli import main
@@ -538,6 +539,7 @@ def test_the_slot_task_summary_and_its_page_section(tmp_path):
     assert out["methods"]["sequential"]["push_pairs"] == 0
     assert out["ratios"]["ours/sequential"]["ed_ratio"] == pytest.approx(0.75)
     assert out["ratios"]["ours/sequential"]["ed_ratio_both_solved"] == pytest.approx(0.75)
+    assert out["ratios"]["ours/sequential"]["ed_ratio_95"] == pytest.approx([0.75, 0.75])  # one layout
     # ours: both push during 1-2 s, one during 0-1 and 2-3, nothing for 6 s; sequential: one at a time
     assert out["methods"]["ours"]["time_budget_s"] == pytest.approx(
         {"two one-arm skills": 1.0, "one-arm skill, other arm idle": 2.0, "bimanual skill": 0.0}
@@ -550,3 +552,19 @@ def test_the_slot_task_summary_and_its_page_section(tmp_path):
     html = build_report(tmp_path, COMMAND, COMMIT).read_text()
     assert "Staging slots" in html and "1 of 1" in html and "0.750" in html
     assert "Where the time goes" in html and "0.833" in html
+
+
+def test_the_ed_ratio_interval_resamples_layouts_in_pairs():
+    """A parallel schedule 0.9 as long as the sequential one on every layout has the interval
+    0.9-0.9 (pairs resampled together); independent EDs give an interval around the ratio."""
+    from tandem.results.slots import ratio_interval
+
+    rng = np.random.default_rng(1)
+    seq = [{"seed": 0, "layout": i, "ed": float(e)} for i, e in enumerate(rng.uniform(10, 14, 300))]
+    par = [dict(r, ed=0.9 * r["ed"]) for r in seq]
+    assert ratio_interval(par, seq) == pytest.approx((0.9, 0.9))
+    par = [dict(r, ed=float(e)) for r, e in zip(seq, rng.uniform(9, 13, 300), strict=True)]
+    lo, hi = ratio_interval(par, seq)
+    ratio = np.mean([r["ed"] for r in par]) / np.mean([r["ed"] for r in seq])
+    assert lo < ratio < hi and hi - lo > 0.01
+    assert np.isnan(ratio_interval(par[:5], seq[5:])).all()  # no layout in common

@@ -330,7 +330,15 @@ def slots_html(root: Path) -> str:
         for pair, r in summary.get(task, {}).get("ratios", {}).items():
             both = "-" if r.get("ed_ratio_both_solved") is None else f"{r['ed_ratio_both_solved']:.3f}"
             ratios.append(
-                [title, pair, f"{r['ed_ratio']:.3f}", f"{100 * r['sr_difference']:+.1f}", str(r["both_solved"]), both]
+                [
+                    title,
+                    pair,
+                    f"{r['ed_ratio']:.3f}",
+                    "{:.3f}-{:.3f}".format(*r["ed_ratio_95"]) if "ed_ratio_95" in r else "-",
+                    f"{100 * r['sr_difference']:+.1f}",
+                    str(r["both_solved"]),
+                    both,
+                ]
             )
     header = ["task", "method", "SR (%)", "CP (%)", "ED (s)", "two skills at once (%)", "pushes at once, one slot"]
     parts = [
@@ -342,7 +350,15 @@ def slots_html(root: Path) -> str:
         "<p>ED of each parallel method over its sequential counterpart on the same layouts:</p>",
         _grid_html(
             "slot_ratios",
-            ["task", "pair", "ED ratio", "SR difference (points)", "layouts both solved", "ED ratio there"],
+            [
+                "task",
+                "pair",
+                "ED ratio",
+                "95 % interval (paired bootstrap)",
+                "SR difference (points)",
+                "layouts both solved",
+                "ED ratio there",
+            ],
             ratios,
         ),
     ]

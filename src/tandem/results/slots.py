@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
 
+import numpy as np
 import tyro
 
 from tandem.config import SceneConfig, atomic_write_text
@@ -60,6 +61,26 @@ def both_solved_ratio(par: list[dict], seq: list[dict]) -> tuple[int, float | No
     if not both:
         return 0, None
     return len(both), sum(a for a, _ in both) / sum(b for _, b in both)
+
+
+BOOTSTRAP = 2000
+"""Resamples of the layouts for an ED ratio's confidence interval (:func:`ratio_interval`)."""
+
+
+def ratio_interval(par: list[dict], seq: list[dict], level: float = 0.95) -> tuple[float, float]:
+    """A paired bootstrap interval of mean ED(par) / mean ED(seq): the (seed, layout) episodes
+    both ran are resampled with replacement, :data:`BOOTSTRAP` times (a fixed seed, so the
+    summary is reproducible), and the central ``level`` of the ratios is returned. It shows how
+    far the ratio moves with the layouts drawn: the acceptance thresholds lie within it."""
+    by = {(r["seed"], r["layout"]): r["ed"] for r in seq}
+    pairs = np.array([(r["ed"], by[(r["seed"], r["layout"])]) for r in par if (r["seed"], r["layout"]) in by])
+    if not len(pairs):
+        return float("nan"), float("nan")
+    pick = np.random.default_rng(0).integers(0, len(pairs), (BOOTSTRAP, len(pairs)))
+    ratios = pairs[pick, 0].mean(1) / pairs[pick, 1].mean(1)
+    tail = 100 * (1 - level) / 2
+    lo, hi = np.percentile(ratios, [tail, 100 - tail])
+    return float(lo), float(hi)
 
 
 def pairable(record: dict) -> float:
@@ -136,8 +157,10 @@ def summarise(folder: str | Path) -> dict:
         for p, s in PAIRS:
             if p in rows and s in rows:
                 n, r = both_solved_ratio(rows[p]["records"], rows[s]["records"])
+                lo, hi = ratio_interval(rows[p]["records"], rows[s]["records"])
                 ratios[f"{p}/{s}"] = {
                     "ed_ratio": rows[p]["ed"]["mean"] / rows[s]["ed"]["mean"],
+                    "ed_ratio_95": [lo, hi],
                     "sr_difference": rows[p]["sr"]["mean"] - rows[s]["sr"]["mean"],
                     "both_solved": n,
                     "ed_ratio_both_solved": r,
@@ -147,13 +170,17 @@ def summarise(folder: str | Path) -> dict:
             "ratios": ratios,
         }
     lines.append("")
-    lines.append("| task | pair | ED ratio | SR difference (points) | layouts both solved | ED ratio there |")
-    lines.append("| --- | --- | --- | --- | --- | --- |")
+    lines.append(
+        "| task | pair | ED ratio | 95 % interval (paired bootstrap over layouts) | SR difference (points) "
+        "| layouts both solved | ED ratio there |"
+    )
+    lines.append("| --- | --- | --- | --- | --- | --- | --- |")
     for task, title in TASKS:
         for pair, r in out.get(task, {}).get("ratios", {}).items():
             there = "-" if r["ed_ratio_both_solved"] is None else f"{r['ed_ratio_both_solved']:.3f}"
             ratio, dsr = f"{r['ed_ratio']:.3f}", f"{100 * r['sr_difference']:+.1f}"
-            cells = [title, pair, ratio, dsr, str(r["both_solved"]), there]
+            interval = "{:.3f}-{:.3f}".format(*r["ed_ratio_95"])
+            cells = [title, pair, ratio, interval, dsr, str(r["both_solved"]), there]
             lines.append("| " + " | ".join(cells) + " |")
     lines += [
         "",
