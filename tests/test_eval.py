@@ -300,3 +300,59 @@ def test_a_skill_policy_acts_on_each_row_as_if_it_were_alone():
     out = policy.outputs(x)
     assert np.array_equal(out[5:12], policy.outputs(x[5:12]))
     assert all(np.array_equal(out[i], policy.outputs(x[i : i + 1])[0]) for i in (0, 17, 63))
+
+
+def _random_requests(n, seed=0):
+    """n decision requests for two free arms, with noisy arm states in their histories (object
+    0 present in all: the number of objects a decision decodes is the batch's)."""
+    req = _request(np.ones((n, 2), bool))
+    rng = np.random.default_rng(seed)
+    arms = req.history[:, :, : 2 * ARM_DIM]
+    arms += rng.normal(0, 0.3, arms.shape).astype(np.float32)
+    return req
+
+
+def _rows(req, idx):
+    from dataclasses import replace
+
+    idx = np.asarray(idx)
+    return replace(
+        req,
+        env_ids=req.env_ids[idx],
+        free=req.free[idx],
+        history=req.history[idx],
+        time=req.time[idx],
+        running=req.running[idx],
+        running_obj=req.running_obj[idx],
+    )
+
+
+@pytest.mark.parametrize("method", ["ours", "hrl"])
+def test_a_learned_decision_does_not_depend_on_the_other_rows(method):
+    """A scheduler asked for 40 envs at once decides for each what it decides for it alone or
+    in a batch of 7: the same skills, objects and omegas, bit for bit."""
+    folder = {"ours": "scheduler/ours", "hrl": "baselines/hrl-1obj"}[method]
+    if not (ROOT / "checkpoints" / folder).is_dir():
+        pytest.skip(f"no shipped {method}")
+    sched = make_scheduler(method, SceneConfig(n_boxes=1), checkpoint=str(ROOT / "checkpoints" / folder))
+    req = _random_requests(40)
+    whole = sched.decide(req)
+    for idx in ([3], [10, 11, 12, 13, 14, 15, 16], [39]):
+        part = sched.decide(_rows(req, idx))
+        for k in ("skill", "obj", "omega"):
+            assert np.array_equal(getattr(part, k), getattr(whole, k)[idx]), (k, idx)
+
+
+def test_rl_scratch_keys_its_envs_and_noise_by_episode():
+    """A runner for episodes 3, 4, ... draws env 0's numbers from (seed, 3) and its noise from
+    (seed, NOISE_STREAM, 3): what a runner from episode 0 draws for its env 3."""
+    from tandem.baselines.rl_scratch import RLScratchRunner
+    from tandem.envs.perturb import NOISE_STREAM, PerturbConfig
+
+    path = ROOT / "checkpoints" / "baselines" / "rl-scratch-1obj"
+    if not path.is_dir():
+        pytest.skip("no shipped rl-scratch")
+    noise = PerturbConfig(pose_noise_pos=0.01)
+    runner = RLScratchRunner.load(path, SceneConfig(n_boxes=1), 2, seed=5, perturb=noise, first_episode=3)
+    assert runner.env.rngs[0].random() == np.random.default_rng([5, 3]).random()
+    assert runner.perceive._rng(1)[0].random() == np.random.default_rng([5, NOISE_STREAM, 3]).random()

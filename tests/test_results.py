@@ -568,3 +568,34 @@ def test_the_ed_ratio_interval_resamples_layouts_in_pairs():
     ratio = np.mean([r["ed"] for r in par]) / np.mean([r["ed"] for r in seq])
     assert lo < ratio < hi and hi - lo > 0.01
     assert np.isnan(ratio_interval(par[:5], seq[5:])).all()  # no layout in common
+
+
+def test_pairable_time_pairs_each_arm_with_the_other_object_only():
+    """Left on box 0 for 2 s and box 1 for 1 s, right on box 1 for 2 s and box 0 for 1.5 s:
+    left-on-0 can overlap right-on-1 (2 s) and left-on-1 right-on-0 (1 s); same-box time pairs
+    with nothing, and time after ED does not count."""
+    from tandem.results.slots import pairable
+
+    def seg(skill, obj, t0, t1):
+        return {"skill": skill, "obj": obj, "start": t0, "end": t1}
+
+    left = [seg("push", 0, 0, 2), seg("wait", 0, 2, 3), seg("rotate", 1, 3, 4)]
+    right = [seg("push", 1, 0, 2), seg("bi_rotate", 0, 2, 3), seg("push", 0, 4, 5.5)]
+    assert pairable({"ed": 6.0, "schedule": [left, right]}) == pytest.approx(3.0)
+    assert pairable({"ed": 5.0, "schedule": [left, right]}) == pytest.approx(3.0)  # right on 0: 1 s
+    assert pairable({"ed": 4.5, "schedule": [left, right]}) == pytest.approx(2.5)  # right on 0: 0.5 s
+    assert pairable({"ed": 6.0, "schedule": [left, [seg("push", 0, 0, 5)]]}) == pytest.approx(1.0)
+
+
+def test_the_time_budget_counts_two_at_once_as_the_eval_does():
+    """The budget's two-one-arm-skills span over ED is the eval JSON's two_at_once."""
+    from tandem.skills import registry
+    from tandem.task.metrics import time_budget, two_at_once
+
+    lanes = [
+        [("push", 0.0, 2.0), ("bi_push", 2.5, 3.5), ("rotate", 4.0, 6.5)],
+        [("rotate", 1.0, 2.2), ("bi_push", 2.5, 3.5), ("wait", 3.5, 4.5), ("push", 4.5, 9.0)],
+    ]
+    b = time_budget(lanes, 8.0, registry.bimanual())
+    assert b["two one-arm skills"] / 8.0 == pytest.approx(two_at_once(lanes, 8.0, registry.one_arm()))
+    assert sum(b.values()) == pytest.approx(8.0)

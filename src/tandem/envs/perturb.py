@@ -34,9 +34,9 @@ MAX_YAW_NOISE = 0.5
 MAX_SHOVE_SPEED = 3.0
 """m/s (a physics blow-up is declared above ``batched.MAX_QVEL``)"""
 NOISE_STREAM = 7919
-"""Appended to a seed to give the observation noise its own random stream."""
+"""(seed, NOISE_STREAM, episode): each episode's observation noise has its own random stream."""
 SHOVE_STREAM = 7907
-"""Appended to (seed, env) to give each env's shove directions their own random stream."""
+"""(seed, episode, SHOVE_STREAM): each episode's shove directions have their own random stream."""
 
 
 def _bad(flag: str, value: object, accepted: str) -> ConfigError:
@@ -139,7 +139,11 @@ def turn_about_z(quat: np.ndarray, angle: np.ndarray) -> np.ndarray:
 
 class ObservationNoise:
     """Gaussian noise on the observed box poses (``box_pos``, ``box_quat``, ``box_yaw``,
-    ``box_size``), from its own seeded stream; velocities and the arms' state are untouched.
+    ``box_size``), from a seeded stream per observation row; velocities and the arms' state are
+    untouched. A row's stream runs on across the episodes that row holds: a caller that
+    restarts rows (:meth:`tandem.task.executor.Executor.restart`) makes every row draw at
+    each restart, so only an evaluation's rows (one episode each) are keyed by episode. The
+    callers that restart rows (the gymnasium env, hrl training) run without noise.
 
     ``box_yaw`` and ``box_size`` are recomputed from the noisy orientation exactly as
     :meth:`BimanualEnv.observe` computes them, so a yaw pushed across the +-pi/4 wrap swaps the

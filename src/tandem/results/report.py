@@ -30,7 +30,7 @@ from urllib.parse import quote
 from tandem.config import atomic_write_text
 from tandem.results import robustness
 from tandem.results.reproduce import BASELINE_RUNS
-from tandem.results.slots import SEQUENTIAL
+from tandem.results.slots import BUDGET_HEADER, budget_cells, interval_cell
 from tandem.results.table import (
     METRIC_LABELS,
     METRICS,
@@ -41,7 +41,6 @@ from tandem.results.table import (
     write_table,
 )
 from tandem.task.layouts import default_layouts
-from tandem.task.metrics import ACTIVITIES
 
 PAPER_CLASS = ' class="paper"'
 BAR_CHARTS = {
@@ -309,13 +308,8 @@ def slots_html(root: Path) -> str:
     body, ratios, budget = [], [], []
     for task, title in SLOT_TASKS.items():
         for m, r in summary.get(task, {}).get("methods", {}).items():
-            b = r.get("time_budget_s")
-            if b:
-                ed = r["ed"]["mean"]
-                bound = f"{1 - b['pairable'] / ed:.3f}" if m in SEQUENTIAL else "-"
-                budget.append(
-                    [title, m, f"{ed:.2f}", *(f"{b[a]:.2f}" for a in ACTIVITIES), f"{b['pairable']:.2f}", bound]
-                )
+            if "time_budget_s" in r:
+                budget.append(budget_cells(title, m, r))
             body.append(
                 [
                     title,
@@ -334,7 +328,7 @@ def slots_html(root: Path) -> str:
                     title,
                     pair,
                     f"{r['ed_ratio']:.3f}",
-                    "{:.3f}-{:.3f}".format(*r["ed_ratio_95"]) if "ed_ratio_95" in r else "-",
+                    interval_cell(r),
                     f"{100 * r['sr_difference']:+.1f}",
                     str(r["both_solved"]),
                     both,
@@ -368,7 +362,7 @@ def slots_html(root: Path) -> str:
             "schedule's one-arm skills, the time that could have run beside one on the other object; "
             "for a sequential method, 1 - pairable / ED bounds the ED ratio that pairing its one-arm "
             "skills could reach:</p>",
-            _grid_html("slot_budget", ["task", "method", "ED", *ACTIVITIES, "pairable", "1 - pairable / ED"], budget),
+            _grid_html("slot_budget", BUDGET_HEADER, budget),
         ]
     return "\n".join([*parts, _gantt_html(root, "issue15/gantt", "Staging slots: schedules")])
 

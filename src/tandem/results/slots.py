@@ -70,8 +70,8 @@ BOOTSTRAP = 2000
 def ratio_interval(par: list[dict], seq: list[dict], level: float = 0.95) -> tuple[float, float]:
     """A paired bootstrap interval of mean ED(par) / mean ED(seq): the (seed, layout) episodes
     both ran are resampled with replacement, :data:`BOOTSTRAP` times (a fixed seed, so the
-    summary is reproducible), and the central ``level`` of the ratios is returned. It shows how
-    far the ratio moves with the layouts drawn: the acceptance thresholds lie within it."""
+    summary is reproducible), and the central ``level`` of the ratios is returned: how far the
+    ratio moves with the layouts drawn."""
     by = {(r["seed"], r["layout"]): r["ed"] for r in seq}
     pairs = np.array([(r["ed"], by[(r["seed"], r["layout"])]) for r in par if (r["seed"], r["layout"]) in by])
     if not len(pairs):
@@ -84,32 +84,48 @@ def ratio_interval(par: list[dict], seq: list[dict], level: float = 0.95) -> tup
 
 
 def pairable(record: dict) -> float:
-    """Seconds of a schedule's one-arm skills that could have run beside each other: the most,
-    over two different objects a and b, of min(the left arm's one-arm time on a, the right
-    arm's on b). Running them at once would shorten the episode by at most this (if the skills
-    ran as fast side by side); a one-arm skill with no partner on another object has none,
-    which is what a one-object episode, or a two-object one with a single push, leaves."""
-    one_arm = {n for n in registry.learned() if not registry.entry(n).bimanual}
+    """Seconds of a schedule's one-arm skills that could at most have run beside each other:
+    the left arm's one-arm time on an object can overlap only the right arm's on another, so
+    the sum over pairs of objects a != b of min(left's time on a, right's on b), capped by
+    either arm's total. Running them at once would shorten the episode by at most this (if the
+    skills ran as fast side by side); a one-arm skill with no partner on another object adds
+    nothing, which is all a one-object episode, or a two-object one with a single push, has."""
     time: list[dict[int, float]] = [{}, {}]
     for arm, lane in enumerate(record["schedule"]):
         for seg in lane:
-            if seg["skill"] in one_arm:
-                time[arm][seg["obj"]] = time[arm].get(seg["obj"], 0.0) + seg["end"] - seg["start"]
-    pairs = [min(ta, tb) for a, ta in time[0].items() for b, tb in time[1].items() if a != b]
-    return max(pairs, default=0.0)
+            if seg["skill"] in registry.one_arm():
+                t = max(0.0, min(seg["end"], record["ed"]) - seg["start"])
+                time[arm][seg["obj"]] = time[arm].get(seg["obj"], 0.0) + t
+    pairs = sum(min(ta, tb) for a, ta in time[0].items() for b, tb in time[1].items() if a != b)
+    return min(pairs, sum(time[0].values()), sum(time[1].values()))
 
 
 def budget(records: list[dict]) -> dict[str, float]:
     """Mean seconds per episode in each of :data:`~tandem.task.metrics.ACTIVITIES` (they sum
     to the mean ED) and of :func:`pairable` time."""
-    bimanual = {n for n in registry.learned() if registry.entry(n).bimanual}
     out = dict.fromkeys((*ACTIVITIES, "pairable"), 0.0)
     for r in records:
         lanes = [[(s["skill"], s["start"], s["end"]) for s in lane] for lane in r["schedule"]]
-        for k, v in time_budget(lanes, r["ed"], bimanual).items():
+        for k, v in time_budget(lanes, r["ed"], registry.bimanual()).items():
             out[k] += v / len(records)
         out["pairable"] += pairable(r) / len(records)
     return out
+
+
+def budget_cells(title: str, method: str, row: dict) -> list[str]:
+    """One row of the time-budget table (summary.md and the report): task, method, ED, the
+    seconds of each activity, pairable, and for a sequential method the pairing bound."""
+    b, ed = row["time_budget_s"], row["ed"]["mean"]
+    bound = f"{1 - b['pairable'] / ed:.3f}" if method in SEQUENTIAL else "-"
+    return [title, method, f"{ed:.2f}", *(f"{b[a]:.2f}" for a in ACTIVITIES), f"{b['pairable']:.2f}", bound]
+
+
+BUDGET_HEADER = ["task", "method", "ED", *ACTIVITIES, "pairable", "1 - pairable / ED"]
+
+
+def interval_cell(ratio: dict) -> str:
+    """An ED ratio's bootstrap interval as text ('-' for a summary written without one)."""
+    return "{:.3f}-{:.3f}".format(*ratio["ed_ratio_95"]) if "ed_ratio_95" in ratio else "-"
 
 
 def _pct(stat: dict) -> str:
@@ -179,8 +195,7 @@ def summarise(folder: str | Path) -> dict:
         for pair, r in out.get(task, {}).get("ratios", {}).items():
             there = "-" if r["ed_ratio_both_solved"] is None else f"{r['ed_ratio_both_solved']:.3f}"
             ratio, dsr = f"{r['ed_ratio']:.3f}", f"{100 * r['sr_difference']:+.1f}"
-            interval = "{:.3f}-{:.3f}".format(*r["ed_ratio_95"])
-            cells = [title, pair, ratio, interval, dsr, str(r["both_solved"]), there]
+            cells = [title, pair, ratio, interval_cell(r), dsr, str(r["both_solved"]), there]
             lines.append("| " + " | ".join(cells) + " |")
     lines += [
         "",
@@ -190,16 +205,12 @@ def summarise(folder: str | Path) -> dict:
         "1 - pairable / ED bounds the ED ratio that running their one-arm skills in pairs could "
         "reach (if paired skills ran as fast).",
         "",
-        "| task | method | ED | " + " | ".join(ACTIVITIES) + " | pairable | 1 - pairable / ED |",
-        "| --- | --- | --- | " + " | ".join("---" for _ in ACTIVITIES) + " | --- | --- |",
+        "| " + " | ".join(BUDGET_HEADER) + " |",
+        "|" + " --- |" * len(BUDGET_HEADER),
     ]
     for task, title in TASKS:
         for m, c in out.get(task, {}).get("methods", {}).items():
-            b, ed = c["time_budget_s"], c["ed"]["mean"]
-            cells = [title, m, f"{ed:.2f}", *(f"{b[a]:.2f}" for a in ACTIVITIES)]
-            bound = f"{1 - b['pairable'] / ed:.3f}" if m in SEQUENTIAL else "-"
-            cells += [f"{b['pairable']:.2f}", bound]
-            lines.append("| " + " | ".join(cells) + " |")
+            lines.append("| " + " | ".join(budget_cells(title, m, c)) + " |")
     atomic_write_text(root / "summary.md", "\n".join(lines) + "\n")
     atomic_write_text(root / "summary.json", json.dumps(out, indent=2) + "\n")
     print("\n".join(lines))

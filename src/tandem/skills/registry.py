@@ -172,6 +172,16 @@ def learned() -> tuple[str, ...]:
     return _tables(_VERSION[0])["learned"]
 
 
+def one_arm() -> frozenset[str]:
+    """The learned skills that run on one arm (``wait`` is none of them)."""
+    return frozenset(n for n in learned() if not _SKILLS[n].bimanual)
+
+
+def bimanual() -> frozenset[str]:
+    """The learned skills that run on both arms at once."""
+    return frozenset(n for n in learned() if _SKILLS[n].bimanual)
+
+
 def names() -> list[str]:
     """The learned skills' names, sorted (what ``train-skill`` and friends accept)."""
     return sorted(learned())
