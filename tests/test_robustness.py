@@ -42,8 +42,7 @@ class _FakeEvaluate:
         self.calls.append((args.method, args.objects, args.perturb))
         name = next(n for n, c in rb.PERTURBATIONS.items() if c == args.perturb)
         row = _row(args.method, args.objects, name, 0.5, args.episodes, args.seeds, args.first_seed)
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(row))
+        assert args.json is None  # run_robustness writes the JSON, with its commit
         if progress_fn:
             progress_fn(args.episodes * args.seeds)
         return row
@@ -71,6 +70,12 @@ def test_robustness_evaluates_each_condition_once_and_resumes(tmp_path, monkeypa
     rb.run_robustness(args, command="tandem robustness", commit="abc", progress=False)
     assert [c[:2] for c in fake.calls[20:]] == [("expert", 1), ("ours", 1)]
     assert fake.calls[-1][2] == PerturbConfig(friction_scale=0.7)
+    assert json.loads((tmp_path / "robustness" / "ours_1obj_friction.json").read_text())["commit"] == "abc"
+    # Another commit, or a tree with uncommitted changes, evaluates everything again.
+    rb.run_robustness(args, command="tandem robustness", commit="def", progress=False)
+    assert len(fake.calls) == 42
+    rb.run_robustness(args, command="tandem robustness", commit="def+dirty", progress=False)
+    assert len(fake.calls) == 62
 
 
 def test_robustness_table_has_each_method_and_condition_beside_nominal(tmp_path):

@@ -4,7 +4,9 @@ Each (method, objects, condition) is one ``tandem eval`` with that condition's
 :class:`~tandem.envs.perturb.PerturbConfig` (:data:`PERTURBATIONS`, the one place the
 conditions are defined), written to ``<out>/robustness/<method>_<K>obj_<condition>.json``. A
 rerun keeps every JSON whose settings (method, objects, episodes, seeds, first seed,
-perturbation) match and evaluates the rest, so an interrupted run resumes. The table,
+perturbation) match and that the same code produced (its ``commit``, written beside the
+metrics) and evaluates the rest, so an interrupted run resumes, and a run at another commit
+(or on a changed tree) evaluates everything again: the table names one commit. The table,
 ``<out>/robustness.md`` and ``.json``, is rebuilt from those JSONs here and by ``tandem report``.
 """
 
@@ -87,8 +89,9 @@ def result_path(out: str | Path, method: str, objects: int, condition: str) -> P
     return Path(out) / "robustness" / f"{method}_{objects}obj_{condition}.json"
 
 
-def _matches(path: Path, args: RobustnessArgs, method: str, objects: int, condition: str) -> bool:
-    """Whether ``path`` holds this evaluation already (same method, objects, layouts and perturbation)."""
+def _matches(path: Path, args: RobustnessArgs, method: str, objects: int, condition: str, commit: str) -> bool:
+    """Whether ``path`` holds this evaluation already (same method, objects, layouts and
+    perturbation, produced at ``commit``; a tree with uncommitted changes never matches)."""
     try:
         row = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
@@ -100,8 +103,9 @@ def _matches(path: Path, args: RobustnessArgs, method: str, objects: int, condit
         "seeds": args.seeds,
         "first_seed": args.first_seed,
         "perturb": PERTURBATIONS[condition].to_dict(),
+        "commit": commit,
     }
-    return all(row.get(k) == v for k, v in want.items())
+    return not commit.endswith("+dirty") and all(row.get(k) == v for k, v in want.items())
 
 
 def run_robustness(args: RobustnessArgs, command: str, commit: str | None = None, progress: bool = True) -> Path:
@@ -111,8 +115,9 @@ def run_robustness(args: RobustnessArgs, command: str, commit: str | None = None
     from tandem.task.library import SkillLibrary
     from tandem.util import git_commit
 
+    commit = commit or git_commit()
     jobs = [(m, k, c) for m in args.methods for k in args.objects for c in args.conditions]
-    todo = [j for j in jobs if not _matches(result_path(args.out, *j), args, *j)]
+    todo = [j for j in jobs if not _matches(result_path(args.out, *j), args, *j, commit)]
     # Episode-objects as the unit, so the bar's ETA weighs a 20 s two-object episode twice.
     bar = tqdm(total=sum(args.episodes * args.seeds * k for _, k, _ in todo), unit="ep-obj", disable=not progress)
     library = None
@@ -129,13 +134,15 @@ def run_robustness(args: RobustnessArgs, command: str, commit: str | None = None
             perturb=PERTURBATIONS[condition],
             num_envs=args.num_envs,
             skills=args.skills,
-            json=str(result_path(args.out, method, k, condition)),
         )
-        evaluate(eval_args, library=library, progress=False, progress_fn=lambda n, k=k: bar.update(n * k))
+        row = evaluate(eval_args, library=library, progress=False, progress_fn=lambda n, k=k: bar.update(n * k))
+        path = result_path(args.out, method, k, condition)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(path, json.dumps(row | {"commit": commit}, indent=2) + "\n")
     bar.close()
     done = [result_path(args.out, *j) for j in jobs]
     rows = [json.loads(p.read_text()) for p in done]
-    return write_robustness(rows, args.out, command, commit or git_commit())["md"]
+    return write_robustness(rows, args.out, command, commit)["md"]
 
 
 # ---------------------------------------------------------------------------------------------
