@@ -66,3 +66,27 @@ def test_random_streams_are_the_tagged_seed_sequences():
     for tag in (SKILL_START_STREAM, EXPERT_STREAM, HRL_LAYOUT_STREAM):
         got = random_stream(np.int64(3), tag, 5).random(4)
         np.testing.assert_array_equal(got, np.random.default_rng([3, tag, 5]).random(4))
+
+
+def test_a_checkout_is_dirty_for_changed_code_not_for_changed_results(tmp_path):
+    """tandem reproduce --reuse rewrites results/ while it runs; its later stages must still
+    name a clean commit. A changed tracked file elsewhere makes the commit '+dirty'."""
+    import subprocess
+
+    from tandem.util import git_commit
+
+    def git(*a):
+        subprocess.run(["git", "-C", str(tmp_path), *a], check=True, capture_output=True)
+
+    git("init", "-q")
+    (tmp_path / "results").mkdir()
+    (tmp_path / "results" / "table.md").write_text("a\n")
+    (tmp_path / "code.py").write_text("x = 1\n")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "c")
+    clean = git_commit(tmp_path)
+    assert len(clean) == 40 and not clean.endswith("+dirty")
+    (tmp_path / "results" / "table.md").write_text("b\n")
+    assert git_commit(tmp_path) == clean
+    (tmp_path / "code.py").write_text("x = 2\n")
+    assert git_commit(tmp_path) == clean + "+dirty"

@@ -31,15 +31,21 @@ REPO = Path(__file__).resolve().parents[2]
 """The checkout tandem runs from (src/tandem/..): the shipped checkpoints' home."""
 
 
-def git_commit() -> str:
-    """The checkout's commit (with '+dirty' if it has uncommitted changes), or 'unknown'."""
-    root = REPO
+OUTPUTS = ("results",)
+"""Tracked folders that only hold what commands write (``tandem reproduce --reuse`` rewrites
+``results/`` stage by stage): changes there do not make a checkout dirty."""
+
+
+def git_commit(root: Path = REPO) -> str:
+    """The checkout's commit, with '+dirty' if it has uncommitted changes to tracked files
+    outside :data:`OUTPUTS` (code, configs, checkpoints, docs), or 'unknown'."""
     try:
         sha = subprocess.run(
             ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5
         ).stdout.strip()
+        outside = ["--", ".", *(f":(exclude){d}" for d in OUTPUTS)]
         dirty = subprocess.run(
-            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no", *outside],
             capture_output=True,
             text=True,
             timeout=5,
