@@ -47,6 +47,8 @@ class EvalArgs:
     """Box mass and friction scales, box-pose observation noise and a mid-episode shove
     (tandem.envs.perturb); the defaults perturb nothing."""
     num_envs: int = 100
+    """Episodes simulated at once (each seed's layouts run in chunks of this many); the results
+    do not depend on it: every episode's random streams are keyed by its layout's index."""
     skills: str = "checkpoints/skills"
     """Directory of the shipped skill checkpoints."""
     checkpoint: str | None = None
