@@ -339,7 +339,8 @@ def slots_html(root: Path) -> str:
         "<h2>Staging slots: parallel against sequential schedules (issue 15)</h2>",
         "<p>The skill library of <code>checkpoints/skills_neighbour</code>, schedulers of "
         "<code>checkpoints/scheduler_slots</code>; 100 held-out layouts x 3 seeds, mean ± population std "
-        'over seeds. <a href="issue15/summary.md">summary.md</a></p>',
+        'over seeds. <a href="issue15/summary.md">summary.md</a> · '
+        '<a href="issue15/reproduce.json">reproduce.json</a> (the command that ran them)</p>',
         _grid_html("slots", header, body),
         "<p>ED of each parallel method over its sequential counterpart on the same layouts:</p>",
         _grid_html(
