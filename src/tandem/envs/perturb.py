@@ -24,6 +24,7 @@ import numpy as np
 
 from tandem.config import ConfigError
 from tandem.envs.box_pose import box_yaw_and_size, quat_yaw, wrap_box_yaw
+from tandem.util import random_stream
 
 MAX_MASS_SCALE = 10.0
 MAX_FRICTION_SCALE = 3.0
@@ -160,7 +161,7 @@ class ObservationNoise:
 
     def _rng(self, n: int) -> list[np.random.Generator]:
         while len(self.rngs) < n:
-            self.rngs.append(np.random.default_rng([self.seed, NOISE_STREAM, self.first_episode + len(self.rngs)]))
+            self.rngs.append(random_stream(self.seed, NOISE_STREAM, self.first_episode + len(self.rngs)))
         return self.rngs[:n]
 
     def __call__(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

@@ -137,7 +137,8 @@ def evaluate(
         cp = float(np.mean([r.cp for r in results]))
         ed = float(np.mean([r.ed for r in results]))
         faults = int(sum(r.fault for r in results))
-        both = float(np.mean([_two_at_once(r, registry.one_arm()) for r in results])) if results else 0.0
+        one_arm = registry.one_arm()
+        both = float(np.mean([_two_at_once(r, one_arm) for r in results])) if results else 0.0
         per_seed.append({"seed": seed, "sr": sr, "cp": cp, "ed": ed, "two_at_once": both, "faults": faults})
         for i, r in enumerate(results):
             records.append(

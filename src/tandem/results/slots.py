@@ -91,9 +91,10 @@ def pairable(record: dict) -> float:
     skills ran as fast side by side); a one-arm skill with no partner on another object adds
     nothing, which is all a one-object episode, or a two-object one with a single push, has."""
     time: list[dict[int, float]] = [{}, {}]
+    one_arm = registry.one_arm()
     for arm, lane in enumerate(record["schedule"]):
         for seg in lane:
-            if seg["skill"] in registry.one_arm():
+            if seg["skill"] in one_arm:
                 t = max(0.0, min(seg["end"], record["ed"]) - seg["start"])
                 time[arm][seg["obj"]] = time[arm].get(seg["obj"], 0.0) + t
     pairs = sum(min(ta, tb) for a, ta in time[0].items() for b, tb in time[1].items() if a != b)
@@ -104,9 +105,10 @@ def budget(records: list[dict]) -> dict[str, float]:
     """Mean seconds per episode in each of :data:`~tandem.task.metrics.ACTIVITIES` (they sum
     to the mean ED) and of :func:`pairable` time."""
     out = dict.fromkeys((*ACTIVITIES, "pairable"), 0.0)
+    bimanual = registry.bimanual()
     for r in records:
         lanes = [[(s["skill"], s["start"], s["end"]) for s in lane] for lane in r["schedule"]]
-        for k, v in time_budget(lanes, r["ed"], registry.bimanual()).items():
+        for k, v in time_budget(lanes, r["ed"], bimanual).items():
             out[k] += v / len(records)
         out["pairable"] += pairable(r) / len(records)
     return out

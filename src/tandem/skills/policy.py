@@ -31,8 +31,9 @@ def row_by_row(fn, x: torch.Tensor):
     last bits of every row, changes with the batch's size; contact physics grows those bits
     into a different episode. An evaluation runs its layouts in chunks of ``--num-envs`` and
     asks for the actions and decisions of whichever envs need them at that step, so batched
-    inference would tie its results to ``--num-envs``. Small MLPs cost about 7 times the
-    batched call this way (3 ms per 100 rows here, a few % of an evaluation)."""
+    inference would tie its results to ``--num-envs``. A skill's MLP costs about 7 times the
+    batched call this way (2.9 against 0.4 ms per 100 rows here); an evaluation takes about
+    12 % longer (ours, 100 two-object episodes: 11.75 against 10.53 s)."""
     if x.shape[0] <= 1:
         return fn(x)
     outs = [fn(x[i : i + 1]) for i in range(x.shape[0])]
