@@ -43,8 +43,8 @@ from tandem.task.metrics import in_bin
 from tandem.util import EXPERT_STREAM, random_stream
 
 WAIT = registry.wait_id()
-PUSH, ROTATE, BI_PUSH, BI_ROTATE, BI_PICK = (
-    registry.skill_id(n) for n in ("push", "rotate", "bi_push", "bi_rotate", "bi_pick_place")
+PUSH, ROTATE, BI_PUSH, BI_ROTATE, BI_PICK, APPROACH = (
+    registry.skill_id(n) for n in ("push", "rotate", "bi_push", "bi_rotate", "bi_pick_place", "approach")
 )
 
 
@@ -138,6 +138,13 @@ class ExpertConfig:
     is turned or lifted; False: it is worked on where it stands."""
     slot_radius: float = 0.03
     """Slot goals lie within this of the slot's centre, m (``NeighbourConfig.goal_radius``)."""
+    approach: bool = True
+    """With staging slots, parallel mode: an arm with nothing to do beside the other arm's push
+    stands ready at the box the next bimanual skill works on (``approach``), and before a
+    bi_push or bi_rotate after a push or a lift both arms approach its box instead of going
+    back to rest (``rest_before_bimanual``). Not before ``bi_pick_place``: started from the
+    approach pose after bi_rotate or bi_push it dropped 11 of 50 boxes on validation layouts
+    (one object), so ``rest_before_pick`` still rests. Sequential mode never approaches."""
 
 
 def slot_skills(library) -> bool:
@@ -256,6 +263,11 @@ class Expert:
         needs = retry_alternatives(needs, tries, region, obs["box_pos"][j][:, 1])
         if cfg.mode is Mode.SINGLE_ARM:
             needs = single_arm_steps(needs)
+        approach = two_slots and cfg.approach and cfg.mode is Mode.PARALLEL
+        # An arm that stood ready beside the other's push: the bimanual step starts from the
+        # poses the push and the approach left (the skills were trained from such starts).
+        last = self.last[e]
+        ready = approach and bool((last == APPROACH).any() and np.isin(last, (APPROACH, PUSH)).all())
         starts = assign_arms(
             todo,
             needs,
@@ -263,12 +275,19 @@ class Expert:
             far,
             cfg.mode is Mode.SEQUENTIAL,
             cfg.rest_before_pick,
-            two_slots and cfg.rest_before_bimanual and bool((far & np.isin(self.last[e], REST_AFTER)).any()),
+            two_slots
+            and cfg.rest_before_bimanual
+            and not ready
+            and bool((far & np.isin(self.last[e], REST_AFTER)).any()),
         )
+        if approach:
+            starts += approach_beside_push(starts, todo, needs, req.free[j], req.running[j], req.running_obj[j])
         for s, k, arm, slot in starts:
             arms = slice(None) if arm is None else arm
             skill[arms], obj[arms] = s, k
             self.last[e][arms] = s
+            if s == APPROACH:
+                continue  # no omega, no try counted
             if two_slots and s in (PUSH, BI_PUSH):
                 omega[arms] = self._slot_omega(slot, self.rngs[e])
             else:
@@ -684,6 +703,32 @@ def assign_arms(
             if sequential:
                 return starts
     return starts
+
+
+def approach_beside_push(
+    starts: list[Start],
+    todo: list[int],
+    needs: dict[int, Need | None],
+    free: np.ndarray,
+    running: np.ndarray,
+    running_obj: np.ndarray,
+) -> list[Start]:
+    """``approach`` for a free arm given nothing while the other arm pushes (starting now or
+    running): it stands ready at the first box of ``todo`` whose next step is bimanual, or
+    else at the box being pushed. free [2] bool, running [2] skill ids, running_obj [2]."""
+    given = {s.arm for s in starts}
+    out = []
+    for a in (LEFT, RIGHT):
+        if not free[a] or a in given:
+            continue
+        o = 1 - a
+        push = next((s for s in starts if s.arm == o and s.skill == PUSH), None)
+        pushed = push.obj if push is not None else (int(running_obj[o]) if not free[o] and running[o] == PUSH else None)
+        if pushed is None:
+            continue
+        target = next((k for k in todo if k != pushed and needs.get(k) is not None and needs[k].arm is None), pushed)
+        out.append(Start(APPROACH, target, a))
+    return out
 
 
 def _near(p: np.ndarray, scene: SceneConfig, arm: int) -> bool:

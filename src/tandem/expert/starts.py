@@ -19,7 +19,7 @@ from tandem.expert.planner import Expert, Mode, expert_config
 from tandem.skills import registry
 from tandem.skills.start_bank import BANK_KEYS
 from tandem.task.executor import Executor
-from tandem.task.layouts import task_layouts
+from tandem.task.layouts import resolve_layouts, task_layouts
 from tandem.task.library import SkillLibrary
 from tandem.task.spec import check_objects
 from tandem.util import atomic_write, git_commit
@@ -39,11 +39,16 @@ class CollectStartsArgs:
     seed: int = 0
     """Training-split layouts of this seed (disjoint from evaluation layouts)."""
     skills: str = "checkpoints/skills"
+    layouts: tuple[str, ...] = ()
+    """Two-object layout distributions to split the two-object episodes over (``mixed``,
+    ``sides``); empty: the default one."""
 
     def __post_init__(self) -> None:
         check_arg(bool(self.objects), "--objects", self.objects, "one or more object counts")
         for k in self.objects:
             check_objects(k, "--objects")
+        for name in self.layouts:
+            resolve_layouts(name, 2)
         for flag, v in (("--episodes", self.episodes), ("--num-envs", self.num_envs)):
             check_arg(v >= 1, flag, v, ">= 1")
 
@@ -97,6 +102,7 @@ def collect_starts(args: CollectStartsArgs, command: str = "") -> Path:
         "skill": args.skill,
         "skills": args.skills,
         "objects": list(args.objects),
+        "layouts": list(args.layouts),
         "episodes": per * len(args.objects),
         "seed": args.seed,
         "states": int(len(bank["box_mass"])),

@@ -344,6 +344,13 @@ class BiRotateConfig:
     """Targets in [-target_yaw, target_yaw]: aligned for a lift, as the task needs."""
     keep_place: float = 0.5
     """Extra shaping: the box stays within ~0.1 m of where it started."""
+    start_bank: str = ""
+    """Recorded task states to start training episodes from (``tandem collect-starts``;
+    ``train-skill --start-bank``), or "" for none: with ``approach``, bi_rotate starts right
+    after a push, one pad behind the box where the push left it and the other at its
+    pre-grasp pose."""
+    start_bank_prob: float = 0.5
+    """Share of training episodes that start from ``start_bank``."""
     grasp: GraspConfig = field(default_factory=GraspConfig)
     rewards: RewardScales = field(default_factory=lambda: RewardScales(pos=0.0, pos_coarse=0.0, rot=1.5))
     env: EnvConfig = field(default_factory=lambda: EnvConfig(scene=SceneConfig(n_boxes=1)))
@@ -369,6 +376,7 @@ class BiRotateSpec:
         check_bimanual(cfg.neighbour, self.name)
         self.cfg = cfg
         self.timeout_s = cfg.timeout_s
+        self.start_bank_prob = cfg.start_bank_prob
 
     def sample(self, rng):
         scene = self.cfg.env.scene
@@ -380,6 +388,10 @@ class BiRotateSpec:
     def sample_with_neighbour(self, rng):
         """The box at a staging slot, the neighbour in the other or absent: (layout, omega, plan)."""
         return bimanual_start(rng, self.cfg.env.scene, self.cfg.neighbour, lambda: self.sample(rng), what=self.name)
+
+    def goal(self, rng, size: np.ndarray) -> np.ndarray:
+        """A target yaw for a start-bank episode (the recorded box needed a turn): omega [1]."""
+        return np.array([rng.uniform(-self.cfg.target_yaw, self.cfg.target_yaw)])
 
     def features(self, view: View) -> np.ndarray:
         err = view.omega[:, 0] - view.obs["box_yaw"][:, 0]

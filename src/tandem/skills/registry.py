@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from tandem.config import ConfigError
-from tandem.skills import wait
+from tandem.skills import approach, wait
 from tandem.skills.base import SUCCESS_POS, SUCCESS_ROT
 from tandem.skills.bimanual import (
     BiPickPlaceConfig,
@@ -105,7 +105,9 @@ class Skill:
 
     @property
     def timeout_s(self) -> float:
-        return float(self.default_config().timeout_s) if self.config is not None else wait.TIMEOUT_S
+        if self.config is not None:
+            return float(self.default_config().timeout_s)
+        return approach.TIMEOUT_S if self.name == approach.NAME else wait.TIMEOUT_S
 
     @property
     def success_tolerance(self) -> dict[str, float]:
@@ -159,6 +161,7 @@ register(Skill("rotate", ("yaw",), "yaw", "#72b7b2", RotateConfig, RotateSpec, h
 register(Skill("bi_push", ("x", "y"), "shared_xy", "#f58518", BiPushConfig, BiPushSpec))
 register(Skill("bi_rotate", ("yaw",), "yaw", "#e45756", BiRotateConfig, BiRotateSpec))
 register(Skill("bi_pick_place", ("x", "y", "z", "yaw"), "bin_pose", "#54a24b", BiPickPlaceConfig, BiPickPlaceSpec))
+register(Skill(approach.NAME, omega=(), goal="none", colour="#b279a2"))
 
 
 # ------------------------------------------------------------------ lookups (derived, cached)

@@ -17,6 +17,9 @@ Rules for invalid choices (never a crash):
    was trained to start; from low down it first rises and backs out sideways, clear of the
    box it worked on) and holds it there, for ``WAIT_S`` or until the other arm's skill
    ends, whichever is first, and then asks again.
+5. ``approach`` brings the arm's pad to its pre-grasp pose beside the chosen object (beside
+   where the other arm pushes it, while it does) and holds it (:mod:`tandem.skills.approach`,
+   which gives its ending rules).
 
 A skill ends on success (its own criterion, on the dimensions omega sets), on its timeout, or
 on failure (object dropped or off the table); the outcome is recorded in the schedule.
@@ -42,7 +45,7 @@ from tandem.config import EnvConfig, SceneConfig
 from tandem.envs.batched import BimanualEnv
 from tandem.envs.layout import Layout
 from tandem.envs.perturb import ObservationNoise, PerturbConfig
-from tandem.skills import registry, wait
+from tandem.skills import approach, registry, wait
 from tandem.skills.neighbour import has_neighbour
 from tandem.skills.task import LEFT, RIGHT, make_view, mirror_targets
 from tandem.task.contracts import Decision, DecisionRequest, EpisodeResult, Scheduler, Segment
@@ -146,6 +149,9 @@ class Executor:
         self.obj = np.zeros((n, 2), dtype=np.int64)
         self.omega = np.zeros((n, 2, registry.slot_dim()))  # chosen, then hidden entries
         self.start = np.zeros((n, 2), dtype=np.int64)
+        self.ready = np.zeros((n, 2), dtype=bool)
+        """Per env and arm: an approaching pad holds its pre-grasp pose (set as it acts)."""
+        self._push_id = registry.skill_id("push")
         self.segments: list[list[list[Segment]]] = [[[], []] for _ in range(n)]
         self.decisions: list[list[dict]] = [[] for _ in range(n)]
         self.low: list[list[np.ndarray]] = [[] for _ in range(n)]
@@ -303,7 +309,8 @@ class Executor:
         obj_c = np.clip(obj, 0, self.n_objects - 1)
         inside = in_bin(obs["box_pos"][ask], obs["box_size"][ask], self.scene)
         target_in_bin = np.take_along_axis(inside, obj_c, 1)
-        loaded = np.array([[names[s] in self.specs or s == wait_id for s in row] for row in skill])
+        scripted = (wait_id, _approach_id())
+        loaded = np.array([[names[s] in self.specs or s in scripted for s in row] for row in skill])
         skill = np.where((skill != wait_id) & (~obj_ok | target_in_bin | ~loaded), wait_id, skill)
         # Rule 2: a bimanual skill needs both arms free and agreeing.
         bim = registry.bimanual_mask()[skill]
@@ -385,11 +392,30 @@ class Executor:
         retreat[..., 2] = rest[..., 2]
         return np.where(low[..., None], retreat, rest), self.rest_yaw
 
+    def _approach_targets(self, obs: dict, e: np.ndarray, a: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pad targets, yaws and readiness of arm ``a`` approaching its object in envs ``e``."""
+        k = self.obj[e, a]
+        pushed = (self.skill[e, 1 - a] == self._push_id) & (self.obj[e, 1 - a] == k)
+        goal = np.where(pushed[:, None], self.omega[e, 1 - a, :2], np.nan)
+        return approach.targets(
+            obs["ee_pos"][e, a],
+            obs["box_pos"][e, k],
+            obs["box_yaw"][e, k],
+            obs["box_size"][e, k],
+            np.full(e.size, a),
+            goal,
+        )
+
     def _act(self, obs: dict) -> None:
         pos = self.env.target_pos.copy()
         yaw = self.env.target_yaw.copy()
         waiting = self.skill == registry.wait_id()
         pos[waiting], yaw[waiting] = self._wait_targets(obs)[0][waiting], self.rest_yaw[waiting]
+        self.ready[:] = False
+        for a in (LEFT, RIGHT):
+            e = np.flatnonzero(self.skill[:, a] == _approach_id())
+            if e.size:
+                pos[e, a], yaw[e, a], self.ready[e, a] = self._approach_targets(obs, e, a)
         for name, arm, e in self._groups():
             spec = self.specs[name]
             view = self._view(name, arm, e, obs)
@@ -430,7 +456,20 @@ class Executor:
                 fin = out != ""
                 ended[e[fin], a] = True
                 outcome[e[fin], a] = out[fin]
-        wait_id = registry.wait_id()
+        wait_id, approach_id = registry.wait_id(), _approach_id()
+        learned_ended = ended.copy()
+        steps_out = approach.TIMEOUT_S / dt
+        for a in (LEFT, RIGHT):
+            on = self.skill[:, a] == approach_id
+            other = self.skill[:, 1 - a]
+            partner = (other == wait_id) | ((other == approach_id) & self.ready[:, 1 - a])
+            done_ = on & self.ready[:, a] & partner
+            pre = on & learned_ended[:, 1 - a]
+            limit = np.where(other == self._push_id, steps_out, approach.SETTLE_S / dt)
+            timed = on & (step - self.start[:, a] >= limit)
+            fin = done_ | pre | timed
+            ended[fin, a] = True
+            outcome[fin, a] = np.where(pre[fin], "preempted", np.where(done_[fin], "success", "timeout"))
         for a in (LEFT, RIGHT):
             waiting = self.skill[:, a] == wait_id
             other_ended = ended[:, 1 - a] & (self.skill[:, 1 - a] != wait_id)
@@ -460,6 +499,12 @@ class Executor:
                 if self.skill[e, a] >= 0:
                     _append(segments[e][a], self._segment(e, a, t, outcome))
                     self.skill[e, a] = -1
+
+
+def _approach_id() -> int:
+    """The scripted ``approach`` skill's id (-2 where it is not registered)."""
+    names = registry.skills()
+    return names.index(approach.NAME) if approach.NAME in names else -2
 
 
 def _append(lane: list[Segment], seg: Segment) -> None:
