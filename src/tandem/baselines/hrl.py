@@ -52,6 +52,7 @@ one-simulation executor per SB3 env); :mod:`tandem.baselines.decision_ppo` train
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -353,6 +354,7 @@ class HRLScheduler:
             raise ConfigError(
                 f"hrl checkpoint {str(path)!r} is for {cfg.objects} object(s), the task has {scene.n_boxes}"
             )
+        registry.check_vocabulary(_recorded_skills(path), f"hrl checkpoint {str(path)!r}")
         obs_dim = cfg.frames * task_obs_dim() + 2
         policy = SkillPolicy.load(path, skill=NAME, obs_dim=obs_dim, action_dim=int(action_nvec(cfg).sum()))
         return cls(policy, cfg, scene)
@@ -364,3 +366,8 @@ class HRLScheduler:
         logits = self.policy.outputs(observation(req.history, req.free, self.cfg.frames))
         action = np.stack([seg.argmax(1) for seg in np.split(logits, np.cumsum(self.nvec)[:-1], axis=1)], 1)
         return decode(action, req.history[:, -1], self.cfg, self.scene, req.free)
+
+
+def _recorded_skills(path: str | Path) -> list[str] | None:
+    """The skill vocabulary an hrl checkpoint's config.json records (None before it did)."""
+    return json.loads((Path(path) / "config.json").read_text()).get("skills")

@@ -26,7 +26,8 @@ from tandem.baselines import registry
 from tandem.baselines.checkpoint import run_dir
 from tandem.cli_errors import check_arg
 from tandem.config import PPOConfig, to_dict
-from tandem.task.library import SkillLibrary
+from tandem.skills import registry as skill_registry
+from tandem.task.library import SkillLibrary, library_optional
 from tandem.task.spec import check_objects
 from tandem.util import command_line, git_commit
 
@@ -107,6 +108,8 @@ def train_baseline(args: TrainBaselineArgs, ppo: PPOConfig | None = None, librar
     extra = {"joint_bimanual": True} if args.joint_bimanual else {}
     if args.name == "hrl" and _slot_library(library, args.skills):
         extra["slot_goals"] = True  # its push goals must be the slots its push was trained for
+    if library is None:
+        skill_registry.set_optional(library_optional(args.skills))  # its action space is the library's vocabulary
     cfg = baseline.config(objects=args.objects, num_envs=args.num_envs or baseline.num_envs, **extra)
     runner = baseline.make_runner(cfg, lambda: library or SkillLibrary.load(args.skills), args.seed)
     meta = {
@@ -119,6 +122,7 @@ def train_baseline(args: TrainBaselineArgs, ppo: PPOConfig | None = None, librar
         "num_envs": runner.num_envs,
         "budget": why,
         "step_unit": baseline.step_name,
+        "skills": list(skill_registry.skills()),
         "config": to_dict(cfg),
         "ppo": to_dict(ppo),
         "note": args.note,

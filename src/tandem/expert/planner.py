@@ -34,6 +34,7 @@ import numpy as np
 
 from tandem.config import SceneConfig
 from tandem.envs.layout import Layout
+from tandem.skills import approach as approach_skill
 from tandem.skills import registry
 from tandem.skills.bimanual import box_extent_along
 from tandem.skills.neighbour import has_neighbour, in_disc
@@ -43,8 +44,8 @@ from tandem.task.metrics import in_bin
 from tandem.util import EXPERT_STREAM, random_stream
 
 WAIT = registry.wait_id()
-PUSH, ROTATE, BI_PUSH, BI_ROTATE, BI_PICK, APPROACH = (
-    registry.skill_id(n) for n in ("push", "rotate", "bi_push", "bi_rotate", "bi_pick_place", "approach")
+PUSH, ROTATE, BI_PUSH, BI_ROTATE, BI_PICK = (
+    registry.skill_id(n) for n in ("push", "rotate", "bi_push", "bi_rotate", "bi_pick_place")
 )
 
 
@@ -139,12 +140,14 @@ class ExpertConfig:
     slot_radius: float = 0.03
     """Slot goals lie within this of the slot's centre, m (``NeighbourConfig.goal_radius``)."""
     approach: bool = True
-    """With staging slots, parallel mode: an arm with nothing to do beside the other arm's push
-    stands ready at the box the next bimanual skill works on (``approach``), and before a
-    bi_push or bi_rotate after a push or a lift both arms approach its box instead of going
-    back to rest (``rest_before_bimanual``). Not before ``bi_pick_place``: started from the
-    approach pose after bi_rotate or bi_push it dropped 11 of 50 boxes on validation layouts
-    (one object), so ``rest_before_pick`` still rests. Sequential mode never approaches."""
+    """With staging slots, parallel mode, and a library whose vocabulary has ``approach``: an
+    arm with nothing to do beside the other arm's push stands ready at the box the next
+    bimanual skill works on (``approach``), and a bi_push or bi_rotate then starts as soon as
+    the push ends, from the poses the push and the approach left (that library's bi_rotate was
+    trained from such starts), instead of both arms going back to rest first. Not before
+    ``bi_pick_place``: started right after an approach it dropped the box in 9 of the 10
+    failures of 50 one-object validation layouts (s20 prototype), so ``rest_before_pick`` still
+    rests. Sequential mode never approaches."""
 
 
 def slot_skills(library) -> bool:
@@ -263,11 +266,12 @@ class Expert:
         needs = retry_alternatives(needs, tries, region, obs["box_pos"][j][:, 1])
         if cfg.mode is Mode.SINGLE_ARM:
             needs = single_arm_steps(needs)
-        approach = two_slots and cfg.approach and cfg.mode is Mode.PARALLEL
+        approach_id = registry.active_id(approach_skill.NAME)
+        approach = two_slots and cfg.approach and cfg.mode is Mode.PARALLEL and approach_id >= 0
         # An arm that stood ready beside the other's push: the bimanual step starts from the
         # poses the push and the approach left (the skills were trained from such starts).
         last = self.last[e]
-        ready = approach and bool((last == APPROACH).any() and np.isin(last, (APPROACH, PUSH)).all())
+        ready = approach and bool((last == approach_id).any() and np.isin(last, (approach_id, PUSH)).all())
         starts = assign_arms(
             todo,
             needs,
@@ -275,10 +279,8 @@ class Expert:
             far,
             cfg.mode is Mode.SEQUENTIAL,
             cfg.rest_before_pick,
-            two_slots
-            and cfg.rest_before_bimanual
-            and not ready
-            and bool((far & np.isin(self.last[e], REST_AFTER)).any()),
+            two_slots and cfg.rest_before_bimanual and bool((far & np.isin(self.last[e], REST_AFTER)).any()),
+            (BI_ROTATE,) if ready else (),
         )
         if approach:
             starts += approach_beside_push(starts, todo, needs, req.free[j], req.running[j], req.running_obj[j])
@@ -286,7 +288,7 @@ class Expert:
             arms = slice(None) if arm is None else arm
             skill[arms], obj[arms] = s, k
             self.last[e][arms] = s
-            if s == APPROACH:
+            if s == approach_id:
                 continue  # no omega, no try counted
             if two_slots and s in (PUSH, BI_PUSH):
                 omega[arms] = self._slot_omega(slot, self.rngs[e])
@@ -670,13 +672,15 @@ def assign_arms(
     sequential: bool,
     rest_before_pick: bool,
     rest_first: bool = False,
+    direct: tuple[int, ...] = (),
 ) -> list[Start]:
     """The skills to start now, in order, from the ``needs`` of ``todo`` (priority order).
 
     A bimanual step starts when both arms are free and neither was given anything yet, and then
     nothing else does; with ``rest_before_pick``, before a ``bi_pick_place`` with an arm far
     from rest both wait instead (back to rest, where it starts most surely); with
-    ``rest_first``, before any bimanual step. A one-arm step goes
+    ``rest_first``, before any bimanual step but those of ``direct`` (which start from where
+    the arms are). A one-arm step goes
     to its arm if that is free and not given one yet; an arm ``far`` from rest waits instead
     (and is given nothing else). ``sequential``: nothing while an arm is busy, at most one start.
     free, far: [2] bool.
@@ -692,7 +696,7 @@ def assign_arms(
         if need.arm is None:
             if not free.all() or any(assigned):
                 continue
-            if rest_first or (need.skill == BI_PICK and rest_before_pick and far.any()):
+            if (rest_first and need.skill not in direct) or (need.skill == BI_PICK and rest_before_pick and far.any()):
                 return starts  # both wait: back to rest first
             return [*starts, Start(need.skill, k, None)]
         if free[need.arm] and not assigned[need.arm]:
@@ -714,8 +718,11 @@ def approach_beside_push(
     running_obj: np.ndarray,
 ) -> list[Start]:
     """``approach`` for a free arm given nothing while the other arm pushes (starting now or
-    running): it stands ready at the first box of ``todo`` whose next step is bimanual, or
-    else at the box being pushed. free [2] bool, running [2] skill ids, running_obj [2]."""
+    running) the last box still to do (none other in ``todo``): it stands ready beside where
+    that box is being pushed. Beside a push with another box still to do, approaching (that
+    box, or the pushed one) cut the parallel expert's SR from 0.90 to 0.70 on 100 validation
+    ``sides`` layouts and from 0.91 to 0.77 on ``mixed``: bi_push then timed out from the
+    poses it left. free [2] bool, running [2] skill ids, running_obj [2]."""
     given = {s.arm for s in starts}
     out = []
     for a in (LEFT, RIGHT):
@@ -724,10 +731,9 @@ def approach_beside_push(
         o = 1 - a
         push = next((s for s in starts if s.arm == o and s.skill == PUSH), None)
         pushed = push.obj if push is not None else (int(running_obj[o]) if not free[o] and running[o] == PUSH else None)
-        if pushed is None:
+        if pushed is None or any(k != pushed for k in todo):
             continue
-        target = next((k for k in todo if k != pushed and needs.get(k) is not None and needs[k].arm is None), pushed)
-        out.append(Start(APPROACH, target, a))
+        out.append(Start(registry.active_id(approach_skill.NAME), pushed, a))
     return out
 
 

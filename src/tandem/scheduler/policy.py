@@ -123,6 +123,7 @@ class LearnedScheduler:
             mean, std = np.asarray(norm["mean"], float), np.asarray(norm["std"], float)
         except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
             raise CheckpointError(f"{where}: unreadable config ({e})") from None
+        registry.check_vocabulary(cfg_all.get("skills"), where)
         found = scheduler_name(cfg_all)
         if name is not None and found != name:
             raise CheckpointError(f"{where} is for scheduler {found!r} (from its config.json), not {name!r}")

@@ -50,8 +50,11 @@ class TrainSchedulerArgs:
 def load_arrays(paths: tuple[str, ...], window: int) -> dict[str, np.ndarray]:
     """Stack the decision points of several demo files; ``episode`` ids are unique across files."""
     parts, offset, desc = [], 0, []
-    for p in paths:
+    for i, p in enumerate(paths):
+        if i == 0:  # the first file's skills set the vocabulary; the others must share it
+            registry.use_vocabulary(DemoDataset(p).meta["skills"], f"demo file {str(p)!r}")
         ds = DemoDataset(p, expect={"window": window, "task_obs_dim": task_obs_dim()})
+        registry.check_vocabulary(ds.meta["skills"], f"demo file {str(p)!r}")
         d = ds.decisions()
         d["episode"] = d.pop("demo") + offset
         d["n_objects"] = np.full(len(d["skill"]), int(ds.meta["n_objects"]))
@@ -142,6 +145,7 @@ def train_scheduler(args: TrainSchedulerArgs, progress: bool = True, meta: dict 
         "train": to_dict(tc),
         "data": d["description"],
         "obs_dim": int(mean.shape[0]),
+        "skills": list(registry.skills()),
         "train_decisions": int(tr_idx.size),
         "val_decisions": int(va_idx.size),
         **(meta or {}),

@@ -126,22 +126,84 @@ class Skill:
 
 
 _SKILLS: dict[str, Skill] = {}
+_OPTIONAL: list[str] = []
+"""Skills that exist only in the vocabularies that name them (``approach``): registered after
+every other skill, so that enabling one appends an id and keeps the others'."""
+_ENABLED: set[str] = set()
 _VERSION = [0]
 """Bumped on every change, so cached lookups below follow a registration."""
 
 
-def register(skill: Skill) -> None:
-    """Add a skill at the next id; a learned skill's config needs ``num_envs``, ``env`` and ``timeout_s``."""
+def register(skill: Skill, optional: bool = False) -> None:
+    """Add a skill at the next id; a learned skill's config needs ``num_envs``, ``env`` and
+    ``timeout_s``. ``optional``: off until :func:`set_optional` names it (a skill library's
+    vocabulary, :class:`~tandem.task.library.SkillLibrary`)."""
     if skill.name in _SKILLS:
         raise ConfigError(f"skill {skill.name!r} is registered already")
     _SKILLS[skill.name] = skill
+    if optional:
+        _OPTIONAL.append(skill.name)
     _VERSION[0] += 1
+
+
+def optional() -> tuple[str, ...]:
+    """The optional skills' names, enabled or not."""
+    return tuple(_OPTIONAL)
+
+
+def set_optional(names: tuple[str, ...] | list[str]) -> None:
+    """Enable exactly these optional skills (the others are off); ids of the rest stay."""
+    unknown = [n for n in names if n not in _OPTIONAL]
+    if unknown:
+        raise ConfigError(f"optional skill(s) {unknown}: accepted {list(_OPTIONAL)}")
+    if set(names) != _ENABLED:
+        _ENABLED.clear()
+        _ENABLED.update(names)
+        _VERSION[0] += 1
+
+
+@contextmanager
+def optional_enabled(names: tuple[str, ...] | list[str]) -> Iterator[None]:
+    """``with optional_enabled(("approach",)):`` that vocabulary inside the block only."""
+    before = tuple(n for n in _OPTIONAL if n in _ENABLED)
+    set_optional(names)
+    try:
+        yield
+    finally:
+        set_optional(before)
+
+
+def check_vocabulary(recorded: list[str] | None, where: str) -> None:
+    """Refuse a checkpoint trained on another vocabulary than the registry's now: ``recorded``,
+    its config's ``skills`` (None, for checkpoints from before optional skills: the
+    vocabulary without them)."""
+    want = tuple(recorded) if recorded is not None else tuple(n for n in _SKILLS if n not in _OPTIONAL)
+    if want != skills():
+        raise ConfigError(
+            f"{where} was trained on the skills {list(want)}, but the loaded skill library gives "
+            f"{list(skills())}: run it with the skill library it was trained with (--skills)"
+        )
+
+
+def use_vocabulary(recorded: list[str], where: str) -> None:
+    """Enable the optional skills of ``recorded`` (a data file's skill list) and check that the
+    rest is the registry's."""
+    set_optional(tuple(n for n in recorded if n in _OPTIONAL))
+    check_vocabulary(recorded, where)
+
+
+def active_id(name: str) -> int:
+    """The skill's id, or -2 (no id) while it is an optional skill that is off."""
+    return skills().index(name) if name in skills() else -2
 
 
 def unregister(name: str) -> None:
     """Remove a skill (tests' throwaway skills); later ids move down by one."""
     entry(name)
     del _SKILLS[name]
+    if name in _OPTIONAL:
+        _OPTIONAL.remove(name)
+        _ENABLED.discard(name)
     _VERSION[0] += 1
 
 
@@ -161,12 +223,12 @@ register(Skill("rotate", ("yaw",), "yaw", "#72b7b2", RotateConfig, RotateSpec, h
 register(Skill("bi_push", ("x", "y"), "shared_xy", "#f58518", BiPushConfig, BiPushSpec))
 register(Skill("bi_rotate", ("yaw",), "yaw", "#e45756", BiRotateConfig, BiRotateSpec))
 register(Skill("bi_pick_place", ("x", "y", "z", "yaw"), "bin_pose", "#54a24b", BiPickPlaceConfig, BiPickPlaceSpec))
-register(Skill(approach.NAME, omega=(), goal="none", colour="#b279a2"))
+register(Skill(approach.NAME, omega=(), goal="none", colour="#b279a2"), optional=True)
 
 
 # ------------------------------------------------------------------ lookups (derived, cached)
 def skills() -> tuple[str, ...]:
-    """Every skill name in id order (``wait`` first)."""
+    """Every skill name in id order (``wait`` first; optional skills only while enabled)."""
     return _tables(_VERSION[0])["names"]
 
 
@@ -211,7 +273,7 @@ def wait_id() -> int:
 
 
 def count() -> int:
-    return len(_SKILLS)
+    return len(skills())
 
 
 def bimanual_mask() -> np.ndarray:
@@ -241,7 +303,7 @@ def colours() -> dict[str, str]:
 @cache
 def _tables(version: int) -> dict:
     del version  # the cache key
-    entries = list(_SKILLS.values())
+    entries = [s for s in _SKILLS.values() if s.name not in _OPTIONAL or s.name in _ENABLED]
     width = max(s.omega_dim for s in entries)
     return {
         "names": tuple(s.name for s in entries),

@@ -502,9 +502,8 @@ class Executor:
 
 
 def _approach_id() -> int:
-    """The scripted ``approach`` skill's id (-2 where it is not registered)."""
-    names = registry.skills()
-    return names.index(approach.NAME) if approach.NAME in names else -2
+    """The scripted ``approach`` skill's id (-2 while the vocabulary has none)."""
+    return registry.active_id(approach.NAME)
 
 
 def _append(lane: list[Segment], seg: Segment) -> None:

@@ -2,6 +2,11 @@
 their checkpoints. Skill ids, which arms a skill occupies and its omega layout are the skill
 registry's (:mod:`tandem.skills.registry`); decisions pad omega to ``registry.omega_dim()``.
 
+A library's vocabulary: the registry's skills, plus the optional ones (``approach``) that its
+``library.json`` names (``{"optional": ["approach"]}``); loading a library sets the registry's
+vocabulary to its own, so the task observation, the schedulers' heads and hrl's action space
+follow the library that runs them.
+
 A checkpoint trained with a neighbour (its config.json's ``skill_config.neighbour.enabled``,
 :mod:`tandem.skills.neighbour`) gets its skill's neighbour variant: its features append the
 other box (the executor puts the skill's object first), all zero in a one-object task.
@@ -9,9 +14,11 @@ other box (the executor puts the skill's object first), all zero in a one-object
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from tandem.config import ConfigError
 from tandem.skills import registry
 from tandem.skills.neighbour import neighbour_variant, trained_with_neighbour
 from tandem.skills.policy import SkillPolicy
@@ -36,6 +43,7 @@ class SkillLibrary:
     def load(cls, root: str | Path = "checkpoints/skills", names: tuple[str, ...] | None = None) -> SkillLibrary:
         """Load every learned skill's shipped checkpoint (safetensors + JSON); refuse bad ones."""
         root = Path(root)
+        registry.set_optional(library_optional(root))
         skills = {}
         for name in registry.learned() if names is None else names:
             neighbour = trained_with_neighbour(root / name)
@@ -56,6 +64,25 @@ class SkillLibrary:
             cfg = registry.default_config(name)
             skills[name] = LoadedSkill(name, registry.spec_class(name)(cfg), policy, cfg.timeout_s)
         return cls(skills)
+
+
+MANIFEST = "library.json"
+
+
+def library_optional(root: str | Path) -> tuple[str, ...]:
+    """The optional skills a library's ``library.json`` enables (none without one)."""
+    path = Path(root) / MANIFEST
+    if not path.is_file():
+        return ()
+    try:
+        manifest = json.loads(path.read_text())
+        names = tuple(manifest.get("optional", ()))
+    except (OSError, json.JSONDecodeError, AttributeError, TypeError) as e:
+        raise ConfigError(f"skill library manifest {str(path)!r} is unreadable: {e}") from None
+    unknown = [n for n in names if n not in registry.optional()]
+    if unknown:
+        raise ConfigError(f"{str(path)!r}: optional skill(s) {unknown}: accepted {list(registry.optional())}")
+    return names
 
 
 _DIM_CACHE: dict[tuple[str, bool], tuple[int, int]] = {}
