@@ -140,6 +140,8 @@ class TrainSkillCmd:
     start_bank: str | None = None
     """Start this share of episodes (the skill's start_bank_prob) from recorded task states
     (`tandem collect-starts`); only for skills with a start_bank setting."""
+    start_bank_prob: float | None = None
+    """With --start-bank: the share of episodes that start from it (default: the skill's)."""
     neighbour: bool = False
     """Train the skill's neighbour variant (its config's neighbour section, enabled: a second
     box beside the object, in the observation, moving it penalised; tandem.skills.neighbour).
@@ -155,6 +157,9 @@ class TrainSkillCmd:
     def __post_init__(self) -> None:
         check_arg(self.num_envs >= 1, "--num-envs", self.num_envs, ">= 1")
         check_arg(self.stage >= 1, "--stage", self.stage, ">= 1")
+        if self.start_bank_prob is not None:
+            check_arg(self.start_bank is not None, "--start-bank-prob", self.start_bank_prob, "only with --start-bank")
+            check_arg(0.0 < self.start_bank_prob <= 1.0, "--start-bank-prob", self.start_bank_prob, "in (0, 1]")
 
 
 def _train_skill(cmd: TrainSkillCmd) -> None:
@@ -173,6 +178,8 @@ def _train_skill(cmd: TrainSkillCmd) -> None:
         if not hasattr(skill_cfg, "start_bank"):
             raise SystemExit(f"error: --start-bank: skill {cmd.name!r} takes no start bank (bi_pick_place does)")
         skill_cfg = dataclasses.replace(skill_cfg, start_bank=cmd.start_bank)
+        if cmd.start_bank_prob is not None:
+            skill_cfg = dataclasses.replace(skill_cfg, start_bank_prob=cmd.start_bank_prob)
     run_dir = cmd.run_dir or f"runs/skills/{cmd.name}{'-neighbour' if cmd.neighbour else ''}"
     _run_training(cmd.name, skill_cfg, cmd.ppo, cmd.num_envs, run_dir, cmd.resume, cmd.note)
     print(f"trained {cmd.name}: {run_dir}")
