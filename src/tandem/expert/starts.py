@@ -39,6 +39,10 @@ class CollectStartsArgs:
     seed: int = 0
     """Training-split layouts of this seed (disjoint from evaluation layouts)."""
     skills: str = "checkpoints/skills"
+    min_rest_distance: float = 0.0
+    """Keep only starts where a pad's target lies farther than this from its rest pose (m):
+    0 keeps all; 0.06 keeps the starts right after other skills (after a push beside an
+    ``approach``, after a bimanual skill), not those from both arms at rest."""
     layouts: tuple[str, ...] = ()
     """Two-object layout distributions to split the two-object episodes over (``mixed``,
     ``sides``); empty: the default one."""
@@ -49,16 +53,19 @@ class CollectStartsArgs:
             check_objects(k, "--objects")
         for name in self.layouts:
             resolve_layouts(name, 2)
+        check_arg(self.min_rest_distance >= 0, "--min-rest-distance", self.min_rest_distance, ">= 0")
         for flag, v in (("--episodes", self.episodes), ("--num-envs", self.num_envs)):
             check_arg(v >= 1, flag, v, ">= 1")
 
 
 class _Recorder:
     """A scheduler wrapper: passes the expert's decisions on and snapshots the envs where it
-    starts ``skill`` on both arms (bimanual) or on a free arm (one-arm)."""
+    starts ``skill`` on both arms (bimanual) or on a free arm (one-arm), with a pad target
+    farther than ``min_rest`` from its rest pose."""
 
-    def __init__(self, inner, env, skill_id: int):
-        self.inner, self.env, self.skill_id = inner, env, skill_id
+    def __init__(self, inner, executor: Executor, skill_id: int, min_rest: float = 0.0):
+        self.inner, self.env, self.skill_id = inner, executor.env, skill_id
+        self.rest_pos, self.min_rest = executor.rest_pos, min_rest
         self.rows: list[dict[str, np.ndarray]] = []
 
     def reset(self, env_ids, layouts):
@@ -68,6 +75,10 @@ class _Recorder:
         dec = self.inner.decide(req)
         starts = (np.asarray(dec.skill) == self.skill_id) & req.free
         hit = np.flatnonzero(starts.all(1))
+        if self.min_rest > 0 and hit.size:
+            e = req.env_ids[hit]
+            away = np.linalg.norm(self.env.target_pos[e] - self.rest_pos[e], axis=-1).max(1) > self.min_rest
+            hit = hit[away]
         if hit.size:
             obj = np.asarray(dec.obj)[hit, 0]
             self.rows.append(self.env.snapshot(req.env_ids[hit], obj))
@@ -86,7 +97,7 @@ def collect_starts(args: CollectStartsArgs, command: str = "") -> Path:
             n = min(args.num_envs, per - start)
             ex = Executor(library, n_objects=k, num_envs=n, seed=args.seed + 17 * k + start)
             expert = Expert(ex.scene, expert_config(Mode.PARALLEL, library), seed=args.seed + start)
-            rec = _Recorder(expert, ex.env, registry.skill_id(args.skill))
+            rec = _Recorder(expert, ex, registry.skill_id(args.skill), args.min_rest_distance)
             ex.run(rec, task_layouts(ex.scene, "train", args.seed + 10_000, start, n))
             rows += rec.rows
             start += n
@@ -103,6 +114,7 @@ def collect_starts(args: CollectStartsArgs, command: str = "") -> Path:
         "skills": args.skills,
         "objects": list(args.objects),
         "layouts": list(args.layouts),
+        "min_rest_distance": args.min_rest_distance,
         "episodes": per * len(args.objects),
         "seed": args.seed,
         "states": int(len(bank["box_mass"])),
