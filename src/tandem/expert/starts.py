@@ -64,8 +64,8 @@ class _Recorder:
     farther than ``min_rest`` from its rest pose."""
 
     def __init__(self, inner, executor: Executor, skill_id: int, min_rest: float = 0.0):
-        self.inner, self.env, self.skill_id = inner, executor.env, skill_id
-        self.rest_pos, self.min_rest = executor.rest_pos, min_rest
+        self.inner, self.executor, self.env, self.skill_id = inner, executor, executor.env, skill_id
+        self.min_rest = min_rest
         self.rows: list[dict[str, np.ndarray]] = []
 
     def reset(self, env_ids, layouts):
@@ -77,7 +77,8 @@ class _Recorder:
         hit = np.flatnonzero(starts.all(1))
         if self.min_rest > 0 and hit.size:
             e = req.env_ids[hit]
-            away = np.linalg.norm(self.env.target_pos[e] - self.rest_pos[e], axis=-1).max(1) > self.min_rest
+            rest = self.executor.rest_pos[e]  # set when the episodes begin
+            away = np.linalg.norm(self.env.target_pos[e] - rest, axis=-1).max(1) > self.min_rest
             hit = hit[away]
         if hit.size:
             obj = np.asarray(dec.obj)[hit, 0]

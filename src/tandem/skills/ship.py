@@ -24,9 +24,10 @@ from tandem.skills.policy import stamp_folder
 from tandem.viz.curves import plot_training_curve
 
 SHIPPED_FILES = ("policy.safetensors", "obs_norm.json", "config.json", "progress.csv")
-OPTIONAL_FILES = ("start_bank.npz", "stages.json")
-"""Shipped too when the run has them: the start-state bank it trained from (tandem.skills.start_bank),
-and the chain of stages it was replayed from (tandem.skills.stages)."""
+OPTIONAL_FILES = ("start_bank*.npz", "stages.json")
+"""Shipped too when the run has them: the start-state banks it trained from (tandem.skills.start_bank;
+``start_bank_stageN.npz`` for a stage of a chain), and the chain of stages it was replayed
+from (tandem.skills.stages)."""
 
 
 @dataclass
@@ -55,7 +56,7 @@ def ship_skill(args: ShipSkillArgs) -> dict:
     tmp = out.with_name(f".{out.name}.tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    for f in SHIPPED_FILES + tuple(f for f in OPTIONAL_FILES if (run / f).is_file()):
+    for f in SHIPPED_FILES + tuple(p.name for pattern in OPTIONAL_FILES for p in sorted(run.glob(pattern))):
         shutil.copy2(run / f, tmp / f)
     stamp_folder(tmp)  # a run exported before checkpoint headers existed gets its header here
     plot_training_curve(tmp / "progress.csv", tmp / "training_curve.png", title=f"{args.name}: PPO training")
