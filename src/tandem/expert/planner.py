@@ -26,13 +26,14 @@ Modes:
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import NamedTuple
 
 import numpy as np
 
-from tandem.config import SceneConfig
+from tandem.config import ConfigError, SceneConfig
 from tandem.envs.layout import Layout
 from tandem.skills import approach as approach_skill
 from tandem.skills import registry
@@ -127,7 +128,7 @@ class ExpertConfig:
     neighbour: with them and far-slot pushes (code of b1334b3), on 50 validation ``sides``
     layouts (seed 0), half the far-slot pushes timed out and SR fell to 0.42 from 0.90
     (sequential, ED 12.65 s)."""
-    rest_before_bimanual: bool = True
+    rest_before_bimanual: bool | str = True
     """With staging slots: both arms back at rest before a bimanual skill when a pad that last
     ran a skill of ``REST_AFTER`` is away from it (after two pushes at once both pads stand
     behind their boxes, a start the bimanual skills were not trained from). After bi_rotate or
@@ -158,8 +159,14 @@ def slot_skills(library) -> bool:
 
 
 def expert_config(mode: Mode, library=None) -> ExpertConfig:
-    """The expert's config for ``mode`` and the skill library it runs (None: the shipped kind)."""
-    return ExpertConfig(mode=mode, two_slots=slot_skills(library))
+    """The expert's config for ``mode`` and the skill library it runs (None: the shipped kind):
+    with the library manifest's ``expert`` fields for ``mode``, if any (a library whose
+    bimanual skills were trained to start right after a push needs no rest before them)."""
+    fields = dict(getattr(library, "manifest", {}).get("expert", {}).get(str(mode), {}))
+    known = {f.name for f in dataclasses.fields(ExpertConfig)} - {"mode", "two_slots"}
+    if set(fields) - known:
+        raise ConfigError(f"library.json expert.{mode}: fields {sorted(set(fields) - known)}: accepted {sorted(known)}")
+    return ExpertConfig(mode=mode, two_slots=slot_skills(library), **fields)
 
 
 class Expert:
@@ -183,6 +190,8 @@ class Expert:
         self.pushed: dict[int, dict[int, int]] = {}
         """Per env: object -> the staging slot of the last push started on it."""
         self.last: dict[int, np.ndarray] = {}
+        self.last_obj: dict[int, np.ndarray] = {}
+        """Per env and arm: the object of the skill it started last (-1: none)."""
         """Per env and arm: the last skill other than ``wait`` started on it (-1: none yet)."""
 
     def reset(self, env_ids: np.ndarray, layouts: list[Layout]) -> None:
@@ -195,6 +204,7 @@ class Expert:
             self.tries[int(e)] = {}
             self.pushed[int(e)] = {}
             self.last[int(e)] = np.full(2, -1)
+            self.last_obj[int(e)] = np.full(2, -1)
             self.styles[int(e)] = Style(
                 order=rng.permutation(k),
                 prealign=bool(rng.random() < self.cfg.prealign),
@@ -279,7 +289,7 @@ class Expert:
             far,
             cfg.mode is Mode.SEQUENTIAL,
             cfg.rest_before_pick,
-            two_slots and cfg.rest_before_bimanual and bool((far & np.isin(self.last[e], REST_AFTER)).any()),
+            rest_rule(two_slots, cfg.rest_before_bimanual, far & np.isin(self.last[e], REST_AFTER), self.last_obj[e]),
             (BI_ROTATE,) if ready else (),
         )
         if approach:
@@ -288,6 +298,7 @@ class Expert:
             arms = slice(None) if arm is None else arm
             skill[arms], obj[arms] = s, k
             self.last[e][arms] = s
+            self.last_obj[e][arms] = k
             if s == approach_id:
                 continue  # no omega, no try counted
             if two_slots and s in (PUSH, BI_PUSH):
@@ -671,7 +682,7 @@ def assign_arms(
     far: np.ndarray,
     sequential: bool,
     rest_before_pick: bool,
-    rest_first: bool = False,
+    rest_first=lambda k: False,
     direct: tuple[int, ...] = (),
 ) -> list[Start]:
     """The skills to start now, in order, from the ``needs`` of ``todo`` (priority order).
@@ -696,7 +707,7 @@ def assign_arms(
         if need.arm is None:
             if not free.all() or any(assigned):
                 continue
-            if (rest_first and need.skill not in direct) or (need.skill == BI_PICK and rest_before_pick and far.any()):
+            if (rest_first(k) and need.skill not in direct) or (need.skill == BI_PICK and rest_before_pick and far.any()):
                 return starts  # both wait: back to rest first
             return [*starts, Start(need.skill, k, None)]
         if free[need.arm] and not assigned[need.arm]:
@@ -707,6 +718,19 @@ def assign_arms(
             if sequential:
                 return starts
     return starts
+
+
+def rest_rule(two_slots: bool, rule: bool | str, away: np.ndarray, last_obj: np.ndarray):
+    """``k -> bool``: whether both arms go back to rest before a bimanual skill on object k,
+    by ``rule`` (``ExpertConfig.rest_before_bimanual``; the slot task only). away [2] bool:
+    the pads away from rest after a skill of ``REST_AFTER``; last_obj [2]: their objects."""
+    if not two_slots or rule is False or rule == "never":
+        return lambda k: False
+    if rule in (True, "any"):
+        return lambda k: bool(away.any())
+    if rule == "other_box":
+        return lambda k: bool((away & (last_obj != k)).any())
+    raise ValueError(f"rest_before_bimanual {rule!r}: accepted True/'any', 'other_box', False/'never'")
 
 
 def approach_beside_push(

@@ -34,15 +34,18 @@ class LoadedSkill:
 
 
 class SkillLibrary:
-    """Specs and policies of the learned skills, loaded from ``root/<name>/``."""
+    """Specs and policies of the learned skills, loaded from ``root/<name>/``; ``manifest``:
+    its ``library.json`` (empty without one)."""
 
-    def __init__(self, skills: dict[str, LoadedSkill]):
+    def __init__(self, skills: dict[str, LoadedSkill], manifest: dict | None = None):
         self.skills = skills
+        self.manifest = manifest or {}
 
     @classmethod
     def load(cls, root: str | Path = "checkpoints/skills", names: tuple[str, ...] | None = None) -> SkillLibrary:
         """Load every learned skill's shipped checkpoint (safetensors + JSON); refuse bad ones."""
         root = Path(root)
+        manifest = read_manifest(root)
         registry.set_optional(library_optional(root))
         skills = {}
         for name in registry.learned() if names is None else names:
@@ -54,7 +57,7 @@ class SkillLibrary:
             task_dims = _dims(name, neighbour)
             policy = SkillPolicy.load(root / name, skill=name, obs_dim=task_dims[0], action_dim=task_dims[1])
             skills[name] = LoadedSkill(name, spec, policy, cfg.timeout_s)
-        return cls(skills)
+        return cls(skills, manifest)
 
     @classmethod
     def with_policies(cls, policies: dict[str, object]) -> SkillLibrary:
@@ -69,16 +72,33 @@ class SkillLibrary:
 MANIFEST = "library.json"
 
 
+MANIFEST_KEYS = ("optional", "expert", "note")
+"""What a ``library.json`` may hold: ``optional`` (skill names), ``expert`` (ExpertConfig
+fields by expert mode, for skills that start differently: :func:`tandem.expert.planner.expert_config`),
+``note`` (free text)."""
+
+
+def read_manifest(root: str | Path) -> dict:
+    """A library's ``library.json`` ({} without one); refuses an unreadable one or unknown keys."""
+    path = Path(root) / MANIFEST
+    if not path.is_file():
+        return {}
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise ConfigError(f"skill library manifest {str(path)!r} is unreadable: {e}") from None
+    if not isinstance(manifest, dict) or set(manifest) - set(MANIFEST_KEYS):
+        raise ConfigError(f"skill library manifest {str(path)!r}: accepted an object with keys {list(MANIFEST_KEYS)}")
+    return manifest
+
+
 def library_optional(root: str | Path) -> tuple[str, ...]:
     """The optional skills a library's ``library.json`` enables (none without one)."""
     path = Path(root) / MANIFEST
-    if not path.is_file():
-        return ()
-    try:
-        manifest = json.loads(path.read_text())
-        names = tuple(manifest.get("optional", ()))
-    except (OSError, json.JSONDecodeError, AttributeError, TypeError) as e:
-        raise ConfigError(f"skill library manifest {str(path)!r} is unreadable: {e}") from None
+    names = read_manifest(root).get("optional", [])
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise ConfigError(f"{str(path)!r}: 'optional' must be a list of skill names")
+    names = tuple(names)
     unknown = [n for n in names if n not in registry.optional()]
     if unknown:
         raise ConfigError(f"{str(path)!r}: optional skill(s) {unknown}: accepted {list(registry.optional())}")
