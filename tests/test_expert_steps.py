@@ -278,9 +278,16 @@ def test_assign_an_arm_far_from_rest_waits():
     assert assign_arms([0], lift, BOTH_FREE, far_left, False, True) == []
     assert assign_arms([0], lift, BOTH_FREE, far_left, False, False) == [Start(BI_PICK, 0, None)]
     assert assign_arms([0], {0: Need(BI_ROTATE, None)}, BOTH_FREE, far_left, False, True) == [Start(BI_ROTATE, 0, None)]
-    # rest_first (the slot expert, after a push or a lift): both wait before any bimanual step
+    # rest_first (the slot expert, after a push or a lift): both wait before a bimanual step
+    # on an object it names, unless the step's skill is one of ``direct``
     turn = {0: Need(BI_ROTATE, None)}
-    assert assign_arms([0], turn, BOTH_FREE, far_left, False, True, rest_first=True) == []
+    assert assign_arms([0], turn, BOTH_FREE, far_left, False, True, rest_first=lambda k: True) == []
+    assert assign_arms([0], turn, BOTH_FREE, far_left, False, True, rest_first=lambda k: k != 0) == [
+        Start(BI_ROTATE, 0, None)
+    ]
+    assert assign_arms([0], turn, BOTH_FREE, far_left, False, True, lambda k: True, (BI_ROTATE,)) == [
+        Start(BI_ROTATE, 0, None)
+    ]
 
 
 def test_the_slot_expert_rests_after_a_push_or_a_lift_not_between_turn_and_slide():
