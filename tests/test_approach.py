@@ -169,15 +169,17 @@ def test_bi_rotate_start_bank_goals_are_lifting_yaws():
 def test_with_the_approach_library_the_expert_readies_the_idle_arm_and_turns_at_once():
     """One object, parallel expert: an approach runs beside the push, and where bi_rotate follows
     the push it starts the step the push ends (no rest between)."""
+    from tandem.expert.planner import Expert
     from tandem.task.executor import Executor
     from tandem.task.layouts import task_layouts
-    from tandem.expert.planner import Expert
 
     root = REPO / "checkpoints" / "candidates" / "skills_approach"
     try:
         lib = SkillLibrary.load(root)
         ex = Executor(lib, n_objects=1, num_envs=6, seed=3)
-        res = ex.run(Expert(ex.scene, expert_config(Mode.PARALLEL, lib), seed=3), task_layouts(ex.scene, "validation", 0, 0, 6))
+        res = ex.run(
+            Expert(ex.scene, expert_config(Mode.PARALLEL, lib), seed=3), task_layouts(ex.scene, "validation", 0, 0, 6)
+        )
     finally:
         registry.set_optional(())
     beside, direct = 0, 0

@@ -707,7 +707,9 @@ def assign_arms(
         if need.arm is None:
             if not free.all() or any(assigned):
                 continue
-            if (rest_first(k) and need.skill not in direct) or (need.skill == BI_PICK and rest_before_pick and far.any()):
+            if (rest_first(k) and need.skill not in direct) or (
+                need.skill == BI_PICK and rest_before_pick and far.any()
+            ):
                 return starts  # both wait: back to rest first
             return [*starts, Start(need.skill, k, None)]
         if free[need.arm] and not assigned[need.arm]:
