@@ -75,3 +75,41 @@ def test_skill_episodes_start_from_the_bank(tmp_path):
     sizes = task.env.observe()["box_size"][:, 0]
     np.testing.assert_allclose(task.omega[:, 2], cfg.env.scene.bin_wall_thickness + sizes[:, 2] / 2)
     task.step(np.zeros((4, task.action_dim)))
+
+
+def test_recorder_keeps_only_starts_away_from_rest_when_asked():
+    """collect-starts --min-rest-distance: a start with both pad targets at rest is dropped, one
+    with a pad target away from its rest pose (right after a push) is kept."""
+    from types import SimpleNamespace
+
+    from tandem.expert.starts import _Recorder
+    from tandem.task.contracts import Decision
+
+    env = BimanualEnv(EnvConfig(num_envs=2, scene=SceneConfig(n_boxes=1)), seed=0)
+    env.reset()
+    rest = env.target_pos.copy()
+    targets = rest.copy()
+    targets[1, 0] += [0.0, -0.1, -0.15]  # env 1: the left pad behind a box, low
+    env.set_targets(targets, env.target_yaw.copy())
+    turn = registry.skill_id("bi_rotate")
+
+    class Always:
+        def decide(self, req):
+            return Decision(np.full((2, 2), turn), np.zeros((2, 2), int), np.zeros((2, 2, registry.omega_dim())))
+
+    req = SimpleNamespace(env_ids=np.arange(2), free=np.ones((2, 2), bool))
+    for min_rest, kept in ((0.0, 2), (0.06, 1)):
+        rec = _Recorder(Always(), SimpleNamespace(env=env, rest_pos=rest), turn, min_rest)
+        rec.decide(req)
+        assert sum(len(r["box_mass"]) for r in rec.rows) == kept
+    np.testing.assert_allclose(rec.rows[0]["target_pos"][0], targets[1])
+
+
+def test_start_bank_prob_needs_a_bank_and_a_share():
+    from tandem.cli import TrainSkillCmd
+
+    with pytest.raises((SystemExit, ValueError), match="start-bank-prob"):
+        TrainSkillCmd(name="bi_rotate", start_bank_prob=0.5)
+    with pytest.raises((SystemExit, ValueError), match="start-bank-prob"):
+        TrainSkillCmd(name="bi_rotate", start_bank="b.npz", start_bank_prob=1.5)
+    assert TrainSkillCmd(name="bi_rotate", start_bank="b.npz", start_bank_prob=0.6).start_bank_prob == 0.6

@@ -61,7 +61,7 @@ from tandem.skills import registry
 from tandem.task.contracts import Decision, DecisionRequest
 from tandem.task.executor import Executor
 from tandem.task.layouts import task_layout
-from tandem.task.library import SkillLibrary
+from tandem.task.library import SkillLibrary, library_optional
 from tandem.task.metrics import completion_progress
 from tandem.task.observation import task_obs_dim
 from tandem.util import REPO
@@ -90,7 +90,9 @@ def load_library(skills: str | Path | None = None) -> SkillLibrary:
     root = Path(skills) if skills is not None else default_skills_dir()
     if not root.is_dir():
         raise ConfigError(f"skills directory {str(root)!r} does not exist: pass skills=<dir with the five skills>")
-    return _library(str(root.resolve()))
+    library = _library(str(root.resolve()))
+    registry.set_optional(library_optional(root))  # a cached library's vocabulary, set again
+    return library
 
 
 class BinSkillsTask:
