@@ -599,3 +599,17 @@ def test_the_time_budget_counts_two_at_once_as_the_eval_does():
     b = time_budget(lanes, 8.0, registry.bimanual())
     assert b["two one-arm skills"] / 8.0 == pytest.approx(two_at_once(lanes, 8.0, registry.one_arm()))
     assert sum(b.values()) == pytest.approx(8.0)
+
+
+def test_the_time_budget_counts_an_approach_beside_a_push_as_idle():
+    """approach only readies a pad: beside a push it is no second skill at once."""
+    from tandem.skills import registry
+    from tandem.task.metrics import time_budget
+
+    lanes = [[("push", 0.0, 2.0), ("bi_rotate", 2.0, 2.5)], [("approach", 0.0, 2.0), ("bi_rotate", 2.0, 2.5)]]
+    b = time_budget(lanes, 3.0, registry.bimanual(), registry.scripted())
+    assert registry.scripted() == {"wait", "approach"}
+    assert b["two one-arm skills"] == 0.0
+    assert b["one-arm skill, other arm idle"] == pytest.approx(2.0)
+    assert b["bimanual skill"] == pytest.approx(0.5)
+    assert sum(b.values()) == pytest.approx(3.0)

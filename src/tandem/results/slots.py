@@ -108,7 +108,7 @@ def budget(records: list[dict]) -> dict[str, float]:
     bimanual = registry.bimanual()
     for r in records:
         lanes = [[(s["skill"], s["start"], s["end"]) for s in lane] for lane in r["schedule"]]
-        for k, v in time_budget(lanes, r["ed"], bimanual).items():
+        for k, v in time_budget(lanes, r["ed"], bimanual, registry.scripted()).items():
             out[k] += v / len(records)
         out["pairable"] += pairable(r) / len(records)
     return out

@@ -237,6 +237,12 @@ def learned() -> tuple[str, ...]:
     return _tables(_VERSION[0])["learned"]
 
 
+def scripted() -> frozenset[str]:
+    """Every registered scripted skill (``wait``, and the optional ``approach`` even while off):
+    they move an arm but work on no object."""
+    return frozenset(s.name for s in _SKILLS.values() if not s.learned)
+
+
 def one_arm() -> frozenset[str]:
     """The learned skills that run on one arm (``wait`` is none of them)."""
     return frozenset(n for n in learned() if not _SKILLS[n].bimanual)

@@ -117,17 +117,20 @@ def two_at_once(lanes: list[list[tuple[str, float, float]]], ed: float, one_arm:
 
 ACTIVITIES = ("two one-arm skills", "one-arm skill, other arm idle", "bimanual skill", "both arms idle")
 """What the two arms are doing at an instant (:func:`time_budget`); an arm is idle while it
-waits or runs nothing."""
+runs nothing or a scripted skill (``wait``, ``approach``)."""
 
 
-def time_budget(lanes: list[list[tuple[str, float, float]]], ed: float, bimanual: set[str]) -> dict[str, float]:
+def time_budget(
+    lanes: list[list[tuple[str, float, float]]], ed: float, bimanual: set[str], idle: frozenset[str] = frozenset({"wait"})
+) -> dict[str, float]:
     """Seconds of an episode's duration ``ed`` spent in each of :data:`ACTIVITIES`; they sum to
-    ``ed``. ``lanes``: per arm, its segments as (skill name, start s, end s); ``wait`` is idle,
+    ``ed``. ``lanes``: per arm, its segments as (skill name, start s, end s); a skill of
+    ``idle`` (the scripted ones: ``wait``, and ``approach``, which only readies a pad) is idle,
     a skill of ``bimanual`` is one skill on both arms (it is in both lanes), any other skill a
     one-arm skill. The shares bound what pairing one-arm skills can gain: only the time with one
     arm at a one-arm skill while the other idles can become time with two skills at once (less
     idle time is another matter)."""
-    spans = [[(n, max(0.0, s), min(e, ed)) for n, s, e in lane if n != "wait" and min(e, ed) > s] for lane in lanes]
+    spans = [[(n, max(0.0, s), min(e, ed)) for n, s, e in lane if n not in idle and min(e, ed) > s] for lane in lanes]
     cuts = sorted({0.0, float(ed), *(t for lane in spans for _, s, e in lane for t in (s, e))})
     out = dict.fromkeys(ACTIVITIES, 0.0)
     for a, b in zip(cuts, cuts[1:], strict=False):
