@@ -194,3 +194,18 @@ def test_with_the_approach_library_the_expert_readies_the_idle_arm_and_turns_at_
                     direct += any(t.skill == "bi_rotate" for t in after)
     assert beside >= 1 and direct >= 1
     assert BI_ROTATE == registry.skill_id("bi_rotate")
+
+
+def test_the_approach_schedulers_load_only_with_their_library():
+    from tandem.scheduler.policy import LearnedScheduler
+
+    ours = REPO / "checkpoints" / "candidates" / "scheduler_approach" / "ours"
+    try:
+        SkillLibrary.load(REPO / "checkpoints" / "candidates" / "skills_approach")
+        model = LearnedScheduler.load(ours, name="ours").model
+        assert model.n_skills == len(BASE) + 1
+        SkillLibrary.load(REPO / "checkpoints" / "skills_neighbour")
+        with pytest.raises(ConfigError, match="trained on the skills"):
+            LearnedScheduler.load(ours, name="ours")
+    finally:
+        registry.set_optional(())

@@ -121,7 +121,10 @@ runs nothing or a scripted skill (``wait``, ``approach``)."""
 
 
 def time_budget(
-    lanes: list[list[tuple[str, float, float]]], ed: float, bimanual: set[str], idle: frozenset[str] = frozenset({"wait"})
+    lanes: list[list[tuple[str, float, float]]],
+    ed: float,
+    bimanual: set[str],
+    idle: frozenset[str] = frozenset({"wait"}),
 ) -> dict[str, float]:
     """Seconds of an episode's duration ``ed`` spent in each of :data:`ACTIVITIES`; they sum to
     ``ed``. ``lanes``: per arm, its segments as (skill name, start s, end s); a skill of
