@@ -27,8 +27,8 @@ GAP = 0.03
 draw -0.02 to 0.04)."""
 GAP_MOVING = 0.04
 """... while the other arm still pushes the box there, m. On 200 one-object validation layouts
-(parallel expert, the approach library) 0.04 gave SR 0.98 and ED 4.79 s, 0.06 gave 0.955 and
-4.93 s; 0.10 (the s20 prototype) left the pad 0.1 s further to close after the push."""
+(parallel expert, the approach library's bi_rotate at 5.8 M steps) 0.04 gave SR 0.98 and ED
+4.79 s, 0.06 gave 0.955 and 4.93 s; the s20 prototype's 0.10 left more to close after the push."""
 CLEARANCE = 0.05
 """A pad farther than ``OVER`` (xy) from its pose flies this far above the box's top, m."""
 OVER = 0.04
