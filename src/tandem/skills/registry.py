@@ -22,6 +22,11 @@ config    the dataclass of its (training) config; ``timeout_s`` is read from it
 spec      its :class:`~tandem.skills.task.SkillSpec` class (``None``: scripted, like ``wait``)
 ========  =======================================================================================
 
+An *optional* skill (``approach``) is registered after all others and is in no vocabulary
+until :func:`set_optional` names it, which a skill library's ``library.json`` does when it is
+loaded (:mod:`tandem.task.library`); checkpoints record the vocabulary they were trained on
+and :func:`check_vocabulary` refuses another.
+
 Success tolerances are the paper's for every skill (:data:`SUCCESS_POS`, :data:`SUCCESS_ROT`,
 on the dimensions omega sets). To add a skill: write its spec and config in a module of this
 package and add one :func:`register` line below (``docs/ARCHITECTURE.md``, *Adding a skill*).
