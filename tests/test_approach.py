@@ -209,3 +209,16 @@ def test_the_approach_schedulers_load_only_with_their_library():
             LearnedScheduler.load(ours, name="ours")
     finally:
         registry.set_optional(())
+
+
+def test_a_skill_registered_after_an_optional_one_keeps_its_id_when_that_is_enabled():
+    from tandem.skills.push import PushConfig, PushSpec
+
+    class NudgeSpec(PushSpec):
+        name = "nudge"
+
+    with registry.registered(registry.Skill("nudge", ("x", "y"), "shared_xy", "#123456", PushConfig, NudgeSpec)):
+        nudge = registry.skill_id("nudge")
+        with registry.optional_enabled(("approach",)):
+            assert registry.skill_id("nudge") == nudge
+            assert registry.skills()[-1] == "approach"

@@ -748,7 +748,8 @@ def approach_beside_push(
     that box is being pushed. Beside a push with another box still to do, approaching (that
     box, or the pushed one) cut the parallel expert's SR from 0.90 to 0.70 on 100 validation
     ``sides`` layouts and from 0.91 to 0.77 on ``mixed`` (the approach library's bi_rotate
-    after stage 3): bi_push then timed out from the poses it left. free [2] bool, running [2] skill ids, running_obj [2]."""
+    after stage 3): bi_push then timed out from the poses it left.
+    free [2] bool, running [2] skill ids, running_obj [2]."""
     given = {s.arm for s in starts}
     out = []
     for a in (LEFT, RIGHT):

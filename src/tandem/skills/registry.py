@@ -22,7 +22,7 @@ config    the dataclass of its (training) config; ``timeout_s`` is read from it
 spec      its :class:`~tandem.skills.task.SkillSpec` class (``None``: scripted, like ``wait``)
 ========  =======================================================================================
 
-An *optional* skill (``approach``) is registered after all others and is in no vocabulary
+An *optional* skill (``approach``) takes an id after all others and is in no vocabulary
 until :func:`set_optional` names it, which a skill library's ``library.json`` does when it is
 loaded (:mod:`tandem.task.library`); checkpoints record the vocabulary they were trained on
 and :func:`check_vocabulary` refuses another.
@@ -132,8 +132,8 @@ class Skill:
 
 _SKILLS: dict[str, Skill] = {}
 _OPTIONAL: list[str] = []
-"""Skills that exist only in the vocabularies that name them (``approach``): registered after
-every other skill, so that enabling one appends an id and keeps the others'."""
+"""Skills that exist only in the vocabularies that name them (``approach``): their ids come
+after every other skill's, so that enabling one appends an id and keeps the others'."""
 _ENABLED: set[str] = set()
 _VERSION = [0]
 """Bumped on every change, so cached lookups below follow a registration."""
@@ -314,7 +314,9 @@ def colours() -> dict[str, str]:
 @cache
 def _tables(version: int) -> dict:
     del version  # the cache key
-    entries = [s for s in _SKILLS.values() if s.name not in _OPTIONAL or s.name in _ENABLED]
+    # Every other skill first, then the enabled optional ones: no id depends on what is enabled.
+    entries = [s for s in _SKILLS.values() if s.name not in _OPTIONAL]
+    entries += [_SKILLS[n] for n in _OPTIONAL if n in _ENABLED]
     width = max(s.omega_dim for s in entries)
     return {
         "names": tuple(s.name for s in entries),
