@@ -551,7 +551,15 @@ def test_the_slot_task_summary_and_its_page_section(tmp_path):
     assert "| 2 objects, sides | sequential | 12.00 | 0.00 | 4.00 | 0.00 | 8.00 | 2.00 | 0.833 |" in md
     html = build_report(tmp_path, COMMAND, COMMIT).read_text()
     assert "Staging slots" in html and "1 of 1" in html and "0.750" in html
-    assert "Where the time goes" in html and "0.833" in html and 'href="issue15/reproduce.json"' in html
+    assert "Where the time goes" in html and "0.833" in html
+    assert 'href="issue15/reproduce.json"' not in html  # no record, no link
+    assert "approach library" not in html
+    (folder / "reproduce.json").write_text("{}")
+    shutil.copytree(folder, folder / "approach")  # the approach library's results, a section of their own
+    html = build_report(tmp_path, COMMAND, COMMIT).read_text()
+    assert 'href="issue15/reproduce.json"' in html
+    assert "Staging slots with the approach library" in html and 'href="issue15/approach/summary.md"' in html
+    assert 'id="issue15_approach_ratios"' in html
 
 
 def test_the_ed_ratio_interval_resamples_layouts_in_pairs():

@@ -299,10 +299,31 @@ SLOT_TASKS = {"2obj_sides": "2 objects, sides", "2obj_mixed": "2 objects, mixed"
 """The staging-slot task's rows in ``issue15/summary.json`` (``tandem slot-summary``)."""
 
 
-def slots_html(root: Path) -> str:
-    """The staging-slot task (issue 15): ``issue15/summary.json`` as a table (SR, CP, ED, the
-    share of time with two skills at once, the ED ratios), then its schedule charts."""
-    summary = _read_json(root / "issue15" / "summary.json")
+SLOT_SECTIONS = (
+    (
+        "issue15",
+        "Staging slots: parallel against sequential schedules (issue 15)",
+        "The skill library of <code>checkpoints/skills_neighbour</code>, schedulers of "
+        "<code>checkpoints/scheduler_slots</code>",
+    ),
+    (
+        "issue15/approach",
+        "Staging slots with the approach library",
+        "The candidate library <code>checkpoints/candidates/skills_approach</code> (bi_rotate trained to start "
+        "right after a push, the scripted <code>approach</code> in the vocabulary, the sequential expert without "
+        "rests), schedulers of <code>checkpoints/candidates/scheduler_approach</code>",
+    ),
+)
+"""Slot-task result folders the report shows: (folder under the results root, heading, what ran)."""
+
+
+def slots_html(
+    root: Path, sub: str = "issue15", heading: str = SLOT_SECTIONS[0][1], what: str = SLOT_SECTIONS[0][2]
+) -> str:
+    """A staging-slot result folder (issue 15): ``<sub>/summary.json`` as a table (SR, CP, ED,
+    the share of time with two skills at once, the ED ratios, the time budget), then its
+    schedule charts."""
+    summary = _read_json(root / sub / "summary.json")
     if not summary:
         return ""
     body, ratios, budget = [], [], []
@@ -335,16 +356,20 @@ def slots_html(root: Path) -> str:
                 ]
             )
     header = ["task", "method", "SR (%)", "CP (%)", "ED (s)", "two skills at once (%)", "pushes at once, one slot"]
+    key = sub.replace("/", "_")
+    record = (
+        f' · <a href="{sub}/reproduce.json">reproduce.json</a> (the command that ran them)'
+        if (root / sub / "reproduce.json").is_file()
+        else ""
+    )
     parts = [
-        "<h2>Staging slots: parallel against sequential schedules (issue 15)</h2>",
-        "<p>The skill library of <code>checkpoints/skills_neighbour</code>, schedulers of "
-        "<code>checkpoints/scheduler_slots</code>; 100 held-out layouts x 3 seeds, mean ± population std "
-        'over seeds. <a href="issue15/summary.md">summary.md</a> · '
-        '<a href="issue15/reproduce.json">reproduce.json</a> (the command that ran them)</p>',
-        _grid_html("slots", header, body),
+        f"<h2>{_e(heading)}</h2>",
+        f"<p>{what}; 100 held-out layouts x 3 seeds, mean ± population std "
+        f'over seeds. <a href="{sub}/summary.md">summary.md</a>{record}</p>',
+        _grid_html(key, header, body),
         "<p>ED of each parallel method over its sequential counterpart on the same layouts:</p>",
         _grid_html(
-            "slot_ratios",
+            f"{key}_ratios",
             [
                 "task",
                 "pair",
@@ -363,9 +388,9 @@ def slots_html(root: Path) -> str:
             "schedule's one-arm skills, the time that could have run beside one on the other object; "
             "for a sequential method, 1 - pairable / ED bounds the ED ratio that pairing its one-arm "
             "skills could reach:</p>",
-            _grid_html("slot_budget", BUDGET_HEADER, budget),
+            _grid_html(f"{key}_budget", BUDGET_HEADER, budget),
         ]
-    return "\n".join([*parts, _gantt_html(root, "issue15/gantt", "Staging slots: schedules")])
+    return "\n".join([*parts, _gantt_html(root, f"{sub}/gantt", f"{heading}: schedules")])
 
 
 def _videos_html(root: Path) -> str:
@@ -421,7 +446,7 @@ def build_report(results_dir: str | Path, command: str | None = None, commit: st
         ("<h2>Bar charts</h2>" + "".join(bars)) if bars else "",
         robustness_html(root),
         _gantt_html(root),
-        slots_html(root),
+        *(slots_html(root, *section) for section in SLOT_SECTIONS),
         _videos_html(root),
         _images_html(root, "curves", "Training curves of the RL baselines", 560),
         _timing_html(root),
