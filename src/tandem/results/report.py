@@ -390,7 +390,7 @@ def slots_html(
             "skills could reach:</p>",
             _grid_html(f"{key}_budget", BUDGET_HEADER, budget),
         ]
-    return "\n".join([*parts, _gantt_html(root, f"{sub}/gantt", f"{heading}: schedules")])
+    return "\n".join([*parts, _gantt_html(root, f"{sub}/gantt", heading.split(":")[0] + ": schedules")])
 
 
 def _videos_html(root: Path) -> str:
