@@ -39,6 +39,7 @@ def test_optional_skill_is_off_until_enabled_and_keeps_the_other_ids():
         assert {n: registry.skill_id(n) for n in BASE} == ids
         assert not registry.bimanual_mask()[registry.skill_id("approach")]
         assert not registry.omega_used_mask()[registry.skill_id("approach")].any()
+        assert registry.entry("approach").timeout_s == approach.TIMEOUT_S  # its own limit, not wait's
     assert registry.skills() == BASE
     with pytest.raises(ConfigError, match="accepted \\['approach'\\]"):
         registry.set_optional(["teleport"])
@@ -155,6 +156,8 @@ def test_rest_rules_before_a_bimanual_skill():
     with pytest.raises(ValueError, match="accepted"):
         rest_rule(True, "sometimes", away, last_obj)
     assert ExpertConfig().rest_before_bimanual is True
+    with pytest.raises(ConfigError, match="rest_before_bimanual 'sometimes': accepted"):
+        ExpertConfig(rest_before_bimanual="sometimes")  # refused when configured, not mid-episode
 
 
 def test_bi_rotate_start_bank_goals_are_lifting_yaws():

@@ -113,3 +113,11 @@ def test_start_bank_prob_needs_a_bank_and_a_share():
     with pytest.raises((SystemExit, ValueError), match="start-bank-prob"):
         TrainSkillCmd(name="bi_rotate", start_bank="b.npz", start_bank_prob=1.5)
     assert TrainSkillCmd(name="bi_rotate", start_bank="b.npz", start_bank_prob=0.6).start_bank_prob == 0.6
+
+
+def test_collect_starts_splits_the_episodes_over_object_counts_and_layouts():
+    from tandem.expert.starts import episode_runs
+
+    assert episode_runs((1, 2), ("sides", "mixed"), 1200) == [(1, None, 600), (2, "sides", 300), (2, "mixed", 300)]
+    assert episode_runs((1, 2), (), 400) == [(1, None, 200), (2, None, 200)]
+    assert episode_runs((1,), ("sides",), 50) == [(1, None, 50)]  # layouts name two-object distributions

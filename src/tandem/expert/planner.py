@@ -75,6 +75,10 @@ expert turned boxes again and again: ``bi_rotate`` succeeds within 0.1 rad of a 
 is itself up to ``yaw_jitter`` off 0."""
 
 
+REST_RULES = (True, "any", "other_box", False, "never")
+"""The accepted ``ExpertConfig.rest_before_bimanual`` values."""
+
+
 class Mode(StrEnum):
     PARALLEL = "parallel"
     SEQUENTIAL = "sequential"
@@ -130,7 +134,9 @@ class ExpertConfig:
     (sequential, ED 12.65 s)."""
     rest_before_bimanual: bool | str = True
     """With staging slots: both arms back at rest before a bimanual skill when a pad that last
-    ran a skill of ``REST_AFTER`` is away from it (after two pushes at once both pads stand
+    ran a skill of ``REST_AFTER`` is away from it (True or ``"any"``; ``"other_box"``: only when
+    that pad last worked on another box; False or ``"never"``: never, for skills trained to
+    start right after a push, :func:`rest_rule`) (after two pushes at once both pads stand
     behind their boxes, a start the bimanual skills were not trained from). After bi_rotate or
     bi_push the pads stand at the box's faces, where the bimanual skills' warm starts begin:
     the next one starts at once (unless ``rest_before_pick``). Resting after every bimanual skill too cost
@@ -142,13 +148,19 @@ class ExpertConfig:
     """Slot goals lie within this of the slot's centre, m (``NeighbourConfig.goal_radius``)."""
     approach: bool = True
     """With staging slots, parallel mode, and a library whose vocabulary has ``approach``: an
-    arm with nothing to do beside the other arm's push stands ready at the box the next
-    bimanual skill works on (``approach``), and a bi_push or bi_rotate then starts as soon as
-    the push ends, from the poses the push and the approach left (that library's bi_rotate was
-    trained from such starts), instead of both arms going back to rest first. Not before
-    ``bi_pick_place``: started right after an approach it dropped the box in 9 of the 10
-    failures of 50 one-object validation layouts (s20 prototype), so ``rest_before_pick`` still
-    rests. Sequential mode never approaches."""
+    arm with nothing to do beside the other arm's push of the last box still to do stands
+    ready beside it (``approach``, :func:`approach_beside_push`), and a bi_rotate then starts
+    as soon as the push ends, from the poses the push and the approach left (that library's
+    bi_rotate was trained from such starts), instead of both arms going back to rest first.
+    Not before ``bi_pick_place``: started right after an approach it dropped the box in 9 of
+    the 10 failures of 50 one-object validation layouts (s20 prototype), so
+    ``rest_before_pick`` still rests. Sequential mode never approaches."""
+
+    def __post_init__(self) -> None:
+        if self.rest_before_bimanual not in REST_RULES:
+            raise ConfigError(
+                f"rest_before_bimanual {self.rest_before_bimanual!r}: accepted {', '.join(map(repr, REST_RULES))}"
+            )
 
 
 def slot_skills(library) -> bool:
@@ -190,9 +202,9 @@ class Expert:
         self.pushed: dict[int, dict[int, int]] = {}
         """Per env: object -> the staging slot of the last push started on it."""
         self.last: dict[int, np.ndarray] = {}
-        self.last_obj: dict[int, np.ndarray] = {}
-        """Per env and arm: the object of the skill it started last (-1: none)."""
         """Per env and arm: the last skill other than ``wait`` started on it (-1: none yet)."""
+        self.last_obj: dict[int, np.ndarray] = {}
+        """Per env and arm: the object of that skill (-1: none yet)."""
 
     def reset(self, env_ids: np.ndarray, layouts: list[Layout]) -> None:
         for e, lay in zip(env_ids, layouts, strict=True):

@@ -86,20 +86,33 @@ class _Recorder:
         return dec
 
 
+def episode_runs(
+    objects: tuple[int, ...], layouts: tuple[str, ...], episodes: int
+) -> list[tuple[int, str | None, int]]:
+    """(object count, layout distribution or None for its default, episodes) per run: the
+    episodes split evenly over the object counts, a two-object share evenly over ``layouts``."""
+    per = episodes // len(objects)
+    out = []
+    for k in objects:
+        names = layouts if k == 2 and layouts else (None,)
+        out += [(k, name, per // len(names)) for name in names]
+    return out
+
+
 def collect_starts(args: CollectStartsArgs, command: str = "") -> Path:
     check_arg(args.skill in registry.learned(), "--skill", args.skill, ", ".join(registry.learned()))
     library = SkillLibrary.load(args.skills)
     rows: list[dict[str, np.ndarray]] = []
-    per = args.episodes // len(args.objects)
-    bar = tqdm(total=per * len(args.objects), desc=f"collect {args.skill} starts", unit="ep")
-    for k in args.objects:
+    runs = episode_runs(args.objects, args.layouts, args.episodes)
+    bar = tqdm(total=sum(count for _, _, count in runs), desc=f"collect {args.skill} starts", unit="ep")
+    for k, layouts, count in runs:
         start = 0
-        while start < per:
-            n = min(args.num_envs, per - start)
+        while start < count:
+            n = min(args.num_envs, count - start)
             ex = Executor(library, n_objects=k, num_envs=n, seed=args.seed + 17 * k + start)
             expert = Expert(ex.scene, expert_config(Mode.PARALLEL, library), seed=args.seed + start)
             rec = _Recorder(expert, ex, registry.skill_id(args.skill), args.min_rest_distance)
-            ex.run(rec, task_layouts(ex.scene, "train", args.seed + 10_000, start, n))
+            ex.run(rec, task_layouts(ex.scene, "train", args.seed + 10_000, start, n, layouts))
             rows += rec.rows
             start += n
             bar.update(n)
@@ -116,7 +129,7 @@ def collect_starts(args: CollectStartsArgs, command: str = "") -> Path:
         "objects": list(args.objects),
         "layouts": list(args.layouts),
         "min_rest_distance": args.min_rest_distance,
-        "episodes": per * len(args.objects),
+        "episodes": sum(count for _, _, count in runs),
         "seed": args.seed,
         "states": int(len(bank["box_mass"])),
     }

@@ -61,7 +61,7 @@ from tandem.skills import registry
 from tandem.task.contracts import Decision, DecisionRequest
 from tandem.task.executor import Executor
 from tandem.task.layouts import task_layout
-from tandem.task.library import SkillLibrary, library_optional
+from tandem.task.library import SkillLibrary
 from tandem.task.metrics import completion_progress
 from tandem.task.observation import task_obs_dim
 from tandem.util import REPO
@@ -91,7 +91,7 @@ def load_library(skills: str | Path | None = None) -> SkillLibrary:
     if not root.is_dir():
         raise ConfigError(f"skills directory {str(root)!r} does not exist: pass skills=<dir with the five skills>")
     library = _library(str(root.resolve()))
-    registry.set_optional(library_optional(root))  # a cached library's vocabulary, set again
+    registry.set_optional(library.optional)  # a cached library's vocabulary, set again
     return library
 
 

@@ -50,9 +50,9 @@ class TrainSchedulerArgs:
 def load_arrays(paths: tuple[str, ...], window: int) -> dict[str, np.ndarray]:
     """Stack the decision points of several demo files; ``episode`` ids are unique across files."""
     parts, offset, desc = [], 0, []
-    for i, p in enumerate(paths):
-        if i == 0:  # the first file's skills set the vocabulary; the others must share it
-            registry.use_vocabulary(DemoDataset(p).meta["skills"], f"demo file {str(p)!r}")
+    # The first file's skills set the vocabulary (and so the observation size); all must share it.
+    registry.use_vocabulary(DemoDataset(paths[0]).meta["skills"], f"demo file {str(paths[0])!r}")
+    for p in paths:
         ds = DemoDataset(p, expect={"window": window, "task_obs_dim": task_obs_dim()})
         registry.check_vocabulary(ds.meta["skills"], f"demo file {str(p)!r}")
         d = ds.decisions()

@@ -74,6 +74,8 @@ class Skill:
     config: type | None = None
     spec: type | None = None
     hidden: tuple[str, ...] = ()
+    scripted_timeout_s: float = wait.TIMEOUT_S
+    """A scripted skill's time limit, s (a learned one's is its config's ``timeout_s``)."""
 
     def __post_init__(self) -> None:
         bad = [k for k in self.omega if k not in OMEGA_KINDS] + [k for k in self.hidden if k not in HIDDEN_KINDS]
@@ -110,9 +112,7 @@ class Skill:
 
     @property
     def timeout_s(self) -> float:
-        if self.config is not None:
-            return float(self.default_config().timeout_s)
-        return approach.TIMEOUT_S if self.name == approach.NAME else wait.TIMEOUT_S
+        return float(self.default_config().timeout_s) if self.config is not None else self.scripted_timeout_s
 
     @property
     def success_tolerance(self) -> dict[str, float]:
@@ -228,7 +228,9 @@ register(Skill("rotate", ("yaw",), "yaw", "#72b7b2", RotateConfig, RotateSpec, h
 register(Skill("bi_push", ("x", "y"), "shared_xy", "#f58518", BiPushConfig, BiPushSpec))
 register(Skill("bi_rotate", ("yaw",), "yaw", "#e45756", BiRotateConfig, BiRotateSpec))
 register(Skill("bi_pick_place", ("x", "y", "z", "yaw"), "bin_pose", "#54a24b", BiPickPlaceConfig, BiPickPlaceSpec))
-register(Skill(approach.NAME, omega=(), goal="none", colour="#b279a2"), optional=True)
+register(
+    Skill(approach.NAME, omega=(), goal="none", colour="#b279a2", scripted_timeout_s=approach.TIMEOUT_S), optional=True
+)
 
 
 # ------------------------------------------------------------------ lookups (derived, cached)

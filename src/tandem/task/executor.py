@@ -152,6 +152,8 @@ class Executor:
         self.ready = np.zeros((n, 2), dtype=bool)
         """Per env and arm: an approaching pad holds its pre-grasp pose (set as it acts)."""
         self._push_id = registry.skill_id("push")
+        self._approach_id = registry.active_id(approach.NAME)
+        """-2 while the vocabulary (the library's, loaded before) has no ``approach``."""
         self.segments: list[list[list[Segment]]] = [[[], []] for _ in range(n)]
         self.decisions: list[list[dict]] = [[] for _ in range(n)]
         self.low: list[list[np.ndarray]] = [[] for _ in range(n)]
@@ -309,7 +311,7 @@ class Executor:
         obj_c = np.clip(obj, 0, self.n_objects - 1)
         inside = in_bin(obs["box_pos"][ask], obs["box_size"][ask], self.scene)
         target_in_bin = np.take_along_axis(inside, obj_c, 1)
-        scripted = (wait_id, _approach_id())
+        scripted = (wait_id, self._approach_id)
         loaded = np.array([[names[s] in self.specs or s in scripted for s in row] for row in skill])
         skill = np.where((skill != wait_id) & (~obj_ok | target_in_bin | ~loaded), wait_id, skill)
         # Rule 2: a bimanual skill needs both arms free and agreeing.
@@ -413,7 +415,7 @@ class Executor:
         pos[waiting], yaw[waiting] = self._wait_targets(obs)[0][waiting], self.rest_yaw[waiting]
         self.ready[:] = False
         for a in (LEFT, RIGHT):
-            e = np.flatnonzero(self.skill[:, a] == _approach_id())
+            e = np.flatnonzero(self.skill[:, a] == self._approach_id)
             if e.size:
                 pos[e, a], yaw[e, a], self.ready[e, a] = self._approach_targets(obs, e, a)
         for name, arm, e in self._groups():
@@ -456,7 +458,7 @@ class Executor:
                 fin = out != ""
                 ended[e[fin], a] = True
                 outcome[e[fin], a] = out[fin]
-        wait_id, approach_id = registry.wait_id(), _approach_id()
+        wait_id, approach_id = registry.wait_id(), self._approach_id
         learned_ended = ended.copy()
         steps_out = approach.TIMEOUT_S / dt
         for a in (LEFT, RIGHT):
@@ -499,11 +501,6 @@ class Executor:
                 if self.skill[e, a] >= 0:
                     _append(segments[e][a], self._segment(e, a, t, outcome))
                     self.skill[e, a] = -1
-
-
-def _approach_id() -> int:
-    """The scripted ``approach`` skill's id (-2 while the vocabulary has none)."""
-    return registry.active_id(approach.NAME)
 
 
 def _append(lane: list[Segment], seg: Segment) -> None:

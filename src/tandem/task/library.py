@@ -41,12 +41,17 @@ class SkillLibrary:
         self.skills = skills
         self.manifest = manifest or {}
 
+    @property
+    def optional(self) -> tuple[str, ...]:
+        """The optional skills of its vocabulary (its manifest's)."""
+        return tuple(self.manifest.get("optional", ()))
+
     @classmethod
     def load(cls, root: str | Path = "checkpoints/skills", names: tuple[str, ...] | None = None) -> SkillLibrary:
         """Load every learned skill's shipped checkpoint (safetensors + JSON); refuse bad ones."""
         root = Path(root)
         manifest = read_manifest(root)
-        registry.set_optional(library_optional(root))
+        registry.set_optional(tuple(manifest.get("optional", ())))
         skills = {}
         for name in registry.learned() if names is None else names:
             neighbour = trained_with_neighbour(root / name)
@@ -79,7 +84,8 @@ fields by expert mode, for skills that start differently: :func:`tandem.expert.p
 
 
 def read_manifest(root: str | Path) -> dict:
-    """A library's ``library.json`` ({} without one); refuses an unreadable one or unknown keys."""
+    """A library's ``library.json`` ({} without one); refuses an unreadable one, unknown keys
+    and optional skills the registry does not have."""
     path = Path(root) / MANIFEST
     if not path.is_file():
         return {}
@@ -89,20 +95,18 @@ def read_manifest(root: str | Path) -> dict:
         raise ConfigError(f"skill library manifest {str(path)!r} is unreadable: {e}") from None
     if not isinstance(manifest, dict) or set(manifest) - set(MANIFEST_KEYS):
         raise ConfigError(f"skill library manifest {str(path)!r}: accepted an object with keys {list(MANIFEST_KEYS)}")
+    names = manifest.get("optional", [])
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise ConfigError(f"{str(path)!r}: 'optional' must be a list of skill names")
+    unknown = [n for n in names if n not in registry.optional()]
+    if unknown:
+        raise ConfigError(f"{str(path)!r}: optional skill(s) {unknown}: accepted {list(registry.optional())}")
     return manifest
 
 
 def library_optional(root: str | Path) -> tuple[str, ...]:
     """The optional skills a library's ``library.json`` enables (none without one)."""
-    path = Path(root) / MANIFEST
-    names = read_manifest(root).get("optional", [])
-    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
-        raise ConfigError(f"{str(path)!r}: 'optional' must be a list of skill names")
-    names = tuple(names)
-    unknown = [n for n in names if n not in registry.optional()]
-    if unknown:
-        raise ConfigError(f"{str(path)!r}: optional skill(s) {unknown}: accepted {list(registry.optional())}")
-    return names
+    return tuple(read_manifest(root).get("optional", ()))
 
 
 _DIM_CACHE: dict[tuple[str, bool], tuple[int, int]] = {}
