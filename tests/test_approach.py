@@ -10,6 +10,8 @@ import pytest
 
 from tandem.config import ConfigError
 from tandem.expert.planner import (
+    BI_PICK,
+    BI_PUSH,
     BI_ROTATE,
     PUSH,
     ExpertConfig,
@@ -145,16 +147,24 @@ def test_the_expert_approaches_only_beside_the_push_of_the_last_box():
 
 
 def test_rest_rules_before_a_bimanual_skill():
-    away = np.array([True, False])  # the left pad is away after a push of box 0
-    last_obj = np.array([0, -1])
-    assert rest_rule(True, True, away, last_obj)(0)
-    assert rest_rule(True, "any", away, last_obj)(1)
-    assert not rest_rule(True, "other_box", away, last_obj)(0)
-    assert rest_rule(True, "other_box", away, last_obj)(1)
-    assert not rest_rule(True, "never", away, last_obj)(1)
-    assert not rest_rule(False, True, away, last_obj)(0)  # one-slot libraries never rest so
+    far = np.array([True, False])  # the left pad is away after a push of box 0
+    last, last_obj = np.array([PUSH, -1]), np.array([0, -1])
+    assert rest_rule(True, True, far, last, last_obj)(0, BI_ROTATE)
+    assert rest_rule(True, "any", far, last, last_obj)(1, BI_ROTATE)
+    assert not rest_rule(True, "any", far, np.array([BI_ROTATE, -1]), last_obj)(0, BI_PUSH)  # pads on the faces
+    assert not rest_rule(True, "other_box", far, last, last_obj)(0, BI_ROTATE)
+    assert rest_rule(True, "other_box", far, last, last_obj)(1, BI_ROTATE)
+    assert not rest_rule(True, "never", far, last, last_obj)(1, BI_ROTATE)
+    assert not rest_rule(False, True, far, last, last_obj)(0, BI_ROTATE)  # one-slot libraries never rest so
+    # after_push: a bi_rotate starts right after pushes, not after a lift (pads over the bin);
+    # any other bimanual skill rests after a push, a lift or a bi_rotate that left a pad away.
+    after_push = rest_rule(True, "after_push", far, last, last_obj)
+    assert not after_push(0, BI_ROTATE) and after_push(0, BI_PUSH)
+    assert rest_rule(True, "after_push", far, np.array([BI_PICK, BI_PICK]), last_obj)(1, BI_ROTATE)
+    assert rest_rule(True, "after_push", far, np.array([BI_ROTATE, BI_ROTATE]), last_obj)(0, BI_PUSH)
+    assert not rest_rule(True, "after_push", np.zeros(2, bool), np.array([BI_PICK, BI_PICK]), last_obj)(1, BI_ROTATE)
     with pytest.raises(ValueError, match="accepted"):
-        rest_rule(True, "sometimes", away, last_obj)
+        rest_rule(True, "sometimes", far, last, last_obj)
     assert ExpertConfig().rest_before_bimanual is True
     with pytest.raises(ConfigError, match="rest_before_bimanual 'sometimes': accepted"):
         ExpertConfig(rest_before_bimanual="sometimes")  # refused when configured, not mid-episode

@@ -281,11 +281,11 @@ def test_assign_an_arm_far_from_rest_waits():
     # rest_first (the slot expert, after a push or a lift): both wait before a bimanual step
     # on an object it names, unless the step's skill is one of ``direct``
     turn = {0: Need(BI_ROTATE, None)}
-    assert assign_arms([0], turn, BOTH_FREE, far_left, False, True, rest_first=lambda k: True) == []
-    assert assign_arms([0], turn, BOTH_FREE, far_left, False, True, rest_first=lambda k: k != 0) == [
+    assert assign_arms([0], turn, BOTH_FREE, far_left, False, True, rest_first=lambda k, skill: True) == []
+    assert assign_arms([0], turn, BOTH_FREE, far_left, False, True, rest_first=lambda k, skill: k != 0) == [
         Start(BI_ROTATE, 0, None)
     ]
-    assert assign_arms([0], turn, BOTH_FREE, far_left, False, True, lambda k: True, (BI_ROTATE,)) == [
+    assert assign_arms([0], turn, BOTH_FREE, far_left, False, True, lambda k, skill: True, (BI_ROTATE,)) == [
         Start(BI_ROTATE, 0, None)
     ]
 

@@ -115,9 +115,63 @@ def test_start_bank_prob_needs_a_bank_and_a_share():
     assert TrainSkillCmd(name="bi_rotate", start_bank="b.npz", start_bank_prob=0.6).start_bank_prob == 0.6
 
 
+def test_keep_place_sets_the_skill_config_or_is_refused():
+    from tandem.cli import TrainSkillCmd, skill_config
+
+    assert skill_config(TrainSkillCmd(name="bi_rotate", neighbour=True, keep_place=2.0)).keep_place == 2.0
+    assert skill_config(TrainSkillCmd(name="bi_rotate")).keep_place == 0.5  # the skill's default
+    with pytest.raises(SystemExit, match="--keep-place: skill 'push' has no keep_place"):
+        skill_config(TrainSkillCmd(name="push", keep_place=1.0))
+    with pytest.raises((SystemExit, ValueError), match="keep-place"):
+        TrainSkillCmd(name="bi_rotate", keep_place=-1.0)
+
+
 def test_collect_starts_splits_the_episodes_over_object_counts_and_layouts():
     from tandem.expert.starts import episode_runs
 
     assert episode_runs((1, 2), ("sides", "mixed"), 1200) == [(1, None, 600), (2, "sides", 300), (2, "mixed", 300)]
     assert episode_runs((1, 2), (), 400) == [(1, None, 200), (2, None, 200)]
     assert episode_runs((1,), ("sides",), 50) == [(1, None, 50)]  # layouts name two-object distributions
+
+
+def test_keep_radius_narrows_where_bi_rotate_keeps_its_box():
+    import dataclasses
+
+    from tandem.cli import TrainSkillCmd, skill_config
+    from tandem.skills import registry
+
+    cfg = skill_config(TrainSkillCmd(name="bi_rotate", neighbour=True, keep_place=2.0, keep_radius=0.02))
+    assert cfg.keep_radius == 0.02
+    with pytest.raises(
+        SystemExit, match=r"--keep-radius: skill .push. has no keep_radius setting \(skills with one: bi_rotate\)"
+    ):
+        skill_config(TrainSkillCmd(name="push", keep_radius=0.02))
+    task = registry.make_task("bi_rotate", dataclasses.replace(cfg, num_envs=2), seed=0, num_envs=2)
+    task.reset(seed=0)
+    view = task.view()
+    slot = np.asarray(cfg.env.scene.staging_slots[0])
+    view.obs["box_pos"][:, 0, :2] = slot + [[0.0, 0.0], [-0.03, 0.0]]  # at the slot; 3 cm nearer the bin
+    keep = task.spec.score(view, np.zeros(2)).terms["r_keep"]
+    assert keep[0] == pytest.approx(2.0) and keep[1] == pytest.approx(2.0 * (1 - np.tanh(0.01 / 0.1)))
+    wide = registry.make_task("bi_rotate", dataclasses.replace(cfg, num_envs=2, keep_radius=None), seed=0, num_envs=2)
+    wide.reset(seed=0)
+    assert wide.spec.score(view, np.zeros(2)).terms["r_keep"][1] == pytest.approx(2.0)  # within start_radius 0.05
+
+
+def test_place_radius_makes_a_turn_succeed_only_at_a_slot():
+    import dataclasses
+
+    from tandem.cli import TrainSkillCmd, skill_config
+    from tandem.skills import registry
+
+    cfg = skill_config(TrainSkillCmd(name="bi_rotate", neighbour=True, place_radius=0.03))
+    assert cfg.place_radius == 0.03
+    for place_radius, expected in ((0.03, [True, False]), (None, [True, True])):
+        c = dataclasses.replace(cfg, num_envs=2, place_radius=place_radius)
+        task = registry.make_task("bi_rotate", c, seed=0, num_envs=2)
+        task.reset(seed=0)
+        view = task.view()
+        slot = np.asarray(c.env.scene.staging_slots[0])
+        view.obs["box_pos"][:, 0, :2] = slot + [[0.02, 0.0], [-0.05, 0.0]]  # 2 cm off the slot; 5 cm
+        view.obs["box_yaw"][:, 0] = view.omega[:, 0]  # turned
+        assert task.spec.score(view, np.zeros(2)).success.tolist() == expected

@@ -142,6 +142,15 @@ class TrainSkillCmd:
     (`tandem collect-starts`); only for skills with a start_bank setting."""
     start_bank_prob: float | None = None
     """With --start-bank: the share of episodes that start from it (default: the skill's)."""
+    keep_place: float | None = None
+    """The weight of the stay-in-place shaping term (default: the skill's); only for skills
+    with a keep_place setting (rotate, bi_rotate)."""
+    keep_radius: float | None = None
+    """bi_rotate with --neighbour: keep the box within this of a staging slot's centre, m
+    (default: the neighbour config's start_radius)."""
+    place_radius: float | None = None
+    """bi_rotate with --neighbour: its success also needs the box within this of a staging
+    slot's centre, m (default: the turn alone)."""
     neighbour: bool = False
     """Train the skill's neighbour variant (its config's neighbour section, enabled: a second
     box beside the object, in the observation, moving it penalised; tandem.skills.neighbour).
@@ -160,29 +169,55 @@ class TrainSkillCmd:
         if self.start_bank_prob is not None:
             check_arg(self.start_bank is not None, "--start-bank-prob", self.start_bank_prob, "only with --start-bank")
             check_arg(0.0 < self.start_bank_prob <= 1.0, "--start-bank-prob", self.start_bank_prob, "in (0, 1]")
+        if self.keep_place is not None:
+            check_arg(self.keep_place >= 0.0, "--keep-place", self.keep_place, ">= 0")
+        for flag, v in (("--keep-radius", self.keep_radius), ("--place-radius", self.place_radius)):
+            if v is not None:
+                check_arg(v > 0.0, flag, v, "> 0")
 
 
 def _train_skill(cmd: TrainSkillCmd) -> None:
     from tandem.skills import registry
+
+    if cmd.replay is not None:
+        _replay_stage(cmd, registry.default_config(cmd.name))
+        return
+    run_dir = cmd.run_dir or f"runs/skills/{cmd.name}{'-neighbour' if cmd.neighbour else ''}"
+    _run_training(cmd.name, skill_config(cmd), cmd.ppo, cmd.num_envs, run_dir, cmd.resume, cmd.note)
+    print(f"trained {cmd.name}: {run_dir}")
+
+
+SHAPING_FLAGS = {"keep_place": "rotate, bi_rotate", "keep_radius": "bi_rotate", "place_radius": "bi_rotate"}
+"""train-skill's flags that set a field of the skill config, and the skills that have it."""
+
+
+def skill_config(cmd: TrainSkillCmd):
+    """The skill config ``train-skill`` trains with: the skill's default, its neighbour variant
+    with --neighbour, and --keep-place, --start-bank and --start-bank-prob applied."""
+    import dataclasses
+
+    from tandem.skills import registry
     from tandem.skills.neighbour import neighbour_variant
 
     skill_cfg = registry.default_config(cmd.name)
-    if cmd.replay is not None:
-        _replay_stage(cmd, skill_cfg)
-        return
     if cmd.neighbour:
         skill_cfg = neighbour_variant(skill_cfg, cmd.name)
+    for field_name, owners in SHAPING_FLAGS.items():
+        value = getattr(cmd, field_name)
+        if value is not None:
+            flag = "--" + field_name.replace("_", "-")
+            if not hasattr(skill_cfg, field_name):
+                raise SystemExit(
+                    f"error: {flag}: skill {cmd.name!r} has no {field_name} setting (skills with one: {owners})"
+                )
+            skill_cfg = dataclasses.replace(skill_cfg, **{field_name: value})
     if cmd.start_bank is not None:
-        import dataclasses
-
         if not hasattr(skill_cfg, "start_bank"):
             raise SystemExit(f"error: --start-bank: skill {cmd.name!r} takes no start bank (bi_pick_place does)")
         skill_cfg = dataclasses.replace(skill_cfg, start_bank=cmd.start_bank)
         if cmd.start_bank_prob is not None:
             skill_cfg = dataclasses.replace(skill_cfg, start_bank_prob=cmd.start_bank_prob)
-    run_dir = cmd.run_dir or f"runs/skills/{cmd.name}{'-neighbour' if cmd.neighbour else ''}"
-    _run_training(cmd.name, skill_cfg, cmd.ppo, cmd.num_envs, run_dir, cmd.resume, cmd.note)
-    print(f"trained {cmd.name}: {run_dir}")
+    return skill_cfg
 
 
 def _run_training(name: str, skill_cfg, ppo: PPOConfig, num_envs: int, run_dir: str, resume: bool, note: str):

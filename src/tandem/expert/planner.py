@@ -75,7 +75,7 @@ expert turned boxes again and again: ``bi_rotate`` succeeds within 0.1 rad of a 
 is itself up to ``yaw_jitter`` off 0."""
 
 
-REST_RULES = (True, "any", "other_box", False, "never")
+REST_RULES = (True, "any", "other_box", "after_push", False, "never")
 """The accepted ``ExpertConfig.rest_before_bimanual`` values."""
 
 
@@ -135,7 +135,9 @@ class ExpertConfig:
     rest_before_bimanual: bool | str = True
     """With staging slots: both arms back at rest before a bimanual skill when a pad that last
     ran a skill of ``REST_AFTER`` is away from it (True or ``"any"``; ``"other_box"``: only when
-    that pad last worked on another box; False or ``"never"``: never, for skills trained to
+    that pad last worked on another box; ``"after_push"``: a bi_rotate starts right after
+    pushes (rests only after ``bi_pick_place``, pads over the bin), other bimanual skills rest
+    after ``bi_rotate`` too; False or ``"never"``: never, for skills trained to
     start right after a push, :func:`rest_rule`) (after two pushes at once both pads stand
     behind their boxes, a start the bimanual skills were not trained from). After bi_rotate or
     bi_push the pads stand at the box's faces, where the bimanual skills' warm starts begin:
@@ -301,7 +303,7 @@ class Expert:
             far,
             cfg.mode is Mode.SEQUENTIAL,
             cfg.rest_before_pick,
-            rest_rule(two_slots, cfg.rest_before_bimanual, far & np.isin(self.last[e], REST_AFTER), self.last_obj[e]),
+            rest_rule(two_slots, cfg.rest_before_bimanual, far, last, self.last_obj[e]),
             (BI_ROTATE,) if ready else (),
         )
         if approach:
@@ -694,7 +696,7 @@ def assign_arms(
     far: np.ndarray,
     sequential: bool,
     rest_before_pick: bool,
-    rest_first=lambda k: False,
+    rest_first=lambda k, skill: False,
     direct: tuple[int, ...] = (),
 ) -> list[Start]:
     """The skills to start now, in order, from the ``needs`` of ``todo`` (priority order).
@@ -719,7 +721,7 @@ def assign_arms(
         if need.arm is None:
             if not free.all() or any(assigned):
                 continue
-            if (rest_first(k) and need.skill not in direct) or (
+            if (rest_first(k, need.skill) and need.skill not in direct) or (
                 need.skill == BI_PICK and rest_before_pick and far.any()
             ):
                 return starts  # both wait: back to rest first
@@ -734,17 +736,24 @@ def assign_arms(
     return starts
 
 
-def rest_rule(two_slots: bool, rule: bool | str, away: np.ndarray, last_obj: np.ndarray):
-    """``k -> bool``: whether both arms go back to rest before a bimanual skill on object k,
-    by ``rule`` (``ExpertConfig.rest_before_bimanual``; the slot task only). away [2] bool:
-    the pads away from rest after a skill of ``REST_AFTER``; last_obj [2]: their objects."""
+def rest_rule(two_slots: bool, rule: bool | str, far: np.ndarray, last: np.ndarray, last_obj: np.ndarray):
+    """``(k, skill) -> bool``: whether both arms go back to rest before bimanual ``skill`` on
+    object k, by ``rule`` (``ExpertConfig.rest_before_bimanual``; the slot task only). far [2]
+    bool: the pads away from rest; last [2]: the skills they last ran; last_obj [2]: their objects.
+    A pad counts as away after a skill of ``REST_AFTER`` (``"after_push"``: and after bi_rotate,
+    except before a bi_rotate, which rests only after ``bi_pick_place``)."""
+    away = far & np.isin(last, REST_AFTER)
     if not two_slots or rule is False or rule == "never":
-        return lambda k: False
+        return lambda k, skill: False
     if rule in (True, "any"):
-        return lambda k: bool(away.any())
+        return lambda k, skill: bool(away.any())
     if rule == "other_box":
-        return lambda k: bool((away & (last_obj != k)).any())
-    raise ValueError(f"rest_before_bimanual {rule!r}: accepted True/'any', 'other_box', False/'never'")
+        return lambda k, skill: bool((away & (last_obj != k)).any())
+    if rule == "after_push":
+        picked = bool((far & (last == BI_PICK)).any())
+        turned = bool((far & np.isin(last, (*REST_AFTER, BI_ROTATE))).any())
+        return lambda k, skill: picked if skill == BI_ROTATE else turned
+    raise ValueError(f"rest_before_bimanual {rule!r}: accepted True/'any', 'other_box', 'after_push', False/'never'")
 
 
 def approach_beside_push(

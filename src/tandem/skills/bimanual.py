@@ -344,6 +344,13 @@ class BiRotateConfig:
     """Targets in [-target_yaw, target_yaw]: aligned for a lift, as the task needs."""
     keep_place: float = 0.5
     """Extra shaping: the box stays within ~0.1 m of where it started."""
+    keep_radius: float | None = None
+    """With a neighbour: the box is kept within this of a slot's centre (m); None:
+    ``neighbour.start_radius``. The expert slides a box back to the near slot (``bi_push``)
+    once it is 3 cm nearer the bin (``tandem.expert.planner.SLOT_MIN_X``)."""
+    place_radius: float | None = None
+    """With a neighbour: success also needs the box within this of a staging slot's centre (m),
+    so that the turn ends where the next skill starts; None: the turn alone."""
     start_bank: str = ""
     """Recorded task states to start training episodes from (``tandem collect-starts``;
     ``train-skill --start-bank``), or "" for none: with ``approach``, bi_rotate starts right
@@ -409,6 +416,8 @@ class BiRotateSpec:
         box = obs["box_pos"][:, 0]
         d_r = angle_diff(obs["box_yaw"][:, 0], view.omega[:, 0], period=np.pi / 2)
         success = d_r < SUCCESS_ROT
+        if cfg.neighbour.enabled and cfg.place_radius is not None:
+            success &= slot_distance(box[:, :2], scene) <= cfg.place_radius
         terms = reward_terms(cfg.rewards, pad_face_distance(view), np.zeros_like(d_r), d_r, success, power)
         shared = scene.shared
         centre = np.array([np.mean(shared.x), np.mean(shared.y)])
@@ -421,7 +430,8 @@ class BiRotateSpec:
         off = off_table_mask(box, scene.table_x, scene.table_half_width)
         if cfg.neighbour.enabled:
             # With a neighbour, keep the box at its staging slot instead (slot 1 lies outside shared).
-            outside = np.maximum(slot_distance(box[:, :2], scene) - cfg.neighbour.start_radius, 0.0)
+            radius = cfg.neighbour.start_radius if cfg.keep_radius is None else cfg.keep_radius
+            outside = np.maximum(slot_distance(box[:, :2], scene) - radius, 0.0)
             terms["r_keep"] = cfg.keep_place * tanh_kernel(outside, 0.1)
         return StepScore(terms=terms, success=success, dropped=tilted, off_table=off)
 
