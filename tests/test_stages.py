@@ -227,3 +227,42 @@ def test_a_command_runs_in_the_tree_it_is_given(tmp_path):
     assert rp.run_subprocess(("slot-summary", "issue15"), log, cwd=tree) == 0
     assert (tree / "issue15" / "summary.md").is_file()
     assert f"(cd {tree} && tandem slot-summary issue15)" in log.read_text()
+
+
+def test_reproduce_approach_replays_bi_rotate_and_takes_the_rest_from_the_slot_recipe(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    recipe = rs.APPROACH
+    shipped = REPO / recipe.library / "bi_rotate" / "stages.json"
+    chain = json.loads(shipped.read_text())["stages"]
+    stages_ = {s.name: s for s in rp.build_stages(rp.ReproduceArgs(task="approach"), "c", "abc")}
+    train = [s.argv for s in stages_["skills"].steps]
+    own = [a for a in train if a[1] == "bi_rotate"]
+    assert [a[5] for a in own] == [str(s["stage"]) for s in chain]  # every stage of its own chain
+    assert all(a[a.index("--run-dir") + 1] == "runs/skills_approach/bi_rotate" for a in own)
+    assert {a[1] for a in train} == set(registry.learned())  # the others by the slot recipe's commands
+    push = next(a for a in train if a[1] == "push")
+    assert push[push.index("--run-dir") + 1] == "runs/skills_neighbour/push"
+    ships = {s.argv[1]: s.argv[s.argv.index("--out") + 1] for s in stages_["ship"].steps}
+    assert ships["bi_rotate"] == recipe.library + "/bi_rotate" and ships["push"] == rs.LIBRARY + "/push"
+    demos = [s.argv for s in stages_["demos"].steps]
+    assert demos and all(a[a.index("--skills") + 1] == recipe.library for a in demos)
+    evals = [s.argv for s in stages_["eval"].steps]
+    assert all(a[a.index("--json") + 1].startswith("results/issue15/approach/") for a in evals)
+    assert stages_["summary"].steps[0].argv == ("slot-summary", "results/issue15/approach")
+    # The tree: stages copies, the banks where the stages read them, the manifest, links to the slot library.
+    tree = tmp_path / "tree"
+    rs.copy_stages(tree, recipe)
+    assert (tree / rs.stages_copy(shipped)).read_bytes() == shipped.read_bytes()
+    banks = {s["skill_config"]["start_bank"] for s in chain if s["skill_config"].get("start_bank")}
+    assert banks and all((tree / b).read_bytes() == (REPO / b).read_bytes() for b in banks)
+    assert all((tree / "runs/skills_approach/bi_rotate" / Path(b).name).is_file() for b in banks)
+    lib = tree / recipe.library
+    manifest = (REPO / recipe.library / "library.json").read_text()
+    assert json.loads((lib / "library.json").read_text()) == json.loads(manifest)
+    assert (lib / "push").is_symlink() and (lib / "push").resolve() == (tree / rs.LIBRARY / "push").resolve()
+    assert not (lib / "bi_rotate").is_symlink()
+    rs.copy_stages(tree, recipe)  # a second setup (a resumed run) changes nothing
+    # An evaluation needs the linked skills where the slot recipe ships them.
+    needs = next(s.needs for s in stages_["eval"].steps)
+    assert f"{rs.LIBRARY}/push/policy.safetensors" in needs
+    assert f"{recipe.library}/bi_rotate/policy.safetensors" in needs

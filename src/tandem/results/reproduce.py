@@ -193,7 +193,7 @@ GANTT_LAYOUTS = 3
 VIDEO_METHODS = tuple(m for m in METHODS if method_registry.get(m).video)
 
 
-TASKS = ("table1", "slots")
+TASKS = ("table1", "slots", "approach")
 SCRATCH_ROOT = "runs/reproduce"
 """A from-scratch run's tree: ``runs/reproduce/<task>``."""
 
@@ -203,11 +203,13 @@ class ReproduceArgs:
     """Reproduce Table 1 or the slot task: train everything from scratch into a tree of its own,
     or with --reuse evaluate the shipped checkpoints."""
 
-    task: Literal["table1", "slots"] = "table1"
+    task: Literal["table1", "slots", "approach"] = "table1"
     """table1: the paper's Table 1 (checkpoints/skills, scheduler, baselines). slots: the
     staging-slot task of issue 15, its skills replayed stage by stage from their stages.json
     (tandem.results.reproduce_slots); it evaluates its own three tasks, so --layouts and
-    --robustness apply to table1 only."""
+    --robustness apply to table1 only. approach: the slot task on the candidate library of
+    docs/experiments/approach.md (checkpoints/candidates/; its bi_rotate's chain, the slot
+    recipe's other skills)."""
     reuse: bool = False
     """Skip training (skills, demos, schedulers, baselines): evaluate the shipped checkpoints only."""
     episodes: int = 100
@@ -424,27 +426,28 @@ def _evaluation_stages(methods: list[str], args: ReproduceArgs) -> list[Stage]:
 
 
 def _slot_stages(args: ReproduceArgs, methods: list[str]) -> list[Stage]:
-    """The slot task's stages (tandem.results.reproduce_slots)."""
+    """The slot task's stages (tandem.results.reproduce_slots), for the recipe ``args.task`` names."""
     from tandem.results import reproduce_slots as slots
 
+    recipe = slots.RECIPES[args.task]
     stages = []
     if not args.reuse:
-        train, ship = slots.skill_steps(Step, args.skills)
-        demos, schedulers = slots.demo_and_scheduler_steps(Step, methods)
-        baselines, ship_baselines = slots.baseline_steps(Step, methods)
+        train, ship = slots.skill_steps(Step, args.skills, recipe)
+        demos, schedulers = slots.demo_and_scheduler_steps(Step, methods, recipe)
+        baselines, ship_baselines = slots.baseline_steps(Step, methods, recipe)
         stages += [
             Stage("skills", "replay each slot skill's chain of training stages", tuple(train)),
-            Stage("ship", f"ship the skills to {slots.LIBRARY}", tuple(ship)),
+            Stage("ship", f"ship the skills to {recipe.library}", tuple(ship)),
             Stage("demos", "generate the slot task's expert demonstrations", tuple(demos)),
-            Stage("schedulers", f"train the schedulers into {slots.SCHEDULERS}", tuple(schedulers)),
-            Stage("baselines", "train hrl on the slot library", tuple(baselines)),
-            Stage("ship-baselines", "ship hrl to checkpoints/baselines_slots", tuple(ship_baselines)),
+            Stage("schedulers", f"train the schedulers into {recipe.schedulers}", tuple(schedulers)),
+            Stage("baselines", f"train hrl on {recipe.library}", tuple(baselines)),
+            Stage("ship-baselines", f"ship hrl to {Path(recipe.hrl).parent}", tuple(ship_baselines)),
         ]
-    evals = slots.eval_steps(Step, methods, args.out, args.episodes, args.seeds)
+    evals = slots.eval_steps(Step, methods, args.out, args.episodes, args.seeds, recipe)
     stages.append(Stage("eval", "evaluate every method on the slot task's held-out layouts", tuple(evals), True))
-    gantt = slots.gantt_steps(Step, methods, args.out)
+    gantt = slots.gantt_steps(Step, methods, args.out, recipe)
     stages.append(Stage("gantt", "schedule charts of ours and sequential on the same layouts", tuple(gantt), True))
-    summary = Step(("slot-summary", f"{args.out}/{slots.RESULTS}"), 5.0)
+    summary = Step(("slot-summary", f"{args.out}/{recipe.results}"), 5.0)
     stages.append(Stage("summary", "the slot table, ED ratios and same-slot pushes", (summary,), always=True))
     return [s for s in stages if s.steps]
 
@@ -452,7 +455,7 @@ def _slot_stages(args: ReproduceArgs, methods: list[str]) -> list[Stage]:
 def build_stages(args: ReproduceArgs, command: str, commit: str) -> list[Stage]:
     """The stages ``args`` asks for, in order; the report names ``command`` and ``commit``."""
     methods = [m for m in METHODS if m in args.methods]
-    if args.task == "slots":
+    if args.task != "table1":
         stages = _slot_stages(args, methods)
     else:
         stages = [] if args.reuse else _training_stages(methods, args.skills)
@@ -585,9 +588,9 @@ def describe(planned: list[Planned], missing: dict[str, list[str]]) -> str:
 def record_path(args: ReproduceArgs, root: Path) -> Path:
     """Where the run's record goes: ``<root>/<out>/reproduce.json``, for the slot task
     ``<root>/<out>/issue15/reproduce.json`` beside its results (never over Table 1's)."""
-    from tandem.results.reproduce_slots import RESULTS
+    from tandem.results.reproduce_slots import RECIPES
 
-    sub = RESULTS if args.task == "slots" else ""
+    sub = RECIPES[args.task].results if args.task in RECIPES else ""
     return root / args.out / sub / "reproduce.json"
 
 
@@ -669,10 +672,10 @@ def reproduce(
         print(f"will skip `{cmd}`: missing {', '.join(paths)}", file=sys.stderr)
     state.mkdir(parents=True, exist_ok=True)
     root.mkdir(parents=True, exist_ok=True)
-    if args.task == "slots" and not args.reuse:
-        from tandem.results.reproduce_slots import copy_stages
+    if args.task != "table1" and not args.reuse:
+        from tandem.results.reproduce_slots import RECIPES, copy_stages
 
-        copy_stages(root)
+        copy_stages(root, RECIPES[args.task])
     summary = {
         "command": command,
         "git_commit": commit,

@@ -16,6 +16,15 @@ gantt       schedule charts of ours and sequential on the same ``sides`` layouts
 summary     ``tandem slot-summary``
 ==========  ======================================================================================
 
+``--task approach`` is the candidate library of the ``approach`` experiment
+(``checkpoints/candidates/skills_approach``, :data:`APPROACH`): its own skill is ``bi_rotate``,
+whose chain continues the slot one with stages that start from recorded task states (start
+banks, shipped beside its ``stages.json`` and copied into the tree, where the stages read
+them: the banks are the recipe's input, not rebuilt); its other skills are links to the slot
+library's, trained and shipped by the slot recipe's commands in the same tree; its
+``library.json`` is copied. Then its demos, schedulers, hrl and evaluations, into
+``checkpoints/candidates/...`` and ``results/issue15/approach``.
+
 A scheduler or hrl checkpoint not shipped in the repository has no recipe and is left out.
 Paths are relative to the tree the commands run in (``tandem reproduce --root``), so a
 from-scratch run builds and evaluates its own checkpoints, never the shipped ones it reads
@@ -26,7 +35,9 @@ anything runs, the hash (of its content) in the name: a changed recipe is a new 
 from __future__ import annotations
 
 import hashlib
+import os
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
 
 from tandem.config import read_json
@@ -35,13 +46,51 @@ from tandem.task.layouts import LAYOUTS
 from tandem.task.spec import time_limit
 from tandem.util import REPO
 
-SHIPPED = REPO / "checkpoints"
-"""Where the shipped slot checkpoints (the recipe) are read from: the repository's."""
-LIBRARY = "checkpoints/skills_neighbour"
-SCHEDULERS = "checkpoints/scheduler_slots"
-HRL = "checkpoints/baselines_slots/hrl-{k}obj"
-RESULTS = "issue15"
-"""Subfolder of ``--out`` the evaluations and the summary go to."""
+SHIPPED = REPO
+"""The tree the shipped checkpoints (the recipe) are read from: the repository."""
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """Where one slot-task pipeline's checkpoints live (relative to a tree) and what it trains."""
+
+    name: str
+    library: str
+    """The skill library its schedulers, hrl and evaluations run."""
+    schedulers: str
+    hrl: str
+    """hrl's checkpoint, ``{k}`` the object count."""
+    results: str
+    """Subfolder of ``--out`` the evaluations and the summary go to."""
+    runs: str
+    """Where its skills' training runs go."""
+    own: tuple[str, ...] | None = None
+    """The skills it trains itself (None: every learned skill); the others are links to
+    ``base``'s library, trained and shipped by ``base``'s commands."""
+    base: Recipe | None = None
+
+
+SLOTS = Recipe(
+    "slots",
+    "checkpoints/skills_neighbour",
+    "checkpoints/scheduler_slots",
+    "checkpoints/baselines_slots/hrl-{k}obj",
+    "issue15",
+    "runs/skills_neighbour",
+)
+APPROACH = Recipe(
+    "approach",
+    "checkpoints/candidates/skills_approach",
+    "checkpoints/candidates/scheduler_approach",
+    "checkpoints/candidates/baselines_approach/hrl-{k}obj",
+    "issue15/approach",
+    "runs/skills_approach",
+    own=("bi_rotate",),
+    base=SLOTS,
+)
+RECIPES = {r.name: r for r in (SLOTS, APPROACH)}
+"""``tandem reproduce --task`` values beside table1."""
+LIBRARY, SCHEDULERS, HRL, RESULTS = SLOTS.library, SLOTS.schedulers, SLOTS.hrl, SLOTS.results
 METHODS = ("expert", "expert-sequential", "ours", "sequential", "single-arm", "hrl")
 """The methods the slot task evaluates (those with a checkpoint only where one is shipped)."""
 SCHEDULER_METHODS = ("ours", "sequential", "single-arm")
@@ -74,13 +123,18 @@ def _flags_of(command: str) -> list[str]:
     return out
 
 
-def skill_steps(step_cls, skills: tuple[str, ...]) -> tuple[list, list]:
-    """(training steps, shipping steps) for ``skills`` (all learned skills when empty)."""
+def skill_steps(step_cls, skills: tuple[str, ...], recipe: Recipe = SLOTS) -> tuple[list, list]:
+    """(training steps, shipping steps) for ``skills`` (all learned skills when empty): a
+    skill ``recipe`` does not train itself comes from its base's commands."""
     names = skills or skill_registry.learned()
     train, ship = [], []
     for name in names:
-        shipped = SHIPPED / "skills_neighbour" / name
-        run = f"runs/skills_neighbour/{name}"
+        if recipe.own is not None and name not in recipe.own:
+            base_train, base_ship = skill_steps(step_cls, (name,), recipe.base)
+            train, ship = train + base_train, ship + base_ship
+            continue
+        shipped = SHIPPED / recipe.library / name
+        run = f"{recipe.runs}/{name}"
         stages_file = shipped / "stages.json"
         if stages_file.exists():
             chain = _read(stages_file)["stages"]
@@ -95,11 +149,18 @@ def skill_steps(step_cls, skills: tuple[str, ...]) -> tuple[list, list]:
             flags = _flags_of(_read(shipped / "config.json")["command"])
             argv = ("train-skill", name, *flags, "--run-dir", run, "--resume")
             train.append(step_cls(argv, 20 * 60, outputs=(f"{run}/policy.safetensors",)))
-        out = f"{LIBRARY}/{name}"
+        out = f"{recipe.library}/{name}"
         argv = ("ship-skill", name, "--run-dir", run, "--out", out)
         needs = (f"{run}/policy.safetensors",)
         ship.append(step_cls(argv, SHIP_MINUTES * 60, needs=needs, outputs=(f"{out}/policy.safetensors",)))
     return train, ship
+
+
+def skill_home(recipe: Recipe, name: str) -> str:
+    """The library a skill of ``recipe``'s library is shipped to (a base's, for a link)."""
+    while recipe.own is not None and name not in recipe.own:
+        recipe = recipe.base
+    return recipe.library
 
 
 def stages_copy(shipped: Path) -> str:
@@ -108,14 +169,40 @@ def stages_copy(shipped: Path) -> str:
     return f"stages/{shipped.parent.name}-{digest}.json"
 
 
-def copy_stages(root: Path) -> None:
-    """Copy each shipped slot skill's stages.json into the tree (:func:`stages_copy`), where
-    the replay commands read it."""
-    for f in sorted((SHIPPED / "skills_neighbour").glob("*/stages.json")):
-        dst = root / stages_copy(f)
-        if not dst.exists():
-            dst.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(f, dst)
+def _copy(src: Path, dst: Path) -> None:
+    if not dst.exists():
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(src, dst)
+
+
+def copy_stages(root: Path, recipe: Recipe = SLOTS) -> None:
+    """Set up a from-scratch tree for ``recipe`` (and its base): each shipped skill's
+    stages.json copied in (:func:`stages_copy`), where the replay commands read it; the start
+    banks its stages read, at the paths they name and in the skill's run directory (which
+    ship-skill ships them from); with ``own`` skills, the library's ``library.json`` and links
+    to the base library's skills."""
+    if recipe.base is not None:
+        copy_stages(root, recipe.base)
+    own = recipe.own or skill_registry.learned()
+    for name in own:
+        f = SHIPPED / recipe.library / name / "stages.json"
+        if not f.exists():
+            continue
+        _copy(f, root / stages_copy(f))
+        for s in _read(f)["stages"]:
+            bank = s.get("skill_config", {}).get("start_bank", "")
+            if bank:
+                _copy(SHIPPED / bank, root / bank)
+                _copy(SHIPPED / bank, root / recipe.runs / name / Path(bank).name)
+    if recipe.own is None:
+        return
+    lib = root / recipe.library
+    _copy(SHIPPED / recipe.library / "library.json", lib / "library.json")
+    for name in skill_registry.learned():
+        link = lib / name
+        if name not in recipe.own and not link.is_symlink() and not link.exists():
+            link.parent.mkdir(parents=True, exist_ok=True)
+            os.symlink(os.path.relpath(root / recipe.base.library / name, lib), link)
 
 
 def _layouts_of(stem: str) -> str | None:
@@ -124,73 +211,76 @@ def _layouts_of(stem: str) -> str | None:
     return next((word for word in stem.split("_") if word in LAYOUTS[2]), None)
 
 
-def shipped_schedulers(methods: list[str]) -> list[str]:
-    """The Transformer-scheduler methods of ``methods`` with a shipped slot checkpoint."""
-    return [m for m in SCHEDULER_METHODS if m in methods and (SHIPPED / "scheduler_slots" / m / "config.json").exists()]
+def shipped_schedulers(methods: list[str], recipe: Recipe = SLOTS) -> list[str]:
+    """The Transformer-scheduler methods of ``methods`` with a shipped checkpoint of ``recipe``."""
+    return [m for m in SCHEDULER_METHODS if m in methods and (SHIPPED / recipe.schedulers / m / "config.json").exists()]
 
 
-def shipped_hrl() -> list[int]:
-    """The object counts hrl has a shipped slot checkpoint for."""
-    return [k for k in (1, 2) if (SHIPPED / "baselines_slots" / f"hrl-{k}obj" / "config.json").exists()]
+def shipped_hrl(recipe: Recipe = SLOTS) -> list[int]:
+    """The object counts hrl has a shipped checkpoint of ``recipe`` for."""
+    return [k for k in (1, 2) if (SHIPPED / recipe.hrl.format(k=k) / "config.json").exists()]
 
 
-def demo_and_scheduler_steps(step_cls, methods: list[str]) -> tuple[list, list]:
-    """gen-demos and train-scheduler steps for the shipped slot schedulers, as their configs list."""
+def demo_and_scheduler_steps(step_cls, methods: list[str], recipe: Recipe = SLOTS) -> tuple[list, list]:
+    """gen-demos and train-scheduler steps for the shipped schedulers, as their configs list."""
     demos, schedulers = {}, []
-    for m in shipped_schedulers(methods):
-        cfg = _read(SHIPPED / "scheduler_slots" / m / "config.json")
+    for m in shipped_schedulers(methods, recipe):
+        cfg = _read(SHIPPED / recipe.schedulers / m / "config.json")
         data = []
         for d in cfg["data"]:
             layouts = _layouts_of(Path(d["file"]).stem) if d["n_objects"] == 2 else None
-            path = f"runs/demos_slots/{d['mode']}_{d['n_objects']}obj{'_' + layouts if layouts else ''}.hdf5"
+            path = f"runs/demos_{recipe.name}/{d['mode']}_{d['n_objects']}obj{'_' + layouts if layouts else ''}.hdf5"
             argv = ("gen-demos", "--mode", d["mode"], "--objects", str(d["n_objects"]))
             argv += ("--layouts", layouts) if layouts else ()
-            argv += ("--n", str(d["demos"]), "--skills", LIBRARY, "--out", path)
+            argv += ("--n", str(d["demos"]), "--skills", recipe.library, "--out", path)
             demos[path] = step_cls(argv, 60 * d["demos"] / DEMOS_PER_MIN[d["n_objects"]], outputs=(path,))
             data.append(path)
-        out = f"{SCHEDULERS}/{m}"
+        out = f"{recipe.schedulers}/{m}"
         argv = ("train-scheduler", "--data", *data, "--out", out, "--resume")
         schedulers.append(step_cls(argv, SCHEDULER_MINUTES * 60, outputs=(f"{out}/model.safetensors",)))
     return list(demos.values()), schedulers
 
 
-def baseline_steps(step_cls, methods: list[str]) -> tuple[list, list]:
-    """hrl per shipped object count: its training (the shipped command's flags) and its shipping."""
+def baseline_steps(step_cls, methods: list[str], recipe: Recipe = SLOTS) -> tuple[list, list]:
+    """hrl per shipped object count: its training (the shipped command's flags, its library
+    ``recipe``'s) and its shipping."""
     if "hrl" not in methods:
         return [], []
     train, ship = [], []
-    for k in shipped_hrl():
-        flags = _flags_of(_read(SHIPPED / "baselines_slots" / f"hrl-{k}obj" / "config.json")["command"])
-        flags = [LIBRARY if f.endswith("skills_neighbour") else f for f in flags]
-        run, out = f"runs/baselines_slots/hrl-{k}obj", HRL.format(k=k)
+    for k in shipped_hrl(recipe):
+        flags = _flags_of(_read(SHIPPED / recipe.hrl.format(k=k) / "config.json")["command"])
+        if "--skills" in flags:
+            flags[flags.index("--skills") + 1] = recipe.library
+        run, out = f"runs/baselines_{recipe.name}/hrl-{k}obj", recipe.hrl.format(k=k)
         argv = ("train-baseline", "hrl", *flags, "--run-dir", run, "--resume")
         train.append(step_cls(argv, HRL_MINUTES * 60 * k, outputs=(f"{run}/policy.safetensors",)))
-        argv = ("ship-baseline", "hrl", "--objects", str(k), "--run-dir", run, "--out", out, "--skills", LIBRARY)
+        argv = ("ship-baseline", "hrl", "--objects", str(k), "--run-dir", run, "--out", out, "--skills", recipe.library)
         ship.append(step_cls(argv, SHIP_MINUTES * 60 * 3, outputs=(f"{out}/policy.safetensors",)))
     return train, ship
 
 
-def eval_steps(step_cls, methods: list[str], out: str, episodes: int, seeds: int) -> list:
-    """Each method on each slot task -> ``out/issue15``, then the summary."""
+def eval_steps(step_cls, methods: list[str], out: str, episodes: int, seeds: int, recipe: Recipe = SLOTS) -> list:
+    """Each method on each slot task -> ``out/<recipe.results>``, then the summary."""
     steps = []
-    learned = set(shipped_schedulers(methods))
+    learned = set(shipped_schedulers(methods, recipe))
+    lib, hrl = recipe.library, recipe.hrl
     for m in (m for m in METHODS if m in methods):
         if m in SCHEDULER_METHODS and m not in learned:
             continue
         for k, layouts in TASKS:
-            if m == "hrl" and k not in shipped_hrl():
+            if m == "hrl" and k not in shipped_hrl(recipe):
                 continue
-            stem = f"{out}/{RESULTS}/{m}_{k}obj" + (f"_{layouts}" if layouts else "")
+            stem = f"{out}/{recipe.results}/{m}_{k}obj" + (f"_{layouts}" if layouts else "")
             argv = ("eval", "--method", m, "--objects", str(k), *(("--layouts", layouts) if layouts else ()))
             argv += ("--episodes", str(episodes), "--seeds", str(seeds), "--num-envs", str(EVAL_ENVS))
-            argv += ("--skills", LIBRARY)
-            needs = [f"{LIBRARY}/{s}/policy.safetensors" for s in skill_registry.learned()]
+            argv += ("--skills", lib)
+            needs = [f"{skill_home(recipe, s)}/{s}/policy.safetensors" for s in skill_registry.learned()]
             if m in SCHEDULER_METHODS:
-                argv += ("--checkpoint", f"{SCHEDULERS}/{m}")
-                needs.append(f"{SCHEDULERS}/{m}/model.safetensors")
+                argv += ("--checkpoint", f"{recipe.schedulers}/{m}")
+                needs.append(f"{recipe.schedulers}/{m}/model.safetensors")
             if m == "hrl":
-                argv += ("--checkpoint", HRL.format(k=k))
-                needs.append(f"{HRL.format(k=k)}/policy.safetensors")
+                argv += ("--checkpoint", hrl.format(k=k))
+                needs.append(f"{hrl.format(k=k)}/policy.safetensors")
             argv += ("--json", f"{stem}.json", "--records", f"{stem}_records.jsonl")
             est = episodes * seeds * k * 0.15
             steps.append(step_cls(argv, est, needs=tuple(needs), outputs=(f"{stem}.json", f"{stem}_records.jsonl")))
@@ -200,12 +290,12 @@ def eval_steps(step_cls, methods: list[str], out: str, episodes: int, seeds: int
 GANTT_LAYOUTS = 4
 
 
-def gantt_steps(step_cls, methods: list[str], out: str) -> list:
+def gantt_steps(step_cls, methods: list[str], out: str, recipe: Recipe = SLOTS) -> list:
     """Schedule charts of ours and sequential on the first ``sides`` layouts of their evaluations."""
     steps = []
-    for m in (m for m in ("ours", "sequential") if m in shipped_schedulers(methods)):
-        records = f"{out}/{RESULTS}/{m}_2obj_sides_records.jsonl"
-        charts = f"{out}/{RESULTS}/gantt/{m}_2obj"
+    for m in (m for m in ("ours", "sequential") if m in shipped_schedulers(methods, recipe)):
+        records = f"{out}/{recipe.results}/{m}_2obj_sides_records.jsonl"
+        charts = f"{out}/{recipe.results}/gantt/{m}_2obj"
         argv = (
             "plot-schedule",
             records,
