@@ -310,8 +310,9 @@ SLOT_SECTIONS = (
         "issue15/approach",
         "Staging slots with the approach library",
         "The candidate library <code>checkpoints/candidates/skills_approach</code> (bi_rotate trained to start "
-        "right after a push, the scripted <code>approach</code> in the vocabulary, the sequential expert without "
-        "rests), schedulers of <code>checkpoints/candidates/scheduler_approach</code>",
+        "right after pushes, the scripted <code>approach</code> in the vocabulary, the sequential expert without "
+        "rests, the parallel one without its rest after two pushes at once), schedulers of "
+        "<code>checkpoints/candidates/scheduler_approach</code>",
     ),
 )
 """Slot-task result folders the report shows: (folder under the results root, heading, what ran)."""
