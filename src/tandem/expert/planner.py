@@ -139,7 +139,8 @@ class ExpertConfig:
     pushes (rests only after ``bi_pick_place``, pads over the bin), other bimanual skills rest
     after ``bi_rotate`` too; False or ``"never"``: never, for skills trained to
     start right after a push, :func:`rest_rule`) (after two pushes at once both pads stand
-    behind their boxes, a start the bimanual skills were not trained from). After bi_rotate or
+    behind their boxes, a start the bimanual skills were not trained from, except the approach
+    library's bi_rotate, whose stages 5-7 were: its manifest sets ``"after_push"``). After bi_rotate or
     bi_push the pads stand at the box's faces, where the bimanual skills' warm starts begin:
     the next one starts at once (unless ``rest_before_pick``). Resting after every bimanual skill too cost
     a 0.5 s wait each time: 2.7 s of the parallel expert's 12.0 s on 100 validation layouts."""
