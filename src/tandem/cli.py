@@ -193,7 +193,8 @@ SHAPING_FLAGS = {"keep_place": "rotate, bi_rotate", "keep_radius": "bi_rotate", 
 
 def skill_config(cmd: TrainSkillCmd):
     """The skill config ``train-skill`` trains with: the skill's default, its neighbour variant
-    with --neighbour, and --keep-place, --start-bank and --start-bank-prob applied."""
+    with --neighbour, and the shaping flags (``SHAPING_FLAGS``), --start-bank and
+    --start-bank-prob applied."""
     import dataclasses
 
     from tandem.skills import registry
