@@ -377,6 +377,12 @@ def _gen_demos(cmd) -> None:
     print(json.dumps(generate(cmd), indent=2))
 
 
+def _dagger(cmd) -> None:
+    from tandem.scheduler.dagger import dagger
+
+    print(json.dumps(dagger(cmd), indent=2))
+
+
 def _train_scheduler(cmd) -> None:
 
     from tandem.scheduler.training import train_scheduler
@@ -484,6 +490,7 @@ def main(argv: list[str] | None = None) -> None:
     from tandem.results.reproduce import ReproduceArgs
     from tandem.results.robustness import RobustnessArgs
     from tandem.results.slots import SlotSummaryArgs
+    from tandem.scheduler.dagger import DaggerArgs
     from tandem.scheduler.training import TrainSchedulerArgs
     from tandem.skills.evaluate import EvalSkillArgs
     from tandem.skills.ship import ShipSkillArgs
@@ -500,6 +507,7 @@ def main(argv: list[str] | None = None) -> None:
         "gen-demos": (GenDemosArgs, _gen_demos),
         "inspect-demos": (InspectDemosCmd, _inspect_demos),
         "train-scheduler": (TrainSchedulerArgs, _train_scheduler),
+        "dagger": (DaggerArgs, _dagger),
         "collect-starts": (CollectStartsArgs, _collect_starts),
         "eval": (EvalArgs, _eval),
         "plot-schedule": (PlotScheduleCmd, _plot_schedule),

@@ -228,15 +228,61 @@ class Expert:
 
     # ------------------------------------------------------------------ decisions
     def decide(self, req: DecisionRequest) -> Decision:
+        """The expert's choice for the free arms of ``req``, which it then runs
+        (:meth:`label`, then :meth:`follow` with that choice)."""
+        dec = self.label(req)
+        self.follow(req, dec)
+        return dec
+
+    def label(self, req: DecisionRequest) -> Decision:
+        """What the expert would start on the free arms of ``req``, without counting it as
+        started: its per-episode bookkeeping (tries, slots pushed to, last skills, rest timers)
+        moves on only by :meth:`follow`. DAgger (:mod:`tandem.scheduler.dagger`) asks for
+        labels while another scheduler's choice runs, and has the expert follow that one."""
         n = req.env_ids.size
         skill = np.full((n, 2), WAIT)
         obj = np.zeros((n, 2), dtype=np.int64)
         omega = np.zeros((n, 2, registry.omega_dim()))
         for j, e in enumerate(req.env_ids):
             self._decide_one(int(e), j, req, skill[j], obj[j], omega[j])
-            # The rest timer runs only while an arm waits: a skill started restarts it.
-            self.resting[int(e)][(skill[j] != WAIT) & req.free[j]] = np.inf
         return Decision(skill=skill, obj=obj, omega=omega)
+
+    def follow(self, req: DecisionRequest, started: Decision) -> None:
+        """Book what started on the free arms of ``req`` (after the executor's rules; entries of
+        busy arms are ignored), whoever chose it: the last skill and object of each arm, the
+        tries of each (object, skill), the staging slot of each push (the one nearest its goal),
+        and the rest timers, which run only while an arm waits (a skill started restarts them)."""
+        bimanual = registry.bimanual_mask()
+        approach_id = registry.active_id(approach_skill.NAME)
+        for j, e in enumerate(req.env_ids):
+            e = int(e)
+            free, skill, obj = req.free[j], np.asarray(started.skill[j]), np.asarray(started.obj[j])
+            if free.all() and skill[0] == skill[1] and obj[0] == obj[1] and bimanual[skill[0]]:
+                starts = [(int(skill[0]), int(obj[0]), slice(None), started.omega[j][0])]
+            else:
+                starts = [
+                    (int(skill[a]), int(obj[a]), a, started.omega[j][a])
+                    for a in (LEFT, RIGHT)
+                    if free[a] and skill[a] != WAIT
+                ]
+            tries = self.tries.setdefault(e, {})
+            for s, k, arms, om in starts:
+                self.last[e][arms] = s
+                self.last_obj[e][arms] = k
+                if s == approach_id:
+                    continue  # no try counted
+                if s == PUSH:
+                    self.pushed.setdefault(e, {})[k] = self._slot_of(om)
+                tries[(k, s)] = tries.get((k, s), 0) + 1
+            if e in self.resting:
+                self.resting[e][(skill != WAIT) & free] = np.inf
+
+    def _slot_of(self, omega: np.ndarray) -> int:
+        """The staging slot a push goal ``omega`` goes to: the nearest one (0 without slots)."""
+        if not self.cfg.two_slots:
+            return 0
+        slots = np.asarray(self.scene.staging_slots)
+        return int(np.argmin(np.linalg.norm(slots - np.asarray(omega[:2]), axis=1)))
 
     def _decide_one(self, e, j, req, skill, obj, omega) -> None:
         """Env ``e`` (row ``j`` of ``req``): fill its skill [2], obj [2] and omega [2, O]
@@ -312,17 +358,12 @@ class Expert:
         for s, k, arm, slot in starts:
             arms = slice(None) if arm is None else arm
             skill[arms], obj[arms] = s, k
-            self.last[e][arms] = s
-            self.last_obj[e][arms] = k
             if s == approach_id:
-                continue  # no omega, no try counted
+                continue  # no omega
             if two_slots and s in (PUSH, BI_PUSH):
                 omega[arms] = self._slot_omega(slot, self.rngs[e])
             else:
                 omega[arms] = self._omega(s, k, req, j, self.rngs[e])
-            if s == PUSH:
-                pushed[k] = slot
-            tries[(k, s)] = tries.get((k, s), 0) + 1
 
     def _crowded(self, obs: dict, j: int, k: int, inside: np.ndarray) -> bool:
         """Box k has another box (not in the bin) beside one of its grasp faces (across y),
