@@ -118,6 +118,14 @@ class ExpertConfig:
     a box by pushing it, 0.1-0.25 m outward, where push then often fails: on 200 two-object
     layouts, SR 0.965 / 0.94 / 0.895 / 0.775 with shares 0 / 0.25 / 0.5 / 1 (pre-aligning
     whenever the shared region was busy); 0.955 with 0.25 once only beside a push."""
+    bin_side: float = 0.0
+    """The side of the bin (sign of y) the first of two boxes goes to: +1 or -1, or 0: drawn per
+    episode. The slot library's manifest sets +1: its skills fail more often after a first box
+    set down on the -y side (the right arm's; the second box's push and bi_push time out). On
+    200 validation layouts, first box at +y against -y: parallel expert SR 0.95 / 0.875,
+    ED 11.18 / 11.83 s (``sides``), 0.975 / 0.87, 10.61 / 11.63 s (``mixed``); sequential
+    expert 0.885 / 0.835 and 0.95 / 0.86. The episode's draw is made either way, so the other
+    draws of its stream are unchanged."""
     bin_middle: float = 0.08
     """A box going into an empty bin of the one-object task: y within +- this, m."""
     two_slots: bool = False
@@ -160,6 +168,8 @@ class ExpertConfig:
     ``rest_before_pick`` still rests. Sequential mode never approaches."""
 
     def __post_init__(self) -> None:
+        if self.bin_side not in (-1.0, 0.0, 1.0):
+            raise ConfigError(f"bin_side {self.bin_side!r}: accepted -1, 0 (drawn per episode), 1")
         if self.rest_before_bimanual not in REST_RULES:
             raise ConfigError(
                 f"rest_before_bimanual {self.rest_before_bimanual!r}: accepted {', '.join(map(repr, REST_RULES))}"
@@ -223,7 +233,7 @@ class Expert:
             self.styles[int(e)] = Style(
                 order=rng.permutation(k),
                 prealign=bool(rng.random() < self.cfg.prealign),
-                bin_side=float(rng.choice([-1.0, 1.0])),
+                bin_side=float(rng.choice([-1.0, 1.0])) * (self.cfg.bin_side == 0) + self.cfg.bin_side,
             )
 
     # ------------------------------------------------------------------ decisions

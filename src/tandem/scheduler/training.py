@@ -67,6 +67,9 @@ def load_arrays(paths: tuple[str, ...], window: int) -> dict[str, np.ndarray]:
                 "decisions": int(len(d["skill"])),
                 "mode": ds.meta["mode"],
                 "n_objects": ds.meta["n_objects"],
+                "layouts": ds.meta.get("layouts"),
+                "seed": ds.meta.get("seed"),
+                **({"dagger": ds.meta["dagger"]} if "dagger" in ds.meta else {}),
             }
         )
     out = {k: np.concatenate([d[k] for d in parts]) for k in parts[0]}
