@@ -394,3 +394,31 @@ def test_near_slot_goals_lie_on_the_slots_far_side_from_the_bin():
     (x0, y0), (x1, _) = SCENE.staging_slots
     assert (near[:, 0] >= x0).all() and np.linalg.norm(near - [x0, y0], axis=1).max() <= ex.cfg.slot_radius + 1e-9
     assert (far[:, 0] < x1).any() and (far[:, 0] > x1).any()  # the far slot's whole disc
+
+
+@pytest.mark.parametrize("side", [1.0, -1.0])
+def test_a_fixed_bin_side_sets_every_first_box_there_and_leaves_the_other_draws(side):
+    from tandem.config import ConfigError
+    from tandem.envs.layout import Layout
+    from tandem.expert.planner import Expert, ExpertConfig
+
+    lay = Layout(
+        pos=np.zeros((2, 3)),
+        yaw=np.zeros(2),
+        size=np.full((2, 3), 0.1),
+        mass=np.ones(2),
+        friction=np.ones(2),
+        region=("shared", "shared"),
+    )
+    ids = np.arange(40)
+    drawn, fixed = Expert(SCENE, ExpertConfig(), seed=3), Expert(SCENE, ExpertConfig(bin_side=side), seed=3)
+    for ex in (drawn, fixed):
+        ex.reset(ids, [lay] * ids.size)
+    assert {drawn.styles[e].bin_side for e in ids} == {1.0, -1.0}
+    assert {fixed.styles[e].bin_side for e in ids} == {side}
+    for e in ids:
+        np.testing.assert_array_equal(fixed.styles[e].order, drawn.styles[e].order)
+        assert fixed.styles[e].prealign == drawn.styles[e].prealign
+        assert fixed.rngs[e].integers(1 << 30) == drawn.rngs[e].integers(1 << 30)  # its later draws
+    with pytest.raises(ConfigError, match="bin_side 0.5"):
+        ExpertConfig(bin_side=0.5)
