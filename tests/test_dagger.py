@@ -1,5 +1,7 @@
 """DAgger: the expert labels another scheduler's states, its bookkeeping following what ran."""
 
+import json
+
 import numpy as np
 import pytest
 from stand_ins import zero_library
@@ -134,6 +136,15 @@ def test_dagger_keeps_the_learners_rollouts_with_the_experts_labels_and_resumes(
         np.testing.assert_array_equal(g["skill"][0], first.skill[i])
         np.testing.assert_allclose(g["omega"][0], first.omega[i], atol=1e-6)
         assert g["schedule"][0] or g["schedule"][1]  # what the learner ran
+    # A scheduler trained on it records where its data came from.
+    from tandem.scheduler.configuration import TrainConfig
+    from tandem.scheduler.training import TrainSchedulerArgs, train_scheduler
+
+    data = (str(tmp_path / "d.hdf5"), str(out))
+    agg = TrainSchedulerArgs(data=data, out=str(tmp_path / "agg"), model=CFG, train=TrainConfig(epochs=1))
+    described = json.loads((train_scheduler(agg, progress=False) / "config.json").read_text())["data"]
+    assert "dagger" not in described[0] and described[1]["dagger"]["checkpoint"] == str(ckpt)
+    assert described[1]["layouts"] == "default" and described[1]["seed"] == 3
     # A rerun appends; a different driver is refused.
     r = dagger(
         DaggerArgs(checkpoint=str(ckpt), objects=1, n=3, num_envs=2, seed=3, out=str(out)), library=LIB, progress=False
