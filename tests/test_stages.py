@@ -266,3 +266,42 @@ def test_reproduce_approach_replays_bi_rotate_and_takes_the_rest_from_the_slot_r
     needs = next(s.needs for s in stages_["eval"].steps)
     assert f"{rs.LIBRARY}/push/policy.safetensors" in needs
     assert f"{recipe.library}/bi_rotate/policy.safetensors" in needs
+
+
+def test_a_scheduler_trained_with_dagger_data_replays_its_rounds(tmp_path, monkeypatch):
+    # Round 0: demos; round r: the files the r-th scheduler drove (trained on the rounds before).
+    def demo(mode, k, n, layouts=None, driver=None, seed=0):
+        d = {"file": f"x/{mode}_{k}obj.hdf5", "demos": n, "mode": mode, "n_objects": k, "layouts": layouts}
+        return {**d, "seed": seed, **({"dagger": {"method": "ours", "checkpoint": driver}} if driver else {})}
+
+    data = [demo("parallel", 1, 600), demo("parallel", 2, 1600, "sides")]
+    data += [demo("parallel", 2, 800, "sides", "r/a", 1), demo("parallel", 1, 300, None, "r/a", 1)]
+    data += [demo("parallel", 2, 800, "mixed", "r/b", 2)]
+    assert [len(r) for r in rs.dagger_rounds(data)] == [2, 2, 1]
+    folder = tmp_path / rs.SCHEDULERS / "ours"
+    folder.mkdir(parents=True)
+    (folder / "config.json").write_text(json.dumps({"data": data}))
+    monkeypatch.setattr(rs, "SHIPPED", tmp_path)
+    demos, steps = rs.demo_and_scheduler_steps(rp.Step, ["ours"])
+    assert [s.argv[:4] for s in demos] == [("gen-demos", "--mode", "parallel", "--objects")] * 2
+    d0 = [s.outputs[0] for s in demos]
+    r0, r1 = "runs/schedulers_slots/ours_round0", "runs/schedulers_slots/ours_round1"
+    assert [s.argv[0] for s in steps] == [
+        "train-scheduler",
+        "dagger",
+        "dagger",
+        "train-scheduler",
+        "dagger",
+        "train-scheduler",
+    ]
+    assert steps[0].argv == ("train-scheduler", "--data", *d0, "--out", r0, "--resume")
+    first = steps[1].argv
+    assert first[:9] == ("dagger", "--checkpoint", r0, "--method", "ours", "--objects", "2", "--layouts", "sides")
+    assert first[first.index("--n") + 1] == "800" and first[first.index("--seed") + 1] == "1"
+    assert "--layouts" not in steps[2].argv and steps[2].needs == (f"{r0}/model.safetensors",)
+    round1 = [steps[1].outputs[0], steps[2].outputs[0]]
+    assert steps[3].argv == ("train-scheduler", "--data", *d0, *round1, "--out", r1, "--resume")
+    assert steps[4].argv[2] == r1 and steps[4].argv[steps[4].argv.index("--seed") + 1] == "2"
+    final = steps[5].argv
+    assert final[final.index("--out") + 1] == f"{rs.SCHEDULERS}/ours"
+    assert final[2:-3] == (*d0, *round1, steps[4].outputs[0])

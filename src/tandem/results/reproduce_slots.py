@@ -100,6 +100,8 @@ SHIP_MINUTES = 1.5
 SCHEDULER_MINUTES = 4.0
 DEMOS_PER_MIN = {1: 740.0, 2: 240.0}
 """gen-demos rate on the 2-core machine (slot pipeline, one process beside another), for the ETA."""
+DAGGER_PER_MIN = 250.0
+"""``tandem dagger`` rate on the 2-core machine (episodes a minute, one process beside another)."""
 HRL_MINUTES = 38.0
 
 
@@ -221,20 +223,59 @@ def shipped_hrl(recipe: Recipe = SLOTS) -> list[int]:
     return [k for k in (1, 2) if (SHIPPED / recipe.hrl.format(k=k) / "config.json").exists()]
 
 
+def _data_layouts(d: dict) -> str | None:
+    """A scheduler config's data entry's two-object layout distribution (None: one object)."""
+    if d["n_objects"] != 2:
+        return None
+    return d.get("layouts") or _layouts_of(Path(d["file"]).stem)
+
+
+def dagger_rounds(data: list[dict]) -> list[list[dict]]:
+    """A scheduler config's data entries by DAgger round: round 0 the demos, round r the files
+    driven by the r-th scheduler their ``dagger`` entries name (in order of appearance); the
+    driver of round r was trained on rounds 0 to r - 1."""
+    drivers: list[str] = []
+    for d in data:
+        if "dagger" in d and d["dagger"]["checkpoint"] not in drivers:
+            drivers.append(d["dagger"]["checkpoint"])
+    rounds: list[list[dict]] = [[] for _ in range(len(drivers) + 1)]
+    for d in data:
+        rounds[drivers.index(d["dagger"]["checkpoint"]) + 1 if "dagger" in d else 0].append(d)
+    return rounds
+
+
 def demo_and_scheduler_steps(step_cls, methods: list[str], recipe: Recipe = SLOTS) -> tuple[list, list]:
-    """gen-demos and train-scheduler steps for the shipped schedulers, as their configs list."""
+    """gen-demos and train-scheduler steps for the shipped schedulers, as their configs list; a
+    scheduler trained with DAgger data (:mod:`tandem.scheduler.dagger`) gets, per round, the
+    scheduler that drove it (trained on the rounds before) and its ``tandem dagger`` runs."""
     demos, schedulers = {}, []
     for m in shipped_schedulers(methods, recipe):
         cfg = _read(SHIPPED / recipe.schedulers / m / "config.json")
+        rounds = dagger_rounds(cfg["data"])
         data = []
-        for d in cfg["data"]:
-            layouts = _layouts_of(Path(d["file"]).stem) if d["n_objects"] == 2 else None
+        for d in rounds[0]:
+            layouts = _data_layouts(d)
             path = f"runs/demos_{recipe.name}/{d['mode']}_{d['n_objects']}obj{'_' + layouts if layouts else ''}.hdf5"
             argv = ("gen-demos", "--mode", d["mode"], "--objects", str(d["n_objects"]))
             argv += ("--layouts", layouts) if layouts else ()
             argv += ("--n", str(d["demos"]), "--skills", recipe.library, "--out", path)
             demos[path] = step_cls(argv, 60 * d["demos"] / DEMOS_PER_MIN[d["n_objects"]], outputs=(path,))
             data.append(path)
+        for r, files in enumerate(rounds[1:], start=1):
+            driver = f"runs/schedulers_{recipe.name}/{m}_round{r - 1}"
+            argv = ("train-scheduler", "--data", *data, "--out", driver, "--resume")
+            schedulers.append(step_cls(argv, SCHEDULER_MINUTES * 60, outputs=(f"{driver}/model.safetensors",)))
+            for d in files:
+                layouts = _data_layouts(d)
+                path = (
+                    f"runs/dagger_{recipe.name}/{m}_round{r}_{d['n_objects']}obj{'_' + layouts if layouts else ''}.hdf5"
+                )
+                argv = ("dagger", "--checkpoint", driver, "--method", m, "--objects", str(d["n_objects"]))
+                argv += ("--layouts", layouts) if layouts else ()
+                argv += ("--n", str(d["demos"]), "--skills", recipe.library, "--seed", str(d["seed"]), "--out", path)
+                needs = (f"{driver}/model.safetensors",)
+                schedulers.append(step_cls(argv, 60 * d["demos"] / DAGGER_PER_MIN, needs=needs, outputs=(path,)))
+                data.append(path)
         out = f"{recipe.schedulers}/{m}"
         argv = ("train-scheduler", "--data", *data, "--out", out, "--resume")
         schedulers.append(step_cls(argv, SCHEDULER_MINUTES * 60, outputs=(f"{out}/model.safetensors",)))
