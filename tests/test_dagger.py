@@ -8,7 +8,7 @@ from stand_ins import zero_library
 from test_scheduler import CFG, _fake_demo_file
 
 from tandem.data.demos import DatasetError, DemoDataset
-from tandem.eval.methods import DoNothing
+from tandem.eval.methods import DoNothing, make_scheduler
 from tandem.expert.planner import Expert, ExpertConfig, Mode
 from tandem.scheduler.dagger import DaggerArgs, dagger, relabelled_rollouts
 from tandem.skills import registry
@@ -121,7 +121,7 @@ def test_dagger_keeps_the_learners_rollouts_with_the_experts_labels_and_resumes(
     ckpt = _tiny_scheduler(tmp_path)
     out = tmp_path / "dagger.hdf5"
     args = DaggerArgs(checkpoint=str(ckpt), objects=1, n=2, num_envs=2, seed=3, out=str(out))
-    r = dagger(args, library=LIB, progress=False)
+    r = dagger(args, make_scheduler, library=LIB, progress=False)
     assert r["episodes"] == 2 and r["learner_success_rate"] == 0.0  # failed rollouts are kept too
     ds = DemoDataset(out)
     assert ds.meta["mode"] == "parallel" and ds.meta["dagger"]["method"] == "ours" and ds.meta["window"] == 3
@@ -147,13 +147,17 @@ def test_dagger_keeps_the_learners_rollouts_with_the_experts_labels_and_resumes(
     assert described[1]["layouts"] == "default" and described[1]["seed"] == 3
     # A rerun appends; a different driver is refused.
     r = dagger(
-        DaggerArgs(checkpoint=str(ckpt), objects=1, n=3, num_envs=2, seed=3, out=str(out)), library=LIB, progress=False
+        DaggerArgs(checkpoint=str(ckpt), objects=1, n=3, num_envs=2, seed=3, out=str(out)),
+        make_scheduler,
+        library=LIB,
+        progress=False,
     )
     assert r["episodes"] == 3 and r["new_episodes"] == 1
     other = _tiny_scheduler(tmp_path / "b", epochs=2)
     with pytest.raises(DatasetError, match="driven by"):
         dagger(
             DaggerArgs(checkpoint=str(other), objects=1, n=4, num_envs=2, seed=3, out=str(out)),
+            make_scheduler,
             library=LIB,
             progress=False,
         )

@@ -378,9 +378,10 @@ def _gen_demos(cmd) -> None:
 
 
 def _dagger(cmd) -> None:
+    from tandem.eval.methods import make_scheduler
     from tandem.scheduler.dagger import dagger
 
-    print(json.dumps(dagger(cmd), indent=2))
+    print(json.dumps(dagger(cmd, make_scheduler), indent=2))
 
 
 def _train_scheduler(cmd) -> None:

@@ -34,7 +34,6 @@ from tqdm import tqdm
 from tandem.cli_errors import check_arg
 from tandem.config import ConfigError, to_dict
 from tandem.data.demos import DatasetError, DemoDataset, DemoWriter, policy_sha256
-from tandem.eval.methods import make_scheduler
 from tandem.expert.planner import Expert, Mode, expert_config
 from tandem.scheduler.configuration import SCHEDULER_DEMOS
 from tandem.skills import registry
@@ -135,7 +134,10 @@ def relabelled_rollouts(ex: Executor, learner, expert: Expert, layouts: list) ->
     return ex.finish()
 
 
-def dagger(args: DaggerArgs, library: SkillLibrary | None = None, progress: bool = True) -> dict:
+def dagger(args: DaggerArgs, make_scheduler, library: SkillLibrary | None = None, progress: bool = True) -> dict:
+    """Run the rounds' rollouts into ``args.out``; ``make_scheduler(method, scene, seed=,
+    checkpoint=, library=)`` builds the learned scheduler (:func:`tandem.eval.methods.make_scheduler`,
+    passed in: evaluation's method registry sits above this layer)."""
     layouts = resolve_layouts(args.layouts, args.objects)  # also checks --objects
     mode = Mode(SCHEDULER_DEMOS[args.method])
     window = scheduler_window(args.checkpoint)
