@@ -303,8 +303,8 @@ SLOT_SECTIONS = (
     (
         "issue15",
         "Staging slots: parallel against sequential schedules (issue 15)",
-        "The skill library of <code>checkpoints/skills_neighbour</code>, schedulers of "
-        "<code>checkpoints/scheduler_slots</code>",
+        "The skill library of <code>checkpoints/skills_neighbour</code> (its experts set the first of two "
+        "boxes down on the +y side of the bin), schedulers of <code>checkpoints/scheduler_slots</code>",
     ),
     (
         "issue15/approach",
