@@ -205,9 +205,14 @@ def test_reproduce_slots_reads_its_recipe_from_the_shipped_checkpoints():
     demos = [s.command for s in stages_["demos"].steps]
     # as many demos as the shipped slot schedulers were trained on
     ours = json.loads((REPO / "checkpoints/scheduler_slots/ours/config.json").read_text())["data"]
-    for d in ours:
+    rounds = rs.dagger_rounds(ours)
+    for d in rounds[0]:
         layouts = "" if d["n_objects"] == 1 else f" --layouts {rs._layouts_of(Path(d['file']).stem)}"
         assert any(f"--mode parallel --objects {d['n_objects']}{layouts} --n {d['demos']} " in c for c in demos)
+    # ... and its DAgger rounds, each driven by a scheduler trained on the rounds before
+    daggers = [s.argv for s in stages_["schedulers"].steps if s.argv[0] == "dagger" and s.argv[4] == "ours"]
+    assert len(daggers) == sum(len(r) for r in rounds[1:])
+    assert all(a[2] == "runs/schedulers_slots/ours_round0" for a in daggers[: len(rounds[1])])
     hrl = {s.argv[3]: s.argv for s in stages_["baselines"].steps}
     assert set(hrl) == {"1", "2"}  # one run per shipped object count, as shipped
     assert all(a[:5] == ("train-baseline", "hrl", "--objects", k, "--skills") for k, a in hrl.items())
