@@ -135,7 +135,7 @@ def relabelled_rollouts(ex: Executor, learner, expert: Expert, layouts: list) ->
 
 
 def dagger(args: DaggerArgs, make_scheduler, library: SkillLibrary | None = None, progress: bool = True) -> dict:
-    """Run the rounds' rollouts into ``args.out``; ``make_scheduler(method, scene, seed=,
+    """Run one round's rollouts into ``args.out``; ``make_scheduler(method, scene, seed=,
     checkpoint=, library=)`` builds the learned scheduler (:func:`tandem.eval.methods.make_scheduler`,
     passed in: evaluation's method registry sits above this layer)."""
     layouts = resolve_layouts(args.layouts, args.objects)  # also checks --objects
