@@ -163,6 +163,9 @@ def test_reproduce_slots_replays_one_chain_into_its_own_tree(tmp_path, monkeypat
     assert (tree / copy).read_bytes() == shipped.read_bytes()
     assert (tree / "runs/reproduce/state-slots-scratch/skills.done").is_file()  # its markers too
     assert (tree / rs.LIBRARY / "bi_push/policy.safetensors").exists()  # ... and ships into it
+    # the library's expert settings (the bin side) come with it: demos made there match the shipped ones
+    shipped_manifest = (REPO / rs.LIBRARY / "library.json").read_text()
+    assert (tree / rs.LIBRARY / "library.json").read_text() == shipped_manifest
     assert not Path("checkpoints").exists()
     assert not (tree / "results/reproduce.json").exists()  # Table 1's record is not the slot task's
     saved = json.loads((tree / "results/issue15/reproduce.json").read_text())

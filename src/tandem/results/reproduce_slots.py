@@ -181,8 +181,9 @@ def copy_stages(root: Path, recipe: Recipe = SLOTS) -> None:
     """Set up a from-scratch tree for ``recipe`` (and its base): each shipped skill's
     stages.json copied in (:func:`stages_copy`), where the replay commands read it; the start
     banks its stages read, at the paths they name and in the skill's run directory (which
-    ship-skill ships them from); with ``own`` skills, the library's ``library.json`` and links
-    to the base library's skills."""
+    ship-skill ships them from); the library's ``library.json`` (its vocabulary and expert
+    settings, e.g. the slot library's bin side), and with ``own`` skills links to the base
+    library's skills."""
     if recipe.base is not None:
         copy_stages(root, recipe.base)
     own = recipe.own or skill_registry.learned()
@@ -196,10 +197,11 @@ def copy_stages(root: Path, recipe: Recipe = SLOTS) -> None:
             if bank:
                 _copy(SHIPPED / bank, root / bank)
                 _copy(SHIPPED / bank, root / recipe.runs / name / Path(bank).name)
+    lib = root / recipe.library
+    if (SHIPPED / recipe.library / "library.json").exists():  # the expert's settings for this library
+        _copy(SHIPPED / recipe.library / "library.json", lib / "library.json")
     if recipe.own is None:
         return
-    lib = root / recipe.library
-    _copy(SHIPPED / recipe.library / "library.json", lib / "library.json")
     for name in skill_registry.learned():
         link = lib / name
         if name not in recipe.own and not link.is_symlink() and not link.exists():
