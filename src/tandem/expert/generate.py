@@ -77,30 +77,46 @@ def keep(result: EpisodeResult, mode: Mode) -> bool:
     return result.success
 
 
-def generate(args: GenDemosArgs, library: SkillLibrary | None = None, progress: bool = True) -> dict:
-    mode = Mode(args.mode)
-    layouts = resolve_layouts(args.layouts, args.objects)  # also checks --objects
-    library = library or SkillLibrary.load(args.skills)
-    probe = Executor(library, n_objects=args.objects, num_envs=1)
-    meta = {
+def demo_meta(
+    library: SkillLibrary,
+    skills: str,
+    mode: Mode,
+    objects: int,
+    layouts: str,
+    seed: int,
+    window: int,
+    low_level_every: int,
+) -> dict:
+    """A demo file's metadata (:class:`~tandem.data.demos.DemoWriter`): the env config, each
+    skill's checkpoint hash (from ``skills/NAME``), the labelling expert's mode, the task, the
+    seed, the commit and the observation sizes."""
+    probe = Executor(library, n_objects=objects, num_envs=1)
+    return {
         "env_config": to_dict(probe.cfg),
         "skill_checkpoints": {
-            n: policy_sha256(Path(args.skills) / n / "policy.safetensors")
-            if (Path(args.skills) / n / "policy.safetensors").is_file()
+            n: policy_sha256(Path(skills) / n / "policy.safetensors")
+            if (Path(skills) / n / "policy.safetensors").is_file()
             else "not-from-a-checkpoint"
             for n in library.skills
         },
         "mode": mode.value,
-        "n_objects": args.objects,
+        "n_objects": objects,
         "layouts": layouts,
-        "seed": args.seed,
+        "seed": seed,
         "code_version": git_commit(),
-        "window": args.window,
+        "window": window,
         "task_obs_dim": task_obs_dim(),
         "omega_dim": registry.omega_dim(),
         "skills": list(registry.skills()),
-        "low_level_hz": probe.cfg.policy_hz / args.low_level_every if args.low_level_every else 0.0,
+        "low_level_hz": probe.cfg.policy_hz / low_level_every if low_level_every else 0.0,
     }
+
+
+def generate(args: GenDemosArgs, library: SkillLibrary | None = None, progress: bool = True) -> dict:
+    mode = Mode(args.mode)
+    layouts = resolve_layouts(args.layouts, args.objects)  # also checks --objects
+    library = library or SkillLibrary.load(args.skills)
+    meta = demo_meta(library, args.skills, mode, args.objects, layouts, args.seed, args.window, args.low_level_every)
     writer = DemoWriter(args.out, meta)
     start_total, t0 = writer.total, time.time()
     bar = tqdm(total=args.n, initial=writer.total, desc="demos", unit="demo", disable=not progress)

@@ -230,11 +230,10 @@ class Expert:
             self.pushed[int(e)] = {}
             self.last[int(e)] = np.full(2, -1)
             self.last_obj[int(e)] = np.full(2, -1)
-            self.styles[int(e)] = Style(
-                order=rng.permutation(k),
-                prealign=bool(rng.random() < self.cfg.prealign),
-                bin_side=float(rng.choice([-1.0, 1.0])) * (self.cfg.bin_side == 0) + self.cfg.bin_side,
-            )
+            order = rng.permutation(k)
+            prealign = bool(rng.random() < self.cfg.prealign)
+            drawn = float(rng.choice([-1.0, 1.0]))  # drawn either way: the stream's later draws stay
+            self.styles[int(e)] = Style(order=order, prealign=prealign, bin_side=float(self.cfg.bin_side or drawn))
 
     # ------------------------------------------------------------------ decisions
     def decide(self, req: DecisionRequest) -> Decision:

@@ -32,8 +32,9 @@ import numpy as np
 from tqdm import tqdm
 
 from tandem.cli_errors import check_arg
-from tandem.config import ConfigError, to_dict
+from tandem.config import ConfigError
 from tandem.data.demos import DatasetError, DemoDataset, DemoWriter, policy_sha256
+from tandem.expert.generate import demo_meta
 from tandem.expert.planner import Expert, Mode, expert_config
 from tandem.scheduler.configuration import SCHEDULER_DEMOS
 from tandem.skills import registry
@@ -41,8 +42,6 @@ from tandem.task.contracts import Decision, DecisionRequest, EpisodeResult
 from tandem.task.executor import HIDDEN_AXIS, Executor
 from tandem.task.layouts import resolve_layouts, task_layouts
 from tandem.task.library import SkillLibrary
-from tandem.task.observation import task_obs_dim
-from tandem.util import git_commit
 
 
 @dataclass
@@ -142,29 +141,10 @@ def dagger(args: DaggerArgs, make_scheduler, library: SkillLibrary | None = None
     mode = Mode(SCHEDULER_DEMOS[args.method])
     window = scheduler_window(args.checkpoint)
     library = library or SkillLibrary.load(args.skills)
-    probe = Executor(library, n_objects=args.objects, num_envs=1)
     weights = Path(args.checkpoint) / "model.safetensors"
     driver = {"method": args.method, "checkpoint": str(args.checkpoint), "sha256": policy_sha256(weights)}
-    meta = {
-        "env_config": to_dict(probe.cfg),
-        "skill_checkpoints": {
-            n: policy_sha256(Path(args.skills) / n / "policy.safetensors")
-            if (Path(args.skills) / n / "policy.safetensors").is_file()
-            else "not-from-a-checkpoint"
-            for n in library.skills
-        },
-        "mode": mode.value,
-        "n_objects": args.objects,
-        "layouts": layouts,
-        "seed": args.seed,
-        "code_version": git_commit(),
-        "window": window,
-        "task_obs_dim": task_obs_dim(),
-        "omega_dim": registry.omega_dim(),
-        "skills": list(registry.skills()),
-        "low_level_hz": probe.cfg.policy_hz / args.low_level_every if args.low_level_every else 0.0,
-        "dagger": driver,
-    }
+    meta = demo_meta(library, args.skills, mode, args.objects, layouts, args.seed, window, args.low_level_every)
+    meta["dagger"] = driver
     if Path(args.out).exists():
         have = DemoDataset(args.out).meta.get("dagger")
         if have != driver:
