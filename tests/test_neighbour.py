@@ -189,6 +189,25 @@ def test_penalty_terms_and_the_displaced_flag():
     assert ex["neighbour_shift"].max() < 0.005
 
 
+def test_penalty_flags_set_the_neighbour_config_the_task_scores_with():
+    """train-skill's --shift-penalty / --shift-cap / --speed-penalty reach the reward terms; they
+    need --neighbour, and a bad value names the field."""
+    from tandem.cli import TrainSkillCmd, skill_config
+
+    cfg = skill_config(
+        TrainSkillCmd(name="bi_rotate", neighbour=True, shift_penalty=100.0, shift_cap=0.05, speed_penalty=10.0)
+    )
+    t = neighbour_terms(cfg.neighbour, np.array([0.01, 0.2]), np.array([0.1, 0.0]))
+    np.testing.assert_allclose(t["c_neighbour_shift"], [-1.0, -5.0])  # capped at 0.05 m
+    np.testing.assert_allclose(t["c_neighbour_speed"], [-1.0, 0.0])
+    default = skill_config(TrainSkillCmd(name="bi_rotate", neighbour=True)).neighbour
+    assert (default.shift_penalty, default.shift_cap, default.speed_penalty) == (20.0, 0.25, 2.0)
+    with pytest.raises(ConfigError, match="--shift-penalty = 100.0 is invalid: accepted only with --neighbour"):
+        TrainSkillCmd(name="bi_rotate", shift_penalty=100.0)
+    with pytest.raises(ConfigError, match="neighbour.shift_cap"):
+        skill_config(TrainSkillCmd(name="push", neighbour=True, shift_cap=0.0))
+
+
 def _geom_distance(model, data, a, b) -> float:
     return mujoco.mj_geomDistance(model, data, a, b, 0.5, None)
 

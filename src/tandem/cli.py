@@ -151,6 +151,15 @@ class TrainSkillCmd:
     place_radius: float | None = None
     """bi_rotate with --neighbour: its success also needs the box within this of a staging
     slot's centre, m (default: the turn alone)."""
+    shift_penalty: float | None = None
+    """With --neighbour: the penalty per m the neighbour has moved (default: the neighbour
+    config's ``shift_penalty``)."""
+    shift_cap: float | None = None
+    """With --neighbour: the shift penalty stops growing beyond this shift, m (default: the
+    neighbour config's ``shift_cap``)."""
+    speed_penalty: float | None = None
+    """With --neighbour: the penalty per m/s of the neighbour's speed (default: the neighbour
+    config's ``speed_penalty``)."""
     neighbour: bool = False
     """Train the skill's neighbour variant (its config's neighbour section, enabled: a second
     box beside the object, in the observation, moving it penalised; tandem.skills.neighbour).
@@ -174,6 +183,10 @@ class TrainSkillCmd:
         for flag, v in (("--keep-radius", self.keep_radius), ("--place-radius", self.place_radius)):
             if v is not None:
                 check_arg(v > 0.0, flag, v, "> 0")
+        for field_name in NEIGHBOUR_FLAGS:
+            if getattr(self, field_name) is not None:
+                flag = "--" + field_name.replace("_", "-")
+                check_arg(self.neighbour, flag, getattr(self, field_name), "only with --neighbour")
 
 
 def _train_skill(cmd: TrainSkillCmd) -> None:
@@ -189,11 +202,13 @@ def _train_skill(cmd: TrainSkillCmd) -> None:
 
 SHAPING_FLAGS = {"keep_place": "rotate, bi_rotate", "keep_radius": "bi_rotate", "place_radius": "bi_rotate"}
 """train-skill's flags that set a field of the skill config, and the skills that have it."""
+NEIGHBOUR_FLAGS = ("shift_penalty", "shift_cap", "speed_penalty")
+"""train-skill's flags that set a field of the neighbour config (``NeighbourConfig``)."""
 
 
 def skill_config(cmd: TrainSkillCmd):
     """The skill config ``train-skill`` trains with: the skill's default, its neighbour variant
-    with --neighbour, and the shaping flags (``SHAPING_FLAGS``), --start-bank and
+    with --neighbour (and its penalty flags, ``NEIGHBOUR_FLAGS``), and the shaping flags (``SHAPING_FLAGS``), --start-bank and
     --start-bank-prob applied."""
     import dataclasses
 
@@ -203,6 +218,9 @@ def skill_config(cmd: TrainSkillCmd):
     skill_cfg = registry.default_config(cmd.name)
     if cmd.neighbour:
         skill_cfg = neighbour_variant(skill_cfg, cmd.name)
+        changes = {f: getattr(cmd, f) for f in NEIGHBOUR_FLAGS if getattr(cmd, f) is not None}
+        if changes:  # NeighbourConfig checks the values
+            skill_cfg = dataclasses.replace(skill_cfg, neighbour=dataclasses.replace(skill_cfg.neighbour, **changes))
     for field_name, owners in SHAPING_FLAGS.items():
         value = getattr(cmd, field_name)
         if value is not None:
