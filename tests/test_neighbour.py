@@ -420,6 +420,63 @@ def test_summary_reports_the_displaced_share_per_mode():
     assert "neighbour" not in summarise("push", [{k: v for k, v in recs[0].items() if "neighbour" not in k}])
 
 
+@pytest.mark.parametrize("name", ["bi_rotate", "bi_push"])
+def test_far_slot_sets_the_share_of_starts_at_the_far_slot(name):
+    """``far_slot`` draws the bimanual object's slot: 1 all at the far slot, 0 none (bi_push's
+    cross-slot slides aside), a share in between; None keeps the one draw of old stages."""
+    scene = registry.default_config(name).env.scene
+    far = np.asarray(scene.staging_slots)[-1]
+
+    def at_far(share, n=200):
+        spec = registry.spec_class(name)(_on(name, far_slot=share, cross=0.0))
+        rng = np.random.default_rng(3)
+        return np.mean([np.linalg.norm(spec.sample_with_neighbour(rng)[0].pos[0, :2] - far) < 0.1 for _ in range(n)])
+
+    assert at_far(1.0) == 1.0 and at_far(0.0) == 0.0
+    assert 0.1 < at_far(0.25) < 0.4
+    assert 0.35 < at_far(None) < 0.65  # every slot alike
+    with pytest.raises(ConfigError, match="neighbour.far_slot"):
+        NeighbourConfig(far_slot=1.5)
+    from tandem.cli import TrainSkillCmd, skill_config
+
+    assert skill_config(TrainSkillCmd(name=name, neighbour=True, far_slot=0.1)).neighbour.far_slot == 0.1
+    with pytest.raises(SystemExit, match="--far-slot: skill 'push' is not bimanual"):
+        skill_config(TrainSkillCmd(name="push", neighbour=True, far_slot=0.1))
+
+
+def test_eval_uses_the_start_distribution_the_checkpoint_was_trained_on(tmp_path):
+    """eval-skill draws from the checkpoint's neighbour section (here: every start at the far
+    slot) and splits a bimanual skill's displaced share by start slot."""
+    from tandem.config import to_dict
+    from tandem.skills.train import train
+
+    cfg = _on("bi_rotate", far_slot=1.0)
+    task = registry.make_task("bi_rotate", cfg, num_envs=4, seed=0)
+    ppo = PPOConfig(total_steps=32, n_steps=8, batch_size=16, n_epochs=1, net_arch=(16,), checkpoint_every=1)
+    train(task, ppo, tmp_path, config_dict={"skill": "bi_rotate", "skill_config": to_dict(cfg)})
+    r = evaluate_skill(EvalSkillArgs(name="bi_rotate", checkpoint=str(tmp_path), episodes=8, num_envs=4), progress=False)
+    assert r["neighbour_config"]["far_slot"] == 1.0
+    by_slot = r["neighbour"]["by_start_slot"]
+    assert list(by_slot) == ["1"] and by_slot["1"]["episodes"] == 8
+
+
+def test_summary_splits_the_displaced_share_by_start_slot():
+    recs = [
+        {"arm": "right", "success": True, "time_to_success_s": 1.0, "failure": None, "neighbour": m,
+         "neighbour_displaced": d, "neighbour_displaced_until_success": d, "start_slot": k}
+        for m, d, k in [("standing", False, 0), ("waiting", False, 0), ("absent", False, 0),
+                        ("standing", True, 1), ("waiting", False, 1)]
+    ]  # fmt: skip
+    n = summarise("bi_rotate", recs)["neighbour"]
+    assert n["by_start_slot"]["0"] == {
+        "episodes": 3, "episodes_with_neighbour": 2, "displaced_share": 0.0, "displaced_share_until_success": 0.0
+    }  # fmt: skip
+    assert n["by_start_slot"]["1"]["displaced_share"] == 0.5
+    assert "by_start_slot" not in summarise("push", [{k: v for k, v in r.items() if k != "start_slot"} for r in recs])[
+        "neighbour"
+    ]
+
+
 def test_train_and_evaluate_with_a_neighbour(tmp_path):
     from tandem.config import to_dict
     from tandem.skills.train import train

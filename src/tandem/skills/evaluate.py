@@ -5,11 +5,15 @@ With a neighbour (``--neighbour True``, or a checkpoint trained with one) the JS
 for the episodes with a neighbour the share in which it was displaced (moved more than
 ``neighbour.displaced`` = 2 cm from where it came to rest) during the episode and up to the
 first success (what the executor sees: it ends a skill there); ``neighbour_displaced_share``
-repeats the former at the top level.
+repeats the former at the top level. For a bimanual skill ``neighbour.by_start_slot`` splits
+them by the staging slot the object started in (0 the near one). The start distribution is the
+one the checkpoint was trained on (its config.json's neighbour section, written out as
+``neighbour_config``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,9 +24,9 @@ import tyro
 from tqdm import tqdm
 
 from tandem.cli_errors import check_arg
-from tandem.config import atomic_write_text
+from tandem.config import atomic_write_text, from_dict, to_dict
 from tandem.skills import registry
-from tandem.skills.neighbour import MODES, neighbour_variant, trained_with_neighbour
+from tandem.skills.neighbour import MODES, NeighbourConfig, neighbour_variant, trained_with_neighbour
 from tandem.skills.policy import SkillPolicy
 from tandem.skills.task import LEFT, RIGHT
 
@@ -63,7 +67,7 @@ def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
     ckpt = Path(args.checkpoint or f"checkpoints/skills/{args.name}")
     neighbour = trained_with_neighbour(ckpt) if args.neighbour is None else args.neighbour
     cfg = registry.default_config(args.name)
-    cfg = neighbour_variant(cfg, args.name) if neighbour else cfg
+    cfg = trained_neighbour(neighbour_variant(cfg, args.name), ckpt) if neighbour else cfg
     bimanual = registry.spec_class(args.name).bimanual
     arms = [RIGHT] if bimanual or args.arm == "right" else [LEFT] if args.arm == "left" else [LEFT, RIGHT]
     per_arm = [args.episodes // len(arms) + (1 if i < args.episodes % len(arms) else 0) for i in range(len(arms))]
@@ -81,6 +85,8 @@ def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
 
             renderer = SimRenderer(task.env.backend, 0)
         obs = task.reset(seed=args.seed + 97 * arm)
+        slots = np.asarray(cfg.env.scene.staging_slots)
+        start_slot = _start_slots(task, slots) if neighbour and bimanual else None
         # Each env contributes a fixed quota of episodes, so slow and fast envs weigh alike.
         quota = np.full(n_env, n_eps // n_env) + (np.arange(n_env) < n_eps % n_env)
         count = np.zeros(n_env, dtype=np.int64)
@@ -120,10 +126,14 @@ def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
                     rec["neighbour"] = MODES[int(ex["neighbour_mode"][i])]
                     rec["neighbour_displaced"] = bool(ex["neighbour_displaced"][i])
                     rec["neighbour_displaced_until_success"] = bool(ex["neighbour_displaced_until_success"][i])
+                    if start_slot is not None:
+                        rec["start_slot"] = int(start_slot[i])
                 records.append(rec)
                 count[i] += 1
                 done_eps += 1
                 bar.update(1)
+            if start_slot is not None and (term | trunc).any():  # the envs that began new episodes
+                start_slot = np.where(term | trunc, _start_slots(task, slots), start_slot)
         bar.close()
         if renderer is not None:
             renderer.close()
@@ -137,6 +147,8 @@ def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
             "warm_starts": False,
         }
     )
+    if neighbour:
+        result["neighbour_config"] = to_dict(cfg.neighbour)
     if args.video and frames:
         from tandem.sim.render import write_video
 
@@ -144,6 +156,23 @@ def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
     if args.json:
         atomic_write_text(args.json, json.dumps(result, indent=2) + "\n")
     return result
+
+
+def trained_neighbour(cfg, ckpt: Path):
+    """``cfg`` with the neighbour section the checkpoint was trained with (its config.json), so
+    that it is evaluated on the start distribution it learned (e.g. ``far_slot``); penalty
+    scales do not change the metrics. A checkpoint without one keeps ``cfg``'s."""
+    try:
+        section = json.loads((ckpt / "config.json").read_text())["skill_config"]["neighbour"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return cfg  # the policy loader names what is wrong with the checkpoint
+    return dataclasses.replace(cfg, neighbour=from_dict(NeighbourConfig, {**section, "enabled": True}))
+
+
+def _start_slots(task, slots: np.ndarray) -> np.ndarray:
+    """The staging slot [N] nearest each env's object now (a bimanual skill starts in one)."""
+    xy = task.env.observe()["box_pos"][:, 0, :2]
+    return np.linalg.norm(xy[:, None] - slots[None], axis=-1).argmin(1)
 
 
 def summarise(name: str, records: list[dict]) -> dict:
@@ -186,9 +215,21 @@ def summarise_neighbour(records: list[dict]) -> dict:
         by_mode[mode] = {"episodes": len(rs), "success_rate": share(rs, "success")}
         if mode != "absent":
             by_mode[mode]["displaced_share"] = share(rs, "neighbour_displaced")
-    return {
+    out = {
         "episodes_with_neighbour": len(with_one),
         "displaced_share": share(with_one, "neighbour_displaced"),
         "displaced_share_until_success": share(with_one, "neighbour_displaced_until_success"),
         "by_mode": by_mode,
     }
+    if any("start_slot" in r for r in records):  # bimanual skills: where the object started
+        out["by_start_slot"] = {
+            str(k): {
+                "episodes": sum(r["start_slot"] == k for r in records),
+                "episodes_with_neighbour": len(rs),
+                "displaced_share": share(rs, "neighbour_displaced"),
+                "displaced_share_until_success": share(rs, "neighbour_displaced_until_success"),
+            }
+            for k in sorted({r["start_slot"] for r in records})
+            for rs in [[r for r in with_one if r["start_slot"] == k]]
+        }
+    return out

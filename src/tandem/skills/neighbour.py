@@ -128,6 +128,13 @@ class NeighbourConfig:
     """Penalty per m/s of the neighbour's xy speed while it is free."""
     displaced: float = 0.02
     """A neighbour moved more than this (xy, m) from where it came to rest is displaced."""
+    far_slot: float | None = None
+    """Bimanual skills: the share of episodes (outside ``cross``) whose object starts at the
+    last staging slot, the one farthest from the bin; the other slots share the rest alike.
+    None: every slot alike (the shipped stages' draw). The expert works on no box there with
+    another on the table: it slides a box at the far slot to the near one first
+    (``ExpertConfig.slide_from_far``), and there the pads pass beside a box waiting in a one-arm
+    region or reach past one standing in the near slot, where the shipped skills moved it."""
     cross: float = 0.0
     """bi_push only: share of episodes that start at the far staging slot with the goal at the
     near one and no neighbour (the far box's slide once the near one is in the bin; trained
@@ -154,6 +161,10 @@ class NeighbourConfig:
             v = getattr(self, name)
             if v < 0:
                 raise ConfigError(f"config field 'neighbour.{name}' = {v!r} is invalid: accepted >= 0")
+        if self.far_slot is not None and not 0.0 <= self.far_slot <= 1.0:
+            raise ConfigError(
+                f"config field 'neighbour.far_slot' = {self.far_slot!r} is invalid: accepted a share in [0, 1] or None"
+            )
         if not 0.0 <= self.cross <= 1.0:
             raise ConfigError(f"config field 'neighbour.cross' = {self.cross!r} is invalid: accepted a share in [0, 1]")
         for name in ("shift_cap", "displaced"):
@@ -391,7 +402,7 @@ def bimanual_start(
     starts at the far slot, its goal at the near one, with no neighbour. The slot and the mode
     are drawn once per episode (so each slot and mode keeps its share), the rest until it fits."""
     mode = draw_mode(rng, cfg)
-    k = int(rng.integers(len(scene.staging_slots)))
+    k = start_slot(rng, cfg, len(scene.staging_slots))
     to = k  # the goal's slot
     if goal is not None and cfg.cross > 0 and rng.random() < cfg.cross:
         mode, k, to = ABSENT, len(scene.staging_slots) - 1, 0
@@ -411,6 +422,16 @@ def bimanual_start(
         return None if nb is None else (with_neighbour(lay, nb), omega, nb.plan)
 
     return first_fit(draw, what)
+
+
+def start_slot(rng: np.random.Generator, cfg: NeighbourConfig, n_slots: int) -> int:
+    """The staging slot a bimanual skill's object starts in: the last one in the ``far_slot``
+    share, else any other alike; with ``far_slot`` None any slot alike (one draw, as before)."""
+    if cfg.far_slot is None:
+        return int(rng.integers(n_slots))
+    if n_slots == 1 or rng.random() < cfg.far_slot:
+        return n_slots - 1
+    return int(rng.integers(n_slots - 1))
 
 
 def slot_goal(
