@@ -454,7 +454,9 @@ def test_eval_uses_the_start_distribution_the_checkpoint_was_trained_on(tmp_path
     task = registry.make_task("bi_rotate", cfg, num_envs=4, seed=0)
     ppo = PPOConfig(total_steps=32, n_steps=8, batch_size=16, n_epochs=1, net_arch=(16,), checkpoint_every=1)
     train(task, ppo, tmp_path, config_dict={"skill": "bi_rotate", "skill_config": to_dict(cfg)})
-    r = evaluate_skill(EvalSkillArgs(name="bi_rotate", checkpoint=str(tmp_path), episodes=8, num_envs=4), progress=False)
+    r = evaluate_skill(
+        EvalSkillArgs(name="bi_rotate", checkpoint=str(tmp_path), episodes=8, num_envs=4), progress=False
+    )
     assert r["neighbour_config"]["far_slot"] == 1.0
     by_slot = r["neighbour"]["by_start_slot"]
     assert list(by_slot) == ["1"] and by_slot["1"]["episodes"] == 8
@@ -472,9 +474,10 @@ def test_summary_splits_the_displaced_share_by_start_slot():
         "episodes": 3, "episodes_with_neighbour": 2, "displaced_share": 0.0, "displaced_share_until_success": 0.0
     }  # fmt: skip
     assert n["by_start_slot"]["1"]["displaced_share"] == 0.5
-    assert "by_start_slot" not in summarise("push", [{k: v for k, v in r.items() if k != "start_slot"} for r in recs])[
-        "neighbour"
-    ]
+    assert (
+        "by_start_slot"
+        not in summarise("push", [{k: v for k, v in r.items() if k != "start_slot"} for r in recs])["neighbour"]
+    )
 
 
 def test_train_and_evaluate_with_a_neighbour(tmp_path):

@@ -211,8 +211,8 @@ NEIGHBOUR_FLAGS = ("shift_penalty", "shift_cap", "speed_penalty", "far_slot")
 
 def skill_config(cmd: TrainSkillCmd):
     """The skill config ``train-skill`` trains with: the skill's default, its neighbour variant
-    with --neighbour (and its penalty flags, ``NEIGHBOUR_FLAGS``), and the shaping flags (``SHAPING_FLAGS``), --start-bank and
-    --start-bank-prob applied."""
+    with --neighbour (and its flags, ``NEIGHBOUR_FLAGS``), and the shaping flags
+    (``SHAPING_FLAGS``), --start-bank and --start-bank-prob applied."""
     import dataclasses
 
     from tandem.skills import registry
