@@ -207,7 +207,17 @@ def test_eval_gives_each_seed_its_layouts_seed_and_batches(monkeypatch, tmp_path
     assert [x["layout"] for x in lines] == [0, 1, 2, 3, 4] * 2 and lines[0]["success"] and not lines[1]["success"]
     assert lines[3]["cp"] == pytest.approx(0.2) and lines[4]["ed"] == 6.0
     assert lines[0]["schedule"] == [
-        [{"skill": "wait", "obj": 0, "omega": [], "start": 0.0, "end": 5.0, "outcome": "unfinished"}],
+        [
+            {
+                "skill": "wait",
+                "obj": 0,
+                "omega": [],
+                "start": 0.0,
+                "end": 5.0,
+                "outcome": "unfinished",
+                "others_moved": None,
+            }
+        ],
         [],
     ]
 

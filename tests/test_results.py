@@ -562,6 +562,22 @@ def test_the_slot_task_summary_and_its_page_section(tmp_path):
     assert 'id="issue15_approach_ratios"' in html
 
 
+def test_idle_box_moves_count_each_run_once_and_skip_runs_without_an_idle_box():
+    from tandem.results.slots import idle_box_moves
+
+    def seg(skill, moved):
+        return {"skill": skill, "obj": 0, "omega": [], "start": 0.0, "end": 1.0, "others_moved": moved}
+
+    bi = [seg("bi_rotate", 0.03)]
+    rec = {"schedule": [[seg("push", 0.01), *bi, seg("wait", None)], [seg("push", None), *bi]]}
+    old = {"schedule": [[{"skill": "push", "obj": 0, "omega": [], "start": 0.0, "end": 1.0}], []]}
+    out = idle_box_moves([rec, old])
+    assert out["push"] == {"runs": 1, "displaced_share": 0.0}  # None: the other arm had the box
+    assert out["bi_rotate"] == {"runs": 1, "displaced_share": 1.0}  # both lanes, one run
+    assert out["all"] == {"runs": 2, "displaced_share": 0.5} and "wait" not in out
+    assert idle_box_moves([old]) == {}
+
+
 def test_the_ed_ratio_interval_resamples_layouts_in_pairs():
     """A parallel schedule 0.9 as long as the sequential one on every layout has the interval
     0.9-0.9 (pairs resampled together); independent EDs give an interval around the ratio."""

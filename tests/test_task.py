@@ -163,6 +163,38 @@ def test_parallel_skills_end_independently_and_only_the_free_arm_replans():
     assert not res.success and res.ed == 3.0
 
 
+def test_a_skill_run_records_how_far_it_moved_the_boxes_it_was_not_run_on():
+    """``Segment.others_moved``: the idle box's shift during a learned skill's run; None for a
+    wait, for a box the other arm works on, and with one box."""
+    from tandem.skills.neighbour import set_box_pose
+
+    push, wait_ = skill_id("push"), registry.wait_id()
+    lib = _library({"push": 1.0})
+    two = sample_layout(np.random.default_rng(0), SceneConfig(n_boxes=2), regions=("left_only", "right_only"))
+
+    def nudge(ex):  # box 1 slides 5 cm in x once, a while into the run
+        if ex.step_index == 5:
+            pos = ex.env.observe()["box_pos"][:, 1].copy()
+            pos[:, 0] += 0.05
+            set_box_pose(ex.env, np.arange(1), 1, pos, ex.env.backend.qpos[:1, ex.env.idx.box_qpos[1] + 3 :][:, :4])
+
+    ex = Executor(lib, n_objects=2, num_envs=1, time_limit=1.0)
+    res = ex.run(_Script([((push, wait_), (0, 0))]), [two], on_step=nudge)[0]
+    left, right = res.schedule
+    assert left[0].skill == "push" and left[0].others_moved == pytest.approx(0.05, abs=5e-3)
+    assert right[0].skill == "wait" and right[0].others_moved is None
+    # Unnudged, the idle box stands still under a zero-action push.
+    res = Executor(lib, n_objects=2, num_envs=1, time_limit=1.0).run(_Script([((push, wait_), (0, 0))]), [two])[0]
+    assert res.schedule[0][0].others_moved < 0.005
+    # Both arms push, each its own box: neither run has an idle box to keep still.
+    res = Executor(lib, n_objects=2, num_envs=1, time_limit=1.0).run(_Script([((push, push), (0, 1))]), [two])[0]
+    assert [lane[0].others_moved for lane in res.schedule] == [None, None]
+    res = Executor(lib, n_objects=1, num_envs=1, time_limit=1.0).run(
+        _Script([((push, wait_), (0, 0))]), [_far_layout()]
+    )
+    assert res[0].schedule[0][0].others_moved is None
+
+
 def test_a_bimanual_choice_for_one_free_arm_becomes_a_wait_that_the_other_arm_preempts():
     push, bi = skill_id("push"), skill_id("bi_rotate")
     lib = _library({"push": 1.0, "bi_rotate": 2.0})

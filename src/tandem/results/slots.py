@@ -8,8 +8,10 @@ mixed) and method, SR / CP / ED / two skills at once (mean +- population std ove
 the ED ratios of the acceptance (each parallel method against its sequential counterpart on
 the same layouts), the ED ratio over the layouts both solved, and, for every method, how
 often two pushes ran at once with both goals at one staging slot (issue 15, item 6); then
-where each method's episode time goes (:func:`tandem.task.metrics.time_budget`) and how much
-of a sequential schedule's time pairing could save at most (:func:`pairable`).
+where each method's episode time goes (:func:`tandem.task.metrics.time_budget`), how much
+of a sequential schedule's time pairing could save at most (:func:`pairable`), and how often
+each skill moved an idle box by more than 2 cm (:func:`idle_box_moves`, records that have
+``Segment.others_moved``).
 """
 
 from __future__ import annotations
@@ -49,6 +51,26 @@ def same_slot_pushes(records: list[dict]) -> tuple[int, int]:
                     pairs += 1
                     same += _slot(a["omega"]) == _slot(b["omega"])
     return pairs, same
+
+
+DISPLACED = 0.02
+"""An idle box moved more than this (m) during a skill's run was displaced (item 3)."""
+
+
+def idle_box_moves(records: list[dict]) -> dict[str, dict[str, float | int]]:
+    """Per learned skill: its runs with an idle box on the table (``Segment.others_moved`` not
+    None; a bimanual run counted once, on the left lane) and the share of them that moved it
+    more than ``DISPLACED``; ``all`` over every skill. Empty for records made before the field."""
+    runs: dict[str, list[float]] = {}
+    for r in records:
+        for lane, segments in enumerate(r["schedule"]):
+            for s in segments:
+                moved = s.get("others_moved")
+                if moved is None or (lane == 1 and registry.entry(s["skill"]).bimanual):
+                    continue
+                runs.setdefault(s["skill"], []).append(moved)
+                runs.setdefault("all", []).append(moved)
+    return {k: {"runs": len(v), "displaced_share": float(np.mean(np.asarray(v) > DISPLACED))} for k, v in runs.items()}
 
 
 def both_solved_ratio(par: list[dict], seq: list[dict]) -> tuple[int, float | None]:
@@ -164,6 +186,7 @@ def summarise(folder: str | Path) -> dict:
             rows[m] = {k: d[k] for k in ("sr", "cp", "ed", "two_at_once")} | {
                 "push_pairs": pairs,
                 "same_slot": same,
+                "idle_box_moves": idle_box_moves(recs),
                 "time_budget_s": budget(recs),
                 "records": recs,
             }
@@ -213,6 +236,31 @@ def summarise(folder: str | Path) -> dict:
     for task, title in TASKS:
         for m, c in out.get(task, {}).get("methods", {}).items():
             lines.append("| " + " | ".join(budget_cells(title, m, c)) + " |")
+    moves = [
+        (title, m, c["idle_box_moves"])
+        for task, title in TASKS
+        for m, c in out.get(task, {}).get("methods", {}).items()
+    ]
+    moves = [row for row in moves if row[2]]
+    if moves:
+        names = [n for n in registry.learned() if any(n in mv for _, _, mv in moves)]
+        header = ["task", "method", *names, "all"]
+        lines += [
+            "",
+            "Idle boxes moved: of each skill's runs with another box standing on the table, not "
+            "worked on by the other arm (`Segment.others_moved`), the share that moved it more "
+            f"than {100 * DISPLACED:.0f} cm (runs in brackets).",
+            "",
+            "| " + " | ".join(header) + " |",
+            "|" + " --- |" * len(header),
+        ]
+        for title, m, mv in moves:
+            cells = [f"{100 * mv[n]['displaced_share']:.1f} % ({mv[n]['runs']})" if n in mv else "-" for n in names]
+            lines.append(
+                "| "
+                + " | ".join([title, m, *cells, f"{100 * mv['all']['displaced_share']:.1f} % ({mv['all']['runs']})"])
+                + " |"
+            )
     atomic_write_text(root / "summary.md", "\n".join(lines) + "\n")
     atomic_write_text(root / "summary.json", json.dumps(out, indent=2) + "\n")
     print("\n".join(lines))

@@ -65,6 +65,12 @@ class Segment:
     outcome: str
     """success, timeout, dropped, off_table, preempted (a wait cut short), unfinished, or
     physics_error (the simulation diverged: the episode ended there, see ``EpisodeResult.fault``)."""
+    others_moved: float | None = None
+    """A learned skill's run: how far (xy, m) it moved the boxes it was not run on, the most of
+    them, counting those that stood on the table outside the bin as it started and that no
+    learned skill on the other arm worked on meanwhile; None where there were none (one box,
+    the other in the bin or worked on) and for ``wait`` and ``approach``. Moving more than 2 cm
+    is a displaced neighbour (``NeighbourConfig.displaced``, item 3 of issue 15)."""
 
 
 @dataclass

@@ -155,6 +155,10 @@ class Executor:
         self._approach_id = registry.active_id(approach.NAME)
         """-2 while the vocabulary (the library's, loaded before) has no ``approach``."""
         self.segments: list[list[list[Segment]]] = [[[], []] for _ in range(n)]
+        self._from = np.zeros((n, 2, self.n_objects, 2))
+        """Per env and arm: where each box stood (xy) as the arm's skill started."""
+        self._watch = np.zeros((n, 2, self.n_objects), dtype=bool)
+        """Per env and arm: the boxes its skill's ``Segment.others_moved`` counts."""
         self.decisions: list[list[dict]] = [[] for _ in range(n)]
         self.low: list[list[np.ndarray]] = [[] for _ in range(n)]
         self.done = np.zeros(n, dtype=bool)
@@ -195,6 +199,8 @@ class Executor:
         self.skill[ids] = -1
         self.obj[ids] = 0
         self.omega[ids] = 0.0
+        self._watch[ids] = False
+        self._from[ids] = 0.0
         self.start[ids] = self.step_index
         for e in ids:
             self.segments[e] = [[], []]
@@ -262,6 +268,7 @@ class Executor:
             self._close_all(np.flatnonzero(fault), (step + 1) * dt, self.segments, FAULT)
             self.fault |= fault
             self.done |= fault
+        self._unwatch_worked_on()
         self.history.push(task_observation(obs, self.skill, self.scene))
         if self.low_level_every and step % self.low_level_every == 0:
             flat = task_observation(obs, self.skill, self.scene)
@@ -334,6 +341,32 @@ class Executor:
             for a in (LEFT, RIGHT):
                 if free[j, a]:
                     self._fill_hidden(e, a, obs)
+        self._watch_others(ask, free)
+
+    def _watch_others(self, ask: np.ndarray, free: np.ndarray) -> None:
+        """As skills start on the free arms of ``ask``: the boxes each learned one will be
+        checked for having moved (``Segment.others_moved``): the others, on the table outside
+        the bin, from where they stand now (true poses)."""
+        true = self.true_obs
+        inside = in_bin(true["box_pos"][ask], true["box_size"][ask], self.scene)
+        scripted = (registry.wait_id(), self._approach_id)
+        for j, e in enumerate(ask):
+            for a in (LEFT, RIGHT):
+                if not free[j, a]:
+                    continue
+                learned = self.skill[e, a] not in scripted
+                others = np.arange(self.n_objects) != self.obj[e, a]
+                self._watch[e, a] = learned & others & ~inside[j]
+                self._from[e, a] = true["box_pos"][e, :, :2]
+
+    def _unwatch_worked_on(self) -> None:
+        """A box a learned skill on the other arm works on is not the arm's to keep still."""
+        scripted = (registry.wait_id(), self._approach_id)
+        for a in (LEFT, RIGHT):
+            other = 1 - a
+            busy = (self.skill[:, other] >= 0) & ~np.isin(self.skill[:, other], scripted)
+            e = np.flatnonzero(busy)
+            self._watch[e, a, self.obj[e, other]] = False
 
     def _fill_hidden(self, e: int, a: int, obs: dict) -> None:
         """The omega entries the scheduler does not choose, filled as the skill starts (its
@@ -486,6 +519,12 @@ class Executor:
 
     def _segment(self, e: int, a: int, end: float, outcome: str) -> Segment:
         skill = registry.entry(registry.skills()[int(self.skill[e, a])])
+        watched = self._watch[e, a]
+        moved = None
+        if watched.any() and outcome != FAULT:  # after a fault the env holds a fresh layout
+            shift = np.linalg.norm(self.true_obs["box_pos"][e, :, :2] - self._from[e, a], axis=1)
+            moved = float(shift[watched].max())
+        self._watch[e, a] = False
         return Segment(
             skill=skill.name,
             obj=int(self.obj[e, a]),
@@ -493,6 +532,7 @@ class Executor:
             start=float(self.start[e, a] * self.env.dt),
             end=float(end),
             outcome=outcome,
+            others_moved=moved,
         )
 
     def _close_all(self, envs: np.ndarray, t: float, segments, outcome: str) -> None:
