@@ -238,9 +238,12 @@ def test_a_command_runs_in_the_tree_it_is_given(tmp_path):
 
 
 def test_reproduce_approach_replays_bi_rotate_and_takes_the_rest_from_the_slot_recipe(tmp_path, monkeypatch):
+    """Its other skills come from the slot library it was built on (session 19's chains, kept
+    as ``candidates/skills_neighbour_s19``), not from the slot library shipped now."""
     monkeypatch.chdir(tmp_path)
     recipe = rs.APPROACH
     shipped = REPO / recipe.library / "bi_rotate" / "stages.json"
+    assert recipe.base is rs.SLOTS_S19 and (REPO / recipe.base.library / "push" / "stages.json").is_file()
     chain = json.loads(shipped.read_text())["stages"]
     stages_ = {s.name: s for s in rp.build_stages(rp.ReproduceArgs(task="approach"), "c", "abc")}
     train = [s.argv for s in stages_["skills"].steps]
@@ -249,9 +252,9 @@ def test_reproduce_approach_replays_bi_rotate_and_takes_the_rest_from_the_slot_r
     assert all(a[a.index("--run-dir") + 1] == "runs/skills_approach/bi_rotate" for a in own)
     assert {a[1] for a in train} == set(registry.learned())  # the others by the slot recipe's commands
     push = next(a for a in train if a[1] == "push")
-    assert push[push.index("--run-dir") + 1] == "runs/skills_neighbour/push"
+    assert push[push.index("--run-dir") + 1] == f"{recipe.base.runs}/push"  # the chain it was shipped with
     ships = {s.argv[1]: s.argv[s.argv.index("--out") + 1] for s in stages_["ship"].steps}
-    assert ships["bi_rotate"] == recipe.library + "/bi_rotate" and ships["push"] == rs.LIBRARY + "/push"
+    assert ships["bi_rotate"] == recipe.library + "/bi_rotate" and ships["push"] == recipe.base.library + "/push"
     demos = [s.argv for s in stages_["demos"].steps]
     assert demos and all(a[a.index("--skills") + 1] == recipe.library for a in demos)
     evals = [s.argv for s in stages_["eval"].steps]
@@ -267,12 +270,12 @@ def test_reproduce_approach_replays_bi_rotate_and_takes_the_rest_from_the_slot_r
     lib = tree / recipe.library
     manifest = (REPO / recipe.library / "library.json").read_text()
     assert json.loads((lib / "library.json").read_text()) == json.loads(manifest)
-    assert (lib / "push").is_symlink() and (lib / "push").resolve() == (tree / rs.LIBRARY / "push").resolve()
+    assert (lib / "push").is_symlink() and (lib / "push").resolve() == (tree / recipe.base.library / "push").resolve()
     assert not (lib / "bi_rotate").is_symlink()
     rs.copy_stages(tree, recipe)  # a second setup (a resumed run) changes nothing
     # An evaluation needs the linked skills where the slot recipe ships them.
     needs = next(s.needs for s in stages_["eval"].steps)
-    assert f"{rs.LIBRARY}/push/policy.safetensors" in needs
+    assert f"{recipe.base.library}/push/policy.safetensors" in needs
     assert f"{recipe.library}/bi_rotate/policy.safetensors" in needs
 
 

@@ -304,7 +304,8 @@ SLOT_SECTIONS = (
         "issue15",
         "Staging slots: parallel against sequential schedules (issue 15)",
         "The skill library of <code>checkpoints/skills_neighbour</code> (its experts set the first of two "
-        "boxes down on the +y side of the bin), schedulers of <code>checkpoints/scheduler_slots</code>",
+        "boxes down on the +y side of the bin; bi_push and bi_pick_place resumed in session 25 to keep their "
+        "neighbour still), schedulers of <code>checkpoints/scheduler_slots</code>",
     ),
     (
         "issue15/approach",
@@ -341,6 +342,7 @@ def slots_html(
                     format_stat(r["ed"], False),
                     format_stat(r["two_at_once"], True),
                     f"{r['same_slot']} of {r['push_pairs']}",
+                    _idle_moved_cell(r.get("idle_box_moves", {})),
                 ]
             )
         for pair, r in summary.get(task, {}).get("ratios", {}).items():
@@ -357,6 +359,7 @@ def slots_html(
                 ]
             )
     header = ["task", "method", "SR (%)", "CP (%)", "ED (s)", "two skills at once (%)", "pushes at once, one slot"]
+    header.append("idle box moved > 2 cm (runs)")
     key = sub.replace("/", "_")
     record = (
         f' · <a href="{sub}/reproduce.json">reproduce.json</a> (the command that ran them)'
@@ -392,6 +395,13 @@ def slots_html(
             _grid_html(f"{key}_budget", BUDGET_HEADER, budget),
         ]
     return "\n".join([*parts, _gantt_html(root, f"{sub}/gantt", heading.split(":")[0] + ": schedules")])
+
+
+def _idle_moved_cell(moves: dict) -> str:
+    """The share of skill runs that moved an idle box by more than 2 cm (``slots.idle_box_moves``'
+    ``all``), or - for records made before ``Segment.others_moved``."""
+    a = moves.get("all")
+    return "-" if not a else f"{100 * a['displaced_share']:.1f} % ({a['runs']})"
 
 
 def _videos_html(root: Path) -> str:

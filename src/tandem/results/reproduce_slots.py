@@ -78,6 +78,17 @@ SLOTS = Recipe(
     "issue15",
     "runs/skills_neighbour",
 )
+SLOTS_S19 = Recipe(
+    "slots-s19",
+    "checkpoints/candidates/skills_neighbour_s19",
+    "checkpoints/candidates/scheduler_slots_s24",
+    "checkpoints/baselines_slots/hrl-{k}obj",
+    "issue15/s24",
+    "runs/skills_neighbour_s19",
+)
+"""The slot library as shipped until session 24 (its skills' chains end where session 19 left
+them; session 25 resumed each for the neighbour penalty): the approach library links to its
+skills, so only its skill steps are used, as :data:`APPROACH`'s base."""
 APPROACH = Recipe(
     "approach",
     "checkpoints/candidates/skills_approach",
@@ -86,7 +97,7 @@ APPROACH = Recipe(
     "issue15/approach",
     "runs/skills_approach",
     own=("bi_rotate",),
-    base=SLOTS,
+    base=SLOTS_S19,
 )
 RECIPES = {r.name: r for r in (SLOTS, APPROACH)}
 """``tandem reproduce --task`` values beside table1."""
