@@ -154,9 +154,10 @@ def test_reproduce_slots_replays_one_chain_into_its_own_tree(tmp_path, monkeypat
     shipped = REPO / "checkpoints/skills_neighbour/bi_push/stages.json"
     copy = rs.stages_copy(shipped)
     assert copy.startswith("stages/bi_push-") and copy.endswith(".json")  # named by its content's hash
+    n_stages = len(json.loads(shipped.read_text())["stages"])
+    assert n_stages >= 2
     assert [c[:6] for c in runner.calls] == [
-        ("train-skill", "bi_push", "--replay", copy, "--stage", "1"),
-        ("train-skill", "bi_push", "--replay", copy, "--stage", "2"),
+        *(("train-skill", "bi_push", "--replay", copy, "--stage", str(n)) for n in range(1, n_stages + 1)),
         ("ship-skill", "bi_push", "--run-dir", "runs/skills_neighbour/bi_push", "--out", rs.LIBRARY + "/bi_push"),
     ]
     assert set(runner.cwds) == {tree}  # every command runs in the tree ...
@@ -214,8 +215,9 @@ def test_reproduce_slots_reads_its_recipe_from_the_shipped_checkpoints():
         assert any(f"--mode parallel --objects {d['n_objects']}{layouts} --n {d['demos']} " in c for c in demos)
     # ... and its DAgger rounds, each driven by a scheduler trained on the rounds before
     daggers = [s.argv for s in stages_["schedulers"].steps if s.argv[0] == "dagger" and s.argv[4] == "ours"]
-    assert len(daggers) == sum(len(r) for r in rounds[1:])
-    assert all(a[2] == "runs/schedulers_slots/ours_round0" for a in daggers[: len(rounds[1])])
+    assert len(daggers) == sum(len(r) for r in rounds[1:])  # none for a BC-only scheduler
+    if len(rounds) > 1:
+        assert all(a[2] == "runs/schedulers_slots/ours_round0" for a in daggers[: len(rounds[1])])
     hrl = {s.argv[3]: s.argv for s in stages_["baselines"].steps}
     assert set(hrl) == {"1", "2"}  # one run per shipped object count, as shipped
     assert all(a[:5] == ("train-baseline", "hrl", "--objects", k, "--skills") for k, a in hrl.items())
