@@ -358,8 +358,16 @@ def slots_html(
                     both,
                 ]
             )
-    header = ["task", "method", "SR (%)", "CP (%)", "ED (s)", "two skills at once (%)", "pushes at once, one slot"]
-    header.append("idle box moved > 2 cm (runs)")
+    header = [
+        "task",
+        "method",
+        "SR (%)",
+        "CP (%)",
+        "ED (s)",
+        "two skills at once (%)",
+        "pushes at once, one slot",
+        "idle box moved > 2 cm (runs)",
+    ]
     key = sub.replace("/", "_")
     record = (
         f' · <a href="{sub}/reproduce.json">reproduce.json</a> (the command that ran them)'

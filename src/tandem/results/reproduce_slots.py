@@ -57,11 +57,12 @@ class Recipe:
     name: str
     library: str
     """The skill library its schedulers, hrl and evaluations run."""
-    schedulers: str
-    hrl: str
-    """hrl's checkpoint, ``{k}`` the object count."""
-    results: str
-    """Subfolder of ``--out`` the evaluations and the summary go to."""
+    schedulers: str | None
+    """Where its schedulers are shipped (None: a recipe used only for its skills, as a base)."""
+    hrl: str | None
+    """hrl's checkpoint, ``{k}`` the object count (None as for ``schedulers``)."""
+    results: str | None
+    """Subfolder of ``--out`` the evaluations and the summary go to (None as for ``schedulers``)."""
     runs: str
     """Where its skills' training runs go."""
     own: tuple[str, ...] | None = None
@@ -79,16 +80,11 @@ SLOTS = Recipe(
     "runs/skills_neighbour",
 )
 SLOTS_S19 = Recipe(
-    "slots-s19",
-    "checkpoints/candidates/skills_neighbour_s19",
-    "checkpoints/candidates/scheduler_slots_s24",
-    "checkpoints/baselines_slots/hrl-{k}obj",
-    "issue15/s24",
-    "runs/skills_neighbour_s19",
+    "slots-s19", "checkpoints/candidates/skills_neighbour_s19", None, None, None, "runs/skills_neighbour_s19"
 )
-"""The slot library as shipped until session 24 (its skills' chains end where session 19 left
-them; session 25 resumed each for the neighbour penalty): the approach library links to its
-skills, so only its skill steps are used, as :data:`APPROACH`'s base."""
+"""The slot library as shipped until session 24 (its chains end where session 19 left them;
+session 25 resumed bi_push and bi_pick_place): the approach library links to its skills, so it
+is :data:`APPROACH`'s base for its skill steps only, with no schedulers, hrl or results."""
 APPROACH = Recipe(
     "approach",
     "checkpoints/candidates/skills_approach",
