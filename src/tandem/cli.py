@@ -163,6 +163,10 @@ class TrainSkillCmd:
     far_slot: float | None = None
     """With --neighbour, bimanual skills: the share of episodes whose object starts at the far
     staging slot (default: the neighbour config's ``far_slot``, None: every slot alike)."""
+    off_slot: float | None = None
+    """With --neighbour, bimanual skills: the share of episodes whose object starts anywhere in
+    the shared region, not at a slot, beside a neighbour waiting in a one-arm region (the
+    `mixed` task's start; default: the neighbour config's ``off_slot``, 0)."""
     neighbour: bool = False
     """Train the skill's neighbour variant (its config's neighbour section, enabled: a second
     box beside the object, in the observation, moving it penalised; tandem.skills.neighbour).
@@ -205,7 +209,7 @@ def _train_skill(cmd: TrainSkillCmd) -> None:
 
 SHAPING_FLAGS = {"keep_place": "rotate, bi_rotate", "keep_radius": "bi_rotate", "place_radius": "bi_rotate"}
 """train-skill's flags that set a field of the skill config, and the skills that have it."""
-NEIGHBOUR_FLAGS = ("shift_penalty", "shift_cap", "speed_penalty", "far_slot")
+NEIGHBOUR_FLAGS = ("shift_penalty", "shift_cap", "speed_penalty", "far_slot", "off_slot")
 """train-skill's flags that set a field of the neighbour config (``NeighbourConfig``)."""
 
 
@@ -222,8 +226,10 @@ def skill_config(cmd: TrainSkillCmd):
     if cmd.neighbour:
         skill_cfg = neighbour_variant(skill_cfg, cmd.name)
         changes = {f: getattr(cmd, f) for f in NEIGHBOUR_FLAGS if getattr(cmd, f) is not None}
-        if "far_slot" in changes and not registry.spec_class(cmd.name).bimanual:
-            raise SystemExit(f"error: --far-slot: skill {cmd.name!r} is not bimanual (its object starts in no slot)")
+        for name in ("far_slot", "off_slot"):
+            if name in changes and not registry.spec_class(cmd.name).bimanual:
+                flag = "--" + name.replace("_", "-")
+                raise SystemExit(f"error: {flag}: skill {cmd.name!r} is not bimanual (its object starts in no slot)")
         if changes:  # NeighbourConfig checks the values
             skill_cfg = dataclasses.replace(skill_cfg, neighbour=dataclasses.replace(skill_cfg.neighbour, **changes))
     for field_name, owners in SHAPING_FLAGS.items():

@@ -6,7 +6,7 @@ for the episodes with a neighbour the share in which it was displaced (moved mor
 ``neighbour.displaced`` = 2 cm from where it came to rest) during the episode and up to the
 first success (what the executor sees: it ends a skill there); ``neighbour_displaced_share``
 repeats the former at the top level. For a bimanual skill ``neighbour.by_start_slot`` splits
-them by the staging slot the object started in (0 the near one). The start distribution is the
+them by the staging slot the object started in (0 the near one; "off": at none, ``off_slot``). The start distribution is the
 one the checkpoint was trained on (its config.json's neighbour section, written out as
 ``neighbour_config``).
 """
@@ -86,7 +86,8 @@ def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
             renderer = SimRenderer(task.env.backend, 0)
         obs = task.reset(seed=args.seed + 97 * arm)
         slots = np.asarray(cfg.env.scene.staging_slots)
-        start_slot = _start_slots(task, slots) if neighbour and bimanual else None
+        start_radius = cfg.neighbour.start_radius
+        start_slot = _start_slots(task, slots, start_radius) if neighbour and bimanual else None
         # Each env contributes a fixed quota of episodes, so slow and fast envs weigh alike.
         quota = np.full(n_env, n_eps // n_env) + (np.arange(n_env) < n_eps % n_env)
         count = np.zeros(n_env, dtype=np.int64)
@@ -133,7 +134,7 @@ def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
                 done_eps += 1
                 bar.update(1)
             if start_slot is not None and (term | trunc).any():  # the envs that began new episodes
-                start_slot = np.where(term | trunc, _start_slots(task, slots), start_slot)
+                start_slot = np.where(term | trunc, _start_slots(task, slots, start_radius), start_slot)
         bar.close()
         if renderer is not None:
             renderer.close()
@@ -169,10 +170,16 @@ def trained_neighbour(cfg, ckpt: Path):
     return dataclasses.replace(cfg, neighbour=from_dict(NeighbourConfig, {**section, "enabled": True}))
 
 
-def _start_slots(task, slots: np.ndarray) -> np.ndarray:
-    """The staging slot [N] nearest each env's object now (a bimanual skill starts in one)."""
+OFF_SLOT = -1
+"""``start_slot`` of an object that started at no slot (``NeighbourConfig.off_slot``)."""
+
+
+def _start_slots(task, slots: np.ndarray, radius: float) -> np.ndarray:
+    """The staging slot [N] nearest each env's object now (a bimanual skill starts in one), or
+    ``OFF_SLOT`` where it is farther than ``radius`` (m) from every slot."""
     xy = task.env.observe()["box_pos"][:, 0, :2]
-    return np.linalg.norm(xy[:, None] - slots[None], axis=-1).argmin(1)
+    d = np.linalg.norm(xy[:, None] - slots[None], axis=-1)
+    return np.where(d.min(1) <= radius + 1e-6, d.argmin(1), OFF_SLOT)
 
 
 def summarise(name: str, records: list[dict]) -> dict:
@@ -223,7 +230,7 @@ def summarise_neighbour(records: list[dict]) -> dict:
     }
     if any("start_slot" in r for r in records):  # bimanual skills: where the object started
         out["by_start_slot"] = {
-            str(k): {
+            ("off" if k == OFF_SLOT else str(k)): {
                 "episodes": sum(r["start_slot"] == k for r in records),
                 "episodes_with_neighbour": len(rs),
                 "displaced_share": share(rs, "neighbour_displaced"),

@@ -135,6 +135,13 @@ class NeighbourConfig:
     another on the table: it slides a box at the far slot to the near one first
     (``ExpertConfig.slide_from_far``), and there the pads pass beside a box waiting in a one-arm
     region or reach past one standing in the near slot, where the shipped skills moved it."""
+    off_slot: float = 0.0
+    """Bimanual skills: the share of episodes (outside ``cross``) whose object starts where the
+    skill's own start distribution puts it, anywhere in the shared region, not at a slot, with
+    the neighbour waiting in a one-arm region. That is the `mixed` task's start: a box that
+    begins in the shared region is turned and lifted where it stands while the other box waits
+    for its push (``tandem.expert.planner``). Trained without it, the steeper-penalty bi_rotate
+    of session 25 timed out there (issue 15). 0: never (the shipped stages' draw, unchanged)."""
     cross: float = 0.0
     """bi_push only: share of episodes that start at the far staging slot with the goal at the
     near one and no neighbour (the far box's slide once the near one is in the bin; trained
@@ -164,6 +171,10 @@ class NeighbourConfig:
         if self.far_slot is not None and not 0.0 <= self.far_slot <= 1.0:
             raise ConfigError(
                 f"config field 'neighbour.far_slot' = {self.far_slot!r} is invalid: accepted a share in [0, 1] or None"
+            )
+        if not 0.0 <= self.off_slot <= 1.0:
+            raise ConfigError(
+                f"config field 'neighbour.off_slot' = {self.off_slot!r} is invalid: accepted a share in [0, 1]"
             )
         if not 0.0 <= self.cross <= 1.0:
             raise ConfigError(f"config field 'neighbour.cross' = {self.cross!r} is invalid: accepted a share in [0, 1]")
@@ -399,17 +410,26 @@ def bimanual_start(
     """A bimanual skill's start: the spec's one-box ``sample()`` (layout, omega) moved into a
     slot, and the neighbour in another one (or absent). ``goal(slot, start_xy, radius)``
     gives a new omega near the slot, or None to redraw (bi_push); in the ``cross`` share it
-    starts at the far slot, its goal at the near one, with no neighbour. The slot and the mode
-    are drawn once per episode (so each slot and mode keeps its share), the rest until it fits."""
+    starts at the far slot, its goal at the near one, with no neighbour; in the ``off_slot``
+    share (of the rest) the object stays where ``sample()`` put it and the neighbour waits in a
+    one-arm region. The slot and the mode are drawn once per episode (so each slot and mode
+    keeps its share), the rest until it fits; with ``off_slot`` 0 no draw is added, so the
+    stages trained before it draw the same starts."""
     mode = draw_mode(rng, cfg)
     k = start_slot(rng, cfg, len(scene.staging_slots))
     to = k  # the goal's slot
-    if goal is not None and cfg.cross > 0 and rng.random() < cfg.cross:
+    crossing = goal is not None and cfg.cross > 0 and rng.random() < cfg.cross
+    if crossing:
         mode, k, to = ABSENT, len(scene.staging_slots) - 1, 0
+    off = not crossing and cfg.off_slot > 0 and rng.random() < cfg.off_slot
+    if off:
+        mode = WAITING
 
     def draw():
         lay, omega = sample()
-        if not move_to_slot(rng, scene, cfg, lay, k):
+        if not off and not move_to_slot(rng, scene, cfg, lay, k):
+            return None
+        if off and lay.pos[0, 0] > cfg.reach_x:
             return None
         xy, r = lay.pos[0, :2].copy(), float(half_diagonal(lay.size[0]))
         target = None
