@@ -444,22 +444,62 @@ def test_far_slot_sets_the_share_of_starts_at_the_far_slot(name):
         skill_config(TrainSkillCmd(name="push", neighbour=True, far_slot=0.1))
 
 
+@pytest.mark.parametrize("name", ["bi_rotate", "bi_pick_place", "bi_push"])
+def test_off_slot_starts_lie_in_the_shared_region_beside_a_waiting_neighbour(name):
+    """``off_slot``: that share of bimanual starts keeps the spec's own start (anywhere in the
+    shared region, mostly away from the slots) with the neighbour waiting in a one-arm region;
+    0 draws exactly what the default draws; the cross-slot slides keep their share."""
+    scene = registry.default_config(name).env.scene
+    slots, shared = np.asarray(scene.staging_slots), scene.shared
+
+    def draws(n=200, **kw):
+        spec = registry.spec_class(name)(_on(name, cross=0.0, **kw))
+        rng = np.random.default_rng(5)
+        return [spec.sample_with_neighbour(rng) for _ in range(n)]
+
+    def at_slot(lay):
+        return np.linalg.norm(lay.pos[0, :2] - slots, axis=1).min() <= _on(name).neighbour.start_radius + 1e-9
+
+    off = draws(off_slot=1.0)
+    assert all(plan.mode == WAITING and lay.region[1] in ("left_only", "right_only") for lay, _, plan in off)
+    assert all(shared.contains(lay.pos[0, :2]) for lay, _, _ in off)
+    assert np.mean([not at_slot(lay) for lay, _, _ in off]) > 0.5
+    assert 0.1 < np.mean([not at_slot(lay) for lay, _, _ in draws(off_slot=0.3)]) < 0.4
+    for (a, oa, _), (b, ob, _) in zip(draws(20), draws(20, off_slot=0.0), strict=True):
+        np.testing.assert_array_equal(a.pos, b.pos)
+        np.testing.assert_array_equal(oa, ob)
+        assert at_slot(a)
+    if name == "bi_push":  # a cross-slot slide stays one: at the far slot, alone
+        spec = registry.spec_class(name)(_on(name, cross=1.0, off_slot=1.0))
+        rng = np.random.default_rng(0)
+        assert all(spec.sample_with_neighbour(rng)[2].mode == ABSENT for _ in range(20))
+    with pytest.raises(ConfigError, match="neighbour.off_slot"):
+        NeighbourConfig(off_slot=-0.1)
+    from tandem.cli import TrainSkillCmd, skill_config
+
+    assert skill_config(TrainSkillCmd(name=name, neighbour=True, off_slot=0.3)).neighbour.off_slot == 0.3
+    with pytest.raises(SystemExit, match="--off-slot: skill 'push' is not bimanual"):
+        skill_config(TrainSkillCmd(name="push", neighbour=True, off_slot=0.3))
+
+
 def test_eval_uses_the_start_distribution_the_checkpoint_was_trained_on(tmp_path):
     """eval-skill draws from the checkpoint's neighbour section (here: every start at the far
-    slot) and splits a bimanual skill's displaced share by start slot."""
+    slot; then every start off-slot) and splits a bimanual skill's displaced share by start slot."""
     from tandem.config import to_dict
     from tandem.skills.train import train
 
-    cfg = _on("bi_rotate", far_slot=1.0)
-    task = registry.make_task("bi_rotate", cfg, num_envs=4, seed=0)
-    ppo = PPOConfig(total_steps=32, n_steps=8, batch_size=16, n_epochs=1, net_arch=(16,), checkpoint_every=1)
-    train(task, ppo, tmp_path, config_dict={"skill": "bi_rotate", "skill_config": to_dict(cfg)})
-    r = evaluate_skill(
-        EvalSkillArgs(name="bi_rotate", checkpoint=str(tmp_path), episodes=8, num_envs=4), progress=False
-    )
-    assert r["neighbour_config"]["far_slot"] == 1.0
-    by_slot = r["neighbour"]["by_start_slot"]
-    assert list(by_slot) == ["1"] and by_slot["1"]["episodes"] == 8
+    for share, key in ((dict(far_slot=1.0), "1"), (dict(off_slot=1.0), "off")):
+        cfg = _on("bi_rotate", **share)
+        task = registry.make_task("bi_rotate", cfg, num_envs=4, seed=0)
+        ppo = PPOConfig(total_steps=32, n_steps=8, batch_size=16, n_epochs=1, net_arch=(16,), checkpoint_every=1)
+        run = tmp_path / key
+        train(task, ppo, run, config_dict={"skill": "bi_rotate", "skill_config": to_dict(cfg)})
+        r = evaluate_skill(EvalSkillArgs(name="bi_rotate", checkpoint=str(run), episodes=8, num_envs=4), progress=False)
+        assert {k: r["neighbour_config"][k] for k in share} == share
+        by_slot = r["neighbour"]["by_start_slot"]
+        # An off-slot start within a slot's start disc counts as that slot's.
+        assert key in by_slot and set(by_slot) <= {key, "0"} and sum(v["episodes"] for v in by_slot.values()) == 8
+        assert key == "off" or by_slot[key]["episodes"] == 8
 
 
 def test_summary_splits_the_displaced_share_by_start_slot():
