@@ -163,6 +163,15 @@ class TrainSkillCmd:
     far_slot: float | None = None
     """With --neighbour, bimanual skills: the share of episodes whose object starts at the far
     staging slot (default: the neighbour config's ``far_slot``, None: every slot alike)."""
+    standing: float | None = None
+    """With --neighbour: the share of episodes with the neighbour standing in another slot
+    (default: the neighbour config's ``standing``)."""
+    moving: float | None = None
+    """With --neighbour, one-arm skills: the share with the neighbour pushed into another slot
+    meanwhile (default: the neighbour config's ``moving``)."""
+    waiting: float | None = None
+    """With --neighbour: the share with the neighbour waiting in a one-arm region (default: the
+    neighbour config's ``waiting``); the rest of the episodes have none."""
     off_slot: float | None = None
     """With --neighbour, bimanual skills: the share of episodes whose object starts anywhere in
     the shared region, not at a slot, beside a neighbour waiting in a one-arm region (the
@@ -209,7 +218,7 @@ def _train_skill(cmd: TrainSkillCmd) -> None:
 
 SHAPING_FLAGS = {"keep_place": "rotate, bi_rotate", "keep_radius": "bi_rotate", "place_radius": "bi_rotate"}
 """train-skill's flags that set a field of the skill config, and the skills that have it."""
-NEIGHBOUR_FLAGS = ("shift_penalty", "shift_cap", "speed_penalty", "far_slot", "off_slot")
+NEIGHBOUR_FLAGS = ("shift_penalty", "shift_cap", "speed_penalty", "standing", "moving", "waiting", "far_slot", "off_slot")
 """train-skill's flags that set a field of the neighbour config (``NeighbourConfig``)."""
 
 
