@@ -482,6 +482,21 @@ def test_off_slot_starts_lie_in_the_shared_region_beside_a_waiting_neighbour(nam
         skill_config(TrainSkillCmd(name="push", neighbour=True, off_slot=0.3))
 
 
+def test_train_skill_share_flags_set_the_neighbour_modes():
+    from tandem.cli import TrainSkillCmd, skill_config
+
+    nc = skill_config(TrainSkillCmd(name="push", neighbour=True, standing=0.2, moving=0.25, waiting=0.3)).neighbour
+    assert (nc.standing, nc.moving, nc.waiting) == (0.2, 0.25, 0.3)
+    spec = registry.spec_class("push")(_on("push", standing=0.2, moving=0.25, waiting=0.3))
+    rng = np.random.default_rng(2)
+    modes = np.bincount([spec.sample_with_neighbour(rng)[2].mode for _ in range(400)], minlength=4) / 400
+    assert abs(modes[STANDING] - 0.2) < 0.06 and abs(modes[WAITING] - 0.3) < 0.06 and abs(modes[ABSENT] - 0.25) < 0.06
+    with pytest.raises(ConfigError, match="accepted a sum <= 1"):
+        skill_config(TrainSkillCmd(name="push", neighbour=True, standing=0.6, waiting=0.6))
+    with pytest.raises(ConfigError, match="--waiting = 0.3 is invalid: accepted only with --neighbour"):
+        TrainSkillCmd(name="push", waiting=0.3)
+
+
 def test_eval_uses_the_start_distribution_the_checkpoint_was_trained_on(tmp_path):
     """eval-skill draws from the checkpoint's neighbour section (here: every start at the far
     slot; then every start off-slot) and splits a bimanual skill's displaced share by start slot."""
