@@ -140,8 +140,10 @@ class NeighbourConfig:
     skill's own start distribution puts it, anywhere in the shared region, not at a slot, with
     the neighbour waiting in a one-arm region. That is the `mixed` task's start: a box that
     begins in the shared region is turned and lifted where it stands while the other box waits
-    for its push (``tandem.expert.planner``). Trained without it, the steeper-penalty bi_rotate
-    of session 25 timed out there (issue 15). 0: never (the shipped stages' draw, unchanged)."""
+    for its push (``tandem.expert.planner``). A bi_rotate resumed with 0.3 (session 26) kept
+    that box still in the task, but the experts' `mixed` SR fell: the push after it was weak
+    from where the box waited (``docs/experiments/neighbour.md``). 0: never (the shipped
+    stages' draw, unchanged)."""
     cross: float = 0.0
     """bi_push only: share of episodes that start at the far staging slot with the goal at the
     near one and no neighbour (the far box's slide once the near one is in the bin; trained
