@@ -218,7 +218,16 @@ def _train_skill(cmd: TrainSkillCmd) -> None:
 
 SHAPING_FLAGS = {"keep_place": "rotate, bi_rotate", "keep_radius": "bi_rotate", "place_radius": "bi_rotate"}
 """train-skill's flags that set a field of the skill config, and the skills that have it."""
-NEIGHBOUR_FLAGS = ("shift_penalty", "shift_cap", "speed_penalty", "standing", "moving", "waiting", "far_slot", "off_slot")
+NEIGHBOUR_FLAGS = (
+    "shift_penalty",
+    "shift_cap",
+    "speed_penalty",
+    "standing",
+    "moving",
+    "waiting",
+    "far_slot",
+    "off_slot",
+)
 """train-skill's flags that set a field of the neighbour config (``NeighbourConfig``)."""
 
 

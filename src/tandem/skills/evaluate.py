@@ -6,9 +6,9 @@ for the episodes with a neighbour the share in which it was displaced (moved mor
 ``neighbour.displaced`` = 2 cm from where it came to rest) during the episode and up to the
 first success (what the executor sees: it ends a skill there); ``neighbour_displaced_share``
 repeats the former at the top level. For a bimanual skill ``neighbour.by_start_slot`` splits
-them by the staging slot the object started in (0 the near one; "off": at none, ``off_slot``). The start distribution is the
-one the checkpoint was trained on (its config.json's neighbour section, written out as
-``neighbour_config``).
+them by the staging slot the object started in (0 the near one; "off": at none, ``off_slot``).
+The start distribution is the one the checkpoint was trained on (its config.json's neighbour
+section, written out as ``neighbour_config``).
 """
 
 from __future__ import annotations
