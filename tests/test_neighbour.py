@@ -444,6 +444,14 @@ def test_far_slot_sets_the_share_of_starts_at_the_far_slot(name):
         skill_config(TrainSkillCmd(name="push", neighbour=True, far_slot=0.1))
 
 
+BEFORE_OFF_SLOT = {
+    "bi_rotate": [[0.162219, -0.009624], [0.511796, 0.006563], [0.500732, 0.029837]],
+    "bi_pick_place": [[0.100502, 0.029587], [0.500434, -0.031625], [0.13769, -0.037216]],
+    "bi_push": [[0.17641, -0.082076], [0.422224, 0.022431], [0.482794, -0.040851]],
+}
+"""The first three objects' xy of ``sample_with_neighbour`` (seed 5, cross 0) before ``off_slot`` existed."""
+
+
 @pytest.mark.parametrize("name", ["bi_rotate", "bi_pick_place", "bi_push"])
 def test_off_slot_starts_lie_in_the_shared_region_beside_a_waiting_neighbour(name):
     """``off_slot``: that share of bimanual starts keeps the spec's own start (anywhere in the
@@ -465,10 +473,9 @@ def test_off_slot_starts_lie_in_the_shared_region_beside_a_waiting_neighbour(nam
     assert all(shared.contains(lay.pos[0, :2]) for lay, _, _ in off)
     assert np.mean([not at_slot(lay) for lay, _, _ in off]) > 0.5
     assert 0.1 < np.mean([not at_slot(lay) for lay, _, _ in draws(off_slot=0.3)]) < 0.4
-    for (a, oa, _), (b, ob, _) in zip(draws(20), draws(20, off_slot=0.0), strict=True):
-        np.testing.assert_array_equal(a.pos, b.pos)
-        np.testing.assert_array_equal(oa, ob)
-        assert at_slot(a)
+    # off_slot 0 draws what the code before it drew (its first objects, at commit 043a92d)
+    first = [lay.pos[0, :2] for lay, _, _ in draws(3, off_slot=0.0)]
+    np.testing.assert_allclose(first, BEFORE_OFF_SLOT[name], atol=1e-6)
     if name == "bi_push":  # a cross-slot slide stays one: at the far slot, alone
         spec = registry.spec_class(name)(_on(name, cross=1.0, off_slot=1.0))
         rng = np.random.default_rng(0)
