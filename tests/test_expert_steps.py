@@ -25,6 +25,7 @@ from tandem.expert.planner import (
     far_slot_free,
     next_steps,
     open_objects,
+    pick_rest_rule,
     retry_alternatives,
     running_work,
     shared_region_state,
@@ -288,6 +289,25 @@ def test_assign_an_arm_far_from_rest_waits():
     assert assign_arms([0], turn, BOTH_FREE, far_left, False, True, lambda k, skill: True, (BI_ROTATE,)) == [
         Start(BI_ROTATE, 0, None)
     ]
+
+
+def test_the_lift_after_a_slide_of_its_box_skips_the_rest_only_when_asked():
+    """``rest_before_pick="not_after_bi_push"``: no rest before the lift when both pads last slid
+    that box; after a turn, one pad's other skill, or a slide of another box, both still rest."""
+    from tandem.config import ConfigError
+    from tandem.expert.planner import ExpertConfig
+
+    slid = np.array([BI_PUSH, BI_PUSH])
+    rule = pick_rest_rule("not_after_bi_push", slid, np.array([0, 0]))
+    assert not rule(0) and rule(1)
+    assert pick_rest_rule("not_after_bi_push", np.array([BI_PUSH, BI_ROTATE]), np.array([0, 0]))(0)
+    assert pick_rest_rule("not_after_bi_push", np.array([BI_ROTATE, BI_ROTATE]), np.array([0, 0]))(0)
+    assert pick_rest_rule(True, slid, np.array([0, 0]))(0) and not pick_rest_rule(False, slid, np.array([0, 0]))(0)
+    lift, far_left = {0: Need(BI_PICK, None)}, np.array([True, False])
+    assert assign_arms([0], lift, BOTH_FREE, far_left, False, rule) == [Start(BI_PICK, 0, None)]
+    assert assign_arms([0], lift, BOTH_FREE, far_left, False, lambda k: True) == []
+    with pytest.raises(ConfigError, match="rest_before_pick 'sometimes'"):
+        ExpertConfig(rest_before_pick="sometimes")
 
 
 def test_the_slot_expert_rests_after_a_push_or_a_lift_not_between_turn_and_slide():

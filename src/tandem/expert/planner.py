@@ -29,6 +29,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 from enum import StrEnum
+from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
@@ -76,6 +77,7 @@ is itself up to ``yaw_jitter`` off 0."""
 
 
 REST_RULES = (True, "any", "other_box", "after_push", False, "never")
+PICK_REST_RULES = (True, False, "not_after_bi_push")
 """The accepted ``ExpertConfig.rest_before_bimanual`` values."""
 
 
@@ -108,10 +110,11 @@ class ExpertConfig:
     bin_jitter: float = 0.02
     """Bin targets: the bin centre +- this in x, m; a side slot up to this far in from the
     outermost place a pad still fits (``SceneConfig.bin_slot_y``)."""
-    rest_before_pick: bool = True
+    rest_before_pick: bool | str = True
     """Both arms return to rest (wait) before a ``bi_pick_place`` when a pad is away from
     rest: started from the off-centre pressing grasp that ``bi_rotate`` leaves, one pick in
-    three tipped the box over during the carry."""
+    three tipped the box over during the carry. ``"not_after_bi_push"``: not when both pads
+    last slid this box (``bi_push``), whose grasp ends centred on its faces."""
     prealign: float = 0.25
     """Share of episodes in which a free arm pre-aligns a box in its own region (one-arm
     ``rotate``) while the other arm pushes: the parallel expert's parallel moves. One pad turns
@@ -170,6 +173,10 @@ class ExpertConfig:
     def __post_init__(self) -> None:
         if self.bin_side not in (-1.0, 0.0, 1.0):
             raise ConfigError(f"bin_side {self.bin_side!r}: accepted -1, 0 (drawn per episode), 1")
+        if self.rest_before_pick not in PICK_REST_RULES:
+            raise ConfigError(
+                f"rest_before_pick {self.rest_before_pick!r}: accepted {', '.join(map(repr, PICK_REST_RULES))}"
+            )
         if self.rest_before_bimanual not in REST_RULES:
             raise ConfigError(
                 f"rest_before_bimanual {self.rest_before_bimanual!r}: accepted {', '.join(map(repr, REST_RULES))}"
@@ -358,7 +365,7 @@ class Expert:
             req.free[j],
             far,
             cfg.mode is Mode.SEQUENTIAL,
-            cfg.rest_before_pick,
+            pick_rest_rule(cfg.rest_before_pick, last, self.last_obj[e]),
             rest_rule(two_slots, cfg.rest_before_bimanual, far, last, self.last_obj[e]),
             (BI_ROTATE,) if ready else (),
         )
@@ -746,15 +753,15 @@ def assign_arms(
     free: np.ndarray,
     far: np.ndarray,
     sequential: bool,
-    rest_before_pick: bool,
+    rest_before_pick: bool | Callable[[int], bool] = True,
     rest_first=lambda k, skill: False,
     direct: tuple[int, ...] = (),
 ) -> list[Start]:
     """The skills to start now, in order, from the ``needs`` of ``todo`` (priority order).
 
     A bimanual step starts when both arms are free and neither was given anything yet, and then
-    nothing else does; with ``rest_before_pick``, before a ``bi_pick_place`` with an arm far
-    from rest both wait instead (back to rest, where it starts most surely); with
+    nothing else does; where ``rest_before_pick(k)``, before a ``bi_pick_place`` on k with an
+    arm far from rest both wait instead (back to rest, where it starts most surely); with
     ``rest_first``, before any bimanual step but those of ``direct`` (which start from where
     the arms are). A one-arm step goes
     to its arm if that is free and not given one yet; an arm ``far`` from rest waits instead
@@ -763,6 +770,7 @@ def assign_arms(
     """
     if sequential and not free.all():
         return []  # one skill at a time: the free arm waits
+    rest_pick = rest_before_pick if callable(rest_before_pick) else lambda k: bool(rest_before_pick)
     starts: list[Start] = []
     assigned = [False, False]
     for k in todo:
@@ -773,7 +781,7 @@ def assign_arms(
             if not free.all() or any(assigned):
                 continue
             if (rest_first(k, need.skill) and need.skill not in direct) or (
-                need.skill == BI_PICK and rest_before_pick and far.any()
+                need.skill == BI_PICK and rest_pick(k) and far.any()
             ):
                 return starts  # both wait: back to rest first
             return [*starts, Start(need.skill, k, None)]
@@ -785,6 +793,15 @@ def assign_arms(
             if sequential:
                 return starts
     return starts
+
+
+def pick_rest_rule(rule: bool | str, last: np.ndarray, last_obj: np.ndarray):
+    """``k -> bool``: whether both arms go back to rest before ``bi_pick_place`` on object k
+    (when a pad is away from it), by ``rule`` (``ExpertConfig.rest_before_pick``); last [2]:
+    the skills the pads last ran, last_obj [2]: their objects."""
+    if rule == "not_after_bi_push":
+        return lambda k: not bool(((last == BI_PUSH) & (last_obj == k)).all())
+    return lambda k: bool(rule)
 
 
 def rest_rule(two_slots: bool, rule: bool | str, far: np.ndarray, last: np.ndarray, last_obj: np.ndarray):
