@@ -27,9 +27,9 @@ Modes:
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
-from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
