@@ -171,12 +171,15 @@ def test_far_slot_free_and_boxes_waiting_behind():
     far = np.array([[0.15, 0.0, 0.07], [0.40, 0.3, 0.07]])
     assert not far_slot_free([0, 1], ["shared", "left"], far, {1}, *pushing_left, {1: 1}, SCENE)
     assert far_slot_free([0, 1], ["shared", "left"], far, {1}, *pushing_left, {1: 0}, SCENE)
+    assert far_slot_free([0, 1], ["shared", "left"], far, {1}, *pushing_left, {}, SCENE)  # no slot recorded: near
     # two boxes in the shared region: the one farther from the bin waits
     inside = np.array([[0.15, 0.0, 0.07], [0.40, 0.0, 0.07]])
     assert waits_behind([0, 1], ["shared", "shared"], inside) == [1]
     assert waits_behind([0, 1], ["shared", "shared"], inside[::-1].copy()) == [0]
     assert waits_behind([0, 1], ["shared", "left"], inside) == []
     assert waits_behind([0, 1], ["near", "shared"], inside) == [1]  # one just outside it counts
+    close = np.array([[0.15, 0.0, 0.07], [0.25, 0.0, 0.07]])  # 0.10 m apart, under ``apart``: neither waits
+    assert waits_behind([0, 1], ["shared", "shared"], close) == []
     assert _steps(["shared", "shared"], [True, True], behind=[1]) == {0: Need(BI_PICK, None), 1: None}
 
 
@@ -372,13 +375,17 @@ def test_a_box_at_a_staging_slot_counts_as_in_the_shared_region():
 
 
 def test_near_slot_boxes_against_the_bin_are_slid_back_and_far_slot_boxes_slide_in():
-    from tandem.expert.planner import SLOT_MIN_X, at_slots
+    from tandem.expert.planner import SLOT_CAPTURE, SLOT_MIN_X, at_slots
 
     x0 = SCENE.staging_slots[0][0]
     pos = np.array([[SLOT_MIN_X - 0.005, 0.0, 0.07], [SLOT_MIN_X + 0.005, 0.0, 0.07], [x0, 0.0, 0.07]])
     regions = [box_region(p, SCENE) for p in pos[:, :2]]
     assert regions == ["shared"] * 3  # within the shared region's slack
     assert at_slots(regions, pos, SCENE) == ["near", "shared", "shared"]
+    # in the shared region's slack but beyond the slot's capture radius, still nearer the bin: "near"
+    off = np.array([[SLOT_MIN_X - 0.005, 0.10, 0.07]])
+    assert np.linalg.norm(off[0, :2] - SCENE.staging_slots[0]) > SLOT_CAPTURE
+    assert at_slots(["shared"], off, SCENE) == ["near"]
     # "near": both arms slide it (to the near slot: Need.slot 0)
     assert _steps(["near", "right"], [True, True]) == {0: Need(BI_PUSH, None, 0), 1: None}
     # a box at the far slot, nothing ahead of it: slid to the near slot before any turn or lift

@@ -595,6 +595,21 @@ def test_the_ed_ratio_interval_resamples_layouts_in_pairs():
     assert np.isnan(ratio_interval(par[:5], seq[5:])).all()  # no layout in common
 
 
+def test_the_both_solved_ratio_counts_only_layouts_both_methods_solved():
+    """Layout 0 solved by both (ED 9 against 10), layout 1 by the parallel method only, layout 2
+    by neither, layout 3 missing from the sequential records: one layout, ratio 0.9."""
+    from tandem.results.slots import both_solved_ratio
+
+    def rec(layout, ed, success):
+        return {"seed": 0, "layout": layout, "ed": ed, "success": success}
+
+    par = [rec(0, 9.0, True), rec(1, 5.0, True), rec(2, 20.0, False), rec(3, 4.0, True)]
+    seq = [rec(0, 10.0, True), rec(1, 20.0, False), rec(2, 20.0, False)]
+    n, ratio = both_solved_ratio(par, seq)
+    assert n == 1 and ratio == pytest.approx(0.9)
+    assert both_solved_ratio(par[1:], seq) == (0, None)
+
+
 def test_pairable_time_pairs_each_arm_with_the_other_object_only():
     """Left on box 0 for 2 s and box 1 for 1 s, right on box 1 for 2 s and box 0 for 1.5 s:
     left-on-0 can overlap right-on-1 (2 s) and left-on-1 right-on-0 (1 s); same-box time pairs

@@ -27,7 +27,8 @@ def test_loss_matches_hand_computed_values():
     }
     push = skill_id("push")
     skill = torch.tensor([[push, push]])
-    omega = torch.tensor([[[0.3, 0.1, 9.0, 9.0], [0.0, 0.0, 0.0, 0.0]]])  # dims 2-3 unused by push
+    # dims 2-3 unused by push; the busy right arm's label is not learned from
+    omega = torch.tensor([[[0.3, 0.1, 9.0, 9.0], [0.5, 0.5, 0.0, 0.0]]])
     free = torch.tensor([[True, False]])  # only the left arm chose
     loss, terms = bc_loss(CFG, out, skill, torch.tensor([[1, 0]]), omega, free, torch.tensor([2]))
     ce = np.log(N_SKILLS)
@@ -37,8 +38,8 @@ def test_loss_matches_hand_computed_values():
     assert terms["mse_omega"] == pytest.approx(mse, rel=1e-5)
     assert terms["ce_object"] == pytest.approx(ce_obj, rel=1e-5)
     assert float(loss) == pytest.approx(ce + 2.0 * mse + ce_obj, rel=1e-5)
-    # With one object there is no object choice to learn.
-    _, t1 = bc_loss(CFG, out, skill, torch.tensor([[0, 0]]), omega, free, torch.tensor([1]))
+    # With one object there is no object choice to learn, whatever the label says.
+    _, t1 = bc_loss(CFG, out, skill, torch.tensor([[1, 0]]), omega, free, torch.tensor([1]))
     assert t1["ce_object"] == 0.0
 
 
@@ -259,6 +260,12 @@ def test_push_goals_decode_as_staging_slots_and_never_share_one():
     # a push beside one already running to the near slot takes the far one
     out, chosen = slot_goals(np.array([[push, wait]]), np.array([[0, 0]]), omega, box, slots, np.array([[-1, 0]]))
     assert chosen.tolist() == [[1, -1]]
+    near = omega.copy()
+    near[0, 0, :2] = [0.16, 0.0]  # regressed right at the near slot, which the running push holds
+    out, chosen = slot_goals(np.array([[push, wait]]), np.array([[0, 0]]), near, box, slots, np.array([[-1, 0]]))
+    assert chosen.tolist() == [[1, -1]]
+    out, chosen = slot_goals(np.array([[push, wait]]), np.array([[0, 0]]), near, box, slots, none)
+    assert chosen.tolist() == [[0, -1]]
     # a goal near a slot keeps its offset; bi_push gives both arms one slot goal
     omega[0, :, :2] = [[0.155, 0.01], [0.9, 0.9]]
     out, chosen = slot_goals(np.array([[bi_push, bi_push]]), np.array([[0, 0]]), omega, box, slots, none)

@@ -148,3 +148,38 @@ def test_summarise_counts_success_time_and_failures():
     assert s["failures"] == {"timeout": 1, "dropped": 0, "off_table": 1, "physics_error": 0}
     assert s["success_rate_by_arm"] == {"left": 1.0, "right": 1 / 3}
     json.dumps(s)
+
+
+def _view(name: str, n: int, **changes):
+    """A fresh task's view of skill ``name`` (n envs), its config changed by ``changes``."""
+    import dataclasses
+
+    from tandem.cli import TrainSkillCmd, skill_config
+
+    cfg = dataclasses.replace(skill_config(TrainSkillCmd(name=name)), num_envs=n, **changes)
+    task = registry.make_task(name, cfg, seed=0, num_envs=n)
+    task.reset(seed=0)
+    return task.spec, task.view()
+
+
+def test_success_holds_within_the_thresholds_and_fails_just_beyond_them():
+    """The paper's success test, 0.05 m and 0.1 rad, in each skill's score: push at 4 and 6 cm
+    from its goal; rotate turned but 5 or 20 cm from its keep place (keep_tol 0.08); a lift at
+    its target with the pads released, then still squeezing."""
+    spec, v = _view("push", 2)
+    v.obs["box_pos"][:, 0, :2] = v.omega + [[0.04, 0.0], [0.06, 0.0]]
+    assert spec.score(v, np.zeros(2)).success.tolist() == [True, False]
+
+    spec, v = _view("rotate", 2, keep_tol=0.08)
+    v.obs["box_yaw"][:, 0] = v.omega[:, 0] + [0.09, 0.0]
+    v.obs["box_pos"][:, 0, :2] = v.omega[:, 1:] + [[0.05, 0.0], [0.2, 0.0]]
+    assert spec.score(v, np.zeros(2)).success.tolist() == [True, False]
+    v.obs["box_yaw"][:, 0] = v.omega[:, 0] + 0.11
+    v.obs["box_pos"][:, 0, :2] = v.omega[:, 1:]
+    assert not spec.score(v, np.zeros(2)).success.any()
+
+    spec, v = _view("bi_pick_place", 3)
+    v.obs["box_pos"][:, 0] = v.omega[:, :3] + [[0.0, 0.04, 0.0], [0.0, 0.0, 0.0], [0.06, 0.0, 0.0]]
+    v.obs["box_yaw"][:, 0] = v.omega[:, 3]
+    v.obs["pad_force"][:] = [[0.5, 0.5], [5.0, 0.5], [0.5, 0.5]]  # the second still grips
+    assert spec.score(v, np.zeros(3)).success.tolist() == [True, False, False]
