@@ -35,6 +35,9 @@ CASES = [
     (["nosuchcmd"], ["'nosuchcmd'", "eval"]),
     (["eval", "--bogus", "1"], ["--bogus", "tandem eval --help"]),
     (["plot-schedule"], ["missing records"]),
+    (["train-skill", "push", "--ppo.gamma", "2"], ["ppo.gamma", "= 2.0", "0 < gamma <= 1"]),
+    (["train-scheduler", "--model.dropout", "2"], ["scheduler.dropout = 2.0", "0 <= dropout < 1"]),
+    (["collect-starts", "--episodes", "1", "--objects", "1", "2"], ["--episodes = 1", ">= 2"]),
 ]
 
 
@@ -62,6 +65,15 @@ def test_missing_and_corrupt_files_give_one_line(capsys, tmp_path):
     with h5py.File(tmp_path / "empty.hdf5", "w"):
         pass  # an HDF5 file that is not a demo file
     cases.append((["train-scheduler", "--data", str(tmp_path / "empty.hdf5")], "empty.hdf5"))
+    bank = ["--start-bank", str(tmp_path / "none.npz"), "--run-dir", str(tmp_path / "run")]
+    cases.append((["train-skill", "bi_pick_place", *bank], "does not exist"))
+    # a run from scratch over one already there, without --resume or --overwrite
+    for run, marker in (("sched", "metrics.csv"), ("skill", "progress.csv"), ("hrl", "progress.csv")):
+        (tmp_path / run).mkdir()
+        (tmp_path / run / marker).write_text("epoch\n")
+    cases.append((["train-scheduler", "--data", str(bad), "--out", str(tmp_path / "sched")], "already holds a run"))
+    cases.append((["train-skill", "push", "--run-dir", str(tmp_path / "skill")], "--overwrite"))
+    cases.append((["train-baseline", "hrl", "--run-dir", str(tmp_path / "hrl")], "already holds a run"))
     for argv, want in cases:
         code, err = _error(capsys, argv)
         assert code == 1 and len(err.splitlines()) == 1 and err.startswith("error: "), (argv, err)

@@ -133,7 +133,10 @@ def test_resume_after_interrupt(tmp_path):
         with h5py.File(path, "r+") as f:
             f["data"].attrs["total"] = 3
         DemoDataset(path)
-    w = DemoWriter(path, _meta(seed=8))
+    for changed in ({"seed": 8}, {"low_level_hz": 1.0}):  # a resume draws the file's own stream
+        with pytest.raises(DatasetError, match=f"attribute '{next(iter(changed))}'"):
+            DemoWriter(path, _meta(**changed))
+    w = DemoWriter(path, _meta())
     assert (w.total, w.attempts, w.next_layout_index) == (2, 3, 2)
     with h5py.File(path, "r") as f:
         assert sorted(f["data"].keys()) == ["demo_0", "demo_1"]

@@ -293,3 +293,73 @@ def test_bin_targets_decode_as_a_bin_side():
     box[0, 1] = [-0.30, -0.2, 0.13]
     out = bin_goals(np.array([[pick, pick]]), np.array([[0, 0]]), omega, box, size, np.zeros((1, 2)), scene)
     np.testing.assert_allclose(out[0, :, 1], y_max)
+
+
+def test_training_refuses_a_diverged_loss_and_resumes_only_what_it_made(tmp_path, monkeypatch):
+    """A NaN loss stops training with the last epoch's files intact; a resume with other model
+    settings, or from corrupt files, is refused naming them; a NaN in normalization.json is
+    refused at load."""
+    import dataclasses
+
+    from tandem.scheduler import training
+    from tandem.scheduler.configuration import TrainConfig
+    from tandem.scheduler.policy import LearnedScheduler
+    from tandem.scheduler.training import TrainingError, TrainSchedulerArgs, train_scheduler
+
+    data = _fake_demo_file(tmp_path / "d.hdf5")
+    args = TrainSchedulerArgs(
+        data=(str(data),),
+        out=str(tmp_path / "s"),
+        model=CFG,
+        train=TrainConfig(epochs=2, batch_size=16, val_fraction=0.0),
+    )
+    out = train_scheduler(args, progress=False)
+    weights = (out / "model.safetensors").read_bytes()
+    real = training.bc_loss
+
+    def nan_loss(*a, **k):
+        loss, terms = real(*a, **k)
+        return loss * float("nan"), terms
+
+    monkeypatch.setattr(training, "bc_loss", nan_loss)
+    longer = dataclasses.replace(args, train=dataclasses.replace(args.train, epochs=3), resume=True)
+    with pytest.raises(TrainingError, match=r"loss became nan in epoch 3 .* keeps epoch 2's weights"):
+        train_scheduler(longer, progress=False)
+    monkeypatch.setattr(training, "bc_loss", real)
+    assert (out / "model.safetensors").read_bytes() == weights
+    assert len((out / "metrics.csv").read_text().splitlines()) == 3  # header + 2 epochs
+    with pytest.raises(CheckpointError, match=r"--model.d-ff 32 \(the run: 64\)"):
+        train_scheduler(dataclasses.replace(longer, model=dataclasses.replace(CFG, d_ff=32)), progress=False)
+    (out / "resume" / "state.pt").write_bytes(b"garbage")
+    with pytest.raises(CheckpointError, match="resume/state.pt is corrupt"):
+        train_scheduler(longer, progress=False)
+    norm = json.loads((out / "normalization.json").read_text())
+    norm["std"][0] = float("nan")
+    (out / "normalization.json").write_text(json.dumps(norm))
+    with pytest.raises(CheckpointError, match="normalization.json holds a non-finite"):
+        LearnedScheduler.load(out)
+
+
+@pytest.mark.parametrize(
+    ("make", "field"),
+    [
+        (lambda: SchedulerConfig(d_model=0), "scheduler.d_model"),
+        (lambda: SchedulerConfig(n_layers=0), "scheduler.n_layers"),
+        (lambda: SchedulerConfig(d_ff=0), "scheduler.d_ff"),
+        (lambda: SchedulerConfig(dropout=2.0), "scheduler.dropout"),
+        (lambda: _train_cfg(lr=-1.0), "train.lr"),
+        (lambda: _train_cfg(lr=float("nan")), "train.lr"),
+        (lambda: _train_cfg(weight_decay=-1.0), "train.weight_decay"),
+    ],
+)
+def test_scheduler_settings_out_of_range_are_refused(make, field):
+    from tandem.config import ConfigError
+
+    with pytest.raises(ConfigError, match=field):
+        make()
+
+
+def _train_cfg(**kw):
+    from tandem.scheduler.configuration import TrainConfig
+
+    return TrainConfig(**kw)

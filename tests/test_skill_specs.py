@@ -122,6 +122,7 @@ def test_skill_policy_loader_refuses_bad_checkpoints(tmp_path):
         config_dict={"skill": "push"},
     )
     pol = SkillPolicy.load(tmp_path, skill="push", obs_dim=task.obs_dim, action_dim=4)
+    norm = json.loads((tmp_path / "obs_norm.json").read_text())
     a = pol.act(task.reset())
     assert a.shape == (2, 4) and (np.abs(a) <= 1).all()
     with pytest.raises(CheckpointError, match="is for skill 'push', not 'rotate'"):
@@ -133,6 +134,9 @@ def test_skill_policy_loader_refuses_bad_checkpoints(tmp_path):
         SkillPolicy.load(tmp_path)
     (tmp_path / "obs_norm.json").write_text("{")
     with pytest.raises(CheckpointError, match="unreadable"):
+        SkillPolicy.load(tmp_path)
+    (tmp_path / "obs_norm.json").write_text(json.dumps({**norm, "var": [float("nan")] * len(norm["var"])}))
+    with pytest.raises(CheckpointError, match="obs_norm.json holds a non-finite value"):
         SkillPolicy.load(tmp_path)
 
 
@@ -150,7 +154,7 @@ def test_summarise_counts_success_time_and_failures():
     json.dumps(s)
 
 
-def _view(name: str, n: int, **changes):
+def _fresh_view(name: str, n: int, **changes):
     """A fresh task's view of skill ``name`` (n envs), its config changed by ``changes``."""
     import dataclasses
 
@@ -166,11 +170,11 @@ def test_success_holds_within_the_thresholds_and_fails_just_beyond_them():
     """The paper's success test, 0.05 m and 0.1 rad, in each skill's score: push at 4 and 6 cm
     from its goal; rotate turned but 5 or 20 cm from its keep place (keep_tol 0.08); a lift at
     its target with the pads released, then still squeezing."""
-    spec, v = _view("push", 2)
+    spec, v = _fresh_view("push", 2)
     v.obs["box_pos"][:, 0, :2] = v.omega + [[0.04, 0.0], [0.06, 0.0]]
     assert spec.score(v, np.zeros(2)).success.tolist() == [True, False]
 
-    spec, v = _view("rotate", 2, keep_tol=0.08)
+    spec, v = _fresh_view("rotate", 2, keep_tol=0.08)
     v.obs["box_yaw"][:, 0] = v.omega[:, 0] + [0.09, 0.0]
     v.obs["box_pos"][:, 0, :2] = v.omega[:, 1:] + [[0.05, 0.0], [0.2, 0.0]]
     assert spec.score(v, np.zeros(2)).success.tolist() == [True, False]
@@ -178,7 +182,7 @@ def test_success_holds_within_the_thresholds_and_fails_just_beyond_them():
     v.obs["box_pos"][:, 0, :2] = v.omega[:, 1:]
     assert not spec.score(v, np.zeros(2)).success.any()
 
-    spec, v = _view("bi_pick_place", 3)
+    spec, v = _fresh_view("bi_pick_place", 3)
     v.obs["box_pos"][:, 0] = v.omega[:, :3] + [[0.0, 0.04, 0.0], [0.0, 0.0, 0.0], [0.06, 0.0, 0.0]]
     v.obs["box_yaw"][:, 0] = v.omega[:, 3]
     v.obs["pad_force"][:] = [[0.5, 0.5], [5.0, 0.5], [0.5, 0.5]]  # the second still grips

@@ -115,6 +115,38 @@ def test_tiny_training_run_changes_weights_and_exports(tmp_path):
     model2 = train(PushTask(PushConfig(num_envs=4), seed=0), ppo2, tmp_path, resume=True)
     assert model2.num_timesteps >= 128
     assert not np.allclose(first.numpy(), model2.policy.state_dict()["action_net.weight"].numpy())
+    # Resuming files made for another task, or corrupt ones, is refused naming the file.
+    from tandem.checkpoint import CheckpointError
+    from tandem.skills import registry
+
+    ppo3 = PPOConfig(total_steps=192, n_steps=8, batch_size=16, n_epochs=1, net_arch=(16,), checkpoint_every=1)
+    with pytest.raises(CheckpointError, match=r"vecnormalize.pkl.*made for another"):
+        train(registry.make_task("bi_push", num_envs=4, seed=0), ppo3, tmp_path, resume=True)
+    zipped = tmp_path / "resume" / "model.zip"
+    zipped.write_bytes(zipped.read_bytes()[:100])
+    with pytest.raises(CheckpointError, match=r"model.zip.*corrupt"):
+        train(PushTask(PushConfig(num_envs=4), seed=0), ppo3, tmp_path, resume=True)
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("total_steps", -5),
+        ("gamma", 2.0),
+        ("gae_lambda", 1.5),
+        ("clip_range", -1.0),
+        ("ent_coef", float("nan")),
+        ("learning_rate", float("inf")),
+        ("net_arch", (0,)),
+        ("net_arch", ()),
+        ("checkpoint_every", 0),
+    ],
+)
+def test_ppo_settings_out_of_range_are_refused(field, value):
+    from tandem.config import ConfigError, PPOConfig
+
+    with pytest.raises(ConfigError, match=f"ppo.{field}"):
+        PPOConfig(**{field: value})
 
 
 @pytest.mark.parametrize("name", ["push", "bi_pick_place"])

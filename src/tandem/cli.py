@@ -10,7 +10,7 @@ from typing import Annotated, NoReturn, Union
 import tyro
 
 from tandem import numerics
-from tandem.cli_errors import UsageError, check_arg, one_line_parse_errors
+from tandem.cli_errors import UsageError, check_arg, check_fresh_run, one_line_parse_errors
 from tandem.config import ConfigError, PhysicsConfig, PPOConfig, SceneConfig
 from tandem.util import command_line, set_invocation
 
@@ -133,6 +133,8 @@ class TrainSkillCmd:
     """Output directory (default runs/skills/<name>)."""
     resume: bool = False
     """Continue from run_dir/resume/ after an interruption."""
+    overwrite: bool = False
+    """Train from scratch into a run_dir that holds a run (without it, that is refused)."""
     num_envs: int = 128
     ppo: PPOConfig = field(default_factory=PPOConfig)
     note: str = ""
@@ -212,6 +214,7 @@ def _train_skill(cmd: TrainSkillCmd) -> None:
         _replay_stage(cmd, registry.default_config(cmd.name))
         return
     run_dir = cmd.run_dir or f"runs/skills/{cmd.name}{'-neighbour' if cmd.neighbour else ''}"
+    check_fresh_run(run_dir, RUN_MARKERS, cmd.resume, cmd.overwrite)
     _run_training(cmd.name, skill_config(cmd), cmd.ppo, cmd.num_envs, run_dir, cmd.resume, cmd.note)
     print(f"trained {cmd.name}: {run_dir}")
 
@@ -266,6 +269,10 @@ def skill_config(cmd: TrainSkillCmd):
         if cmd.start_bank_prob is not None:
             skill_cfg = dataclasses.replace(skill_cfg, start_bank_prob=cmd.start_bank_prob)
     return skill_cfg
+
+
+RUN_MARKERS = ("progress.csv", "resume/model.zip")
+"""Files that show a run directory holds a training run (``check_fresh_run``)."""
 
 
 def _run_training(name: str, skill_cfg, ppo: PPOConfig, num_envs: int, run_dir: str, resume: bool, note: str):
@@ -436,6 +443,7 @@ def _train_scheduler(cmd) -> None:
     from tandem.scheduler.training import train_scheduler
     from tandem.util import git_commit
 
+    check_fresh_run(cmd.out, ("model.safetensors", "metrics.csv"), cmd.resume, cmd.overwrite)
     meta = {"command": command_line(), "git_commit": git_commit(), "seed": cmd.train.seed}
     print(f"trained scheduler: {train_scheduler(cmd, meta=meta)}")
 
@@ -598,8 +606,11 @@ def _user_errors() -> tuple[type[Exception], ...]:
     """Errors that report bad input (a value, a file, a checkpoint), not a bug: one line each."""
     from tandem.checkpoint import CheckpointError
     from tandem.data.demos import DatasetError
+    from tandem.expert.starts import NoStartsError
+    from tandem.scheduler.training import TrainingError
+    from tandem.skills.start_bank import StartBankError
 
-    return (ConfigError, CheckpointError, DatasetError, OSError)
+    return (ConfigError, CheckpointError, DatasetError, StartBankError, TrainingError, NoStartsError, OSError)
 
 
 def _fail(message: str, code: int) -> NoReturn:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import re
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 from tandem.config import ConfigError
@@ -97,3 +98,14 @@ def one_line_parse_errors(command: str) -> Iterator[None]:
 
     with on_parse_error(hook):
         yield
+
+
+def check_fresh_run(run_dir: str | Path, markers: tuple[str, ...], resume: bool, overwrite: bool) -> None:
+    """Refuse to start a training run from scratch in ``run_dir`` over one that is there (any of
+    ``markers`` exists) unless ``resume`` (continue it) or ``overwrite`` (start it again)."""
+    found = [m for m in markers if (Path(run_dir) / m).exists()]
+    if found and not (resume or overwrite):
+        raise ConfigError(
+            f"{str(run_dir)!r} already holds a run ({', '.join(found)}): --resume to continue it, "
+            "--overwrite to train it again from scratch, or another directory"
+        )

@@ -449,7 +449,22 @@ class PPOConfig:
         _check(self.posture_ramp_from >= 0, "ppo.posture_ramp_from", self.posture_ramp_from, ">= 0 rad")
         _check(self.batch_size >= 1, "ppo.batch_size", self.batch_size, ">= 1")
         _check(self.n_epochs >= 1, "ppo.n_epochs", self.n_epochs, ">= 1")
-        _check(self.learning_rate > 0, "ppo.learning_rate", self.learning_rate, "> 0")
+        _check(0 < self.learning_rate < math.inf, "ppo.learning_rate", self.learning_rate, "a finite number > 0")
+        _check(self.total_steps >= 1, "ppo.total_steps", self.total_steps, ">= 1")
+        _check(self.min_steps >= 0, "ppo.min_steps", self.min_steps, ">= 0")
+        _check(self.checkpoint_every >= 1, "ppo.checkpoint_every", self.checkpoint_every, ">= 1 rollouts")
+        _check(0 < self.gamma <= 1, "ppo.gamma", self.gamma, "0 < gamma <= 1")
+        _check(0 <= self.gae_lambda <= 1, "ppo.gae_lambda", self.gae_lambda, "0 <= gae_lambda <= 1")
+        _check(0 < self.clip_range < math.inf, "ppo.clip_range", self.clip_range, "a finite number > 0")
+        _check(0 <= self.ent_coef < math.inf, "ppo.ent_coef", self.ent_coef, "a finite number >= 0")
+        _check(math.isfinite(self.log_std_init), "ppo.log_std_init", self.log_std_init, "a finite number")
+        _check(math.isfinite(self.stop_success), "ppo.stop_success", self.stop_success, "a number (above 1: never)")
+        _check(
+            len(self.net_arch) >= 1 and all(w >= 1 for w in self.net_arch),
+            "ppo.net_arch",
+            self.net_arch,
+            "one or more layer widths, each >= 1",
+        )
 
 
 PPO_LR_SCHEDULES = ("constant", "adaptive")

@@ -29,8 +29,9 @@ from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from tandem.baselines.hrl import DecisionCollector, DecisionEpisode
+from tandem.checkpoint import CheckpointError
 from tandem.config import PPOConfig, atomic_write_text
-from tandem.skills.train import _Progress, _truncate_log, export_policy, ppo_kwargs
+from tandem.skills.train import RESUME_ERRORS, _Progress, _resume_message, _truncate_log, export_policy, ppo_kwargs
 from tandem.util import atomic_write
 
 
@@ -187,8 +188,14 @@ def train_decisions(
     norm_path = run_dir / "resume" / "normaliser.json"
     normaliser = Normaliser(collector.obs_dim, ppo.gamma)
     if resume and model_path.exists():
-        model = DecisionPPO.load(str(model_path), env=stub, device="cpu")
-        normaliser.load_state(json.loads(norm_path.read_text()))
+        try:
+            model = DecisionPPO.load(str(model_path), env=stub, device="cpu")
+        except RESUME_ERRORS as e:
+            raise CheckpointError(_resume_message(model_path, e)) from None
+        try:
+            normaliser.load_state(json.loads(norm_path.read_text()))
+        except (*RESUME_ERRORS, TypeError) as e:
+            raise CheckpointError(_resume_message(norm_path, e)) from None
         _truncate_log(run_dir / "progress.csv", model.num_timesteps)
     else:
         if resume:

@@ -73,8 +73,11 @@ MATCH_KEYS = (
     "skills",
     "skill_checkpoints",
     "layouts",
+    "seed",
+    "low_level_hz",
 )
-"""Attrs that must agree between an existing file and a writer appending to it."""
+"""Attrs that must agree between an existing file and a writer appending to it (a resumed run
+with another seed would draw another layout stream under the file's seed)."""
 
 
 def _default_layouts(meta: dict[str, Any]) -> str:

@@ -86,6 +86,10 @@ class _Recorder:
         return dec
 
 
+class NoStartsError(ValueError):
+    """No state was recorded: the expert never started the skill under these settings."""
+
+
 def episode_runs(
     objects: tuple[int, ...], layouts: tuple[str, ...], episodes: int
 ) -> list[tuple[int, str | None, int]]:
@@ -104,6 +108,9 @@ def collect_starts(args: CollectStartsArgs, command: str = "") -> Path:
     library = SkillLibrary.load(args.skills)
     rows: list[dict[str, np.ndarray]] = []
     runs = episode_runs(args.objects, args.layouts, args.episodes)
+    check_arg(
+        all(count >= 1 for _, _, count in runs), "--episodes", args.episodes, f">= {len(runs)} (one per task run)"
+    )
     bar = tqdm(total=sum(count for _, _, count in runs), desc=f"collect {args.skill} starts", unit="ep")
     for k, layouts, count in runs:
         start = 0
@@ -119,7 +126,11 @@ def collect_starts(args: CollectStartsArgs, command: str = "") -> Path:
             bar.set_postfix(states=sum(len(r["box_mass"]) for r in rows))
     bar.close()
     if not rows:
-        raise RuntimeError(f"the expert never started {args.skill!r} in {args.episodes} episodes")
+        raise NoStartsError(
+            f"the expert never started {args.skill!r} in {args.episodes} episodes with --min-rest-distance "
+            f"{args.min_rest_distance}: nothing written (more --episodes, a smaller --min-rest-distance, or a skill "
+            "the expert runs in these tasks)"
+        )
     bank = {key: np.concatenate([r[key] for r in rows]) for key in BANK_KEYS}
     meta = {
         "command": command,

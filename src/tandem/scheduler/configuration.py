@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from tandem.config import ConfigError
@@ -33,6 +34,11 @@ class SchedulerConfig:
     def __post_init__(self) -> None:
         if self.window < 1:
             raise ConfigError(f"scheduler.window = {self.window!r} is invalid: accepted >= 1")
+        for name in ("d_model", "n_layers", "n_heads", "d_ff"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"scheduler.{name} = {getattr(self, name)!r} is invalid: accepted >= 1")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ConfigError(f"scheduler.dropout = {self.dropout!r} is invalid: accepted 0 <= dropout < 1")
         if self.d_model % self.n_heads:
             raise ConfigError(
                 f"scheduler.d_model = {self.d_model} is invalid: accepted a multiple of n_heads = {self.n_heads}"
@@ -57,5 +63,9 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if not 0.0 <= self.val_fraction < 1.0:
             raise ConfigError(f"train.val_fraction = {self.val_fraction!r} is invalid: accepted 0 <= v < 1")
+        if not 0.0 < self.lr < math.inf:
+            raise ConfigError(f"train.lr = {self.lr!r} is invalid: accepted a finite number > 0")
+        if not 0.0 <= self.weight_decay < math.inf:
+            raise ConfigError(f"train.weight_decay = {self.weight_decay!r} is invalid: accepted a finite number >= 0")
         if self.epochs < 1 or self.batch_size < 1:
             raise ConfigError(f"train.epochs / batch_size must be >= 1, got {self.epochs} / {self.batch_size}")

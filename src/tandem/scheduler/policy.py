@@ -122,7 +122,9 @@ class LearnedScheduler:
             norm = json.loads((path / "normalization.json").read_text())
             mean, std = np.asarray(norm["mean"], float), np.asarray(norm["std"], float)
         except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
-            raise CheckpointError(f"{where}: unreadable config ({e})") from None
+            raise CheckpointError(f"{where}: unreadable config.json or normalization.json ({e})") from None
+        if not (np.isfinite(mean).all() and np.isfinite(std).all() and (std > 0).all()):
+            raise CheckpointError(f"{where}: normalization.json holds a non-finite mean or a std <= 0")
         registry.check_vocabulary(cfg_all.get("skills"), where)
         found = scheduler_name(cfg_all)
         if name is not None and found != name:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import csv
 import json
+import pickle
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,6 +22,7 @@ from safetensors.torch import load_file
 from tqdm import tqdm
 
 from tandem import checkpoint
+from tandem.checkpoint import CheckpointError
 from tandem.cli_errors import check_arg
 from tandem.config import atomic_write_text, to_dict
 from tandem.data.demos import DemoDataset
@@ -40,6 +42,8 @@ class TrainSchedulerArgs:
     """Demo files (HDF5 from gen-demos); all must share the window and observation size."""
     out: str = "runs/scheduler/ours"
     resume: bool = False
+    overwrite: bool = False
+    """Train from scratch into an --out that holds a run (without it, that is refused)."""
     model: SchedulerConfig = field(default_factory=SchedulerConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
 
@@ -133,12 +137,7 @@ def train_scheduler(args: TrainSchedulerArgs, progress: bool = True, meta: dict 
     start_epoch = 0
     state_path = out / "resume" / "state.pt"
     if args.resume and state_path.exists() and (out / "model.safetensors").exists():
-        model.load_state_dict(load_file(str(out / "model.safetensors")))
-        state = torch.load(state_path, weights_only=True)
-        opt.load_state_dict(state["optimizer"])
-        start_epoch = int(state["epoch"])
-        norm = json.loads((out / "normalization.json").read_text())
-        mean, std = np.asarray(norm["mean"], np.float32), np.asarray(norm["std"], np.float32)
+        start_epoch, mean, std = _load_resume(out, model, opt, cfg, d["history"].shape[-1])
     else:
         (out / "metrics.csv").unlink(missing_ok=True)
     norm_text = json.dumps({"mean": mean.tolist(), "std": std.tolist()})
@@ -165,6 +164,11 @@ def train_scheduler(args: TrainSchedulerArgs, progress: bool = True, meta: dict 
         for i in range(0, tr_idx.size, tc.batch_size):
             b = [t[perm[i : i + tc.batch_size]] for t in train_t]
             loss, _ = bc_loss(cfg, model(b[0], left_choice(b[1], b[4])), *b[1:])
+            if not torch.isfinite(loss):
+                raise TrainingError(
+                    f"train-scheduler: the loss became {loss.item()} in epoch {epoch + 1} (--train.lr {tc.lr}); "
+                    f"{str(out)!r} keeps epoch {epoch}'s weights: resume from them with a smaller --train.lr"
+                )
             opt.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -182,6 +186,43 @@ def train_scheduler(args: TrainSchedulerArgs, progress: bool = True, meta: dict 
         out / "metrics.csv", out / "training_curve.png", title=f"scheduler {out.name}: behaviour cloning"
     )
     return out
+
+
+class TrainingError(ValueError):
+    """Training cannot go on from these settings (the loss diverged): what was saved stays."""
+
+
+def _load_resume(out: Path, model: SchedulerModel, opt, cfg: SchedulerConfig, obs_dim: int):
+    """Load a run's weights and optimiser state into ``model`` / ``opt`` for ``--resume``;
+    returns (the epoch it reached, obs mean, obs std). A :class:`CheckpointError` names the file
+    that is corrupt, or the model settings that differ from the run's own."""
+    from safetensors import SafetensorError
+
+    where = f"cannot resume {str(out)!r}"
+    try:
+        saved = json.loads((out / "config.json").read_text())
+        norm = json.loads((out / "normalization.json").read_text())
+        mean, std = np.asarray(norm["mean"], np.float32), np.asarray(norm["std"], np.float32)
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise CheckpointError(f"{where}: its config.json or normalization.json is unreadable ({e})") from None
+    changed = {k: (v, getattr(cfg, k)) for k, v in saved.get("model", {}).items() if getattr(cfg, k, v) != v}
+    if changed:
+        said = ", ".join(f"--model.{k.replace('_', '-')} {new} (the run: {old})" for k, (old, new) in changed.items())
+        raise CheckpointError(f"{where}: {said}; resume with the run's settings or train into a new --out")
+    if mean.shape != (obs_dim,) or std.shape != (obs_dim,):
+        raise CheckpointError(f"{where}: normalization.json has {mean.size} observation entries, the demos {obs_dim}")
+    if not (np.isfinite(mean).all() and np.isfinite(std).all() and (std > 0).all()):
+        raise CheckpointError(f"{where}: normalization.json holds a non-finite mean or a std <= 0")
+    try:
+        model.load_state_dict(load_file(str(out / "model.safetensors")))
+    except (SafetensorError, OSError, RuntimeError) as e:
+        raise CheckpointError(f"{where}: model.safetensors is corrupt or of another model ({e})") from None
+    try:
+        state = torch.load(out / "resume" / "state.pt", weights_only=True)
+        opt.load_state_dict(state["optimizer"])
+        return int(state["epoch"]), mean, std
+    except (OSError, RuntimeError, ValueError, KeyError, EOFError, pickle.UnpicklingError) as e:
+        raise CheckpointError(f"{where}: resume/state.pt is corrupt ({type(e).__name__})") from None
 
 
 def _save(model, opt, epoch: int, out: Path, row: dict, described: tuple[dict, dict]) -> None:

@@ -140,6 +140,9 @@ class SkillPolicy:
         except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
             raise CheckpointError(f"skill checkpoint {str(path)!r}: unreadable config or normalisation ({e})") from None
         where = f"skill checkpoint {str(path)!r}"
+        finite = np.isfinite(mean).all() and np.isfinite(var).all() and np.isfinite([clip, eps]).all()
+        if not (finite and (var >= 0).all()):
+            raise CheckpointError(f"{where}: obs_norm.json holds a non-finite value or a negative variance")
         tensors, found_header = checkpoint.read(files["policy.safetensors"])
         found = cfg.get("skill")
         if skill is not None and found != skill:

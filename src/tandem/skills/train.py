@@ -16,6 +16,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import pickle
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -241,8 +242,7 @@ def build(task, ppo: PPOConfig, run_dir: str | Path | None = None, resume: bool 
     base = SB3VecEnv(task, info_keys=INFO_KEYS + (NEIGHBOUR_INFO_KEYS if neighbour else ()))
     resume_dir = Path(run_dir) / "resume" if run_dir is not None else None
     if resume and resume_dir is not None and (resume_dir / "model.zip").exists():
-        venv = VecNormalize.load(str(resume_dir / "vecnormalize.pkl"), base)
-        model = TandemPPO.load(str(resume_dir / "model.zip"), env=venv, device="cpu")
+        model, venv = _load_resume(resume_dir, base)
         model.update_threads = ppo.update_threads  # a property of this machine, not of the run
         return model, venv
     if resume:
@@ -257,6 +257,36 @@ def build(task, ppo: PPOConfig, run_dir: str | Path | None = None, resume: bool 
         **ppo_kwargs(ppo),
     )
     return model, venv
+
+
+RESUME_ERRORS = (ValueError, AssertionError, EOFError, KeyError, RuntimeError, OSError, pickle.UnpicklingError)
+"""What stable-baselines3 raises on resume files that are corrupt (a truncated zip, a garbled
+pickle) or made for another task (its observation or action space differs: an assertion)."""
+
+
+def _load_resume(resume_dir: Path, base) -> tuple[TandemPPO, VecNormalize]:
+    """The model and normaliser of ``resume_dir`` on env ``base``; a :class:`CheckpointError`
+    naming the file if either is corrupt or was made for another task."""
+    files = (resume_dir / "vecnormalize.pkl", resume_dir / "model.zip")
+    for f in files:
+        if not f.is_file():
+            raise CheckpointError(f"cannot resume from {str(resume_dir)!r}: {f.name} is missing")
+    try:
+        venv = VecNormalize.load(str(files[0]), base)
+    except RESUME_ERRORS as e:
+        raise CheckpointError(_resume_message(files[0], e)) from None
+    try:
+        model = TandemPPO.load(str(files[1]), env=venv, device="cpu")
+    except RESUME_ERRORS as e:
+        raise CheckpointError(_resume_message(files[1], e)) from None
+    return model, venv
+
+
+def _resume_message(path: Path, e: Exception) -> str:
+    return (
+        f"cannot resume from {str(path)!r}: {type(e).__name__}: {e or 'unreadable'} (corrupt, or made for another "
+        "skill, task or config: resume with the run's own settings, or train into a new --run-dir)"
+    )
 
 
 def save_checkpoint(model: TandemPPO, venv: VecNormalize, run_dir: Path) -> None:
