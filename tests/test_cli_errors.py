@@ -74,6 +74,22 @@ def test_missing_and_corrupt_files_give_one_line(capsys, tmp_path):
     cases.append((["train-scheduler", "--data", str(bad), "--out", str(tmp_path / "sched")], "already holds a run"))
     cases.append((["train-skill", "push", "--run-dir", str(tmp_path / "skill")], "--overwrite"))
     cases.append((["train-baseline", "hrl", "--run-dir", str(tmp_path / "hrl")], "already holds a run"))
+    # inputs of the plotting and summary commands that are not what they read
+    (tmp_path / "recs.jsonl").write_text('{"a": 1}\n')
+    (tmp_path / "broken.jsonl").write_text("{\n")
+    (tmp_path / "empty.csv").write_text("")
+    (tmp_path / "other.csv").write_text("x,y\n1,2\n")
+    (tmp_path / "summary").mkdir()
+    (tmp_path / "table").mkdir()
+    (tmp_path / "table" / "ours_1obj.json").write_text('{"sr": 1}')
+    cases += [
+        (["plot-schedule", str(tmp_path / "recs.jsonl")], "line 1: not an episode record"),
+        (["plot-schedule", str(tmp_path / "broken.jsonl")], "line 1: not JSON"),
+        (["plot-schedule", str(bad)], "line 1: not JSON"),
+        (["plot-curves", "--csv", str(tmp_path / "empty.csv")], "has no rows"),
+        (["plot-curves", "--csv", str(tmp_path / "other.csv")], "no column env_steps"),
+        (["slot-summary", str(tmp_path / "summary")], "holds no <method>_<task>.json"),
+    ]
     for argv, want in cases:
         code, err = _error(capsys, argv)
         assert code == 1 and len(err.splitlines()) == 1 and err.startswith("error: "), (argv, err)

@@ -387,13 +387,10 @@ class PlotScheduleCmd:
 def _plot_schedule(cmd: PlotScheduleCmd) -> None:
     from pathlib import Path
 
+    from tandem.eval.run import read_records
     from tandem.viz.gantt import plot_schedule
 
-    if not Path(cmd.records).is_file():
-        raise ConfigError(f"records file {cmd.records!r} does not exist: write one with `tandem eval --records FILE`")
-    lines = Path(cmd.records).read_text().splitlines()
-    for line in lines[: cmd.first]:
-        r = json.loads(line)
+    for r in read_records(cmd.records, ("success", "cp", "ed", "schedule"))[: cmd.first]:
         name = f"seed{r.get('seed', 0)}_layout{r.get('layout', 0)}.png"
         title = f"{'success' if r['success'] else 'failure'}, CP {r['cp']:.2f}, ED {r['ed']:.1f} s"
         print(f"wrote {plot_schedule(r['schedule'], Path(cmd.out) / name, title, cmd.time_limit)}")

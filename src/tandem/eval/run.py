@@ -244,3 +244,30 @@ def _write_video(args: EvalArgs, seed: int, frames, result, ex: Executor) -> Non
         f"{'success' if result.success else 'failure'}, {result.ed:.1f} s",
         time_limit=ex.time_limit,
     )
+
+
+RECORD_KEYS = ("seed", "layout", "success", "cp", "ed", "schedule")
+"""What every episode record of ``tandem eval --records`` holds."""
+
+
+def read_records(path: str | Path, keys: tuple[str, ...] = RECORD_KEYS) -> list[dict]:
+    """The episode records of a ``tandem eval --records`` file; a :class:`ConfigError` names the
+    file and line of one that lacks a key of ``keys`` (what the reader uses) or is not JSON."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"records file {str(path)!r} does not exist: write one with `tandem eval --records FILE`")
+    try:
+        lines = path.read_text().splitlines()
+    except UnicodeDecodeError:
+        raise ConfigError(f"records file {str(path)!r} is not text (JSON lines from `tandem eval --records`)") from None
+    out = []
+    for i, line in enumerate(lines, 1):
+        try:
+            r = json.loads(line)
+        except json.JSONDecodeError as e:
+            raise ConfigError(f"records file {str(path)!r}, line {i}: not JSON ({e.msg})") from None
+        missing = [k for k in keys if not isinstance(r, dict) or k not in r]
+        if missing:
+            raise ConfigError(f"records file {str(path)!r}, line {i}: not an episode record (no {', '.join(missing)})")
+        out.append(r)
+    return out

@@ -24,7 +24,8 @@ from typing import Annotated
 import numpy as np
 import tyro
 
-from tandem.config import SceneConfig, atomic_write_text
+from tandem.config import ConfigError, SceneConfig, atomic_write_text
+from tandem.eval.run import read_records
 from tandem.skills import registry
 from tandem.task.metrics import ACTIVITIES, time_budget
 
@@ -164,11 +165,29 @@ class SlotSummaryArgs:
     """Holds <method>_<task>.json and <method>_<task>_records.jsonl (tandem eval --json, --records)."""
 
 
+def _eval_json(f: Path) -> dict:
+    """An eval JSON (``tandem eval --json``); a :class:`ConfigError` names it if it is not one."""
+    try:
+        d = json.loads(f.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ConfigError(f"slot summary: {str(f)!r} is not JSON ({e})") from None
+    missing = [
+        k for k in ("sr", "cp", "ed", "two_at_once") if not isinstance(d, dict) or not isinstance(d.get(k), dict)
+    ]
+    if missing:
+        raise ConfigError(f"slot summary: {str(f)!r} is not an eval JSON of `tandem eval --json` (no {missing})")
+    return d
+
+
 def summarise(folder: str | Path) -> dict:
     """Write ``folder/summary.{md,json}``; returns the JSON's content."""
     root = Path(folder)
     if not root.is_dir():
         raise FileNotFoundError(f"slot summary: {str(root)!r} is not a folder of eval JSONs")
+    if not any((root / f"{m}_{task}.json").exists() for task, _ in TASKS for m in METHODS):
+        raise ConfigError(
+            f"slot summary: {str(root)!r} holds no <method>_<task>.json (write them with `tandem eval --json`)"
+        )
     out: dict = {}
     lines = [
         "| task | method | SR (%) | CP (%) | ED (s) | two skills at once (% of time) | pushes at once, one slot |",
@@ -180,8 +199,8 @@ def summarise(folder: str | Path) -> dict:
             f = root / f"{m}_{task}.json"
             if not f.exists():
                 continue
-            d = json.loads(f.read_text())
-            recs = [json.loads(line) for line in (root / f"{m}_{task}_records.jsonl").read_text().splitlines()]
+            d = _eval_json(f)
+            recs = read_records(root / f"{m}_{task}_records.jsonl", ("seed", "layout", "success", "ed", "schedule"))
             pairs, same = same_slot_pushes(recs)
             rows[m] = {k: d[k] for k in ("sr", "cp", "ed", "two_at_once")} | {
                 "push_pairs": pairs,

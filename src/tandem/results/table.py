@@ -62,8 +62,13 @@ def paper_entry(method: str, objects: int) -> dict | None:
 
 
 def _check_row(row: dict, source: str) -> None:
+    if not isinstance(row, dict):
+        raise ValueError(f"{source}: not a `tandem eval --json` row (a JSON object)")
     missing = [k for k in ("method", "objects", *METRICS) if k not in row]
-    missing += [f"{k}.{s}" for k in METRICS if k in row for s in ("mean", "std") if s not in row[k]]
+    stats = ("mean", "std")
+    missing += [
+        f"{k}.{s}" for k in METRICS if k in row for s in stats if not isinstance(row[k], dict) or s not in row[k]
+    ]
     if missing:
         raise ValueError(f"{source}: not a `tandem eval --json` row, it lacks {missing}")
     if row["objects"] not in OBJECTS:

@@ -7,9 +7,14 @@ from pathlib import Path
 
 import matplotlib
 
+from tandem.config import ConfigError
+
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+LOG_COLUMNS = ("env_steps", "episodes", "success_rate")
+"""The columns of a training log (``progress.csv``) the curves read."""
 
 
 def _log_rows(csv_path: str | Path) -> list[dict]:
@@ -17,7 +22,10 @@ def _log_rows(csv_path: str | Path) -> list[dict]:
     checkpoint: the last row per step count is kept."""
     rows = list(csv.DictReader(Path(csv_path).open()))
     if not rows:
-        raise ValueError(f"{csv_path} has no rows")
+        raise ConfigError(f"{str(csv_path)!r} has no rows: a training log (progress.csv) has one per rollout")
+    missing = [c for c in LOG_COLUMNS if c not in rows[0]]
+    if missing:
+        raise ConfigError(f"{str(csv_path)!r} is not a training progress.csv: no column {', '.join(missing)}")
     return sorted({int(float(r["env_steps"])): r for r in rows}.values(), key=lambda r: float(r["env_steps"]))
 
 
