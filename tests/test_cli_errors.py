@@ -1,5 +1,6 @@
 """Every bad command-line value: one line naming the value and what is accepted, no traceback."""
 
+import json
 import subprocess
 import sys
 
@@ -24,6 +25,7 @@ CASES = [
     (["eval", "--method", "nope"], ["'nope'", "expert", "ours"]),
     (["train-skill", "nope"], ["'nope'", "push"]),
     (["eval-skill", "push", "--arm", "middle"], ["'middle'", "left, right, both"]),
+    (["eval-skill", "bi_push", "--arm", "left"], ["--arm = 'left'", "both (bi_push is bimanual"]),
     (["gen-demos", "--mode", "foo"], ["'foo'", "parallel, sequential, single-arm"]),
     (["gen-demos", "--objects", "0"], ["--objects = 0", "1 or 2"]),
     (["bench", "--env.physics.cone", "foo"], ["'foo'", "elliptic, pyramidal"]),
@@ -90,10 +92,19 @@ def test_missing_and_corrupt_files_give_one_line(capsys, tmp_path):
         (["plot-curves", "--csv", str(tmp_path / "other.csv")], "no column env_steps"),
         (["slot-summary", str(tmp_path / "summary")], "holds no <method>_<task>.json"),
     ]
+    for skill, name in (("rotate", "other"), ("push", "garbled")):  # a run of another skill; corrupt weights
+        run = tmp_path / name
+        run.mkdir()
+        for f in ("policy.safetensors", "obs_norm.json", "progress.csv"):
+            (run / f).write_text("x")
+        (run / "config.json").write_text(json.dumps({"skill": skill}))
+        cases.append((["ship-skill", "push", "--run-dir", str(run), "--out", str(tmp_path / "shipped")], str(run)))
+    cases[-2] = (cases[-2][0], "trained skill 'rotate', not 'push'")
     for argv, want in cases:
         code, err = _error(capsys, argv)
         assert code == 1 and len(err.splitlines()) == 1 and err.startswith("error: "), (argv, err)
         assert want in err and str(tmp_path) in err, (argv, err)
+    assert not (tmp_path / ".shipped.tmp").exists() and not (tmp_path / "shipped").exists()  # nothing left behind
 
 
 def test_the_installed_command_prints_no_traceback():

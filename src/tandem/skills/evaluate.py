@@ -59,6 +59,9 @@ class EvalSkillArgs:
     def __post_init__(self) -> None:
         check_arg(self.name in registry.names(), "name", self.name, ", ".join(registry.names()))
         check_arg(self.arm in ("left", "right", "both"), "--arm", self.arm, "left, right, both")
+        if self.arm != "both":
+            bimanual = registry.entry(self.name).bimanual
+            check_arg(not bimanual, "--arm", self.arm, f"both ({self.name} is bimanual: it runs on both arms)")
         for flag, v in (("--episodes", self.episodes), ("--num-envs", self.num_envs)):
             check_arg(v >= 1, flag, v, ">= 1")
 

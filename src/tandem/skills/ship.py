@@ -17,10 +17,10 @@ from typing import Annotated
 import tyro
 
 from tandem.cli_errors import check_arg
-from tandem.config import atomic_write_text
+from tandem.config import ConfigError, atomic_write_text
 from tandem.skills import registry
 from tandem.skills.evaluate import EvalSkillArgs, evaluate_skill
-from tandem.skills.policy import stamp_folder
+from tandem.skills.policy import CheckpointError, stamp_folder
 from tandem.viz.curves import plot_training_curve
 
 SHIPPED_FILES = ("policy.safetensors", "obs_norm.json", "config.json", "progress.csv")
@@ -53,9 +53,33 @@ def ship_skill(args: ShipSkillArgs) -> dict:
     missing = [f for f in SHIPPED_FILES if not (run / f).is_file()]
     if missing:
         raise FileNotFoundError(f"run {str(run)!r} lacks {missing}: train it first (tandem train-skill {args.name})")
+    try:
+        trained = json.loads((run / "config.json").read_text()).get("skill")
+    except (json.JSONDecodeError, UnicodeDecodeError, AttributeError) as e:
+        raise CheckpointError(f"run {str(run)!r}: config.json is unreadable ({e})") from None
+    if trained != args.name:
+        raise CheckpointError(f"run {str(run)!r} trained skill {trained!r}, not {args.name!r}")
     tmp = out.with_name(f".{out.name}.tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
+    try:
+        result = _ship_into(args, run, tmp)
+    except (CheckpointError, ConfigError) as e:  # about the run's files: name them, not their copies
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise type(e)(str(e).replace(str(tmp), str(run))) from None
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)  # a failed ship leaves nothing behind
+        raise
+    result["checkpoint"] = str(out)
+    atomic_write_text(tmp / "eval.json", json.dumps(result, indent=2) + "\n")
+    if out.exists():
+        shutil.rmtree(out)
+    tmp.rename(out)
+    return result
+
+
+def _ship_into(args: ShipSkillArgs, run: Path, tmp: Path) -> dict:
+    """Copy ``run``'s shipped files into ``tmp``, plot its curve and evaluate it there."""
     for f in SHIPPED_FILES + tuple(p.name for pattern in OPTIONAL_FILES for p in sorted(run.glob(pattern))):
         shutil.copy2(run / f, tmp / f)
     stamp_folder(tmp)  # a run exported before checkpoint headers existed gets its header here
@@ -69,9 +93,4 @@ def ship_skill(args: ShipSkillArgs) -> dict:
             json=str(tmp / "eval.json"),
         )
     )
-    result["checkpoint"] = str(out)
-    atomic_write_text(tmp / "eval.json", json.dumps(result, indent=2) + "\n")
-    if out.exists():
-        shutil.rmtree(out)
-    tmp.rename(out)
     return result
