@@ -179,5 +179,10 @@ def test_warm_starts_are_a_training_switch_and_off_in_eval_skill(name, monkeypat
             return np.zeros((obs.shape[0], made[-1].action_dim))
 
     monkeypatch.setattr(evaluate.SkillPolicy, "load", lambda *a, **k: Still())
-    r = evaluate.evaluate_skill(evaluate.EvalSkillArgs(name=name, episodes=2, num_envs=2, arm="right"), progress=False)
+    r = evaluate.evaluate_skill(
+        evaluate.EvalSkillArgs(
+            name=name, episodes=2, num_envs=2, arm="both" if registry.entry(name).bimanual else "right"
+        ),
+        progress=False,
+    )
     assert made and all(not t.warm_starts for t in made) and r["warm_starts"] is False
