@@ -63,6 +63,7 @@ def test_missing_and_corrupt_files_give_one_line(capsys, tmp_path):
         (["inspect-demos", str(bad)], "not an HDF5 file or is corrupt"),
         (["inspect-demos", str(tmp_path / "none.hdf5")], "does not exist"),
         (["plot-schedule", str(tmp_path / "none.jsonl")], "does not exist"),
+        (["demo", "--scheduler", str(tmp_path / "nope"), "--out", str(tmp_path / "v.mp4")], "has no model.safetensors"),
     ]
     with h5py.File(tmp_path / "empty.hdf5", "w"):
         pass  # an HDF5 file that is not a demo file
@@ -113,3 +114,11 @@ def test_the_installed_command_prints_no_traceback():
     )
     assert r.returncode == 2 and r.stdout == ""
     assert r.stderr.strip() == "error: --objects = 3 is invalid: accepted 1 or 2 (objects in the bin task)"
+
+
+def test_summaries_printed_by_gen_demos_and_dagger_can_go_to_a_json_file(tmp_path, capsys):
+    from tandem.cli import _print_json
+
+    _print_json({"demos": 2, "success_rate": 0.5}, str(tmp_path / "out" / "gen.json"))
+    assert json.loads((tmp_path / "out" / "gen.json").read_text()) == {"demos": 2, "success_rate": 0.5}
+    assert json.loads(capsys.readouterr().out) == {"demos": 2, "success_rate": 0.5}

@@ -425,14 +425,27 @@ def _inspect_demos(cmd: InspectDemosCmd) -> None:
 def _gen_demos(cmd) -> None:
     from tandem.expert.generate import generate
 
-    print(json.dumps(generate(cmd), indent=2))
+    _print_json(generate(cmd), cmd.json)
 
 
 def _dagger(cmd) -> None:
     from tandem.eval.methods import make_scheduler
     from tandem.scheduler.dagger import dagger
 
-    print(json.dumps(dagger(cmd, make_scheduler), indent=2))
+    _print_json(dagger(cmd, make_scheduler), cmd.json)
+
+
+def _print_json(summary: dict, path: str | None) -> None:
+    """Print a command's summary; with ``--json PATH`` also write it there (atomically)."""
+    from pathlib import Path
+
+    from tandem.config import atomic_write_text
+
+    text = json.dumps(summary, indent=2)
+    print(text)
+    if path:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(path, text + "\n")
 
 
 def _train_scheduler(cmd) -> None:

@@ -6,6 +6,7 @@ pick-and-place of one box, so `make demo` always shows the scene working.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -13,11 +14,13 @@ import numpy as np
 from tqdm import tqdm
 
 from tandem.cli_errors import check_arg
-from tandem.config import EnvConfig, SceneConfig
+from tandem.config import ConfigError, EnvConfig, SceneConfig, atomic_write_text
 from tandem.envs.batched import BimanualEnv
 from tandem.envs.layout import sample_layout
 from tandem.envs.scripted import pick_place_targets
 from tandem.sim.render import SimRenderer, write_video
+
+DEFAULT_SCHEDULER = "checkpoints/scheduler/ours"
 
 
 @dataclass
@@ -26,7 +29,8 @@ class DemoArgs:
 
     out: str = "runs/demo/rollout.mp4"
     """Where the video goes; the schedule chart goes beside it as schedule.png."""
-    scheduler: str = "checkpoints/scheduler/ours"
+    scheduler: str = DEFAULT_SCHEDULER
+    """The scheduler checkpoint; without the shipped one a scripted pick-and-place is rendered."""
     skills: str = "checkpoints/skills"
     episodes: int = 4
     objects: int = 2
@@ -36,6 +40,8 @@ class DemoArgs:
     """MJCF camera name: front or top."""
     width: int = 640
     height: int = 480
+    json: str | None = None
+    """Write the episodes' SR, CP and ED here (with the scheduler)."""
 
     def __post_init__(self) -> None:
         check_arg(self.objects in (1, 2), "--objects", self.objects, "1 or 2")
@@ -48,6 +54,8 @@ class DemoArgs:
 def run_demo(args: DemoArgs) -> Path:
     if (Path(args.scheduler) / "model.safetensors").exists() and Path(args.skills).exists():
         return run_scheduler_demo(args)
+    if args.scheduler != DEFAULT_SCHEDULER:
+        raise ConfigError(f"--scheduler {args.scheduler!r} has no model.safetensors (a train-scheduler folder)")
     print(f"no scheduler checkpoint at {args.scheduler}: rendering a scripted pick-and-place instead")
     return run_scripted_demo(args)
 
@@ -83,6 +91,11 @@ def run_scheduler_demo(args: DemoArgs) -> Path:
     cp = np.mean([r.cp for r in results])
     ed = np.mean([r.ed for r in results])
     print(f"{args.episodes} episodes, {args.objects} objects: SR {sr:.2f}  CP {cp:.2f}  ED {ed:.1f} s")
+    if args.json:
+        metrics = {"scheduler": args.scheduler, "skills": args.skills, "objects": args.objects, "seed": args.seed}
+        metrics |= {"episodes": args.episodes, "sr": float(sr), "cp": float(cp), "ed": float(ed)}
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(args.json, json.dumps(metrics, indent=2) + "\n")
     print(f"schedule chart: {chart}")
     return path
 

@@ -56,6 +56,9 @@ class GenDemosArgs:
     max_attempts: int = 0
     """Give up after this many episodes in this run (0: 20 x n); reported, not an error."""
 
+    json: str | None = None
+    """Also write the run's summary (demos, attempts, success rate) here."""
+
     def __post_init__(self) -> None:
         check_arg(self.objects in (1, 2), "--objects", self.objects, "1 or 2")
         for flag, v, lo in (

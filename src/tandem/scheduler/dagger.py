@@ -68,6 +68,9 @@ class DaggerArgs:
     low_level_every: int = 0
     """Store the task observation every this many policy steps (0: none; BC reads decisions only)."""
 
+    json: str | None = None
+    """Also write the run's summary (demos, attempts, success rate) here."""
+
     def __post_init__(self) -> None:
         check_arg(self.objects in (1, 2), "--objects", self.objects, "1 or 2")
         for flag, v, lo in (
