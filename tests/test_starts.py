@@ -175,3 +175,34 @@ def test_place_radius_makes_a_turn_succeed_only_at_a_slot():
         view.obs["box_pos"][:, 0, :2] = slot + [[0.02, 0.0], [-0.05, 0.0]]  # 2 cm off the slot; 5 cm
         view.obs["box_yaw"][:, 0] = view.omega[:, 0]  # turned
         assert task.spec.score(view, np.zeros(2)).success.tolist() == expected
+
+
+def test_collect_starts_resumes_an_interrupted_run_to_the_same_bank(tmp_path, monkeypatch):
+    """Each chunk of episodes is kept as it ends; a resumed run skips those and writes the bank
+    an uninterrupted run writes. Resuming with other settings is refused."""
+    from tandem.config import ConfigError
+    from tandem.expert import starts as st
+
+    args = st.CollectStartsArgs(skill="bi_rotate", objects=(1,), episodes=4, num_envs=2, out=str(tmp_path / "a.npz"))
+    whole = np.load(st.collect_starts(args))
+    assert not (tmp_path / "a.parts").exists()  # the chunks go once the bank is written
+    real, calls = st.Executor.run, []
+
+    def run_then_stop(self, *a, **k):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(st.Executor, "run", run_then_stop)
+    cut = st.CollectStartsArgs(**{**vars(args), "out": str(tmp_path / "b.npz")})
+    with pytest.raises(KeyboardInterrupt):
+        st.collect_starts(cut)
+    assert [p.name for p in sorted((tmp_path / "b.parts").glob("*obj_*.npz"))] == ["1obj_default_0.npz"]
+    with pytest.raises(ConfigError, match="seed differ"):
+        st.collect_starts(st.CollectStartsArgs(**{**vars(cut), "seed": 1, "resume": True}))
+    calls.clear()
+    again = np.load(st.collect_starts(st.CollectStartsArgs(**{**vars(cut), "resume": True})))
+    assert len(calls) == 1  # only the chunk that was cut off ran again
+    for key in st.BANK_KEYS:
+        np.testing.assert_array_equal(again[key], whole[key])

@@ -7,7 +7,9 @@ are :mod:`tandem.skills.start_bank` (the skill layer reads banks, this layer wri
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -15,6 +17,7 @@ import numpy as np
 from tqdm import tqdm
 
 from tandem.cli_errors import check_arg
+from tandem.config import ConfigError, atomic_write_text
 from tandem.expert.planner import Expert, Mode, expert_config
 from tandem.skills import registry
 from tandem.skills.start_bank import BANK_KEYS
@@ -46,6 +49,9 @@ class CollectStartsArgs:
     layouts: tuple[str, ...] = ()
     """Two-object layout distributions to split the two-object episodes over (``mixed``,
     ``sides``); empty: the default one."""
+    resume: bool = False
+    """Continue an interrupted run: each chunk of --num-envs episodes is kept in OUT.parts/ as
+    it ends, and a resumed run (the same settings) skips the chunks there."""
 
     def __post_init__(self) -> None:
         check_arg(bool(self.objects), "--objects", self.objects, "one or more object counts")
@@ -111,16 +117,22 @@ def collect_starts(args: CollectStartsArgs, command: str = "") -> Path:
     check_arg(
         all(count >= 1 for _, _, count in runs), "--episodes", args.episodes, f">= {len(runs)} (one per task run)"
     )
+    parts = _parts_dir(args)
     bar = tqdm(total=sum(count for _, _, count in runs), desc=f"collect {args.skill} starts", unit="ep")
     for k, layouts, count in runs:
         start = 0
         while start < count:
             n = min(args.num_envs, count - start)
-            ex = Executor(library, n_objects=k, num_envs=n, seed=args.seed + 17 * k + start)
-            expert = Expert(ex.scene, expert_config(Mode.PARALLEL, library), seed=args.seed + start)
-            rec = _Recorder(expert, ex, registry.skill_id(args.skill), args.min_rest_distance)
-            ex.run(rec, task_layouts(ex.scene, "train", args.seed + 10_000, start, n, layouts))
-            rows += rec.rows
+            part = parts / f"{k}obj_{layouts or 'default'}_{start}.npz"
+            if part.is_file():  # done before the interruption: the same seeds give the same states
+                rows += _read_part(part)
+            else:
+                ex = Executor(library, n_objects=k, num_envs=n, seed=args.seed + 17 * k + start)
+                expert = Expert(ex.scene, expert_config(Mode.PARALLEL, library), seed=args.seed + start)
+                rec = _Recorder(expert, ex, registry.skill_id(args.skill), args.min_rest_distance)
+                ex.run(rec, task_layouts(ex.scene, "train", args.seed + 10_000, start, n, layouts))
+                _write_part(part, rec.rows)
+                rows += rec.rows
             start += n
             bar.update(n)
             bar.set_postfix(states=sum(len(r["box_mass"]) for r in rows))
@@ -146,4 +158,36 @@ def collect_starts(args: CollectStartsArgs, command: str = "") -> Path:
     }
     out = Path(args.out)
     atomic_write(out, lambda p: np.savez_compressed(p, meta=np.array(json.dumps(meta)), **bank), suffix=".npz")
+    shutil.rmtree(parts)
     return out
+
+
+def _parts_dir(args: CollectStartsArgs) -> Path:
+    """``OUT.parts/``, holding the chunks of this run; emptied unless ``--resume``, and then
+    refused if it was made with other settings."""
+    parts = Path(args.out).with_suffix(".parts")
+    settings = {k: v for k, v in dataclasses.asdict(args).items() if k not in ("out", "resume")}
+    settings = json.loads(json.dumps(settings))  # tuples as lists, as read back
+    if parts.is_dir() and args.resume:
+        made = json.loads((parts / "settings.json").read_text()) if (parts / "settings.json").is_file() else None
+        if made != settings:
+            changed = sorted(k for k in settings if made is None or made.get(k) != settings[k])
+            raise ConfigError(
+                f"--resume: {str(parts)!r} was made with other settings ({', '.join(changed)} differ): "
+                "resume with the same ones, or start again without --resume"
+            )
+        return parts
+    shutil.rmtree(parts, ignore_errors=True)
+    parts.mkdir(parents=True)
+    atomic_write_text(parts / "settings.json", json.dumps(settings, indent=2) + "\n")
+    return parts
+
+
+def _write_part(path: Path, rows: list[dict[str, np.ndarray]]) -> None:
+    arrays = {key: np.concatenate([r[key] for r in rows]) for key in BANK_KEYS} if rows else {}
+    atomic_write(path, lambda p: np.savez(p, n_rows=np.array(len(rows)), **arrays), suffix=".npz")
+
+
+def _read_part(path: Path) -> list[dict[str, np.ndarray]]:
+    with np.load(path) as f:
+        return [{key: f[key] for key in BANK_KEYS}] if int(f["n_rows"]) else []
