@@ -122,3 +122,12 @@ def test_summaries_printed_by_gen_demos_and_dagger_can_go_to_a_json_file(tmp_pat
     _print_json({"demos": 2, "success_rate": 0.5}, str(tmp_path / "out" / "gen.json"))
     assert json.loads((tmp_path / "out" / "gen.json").read_text()) == {"demos": 2, "success_rate": 0.5}
     assert json.loads(capsys.readouterr().out) == {"demos": 2, "success_rate": 0.5}
+
+
+def test_view_without_a_display_says_so(capsys, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    code, err = _error(capsys, ["view"])
+    assert code == 1 and err == (
+        "error: tandem view needs a display (DISPLAY is not set): `tandem demo` renders a video headless"
+    )

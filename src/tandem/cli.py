@@ -66,7 +66,10 @@ def _scene(cmd: SceneCmd) -> None:
 
 def _view(cmd: ViewCmd) -> None:
     import os
+    import sys
 
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise ConfigError("tandem view needs a display (DISPLAY is not set): `tandem demo` renders a video headless")
     os.environ["MUJOCO_GL"] = os.environ.get("TANDEM_VIEW_GL", "glfw")
     import mujoco
     import mujoco.viewer
