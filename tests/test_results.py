@@ -141,6 +141,12 @@ def test_bad_eval_rows_are_refused_by_name(tmp_path):
     bad.write_text(json.dumps({"method": "ours", "objects": 1, "sr": {"mean": 0.5}}))
     with pytest.raises(ValueError, match=r"bad\.json.*lacks.*sr\.std"):
         load_eval_rows([bad])
+    bad.write_text(json.dumps({"method": "ours", "objects": 1, "sr": 1, "cp": 1, "ed": 1}))  # numbers, not stats
+    with pytest.raises(ValueError, match=r"bad\.json.*lacks.*sr\.mean"):
+        load_eval_rows([bad])
+    bad.write_text("[1, 2]")
+    with pytest.raises(ValueError, match=r"bad\.json: not a `tandem eval --json` row"):
+        load_eval_rows([bad])
     a, b = tmp_path / "a.json", tmp_path / "b.json"
     a.write_text(json.dumps(ROWS[0]))
     b.write_text(json.dumps(ROWS[0]))
