@@ -101,6 +101,8 @@ def test_missing_and_corrupt_files_give_one_line(capsys, tmp_path):
         (run / "config.json").write_text(json.dumps({"skill": skill}))
         cases.append((["ship-skill", "push", "--run-dir", str(run), "--out", str(tmp_path / "shipped")], str(run)))
     cases[-2] = (cases[-2][0], "trained skill 'rotate', not 'push'")
+    hrl = ["ship-baseline", "hrl", "--run-dir", str(tmp_path / "garbled"), "--out", str(tmp_path / "shipped")]
+    cases.append((hrl, str(tmp_path / "garbled")))
     for argv, want in cases:
         code, err = _error(capsys, argv)
         assert code == 1 and len(err.splitlines()) == 1 and err.startswith("error: "), (argv, err)
