@@ -40,6 +40,8 @@ CASES = [
     (["train-skill", "push", "--ppo.gamma", "2"], ["ppo.gamma", "= 2.0", "0 < gamma <= 1"]),
     (["train-scheduler", "--model.dropout", "2"], ["scheduler.dropout = 2.0", "0 <= dropout < 1"]),
     (["collect-starts", "--episodes", "1", "--objects", "1", "2"], ["--episodes = 1", ">= 2"]),
+    (["collect-starts", "--episodes", "3", "--objects", "1", "2", "--layouts", "mixed", "sides"], [">= 4"]),
+    (["demo", "--scheduler", "checkpoints/scheduler_slots/ours", "--skills", "/nope"], ["--skills '/nope'"]),
 ]
 
 
@@ -133,3 +135,19 @@ def test_view_without_a_display_says_so(capsys, monkeypatch):
     assert code == 1 and err == (
         "error: tandem view needs a display (DISPLAY is not set): `tandem demo` renders a video headless"
     )
+
+
+def test_overwrite_clears_the_old_run_so_a_later_resume_cannot_pick_it_up(tmp_path):
+    from tandem.cli_errors import check_fresh_run
+    from tandem.config import ConfigError
+
+    run = tmp_path / "run"
+    (run / "resume").mkdir(parents=True)
+    for f in ("progress.csv", "resume/model.zip", "policy.safetensors", "keep.txt"):
+        (run / f).write_text("old")
+    with pytest.raises(ConfigError, match="already holds a run"):
+        check_fresh_run(run, ("progress.csv", "resume/model.zip"), False, False, ("resume", "policy.safetensors"))
+    check_fresh_run(run, ("progress.csv", "resume/model.zip"), True, False, ("resume", "policy.safetensors"))
+    assert (run / "resume" / "model.zip").exists()  # --resume keeps it
+    check_fresh_run(run, ("progress.csv", "resume/model.zip"), False, True, ("resume", "policy.safetensors"))
+    assert sorted(p.name for p in run.iterdir()) == ["keep.txt"]

@@ -325,8 +325,17 @@ def test_training_refuses_a_diverged_loss_and_resumes_only_what_it_made(tmp_path
     longer = dataclasses.replace(args, train=dataclasses.replace(args.train, epochs=3), resume=True)
     with pytest.raises(TrainingError, match=r"loss became nan in epoch 3 .* keeps epoch 2's weights"):
         train_scheduler(longer, progress=False)
+    with pytest.raises(TrainingError, match="in epoch 1 .* nothing was saved"):
+        train_scheduler(dataclasses.replace(args, out=str(tmp_path / "fresh")), progress=False)
     monkeypatch.setattr(training, "bc_loss", real)
     assert (out / "model.safetensors").read_bytes() == weights
+    # a resume trains at this command's --train.lr, not the one saved with the optimiser state
+    from tandem.scheduler.modeling import SchedulerModel
+
+    model = SchedulerModel(CFG, int(json.loads((out / "config.json").read_text())["obs_dim"]))
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-5, weight_decay=0.0)
+    epoch, _, _ = training._load_resume(out, model, opt, CFG, model_obs_dim(out))
+    assert epoch == 2 and opt.param_groups[0]["lr"] == 1e-5 and opt.param_groups[0]["weight_decay"] == 0.0
     assert len((out / "metrics.csv").read_text().splitlines()) == 3  # header + 2 epochs
     with pytest.raises(CheckpointError, match=r"--model.d-ff 32 \(the run: 64\)"):
         train_scheduler(dataclasses.replace(longer, model=dataclasses.replace(CFG, d_ff=32)), progress=False)
@@ -363,3 +372,7 @@ def _train_cfg(**kw):
     from tandem.scheduler.configuration import TrainConfig
 
     return TrainConfig(**kw)
+
+
+def model_obs_dim(out) -> int:
+    return int(json.loads((out / "config.json").read_text())["obs_dim"])

@@ -217,7 +217,7 @@ def _train_skill(cmd: TrainSkillCmd) -> None:
         _replay_stage(cmd, registry.default_config(cmd.name))
         return
     run_dir = cmd.run_dir or f"runs/skills/{cmd.name}{'-neighbour' if cmd.neighbour else ''}"
-    check_fresh_run(run_dir, RUN_MARKERS, cmd.resume, cmd.overwrite)
+    check_fresh_run(run_dir, RUN_MARKERS, cmd.resume, cmd.overwrite, RUN_FILES)
     _run_training(cmd.name, skill_config(cmd), cmd.ppo, cmd.num_envs, run_dir, cmd.resume, cmd.note)
     print(f"trained {cmd.name}: {run_dir}")
 
@@ -276,6 +276,8 @@ def skill_config(cmd: TrainSkillCmd):
 
 RUN_MARKERS = ("progress.csv", "resume/model.zip")
 """Files that show a run directory holds a training run (``check_fresh_run``)."""
+RUN_FILES = ("resume", "policy.safetensors", "obs_norm.json")
+"""What else a PPO run writes there: removed with ``--overwrite``."""
 
 
 def _run_training(name: str, skill_cfg, ppo: PPOConfig, num_envs: int, run_dir: str, resume: bool, note: str):
@@ -456,7 +458,9 @@ def _train_scheduler(cmd) -> None:
     from tandem.scheduler.training import train_scheduler
     from tandem.util import git_commit
 
-    check_fresh_run(cmd.out, ("model.safetensors", "metrics.csv"), cmd.resume, cmd.overwrite)
+    check_fresh_run(
+        cmd.out, ("model.safetensors", "metrics.csv"), cmd.resume, cmd.overwrite, ("resume", "normalization.json")
+    )
     meta = {"command": command_line(), "git_commit": git_commit(), "seed": cmd.train.seed}
     print(f"trained scheduler: {train_scheduler(cmd, meta=meta)}")
 

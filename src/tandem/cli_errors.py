@@ -100,12 +100,26 @@ def one_line_parse_errors(command: str) -> Iterator[None]:
         yield
 
 
-def check_fresh_run(run_dir: str | Path, markers: tuple[str, ...], resume: bool, overwrite: bool) -> None:
+def check_fresh_run(
+    run_dir: str | Path, markers: tuple[str, ...], resume: bool, overwrite: bool, clear: tuple[str, ...] = ()
+) -> None:
     """Refuse to start a training run from scratch in ``run_dir`` over one that is there (any of
-    ``markers`` exists) unless ``resume`` (continue it) or ``overwrite`` (start it again)."""
-    found = [m for m in markers if (Path(run_dir) / m).exists()]
+    ``markers`` exists) unless ``resume`` (continue it) or ``overwrite`` (start it again: the old
+    run's ``markers`` and ``clear`` files and folders are removed first, so that a later
+    ``--resume`` cannot pick up the old run)."""
+    import shutil
+
+    run_dir = Path(run_dir)
+    found = [m for m in markers if (run_dir / m).exists()]
     if found and not (resume or overwrite):
         raise ConfigError(
             f"{str(run_dir)!r} already holds a run ({', '.join(found)}): --resume to continue it, "
             "--overwrite to train it again from scratch, or another directory"
         )
+    if overwrite and not resume:
+        for name in (*markers, *clear):
+            path = run_dir / name
+            if path.is_dir():
+                shutil.rmtree(path)
+            else:
+                path.unlink(missing_ok=True)

@@ -55,7 +55,9 @@ def run_demo(args: DemoArgs) -> Path:
     if (Path(args.scheduler) / "model.safetensors").exists() and Path(args.skills).exists():
         return run_scheduler_demo(args)
     if args.scheduler != DEFAULT_SCHEDULER:
-        raise ConfigError(f"--scheduler {args.scheduler!r} has no model.safetensors (a train-scheduler folder)")
+        if not (Path(args.scheduler) / "model.safetensors").exists():
+            raise ConfigError(f"--scheduler {args.scheduler!r} has no model.safetensors (a train-scheduler folder)")
+        raise ConfigError(f"--skills {args.skills!r} does not exist (a skill library folder)")
     print(f"no scheduler checkpoint at {args.scheduler}: rendering a scripted pick-and-place instead")
     return run_scripted_demo(args)
 

@@ -105,7 +105,9 @@ def train_baseline(args: TrainBaselineArgs, ppo: PPOConfig | None = None, librar
     check_objects(args.objects, "--objects")
     baseline = registry.get(args.name)
     out = Path(args.run_dir) if args.run_dir else run_dir(args.name, args.objects)
-    check_fresh_run(out, ("progress.csv", "resume/model.zip"), args.resume, args.overwrite)
+    check_fresh_run(
+        out, ("progress.csv", "resume/model.zip"), args.resume, args.overwrite, ("resume", "policy.safetensors")
+    )
     total, why = budget(args) if ppo is None else (ppo.total_steps, f"{ppo.total_steps:,} (given PPO settings)")
     ppo = ppo or baseline.ppo(total, args.seed)
     extra = {"joint_bimanual": True} if args.joint_bimanual else {}

@@ -96,6 +96,13 @@ class NoStartsError(ValueError):
     """No state was recorded: the expert never started the skill under these settings."""
 
 
+def count_needed(objects: tuple[int, ...], layouts: tuple[str, ...]) -> int:
+    """The fewest episodes that give every run of :func:`episode_runs` one: the two-object share
+    is split over ``layouts`` after the split over object counts."""
+    per_object = len(layouts) if 2 in objects and layouts else 1
+    return len(objects) * per_object
+
+
 def episode_runs(
     objects: tuple[int, ...], layouts: tuple[str, ...], episodes: int
 ) -> list[tuple[int, str | None, int]]:
@@ -114,9 +121,8 @@ def collect_starts(args: CollectStartsArgs, command: str = "") -> Path:
     library = SkillLibrary.load(args.skills)
     rows: list[dict[str, np.ndarray]] = []
     runs = episode_runs(args.objects, args.layouts, args.episodes)
-    check_arg(
-        all(count >= 1 for _, _, count in runs), "--episodes", args.episodes, f">= {len(runs)} (one per task run)"
-    )
+    least = count_needed(args.objects, args.layouts)
+    check_arg(all(count >= 1 for _, _, count in runs), "--episodes", args.episodes, f">= {least} (one per task run)")
     parts = _parts_dir(args)
     bar = tqdm(total=sum(count for _, _, count in runs), desc=f"collect {args.skill} starts", unit="ep")
     for k, layouts, count in runs:
@@ -138,6 +144,7 @@ def collect_starts(args: CollectStartsArgs, command: str = "") -> Path:
             bar.set_postfix(states=sum(len(r["box_mass"]) for r in rows))
     bar.close()
     if not rows:
+        shutil.rmtree(parts)
         raise NoStartsError(
             f"the expert never started {args.skill!r} in {args.episodes} episodes with --min-rest-distance "
             f"{args.min_rest_distance}: nothing written (more --episodes, a smaller --min-rest-distance, or a skill "

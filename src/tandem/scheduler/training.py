@@ -165,9 +165,13 @@ def train_scheduler(args: TrainSchedulerArgs, progress: bool = True, meta: dict 
             b = [t[perm[i : i + tc.batch_size]] for t in train_t]
             loss, _ = bc_loss(cfg, model(b[0], left_choice(b[1], b[4])), *b[1:])
             if not torch.isfinite(loss):
+                kept = (
+                    f"{str(out)!r} keeps epoch {epoch}'s weights: --resume from them with a smaller --train.lr"
+                    if epoch > 0
+                    else "nothing was saved: start again with a smaller --train.lr"
+                )
                 raise TrainingError(
-                    f"train-scheduler: the loss became {loss.item()} in epoch {epoch + 1} (--train.lr {tc.lr}); "
-                    f"{str(out)!r} keeps epoch {epoch}'s weights: resume from them with a smaller --train.lr"
+                    f"train-scheduler: the loss became {loss.item()} in epoch {epoch + 1} (--train.lr {tc.lr}); {kept}"
                 )
             opt.zero_grad()
             loss.backward()
@@ -193,6 +197,7 @@ class TrainingError(ValueError):
 
 
 def _load_resume(out: Path, model: SchedulerModel, opt, cfg: SchedulerConfig, obs_dim: int):
+    lr, weight_decay = opt.param_groups[0]["lr"], opt.param_groups[0]["weight_decay"]
     """Load a run's weights and optimiser state into ``model`` / ``opt`` for ``--resume``;
     returns (the epoch it reached, obs mean, obs std). A :class:`CheckpointError` names the file
     that is corrupt, or the model settings that differ from the run's own."""
@@ -220,9 +225,12 @@ def _load_resume(out: Path, model: SchedulerModel, opt, cfg: SchedulerConfig, ob
     try:
         state = torch.load(out / "resume" / "state.pt", weights_only=True)
         opt.load_state_dict(state["optimizer"])
-        return int(state["epoch"]), mean, std
+        epoch = int(state["epoch"])
     except (OSError, RuntimeError, ValueError, KeyError, EOFError, pickle.UnpicklingError) as e:
         raise CheckpointError(f"{where}: resume/state.pt is corrupt ({type(e).__name__})") from None
+    for group in opt.param_groups:  # this command's --train.lr and --train.weight-decay, not the saved ones
+        group["lr"], group["weight_decay"] = lr, weight_decay
+    return epoch, mean, std
 
 
 def _save(model, opt, epoch: int, out: Path, row: dict, described: tuple[dict, dict]) -> None:

@@ -259,7 +259,19 @@ def build(task, ppo: PPOConfig, run_dir: str | Path | None = None, resume: bool 
     return model, venv
 
 
-RESUME_ERRORS = (ValueError, AssertionError, EOFError, KeyError, RuntimeError, OSError, pickle.UnpicklingError)
+RESUME_ERRORS = (
+    ValueError,
+    AssertionError,
+    EOFError,
+    KeyError,
+    IndexError,
+    TypeError,
+    AttributeError,
+    ImportError,
+    RuntimeError,
+    OSError,
+    pickle.UnpicklingError,
+)
 """What stable-baselines3 raises on resume files that are corrupt (a truncated zip, a garbled
 pickle) or made for another task (its observation or action space differs: an assertion)."""
 
@@ -284,7 +296,7 @@ def _load_resume(resume_dir: Path, base) -> tuple[TandemPPO, VecNormalize]:
 
 def _resume_message(path: Path, e: Exception) -> str:
     return (
-        f"cannot resume from {str(path)!r}: {type(e).__name__}: {e or 'unreadable'} (corrupt, or made for another "
+        f"cannot resume from {str(path)!r}: {type(e).__name__}: {str(e) or 'unreadable'} (corrupt, or made for another "
         "skill, task or config: resume with the run's own settings, or train into a new --run-dir)"
     )
 
