@@ -22,9 +22,9 @@ from tandem.baselines.checkpoint import checkpoint_dir, run_dir
 from tandem.baselines.registry import plot_curve
 from tandem.baselines.train import BaselineName
 from tandem.cli_errors import check_arg
-from tandem.config import ConfigError, atomic_write_text
-from tandem.skills.policy import CheckpointError, stamp_folder
-from tandem.skills.ship import SHIPPED_FILES
+from tandem.config import atomic_write_text
+from tandem.skills.policy import stamp_folder
+from tandem.skills.ship import SHIPPED_FILES, ship_folder
 
 
 @dataclass
@@ -62,10 +62,8 @@ def ship_baseline(args: ShipBaselineArgs, evaluate: Callable[[str], dict] | None
             f"run {str(run)!r} lacks {missing}: train it first "
             f"(tandem train-baseline {args.name} --objects {args.objects})"
         )
-    tmp = out.with_name(f".{out.name}.tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    try:
+
+    def fill(tmp: Path) -> dict:
         for f in SHIPPED_FILES:
             shutil.copy2(run / f, tmp / f)
         stamp_folder(tmp)  # a run exported before checkpoint headers existed gets its header here
@@ -75,13 +73,6 @@ def ship_baseline(args: ShipBaselineArgs, evaluate: Callable[[str], dict] | None
             result.update(evaluate(str(tmp)))
             result["checkpoint"] = str(out)
             atomic_write_text(tmp / "eval.json", json.dumps(result, indent=2) + "\n")
-    except (CheckpointError, ConfigError) as e:  # about the run's files: name them, not their copies
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise type(e)(str(e).replace(str(tmp), str(run))) from None
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)  # a failed ship leaves nothing behind
-        raise
-    if out.exists():
-        shutil.rmtree(out)
-    tmp.rename(out)
-    return result
+        return result
+
+    return ship_folder(run, out, fill)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
@@ -59,27 +60,34 @@ def ship_skill(args: ShipSkillArgs) -> dict:
         raise CheckpointError(f"run {str(run)!r}: config.json is unreadable ({e})") from None
     if trained != args.name:
         raise CheckpointError(f"run {str(run)!r} trained skill {trained!r}, not {args.name!r}")
+    return ship_folder(run, out, lambda tmp: _ship_into(args, run, tmp, out))
+
+
+def ship_folder(run: Path, out: Path, fill: Callable[[Path], dict]) -> dict:
+    """Make checkpoint folder ``out`` from training run ``run``: ``fill(tmp)`` builds it in a
+    temporary sibling (copies, stamps, evaluates; returns the result), which then replaces
+    ``out``. A failed ship leaves nothing behind, and its errors name the run's files, not
+    their copies."""
     tmp = out.with_name(f".{out.name}.tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     try:
-        result = _ship_into(args, run, tmp)
-    except (CheckpointError, ConfigError) as e:  # about the run's files: name them, not their copies
+        result = fill(tmp)
+    except (CheckpointError, ConfigError) as e:
         shutil.rmtree(tmp, ignore_errors=True)
         raise type(e)(str(e).replace(str(tmp), str(run))) from None
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)  # a failed ship leaves nothing behind
+        shutil.rmtree(tmp, ignore_errors=True)
         raise
-    result["checkpoint"] = str(out)
-    atomic_write_text(tmp / "eval.json", json.dumps(result, indent=2) + "\n")
     if out.exists():
         shutil.rmtree(out)
     tmp.rename(out)
     return result
 
 
-def _ship_into(args: ShipSkillArgs, run: Path, tmp: Path) -> dict:
-    """Copy ``run``'s shipped files into ``tmp``, plot its curve and evaluate it there."""
+def _ship_into(args: ShipSkillArgs, run: Path, tmp: Path, out: Path) -> dict:
+    """Copy ``run``'s shipped files into ``tmp``, plot its curve and evaluate it there (the
+    evaluation names ``out``, where the folder goes)."""
     for f in SHIPPED_FILES + tuple(p.name for pattern in OPTIONAL_FILES for p in sorted(run.glob(pattern))):
         shutil.copy2(run / f, tmp / f)
     stamp_folder(tmp)  # a run exported before checkpoint headers existed gets its header here
@@ -93,4 +101,6 @@ def _ship_into(args: ShipSkillArgs, run: Path, tmp: Path) -> dict:
             json=str(tmp / "eval.json"),
         )
     )
+    result["checkpoint"] = str(out)
+    atomic_write_text(tmp / "eval.json", json.dumps(result, indent=2) + "\n")
     return result
