@@ -194,7 +194,7 @@ def train_decisions(
             raise CheckpointError(_resume_message(model_path, e)) from None
         try:
             normaliser.load_state(json.loads(norm_path.read_text()))
-        except (*RESUME_ERRORS, TypeError) as e:
+        except RESUME_ERRORS as e:
             raise CheckpointError(_resume_message(norm_path, e)) from None
         _truncate_log(run_dir / "progress.csv", model.num_timesteps)
     else:

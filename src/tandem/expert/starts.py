@@ -60,8 +60,9 @@ class CollectStartsArgs:
         for name in self.layouts:
             resolve_layouts(name, 2)
         check_arg(self.min_rest_distance >= 0, "--min-rest-distance", self.min_rest_distance, ">= 0")
-        for flag, v in (("--episodes", self.episodes), ("--num-envs", self.num_envs)):
-            check_arg(v >= 1, flag, v, ">= 1")
+        check_arg(self.num_envs >= 1, "--num-envs", self.num_envs, ">= 1")
+        least = count_needed(self.objects, self.layouts)
+        check_arg(self.episodes >= least, "--episodes", self.episodes, f">= {least} (one per task run)")
 
 
 class _Recorder:
@@ -121,8 +122,6 @@ def collect_starts(args: CollectStartsArgs, command: str = "") -> Path:
     library = SkillLibrary.load(args.skills)
     rows: list[dict[str, np.ndarray]] = []
     runs = episode_runs(args.objects, args.layouts, args.episodes)
-    least = count_needed(args.objects, args.layouts)
-    check_arg(all(count >= 1 for _, _, count in runs), "--episodes", args.episodes, f">= {least} (one per task run)")
     parts = _parts_dir(args)
     bar = tqdm(total=sum(count for _, _, count in runs), desc=f"collect {args.skill} starts", unit="ep")
     for k, layouts, count in runs:
