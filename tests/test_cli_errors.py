@@ -41,7 +41,10 @@ CASES = [
     (["train-scheduler", "--model.dropout", "2"], ["scheduler.dropout = 2.0", "0 <= dropout < 1"]),
     (["collect-starts", "--episodes", "1", "--objects", "1", "2"], ["--episodes = 1", ">= 2"]),
     (["collect-starts", "--episodes", "3", "--objects", "1", "2", "--layouts", "mixed", "sides"], [">= 4"]),
-    (["demo", "--scheduler", "checkpoints/scheduler_slots/ours", "--skills", "/nope"], ["--skills '/nope'"]),
+    (["demo", "--checkpoints", "checkpoints/scheduler_slots", "--skills", "/nope"], ["--skills '/nope'"]),
+    (["demo", "--methods", "hrl"], ["--methods = 'hrl'", "ours, sequential, single-arm"]),
+    (["demo", "--methods", "ours", "ours"], ["--methods", "each method once"]),
+    (["demo", "--layouts", "sides", "--objects", "1"], ["--layouts 'sides' for 1 object(s)", "accepted default"]),
 ]
 
 
@@ -65,7 +68,7 @@ def test_missing_and_corrupt_files_give_one_line(capsys, tmp_path):
         (["inspect-demos", str(bad)], "not an HDF5 file or is corrupt"),
         (["inspect-demos", str(tmp_path / "none.hdf5")], "does not exist"),
         (["plot-schedule", str(tmp_path / "none.jsonl")], "does not exist"),
-        (["demo", "--scheduler", str(tmp_path / "nope"), "--out", str(tmp_path / "v.mp4")], "has no model.safetensors"),
+        (["demo", "--checkpoints", str(tmp_path / "no"), "--out", str(tmp_path / "v.mp4")], "ours/model.safetensors"),
     ]
     with h5py.File(tmp_path / "empty.hdf5", "w"):
         pass  # an HDF5 file that is not a demo file

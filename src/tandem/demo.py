@@ -1,7 +1,14 @@
-"""The main job: the shipped scheduler and skills on the two-object task, rendered.
+"""The main job: the paper's Q3 on the slot task, rendered.
 
-With no shipped scheduler checkpoint yet, it falls back to a scripted bimanual
-pick-and-place of one box, so `make demo` always shows the scene working.
+The shipped planner (ours) and the sequential-only planner run the same held-out layouts with
+the shipped slot skills: the first ``--episodes`` of evaluation seed ``--seed`` (exactly the
+episodes `tandem eval` runs first, so their results match its records). Each method's first
+episode is filmed; the video shows them side by side, the chart their per-arm schedules one
+above the other, and both methods' SR, CP, ED and share of time with two skills at once are
+printed (and written with ``--json``).
+
+With no shipped scheduler checkpoints, it falls back to a scripted bimanual pick-and-place of
+one box, so `make demo` always shows the scene working.
 """
 
 from __future__ import annotations
@@ -20,86 +27,171 @@ from tandem.envs.layout import sample_layout
 from tandem.envs.scripted import pick_place_targets
 from tandem.sim.render import SimRenderer, write_video
 
-DEFAULT_SCHEDULER = "checkpoints/scheduler/ours"
+DEFAULT_CHECKPOINTS = "checkpoints/scheduler_slots"
+DEMO_METHODS = ("ours", "sequential", "single-arm")
+"""The learned schedulers the demo can run (a checkpoint folder of each lies in ``--checkpoints``)."""
 
 
 @dataclass
 class DemoArgs:
-    """Run the shipped scheduler on the two-object task (or a scripted pick-place) and render it."""
+    """Run the shipped planners on the same layouts (or a scripted pick-place) and render them."""
 
     out: str = "runs/demo/rollout.mp4"
     """Where the video goes; the schedule chart goes beside it as schedule.png."""
-    scheduler: str = DEFAULT_SCHEDULER
-    """The scheduler checkpoint; without the shipped one a scripted pick-and-place is rendered."""
-    skills: str = "checkpoints/skills"
+    methods: tuple[str, ...] = ("ours", "sequential")
+    """The learned schedulers to run on the same layouts, filmed side by side: ours, sequential, single-arm."""
+    checkpoints: str = DEFAULT_CHECKPOINTS
+    """The folder holding a scheduler checkpoint per method (``CHECKPOINTS/METHOD``); without the
+    shipped ones a scripted pick-and-place is rendered."""
+    skills: str = "checkpoints/skills_neighbour"
+    """The skill library the schedulers run (the one they were trained with)."""
     episodes: int = 4
     objects: int = 2
-    seconds: float = 8.5
+    layouts: str | None = None
+    """Layout distribution (``tandem eval --layouts``); None: ``sides`` with two objects (each
+    box starts in a different arm's region, where parallel schedules pay), the default with one."""
     seed: int = 0
+    """The evaluation seed: its layouts and executor noise are `tandem eval --first-seed SEED`'s."""
+    seconds: float = 8.5
+    """Length of the scripted fallback."""
     camera: str = "front"
     """MJCF camera name: front or top."""
-    width: int = 640
-    height: int = 480
+    width: int = 480
+    """Width of each method's picture (px)."""
+    height: int = 360
     json: str | None = None
-    """Write the episodes' SR, CP and ED here (with the scheduler)."""
+    """Write each method's SR, CP, ED and two-skills-at-once share here (with the schedulers)."""
 
     def __post_init__(self) -> None:
         check_arg(self.objects in (1, 2), "--objects", self.objects, "1 or 2")
         check_arg(self.camera in ("front", "top"), "--camera", self.camera, "front, top")
         check_arg(self.seconds > 0, "--seconds", self.seconds, "> 0")
+        check_arg(self.seed >= 0, "--seed", self.seed, ">= 0")
+        check_arg(len(self.methods) >= 1, "--methods", self.methods, "one or more of " + ", ".join(DEMO_METHODS))
+        for m in self.methods:
+            check_arg(m in DEMO_METHODS, "--methods", m, ", ".join(DEMO_METHODS))
+        check_arg(len(set(self.methods)) == len(self.methods), "--methods", self.methods, "each method once")
+        self.resolved_layouts()  # refuses a distribution the object count has not
+
+    def resolved_layouts(self) -> str:
+        """The layout distribution: ``--layouts``, else ``sides`` with two objects, the default with one."""
+        from tandem.task.layouts import resolve_layouts
+
+        return resolve_layouts(self.layouts or ("sides" if self.objects == 2 else None), self.objects)
         for flag, v in (("--episodes", self.episodes), ("--width", self.width), ("--height", self.height)):
             check_arg(v >= 1, flag, v, ">= 1")
 
 
 def run_demo(args: DemoArgs) -> Path:
-    if (Path(args.scheduler) / "model.safetensors").exists() and Path(args.skills).exists():
+    missing = [m for m in args.methods if not (Path(args.checkpoints) / m / "model.safetensors").exists()]
+    if not missing:
+        if not Path(args.skills).exists():
+            raise ConfigError(f"--skills {args.skills!r} does not exist (a skill library folder)")
         return run_scheduler_demo(args)
-    if args.scheduler != DEFAULT_SCHEDULER:
-        if not (Path(args.scheduler) / "model.safetensors").exists():
-            raise ConfigError(f"--scheduler {args.scheduler!r} has no model.safetensors (a train-scheduler folder)")
-        raise ConfigError(f"--skills {args.skills!r} does not exist (a skill library folder)")
-    print(f"no scheduler checkpoint at {args.scheduler}: rendering a scripted pick-and-place instead")
+    if args.checkpoints != DEFAULT_CHECKPOINTS:
+        raise ConfigError(
+            f"--checkpoints {args.checkpoints!r} has no {missing[0]}/model.safetensors "
+            "(a folder of train-scheduler checkpoints, one per method)"
+        )
+    print(f"no scheduler checkpoints in {args.checkpoints}: rendering a scripted pick-and-place instead")
     return run_scripted_demo(args)
 
 
 def run_scheduler_demo(args: DemoArgs) -> Path:
-    """The shipped scheduler on ``args.episodes`` held-out layouts; env 0 is filmed."""
-    from tandem.scheduler.policy import LearnedScheduler
+    """Each method of ``args.methods`` on the same ``args.episodes`` held-out layouts; env 0 of
+    each is filmed. Returns the video's path."""
+    from tandem.eval.methods import make_scheduler
+    from tandem.eval.run import episode_two_at_once
+    from tandem.skills import registry
     from tandem.task.executor import Executor
     from tandem.task.layouts import task_layouts
     from tandem.task.library import SkillLibrary
-    from tandem.viz.gantt import plot_schedule
+    from tandem.viz.gantt import plot_schedules
 
+    layouts = args.resolved_layouts()
     library = SkillLibrary.load(args.skills)
-    ex = Executor(library, n_objects=args.objects, num_envs=args.episodes, seed=args.seed)
-    layouts = task_layouts(ex.scene, "eval", 100 + args.seed, 0, args.episodes)
-    renderer = SimRenderer(ex.env.backend, 0, camera=args.camera, height=args.height, width=args.width)
-    frames = [renderer.frame()]
-    results = ex.run(
-        LearnedScheduler.load(args.scheduler),
-        layouts,
-        progress=True,
-        on_step=lambda _ex: frames.append(renderer.frame()),
-    )
-    renderer.close()
-    path = write_video(args.out, frames, fps=ex.cfg.policy_hz)
-    chart = plot_schedule(
-        results[0].schedule,
+    one_arm = registry.one_arm()
+    films, charts, metrics = [], [], {}
+    for method in args.methods:
+        # As `tandem eval --first-seed SEED` runs its first chunk: the same layouts and noise.
+        ex = Executor(library, args.objects, num_envs=args.episodes, seed=1000 + args.seed)
+        lays = task_layouts(ex.scene, "eval", args.seed, 0, args.episodes, layouts)
+        scheduler = make_scheduler(
+            method, ex.scene, seed=1000 + args.seed, checkpoint=str(Path(args.checkpoints) / method), library=library
+        )
+        print(f"{method}: {args.episodes} episodes, {args.objects} object(s), {layouts} layouts")
+        film = Film(SimRenderer(ex.env.backend, 0, camera=args.camera, height=args.height, width=args.width))
+        results = ex.run(scheduler, lays, progress=True, on_step=film)
+        film.renderer.close()
+        frames = film.frames
+        first = results[0]
+        films.append((method, frames, first))
+        charts.append((first.schedule, f"{method}: {'success' if first.success else 'failure'}, {first.ed:.1f} s"))
+        metrics[method] = {
+            "sr": float(np.mean([r.success for r in results])),
+            "cp": float(np.mean([r.cp for r in results])),
+            "ed": float(np.mean([r.ed for r in results])),
+            "two_at_once": float(np.mean([episode_two_at_once(r, one_arm) for r in results])),
+        }
+    path = write_video(args.out, side_by_side(films, ex.cfg.policy_hz), fps=ex.cfg.policy_hz)
+    chart = plot_schedules(
+        charts,
         Path(args.out).with_name("schedule.png"),
-        title=f"ours, {args.objects} objects: {'success' if results[0].success else 'failure'}, {results[0].ed:.1f} s",
+        title=f"{args.objects} object(s), {layouts} layouts, eval seed {args.seed}, layout 0",
         time_limit=ex.time_limit,
     )
-    sr = np.mean([r.success for r in results])
-    cp = np.mean([r.cp for r in results])
-    ed = np.mean([r.ed for r in results])
-    print(f"{args.episodes} episodes, {args.objects} objects: SR {sr:.2f}  CP {cp:.2f}  ED {ed:.1f} s")
+    for method, m in metrics.items():
+        print(
+            f"{method:>10}: SR {m['sr']:.2f}  CP {m['cp']:.2f}  ED {m['ed']:.2f} s  "
+            f"two skills at once {100 * m['two_at_once']:.1f} % of the time"
+        )
+    if len(metrics) > 1:
+        base = args.methods[-1]
+        for method in args.methods[:-1]:
+            ratio = metrics[method]["ed"] / metrics[base]["ed"]
+            print(f"ED ratio {method} / {base}: {ratio:.3f} (these {args.episodes} episodes)")
     if args.json:
-        metrics = {"scheduler": args.scheduler, "skills": args.skills, "objects": args.objects, "seed": args.seed}
-        metrics |= {"episodes": args.episodes, "sr": float(sr), "cp": float(cp), "ed": float(ed)}
+        out = {"checkpoints": args.checkpoints, "skills": args.skills, "objects": args.objects, "layouts": layouts}
+        out |= {"seed": args.seed, "episodes": args.episodes, "methods": metrics}
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(args.json, json.dumps(metrics, indent=2) + "\n")
+        atomic_write_text(args.json, json.dumps(out, indent=2) + "\n")
     print(f"schedule chart: {chart}")
     return path
+
+
+class Film:
+    """An executor's ``on_step`` hook: frames of env 0 from the start to the step its episode ends."""
+
+    def __init__(self, renderer: SimRenderer):
+        self.renderer = renderer
+        self.frames = [renderer.frame()]
+        self.filming = True
+
+    def __call__(self, ex) -> None:
+        if self.filming:
+            self.frames.append(self.renderer.frame())
+            self.filming = not ex.done[0]
+
+
+def side_by_side(films: list[tuple[str, list[np.ndarray], object]], fps: float) -> list[np.ndarray]:
+    """One frame list from several (label, frames, result) films, each filmed to the end of its
+    episode: each labelled with its method and clock, shorter ones held on their last frame."""
+    from PIL import Image, ImageDraw, ImageFont
+
+    font = ImageFont.load_default(size=max(10, films[0][1][0].shape[0] // 20))
+    n = max(len(frames) for _, frames, _ in films)
+    out = []
+    for i in range(n):
+        tiles = []
+        for label, frames, result in films:
+            last = i >= len(frames) - 1
+            img = Image.fromarray(frames[min(i, len(frames) - 1)])
+            clock = result.ed if last else i / fps
+            text = f"{label}  {clock:4.1f} s" + (("  done" if result.success else "  failed") if last else "")
+            ImageDraw.Draw(img).text((8, 6), text, fill=(255, 255, 255), font=font)
+            tiles.append(np.asarray(img))
+        out.append(np.concatenate(tiles, axis=1))
+    return out
 
 
 def run_scripted_demo(args: DemoArgs) -> Path:

@@ -138,7 +138,7 @@ def evaluate(
         ed = float(np.mean([r.ed for r in results]))
         faults = int(sum(r.fault for r in results))
         one_arm = registry.one_arm()
-        both = float(np.mean([_two_at_once(r, one_arm) for r in results])) if results else 0.0
+        both = float(np.mean([episode_two_at_once(r, one_arm) for r in results])) if results else 0.0
         per_seed.append({"seed": seed, "sr": sr, "cp": cp, "ed": ed, "two_at_once": both, "faults": faults})
         for i, r in enumerate(results):
             records.append(
@@ -161,7 +161,7 @@ def evaluate(
     return result
 
 
-def _two_at_once(r, one_arm: set[str]) -> float:
+def episode_two_at_once(r, one_arm: set[str]) -> float:
     """:func:`~tandem.task.metrics.two_at_once` of an episode (0 for a flat method: no schedule)."""
     lanes = [[(s.skill, s.start, s.end) for s in lane] for lane in (r.schedule or [[], []])]
     return two_at_once(lanes, r.ed, one_arm)

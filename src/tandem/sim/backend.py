@@ -69,7 +69,7 @@ class PhysicsBackend(Protocol):
         """Recompute model constants of ``ids`` after writing expanded mass or size fields."""
 
     def get_model(self, sim: int) -> mujoco.MjModel:
-        """Simulation ``sim``'s model, with its per-simulation fields, e.g. for rendering."""
+        """A copy of simulation ``sim``'s model, with its per-simulation fields, e.g. for rendering."""
 
     def get_data(self, sim: int) -> mujoco.MjData:
         """A copy of simulation ``sim``'s MjData."""

@@ -32,6 +32,14 @@ def _make_renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Ren
             ) from egl_error
 
 
+SHADOW_SIZE = 1024
+"""Shadow-map side (px) for offscreen frames. MuJoCo's default, 4096, with 4x multisampling made
+a frame take 0.53 s here (software EGL, 480 x 360, 2 cores); 1024 without multisampling takes
+0.11 s and looks the same but for slightly harder edges (`tandem demo` films two methods)."""
+OFF_SAMPLES = 0
+"""Multisampling of offscreen frames (MuJoCo's default: 4; it doubles a frame's cost here)."""
+
+
 class SimRenderer:
     """Renders simulation ``sim`` of a backend from a named camera; call :meth:`frame`."""
 
@@ -51,7 +59,9 @@ class SimRenderer:
 
     def refresh_model(self) -> None:
         """Re-read the simulation's model (box sizes change on reset)."""
-        self.model = self.backend.get_model(self.sim)
+        self.model = self.backend.get_model(self.sim)  # a copy: its visual settings are ours
+        self.model.vis.quality.shadowsize = SHADOW_SIZE
+        self.model.vis.quality.offsamples = OFF_SAMPLES
         self.data = mujoco.MjData(self.model)
         self.renderer = _make_renderer(self.model, self.height, self.width)
 
