@@ -98,3 +98,17 @@ def test_pinned_kernels_give_an_emulated_avx2_cpu_the_same_floats(runs):
     assert {k: runs["pinned"][k] for k in keys} == {k: runs["pinned_avx2"][k] for k in keys}
     # Without the pins the same computation differs (what the pins are for).
     assert [k for k in keys if runs["native"][k] != runs["native_avx2"][k]] == list(keys)
+
+
+def test_environment_names_what_decides_the_floats():
+    import platform
+
+    import numpy as np
+
+    from tandem.numerics import environment
+
+    env = environment()
+    assert env["versions"]["numpy"] == np.__version__ and env["versions"]["mujoco"] == "4.0.1"
+    assert env["python"] == platform.python_version() and env["cpu_model"]
+    assert set(env["cpu_flags"]) <= {"avx2", "fma", "avx512f"}
+    assert env["pins"]["MKL_CBWR"] == os.environ.get("MKL_CBWR")

@@ -22,6 +22,7 @@ def test_eval_writes_the_documented_json(tmp_path):
     assert data == r
     assert {"method", "objects", "episodes", "seeds", "sr", "cp", "ed"} <= set(data)
     assert data["method"] == "expert" and data["objects"] == 2 and data["seeds"] == 2
+    assert {"cpu_model", "versions", "pins"} <= set(data["environment"])  # where the floats came from
     for k in ("sr", "cp", "ed"):
         assert set(data[k]) == {"mean", "std"}
     assert 0 <= data["sr"]["mean"] <= 1 and 0 <= data["cp"]["mean"] <= 1

@@ -17,6 +17,7 @@ from tandem.cli_errors import check_arg
 from tandem.config import EnvConfig, PPOConfig, atomic_write_text
 from tandem.envs.batched import BimanualEnv
 from tandem.envs.scripted import sweep_targets
+from tandem.numerics import cpu_model
 
 
 @dataclass
@@ -56,18 +57,6 @@ class BenchArgs:
             ("--decisions", self.decisions, 1),
         ):
             check_arg(v >= lo, flag, v, f">= {lo}")
-
-
-def cpu_model() -> str:
-    """The CPU's model name (``/proc/cpuinfo`` on Linux, else ``platform.processor()``)."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def machine_info() -> dict:

@@ -40,6 +40,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.utils import obs_as_tensor
 
 from tandem.config import ConfigError, PPOConfig, to_dict
+from tandem.numerics import cpu_model
 from tandem.util import git_commit
 
 PARTS_ENV = ("simulation", "controller", "env_bookkeeping", "observation_reward", "policy_forward")
@@ -144,16 +145,8 @@ class _Interleave(BaseCallback):
 
 
 def cpu_info() -> dict:
-    """CPU model name and core count from /proc/cpuinfo (where it exists)."""
-    model, cores = "unknown", os.cpu_count() or 0
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-        names = [ln.split(":", 1)[1].strip() for ln in text.splitlines() if ln.startswith("model name")]
-        if names:
-            model, cores = names[0], len(names)
-    except OSError:
-        pass
-    return {"cpu_model": model, "cpu_cores": cores}
+    """CPU model name and logical core count."""
+    return {"cpu_model": cpu_model(), "cpu_cores": os.cpu_count() or 0}
 
 
 def bench_train(

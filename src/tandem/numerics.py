@@ -93,6 +93,60 @@ def release_torch() -> None:
         os.environ.pop(MARK, None)
 
 
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo`` on Linux, else ``platform.processor()``)."""
+    import platform
+
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _cpu_flags(wanted: tuple[str, ...] = ("avx2", "fma", "avx512f")) -> list[str]:
+    """Which of ``wanted`` the CPU has (``/proc/cpuinfo``; empty where it cannot be read)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    have = set(line.split(":", 1)[1].split())
+                    return [w for w in wanted if w in have]
+    except OSError:
+        pass
+    return []
+
+
+VERSIONED = ("numpy", "torch", "mujoco", "numba", "llvmlite", "stable-baselines3")
+"""The packages whose versions decide an evaluation's floats (the README, *Reproducibility*)."""
+
+
+def environment() -> dict[str, object]:
+    """What decides a seeded evaluation's floats besides the code: the CPU (model and the
+    instruction sets the kernels dispatch on), glibc, Python, the numeric packages' versions and
+    the pins in effect. Recorded beside every evaluation's numbers (`tandem eval --json`,
+    `reproduce.json`), so that two runs that differ can be told apart by where they ran."""
+    import platform
+
+    versions = {}
+    for name in VERSIONED:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    return {
+        "cpu_model": cpu_model(),
+        "cpu_flags": _cpu_flags(),
+        "glibc": "-".join(platform.libc_ver()) or None,
+        "python": platform.python_version(),
+        "versions": versions,
+        "pins": in_effect(),
+    }
+
+
 def in_effect() -> dict[str, object]:
     """What the running process uses (for run records): the settings, torch's CPU capability,
     and whether numpy's AVX-512 loops are on."""

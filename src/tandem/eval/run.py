@@ -12,6 +12,7 @@ from typing import Literal
 import numpy as np
 from tqdm import tqdm
 
+from tandem import numerics
 from tandem.cli_errors import check_arg
 from tandem.config import ConfigError, EnvConfig, atomic_write_text
 from tandem.envs.perturb import PerturbConfig, check_boxes
@@ -199,6 +200,7 @@ def summarise(args: EvalArgs, per_seed: list[dict]) -> dict:
         "two_at_once": stat("two_at_once"),
         "faults": int(sum(p.get("faults", 0) for p in per_seed)),
         "std": STD,
+        "environment": numerics.environment(),
         "per_seed": per_seed,
     }
 

@@ -58,6 +58,7 @@ from typing import Literal
 
 from tqdm import tqdm
 
+from tandem import numerics
 from tandem.baselines import registry as baselines
 from tandem.config import ConfigError, atomic_write_text
 from tandem.eval import methods as method_registry
@@ -679,6 +680,7 @@ def reproduce(
     summary = {
         "command": command,
         "git_commit": commit,
+        "environment": numerics.environment(),
         "task": args.task,
         "mode": mode,
         "root": str(root),
