@@ -112,3 +112,28 @@ def test_environment_names_what_decides_the_floats():
     assert env["python"] == platform.python_version() and env["cpu_model"]
     assert set(env["cpu_flags"]) <= {"avx2", "fma", "avx512f"}
     assert env["pins"]["MKL_CBWR"] == os.environ.get("MKL_CBWR")
+
+
+ONEDNN_PROBE = r"""
+import hashlib, numpy as np, tandem, torch
+from tandem.scheduler.policy import LearnedScheduler
+from tandem.skills.policy import row_by_row
+s = LearnedScheduler.load("checkpoints/scheduler_slots/ours")
+x = torch.from_numpy(np.random.default_rng(0).standard_normal((2, 10, s.mean.shape[-1])).astype(np.float32))
+with torch.no_grad():
+    out = row_by_row(s.model.decision_tables, x)
+print(hashlib.sha256(b"".join(v.numpy().tobytes() for _, v in sorted(out.items()))).hexdigest())
+"""
+
+
+def _onednn_probe(env: dict) -> str:
+    base = {k: v for k, v in os.environ.items() if k not in PINNED and not k.startswith("ONEDNN")}
+    r = subprocess.run([sys.executable, "-c", ONEDNN_PROBE], env={**base, **env}, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return r.stdout.strip()
+
+
+def test_pinned_inference_does_not_depend_on_onednns_instruction_set():
+    """The scheduler's heads run a few rows at once, which torch hands to oneDNN, whose kernels
+    follow the CPU (here emulated with ONEDNN_MAX_CPU_ISA); pinned, inference runs without it."""
+    assert _onednn_probe({}) == _onednn_probe({"ONEDNN_MAX_CPU_ISA": "SSE41"})

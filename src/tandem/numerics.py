@@ -29,6 +29,8 @@ from __future__ import annotations
 
 import os
 import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from importlib import metadata
 
 OPT_OUT = "TANDEM_NATIVE_NUMERICS"
@@ -91,6 +93,30 @@ def release_torch() -> None:
         os.environ[MARK] = ",".join(sorted(_set_here))
     else:
         os.environ.pop(MARK, None)
+
+
+@contextmanager
+def no_onednn() -> Iterator[None]:
+    """Inference without oneDNN while MKL is pinned (``MKL_CBWR`` set), with it otherwise.
+
+    torch runs some float32 matmuls (a linear layer on a few rows, say) through oneDNN, whose
+    JIT kernels pick their instruction set by the CPU and ignore ``MKL_CBWR``: on this AMD
+    (AVX2) CPU, ``ONEDNN_MAX_CPU_ISA=SSE41`` changed the scheduler's decision tables, so an
+    AVX-512 CPU computes other last bits, and ours' and sequential's episodes differed from
+    the ones committed from an Intel AVX-512 CPU. Without oneDNN those matmuls run in MKL,
+    whose pinned branch is the same on every x86 CPU (and no slower here: the slot scheduler's
+    decision 2.4 against 2.5 ms)."""
+    import torch
+
+    if os.environ.get("MKL_CBWR") is None:
+        yield
+        return
+    before = torch.backends.mkldnn.enabled
+    torch.backends.mkldnn.enabled = False
+    try:
+        yield
+    finally:
+        torch.backends.mkldnn.enabled = before
 
 
 def cpu_model() -> str:

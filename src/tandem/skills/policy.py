@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from tandem import checkpoint
+from tandem import checkpoint, numerics
 from tandem.checkpoint import CheckpointError, Header
 
 __all__ = ["CheckpointError", "SkillPolicy", "actor_tensors", "row_by_row", "skill_header", "stamp_folder"]
@@ -33,10 +33,15 @@ def row_by_row(fn, x: torch.Tensor):
     asks for the actions and decisions of whichever envs need them at that step, so batched
     inference would tie its results to ``--num-envs``. A skill's MLP costs about 7 times the
     batched call this way (2.9 against 0.4 ms per 100 rows here); an evaluation takes about
-    12 % longer (ours, 100 two-object episodes: 11.75 against 10.53 s)."""
-    if x.shape[0] <= 1:
-        return fn(x)
-    outs = [fn(x[i : i + 1]) for i in range(x.shape[0])]
+    12 % longer (ours, 100 two-object episodes: 11.75 against 10.53 s).
+
+    oneDNN is off meanwhile where MKL is pinned (:func:`tandem.numerics.no_onednn`): a row's own
+    small batches (the scheduler's heads for each left-arm choice) would otherwise run oneDNN's
+    kernels, which pick their instruction set by the CPU."""
+    with numerics.no_onednn():
+        if x.shape[0] <= 1:
+            return fn(x)
+        outs = [fn(x[i : i + 1]) for i in range(x.shape[0])]
     if isinstance(outs[0], dict):
         return {k: torch.cat([o[k] for o in outs]) for k in outs[0]}
     return torch.cat(outs)
