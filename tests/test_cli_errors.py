@@ -34,6 +34,9 @@ CASES = [
     (["train-baseline", "hrl", "--objects", "3"], ["--objects = 3", "1 or 2"]),
     (["reproduce", "--methods", "nope"], ["'nope'", "expert"]),
     (["demo", "--camera", "side"], ["'side'", "front, top"]),
+    (["eval", "--objects", "2", "--layouts", "weird"], ["--layouts 'weird'", "mixed, sides"]),
+    (["gen-demos", "--objects", "1", "--layouts", "sides"], ["--layouts 'sides'", "accepted default"]),
+    (["dagger", "--checkpoint", "x", "--objects", "2", "--layouts", "weird"], ["--layouts 'weird'", "mixed, sides"]),
     (["nosuchcmd"], ["'nosuchcmd'", "eval"]),
     (["eval", "--bogus", "1"], ["--bogus", "tandem eval --help"]),
     (["plot-schedule"], ["missing records"]),
@@ -41,7 +44,6 @@ CASES = [
     (["train-scheduler", "--model.dropout", "2"], ["scheduler.dropout = 2.0", "0 <= dropout < 1"]),
     (["collect-starts", "--episodes", "1", "--objects", "1", "2"], ["--episodes = 1", ">= 2"]),
     (["collect-starts", "--episodes", "3", "--objects", "1", "2", "--layouts", "mixed", "sides"], [">= 4"]),
-    (["demo", "--checkpoints", "checkpoints/scheduler_slots", "--skills", "/nope"], ["--skills '/nope'"]),
     (["demo", "--methods", "hrl"], ["--methods = 'hrl'", "ours, sequential, single-arm"]),
     (["demo", "--methods", "ours", "ours"], ["--methods", "each method once"]),
     (["demo", "--layouts", "sides", "--objects", "1"], ["--layouts 'sides' for 1 object(s)", "accepted default"]),
@@ -51,7 +53,7 @@ CASES = [
 @pytest.mark.parametrize(("argv", "wants"), CASES, ids=[" ".join(a) for a, _ in CASES])
 def test_bad_values_give_one_line(capsys, argv, wants):
     code, err = _error(capsys, argv)
-    assert code in (1, 2)
+    assert code == 2  # a bad value (README: exit status 2; 1 is for a missing or corrupt file)
     assert len(err.splitlines()) == 1 and err.startswith("error: "), err
     for w in wants:
         assert w in err, (w, err)
@@ -67,6 +69,7 @@ def test_missing_and_corrupt_files_give_one_line(capsys, tmp_path):
         (["bench", "--scheduler", str(tmp_path / "nope")], "has no model.safetensors"),
         (["inspect-demos", str(bad)], "not an HDF5 file or is corrupt"),
         (["inspect-demos", str(tmp_path / "none.hdf5")], "does not exist"),
+        (["demo", "--skills", str(tmp_path / "nope"), "--out", str(tmp_path / "v.mp4")], "--skills"),
         (["plot-schedule", str(tmp_path / "none.jsonl")], "does not exist"),
         (["demo", "--checkpoints", str(tmp_path / "no"), "--out", str(tmp_path / "v.mp4")], "ours/model.safetensors"),
     ]

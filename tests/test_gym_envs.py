@@ -122,6 +122,17 @@ def test_a_seeded_rollout_is_bit_identical_twice(env_id):
     assert not np.array_equal(a[0], other[0])  # the seed matters
 
 
+def test_the_two_object_task_takes_a_layout_mix():
+    """``layouts="sides"``: every episode starts with one box in each one-arm region."""
+    task = BinSkillsTask(HRLConfig(objects=2), ZERO, 4, seed=0, layouts="sides")
+    assert all(sorted(lay.region) == ["left_only", "right_only"] for lay in task._layouts(np.arange(4)))
+    mixed = BinSkillsTask(HRLConfig(objects=2), ZERO, 4, seed=0)
+    assert mixed.layouts == "mixed"
+    assert gym.make("tandem/BinSkills-2obj-v0", layouts="sides").unwrapped.task.layouts == "sides"
+    with pytest.raises(ConfigError, match="layouts 'sides' for 1 object"):
+        gym.make("tandem/BinSkills-1obj-v0", layouts="sides")
+
+
 def test_bad_options_are_refused_with_the_value():
     with pytest.raises(ConfigError, match="'joint'.*accepted"):
         gym.make("tandem/BinSkills-1obj-v0", action="joint")

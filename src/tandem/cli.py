@@ -194,6 +194,9 @@ class TrainSkillCmd:
     """With --replay: the stage to run (1 from scratch)."""
 
     def __post_init__(self) -> None:
+        from tandem.skills import registry
+
+        check_arg(self.name in registry.names(), "name", self.name, ", ".join(registry.names()))
         check_arg(self.num_envs >= 1, "--num-envs", self.num_envs, ">= 1")
         check_arg(self.stage >= 1, "--stage", self.stage, ">= 1")
         if self.start_bank_prob is not None:

@@ -26,6 +26,7 @@ from tandem.envs.batched import BimanualEnv
 from tandem.envs.layout import sample_layout
 from tandem.envs.scripted import pick_place_targets
 from tandem.sim.render import SimRenderer, write_video
+from tandem.task.spec import check_objects
 
 DEFAULT_CHECKPOINTS = "checkpoints/scheduler_slots"
 DEMO_METHODS = ("ours", "sequential", "single-arm")
@@ -63,7 +64,7 @@ class DemoArgs:
     """Write each method's SR, CP, ED and two-skills-at-once share here (with the schedulers)."""
 
     def __post_init__(self) -> None:
-        check_arg(self.objects in (1, 2), "--objects", self.objects, "1 or 2")
+        check_objects(self.objects, "--objects")
         check_arg(self.camera in ("front", "top"), "--camera", self.camera, "front, top")
         check_arg(self.seconds > 0, "--seconds", self.seconds, "> 0")
         check_arg(self.seed >= 0, "--seed", self.seed, ">= 0")

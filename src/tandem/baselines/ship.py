@@ -25,6 +25,7 @@ from tandem.cli_errors import check_arg
 from tandem.config import atomic_write_text
 from tandem.skills.policy import stamp_folder
 from tandem.skills.ship import SHIPPED_FILES, ship_folder
+from tandem.task.spec import check_objects
 
 
 @dataclass
@@ -46,7 +47,7 @@ class ShipBaselineArgs:
     """The skill library hrl runs on."""
 
     def __post_init__(self) -> None:
-        check_arg(self.objects in (1, 2), "--objects", self.objects, "1 or 2")
+        check_objects(self.objects, "--objects")
         check_arg(self.episodes >= 0, "--episodes", self.episodes, ">= 0 (0: no evaluation)")
         check_arg(self.seeds >= 1, "--seeds", self.seeds, ">= 1")
 

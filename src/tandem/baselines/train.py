@@ -65,7 +65,7 @@ class TrainBaselineArgs:
     (``HRLConfig.joint_bimanual``), as ours' decoding does."""
 
     def __post_init__(self) -> None:
-        check_arg(self.objects in (1, 2), "--objects", self.objects, "1 or 2")
+        check_objects(self.objects, "--objects")
         check_arg(
             not self.joint_bimanual or self.name == "hrl", "--joint-bimanual", True, "with hrl only (it chooses skills)"
         )

@@ -68,6 +68,7 @@ class EvalArgs:
             raise ConfigError(f"--first-seed {self.first_seed!r}: accepted an integer >= 0")
         check_arg(self.method in names(), "--method", self.method, ", ".join(names()))
         check_objects(self.objects, "--objects")
+        resolve_layouts(self.layouts, self.objects)  # an unknown distribution is a bad value (exit 2)
         for flag, v in (("--episodes", self.episodes), ("--seeds", self.seeds), ("--num-envs", self.num_envs)):
             check_arg(v >= 1, flag, v, ">= 1")
 

@@ -23,6 +23,7 @@ from tandem.task.executor import Executor
 from tandem.task.layouts import resolve_layouts, task_layouts
 from tandem.task.library import SkillLibrary
 from tandem.task.observation import task_obs_dim
+from tandem.task.spec import check_objects
 from tandem.util import git_commit
 
 SINGLE_ARM_STAGE = 2
@@ -60,7 +61,8 @@ class GenDemosArgs:
     """Also write the run's summary (demos, attempts, success rate) here."""
 
     def __post_init__(self) -> None:
-        check_arg(self.objects in (1, 2), "--objects", self.objects, "1 or 2")
+        check_objects(self.objects, "--objects")
+        resolve_layouts(self.layouts, self.objects)
         for flag, v, lo in (
             ("--n", self.n, 1),
             ("--num-envs", self.num_envs, 1),

@@ -60,7 +60,7 @@ from tandem.config import ConfigError
 from tandem.skills import registry
 from tandem.task.contracts import Decision, DecisionRequest
 from tandem.task.executor import Executor
-from tandem.task.layouts import task_layout
+from tandem.task.layouts import resolve_layouts, task_layout
 from tandem.task.library import SkillLibrary
 from tandem.task.metrics import completion_progress
 from tandem.task.observation import task_obs_dim
@@ -105,6 +105,7 @@ class BinSkillsTask:
         num_envs: int,
         seed: int = 0,
         action: str = "discrete",
+        layouts: str | None = None,
     ):
         if action not in ACTIONS:
             raise ConfigError(f"action {action!r} is invalid: accepted {list(ACTIONS)}")
@@ -116,6 +117,8 @@ class BinSkillsTask:
         self.cfg = cfg
         self.action = action
         self.num_envs = num_envs
+        self.layouts = resolve_layouts(layouts, cfg.objects, "layouts")
+        """The layout distribution episodes start from (tandem.task.layouts.LAYOUTS)."""
         self.ex = Executor(library, cfg.objects, num_envs=num_envs, seed=seed)
         self.scene = self.ex.scene
         self.dt = self.ex.env.dt
@@ -143,10 +146,11 @@ class BinSkillsTask:
         self._rngs = [np.random.default_rng([int(seed), 29, e]) for e in range(self.num_envs)]
 
     def _layouts(self, ids: np.ndarray) -> list:
-        """A fresh training layout (split ``train``, ``cfg.layout_seed``) for each env in ``ids``."""
+        """A fresh training layout (split ``train``, ``cfg.layout_seed``, distribution
+        ``self.layouts``) for each env in ``ids``."""
+        seed = self.cfg.layout_seed
         return [
-            task_layout(self.scene, "train", self.cfg.layout_seed, int(self._rngs[e].integers(0, 2**31 - 1)))
-            for e in ids
+            task_layout(self.scene, "train", seed, int(self._rngs[e].integers(0, 2**31 - 1)), self.layouts) for e in ids
         ]
 
     def _begin(self) -> None:

@@ -60,9 +60,9 @@ def make_flat_env(objects: int, seed: int = 0, config: RLScratchConfig | None = 
 
 
 # ----------------------------------------------------------------- the hierarchical bin task
-def _skills_task(objects, num_envs, seed, action, skills, config) -> BinSkillsTask:
+def _skills_task(objects, num_envs, seed, action, skills, config, layouts) -> BinSkillsTask:
     cfg = _config(HRLConfig, objects, config)
-    return BinSkillsTask(cfg, load_library(skills), num_envs, seed=seed, action=action)
+    return BinSkillsTask(cfg, load_library(skills), num_envs, seed=seed, action=action, layouts=layouts)
 
 
 def make_skills_vec(
@@ -72,10 +72,13 @@ def make_skills_vec(
     action: str = "discrete",
     skills: str | Path | None = None,
     config: HRLConfig | None = None,
+    layouts: str | None = None,
 ) -> TandemVectorEnv:
     """``tandem/BinSkills-<K>obj-v0``: one step = one decision over the skills in ``skills``
-    (default: the shipped ``checkpoints/skills``); :mod:`tandem.gym.bin_skills`."""
-    return TandemVectorEnv(_skills_task(objects, num_envs, seed, action, skills, config))
+    (default: the shipped ``checkpoints/skills``), episodes from the layout distribution
+    ``layouts`` (None: the object count's default; two objects: ``mixed`` or ``sides``);
+    :mod:`tandem.gym.bin_skills`."""
+    return TandemVectorEnv(_skills_task(objects, num_envs, seed, action, skills, config, layouts))
 
 
 def make_skills_env(
@@ -84,5 +87,6 @@ def make_skills_env(
     action: str = "discrete",
     skills: str | Path | None = None,
     config: HRLConfig | None = None,
+    layouts: str | None = None,
 ) -> TandemEnv:
-    return TandemEnv(_skills_task(objects, 1, seed, action, skills, config))
+    return TandemEnv(_skills_task(objects, 1, seed, action, skills, config, layouts))

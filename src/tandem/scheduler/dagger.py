@@ -42,6 +42,7 @@ from tandem.task.contracts import Decision, DecisionRequest, EpisodeResult
 from tandem.task.executor import HIDDEN_AXIS, Executor
 from tandem.task.layouts import resolve_layouts, task_layouts
 from tandem.task.library import SkillLibrary
+from tandem.task.spec import check_objects
 
 
 @dataclass
@@ -72,7 +73,8 @@ class DaggerArgs:
     """Also write the run's summary (demos, attempts, success rate) here."""
 
     def __post_init__(self) -> None:
-        check_arg(self.objects in (1, 2), "--objects", self.objects, "1 or 2")
+        check_objects(self.objects, "--objects")
+        resolve_layouts(self.layouts, self.objects)
         for flag, v, lo in (
             ("--n", self.n, 1),
             ("--num-envs", self.num_envs, 1),
