@@ -28,6 +28,7 @@ class _Ex:
 
 def test_film_records_env_0_up_to_the_step_its_episode_ends():
     film, ex = Film(_Renderer()), _Ex()
+    film.begin(ex)  # after the reset: the first frame
     film(ex)
     ex.done[1] = True  # another env's end changes nothing
     film(ex)
@@ -37,18 +38,20 @@ def test_film_records_env_0_up_to_the_step_its_episode_ends():
     film(ex)
     assert [int(f[0, 0, 0]) for f in film.frames] == [0, 1, 2, 3]
     assert film.renderer.calls == 4  # nothing rendered once env 0 is done
+    film.begin(ex)  # the reset of another run starts a new film
+    assert len(film.frames) == 1 and film.filming
 
 
 class _Result:
-    def __init__(self, success, ed):
-        self.success, self.ed = success, ed
+    def __init__(self, success, ed, fault=False):
+        self.success, self.ed, self.fault = success, ed, fault
 
 
 def test_side_by_side_labels_each_film_and_holds_the_shorter_one_on_its_last_frame():
     h, w = 60, 80
     short = [np.full((h, w, 3), 10 * i, dtype=np.uint8) for i in range(3)]
     long = [np.full((h, w, 3), 100 + i, dtype=np.uint8) for i in range(5)]
-    out = side_by_side([("ours", short, _Result(True, 0.2)), ("sequential", long, _Result(False, 0.4))], fps=10)
+    out = side_by_side([("ours", short, _Result(True, 0.5)), ("sequential", long, _Result(False, 0.4))], fps=10)
     assert len(out) == 5 and out[0].shape == (h, 2 * w, 3)
     body = slice(h // 2, h)  # below the label
     for i, frame in enumerate(out):
@@ -58,6 +61,9 @@ def test_side_by_side_labels_each_film_and_holds_the_shorter_one_on_its_last_fra
     assert (out[0][: h // 2, w:] != long[0][: h // 2]).any()
     # The end of each film says so: a label differs from the running clock's
     assert (out[1][: h // 2, :w] != out[2][: h // 2, :w]).any()
+    # and it reads the episode's ED (0.5 s), not the film's length (0.2 s at 10 frames/s)
+    at_len = side_by_side([("ours", short, _Result(True, 0.2))], fps=10)[-1]
+    assert (at_len[: h // 2] != out[-1][: h // 2, :w]).any()
 
 
 def test_side_by_side_says_done_or_failed_at_the_end():
@@ -65,7 +71,8 @@ def test_side_by_side_says_done_or_failed_at_the_end():
     frames = [np.zeros((h, w, 3), dtype=np.uint8)] * 2
     done = side_by_side([("a", frames, _Result(True, 0.1))], fps=10)[-1]
     failed = side_by_side([("a", frames, _Result(False, 0.1))], fps=10)[-1]
-    assert (done != failed).any()
+    fault = side_by_side([("a", frames, _Result(False, 20.0, fault=True))], fps=10)[-1]
+    assert (done != failed).any() and (fault != failed).any()
 
 
 def _schedule(skill):
@@ -83,6 +90,9 @@ def test_plot_schedules_stacks_one_panel_per_schedule(tmp_path):
 
 
 def test_demo_arguments_are_checked_before_anything_runs():
+    for bad in ({"episodes": 0}, {"width": 0}, {"height": -3}):
+        with pytest.raises(Exception, match=">= 1"):
+            DemoArgs(**bad)
     with pytest.raises(Exception, match="each method once"):
         DemoArgs(methods=("ours", "ours"))
     with pytest.raises(Exception, match="sides"):
@@ -93,7 +103,7 @@ def test_demo_arguments_are_checked_before_anything_runs():
 @pytest.mark.slow
 def test_demo_runs_the_first_episodes_of_eval_seed_0(tmp_path):
     """The shipped slot planners: the demo's episode is `tandem eval`'s first of seed 0, so its
-    ED is the committed held-out record's (about 40 s)."""
+    ED is the committed held-out record's (the test takes about 45 s)."""
     args = DemoArgs(episodes=1, width=32, height=24, out=str(tmp_path / "v.mp4"), json=str(tmp_path / "m.json"))
     run_demo(args)
     metrics = json.loads((tmp_path / "m.json").read_text())["methods"]

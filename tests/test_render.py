@@ -28,3 +28,23 @@ def test_render_frames_and_mp4(tmp_path):
     assert frames[0].std() > 5  # a real image, not a blank buffer
     path = write_video(tmp_path / "v.mp4", frames, fps=20)
     assert path.exists() and path.stat().st_size > 1000
+
+
+def test_a_frame_draws_the_boxes_at_their_layouts_size_after_a_reset():
+    """A renderer made before a reset draws the sizes the reset gave the boxes, not the model's."""
+    from tandem.config import SceneConfig
+    from tandem.envs.layout import sample_layout
+    from tandem.sim.render import SimRenderer
+
+    env = BimanualEnv(EnvConfig(num_envs=2), seed=0)
+    try:
+        r = SimRenderer(env.backend, sim=1, height=24, width=32)
+    except RuntimeError as e:  # no GL at all on this machine
+        pytest.skip(str(e))
+    lays = [sample_layout(np.random.default_rng(i), SceneConfig()) for i in range(2)]
+    env.reset(layouts=lays)
+    r.frame()
+    box = env.idx.box_geom
+    assert np.allclose(r.model.geom_size[box], lays[1].size / 2)
+    assert not np.allclose(env.backend.get_model(0).geom_size[box], lays[1].size / 2)
+    r.close()

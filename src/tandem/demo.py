@@ -72,6 +72,8 @@ class DemoArgs:
         for m in self.methods:
             check_arg(m in DEMO_METHODS, "--methods", m, ", ".join(DEMO_METHODS))
         check_arg(len(set(self.methods)) == len(self.methods), "--methods", self.methods, "each method once")
+        for flag, v in (("--episodes", self.episodes), ("--width", self.width), ("--height", self.height)):
+            check_arg(v >= 1, flag, v, ">= 1")
         self.resolved_layouts()  # refuses a distribution the object count has not
 
     def resolved_layouts(self) -> str:
@@ -79,8 +81,6 @@ class DemoArgs:
         from tandem.task.layouts import resolve_layouts
 
         return resolve_layouts(self.layouts or ("sides" if self.objects == 2 else None), self.objects)
-        for flag, v in (("--episodes", self.episodes), ("--width", self.width), ("--height", self.height)):
-            check_arg(v >= 1, flag, v, ">= 1")
 
 
 def run_demo(args: DemoArgs) -> Path:
@@ -122,7 +122,7 @@ def run_scheduler_demo(args: DemoArgs) -> Path:
         )
         print(f"{method}: {args.episodes} episodes, {args.objects} object(s), {layouts} layouts")
         film = Film(SimRenderer(ex.env.backend, 0, camera=args.camera, height=args.height, width=args.width))
-        results = ex.run(scheduler, lays, progress=True, on_step=film)
+        results = ex.run(scheduler, lays, progress=True, on_begin=film.begin, on_step=film)
         film.renderer.close()
         frames = film.frames
         first = results[0]
@@ -161,11 +161,16 @@ def run_scheduler_demo(args: DemoArgs) -> Path:
 
 
 class Film:
-    """An executor's ``on_step`` hook: frames of env 0 from the start to the step its episode ends."""
+    """An executor's ``on_begin`` / ``on_step`` hooks: frames of env 0 from its reset to the step
+    its episode ends."""
 
     def __init__(self, renderer: SimRenderer):
         self.renderer = renderer
-        self.frames = [renderer.frame()]
+        self.frames: list[np.ndarray] = []
+        self.filming = True
+
+    def begin(self, ex) -> None:
+        self.frames = [self.renderer.frame()]
         self.filming = True
 
     def __call__(self, ex) -> None:
@@ -176,7 +181,8 @@ class Film:
 
 def side_by_side(films: list[tuple[str, list[np.ndarray], object]], fps: float) -> list[np.ndarray]:
     """One frame list from several (label, frames, result) films, each filmed to the end of its
-    episode: each labelled with its method and clock, shorter ones held on their last frame."""
+    episode: each labelled with its method and clock (at the end: its ED and how it ended),
+    shorter ones held on their last frame."""
     from PIL import Image, ImageDraw, ImageFont
 
     font = ImageFont.load_default(size=max(10, films[0][1][0].shape[0] // 20))
@@ -187,8 +193,10 @@ def side_by_side(films: list[tuple[str, list[np.ndarray], object]], fps: float) 
         for label, frames, result in films:
             last = i >= len(frames) - 1
             img = Image.fromarray(frames[min(i, len(frames) - 1)])
-            clock = result.ed if last else i / fps
-            text = f"{label}  {clock:4.1f} s" + (("  done" if result.success else "  failed") if last else "")
+            # A physics fault ends the film where it struck; its ED is the time limit.
+            clock = result.ed if last and not result.fault else min(i, len(frames) - 1) / fps
+            end = "  done" if result.success else ("  physics fault" if result.fault else "  failed")
+            text = f"{label}  {clock:4.1f} s" + (end if last else "")
             ImageDraw.Draw(img).text((8, 6), text, fill=(255, 255, 255), font=font)
             tiles.append(np.asarray(img))
         out.append(np.concatenate(tiles, axis=1))

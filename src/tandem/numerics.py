@@ -163,13 +163,15 @@ def environment() -> dict[str, object]:
             versions[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
             versions[name] = None
+    libc, libc_version = platform.libc_ver()
     return {
         "cpu_model": cpu_model(),
         "cpu_flags": _cpu_flags(),
-        "glibc": "-".join(platform.libc_ver()) or None,
+        "glibc": f"{libc}-{libc_version}" if libc else None,
         "python": platform.python_version(),
         "versions": versions,
         "pins": in_effect(),
+        "onednn_in_inference": os.environ.get("MKL_CBWR") is None,  # see no_onednn
     }
 
 

@@ -127,7 +127,7 @@ def evaluate(
                     first_episode=start,
                 )
                 hook, frames = _video_hook(args, ex) if start == 0 else (None, None)
-                results += ex.run(scheduler, lays, on_step=hook)
+                results += ex.run(scheduler, lays, on_step=hook, on_begin=hook)
             if frames:
                 _write_video(args, seed, frames, results[0], ex)
             start += n
@@ -229,7 +229,7 @@ def _video_hook(args: EvalArgs, ex: Executor):
     def hook(_ex):
         frames.append(renderer.frame())
 
-    return hook, frames
+    return hook, frames  # the hook films after every step (and, as on_begin, the reset state)
 
 
 def _write_video(args: EvalArgs, seed: int, frames, result, ex: Executor) -> None:

@@ -40,6 +40,11 @@ OFF_SAMPLES = 0
 """Multisampling of offscreen frames (MuJoCo's default: 4; it doubles a frame's cost here)."""
 
 
+SYNCED_FIELDS = ("geom_size", "geom_rbound", "geom_aabb", "geom_pos", "geom_quat", "geom_rgba")
+"""Per-simulation model fields a frame re-reads from its simulation (an env's reset gives each
+box its layout's size): without it a renderer made before a reset drew the model's default boxes."""
+
+
 class SimRenderer:
     """Renders simulation ``sim`` of a backend from a named camera; call :meth:`frame`."""
 
@@ -58,7 +63,8 @@ class SimRenderer:
         self.refresh_model()
 
     def refresh_model(self) -> None:
-        """Re-read the simulation's model (box sizes change on reset)."""
+        """Copy the simulation's model for drawing (its visual settings ours; :meth:`frame` keeps
+        its per-simulation fields current)."""
         self.model = self.backend.get_model(self.sim)  # a copy: its visual settings are ours
         self.model.vis.quality.shadowsize = SHADOW_SIZE
         self.model.vis.quality.offsamples = OFF_SAMPLES
@@ -67,6 +73,9 @@ class SimRenderer:
 
     def frame(self) -> np.ndarray:
         """An RGB image [H, W, 3] uint8 of the simulation's current state."""
+        model = self.backend.get_model(self.sim)  # 0.5 ms here, against 110 ms for the frame
+        for name in SYNCED_FIELDS:
+            getattr(self.model, name)[:] = getattr(model, name)
         src = self.backend.get_data(self.sim)
         self.data.qpos[:] = src.qpos
         self.data.qvel[:] = src.qvel

@@ -110,15 +110,19 @@ class Executor:
         progress: bool = False,
         record_decisions: bool = False,
         on_step=None,
+        on_begin=None,
     ) -> list[EpisodeResult]:
         """Run one episode per env to success or the time limit.
 
-        ``on_step(executor)``, if given, is called after every policy step (e.g. to render).
+        ``on_begin(executor)``, if given, is called once the envs are reset to their layouts,
+        ``on_step(executor)`` after every policy step (e.g. to film the episodes).
         The loop is :meth:`begin`, then :meth:`request` / :meth:`apply` / :meth:`step` until
         :attr:`finished`, then :meth:`finish`; callers that make the decisions themselves (the
         hrl baseline's training env) drive those steps directly.
         """
         self.begin(layouts, scheduler)
+        if on_begin is not None:
+            on_begin(self)
         bar = tqdm(total=self.max_steps, desc="episodes", unit="step", disable=not progress, leave=False)
         while not self.finished:
             req = self.request()

@@ -80,7 +80,7 @@ def plot_schedules(
     last.set_xlim(0, max(time_limit or 0.0, end))
     handles = [plt.Rectangle((0, 0), 1, 1, color=c) for c in colours.values()]
     last.legend(handles, colours.keys(), ncol=len(colours), fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.35))
-    if title and n > 1:
+    if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     path = Path(path)
