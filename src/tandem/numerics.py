@@ -14,7 +14,13 @@ arctan2 / exp / log. These settings make every x86 CPU with AVX2 run the same ke
     NPY_DISABLE_CPU_FEATURES   numpy's AVX-512 dispatch (its arctan2, exp, log): off, so AVX-512
                                CPUs run the AVX2 loops every AVX2 CPU runs
 
-They are environment variables, read when numpy is imported and when torch first computes,
+oneDNN, which torch uses for some float32 matmuls (a linear layer on a few rows), ignores
+``MKL_CBWR`` and picks its kernels by the CPU: evaluation inference runs without it
+(:func:`no_onednn`, in ``tandem.skills.policy.row_by_row``). Found on an AMD EPYC (AVX2, no
+AVX-512), where ours' and sequential's episodes differed from the ones made on the Intel
+AVX-512 machine while the expert's and hrl's came out identical.
+
+The three pins are environment variables, read when numpy is imported and when torch first computes,
 so :func:`pin` runs from ``tandem/__init__.py`` before tandem imports either; a value already
 set in the environment wins, and ``TANDEM_NATIVE_NUMERICS=1`` keeps every library's native
 kernels (faster, reproducible on one machine only). The training commands give torch its
