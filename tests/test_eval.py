@@ -257,8 +257,8 @@ def test_eval_writes_a_video_and_a_schedule_chart_of_each_seeds_first_episode(mo
     )
     args = EvalArgs(method="do-nothing", objects=1, episodes=3, seeds=1, num_envs=2, video=str(tmp_path))
     evaluate(args, library=LIB, progress=False)
-    steps = 200  # 10 s at 20 Hz: one frame per policy step of the first batch only
-    assert frames_of == [(tmp_path / "do-nothing_obj1_seed0.mp4", steps, 20)]
+    steps = 200  # 10 s at 20 Hz: one frame at the reset, then one per policy step of the first batch only
+    assert frames_of == [(tmp_path / "do-nothing_obj1_seed0.mp4", steps + 1, 20)]
     assert [c[0] for c in charts] == [tmp_path / "do-nothing_obj1_seed0.png"]
     assert charts[0][1] == "do-nothing, 1 object(s) (default layouts), seed 0: failure, 10.0 s"
 
