@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from tandem.config import ConfigError
 from tandem.demo import DemoArgs, Film, run_demo, side_by_side
 from tandem.viz.gantt import plot_schedules
 
@@ -91,11 +92,11 @@ def test_plot_schedules_stacks_one_panel_per_schedule(tmp_path):
 
 def test_demo_arguments_are_checked_before_anything_runs():
     for bad in ({"episodes": 0}, {"width": 0}, {"height": -3}):
-        with pytest.raises(Exception, match=">= 1"):
+        with pytest.raises(ConfigError, match=">= 1"):
             DemoArgs(**bad)
-    with pytest.raises(Exception, match="each method once"):
+    with pytest.raises(ConfigError, match="each method once"):
         DemoArgs(methods=("ours", "ours"))
-    with pytest.raises(Exception, match="sides"):
+    with pytest.raises(ConfigError, match="sides"):
         DemoArgs(objects=1, layouts="sides")
     assert DemoArgs().resolved_layouts() == "sides" and DemoArgs(objects=1).resolved_layouts() == "default"
 

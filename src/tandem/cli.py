@@ -10,7 +10,14 @@ from typing import Annotated, NoReturn, Union
 import tyro
 
 from tandem import numerics
-from tandem.cli_errors import UsageError, check_arg, check_fresh_run, one_line_parse_errors
+from tandem.cli_errors import (
+    PPO_RUN_FILES,
+    PPO_RUN_MARKERS,
+    UsageError,
+    check_arg,
+    check_fresh_run,
+    one_line_parse_errors,
+)
 from tandem.config import ConfigError, PhysicsConfig, PPOConfig, SceneConfig
 from tandem.util import command_line, set_invocation
 
@@ -220,7 +227,7 @@ def _train_skill(cmd: TrainSkillCmd) -> None:
         _replay_stage(cmd, registry.default_config(cmd.name))
         return
     run_dir = cmd.run_dir or f"runs/skills/{cmd.name}{'-neighbour' if cmd.neighbour else ''}"
-    check_fresh_run(run_dir, RUN_MARKERS, cmd.resume, cmd.overwrite, RUN_FILES)
+    check_fresh_run(run_dir, PPO_RUN_MARKERS, cmd.resume, cmd.overwrite, PPO_RUN_FILES)
     _run_training(cmd.name, skill_config(cmd), cmd.ppo, cmd.num_envs, run_dir, cmd.resume, cmd.note)
     print(f"trained {cmd.name}: {run_dir}")
 
@@ -275,12 +282,6 @@ def skill_config(cmd: TrainSkillCmd):
         if cmd.start_bank_prob is not None:
             skill_cfg = dataclasses.replace(skill_cfg, start_bank_prob=cmd.start_bank_prob)
     return skill_cfg
-
-
-RUN_MARKERS = ("progress.csv", "resume/model.zip")
-"""Files that show a run directory holds a training run (``check_fresh_run``)."""
-RUN_FILES = ("resume", "policy.safetensors", "obs_norm.json")
-"""What else a PPO run writes there: removed with ``--overwrite``."""
 
 
 def _run_training(name: str, skill_cfg, ppo: PPOConfig, num_envs: int, run_dir: str, resume: bool, note: str):
@@ -445,14 +446,11 @@ def _dagger(cmd) -> None:
 
 def _print_json(summary: dict, path: str | None) -> None:
     """Print a command's summary; with ``--json PATH`` also write it there (atomically)."""
-    from pathlib import Path
-
     from tandem.config import atomic_write_text
 
     text = json.dumps(summary, indent=2)
     print(text)
     if path:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(path, text + "\n")
 
 

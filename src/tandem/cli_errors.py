@@ -100,6 +100,12 @@ def one_line_parse_errors(command: str) -> Iterator[None]:
         yield
 
 
+PPO_RUN_MARKERS = ("progress.csv", "resume/model.zip")
+"""Files that show a directory holds a PPO training run (train-skill, train-baseline)."""
+PPO_RUN_FILES = ("resume", "policy.safetensors", "obs_norm.json")
+"""What else such a run writes there: removed with ``--overwrite``."""
+
+
 def check_fresh_run(
     run_dir: str | Path, markers: tuple[str, ...], resume: bool, overwrite: bool, clear: tuple[str, ...] = ()
 ) -> None:

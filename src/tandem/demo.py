@@ -102,8 +102,7 @@ def run_scheduler_demo(args: DemoArgs) -> Path:
     """Each method of ``args.methods`` on the same ``args.episodes`` held-out layouts; env 0 of
     each is filmed. Returns the video's path."""
     from tandem.eval.methods import make_scheduler
-    from tandem.eval.run import episode_two_at_once
-    from tandem.skills import registry
+    from tandem.eval.run import episode_metrics
     from tandem.task.executor import Executor
     from tandem.task.layouts import task_layouts
     from tandem.task.library import SkillLibrary
@@ -111,7 +110,6 @@ def run_scheduler_demo(args: DemoArgs) -> Path:
 
     layouts = args.resolved_layouts()
     library = SkillLibrary.load(args.skills)
-    one_arm = registry.one_arm()
     films, charts, metrics = [], [], {}
     for method in args.methods:
         # As `tandem eval --first-seed SEED` runs its first chunk: the same layouts and noise.
@@ -124,16 +122,10 @@ def run_scheduler_demo(args: DemoArgs) -> Path:
         film = Film(SimRenderer(ex.env.backend, 0, camera=args.camera, height=args.height, width=args.width))
         results = ex.run(scheduler, lays, progress=True, on_begin=film.begin, on_step=film)
         film.renderer.close()
-        frames = film.frames
         first = results[0]
-        films.append((method, frames, first))
+        films.append((method, film.frames, first))
         charts.append((first.schedule, f"{method}: {'success' if first.success else 'failure'}, {first.ed:.1f} s"))
-        metrics[method] = {
-            "sr": float(np.mean([r.success for r in results])),
-            "cp": float(np.mean([r.cp for r in results])),
-            "ed": float(np.mean([r.ed for r in results])),
-            "two_at_once": float(np.mean([episode_two_at_once(r, one_arm) for r in results])),
-        }
+        metrics[method] = episode_metrics(results)
     path = write_video(args.out, side_by_side(films, ex.cfg.policy_hz), fps=ex.cfg.policy_hz)
     chart = plot_schedules(
         charts,
@@ -154,7 +146,6 @@ def run_scheduler_demo(args: DemoArgs) -> Path:
     if args.json:
         out = {"checkpoints": args.checkpoints, "skills": args.skills, "objects": args.objects, "layouts": layouts}
         out |= {"seed": args.seed, "episodes": args.episodes, "methods": metrics}
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(args.json, json.dumps(out, indent=2) + "\n")
     print(f"schedule chart: {chart}")
     return path

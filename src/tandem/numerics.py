@@ -101,6 +101,11 @@ def release_torch() -> None:
         os.environ.pop(MARK, None)
 
 
+def onednn_in_inference() -> bool:
+    """Whether evaluation inference may use oneDNN: only where MKL is not pinned (:func:`no_onednn`)."""
+    return os.environ.get("MKL_CBWR") is None
+
+
 @contextmanager
 def no_onednn() -> Iterator[None]:
     """Inference without oneDNN while MKL is pinned (``MKL_CBWR`` set), with it otherwise.
@@ -114,7 +119,7 @@ def no_onednn() -> Iterator[None]:
     decision 2.4 against 2.5 ms)."""
     import torch
 
-    if os.environ.get("MKL_CBWR") is None:
+    if onednn_in_inference():
         yield
         return
     before = torch.backends.mkldnn.enabled
@@ -125,31 +130,29 @@ def no_onednn() -> Iterator[None]:
         torch.backends.mkldnn.enabled = before
 
 
+def _cpuinfo(key: str) -> str | None:
+    """The value of the first ``key`` line of ``/proc/cpuinfo`` (None where it cannot be read)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith(key):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return None
+
+
 def cpu_model() -> str:
     """The CPU's model name (``/proc/cpuinfo`` on Linux, else ``platform.processor()``)."""
     import platform
 
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
+    return _cpuinfo("model name") or platform.processor() or platform.machine()
 
 
 def _cpu_flags(wanted: tuple[str, ...] = ("avx2", "fma", "avx512f")) -> list[str]:
     """Which of ``wanted`` the CPU has (``/proc/cpuinfo``; empty where it cannot be read)."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("flags"):
-                    have = set(line.split(":", 1)[1].split())
-                    return [w for w in wanted if w in have]
-    except OSError:
-        pass
-    return []
+    have = set((_cpuinfo("flags") or "").split())
+    return [w for w in wanted if w in have]
 
 
 VERSIONED = ("numpy", "torch", "mujoco", "numba", "llvmlite", "stable-baselines3")
@@ -177,7 +180,7 @@ def environment() -> dict[str, object]:
         "python": platform.python_version(),
         "versions": versions,
         "pins": in_effect(),
-        "onednn_in_inference": os.environ.get("MKL_CBWR") is None,  # see no_onednn
+        "onednn_in_inference": onednn_in_inference(),
     }
 
 

@@ -24,7 +24,7 @@ import tyro
 
 from tandem.baselines import registry
 from tandem.baselines.checkpoint import run_dir
-from tandem.cli_errors import check_arg, check_fresh_run
+from tandem.cli_errors import PPO_RUN_FILES, PPO_RUN_MARKERS, check_arg, check_fresh_run
 from tandem.config import PPOConfig, to_dict
 from tandem.skills import registry as skill_registry
 from tandem.task.library import SkillLibrary, library_optional
@@ -105,9 +105,7 @@ def train_baseline(args: TrainBaselineArgs, ppo: PPOConfig | None = None, librar
     check_objects(args.objects, "--objects")
     baseline = registry.get(args.name)
     out = Path(args.run_dir) if args.run_dir else run_dir(args.name, args.objects)
-    check_fresh_run(
-        out, ("progress.csv", "resume/model.zip"), args.resume, args.overwrite, ("resume", "policy.safetensors")
-    )
+    check_fresh_run(out, PPO_RUN_MARKERS, args.resume, args.overwrite, PPO_RUN_FILES)
     total, why = budget(args) if ppo is None else (ppo.total_steps, f"{ppo.total_steps:,} (given PPO settings)")
     ppo = ppo or baseline.ppo(total, args.seed)
     extra = {"joint_bimanual": True} if args.joint_bimanual else {}

@@ -135,13 +135,7 @@ def evaluate(
             if progress_fn is not None:
                 progress_fn(n)
         bar.close()
-        sr = float(np.mean([r.success for r in results]))
-        cp = float(np.mean([r.cp for r in results]))
-        ed = float(np.mean([r.ed for r in results]))
-        faults = int(sum(r.fault for r in results))
-        one_arm = registry.one_arm()
-        both = float(np.mean([episode_two_at_once(r, one_arm) for r in results])) if results else 0.0
-        per_seed.append({"seed": seed, "sr": sr, "cp": cp, "ed": ed, "two_at_once": both, "faults": faults})
+        per_seed.append({"seed": seed, **episode_metrics(results)})
         for i, r in enumerate(results):
             records.append(
                 {
@@ -163,7 +157,20 @@ def evaluate(
     return result
 
 
-def episode_two_at_once(r, one_arm: set[str]) -> float:
+def episode_metrics(results: list) -> dict:
+    """SR, CP and ED (means over the episodes), the share of time with two skills at once
+    (:func:`_two_at_once`, mean) and the count of physics faults of a list of episode results."""
+    one_arm = registry.one_arm()
+    return {
+        "sr": float(np.mean([r.success for r in results])),
+        "cp": float(np.mean([r.cp for r in results])),
+        "ed": float(np.mean([r.ed for r in results])),
+        "two_at_once": float(np.mean([_two_at_once(r, one_arm) for r in results])) if results else 0.0,
+        "faults": int(sum(r.fault for r in results)),
+    }
+
+
+def _two_at_once(r, one_arm: set[str]) -> float:
     """:func:`~tandem.task.metrics.two_at_once` of an episode (0 for a flat method: no schedule)."""
     lanes = [[(s.skill, s.start, s.end) for s in lane] for lane in (r.schedule or [[], []])]
     return two_at_once(lanes, r.ed, one_arm)

@@ -149,7 +149,7 @@ def collect_starts(args: CollectStartsArgs, command: str = "") -> Path:
             f"{args.min_rest_distance}: nothing written (more --episodes, a smaller --min-rest-distance, or a skill "
             "the expert runs in these tasks)"
         )
-    bank = {key: np.concatenate([r[key] for r in rows]) for key in BANK_KEYS}
+    bank = _stack(rows)
     meta = {
         "command": command,
         "git_commit": git_commit(),
@@ -189,8 +189,13 @@ def _parts_dir(args: CollectStartsArgs) -> Path:
     return parts
 
 
+def _stack(rows: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """Recorded rows as one array per bank key."""
+    return {key: np.concatenate([r[key] for r in rows]) for key in BANK_KEYS}
+
+
 def _write_part(path: Path, rows: list[dict[str, np.ndarray]]) -> None:
-    arrays = {key: np.concatenate([r[key] for r in rows]) for key in BANK_KEYS} if rows else {}
+    arrays = _stack(rows) if rows else {}
     atomic_write(path, lambda p: np.savez(p, n_rows=np.array(len(rows)), **arrays), suffix=".npz")
 
 

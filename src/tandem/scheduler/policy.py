@@ -67,6 +67,14 @@ def stamp_folder(path: str | Path) -> bool:
     return checkpoint.stamp(path / "model.safetensors", scheduler_header(cfg, norm, tensors, str(path)))
 
 
+def check_normalization(mean: np.ndarray, std: np.ndarray, where: str) -> None:
+    """Refuse a scheduler's observation normalisation that would poison every input: a
+    :class:`CheckpointError` (``where``: the checkpoint) unless the mean is finite and the std
+    finite and > 0."""
+    if not (np.isfinite(mean).all() and np.isfinite(std).all() and (std > 0).all()):
+        raise CheckpointError(f"{where}: normalization.json holds a non-finite mean or a std <= 0")
+
+
 class LearnedScheduler:
     """Batched decisions from a trained checkpoint; bimanual choices are always consistent.
 
@@ -123,8 +131,7 @@ class LearnedScheduler:
             mean, std = np.asarray(norm["mean"], float), np.asarray(norm["std"], float)
         except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
             raise CheckpointError(f"{where}: unreadable config.json or normalization.json ({e})") from None
-        if not (np.isfinite(mean).all() and np.isfinite(std).all() and (std > 0).all()):
-            raise CheckpointError(f"{where}: normalization.json holds a non-finite mean or a std <= 0")
+        check_normalization(mean, std, where)
         registry.check_vocabulary(cfg_all.get("skills"), where)
         found = scheduler_name(cfg_all)
         if name is not None and found != name:

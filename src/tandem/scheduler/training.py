@@ -28,7 +28,7 @@ from tandem.config import atomic_write_text, to_dict
 from tandem.data.demos import DemoDataset
 from tandem.scheduler.configuration import SchedulerConfig, TrainConfig
 from tandem.scheduler.modeling import SchedulerModel, bc_loss, not_chosen, omega_mask
-from tandem.scheduler.policy import scheduler_header
+from tandem.scheduler.policy import check_normalization, scheduler_header
 from tandem.skills import registry
 from tandem.task.observation import task_obs_dim
 from tandem.util import atomic_write
@@ -197,11 +197,12 @@ class TrainingError(ValueError):
 
 
 def _load_resume(out: Path, model: SchedulerModel, opt, cfg: SchedulerConfig, obs_dim: int):
-    lr, weight_decay = opt.param_groups[0]["lr"], opt.param_groups[0]["weight_decay"]
     """Load a run's weights and optimiser state into ``model`` / ``opt`` for ``--resume``;
     returns (the epoch it reached, obs mean, obs std). A :class:`CheckpointError` names the file
     that is corrupt, or the model settings that differ from the run's own."""
     from safetensors import SafetensorError
+
+    lr, weight_decay = opt.param_groups[0]["lr"], opt.param_groups[0]["weight_decay"]
 
     where = f"cannot resume {str(out)!r}"
     try:
@@ -216,8 +217,7 @@ def _load_resume(out: Path, model: SchedulerModel, opt, cfg: SchedulerConfig, ob
         raise CheckpointError(f"{where}: {said}; resume with the run's settings or train into a new --out")
     if mean.shape != (obs_dim,) or std.shape != (obs_dim,):
         raise CheckpointError(f"{where}: normalization.json has {mean.size} observation entries, the demos {obs_dim}")
-    if not (np.isfinite(mean).all() and np.isfinite(std).all() and (std > 0).all()):
-        raise CheckpointError(f"{where}: normalization.json holds a non-finite mean or a std <= 0")
+    check_normalization(mean, std, where)
     try:
         model.load_state_dict(load_file(str(out / "model.safetensors")))
     except (SafetensorError, OSError, RuntimeError) as e:
