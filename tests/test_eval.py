@@ -7,7 +7,7 @@ import pytest
 import torch
 from stand_ins import zero_library
 
-from tandem.config import SceneConfig
+from tandem.config import ConfigError, SceneConfig
 from tandem.eval.methods import make_scheduler
 from tandem.eval.run import EvalArgs, evaluate, summarise
 from tandem.skills import registry as _skills
@@ -366,3 +366,34 @@ def test_rl_scratch_keys_its_envs_and_noise_by_episode():
     runner = RLScratchRunner.load(path, SceneConfig(n_boxes=1), 2, seed=5, perturb=noise, first_episode=3)
     assert runner.env.rngs[0].random() == np.random.default_rng([5, 3]).random()
     assert runner.perceive._rng(1)[0].random() == np.random.default_rng([5, NOISE_STREAM, 3]).random()
+
+
+def test_eval_in_worker_processes_gives_what_one_process_gives(tmp_path):
+    """--jobs 2: the shipped skills under the expert, two seeds in batches of 2 + 1 shared by two
+    worker processes, give the same records, in order, and the same metrics as one process."""
+    import json
+
+    if not (ROOT / "checkpoints" / "skills" / "push" / "policy.safetensors").exists():
+        pytest.skip("no shipped skills")
+    out = {}
+    for jobs in (1, 2):
+        rec = tmp_path / f"r{jobs}.jsonl"
+        args = EvalArgs(method="expert", objects=1, episodes=3, seeds=2, num_envs=2, records=str(rec), jobs=jobs)
+        r = evaluate(args, progress=False)
+        out[jobs] = (r["per_seed"], [json.loads(x) for x in rec.read_text().splitlines()])
+    assert [(x["seed"], x["layout"]) for x in out[2][1]] == [(s, i) for s in range(2) for i in range(3)]
+    assert out[2] == out[1]
+    assert len({json.dumps(x["schedule"]) for x in out[1][1]}) > 1  # the episodes differ, so order counts
+    with pytest.raises(ConfigError, match="--jobs"):
+        EvalArgs(jobs=0)
+
+
+def test_evaluate_many_gives_each_run_its_own_result():
+    from tandem.eval.run import evaluate_many
+
+    runs = {k: EvalArgs(method="do-nothing", objects=k, episodes=2, seeds=1) for k in (1, 2)}
+    got = dict(evaluate_many(runs, jobs=2))
+    assert set(got) == {1, 2}
+    for k, args in runs.items():
+        want = evaluate(args, library=LIB, progress=False)
+        assert got[k]["objects"] == k and got[k]["per_seed"] == want["per_seed"]

@@ -6,6 +6,8 @@ import json
 import re
 import shutil
 import subprocess
+import threading
+import time
 from html.parser import HTMLParser
 from pathlib import Path
 
@@ -659,3 +661,68 @@ def test_the_time_budget_counts_an_approach_beside_a_push_as_idle():
     assert b["one-arm skill, other arm idle"] == pytest.approx(2.0)
     assert b["bimanual skill"] == pytest.approx(0.5)
     assert sum(b.values()) == pytest.approx(3.0)
+
+
+class _LoggingRunner(_FakeRunner):
+    """A fake runner that writes to the log it is given and fails the commands named in ``fail``."""
+
+    def __init__(self, fail=()):
+        super().__init__()
+        self.fail = fail
+        self.lock = threading.Lock()
+        self.running = self.most_at_once = 0
+
+    def __call__(self, argv, log, cwd=Path(".")):
+        with self.lock:
+            self.running += 1
+            self.most_at_once = max(self.most_at_once, self.running)
+        with Path(log).open("a") as f:
+            f.write(f"$ tandem {' '.join(argv)}\n")
+        time.sleep(0.05)
+        with self.lock:
+            rc = super().__call__(argv, log, cwd)
+            self.running -= 1
+        return (3 if any(s in argv for s in self.fail) else rc), 1.5
+
+
+def test_jobs_run_an_evaluation_stages_commands_at_once_with_one_log(tmp_path, monkeypatch):
+    """--jobs 2: every command of the evaluation stages runs once, the robustness command gets
+    --jobs, each command's output lands in its stage's log (no per-command log left), a
+    failed command is a problem while the rest still run, and the runner's CPU seconds are
+    recorded."""
+    monkeypatch.chdir(tmp_path)
+    _fake_checkpoints(tmp_path, schedulers=("ours",))
+    runner = _LoggingRunner(fail=("sides",))
+    args = _args(tmp_path, reuse=True, methods=("expert", "ours"), jobs=2)
+    r = rp.reproduce(args, "tandem reproduce", "abc", runner, False)
+    serial = _FakeRunner()
+    serial_args = _args(tmp_path / "b", reuse=True, methods=("expert", "ours"))
+    rp.reproduce(serial_args, "tandem reproduce", "abc", serial, False)
+    assert sorted(c for c in runner.calls if c[0] != "robustness") == sorted(
+        c for c in (tuple(s.replace("/b/", "/") for s in c) for c in serial.calls) if c[0] != "robustness"
+    )
+    (robust,) = runner.commands("robustness")
+    assert robust[-2:] == ("--jobs", "2")
+    sides = [c for c in runner.commands("eval") if "sides" in c]
+    assert len(sides) == 2 and not r["ok"] and len(r["problems"]) == 2
+    assert all("failed (exit 3)" in p and "sides" in p for p in r["problems"])
+    evals = r["stages"][0]
+    assert evals["status"] == "incomplete" and sum(s["status"] == "ran" for s in evals["steps"]) == 4
+    assert all(s["cpu_s"] == 1.5 for s in evals["steps"]) and r["jobs"] == 2
+    assert runner.most_at_once == 2
+    log = (tmp_path / "state" / "eval.log").read_text()
+    assert all(f"$ tandem {' '.join(c)}" in log for c in runner.commands("eval") if "--records" in c)
+    assert sorted(p.name for p in (tmp_path / "state").glob("*.log")) == sorted(
+        f"{s}.log" for s in ("eval", "videos", "gantt", "robustness", "report")
+    )
+    with pytest.raises(ConfigError, match="--jobs 0: accepted an integer >= 1"):
+        rp.ReproduceArgs(jobs=0)
+
+
+def test_run_subprocess_returns_the_exit_status_and_cpu_seconds(tmp_path):
+    log = tmp_path / "x.log"
+    rc, cpu = rp.run_subprocess(("eval", "--help"), log, tmp_path)
+    assert rc == 0 and cpu > 0.1  # importing tandem alone takes more
+    assert "tandem eval --help" in log.read_text() and "--jobs" in log.read_text()
+    rc, _ = rp.run_subprocess(("eval", "--objects", "3"), log, tmp_path)
+    assert rc == 2

@@ -121,3 +121,29 @@ def test_report_rebuilds_the_robustness_table_and_shows_it(tmp_path, monkeypatch
     assert "<td>mass (mass x1.5)</td><td>60.0 ± 1.0</td>" in page
     # Table 1 still reads only eval/: the robustness rows are not its rows.
     assert len(json.loads((results / "table1.json").read_text())) == 1
+
+
+def test_robustness_jobs_hand_every_evaluation_to_the_workers_and_save_each(tmp_path, monkeypatch):
+    """--jobs 2: the evaluations not done yet go to ``evaluate_many`` with --jobs, and each
+    result it yields, in whatever order, is saved as its own JSON with the commit."""
+    seen = {}
+
+    def fake_many(runs, jobs):
+        seen["jobs"], seen["keys"] = jobs, list(runs)
+        for key in reversed(list(runs)):
+            args = runs[key]
+            name = next(n for n, c in rb.PERTURBATIONS.items() if c == args.perturb)
+            yield key, _row(args.method, args.objects, name, 0.25, args.episodes, args.seeds)
+
+    monkeypatch.setattr(eval_run, "evaluate_many", fake_many)
+    args = rb.RobustnessArgs(methods=("expert",), objects=(1,), episodes=4, seeds=2, out=str(tmp_path), jobs=2)
+    (tmp_path / "robustness").mkdir()
+    done = rb.result_path(tmp_path, "expert", 1, "mass")
+    done.write_text(json.dumps(_row("expert", 1, "mass", 0.5) | {"commit": "abc"}))
+    rb.run_robustness(args, command="tandem robustness --jobs 2", commit="abc", progress=False)
+    assert seen["jobs"] == 2 and ("expert", 1, "mass") not in seen["keys"] and len(seen["keys"]) == 4
+    for c in rb.PERTURBATIONS:
+        row = json.loads(rb.result_path(tmp_path, "expert", 1, c).read_text())
+        assert row["commit"] == "abc" and row["sr"]["mean"] == (0.5 if c == "mass" else 0.25)
+    with pytest.raises(ConfigError, match="--jobs 0"):
+        rb.RobustnessArgs(jobs=0)

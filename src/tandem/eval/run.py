@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Callable
+import multiprocessing
+from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -62,6 +64,11 @@ class EvalArgs:
     """Write every episode's schedule record (JSON lines) here."""
     json: str | None = None
     """Write the metrics here."""
+    jobs: int = 1
+    """Worker processes, each running whole batches (``--num-envs`` episodes of a seed at a
+    time), so that one batch's Python keeps a core busy while another's physics runs. The
+    results are the same for any value. On 2 cores, 3 seeds of 100 episodes: --jobs 2 took
+    0.85 of the time, 0.80 with --num-envs 50 (more batches to share)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.first_seed, int) or self.first_seed < 0:
@@ -69,7 +76,12 @@ class EvalArgs:
         check_arg(self.method in names(), "--method", self.method, ", ".join(names()))
         check_objects(self.objects, "--objects")
         resolve_layouts(self.layouts, self.objects)  # an unknown distribution is a bad value (exit 2)
-        for flag, v in (("--episodes", self.episodes), ("--seeds", self.seeds), ("--num-envs", self.num_envs)):
+        for flag, v in (
+            ("--episodes", self.episodes),
+            ("--seeds", self.seeds),
+            ("--num-envs", self.num_envs),
+            ("--jobs", self.jobs),
+        ):
             check_arg(v >= 1, flag, v, ">= 1")
 
 
@@ -79,62 +91,43 @@ def evaluate(
     progress: bool = True,
     progress_fn: Callable[[int], None] | None = None,
 ) -> dict:
-    """SR, CP and ED over ``args.seeds`` seeds (the JSON of :func:`summarise`); a progress bar per
-    seed unless ``progress`` is False; ``progress_fn(n)``, if given, after every ``n`` episodes."""
-    layouts = resolve_layouts(args.layouts, args.objects)  # also checks --objects
+    """SR, CP and ED over ``args.seeds`` seeds (the JSON of :func:`summarise`); a progress bar
+    unless ``progress`` is False; ``progress_fn(n)``, if given, after every ``n`` episodes.
+
+    With ``args.jobs`` > 1 the batches run in worker processes (:func:`_run_parallel`), which
+    load ``args.skills`` themselves: ``library`` is then not used."""
+    resolve_layouts(args.layouts, args.objects)  # checks --objects and --layouts
     if args.split not in ("eval", "validation"):
         raise ConfigError(f"--split {args.split!r}: accepted eval, validation")
     check_boxes(args.perturb, args.objects)
     if args.checkpoint is not None and not Path(args.checkpoint).is_dir():
         raise ConfigError(f"--checkpoint {args.checkpoint!r} is not a directory: accepted a checkpoint folder")
     flat = is_flat(args.method)
-    if not flat:
+    if not flat and args.jobs == 1:
         library = library or SkillLibrary.load(args.skills)
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    units = [(seed, start, n) for seed in seeds for start, n in chunks(args.episodes, args.num_envs)]
+    bar = tqdm(
+        total=args.episodes * args.seeds, desc=f"{args.method}, {args.objects} obj", unit="ep", disable=not progress
+    )
+    by_seed: dict[int, list] = {seed: [] for seed in seeds}
+
+    def done(unit, results) -> None:
+        by_seed[unit[0]].append((unit[1], results))
+        bar.update(unit[2])
+        if progress_fn is not None:
+            progress_fn(unit[2])
+
+    if args.jobs == 1:
+        for unit in units:
+            done(unit, run_unit(args, library, *unit))
+    else:
+        _run_parallel(args, units, done)
+    bar.close()
     per_seed = []
     records = []
-    for seed in range(args.first_seed, args.first_seed + args.seeds):
-        results = []
-        start = 0
-        bar = tqdm(total=args.episodes, desc=f"{args.method} seed {seed}", unit="ep", disable=not progress)
-        while start < args.episodes:
-            n = min(args.num_envs, args.episodes - start)
-            if flat:
-                # Not hierarchical: the method's own rollout on the same layouts (no schedule).
-                scene = dataclasses.replace(EnvConfig().scene, n_boxes=args.objects)
-                ex = make_flat(
-                    args.method,
-                    scene,
-                    n,
-                    seed=1000 + seed,
-                    checkpoint=args.checkpoint,
-                    perturb=args.perturb,
-                    first_episode=start,
-                )
-                lays = task_layouts(ex.scene, args.split, seed, start, n, layouts)
-                hook, frames = _video_hook(args, ex) if start == 0 else (None, None)
-                results += ex.run(lays, on_step=hook)
-            else:
-                ex = Executor(
-                    library, args.objects, num_envs=n, seed=1000 + seed, perturb=args.perturb, first_episode=start
-                )
-                lays = task_layouts(ex.scene, args.split, seed, start, n, layouts)
-                scheduler = make_scheduler(
-                    args.method,
-                    ex.scene,
-                    seed=1000 + seed,
-                    checkpoint=args.checkpoint,
-                    library=library,
-                    first_episode=start,
-                )
-                hook, frames = _video_hook(args, ex) if start == 0 else (None, None)
-                results += ex.run(scheduler, lays, on_step=hook, on_begin=hook)
-            if frames:
-                _write_video(args, seed, frames, results[0], ex)
-            start += n
-            bar.update(n)
-            if progress_fn is not None:
-                progress_fn(n)
-        bar.close()
+    for seed in seeds:
+        results = [r for _, part in sorted(by_seed[seed], key=lambda x: x[0]) for r in part]
         per_seed.append({"seed": seed, **episode_metrics(results)})
         for i, r in enumerate(results):
             records.append(
@@ -155,6 +148,100 @@ def evaluate(
     if args.json:
         atomic_write_text(args.json, json.dumps(result, indent=2) + "\n")
     return result
+
+
+def chunks(episodes: int, num_envs: int) -> list[tuple[int, int]]:
+    """(first episode, count) of each batch a seed's ``episodes`` run in, ``num_envs`` at a time."""
+    return [(start, min(num_envs, episodes - start)) for start in range(0, episodes, num_envs)]
+
+
+def run_unit(args: EvalArgs, library: SkillLibrary | None, seed: int, start: int, n: int) -> list:
+    """Episodes ``start`` .. ``start + n - 1`` of ``seed``'s stream, simulated at once (the
+    first one filmed with ``--video`` when ``start`` is 0); their :class:`EpisodeResult` s."""
+    layouts = resolve_layouts(args.layouts, args.objects)
+    if is_flat(args.method):
+        # Not hierarchical: the method's own rollout on the same layouts (no schedule).
+        scene = dataclasses.replace(EnvConfig().scene, n_boxes=args.objects)
+        ex = make_flat(
+            args.method,
+            scene,
+            n,
+            seed=1000 + seed,
+            checkpoint=args.checkpoint,
+            perturb=args.perturb,
+            first_episode=start,
+        )
+        lays = task_layouts(ex.scene, args.split, seed, start, n, layouts)
+        hook, frames = _video_hook(args, ex) if start == 0 else (None, None)
+        results = ex.run(lays, on_step=hook)
+    else:
+        ex = Executor(library, args.objects, num_envs=n, seed=1000 + seed, perturb=args.perturb, first_episode=start)
+        lays = task_layouts(ex.scene, args.split, seed, start, n, layouts)
+        scheduler = make_scheduler(
+            args.method, ex.scene, seed=1000 + seed, checkpoint=args.checkpoint, library=library, first_episode=start
+        )
+        hook, frames = _video_hook(args, ex) if start == 0 else (None, None)
+        results = ex.run(scheduler, lays, on_step=hook, on_begin=hook)
+    if frames:
+        _write_video(args, seed, frames, results[0], ex)
+    return results
+
+
+_libraries: dict[str, SkillLibrary] = {}
+"""A worker process's skill libraries, each loaded once."""
+
+
+def _library(args: EvalArgs) -> SkillLibrary | None:
+    if is_flat(args.method):
+        return None
+    if args.skills not in _libraries:
+        _libraries[args.skills] = SkillLibrary.load(args.skills)
+    return _libraries[args.skills]
+
+
+def _worker_unit(args: EvalArgs, seed: int, start: int, n: int) -> list:
+    return run_unit(args, _library(args), seed, start, n)
+
+
+def _worker_evaluate(args: EvalArgs) -> dict:
+    return evaluate(dataclasses.replace(args, jobs=1), _library(args), progress=False)
+
+
+def _pool(jobs: int) -> ProcessPoolExecutor:
+    """``jobs`` worker processes, spawned: each imports tandem, so it runs with its numeric pins.
+    Each steps its physics on a thread per core, as one process does: on 2 cores, two workers
+    with two threads each ran 3 seeds of ``sides`` (ours) in 59.6 s, with one thread each in
+    75.3 s, and one process in 70.2 s (the thread count does not change a result)."""
+    return ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"))
+
+
+def _completed(pool: ProcessPoolExecutor, futures: dict) -> Iterator:
+    """(key, result) of each future of ``futures`` (future -> key) as it ends; the rest are
+    cancelled when one fails."""
+    try:
+        for f in as_completed(futures):
+            yield futures[f], f.result()
+    except BaseException:
+        for f in futures:
+            f.cancel()
+        raise
+
+
+def _run_parallel(args: EvalArgs, units: list[tuple[int, int, int]], done: Callable) -> None:
+    """:func:`run_unit` of every (seed, first episode, count) unit in ``args.jobs`` workers
+    (:func:`_pool`; each loads the skill library once); ``done(unit, results)`` as each ends."""
+    with _pool(args.jobs) as pool:
+        futures = {pool.submit(_worker_unit, args, *unit): unit for unit in units}
+        for unit, results in _completed(pool, futures):
+            done(unit, results)
+
+
+def evaluate_many(runs: dict, jobs: int) -> Iterator[tuple[object, dict]]:
+    """:func:`evaluate` of each ``EvalArgs`` of ``runs`` (key -> args), ``jobs`` at a time in
+    worker processes (:func:`_pool`); yields (key, result) as each one ends."""
+    with _pool(jobs) as pool:
+        futures = {pool.submit(_worker_evaluate, a): key for key, a in runs.items()}
+        yield from _completed(pool, futures)
 
 
 def episode_metrics(results: list) -> dict:

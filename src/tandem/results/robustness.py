@@ -60,6 +60,9 @@ class RobustnessArgs:
     """Directory of the shipped skill checkpoints."""
     out: str = "results"
     """Results directory: writes robustness/*.json, robustness.md and robustness.json."""
+    jobs: int = 1
+    """Evaluations run at once, in worker processes (``tandem.eval.run.evaluate_many``). The
+    results do not depend on it."""
 
     def __post_init__(self) -> None:
         bad = [c for c in self.conditions if c not in PERTURBATIONS]
@@ -78,6 +81,7 @@ class RobustnessArgs:
             ("--episodes", self.episodes, 1),
             ("--seeds", self.seeds, 1),
             ("--num-envs", self.num_envs, 1),
+            ("--jobs", self.jobs, 1),
         ):
             if v < lo:
                 raise ConfigError(f"{flag} {v}: accepted an integer >= {lo}")
@@ -108,10 +112,26 @@ def _matches(path: Path, args: RobustnessArgs, method: str, objects: int, condit
     return not commit.endswith("+dirty") and all(row.get(k) == v for k, v in want.items())
 
 
+def _eval_args(args: RobustnessArgs, method: str, objects: int, condition: str):
+    from tandem.eval.run import EvalArgs
+
+    return EvalArgs(
+        method=method,
+        objects=objects,
+        episodes=args.episodes,
+        seeds=args.seeds,
+        first_seed=args.first_seed,
+        perturb=PERTURBATIONS[condition],
+        num_envs=args.num_envs,
+        skills=args.skills,
+    )
+
+
 def run_robustness(args: RobustnessArgs, command: str, commit: str | None = None, progress: bool = True) -> Path:
-    """Evaluate every (method, objects, condition) not done yet; write the table; return its .md path."""
+    """Evaluate every (method, objects, condition) not done yet (``args.jobs`` at a time); write
+    the table; return its .md path."""
+    from tandem.eval import run
     from tandem.eval.methods import is_flat
-    from tandem.eval.run import EvalArgs, evaluate
     from tandem.task.library import SkillLibrary
     from tandem.util import git_commit
 
@@ -120,25 +140,24 @@ def run_robustness(args: RobustnessArgs, command: str, commit: str | None = None
     todo = [j for j in jobs if not _matches(result_path(args.out, *j), args, *j, commit)]
     # Episode-objects as the unit, so the bar's ETA weighs a 20 s two-object episode twice.
     bar = tqdm(total=sum(args.episodes * args.seeds * k for _, k, _ in todo), unit="ep-obj", disable=not progress)
-    library = None
-    for i, (method, k, condition) in enumerate(todo, 1):
-        bar.set_description(f"robustness [{i}/{len(todo)}] {method} {k} obj {condition}")
-        if library is None and not is_flat(method):
-            library = SkillLibrary.load(args.skills)
-        eval_args = EvalArgs(
-            method=method,
-            objects=k,
-            episodes=args.episodes,
-            seeds=args.seeds,
-            first_seed=args.first_seed,
-            perturb=PERTURBATIONS[condition],
-            num_envs=args.num_envs,
-            skills=args.skills,
-        )
-        row = evaluate(eval_args, library=library, progress=False, progress_fn=lambda n, k=k: bar.update(n * k))
-        path = result_path(args.out, method, k, condition)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(path, json.dumps(row | {"commit": commit}, indent=2) + "\n")
+
+    def save(job: tuple[str, int, str], row: dict) -> None:
+        atomic_write_text(result_path(args.out, *job), json.dumps(row | {"commit": commit}, indent=2) + "\n")
+
+    if args.jobs == 1:
+        library = None
+        for i, (method, k, condition) in enumerate(todo, 1):
+            bar.set_description(f"robustness [{i}/{len(todo)}] {method} {k} obj {condition}")
+            if library is None and not is_flat(method):
+                library = SkillLibrary.load(args.skills)
+            ev = _eval_args(args, method, k, condition)
+            save((method, k, condition), run.evaluate(ev, library, False, lambda n, k=k: bar.update(n * k)))
+    else:
+        bar.set_description(f"robustness, {args.jobs} at a time")
+        units = {job: _eval_args(args, *job) for job in todo}
+        for job, row in run.evaluate_many(units, args.jobs):
+            bar.update(args.episodes * args.seeds * job[1])
+            save(job, row)
     bar.close()
     done = [result_path(args.out, *j) for j in jobs]
     rows = [json.loads(p.read_text()) for p in done]

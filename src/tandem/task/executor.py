@@ -564,11 +564,12 @@ def _append(lane: list[Segment], seg: Segment) -> None:
 def _subset(obs: dict, e: np.ndarray, first_object: np.ndarray | None = None) -> dict:
     """Rows ``e`` of an observation dict; with ``first_object``, that object moved to slot 0."""
     out = {}
+    order = None
     for k, v in obs.items():
-        v = v[e]
-        if first_object is not None and k.startswith("box_") and v.shape[1] > 1:
-            order = np.stack([first_object, 1 - first_object], 1) if v.shape[1] == 2 else None
-            idx = order.reshape(order.shape + (1,) * (v.ndim - 2))
-            v = np.take_along_axis(v, np.broadcast_to(idx, order.shape + v.shape[2:]), 1)
-        out[k] = v
+        if first_object is not None and k.startswith("box_") and v.shape[1] == 2:
+            if order is None:
+                order = np.stack([first_object, 1 - first_object], 1)
+            out[k] = v[e[:, None], order]
+        else:
+            out[k] = v[e]
     return out
