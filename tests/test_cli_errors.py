@@ -8,6 +8,12 @@ import h5py
 import pytest
 
 from tandem.cli import main
+from tandem.util import REPO
+
+
+def _mkdir(path):
+    path.mkdir(parents=True, exist_ok=True)
+    return path
 
 
 def _error(capsys, argv: list[str]) -> tuple[int, str]:
@@ -64,7 +70,8 @@ def test_missing_and_corrupt_files_give_one_line(capsys, tmp_path):
     bad = tmp_path / "bad.hdf5"
     bad.write_bytes(b"not an hdf5 file")
     cases = [
-        (["eval", "--method", "ours", "--skills", str(tmp_path / "nope")], "has no policy.safetensors"),
+        (["eval", "--method", "ours", "--skills", str(tmp_path / "nope")], "is not a folder"),
+        (["eval", "--method", "ours", "--skills", str(_mkdir(tmp_path / "empty"))], "has no policy.safetensors"),
         (["eval", "--method", "hrl", "--checkpoint", str(tmp_path / "nope")], "is not a directory"),
         (["bench", "--scheduler", str(tmp_path / "nope")], "has no model.safetensors"),
         (["inspect-demos", str(bad)], "not an HDF5 file or is corrupt"),
@@ -116,6 +123,12 @@ def test_missing_and_corrupt_files_give_one_line(capsys, tmp_path):
         assert code == 1 and len(err.splitlines()) == 1 and err.startswith("error: "), (argv, err)
         assert want in err and str(tmp_path) in err, (argv, err)
     assert not (tmp_path / ".shipped.tmp").exists() and not (tmp_path / "shipped").exists()  # nothing left behind
+
+
+def test_a_checkpoint_of_another_kind_is_named_so_before_any_episode_runs(capsys):
+    code, err = _error(capsys, ["eval", "--method", "hrl", "--checkpoint", str(REPO / "checkpoints/scheduler/ours")])
+    assert code == 1 and err.startswith("error: ") and len(err.splitlines()) == 1, err
+    assert "is not a baseline checkpoint" in err and "ship-baseline hrl" in err
 
 
 def test_the_installed_command_prints_no_traceback():

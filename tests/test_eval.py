@@ -232,7 +232,9 @@ def test_eval_gives_each_seed_its_layouts_seed_and_batches(monkeypatch, tmp_path
     monkeypatch.setattr(run, "make_scheduler", spy)
     evaluate(EvalArgs(method="do-nothing", objects=1, episodes=3, seeds=2, num_envs=2), library=LIB, progress=False)
     # each batch's scheduler is told where in the seed's stream of episodes its batch starts
-    assert seen == [("do-nothing", 1, 1000 + s, None, first) for s in (0, 1) for first in (0, 2)]
+    # (after one made to check the method before any episode runs)
+    assert seen[0] == ("do-nothing", 1, 1000, None, 0)
+    assert seen[1:] == [("do-nothing", 1, 1000 + s, None, first) for s in (0, 1) for first in (0, 2)]
 
 
 def test_eval_writes_a_video_and_a_schedule_chart_of_each_seeds_first_episode(monkeypatch, tmp_path):
@@ -397,3 +399,26 @@ def test_evaluate_many_gives_each_run_its_own_result():
     for k, args in runs.items():
         want = evaluate(args, library=LIB, progress=False)
         assert got[k]["objects"] == k and got[k]["per_seed"] == want["per_seed"]
+
+
+def test_a_librarys_manifest_names_the_checkpoints_eval_loads_by_default(tmp_path):
+    """`tandem eval --skills checkpoints/skills_neighbour --method ours` loads the slot scheduler
+    made for that library, not Table 1's; the eval JSON names the library and checkpoint."""
+    from tandem.eval.methods import default_checkpoint
+    from tandem.task.library import read_manifest
+
+    slots = read_manifest(ROOT / "checkpoints" / "skills_neighbour")
+    assert default_checkpoint("ours", 2, slots) == "checkpoints/scheduler_slots/ours"
+    assert default_checkpoint("hrl", 2, slots) == "checkpoints/baselines_slots/hrl-2obj"
+    assert default_checkpoint("ours", 2, None) == "checkpoints/scheduler/ours"
+    assert default_checkpoint("hrl", 1, {}) == "checkpoints/baselines/hrl-1obj"
+    assert default_checkpoint("rl-scratch", 1, slots) == "checkpoints/baselines/rl-scratch-1obj"  # runs no skills
+    assert default_checkpoint("expert", 1, slots) is None
+    for lib in ("skills_neighbour", "candidates/skills_approach"):
+        for folder in read_manifest(ROOT / "checkpoints" / lib)["checkpoints"].values():
+            assert (ROOT / folder).is_dir(), folder
+    r = evaluate(EvalArgs(method="do-nothing", objects=1, episodes=1, seeds=1, skills="lib"), library=LIB, progress=False)
+    assert (r["skills"], r["checkpoint"]) == ("lib", None)
+    (tmp_path / "library.json").write_text('{"checkpoints": {"policies": "x"}}')
+    with pytest.raises(ConfigError, match="'checkpoints' must map some of"):
+        read_manifest(tmp_path)

@@ -48,3 +48,20 @@ def test_a_frame_draws_the_boxes_at_their_layouts_size_after_a_reset():
     assert np.allclose(r.model.geom_size[box], lays[1].size / 2)
     assert not np.allclose(env.backend.get_model(0).geom_size[box], lays[1].size / 2)
     r.close()
+
+
+def test_a_renderer_that_cannot_start_says_which_backend_to_try(monkeypatch):
+    """MuJoCo reads MUJOCO_GL once, at import: a failed EGL context cannot fall back in-process,
+    so the error names the backend it tried and the one to rerun with."""
+    import mujoco
+
+    from tandem.config import ConfigError
+    from tandem.sim import render
+
+    def broken(*args, **kwargs):
+        raise mujoco.FatalError("gladLoadGL error")
+
+    monkeypatch.setattr(render.mujoco, "Renderer", broken)
+    monkeypatch.setenv("MUJOCO_GL", "egl")
+    with pytest.raises(ConfigError, match="MUJOCO_GL=egl .*rerun with MUJOCO_GL=osmesa"):
+        render._make_renderer(mujoco.MjModel.from_xml_string("<mujoco/>"), 10, 10)

@@ -238,7 +238,7 @@ def test_a_command_runs_in_the_tree_it_is_given(tmp_path):
     rec = {"seed": 0, "layout": 0, "success": True, "ed": 5.0, "schedule": [[], []]}
     (tree / "issue15" / "ours_1obj_records.jsonl").write_text(json.dumps(rec) + "\n")
     log = tmp_path / "log.txt"
-    assert rp.run_subprocess(("slot-summary", "issue15"), log, cwd=tree) == 0
+    assert rp.run_subprocess(("slot-summary", "issue15"), log, cwd=tree)[0] == 0
     assert (tree / "issue15" / "summary.md").is_file()
     assert f"(cd {tree} && tandem slot-summary issue15)" in log.read_text()
 

@@ -45,6 +45,11 @@ def load_baseline_config(path: str | Path, name: str, config_cls: type, objects:
     except json.JSONDecodeError as e:
         raise ConfigError(f"{str(cfg_path)!r} is not valid JSON: {e}") from None
     found = data.get("baseline")
+    if found is None:
+        raise ConfigError(
+            f"checkpoint {str(path)!r} is not a baseline checkpoint (its config.json names no baseline; "
+            f"a scheduler's or a skill's?): accepted a {name} checkpoint from tandem ship-baseline {name}"
+        )
     if found != name:
         raise ConfigError(f"checkpoint {str(path)!r} is for baseline {found!r}, not {name!r}")
     return from_dict(config_cls, data["config"])

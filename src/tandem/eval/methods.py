@@ -28,6 +28,7 @@ from tandem.scheduler.configuration import SCHEDULER_DEMOS
 from tandem.scheduler.policy import LearnedScheduler
 from tandem.skills import registry as skills
 from tandem.task.contracts import Decision, DecisionRequest
+from tandem.task.library import checkpoint_root
 
 
 class DoNothing:
@@ -117,7 +118,7 @@ def _learned(name: str, allowed: list[str] | None = None, one_at_a_time: bool = 
         ids = None if allowed is None else [skills.skill_id(s) for s in allowed]
         places = scene if slot_skills(library) else None
         return LearnedScheduler.load(
-            checkpoint or f"checkpoints/scheduler/{name}",
+            checkpoint or default_checkpoint(name, scene.n_boxes, getattr(library, "manifest", None)),
             allowed_skills=ids,
             one_at_a_time=one_at_a_time,
             name=name,
@@ -130,11 +131,11 @@ def _learned(name: str, allowed: list[str] | None = None, one_at_a_time: bool = 
 def _baseline(name: str):
     entry = baselines.get(name)
 
-    def factory(scene: SceneConfig, *args, checkpoint: str | None = None, perturb=None, first_episode=0):
+    def factory(scene: SceneConfig, *args, checkpoint: str | None = None, perturb=None, first_episode=0, library=None):
         # scheduler: (scene, seed); flat: (scene, num_envs, seed), with perturb and the first
         # episode's index for its own env (hrl's scheduler is deterministic: it takes neither)
         num_envs, seed = (args[0], args[1]) if entry.flat else (None, args[0])
-        path = checkpoint or str(entry.checkpoint(scene.n_boxes))
+        path = checkpoint or default_checkpoint(name, scene.n_boxes, getattr(library, "manifest", None))
         if entry.flat:
             return entry.load(path, scene, num_envs, seed, perturb, first_episode)
         return entry.load(path, scene, num_envs, seed)
@@ -171,10 +172,24 @@ register(
 register(
     _scheduler_method("single-arm", _learned("single-arm", ["wait", "push", "rotate"]), "#f58518", "Ours (Single Arm)")
 )
-register(Method("hrl", _baseline("hrl"), "#b279a2", paper_row="Hierarchical RL", checkpointed=True))
+register(Method("hrl", _baseline("hrl"), "#b279a2", paper_row="Hierarchical RL", checkpointed=True, reads_library=True))
 register(Method("rl-scratch", _baseline("rl-scratch"), "#e45756", paper_row="RL-Scratch", flat=True, checkpointed=True))
 register(Method("do-nothing", lambda scene, seed, checkpoint=None, first_episode=0: DoNothing(), "#d9d9d9"))
 register(Method("expert-single-arm", _expert(Mode.SINGLE_ARM), "#c7c7c7", in_table=False, reads_library=True))
+
+
+def default_checkpoint(name: str, n_objects: int, manifest: dict | None = None) -> str | None:
+    """The checkpoint ``tandem eval --method NAME`` loads without ``--checkpoint`` (None: the
+    method has none): in the folder that the skill library's manifest (``library.json``
+    ``checkpoints``, :func:`tandem.task.library.checkpoint_root`) names for its schedulers or
+    baselines, else Table 1's: ``checkpoints/scheduler/NAME``, ``checkpoints/baselines/NAME-Kobj``.
+    rl-scratch runs no skills, so its default is always Table 1's."""
+    if not get(name).checkpointed:
+        return None
+    if name in baselines.names():
+        root = checkpoint_root(None if get(name).flat else manifest, "baselines")
+        return str(baselines.get(name).checkpoint(n_objects, root))
+    return f"{checkpoint_root(manifest, 'schedulers')}/{name}"
 
 
 def is_flat(name: str) -> bool:

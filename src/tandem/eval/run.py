@@ -18,11 +18,11 @@ from tandem import numerics
 from tandem.cli_errors import check_arg
 from tandem.config import ConfigError, EnvConfig, atomic_write_text
 from tandem.envs.perturb import PerturbConfig, check_boxes
-from tandem.eval.methods import is_flat, make_flat, make_scheduler, names
+from tandem.eval.methods import default_checkpoint, is_flat, make_flat, make_scheduler, names
 from tandem.skills import registry
 from tandem.task.executor import Executor
 from tandem.task.layouts import resolve_layouts, task_layouts
-from tandem.task.library import SkillLibrary
+from tandem.task.library import SkillLibrary, read_manifest
 from tandem.task.metrics import two_at_once
 from tandem.task.spec import check_objects
 
@@ -57,7 +57,9 @@ class EvalArgs:
     checkpoint: str | None = None
     """Checkpoint folder of a learned method: an RL baseline (hrl, rl-scratch; default
     checkpoints/baselines/<method>-<objects>obj) or a scheduler (ours, sequential, single-arm;
-    default checkpoints/scheduler/<method>)."""
+    default checkpoints/scheduler/<method>). A skill library whose library.json names its own
+    checkpoint folders changes the default (checkpoints/skills_neighbour: scheduler_slots,
+    baselines_slots)."""
     video: str | None = None
     """Directory: an MP4 and a schedule chart of the first episode of each seed go here."""
     records: str | None = None
@@ -95,7 +97,7 @@ def evaluate(
     unless ``progress`` is False; ``progress_fn(n)``, if given, after every ``n`` episodes.
 
     With ``args.jobs`` > 1 the batches run in worker processes (:func:`_run_parallel`), which
-    load ``args.skills`` themselves: ``library`` is then not used."""
+    load ``args.skills`` themselves: ``library`` then only checks the method."""
     resolve_layouts(args.layouts, args.objects)  # checks --objects and --layouts
     if args.split not in ("eval", "validation"):
         raise ConfigError(f"--split {args.split!r}: accepted eval, validation")
@@ -103,8 +105,9 @@ def evaluate(
     if args.checkpoint is not None and not Path(args.checkpoint).is_dir():
         raise ConfigError(f"--checkpoint {args.checkpoint!r} is not a directory: accepted a checkpoint folder")
     flat = is_flat(args.method)
-    if not flat and args.jobs == 1:
+    if not flat:
         library = library or SkillLibrary.load(args.skills)
+    _check_method(args, library)
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     units = [(seed, start, n) for seed in seeds for start, n in chunks(args.episodes, args.num_envs)]
     bar = tqdm(
@@ -153,6 +156,24 @@ def evaluate(
 def chunks(episodes: int, num_envs: int) -> list[tuple[int, int]]:
     """(first episode, count) of each batch a seed's ``episodes`` run in, ``num_envs`` at a time."""
     return [(start, min(num_envs, episodes - start)) for start in range(0, episodes, num_envs)]
+
+
+def _check_method(args: EvalArgs, library: SkillLibrary | None) -> None:
+    """Make the method once, so that a bad checkpoint (or one given to a method that takes
+    none) is refused before any episode runs and before the progress bar."""
+    scene = dataclasses.replace(EnvConfig().scene, n_boxes=args.objects)
+    if is_flat(args.method):
+        make_flat(
+            args.method,
+            scene,
+            1,
+            seed=1000 + args.first_seed,
+            checkpoint=args.checkpoint,
+            perturb=args.perturb,
+            first_episode=0,
+        )
+    else:
+        make_scheduler(args.method, scene, seed=1000 + args.first_seed, checkpoint=args.checkpoint, library=library)
 
 
 def run_unit(args: EvalArgs, library: SkillLibrary | None, seed: int, start: int, n: int) -> list:
@@ -268,6 +289,10 @@ STD = "population"
 (numpy's default, ddof = 0; with 3 seeds it is sqrt(2/3) of the sample std, ddof = 1)."""
 
 
+def _manifest(args: EvalArgs) -> dict | None:
+    return None if is_flat(args.method) else read_manifest(args.skills)
+
+
 def summarise(args: EvalArgs, per_seed: list[dict]) -> dict:
     """Mean and population standard deviation (:data:`STD`) over seeds of each seed's SR and CP
     (fractions) and ED (s), which are means over that seed's episodes, and the share of episode
@@ -289,6 +314,8 @@ def summarise(args: EvalArgs, per_seed: list[dict]) -> dict:
         "first_seed": args.first_seed,
         "perturbation": args.perturb.describe(),
         "perturb": args.perturb.to_dict(),
+        "skills": None if is_flat(args.method) else args.skills,
+        "checkpoint": args.checkpoint or default_checkpoint(args.method, args.objects, _manifest(args)),
         "sr": stat("sr"),
         "cp": stat("cp"),
         "ed": stat("ed"),

@@ -445,7 +445,7 @@ def _slot_stages(args: ReproduceArgs, methods: list[str]) -> list[Stage]:
         baselines, ship_baselines = slots.baseline_steps(Step, methods, recipe)
         stages += [
             Stage("skills", "replay each slot skill's chain of training stages", tuple(train)),
-            Stage("ship", f"ship the skills to {recipe.library}", tuple(ship)),
+            Stage("ship", f"ship the skills of {recipe.library} (into the libraries it links to)", tuple(ship)),
             Stage("demos", "generate the slot task's expert demonstrations", tuple(demos)),
             Stage("schedulers", f"train the schedulers into {recipe.schedulers}", tuple(schedulers)),
             Stage("baselines", f"train hrl on {recipe.library}", tuple(baselines)),

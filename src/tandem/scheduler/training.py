@@ -118,12 +118,15 @@ def _metrics(model, cfg, batch) -> dict[str, float]:
 
 
 def train_scheduler(args: TrainSchedulerArgs, progress: bool = True, meta: dict | None = None) -> Path:
+    """Behaviour-clone the scheduler on ``args.data`` into ``args.out`` (``model.safetensors``,
+    ``normalization.json``, ``config.json``, ``metrics.csv``, the curve; ``resume/`` for
+    ``--resume``); returns the folder. ``meta`` adds to its config.json (DAgger's rounds)."""
     out = Path(args.out)
-    (out / "resume").mkdir(parents=True, exist_ok=True)
     cfg, tc = args.model, args.train
     torch.manual_seed(tc.seed)
     rng = np.random.default_rng(tc.seed)
-    d = load_arrays(args.data, cfg.window)
+    d = load_arrays(args.data, cfg.window)  # the data is read before anything is written
+    (out / "resume").mkdir(parents=True, exist_ok=True)
     episodes = np.unique(d["episode"])
     val_eps = rng.choice(episodes, size=int(round(tc.val_fraction * len(episodes))), replace=False)
     is_val = np.isin(d["episode"], val_eps)
@@ -139,6 +142,8 @@ def train_scheduler(args: TrainSchedulerArgs, progress: bool = True, meta: dict 
     if args.resume and state_path.exists() and (out / "model.safetensors").exists():
         start_epoch, mean, std = _load_resume(out, model, opt, cfg, d["history"].shape[-1])
     else:
+        if args.resume:
+            print(f"--resume: no {state_path} and model.safetensors to resume from: starting fresh", flush=True)
         (out / "metrics.csv").unlink(missing_ok=True)
     norm_text = json.dumps({"mean": mean.tolist(), "std": std.tolist()})
     atomic_write_text(out / "normalization.json", norm_text + "\n")

@@ -1,7 +1,8 @@
 """Offscreen rendering of one simulation of a batch, and MP4 writing.
 
 Headless machines render through EGL (``MUJOCO_GL=egl``, set in ``tandem/__init__`` unless
-the caller chose), with OSMesa as the fallback.
+the caller chose). MuJoCo reads ``MUJOCO_GL`` once, when it is imported, so a process cannot
+switch to OSMesa after EGL failed: the error says to rerun with ``MUJOCO_GL=osmesa``.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from tandem.config import ConfigError
 from tandem.sim.backend import PhysicsBackend
 from tandem.util import atomic_write
 
@@ -19,17 +21,13 @@ from tandem.util import atomic_write
 def _make_renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Renderer:
     try:
         return mujoco.Renderer(model, height=height, width=width)
-    except Exception as egl_error:  # EGL missing: retry once with OSMesa
-        if os.environ.get("MUJOCO_GL") == "osmesa":
-            raise
-        os.environ["MUJOCO_GL"] = "osmesa"
-        try:
-            return mujoco.Renderer(model, height=height, width=width)
-        except Exception:
-            raise RuntimeError(
-                f"offscreen rendering failed with EGL ({egl_error}) and with OSMesa; install "
-                "libegl1 or libosmesa6, or set MUJOCO_GL"
-            ) from egl_error
+    except Exception as e:
+        backend = os.environ.get("MUJOCO_GL", "")
+        other = "MUJOCO_GL=egl (libegl1)" if backend == "osmesa" else "MUJOCO_GL=osmesa (libosmesa6)"
+        raise ConfigError(
+            f"offscreen rendering failed with MUJOCO_GL={backend or '(unset)'} ({e}); install its "
+            f"library (egl: libegl1, osmesa: libosmesa6) or rerun with {other}"
+        ) from e
 
 
 SHADOW_SIZE = 1024

@@ -38,6 +38,8 @@ class DecisionRequest:
 
 @dataclass
 class Decision:
+    """A scheduler's answer to a :class:`DecisionRequest`: one row per requested env, in its order."""
+
     skill: np.ndarray
     """[n, 2] int skill ids (:func:`tandem.skills.registry.skills`), per arm (0 left, 1 right)."""
     obj: np.ndarray
@@ -47,10 +49,21 @@ class Decision:
 
 
 class Scheduler(Protocol):
+    """What the executor (:class:`tandem.task.executor.Executor`) runs: it calls :meth:`reset`
+    as episodes start and :meth:`decide` at every policy step where some arm is free."""
+
     def reset(self, env_ids: np.ndarray, layouts: list[Layout]) -> None:
         """New episodes start in these envs."""
 
-    def decide(self, request: DecisionRequest) -> Decision: ...
+    def decide(self, request: DecisionRequest) -> Decision:
+        """Skills, objects and omegas for the ``n`` envs of ``request`` ([n, 2] per arm).
+
+        Only the free arms' entries (``request.free``) are read; a busy arm's are ignored. The
+        executor makes every answer valid rather than refusing it (its rules, in
+        :mod:`tandem.task.executor`): an unknown skill id, an object that does not exist or is
+        in the bin, or a skill the library has not loaded becomes ``wait``; a bimanual skill
+        runs only when both arms are free and both choose it on one object (with the left
+        arm's omega), else both wait."""
 
 
 @dataclass
@@ -75,6 +88,8 @@ class Segment:
 
 @dataclass
 class EpisodeResult:
+    """One episode as the executor ends it: its metrics and, per arm, its schedule."""
+
     success: bool
     cp: float
     ed: float

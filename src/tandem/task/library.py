@@ -50,6 +50,11 @@ class SkillLibrary:
     def load(cls, root: str | Path = "checkpoints/skills", names: tuple[str, ...] | None = None) -> SkillLibrary:
         """Load every learned skill's shipped checkpoint (safetensors + JSON); refuse bad ones."""
         root = Path(root)
+        if not root.is_dir():
+            raise ConfigError(
+                f"skill library {str(root)!r} is not a folder: accepted a folder with a checkpoint per skill "
+                "(checkpoints/skills, checkpoints/skills_neighbour)"
+            )
         manifest = read_manifest(root)
         registry.set_optional(tuple(manifest.get("optional", ())))
         skills = {}
@@ -77,10 +82,13 @@ class SkillLibrary:
 MANIFEST = "library.json"
 
 
-MANIFEST_KEYS = ("optional", "expert", "note")
+MANIFEST_KEYS = ("optional", "expert", "checkpoints", "note")
 """What a ``library.json`` may hold: ``optional`` (skill names), ``expert`` (ExpertConfig
 fields by expert mode, for skills that start differently: :func:`tandem.expert.planner.expert_config`),
-``note`` (free text)."""
+``checkpoints`` (:data:`CHECKPOINT_KINDS` -> the folder of the checkpoints made for this library,
+which ``tandem eval`` then loads by default), ``note`` (free text)."""
+CHECKPOINT_KINDS = {"schedulers": "checkpoints/scheduler", "baselines": "checkpoints/baselines"}
+"""Kind -> the default folder of its checkpoints (Table 1's), for a library that names none."""
 
 
 def read_manifest(root: str | Path) -> dict:
@@ -101,7 +109,16 @@ def read_manifest(root: str | Path) -> dict:
     unknown = [n for n in names if n not in registry.optional()]
     if unknown:
         raise ConfigError(f"{str(path)!r}: optional skill(s) {unknown}: accepted {list(registry.optional())}")
+    folders = manifest.get("checkpoints", {})
+    if not isinstance(folders, dict) or set(folders) - set(CHECKPOINT_KINDS):
+        raise ConfigError(f"{str(path)!r}: 'checkpoints' must map some of {list(CHECKPOINT_KINDS)} to folders")
     return manifest
+
+
+def checkpoint_root(manifest: dict | None, kind: str) -> str:
+    """Where the ``kind`` checkpoints (:data:`CHECKPOINT_KINDS`) made for a library live: its
+    manifest's ``checkpoints`` entry, else Table 1's folder (also for no manifest)."""
+    return (manifest or {}).get("checkpoints", {}).get(kind, CHECKPOINT_KINDS[kind])
 
 
 def library_optional(root: str | Path) -> tuple[str, ...]:
