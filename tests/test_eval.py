@@ -417,7 +417,9 @@ def test_a_librarys_manifest_names_the_checkpoints_eval_loads_by_default(tmp_pat
     for lib in ("skills_neighbour", "candidates/skills_approach"):
         for folder in read_manifest(ROOT / "checkpoints" / lib)["checkpoints"].values():
             assert (ROOT / folder).is_dir(), folder
-    r = evaluate(EvalArgs(method="do-nothing", objects=1, episodes=1, seeds=1, skills="lib"), library=LIB, progress=False)
+    r = evaluate(
+        EvalArgs(method="do-nothing", objects=1, episodes=1, seeds=1, skills="lib"), library=LIB, progress=False
+    )
     assert (r["skills"], r["checkpoint"]) == ("lib", None)
     (tmp_path / "library.json").write_text('{"checkpoints": {"policies": "x"}}')
     with pytest.raises(ConfigError, match="'checkpoints' must map some of"):

@@ -57,6 +57,10 @@ class BenchArgs:
             ("--decisions", self.decisions, 1),
         ):
             check_arg(v >= lo, flag, v, f">= {lo}")
+        if self.train is not None:
+            from tandem.skills import registry
+
+            check_arg(self.train in registry.learned(), "--train", self.train, ", ".join(registry.learned()))
 
 
 def machine_info() -> dict:

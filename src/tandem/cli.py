@@ -146,6 +146,7 @@ class TrainSkillCmd:
     overwrite: bool = False
     """Train from scratch into a run_dir that holds a run (without it, that is refused)."""
     num_envs: int = 128
+    """Training envs simulated at once (PPO's rollout batch)."""
     ppo: PPOConfig = field(default_factory=PPOConfig)
     note: str = ""
     """Free text kept in the run's config.json (e.g. why a run was resumed with changed code)."""
@@ -218,6 +219,7 @@ class TrainSkillCmd:
             if getattr(self, field_name) is not None:
                 flag = "--" + field_name.replace("_", "-")
                 check_arg(self.neighbour, flag, getattr(self, field_name), "only with --neighbour")
+        skill_config(self)  # a flag the skill has no setting for is a bad value too (exit 2)
 
 
 def _train_skill(cmd: TrainSkillCmd) -> None:
@@ -263,7 +265,7 @@ def skill_config(cmd: TrainSkillCmd):
         for name in ("far_slot", "off_slot"):
             if name in changes and not registry.spec_class(cmd.name).bimanual:
                 flag = "--" + name.replace("_", "-")
-                raise SystemExit(f"error: {flag}: skill {cmd.name!r} is not bimanual (its object starts in no slot)")
+                raise ConfigError(f"{flag}: skill {cmd.name!r} is not bimanual (its object starts in no slot)")
         if changes:  # NeighbourConfig checks the values
             skill_cfg = dataclasses.replace(skill_cfg, neighbour=dataclasses.replace(skill_cfg.neighbour, **changes))
     for field_name, owners in SHAPING_FLAGS.items():
@@ -271,13 +273,12 @@ def skill_config(cmd: TrainSkillCmd):
         if value is not None:
             flag = "--" + field_name.replace("_", "-")
             if not hasattr(skill_cfg, field_name):
-                raise SystemExit(
-                    f"error: {flag}: skill {cmd.name!r} has no {field_name} setting (skills with one: {owners})"
-                )
+                raise ConfigError(f"{flag}: skill {cmd.name!r} has no {field_name} setting (skills with one: {owners})")
             skill_cfg = dataclasses.replace(skill_cfg, **{field_name: value})
     if cmd.start_bank is not None:
         if not hasattr(skill_cfg, "start_bank"):
-            raise SystemExit(f"error: --start-bank: skill {cmd.name!r} takes no start bank (bi_pick_place does)")
+            banked = [n for n in registry.learned() if hasattr(registry.default_config(n), "start_bank")]
+            raise ConfigError(f"--start-bank: skill {cmd.name!r} takes no start bank: accepted for {', '.join(banked)}")
         skill_cfg = dataclasses.replace(skill_cfg, start_bank=cmd.start_bank)
         if cmd.start_bank_prob is not None:
             skill_cfg = dataclasses.replace(skill_cfg, start_bank_prob=cmd.start_bank_prob)
@@ -387,6 +388,8 @@ class PlotScheduleCmd:
     first: int = 4
     """Draw this many episodes."""
     time_limit: float | None = None
+    """The time axis' end, s (e.g. the episode limit: 10 for one object, 20 for two), so that
+    charts compare; default: each episode's own end."""
 
     def __post_init__(self) -> None:
         check_arg(self.first >= 1, "--first", self.first, ">= 1")
@@ -417,7 +420,9 @@ class InspectDemosCmd:
     """Counts, skill and division-of-labour statistics and mean durations of a demo file."""
 
     file: Annotated[str, tyro.conf.Positional]
+    """A demo file (HDF5, from `tandem gen-demos`)."""
     json: str | None = None
+    """Also write the statistics here."""
 
 
 def _inspect_demos(cmd: InspectDemosCmd) -> None:

@@ -84,6 +84,9 @@ class DemoArgs:
 
 
 def run_demo(args: DemoArgs) -> Path:
+    """Film the methods of ``args`` on the same held-out layouts side by side, with their
+    Gantt charts and metrics (module docstring); without the default scheduler checkpoints, a
+    scripted pick-and-place. Returns the video's path."""
     missing = [m for m in args.methods if not (Path(args.checkpoints) / m / "model.safetensors").exists()]
     if not missing:
         if not Path(args.skills).exists():

@@ -118,6 +118,8 @@ def demo_meta(
 
 
 def generate(args: GenDemosArgs, library: SkillLibrary | None = None, progress: bool = True) -> dict:
+    """Run the expert on ``args.n`` training layouts and append its successful episodes to
+    ``args.out`` (HDF5, :mod:`tandem.data.demos`; a rerun resumes the count); returns a summary."""
     mode = Mode(args.mode)
     layouts = resolve_layouts(args.layouts, args.objects)  # also checks --objects
     library = library or SkillLibrary.load(args.skills)

@@ -118,6 +118,8 @@ def episode_runs(
 
 
 def collect_starts(args: CollectStartsArgs, command: str = "") -> Path:
+    """Record the task states where the expert starts ``args.skill`` into a start bank
+    (:mod:`tandem.skills.start_bank`); returns its path. ``command`` goes into its metadata."""
     check_arg(args.skill in registry.learned(), "--skill", args.skill, ", ".join(registry.learned()))
     library = SkillLibrary.load(args.skills)
     rows: list[dict[str, np.ndarray]] = []

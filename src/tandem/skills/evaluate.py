@@ -67,6 +67,8 @@ class EvalSkillArgs:
 
 
 def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
+    """Success rate, time to success and (with a neighbour) the displaced share of a skill
+    checkpoint on ``args.episodes`` fresh goals of its own start distribution."""
     ckpt = Path(args.checkpoint or f"checkpoints/skills/{args.name}")
     neighbour = trained_with_neighbour(ckpt) if args.neighbour is None else args.neighbour
     cfg = registry.default_config(args.name)

@@ -36,12 +36,16 @@ class ShipSkillArgs:
     """Copy a trained skill into checkpoints/ with its curve and a fresh evaluation."""
 
     name: Annotated[str, tyro.conf.Positional]
+    """The skill (push, rotate, bi_push, bi_rotate, bi_pick_place)."""
     run_dir: str | None = None
     """Training run (default runs/skills/<name>)."""
     out: str | None = None
-    """Destination (default checkpoints/skills/<name>)."""
+    """Destination (default checkpoints/skills/<name>: the shipped skill, which it replaces;
+    git keeps the one it replaced)."""
     episodes: int = 500
+    """Evaluation episodes (fresh goals) for eval.json."""
     seed: int = 1000
+    """Seed of the evaluation's goals."""
 
     def __post_init__(self) -> None:
         check_arg(self.name in registry.names(), "name", self.name, ", ".join(registry.names()))
@@ -49,6 +53,7 @@ class ShipSkillArgs:
 
 
 def ship_skill(args: ShipSkillArgs) -> dict:
+    """Ship run ``args.run_dir`` into ``args.out`` (module docstring); returns its evaluation."""
     run = Path(args.run_dir or f"runs/skills/{args.name}")
     out = Path(args.out or f"checkpoints/skills/{args.name}")
     missing = [f for f in SHIPPED_FILES if not (run / f).is_file()]
