@@ -390,15 +390,21 @@ def test_eval_in_worker_processes_gives_what_one_process_gives(tmp_path):
         EvalArgs(jobs=0)
 
 
-def test_evaluate_many_gives_each_run_its_own_result():
+def test_evaluate_many_gives_each_run_its_own_result(monkeypatch):
     from tandem.eval.run import evaluate_many
 
+    if not (ROOT / "checkpoints" / "skills" / "push" / "policy.safetensors").exists():
+        pytest.skip("no shipped skills")
+    monkeypatch.chdir(ROOT)  # the workers load the default --skills, checkpoints/skills
     runs = {k: EvalArgs(method="do-nothing", objects=k, episodes=2, seeds=1) for k in (1, 2)}
     got = dict(evaluate_many(runs, jobs=2))
     assert set(got) == {1, 2}
     for k, args in runs.items():
         want = evaluate(args, library=LIB, progress=False)
         assert got[k]["objects"] == k and got[k]["per_seed"] == want["per_seed"]
+    bad = {"x": EvalArgs(method="hrl", objects=1, episodes=1, seeds=1, checkpoint=str(ROOT / "nope"))}
+    with pytest.raises(ConfigError, match="nope"):  # a worker's error reaches the caller
+        list(evaluate_many(bad, jobs=2))
 
 
 def test_a_librarys_manifest_names_the_checkpoints_eval_loads_by_default(tmp_path):
@@ -424,3 +430,30 @@ def test_a_librarys_manifest_names_the_checkpoints_eval_loads_by_default(tmp_pat
     (tmp_path / "library.json").write_text('{"checkpoints": {"policies": "x"}}')
     with pytest.raises(ConfigError, match="'checkpoints' must map some of"):
         read_manifest(tmp_path)
+
+
+def test_a_scheduler_for_a_slot_library_is_the_one_its_manifest_names(monkeypatch):
+    from tandem.eval import methods
+    from tandem.task.library import SkillLibrary
+
+    if not (ROOT / "checkpoints" / "skills_neighbour" / "push" / "policy.safetensors").exists():
+        pytest.skip("no shipped slot skills")
+    loaded = []
+
+    def load(path, **kw):
+        loaded.append(str(path))
+        raise RuntimeError("stop")
+
+    monkeypatch.setattr(methods.LearnedScheduler, "load", staticmethod(load))
+    scene = SceneConfig(n_boxes=2)
+    with pytest.raises(RuntimeError, match="stop"):
+        methods.make_scheduler("ours", scene, library=SkillLibrary.load(ROOT / "checkpoints" / "skills_neighbour"))
+    assert loaded == ["checkpoints/scheduler_slots/ours"]
+    s19 = SkillLibrary.load(ROOT / "checkpoints" / "candidates" / "skills_neighbour_s19")  # names no folders
+    with pytest.raises(ConfigError, match="slot library whose library.json names no schedulers folder"):
+        methods.make_scheduler("sequential", scene, library=s19)
+    with pytest.raises(ConfigError, match="names no baselines folder"):
+        methods.make_scheduler("hrl", scene, library=s19)
+    with pytest.raises(RuntimeError, match="stop"):  # a checkpoint given is used as given
+        methods.make_scheduler("ours", scene, checkpoint="mine", library=s19)
+    assert loaded[-1] == "mine"

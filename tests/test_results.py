@@ -710,6 +710,7 @@ def test_jobs_run_an_evaluation_stages_commands_at_once_with_one_log(tmp_path, m
     assert evals["status"] == "incomplete" and sum(s["status"] == "ran" for s in evals["steps"]) == 4
     assert all(s["cpu_s"] == 1.5 for s in evals["steps"]) and r["jobs"] == 2
     assert runner.most_at_once == 2
+    assert evals["wall_s"] < 0.8 * sum(s["wall_s"] for s in evals["steps"])  # the stage's own clock
     log = (tmp_path / "state" / "eval.log").read_text()
     assert all(f"$ tandem {' '.join(c)}" in log for c in runner.commands("eval") if "--records" in c)
     assert sorted(p.name for p in (tmp_path / "state").glob("*.log")) == sorted(
@@ -726,3 +727,20 @@ def test_run_subprocess_returns_the_exit_status_and_cpu_seconds(tmp_path):
     assert "tandem eval --help" in log.read_text() and "--jobs" in log.read_text()
     rc, _ = rp.run_subprocess(("eval", "--objects", "3"), log, tmp_path)
     assert rc == 2
+
+
+def test_ctrl_c_under_jobs_drops_the_commands_not_started(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    _fake_checkpoints(tmp_path, schedulers=("ours",))
+
+    class Interrupted(_LoggingRunner):
+        def __call__(self, argv, log, cwd=Path(".")):
+            if len(self.calls) == 0:
+                self.calls.append(tuple(argv))
+                raise KeyboardInterrupt
+            return super().__call__(argv, log, cwd)
+
+    runner = Interrupted()
+    with pytest.raises(KeyboardInterrupt):
+        rp.reproduce(_args(tmp_path, reuse=True, methods=("expert", "ours"), jobs=2), "r", "abc", runner, False)
+    assert len(runner.calls) <= 3  # of the eval stage's 8: the one interrupted, and what was running beside it

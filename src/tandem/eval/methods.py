@@ -8,8 +8,10 @@ bar charts and the report read it, and so do the RL baselines' entries
 
 Hierarchical methods are schedulers run by the executor (``do-nothing``, both arms waiting
 throughout, calibrates CP); ``rl-scratch`` is not hierarchical and has its own rollout (a
-"flat" method: :func:`make_flat`). The RL baselines load
-``checkpoints/baselines/<name>-<K>obj`` for the task's K objects, or the given checkpoint.
+"flat" method: :func:`make_flat`). Without a given checkpoint, the learned schedulers and hrl
+load the one made for the skill library they run (:func:`default_checkpoint`): Table 1's
+``checkpoints/scheduler/<name>`` and ``checkpoints/baselines/<name>-<K>obj``, or the folders
+the library's ``library.json`` names; rl-scratch runs no skills and loads Table 1's.
 To add a method: one :func:`register` call (``docs/ARCHITECTURE.md``, *Adding a method*).
 """
 
@@ -117,8 +119,11 @@ def _learned(name: str, allowed: list[str] | None = None, one_at_a_time: bool = 
         # Deterministic (argmax decoding): neither seed nor first_episode changes a decision.
         ids = None if allowed is None else [skills.skill_id(s) for s in allowed]
         places = scene if slot_skills(library) else None
+        manifest = getattr(library, "manifest", None)
+        if checkpoint is None and places is not None:
+            _named_for_slots(manifest, "schedulers", name)
         return LearnedScheduler.load(
-            checkpoint or default_checkpoint(name, scene.n_boxes, getattr(library, "manifest", None)),
+            checkpoint or default_checkpoint(name, scene.n_boxes, manifest),
             allowed_skills=ids,
             one_at_a_time=one_at_a_time,
             name=name,
@@ -135,7 +140,10 @@ def _baseline(name: str):
         # scheduler: (scene, seed); flat: (scene, num_envs, seed), with perturb and the first
         # episode's index for its own env (hrl's scheduler is deterministic: it takes neither)
         num_envs, seed = (args[0], args[1]) if entry.flat else (None, args[0])
-        path = checkpoint or default_checkpoint(name, scene.n_boxes, getattr(library, "manifest", None))
+        manifest = getattr(library, "manifest", None)
+        if checkpoint is None and slot_skills(library):
+            _named_for_slots(manifest, "baselines", name)
+        path = checkpoint or default_checkpoint(name, scene.n_boxes, manifest)
         if entry.flat:
             return entry.load(path, scene, num_envs, seed, perturb, first_episode)
         return entry.load(path, scene, num_envs, seed)
@@ -176,6 +184,17 @@ register(Method("hrl", _baseline("hrl"), "#b279a2", paper_row="Hierarchical RL",
 register(Method("rl-scratch", _baseline("rl-scratch"), "#e45756", paper_row="RL-Scratch", flat=True, checkpointed=True))
 register(Method("do-nothing", lambda scene, seed, checkpoint=None, first_episode=0: DoNothing(), "#d9d9d9"))
 register(Method("expert-single-arm", _expert(Mode.SINGLE_ARM), "#c7c7c7", in_table=False, reads_library=True))
+
+
+def _named_for_slots(manifest: dict | None, kind: str, name: str) -> None:
+    """A slot library (its skills trained beside a neighbour) runs only checkpoints made for it:
+    refuse to fall back to Table 1's when its ``library.json`` names no ``kind`` folder."""
+    if kind not in (manifest or {}).get("checkpoints", {}):
+        raise ConfigError(
+            f"method {name!r} without --checkpoint: this skill library is a slot library whose library.json "
+            f"names no {kind} folder, and Table 1's checkpoints were made for another library: accepted "
+            "--checkpoint FOLDER, or a library that names one (checkpoints/skills_neighbour)"
+        )
 
 
 def default_checkpoint(name: str, n_objects: int, manifest: dict | None = None) -> str | None:

@@ -6,7 +6,7 @@ import dataclasses
 import json
 import multiprocessing
 from collections.abc import Callable, Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -145,6 +145,9 @@ def evaluate(
                 }
             )
     result = summarise(args, per_seed)
+    if library is not None:  # the checkpoint the factories loaded: from this library's manifest
+        manifest = getattr(library, "manifest", None)
+        result["checkpoint"] = args.checkpoint or default_checkpoint(args.method, args.objects, manifest)
     if args.records:
         Path(args.records).parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(args.records, "".join(json.dumps(r) + "\n" for r in records))
@@ -217,52 +220,53 @@ def _library(args: EvalArgs) -> SkillLibrary | None:
         return None
     if args.skills not in _libraries:
         _libraries[args.skills] = SkillLibrary.load(args.skills)
-    return _libraries[args.skills]
+    library = _libraries[args.skills]
+    registry.set_optional(library.optional)  # the vocabulary is the library's, as its load set it
+    return library
 
 
-def _worker_unit(args: EvalArgs, seed: int, start: int, n: int) -> list:
-    return run_unit(args, _library(args), seed, start, n)
+def _worker_unit(task: tuple) -> tuple[tuple[int, int, int], list]:
+    args, seed, start, n = task
+    return (seed, start, n), run_unit(args, _library(args), seed, start, n)
 
 
-def _worker_evaluate(args: EvalArgs) -> dict:
-    return evaluate(dataclasses.replace(args, jobs=1), _library(args), progress=False)
+def _worker_evaluate(task: tuple) -> tuple[object, dict]:
+    key, args = task
+    return key, evaluate(dataclasses.replace(args, jobs=1), _library(args), progress=False)
 
 
-def _pool(jobs: int) -> ProcessPoolExecutor:
-    """``jobs`` worker processes, spawned: each imports tandem, so it runs with its numeric pins.
-    Each steps its physics on a thread per core, as one process does: on 2 cores, two workers
-    with two threads each ran 3 seeds of ``sides`` (ours) in 59.6 s, with one thread each in
-    75.3 s, and one process in 70.2 s (the thread count does not change a result)."""
-    return ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"))
-
-
-def _completed(pool: ProcessPoolExecutor, futures: dict) -> Iterator:
-    """(key, result) of each future of ``futures`` (future -> key) as it ends; the rest are
-    cancelled when one fails."""
+@contextmanager
+def _workers(jobs: int) -> Iterator:
+    """A pool of ``jobs`` worker processes, spawned: each imports tandem, so it runs with its
+    numeric pins. On an error or Ctrl-C the workers are terminated, so queued work does not
+    run on. Each steps its physics on a thread per core, as one process does: on 2 cores, two
+    workers with two threads each ran 3 seeds of ``sides`` (ours) in 59.6 s, with one thread
+    each in 75.3 s, and one process in 70.2 s (the thread count does not change a result)."""
+    pool = multiprocessing.get_context("spawn").Pool(jobs)
     try:
-        for f in as_completed(futures):
-            yield futures[f], f.result()
+        yield pool
     except BaseException:
-        for f in futures:
-            f.cancel()
+        pool.terminate()
         raise
+    else:
+        pool.close()
+    finally:
+        pool.join()
 
 
 def _run_parallel(args: EvalArgs, units: list[tuple[int, int, int]], done: Callable) -> None:
     """:func:`run_unit` of every (seed, first episode, count) unit in ``args.jobs`` workers
-    (:func:`_pool`; each loads the skill library once); ``done(unit, results)`` as each ends."""
-    with _pool(args.jobs) as pool:
-        futures = {pool.submit(_worker_unit, args, *unit): unit for unit in units}
-        for unit, results in _completed(pool, futures):
+    (:func:`_workers`; each loads the skill library once); ``done(unit, results)`` as each ends."""
+    with _workers(args.jobs) as pool:
+        for unit, results in pool.imap_unordered(_worker_unit, [(args, *unit) for unit in units]):
             done(unit, results)
 
 
 def evaluate_many(runs: dict, jobs: int) -> Iterator[tuple[object, dict]]:
     """:func:`evaluate` of each ``EvalArgs`` of ``runs`` (key -> args), ``jobs`` at a time in
-    worker processes (:func:`_pool`); yields (key, result) as each one ends."""
-    with _pool(jobs) as pool:
-        futures = {pool.submit(_worker_evaluate, a): key for key, a in runs.items()}
-        yield from _completed(pool, futures)
+    worker processes (:func:`_workers`); yields (key, result) as each one ends."""
+    with _workers(jobs) as pool:
+        yield from pool.imap_unordered(_worker_evaluate, list(runs.items()))
 
 
 def episode_metrics(results: list) -> dict:

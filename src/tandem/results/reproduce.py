@@ -49,6 +49,7 @@ import resource
 import shlex
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor, as_completed
@@ -554,7 +555,8 @@ def missing_inputs(planned: list[Planned], root: Path = Path(".")) -> dict[str, 
 
 Runner = Callable[[tuple[str, ...], Path, Path], "int | tuple[int, float]"]
 """(tandem argv, log file, working directory) -> exit status, or (exit status, the command's
-CPU seconds); for a bare status the CPU time is what this process's children used meanwhile."""
+CPU seconds); for a bare status the CPU time is what this process's children used meanwhile,
+which counts the others' too while ``--jobs`` runs several at once."""
 
 
 def run_subprocess(argv: tuple[str, ...], log: Path, cwd: Path = Path(".")) -> tuple[int, float]:
@@ -627,23 +629,31 @@ def _run_step(step: Step, log: Path, root: Path, runner: Runner) -> dict:
 
 def _run_concurrently(todo: list[tuple[int, Step]], log: Path, root: Path, runner: Runner, jobs: int, finished) -> None:
     """``_run_step`` of each (index, step) in ``todo``, ``jobs`` at a time, each writing its own
-    log, appended to ``log`` as it ends; ``finished(index, result)`` then (in this thread)."""
+    log, appended to ``log`` as it ends; ``finished(index, result)`` then (in this thread). On
+    Ctrl-C or an error the commands not started yet are dropped (the running ones get the
+    terminal's SIGINT themselves)."""
+    lock = threading.Lock()
 
-    def one(i: int, step: Step) -> dict:
+    def one(step: Step) -> dict:
         own = log.with_name(f"{log.stem}.{step.key}.log")
         own.unlink(missing_ok=True)
         try:
             return _run_step(step, own, root, runner)
         finally:
             if own.exists():
-                with log.open("a") as f:
+                with lock, log.open("a") as f:
                     f.write(own.read_text())
                 own.unlink()
 
-    with ThreadPoolExecutor(jobs) as pool:
-        futures = {pool.submit(one, i, step): i for i, step in todo}
+    pool = ThreadPoolExecutor(jobs)
+    try:
+        futures = {pool.submit(one, step): i for i, step in todo}
         for f in as_completed(futures):
             finished(futures[f], f.result())
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
 
 
 def _run_stage(
@@ -682,6 +692,8 @@ def _run_stage(
         tqdm.write(problem, file=sys.stderr)
         stop = not stage.keep_going
 
+    earlier = sum(e["wall_s"] for j, e in enumerate(steps) if j not in {i for i, _ in todo})
+    t0 = time.perf_counter()
     if jobs > 1 and stage.keep_going and len(todo) > 1:
         _run_concurrently(todo, log, root, runner, jobs, finished)
     else:
@@ -691,7 +703,11 @@ def _run_stage(
                 continue
             finished(i, _run_step(step, log, root, runner))
     record = {"name": stage.name, "title": stage.title, "log": str(log), "steps": steps}
-    record["wall_s"] = round(sum(e["wall_s"] for e in steps), 2)
+    # the stage's own clock (commands at once overlap) plus what earlier runs took for the rest
+    if todo:
+        record["wall_s"] = round(earlier + time.perf_counter() - t0, 2)
+    else:  # done earlier: what the run that did it measured
+        record["wall_s"] = (_read_json(state / f"{stage.name}.done") or {}).get("wall_s", round(earlier, 2))
     record["cpu_s"] = round(sum(e["cpu_s"] for e in steps), 2)
     record["status"] = "done earlier" if p.skip_stage else ("done" if complete else "incomplete")
     if complete and not p.skip_stage and not stage.always:
