@@ -440,8 +440,8 @@ def test_far_slot_sets_the_share_of_starts_at_the_far_slot(name):
     from tandem.cli import TrainSkillCmd, skill_config
 
     assert skill_config(TrainSkillCmd(name=name, neighbour=True, far_slot=0.1)).neighbour.far_slot == 0.1
-    with pytest.raises(SystemExit, match="--far-slot: skill 'push' is not bimanual"):
-        skill_config(TrainSkillCmd(name="push", neighbour=True, far_slot=0.1))
+    with pytest.raises(ConfigError, match="--far-slot: skill 'push' is not bimanual"):
+        TrainSkillCmd(name="push", neighbour=True, far_slot=0.1)  # refused while parsing
 
 
 BEFORE_OFF_SLOT = {
@@ -485,8 +485,8 @@ def test_off_slot_starts_lie_in_the_shared_region_beside_a_waiting_neighbour(nam
     from tandem.cli import TrainSkillCmd, skill_config
 
     assert skill_config(TrainSkillCmd(name=name, neighbour=True, off_slot=0.3)).neighbour.off_slot == 0.3
-    with pytest.raises(SystemExit, match="--off-slot: skill 'push' is not bimanual"):
-        skill_config(TrainSkillCmd(name="push", neighbour=True, off_slot=0.3))
+    with pytest.raises(ConfigError, match="--off-slot: skill 'push' is not bimanual"):
+        TrainSkillCmd(name="push", neighbour=True, off_slot=0.3)  # refused while parsing
 
 
 def test_train_skill_share_flags_set_the_neighbour_modes():

@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from tandem.config import EnvConfig, SceneConfig
+from tandem.config import ConfigError, EnvConfig, SceneConfig
 from tandem.envs.batched import BimanualEnv
 from tandem.envs.scripted import sweep_targets
 from tandem.skills import registry
@@ -120,8 +120,8 @@ def test_keep_place_sets_the_skill_config_or_is_refused():
 
     assert skill_config(TrainSkillCmd(name="bi_rotate", neighbour=True, keep_place=2.0)).keep_place == 2.0
     assert skill_config(TrainSkillCmd(name="bi_rotate")).keep_place == 0.5  # the skill's default
-    with pytest.raises(SystemExit, match="--keep-place: skill 'push' has no keep_place"):
-        skill_config(TrainSkillCmd(name="push", keep_place=1.0))
+    with pytest.raises(ConfigError, match="--keep-place: skill 'push' has no keep_place"):
+        TrainSkillCmd(name="push", keep_place=1.0)  # refused while parsing
     with pytest.raises((SystemExit, ValueError), match="keep-place"):
         TrainSkillCmd(name="bi_rotate", keep_place=-1.0)
 
@@ -143,9 +143,9 @@ def test_keep_radius_narrows_where_bi_rotate_keeps_its_box():
     cfg = skill_config(TrainSkillCmd(name="bi_rotate", neighbour=True, keep_place=2.0, keep_radius=0.02))
     assert cfg.keep_radius == 0.02
     with pytest.raises(
-        SystemExit, match=r"--keep-radius: skill .push. has no keep_radius setting \(skills with one: bi_rotate\)"
+        ConfigError, match=r"--keep-radius: skill .push. has no keep_radius setting \(skills with one: bi_rotate\)"
     ):
-        skill_config(TrainSkillCmd(name="push", keep_radius=0.02))
+        TrainSkillCmd(name="push", keep_radius=0.02)
     task = registry.make_task("bi_rotate", dataclasses.replace(cfg, num_envs=2), seed=0, num_envs=2)
     task.reset(seed=0)
     view = task.view()
