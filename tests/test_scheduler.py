@@ -1,6 +1,7 @@
 """The scheduler's loss, decoding, overfitting a few demos, and checkpoint handling."""
 
 import json
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -209,6 +210,13 @@ def test_tiny_model_overfits_a_handful_of_demos_and_round_trips(tmp_path):
         )
     )
     np.testing.assert_array_equal(dec.skill, d["skill"])
+    # The skill weights its demos were made with are kept, and checked against a library's.
+    assert json.loads((out / "config.json").read_text())["data"][0]["skill_checkpoints"] == {"push": "0"}
+    lib = SimpleNamespace(root=tmp_path / "lib", skills={"push": None})
+    (tmp_path / "lib" / "push").mkdir(parents=True)
+    (tmp_path / "lib" / "push" / "policy.safetensors").write_bytes(b"other weights")
+    with pytest.raises(CheckpointError, match="demos made with another push .*accepted --skills"):
+        LearnedScheduler.load(out, library=lib)
     # Refusals: missing file, corrupt weights, config that does not fit the weights.
     with pytest.raises(CheckpointError, match="has no model.safetensors"):
         LearnedScheduler.load(tmp_path / "nothing")
@@ -376,3 +384,20 @@ def _train_cfg(**kw):
 
 def model_obs_dim(out) -> int:
     return int(json.loads((out / "config.json").read_text())["obs_dim"])
+
+
+def test_skill_weights_are_checked_only_where_both_sides_know_them(tmp_path):
+    import hashlib
+
+    from tandem.scheduler.policy import check_skill_weights
+
+    (tmp_path / "push").mkdir()
+    (tmp_path / "push" / "policy.safetensors").write_bytes(b"weights")
+    sha = hashlib.sha256(b"weights").hexdigest()
+    lib = SimpleNamespace(root=tmp_path, skills={"push": None})
+    check_skill_weights({"data": [{"skill_checkpoints": {"push": sha}}]}, lib, "s")  # the same weights
+    check_skill_weights({"data": [{"file": "old.hdf5"}]}, lib, "s")  # a checkpoint from before: unchecked
+    check_skill_weights({"data": [{"skill_checkpoints": {"push": "0"}}]}, SimpleNamespace(root=None), "s")
+    check_skill_weights({"data": [{"skill_checkpoints": {"push": "not-from-a-checkpoint"}}]}, lib, "s")
+    with pytest.raises(CheckpointError, match="s was trained on demos made with another push"):
+        check_skill_weights({"data": [{"skill_checkpoints": {"push": "0" * 64}}]}, lib, "s")

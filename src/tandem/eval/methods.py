@@ -128,6 +128,7 @@ def _learned(name: str, allowed: list[str] | None = None, one_at_a_time: bool = 
             one_at_a_time=one_at_a_time,
             name=name,
             places=places,
+            library=library,
         )
 
     return factory

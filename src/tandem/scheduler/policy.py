@@ -16,6 +16,7 @@ import torch
 from tandem import checkpoint
 from tandem.checkpoint import CheckpointError, Header
 from tandem.config import SceneConfig, from_dict
+from tandem.data.demos import policy_sha256
 from tandem.scheduler.configuration import SCHEDULER_DEMOS, SchedulerConfig
 from tandem.scheduler.modeling import SchedulerModel, decode
 from tandem.skills import registry
@@ -115,10 +116,13 @@ class LearnedScheduler:
         one_at_a_time: bool = False,
         name: str | None = None,
         places: SceneConfig | None = None,
+        library=None,
     ) -> LearnedScheduler:
         """From a checkpoint of ``tandem train-scheduler``; ``name``: the scheduler it must be
         (ours, sequential, single-arm; None: any); ``places``: the scene, when it runs a slot
-        library (goals decoded as places: :func:`slot_goals`, :func:`bin_goals`)."""
+        library (goals decoded as places: :func:`slot_goals`, :func:`bin_goals`); ``library``:
+        the skill library it will run, refused when its weights are not those the demos were
+        made with (:func:`check_skill_weights`)."""
         path = Path(path)
         for file in ("model.safetensors", "normalization.json", "config.json"):
             if not (path / file).is_file():
@@ -133,6 +137,7 @@ class LearnedScheduler:
             raise CheckpointError(f"{where}: unreadable config.json or normalization.json ({e})") from None
         check_normalization(mean, std, where)
         registry.check_vocabulary(cfg_all.get("skills"), where)
+        check_skill_weights(cfg_all, library, where)
         found = scheduler_name(cfg_all)
         if name is not None and found != name:
             raise CheckpointError(f"{where} is for scheduler {found!r} (from its config.json), not {name!r}")
@@ -181,6 +186,41 @@ class LearnedScheduler:
                 started = chosen[j] >= 0
                 self.push_slot[int(e)][started] = chosen[j][started]
         return Decision(skill=skill, obj=obj, omega=omega)
+
+
+_HASHES: dict[tuple[str, int, int], str] = {}
+"""sha256 of policy files, by (resolved path, size, mtime)."""
+
+
+def _sha256(path: Path) -> str:
+    st = path.stat()
+    key = (str(path.resolve()), st.st_size, st.st_mtime_ns)
+    if key not in _HASHES:
+        _HASHES[key] = policy_sha256(path)
+    return _HASHES[key]
+
+
+def check_skill_weights(config: dict, library, where: str) -> None:
+    """Refuse a scheduler whose demos were made with other skill weights than ``library``'s:
+    every demo file records each skill's policy sha256 (``tandem gen-demos``), which
+    ``train-scheduler`` keeps in its config.json's ``data``. Both libraries of the repository
+    have six skills, so the vocabulary alone does not tell them apart. Checkpoints trained
+    before the hashes were kept (the shipped ones) have none and are not checked, nor is a
+    library made from policies in memory."""
+    root = getattr(library, "root", None)
+    if root is None:
+        return
+    for entry in config.get("data", []):
+        for skill, want in (entry.get("skill_checkpoints") or {}).items():
+            path = Path(root) / skill / "policy.safetensors"
+            if want == "not-from-a-checkpoint" or skill not in library.skills or not path.is_file():
+                continue
+            got = _sha256(path)
+            if got != want:
+                raise CheckpointError(
+                    f"{where} was trained on demos made with another {skill} (policy sha256 {want[:12]}, "
+                    f"{str(path)!r}: {got[:12]}): accepted --skills, the library its demos were made with"
+                )
 
 
 SLOT_GOAL_RADIUS = 0.03

@@ -73,6 +73,7 @@ def load_arrays(paths: tuple[str, ...], window: int) -> dict[str, np.ndarray]:
                 "n_objects": ds.meta["n_objects"],
                 "layouts": ds.meta.get("layouts"),
                 "seed": ds.meta.get("seed"),
+                "skill_checkpoints": ds.meta["skill_checkpoints"],  # the library's weights: checked at load
                 **({"dagger": ds.meta["dagger"]} if "dagger" in ds.meta else {}),
             }
         )

@@ -37,9 +37,11 @@ class SkillLibrary:
     """Specs and policies of the learned skills, loaded from ``root/<name>/``; ``manifest``:
     its ``library.json`` (empty without one)."""
 
-    def __init__(self, skills: dict[str, LoadedSkill], manifest: dict | None = None):
+    def __init__(self, skills: dict[str, LoadedSkill], manifest: dict | None = None, root: Path | None = None):
         self.skills = skills
         self.manifest = manifest or {}
+        self.root = root
+        """The folder it was loaded from (None: made from given policies)."""
 
     @property
     def optional(self) -> tuple[str, ...]:
@@ -67,7 +69,7 @@ class SkillLibrary:
             task_dims = _dims(name, neighbour)
             policy = SkillPolicy.load(root / name, skill=name, obs_dim=task_dims[0], action_dim=task_dims[1])
             skills[name] = LoadedSkill(name, spec, policy, cfg.timeout_s)
-        return cls(skills, manifest)
+        return cls(skills, manifest, root)
 
     @classmethod
     def with_policies(cls, policies: dict[str, object]) -> SkillLibrary:
