@@ -119,11 +119,8 @@ def _learned(name: str, allowed: list[str] | None = None, one_at_a_time: bool = 
         # Deterministic (argmax decoding): neither seed nor first_episode changes a decision.
         ids = None if allowed is None else [skills.skill_id(s) for s in allowed]
         places = scene if slot_skills(library) else None
-        manifest = getattr(library, "manifest", None)
-        if checkpoint is None and places is not None:
-            _named_for_slots(manifest, "schedulers", name)
         return LearnedScheduler.load(
-            checkpoint or default_checkpoint(name, scene.n_boxes, manifest),
+            checkpoint_for(name, scene.n_boxes, checkpoint, library),
             allowed_skills=ids,
             one_at_a_time=one_at_a_time,
             name=name,
@@ -141,10 +138,7 @@ def _baseline(name: str):
         # scheduler: (scene, seed); flat: (scene, num_envs, seed), with perturb and the first
         # episode's index for its own env (hrl's scheduler is deterministic: it takes neither)
         num_envs, seed = (args[0], args[1]) if entry.flat else (None, args[0])
-        manifest = getattr(library, "manifest", None)
-        if checkpoint is None and slot_skills(library):
-            _named_for_slots(manifest, "baselines", name)
-        path = checkpoint or default_checkpoint(name, scene.n_boxes, manifest)
+        path = checkpoint_for(name, scene.n_boxes, checkpoint, library)
         if entry.flat:
             return entry.load(path, scene, num_envs, seed, perturb, first_episode)
         return entry.load(path, scene, num_envs, seed)
@@ -187,15 +181,22 @@ register(Method("do-nothing", lambda scene, seed, checkpoint=None, first_episode
 register(Method("expert-single-arm", _expert(Mode.SINGLE_ARM), "#c7c7c7", in_table=False, reads_library=True))
 
 
-def _named_for_slots(manifest: dict | None, kind: str, name: str) -> None:
-    """A slot library (its skills trained beside a neighbour) runs only checkpoints made for it:
-    refuse to fall back to Table 1's when its ``library.json`` names no ``kind`` folder."""
-    if kind not in (manifest or {}).get("checkpoints", {}):
+def checkpoint_for(name: str, n_objects: int, checkpoint: str | None, library=None) -> str | None:
+    """The checkpoint method ``name`` loads: ``checkpoint`` if given, else
+    :func:`default_checkpoint` for ``library``. A slot library (skills trained beside a
+    neighbour) runs only checkpoints made for it, so one whose ``library.json`` names no folder
+    for them is refused rather than given Table 1's."""
+    if checkpoint is not None:
+        return checkpoint
+    manifest = getattr(library, "manifest", None)
+    kind = "baselines" if name in baselines.names() else "schedulers"
+    if get(name).checkpointed and slot_skills(library) and kind not in (manifest or {}).get("checkpoints", {}):
         raise ConfigError(
             f"method {name!r} without --checkpoint: this skill library is a slot library whose library.json "
             f"names no {kind} folder, and Table 1's checkpoints were made for another library: accepted "
             "--checkpoint FOLDER, or a library that names one (checkpoints/skills_neighbour)"
         )
+    return default_checkpoint(name, n_objects, manifest)
 
 
 def default_checkpoint(name: str, n_objects: int, manifest: dict | None = None) -> str | None:

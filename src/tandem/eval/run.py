@@ -18,11 +18,11 @@ from tandem import numerics
 from tandem.cli_errors import check_arg
 from tandem.config import ConfigError, EnvConfig, atomic_write_text
 from tandem.envs.perturb import PerturbConfig, check_boxes
-from tandem.eval.methods import default_checkpoint, is_flat, make_flat, make_scheduler, names
+from tandem.eval.methods import checkpoint_for, is_flat, make_flat, make_scheduler, names
 from tandem.skills import registry
 from tandem.task.executor import Executor
 from tandem.task.layouts import resolve_layouts, task_layouts
-from tandem.task.library import SkillLibrary, read_manifest
+from tandem.task.library import SkillLibrary
 from tandem.task.metrics import two_at_once
 from tandem.task.spec import check_objects
 
@@ -144,10 +144,7 @@ def evaluate(
                     "schedule": [[dataclasses.asdict(s) for s in lane] for lane in r.schedule],
                 }
             )
-    result = summarise(args, per_seed)
-    if library is not None:  # the checkpoint the factories loaded: from this library's manifest
-        manifest = getattr(library, "manifest", None)
-        result["checkpoint"] = args.checkpoint or default_checkpoint(args.method, args.objects, manifest)
+    result = summarise(args, per_seed, checkpoint_for(args.method, args.objects, args.checkpoint, library))
     if args.records:
         Path(args.records).parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(args.records, "".join(json.dumps(r) + "\n" for r in records))
@@ -293,16 +290,13 @@ STD = "population"
 (numpy's default, ddof = 0; with 3 seeds it is sqrt(2/3) of the sample std, ddof = 1)."""
 
 
-def _manifest(args: EvalArgs) -> dict | None:
-    return None if is_flat(args.method) else read_manifest(args.skills)
-
-
-def summarise(args: EvalArgs, per_seed: list[dict]) -> dict:
+def summarise(args: EvalArgs, per_seed: list[dict], checkpoint: str | None = None) -> dict:
     """Mean and population standard deviation (:data:`STD`) over seeds of each seed's SR and CP
     (fractions) and ED (s), which are means over that seed's episodes, and the share of episode
     time with two skills at once (``two_at_once``, :func:`~tandem.task.metrics.two_at_once`;
     0 for a method without a schedule); with the first seed, the
-    perturbation (all fields; ``perturbation`` its short label) and the physics faults."""
+    perturbation (all fields; ``perturbation`` its short label), the physics faults, the skill
+    library and ``checkpoint``, the one the method loaded (:func:`~tandem.eval.methods.checkpoint_for`)."""
 
     def stat(key):
         v = np.array([p[key] for p in per_seed])
@@ -319,7 +313,7 @@ def summarise(args: EvalArgs, per_seed: list[dict]) -> dict:
         "perturbation": args.perturb.describe(),
         "perturb": args.perturb.to_dict(),
         "skills": None if is_flat(args.method) else args.skills,
-        "checkpoint": args.checkpoint or default_checkpoint(args.method, args.objects, _manifest(args)),
+        "checkpoint": checkpoint,
         "sr": stat("sr"),
         "cp": stat("cp"),
         "ed": stat("ed"),

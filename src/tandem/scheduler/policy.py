@@ -188,18 +188,6 @@ class LearnedScheduler:
         return Decision(skill=skill, obj=obj, omega=omega)
 
 
-_HASHES: dict[tuple[str, int, int], str] = {}
-"""sha256 of policy files, by (resolved path, size, mtime)."""
-
-
-def _sha256(path: Path) -> str:
-    st = path.stat()
-    key = (str(path.resolve()), st.st_size, st.st_mtime_ns)
-    if key not in _HASHES:
-        _HASHES[key] = policy_sha256(path)
-    return _HASHES[key]
-
-
 def check_skill_weights(config: dict, library, where: str) -> None:
     """Refuse a scheduler whose demos were made with other skill weights than ``library``'s:
     every demo file records each skill's policy sha256 (``tandem gen-demos``), which
@@ -210,16 +198,18 @@ def check_skill_weights(config: dict, library, where: str) -> None:
     root = getattr(library, "root", None)
     if root is None:
         return
+    got: dict[str, str] = {}
     for entry in config.get("data", []):
         for skill, want in (entry.get("skill_checkpoints") or {}).items():
             path = Path(root) / skill / "policy.safetensors"
             if want == "not-from-a-checkpoint" or skill not in library.skills or not path.is_file():
                 continue
-            got = _sha256(path)
-            if got != want:
+            if skill not in got:
+                got[skill] = policy_sha256(path)
+            if got[skill] != want:
                 raise CheckpointError(
                     f"{where} was trained on demos made with another {skill} (policy sha256 {want[:12]}, "
-                    f"{str(path)!r}: {got[:12]}): accepted --skills, the library its demos were made with"
+                    f"{str(path)!r}: {got[skill][:12]}): accepted --skills, the library its demos were made with"
                 )
 
 
