@@ -692,7 +692,8 @@ def _run_stage(
         tqdm.write(problem, file=sys.stderr)
         stop = not stage.keep_going
 
-    earlier = sum(e["wall_s"] for j, e in enumerate(steps) if j not in {i for i, _ in todo})
+    running = {i for i, _ in todo}
+    earlier = sum(e["wall_s"] for j, e in enumerate(steps) if j not in running)
     t0 = time.perf_counter()
     if jobs > 1 and stage.keep_going and len(todo) > 1:
         _run_concurrently(todo, log, root, runner, jobs, finished)
