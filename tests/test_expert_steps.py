@@ -449,3 +449,42 @@ def test_a_fixed_bin_side_sets_every_first_box_there_and_leaves_the_other_draws(
         assert fixed.rngs[e].integers(1 << 30) == drawn.rngs[e].integers(1 << 30)  # its later draws
     with pytest.raises(ConfigError, match="bin_side 0.5"):
         ExpertConfig(bin_side=0.5)
+
+
+@pytest.mark.parametrize("pick_at_far", [False, True])
+def test_an_aligned_box_at_the_far_slot_is_lifted_there_only_with_pick_at_far(pick_at_far):
+    """``ExpertConfig.pick_at_far``: an aligned box that a push brought to the far slot is lifted
+    where it stands; without it, for a box that needs turning, and for one that was not pushed
+    there, it is slid to the near slot first."""
+    from tandem.expert.planner import Expert, ExpertConfig
+    from tandem.task.contracts import DecisionRequest
+
+    scene = SceneConfig(n_boxes=1)
+    far = np.array([*scene.staging_slots[1], 0.07])
+    rest = np.array([[[0.0, 0.3, 0.4], [0.0, -0.3, 0.4]]])
+
+    def decide(yaw, pushed_there=True):
+        ex = Expert(scene, ExpertConfig(two_slots=True, pick_at_far=pick_at_far))
+        ex.reset(np.array([0]), [type("L", (), {"yaw": np.zeros(1)})()])
+        if pushed_there:
+            ex.pushed[0][0] = 1  # the last push on box 0 went to the far slot
+        req = DecisionRequest(
+            env_ids=np.array([0]),
+            obs={
+                "ee_pos": rest,
+                "box_pos": far[None, None],
+                "box_yaw": np.array([[yaw]]),
+                "box_size": np.full((1, 1, 3), 0.2),
+                "box_quat": np.array([[[np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]]]),
+            },
+            free=np.array([[True, True]]),
+            history=np.zeros((1, 1, 1)),
+            running=np.array([[-1, -1]]),
+            running_obj=np.zeros((1, 2), dtype=int),
+            time=np.array([0.0]),
+        )
+        return ex.decide(req).skill[0].tolist()
+
+    assert decide(0.5) == [BI_PUSH, BI_PUSH]
+    assert decide(0.0) == ([BI_PICK, BI_PICK] if pick_at_far else [BI_PUSH, BI_PUSH])
+    assert decide(0.0, pushed_there=False) == [BI_PUSH, BI_PUSH]

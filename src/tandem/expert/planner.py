@@ -158,6 +158,12 @@ class ExpertConfig:
     slide_from_far: bool = True
     """With staging slots: a box at the far slot is slid to the near one (``bi_push``) before it
     is turned or lifted; False: it is worked on where it stands."""
+    pick_at_far: bool = False
+    """With ``slide_from_far``: an aligned box that a push brought to the far slot (the parallel
+    expert's second box) is lifted where it stands once nothing is ahead of it; a box that needs
+    turning, or stood there from the start, is still slid first. After a push both pads rest
+    before the slide and again before the lift; the lift from the far slot is 0.9 s slower
+    (session 27) but skips the slide (1.45 s) and a rest (0.5 s)."""
     slot_radius: float = 0.03
     """Slot goals lie within this of the slot's centre, m (``NeighbourConfig.goal_radius``)."""
     approach: bool = True
@@ -335,7 +341,9 @@ class Expert:
         # A box at the far slot slides to the near one before anything else is done to it: the
         # far slot lies at the arms' reach, where bi_rotate pushed boxes beyond it and
         # bi_pick_place was not trained to start.
-        in_far = frozenset(k for k in at_far if cfg.slide_from_far and region[k] == "shared")
+        # With pick_at_far, an aligned box a push brought to the far slot is lifted there.
+        lift_far = {k for k in at_far if cfg.pick_at_far and aligned[k] and pushed.get(k) == 1}
+        in_far = frozenset(k for k in at_far if cfg.slide_from_far and region[k] == "shared" and k not in lift_far)
         todo = [k for k in todo if k not in claimed]
         if two_slots:
             # Nearest the bin first: into the near slot goes the box with the smaller x, so that
