@@ -420,7 +420,7 @@ def test_a_librarys_manifest_names_the_checkpoints_eval_loads_by_default(tmp_pat
     assert default_checkpoint("hrl", 1, {}) == "checkpoints/baselines/hrl-1obj"
     assert default_checkpoint("rl-scratch", 1, slots) == "checkpoints/baselines/rl-scratch-1obj"  # runs no skills
     assert default_checkpoint("expert", 1, slots) is None
-    for lib in ("skills_neighbour", "candidates/skills_approach"):
+    for lib in ("skills_neighbour", "candidates/skills_approach", "candidates/skills_far_lift"):
         for folder in read_manifest(ROOT / "checkpoints" / lib)["checkpoints"].values():
             assert (ROOT / folder).is_dir(), folder
     r = evaluate(

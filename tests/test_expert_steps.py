@@ -488,3 +488,23 @@ def test_an_aligned_box_at_the_far_slot_is_lifted_there_only_with_pick_at_far(pi
     assert decide(0.5) == [BI_PUSH, BI_PUSH]
     assert decide(0.0) == ([BI_PICK, BI_PICK] if pick_at_far else [BI_PUSH, BI_PUSH])
     assert decide(0.0, pushed_there=False) == [BI_PUSH, BI_PUSH]
+
+
+def test_only_the_far_lift_candidate_library_lifts_at_the_far_slot():
+    """The shipped slot library's experts slide every far box; the candidate's lift an aligned
+    pushed one where it stands, in both modes (the sequential expert never pushes there)."""
+    from pathlib import Path
+
+    from tandem.expert.planner import Mode, expert_config
+    from tandem.task.library import read_manifest
+
+    root = Path(__file__).resolve().parents[1] / "checkpoints"
+
+    class Lib:
+        def __init__(self, folder):
+            self.manifest = read_manifest(root / folder)
+            self.skills = {}
+
+    for mode in (Mode.PARALLEL, Mode.SEQUENTIAL):
+        assert not expert_config(mode, Lib("skills_neighbour")).pick_at_far
+        assert expert_config(mode, Lib("candidates/skills_far_lift")).pick_at_far
