@@ -423,6 +423,10 @@ def test_a_librarys_manifest_names_the_checkpoints_eval_loads_by_default(tmp_pat
     for lib in ("skills_neighbour", "candidates/skills_approach", "candidates/skills_far_lift"):
         for folder in read_manifest(ROOT / "checkpoints" / lib)["checkpoints"].values():
             assert (ROOT / folder).is_dir(), folder
+    far_lift = read_manifest(ROOT / "checkpoints" / "candidates" / "skills_far_lift")
+    for name in ("ours", "sequential", "single-arm", "hrl"):  # every method it runs has a checkpoint
+        assert (ROOT / default_checkpoint(name, 2, far_lift)).is_dir(), name
+    assert default_checkpoint("hrl", 2, far_lift) == "checkpoints/baselines_slots/hrl-2obj"
     r = evaluate(
         EvalArgs(method="do-nothing", objects=1, episodes=1, seeds=1, skills="lib"), library=LIB, progress=False
     )

@@ -457,18 +457,26 @@ def test_an_aligned_box_at_the_far_slot_is_lifted_there_only_with_pick_at_far(pi
     where it stands; without it, for a box that needs turning, and for one that was not pushed
     there, it is slid to the near slot first."""
     from tandem.expert.planner import Expert, ExpertConfig
-    from tandem.task.contracts import DecisionRequest
+    from tandem.skills import registry
+    from tandem.task.contracts import Decision, DecisionRequest
 
+    WAIT_ID = registry.wait_id()
     scene = SceneConfig(n_boxes=1)
     far = np.array([*scene.staging_slots[1], 0.07])
     rest = np.array([[[0.0, 0.3, 0.4], [0.0, -0.3, 0.4]]])
 
-    def decide(yaw, pushed_there=True):
+    def decide(yaw, pushed_to=1):
         ex = Expert(scene, ExpertConfig(two_slots=True, pick_at_far=pick_at_far))
         ex.reset(np.array([0]), [type("L", (), {"yaw": np.zeros(1)})()])
-        if pushed_there:
-            ex.pushed[0][0] = 1  # the last push on box 0 went to the far slot
-        req = DecisionRequest(
+        if pushed_to is not None:  # book a push of box 0 by the left arm, to that slot
+            omega = np.zeros((1, 2, registry.omega_dim()))
+            omega[0, LEFT, :2] = scene.staging_slots[pushed_to]
+            push = Decision(skill=np.array([[PUSH, WAIT_ID]]), obj=np.zeros((1, 2), dtype=int), omega=omega)
+            ex.follow(request(0.0, yaw), push)
+        return ex.decide(request(0.0, yaw)).skill[0].tolist()
+
+    def request(t, yaw):
+        return DecisionRequest(
             env_ids=np.array([0]),
             obs={
                 "ee_pos": rest,
@@ -481,13 +489,13 @@ def test_an_aligned_box_at_the_far_slot_is_lifted_there_only_with_pick_at_far(pi
             history=np.zeros((1, 1, 1)),
             running=np.array([[-1, -1]]),
             running_obj=np.zeros((1, 2), dtype=int),
-            time=np.array([0.0]),
+            time=np.array([t]),
         )
-        return ex.decide(req).skill[0].tolist()
 
-    assert decide(0.5) == [BI_PUSH, BI_PUSH]
+    assert decide(2 * LIFT_YAW) == [BI_PUSH, BI_PUSH]  # not aligned: slid first either way
     assert decide(0.0) == ([BI_PICK, BI_PICK] if pick_at_far else [BI_PUSH, BI_PUSH])
-    assert decide(0.0, pushed_there=False) == [BI_PUSH, BI_PUSH]
+    assert decide(0.0, pushed_to=0) == [BI_PUSH, BI_PUSH]  # pushed to the near slot, then moved
+    assert decide(0.0, pushed_to=None) == [BI_PUSH, BI_PUSH]  # stood there from the start
 
 
 def test_only_the_far_lift_candidate_library_lifts_at_the_far_slot():

@@ -340,9 +340,9 @@ class Expert:
         behind = frozenset(waits_behind(todo, region, obs["box_pos"][j]) if two_slots else ())
         # A box at the far slot slides to the near one before anything else is done to it: the
         # far slot lies at the arms' reach, where bi_rotate pushed boxes beyond it and
-        # bi_pick_place was not trained to start.
-        # With pick_at_far, an aligned box a push brought to the far slot is lifted there.
-        lift_far = {k for k in at_far if cfg.pick_at_far and aligned[k] and pushed.get(k) == 1}
+        # bi_pick_place is 0.9 s slower. With pick_at_far, an aligned box a push brought there
+        # is lifted where it stands (the slide and a rest cost more than that).
+        lift_far = frozenset(k for k in at_far if cfg.pick_at_far and aligned[k] and pushed.get(k) == 1)
         in_far = frozenset(k for k in at_far if cfg.slide_from_far and region[k] == "shared" and k not in lift_far)
         todo = [k for k in todo if k not in claimed]
         if two_slots:
