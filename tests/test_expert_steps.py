@@ -498,9 +498,10 @@ def test_an_aligned_box_at_the_far_slot_is_lifted_there_only_with_pick_at_far(pi
     assert decide(0.0, pushed_to=None) == [BI_PUSH, BI_PUSH]  # stood there from the start
 
 
-def test_only_the_far_lift_candidate_library_lifts_at_the_far_slot():
-    """The shipped slot library's experts slide every far box; the candidate's lift an aligned
-    pushed one where it stands, in both modes (the sequential expert never pushes there)."""
+def test_the_slot_libraries_experts_lift_at_the_far_slot_and_the_default_expert_does_not():
+    """The shipped slot library's experts (and the far-lift candidate's, which links to it) lift
+    an aligned pushed box at the far slot where it stands, in both modes (the sequential expert
+    never pushes there); an expert without a manifest, or the approach library's, slides it."""
     from pathlib import Path
 
     from tandem.expert.planner import Mode, expert_config
@@ -514,5 +515,7 @@ def test_only_the_far_lift_candidate_library_lifts_at_the_far_slot():
             self.skills = {}
 
     for mode in (Mode.PARALLEL, Mode.SEQUENTIAL):
-        assert not expert_config(mode, Lib("skills_neighbour")).pick_at_far
+        assert not expert_config(mode).pick_at_far
+        assert not expert_config(mode, Lib("candidates/skills_approach")).pick_at_far
+        assert expert_config(mode, Lib("skills_neighbour")).pick_at_far
         assert expert_config(mode, Lib("candidates/skills_far_lift")).pick_at_far
