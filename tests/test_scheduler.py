@@ -401,3 +401,22 @@ def test_skill_weights_are_checked_only_where_both_sides_know_them(tmp_path):
     check_skill_weights({"data": [{"skill_checkpoints": {"push": "not-from-a-checkpoint"}}]}, lib, "s")
     with pytest.raises(CheckpointError, match="s was trained on demos made with another push"):
         check_skill_weights({"data": [{"skill_checkpoints": {"push": "0" * 64}}]}, lib, "s")
+
+
+def test_the_shipped_slot_ours_runs_only_with_the_skill_weights_of_its_demos():
+    """The slot task's ours (session 30) keeps its demos' skill hashes: it loads with the slot
+    library and is refused with the session-19 library, which has the same six skills but other
+    bi_push, bi_pick_place and push weights."""
+    from pathlib import Path
+
+    from tandem.scheduler.policy import LearnedScheduler
+    from tandem.task.library import SkillLibrary
+
+    root = Path(__file__).resolve().parents[1] / "checkpoints"
+    ours = root / "scheduler_slots" / "ours"
+    if not (ours / "model.safetensors").is_file():
+        pytest.skip("no shipped slot scheduler")
+    assert any(d.get("skill_checkpoints") for d in json.loads((ours / "config.json").read_text())["data"])
+    LearnedScheduler.load(ours, library=SkillLibrary.load(root / "skills_neighbour"))
+    with pytest.raises(CheckpointError, match="trained on demos made with another"):
+        LearnedScheduler.load(ours, library=SkillLibrary.load(root / "candidates" / "skills_neighbour_s19"))
