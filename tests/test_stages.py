@@ -65,8 +65,17 @@ def test_a_chain_replays_stage_by_stage_resuming_the_one_before(tmp_path, capsys
     assert record["stages"] == json.loads(chain.read_text())["stages"]
     assert record["replays"][1]["env_steps_at_end"] == stages.last_progress(run)[0]
     # ship-skill ships the chain beside the policy
-    main(["ship-skill", "bi_push", "--run-dir", str(run), "--out", str(tmp_path / "shipped"), "--episodes", "2"])
+    ship = ["ship-skill", "bi_push", "--run-dir", str(run), "--out", str(tmp_path / "shipped"), "--episodes", "2"]
+    main(ship)
     assert json.loads((tmp_path / "shipped" / "stages.json").read_text())["replays"] == record["replays"]
+    # a second ship into a folder that holds a checkpoint is refused, before anything is copied ...
+    (tmp_path / "shipped" / "eval.json").write_text("{}")
+    with pytest.raises(SystemExit):
+        main(ship)
+    assert "already holds a checkpoint: --overwrite" in capsys.readouterr().err
+    assert (tmp_path / "shipped" / "eval.json").read_text() == "{}"
+    main([*ship, "--overwrite"])  # ... unless asked to replace it
+    assert json.loads((tmp_path / "shipped" / "eval.json").read_text())["episodes"] == 2
 
 
 def test_a_replay_builds_on_nothing_but_the_stage_before_it_of_its_chain(tmp_path):

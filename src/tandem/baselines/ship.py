@@ -40,6 +40,9 @@ class ShipBaselineArgs:
     """Training run (default runs/baselines/<name>-<objects>obj)."""
     out: str | None = None
     """Destination (default checkpoints/baselines/<name>-<objects>obj)."""
+    overwrite: bool = False
+    """Replace a checkpoint already at the destination; without it one there is refused
+    before anything is copied."""
     episodes: int = 100
     """Evaluation episodes per seed (0: no evaluation)."""
     seeds: int = 3
@@ -76,4 +79,4 @@ def ship_baseline(args: ShipBaselineArgs, evaluate: Callable[[str], dict] | None
             atomic_write_text(tmp / "eval.json", json.dumps(result, indent=2) + "\n")
         return result
 
-    return ship_folder(run, out, fill)
+    return ship_folder(run, out, fill, args.overwrite)

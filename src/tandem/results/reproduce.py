@@ -181,7 +181,7 @@ BASELINE_RUNS = tuple(
         method,
         k,
         train=("train-baseline", method, "--objects", str(k), "--resume"),
-        ship=("ship-baseline", method, "--objects", str(k)),
+        ship=("ship-baseline", method, "--objects", str(k), "--overwrite"),
         checkpoint=baselines.get(method).checkpoint(k).as_posix(),
         minutes=60.0,
     )
@@ -345,7 +345,7 @@ def _training_stages(methods: list[str], skills: tuple[str, ...] = ()) -> list[S
         if s.name in skills
     ]
     ship_steps = [
-        Step(("ship-skill", s), SHIP_MINUTES * 60, outputs=(f"checkpoints/skills/{s}/policy.safetensors",))
+        Step(("ship-skill", s, "--overwrite"), SHIP_MINUTES * 60, outputs=(f"checkpoints/skills/{s}/policy.safetensors",))
         for s in SKILLS
         if s in skills
     ]

@@ -40,8 +40,10 @@ class ShipSkillArgs:
     run_dir: str | None = None
     """Training run (default runs/skills/<name>)."""
     out: str | None = None
-    """Destination (default checkpoints/skills/<name>: the shipped skill, which it replaces;
-    git keeps the one it replaced)."""
+    """Destination (default checkpoints/skills/<name>: the shipped skill)."""
+    overwrite: bool = False
+    """Replace a checkpoint already at the destination (git keeps a tracked one it replaces);
+    without it a destination that holds one is refused before anything is copied."""
     episodes: int = 500
     """Evaluation episodes (fresh goals) for eval.json."""
     seed: int = 1000
@@ -65,14 +67,19 @@ def ship_skill(args: ShipSkillArgs) -> dict:
         raise CheckpointError(f"run {str(run)!r}: config.json is unreadable ({e})") from None
     if trained != args.name:
         raise CheckpointError(f"run {str(run)!r} trained skill {trained!r}, not {args.name!r}")
-    return ship_folder(run, out, lambda tmp: _ship_into(args, run, tmp, out))
+    return ship_folder(run, out, lambda tmp: _ship_into(args, run, tmp, out), args.overwrite)
 
 
-def ship_folder(run: Path, out: Path, fill: Callable[[Path], dict]) -> dict:
+def ship_folder(run: Path, out: Path, fill: Callable[[Path], dict], overwrite: bool = False) -> dict:
     """Make checkpoint folder ``out`` from training run ``run``: ``fill(tmp)`` builds it in a
     temporary sibling (copies, stamps, evaluates; returns the result), which then replaces
     ``out``. A failed ship leaves nothing behind, and its errors name the run's files, not
-    their copies."""
+    their copies. An ``out`` that exists and is not empty is refused first unless ``overwrite``."""
+    if out.exists() and not overwrite and (not out.is_dir() or any(out.iterdir())):
+        raise ConfigError(
+            f"--out {str(out)!r} already holds a checkpoint: --overwrite to replace it "
+            "(git keeps a tracked one), or another --out"
+        )
     tmp = out.with_name(f".{out.name}.tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
