@@ -287,3 +287,40 @@ def test_train_baseline_gives_hrl_slot_goals_only_for_a_slot_library(tmp_path):
     assert _slot_library(None, str(root / "skills_neighbour"))
     assert not _slot_library(None, str(root / "skills"))
     assert not _slot_library(None, str(tmp_path))  # no push there at all
+
+
+def test_an_hrl_run_records_the_skill_policies_it_chose_among(tmp_path):
+    from tandem.task.library import NOT_FROM_A_CHECKPOINT
+
+    run, _ = _train("hrl", tmp_path, 16)
+    cfg = json.loads((run / "config.json").read_text())
+    assert set(cfg["skill_checkpoints"]) == set(LIB.skills)  # a stand-in library from memory: no files
+    assert set(cfg["skill_checkpoints"].values()) == {NOT_FROM_A_CHECKPOINT}
+    weights = tmp_path / "lib" / "push"
+    weights.mkdir(parents=True)
+    (weights / "policy.safetensors").write_bytes(b"push weights")
+    from tandem.baselines.train import _library_hashes
+
+    args = TrainBaselineArgs(name="hrl", skills=str(tmp_path / "lib"))
+    hashes = _library_hashes(args, None)["skill_checkpoints"]
+    assert hashes["push"] == __import__("hashlib").sha256(b"push weights").hexdigest()
+    assert hashes["bi_push"] == NOT_FROM_A_CHECKPOINT
+    assert _library_hashes(TrainBaselineArgs(name="rl-scratch"), None) == {}  # it runs no skills
+
+
+def test_the_shipped_hrl_runs_only_with_the_skill_library_it_was_trained_with():
+    """Each shipped hrl records its skills' policy hashes (the slot one's: checkpoints/skills_neighbour,
+    Table 1's: checkpoints/skills): it loads with that library and is refused with the other."""
+    from tandem.checkpoint import CheckpointError
+    from tandem.task.library import SkillLibrary
+
+    root = Path(__file__).resolve().parents[1] / "checkpoints"
+    pairs = [(root / "baselines_slots" / "hrl-2obj", "skills_neighbour", "skills")]
+    pairs.append((root / "baselines" / "hrl-1obj", "skills", "skills_neighbour"))
+    for ckpt, own, other in pairs:
+        if not (ckpt / "policy.safetensors").is_file():
+            pytest.skip("no shipped hrl")
+        scene = SceneConfig(n_boxes=json.loads((ckpt / "config.json").read_text())["objects"])
+        hrl.HRLScheduler.load(ckpt, scene, SkillLibrary.load(root / own))
+        with pytest.raises(CheckpointError, match="was trained with another"):
+            hrl.HRLScheduler.load(ckpt, scene, SkillLibrary.load(root / other))

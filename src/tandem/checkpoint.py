@@ -22,8 +22,9 @@ another run, are refused rather than run.
 
 The config hash is defined as: the ``config.json`` object without its provenance keys
 (``PROVENANCE_KEYS``: the command line, the commit, the free-text note, which say how the run
-was started, not what it trained), written as canonical JSON (keys sorted, separators ``,``
-and ``:``, ASCII, no NaN), sha256, the first 16 hex digits.
+was started, not what it trained, and an hrl run's skill hashes, checked on their own),
+written as canonical JSON (keys sorted, separators ``,`` and ``:``, ASCII, no NaN), sha256,
+the first 16 hex digits.
 """
 
 from __future__ import annotations
@@ -43,8 +44,10 @@ from safetensors.torch import load_file, save_file
 HEADER_FORMAT = "1"
 PREFIX = "tandem."
 KINDS = ("skill", "scheduler", "baseline")
-PROVENANCE_KEYS = ("command", "git_commit", "note")
-"""Top-level ``config.json`` keys left out of :func:`config_hash` (how a run was started)."""
+PROVENANCE_KEYS = ("command", "git_commit", "note", "skill_checkpoints")
+"""Top-level ``config.json`` keys left out of :func:`config_hash`: how a run was started, and
+the hashes of the skill policies an hrl run chose among (checked on their own at load,
+:func:`tandem.task.library.check_skill_hashes`)."""
 HASH_DIGITS = 16
 
 

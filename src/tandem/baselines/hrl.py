@@ -67,7 +67,7 @@ from tandem.skills.policy import SkillPolicy
 from tandem.task.contracts import Decision, DecisionRequest
 from tandem.task.executor import Executor
 from tandem.task.layouts import task_layout
-from tandem.task.library import SkillLibrary
+from tandem.task.library import SkillLibrary, check_skill_hashes
 from tandem.task.metrics import completion_progress
 from tandem.task.observation import obs_layout, task_obs_dim
 from tandem.task.spec import check_objects
@@ -347,14 +347,18 @@ class HRLScheduler:
         self.nvec = action_nvec(cfg)
 
     @classmethod
-    def load(cls, path: str | Path, scene: SceneConfig) -> HRLScheduler:
-        """From a checkpoint written by ``tandem train-baseline hrl`` (safetensors + JSON, no pickle)."""
+    def load(cls, path: str | Path, scene: SceneConfig, library=None) -> HRLScheduler:
+        """From a checkpoint written by ``tandem train-baseline hrl`` (safetensors + JSON, no
+        pickle); ``library``: the skill library it will run, refused when its policies are not
+        those it was trained with (the config's ``skill_checkpoints``; unchecked for a
+        checkpoint that records none, or a library from policies in memory)."""
         cfg = load_baseline_config(path, NAME, HRLConfig, scene.n_boxes)
+        where = f"hrl checkpoint {str(path)!r}"
         if cfg.objects != scene.n_boxes:
-            raise ConfigError(
-                f"hrl checkpoint {str(path)!r} is for {cfg.objects} object(s), the task has {scene.n_boxes}"
-            )
-        registry.check_vocabulary(_recorded_skills(path), f"hrl checkpoint {str(path)!r}")
+            raise ConfigError(f"{where} is for {cfg.objects} object(s), the task has {scene.n_boxes}")
+        recorded = json.loads((Path(path) / "config.json").read_text())
+        registry.check_vocabulary(recorded.get("skills"), where)
+        check_skill_hashes([recorded.get("skill_checkpoints")], library, where, "was trained with")
         obs_dim = cfg.frames * task_obs_dim() + 2
         policy = SkillPolicy.load(path, skill=NAME, obs_dim=obs_dim, action_dim=int(action_nvec(cfg).sum()))
         return cls(policy, cfg, scene)
@@ -366,8 +370,3 @@ class HRLScheduler:
         logits = self.policy.outputs(observation(req.history, req.free, self.cfg.frames))
         action = np.stack([seg.argmax(1) for seg in np.split(logits, np.cumsum(self.nvec)[:-1], axis=1)], 1)
         return decode(action, req.history[:, -1], self.cfg, self.scene, req.free)
-
-
-def _recorded_skills(path: str | Path) -> list[str] | None:
-    """The skill vocabulary an hrl checkpoint's config.json records (None before it did)."""
-    return json.loads((Path(path) / "config.json").read_text()).get("skills")

@@ -150,7 +150,7 @@ register(
         make_runner=lambda cfg, library, seed: hrl.DecisionCollector(cfg, library(), seed=seed),
         train=train_decisions,
         ppo=_hrl_ppo,
-        load=lambda path, scene, num_envs, seed: hrl.HRLScheduler.load(path, scene),
+        load=lambda path, scene, num_envs, seed, library=None: hrl.HRLScheduler.load(path, scene, library),
         default_steps=lambda skills: (HRL_DEFAULT_DECISIONS, f"{HRL_DEFAULT_DECISIONS:,} decisions (the default)"),
     )
 )

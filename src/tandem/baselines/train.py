@@ -27,7 +27,7 @@ from tandem.baselines.checkpoint import run_dir
 from tandem.cli_errors import PPO_RUN_FILES, PPO_RUN_MARKERS, check_arg, check_fresh_run
 from tandem.config import PPOConfig, to_dict
 from tandem.skills import registry as skill_registry
-from tandem.task.library import SkillLibrary, library_optional
+from tandem.task.library import SkillLibrary, library_optional, skill_hashes
 from tandem.task.spec import check_objects
 from tandem.util import command_line, git_commit
 
@@ -96,6 +96,16 @@ def _slot_library(library: SkillLibrary | None, skills: str) -> bool:
     return push.is_dir() and trained_with_neighbour(push)
 
 
+def _library_hashes(args: TrainBaselineArgs, library: SkillLibrary | None) -> dict:
+    """hrl: the sha256 of each skill policy it chooses among (``skill_checkpoints``), which its
+    checkpoint is then refused without (:meth:`tandem.baselines.hrl.HRLScheduler.load`)."""
+    if args.name != "hrl":
+        return {}
+    root = args.skills if library is None else getattr(library, "root", None)
+    names = library.skills if library is not None else skill_registry.names()
+    return {"skill_checkpoints": skill_hashes(root, names)}
+
+
 def train_baseline(args: TrainBaselineArgs, ppo: PPOConfig | None = None, library: SkillLibrary | None = None) -> Path:
     """Train ``args.name`` into its run directory; returns the directory.
 
@@ -127,6 +137,7 @@ def train_baseline(args: TrainBaselineArgs, ppo: PPOConfig | None = None, librar
         "step_unit": baseline.step_name,
         "skills": list(skill_registry.skills()),
         "config": to_dict(cfg),
+        **_library_hashes(args, library),
         "ppo": to_dict(ppo),
         "note": args.note,
     }

@@ -141,7 +141,7 @@ def _baseline(name: str):
         path = checkpoint_for(name, scene.n_boxes, checkpoint, library)
         if entry.flat:
             return entry.load(path, scene, num_envs, seed, perturb, first_episode)
-        return entry.load(path, scene, num_envs, seed)
+        return entry.load(path, scene, num_envs, seed, library=library)
 
     return factory
 

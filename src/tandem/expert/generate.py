@@ -8,20 +8,19 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Literal
 
 from tqdm import tqdm
 
 from tandem.cli_errors import check_arg
 from tandem.config import to_dict
-from tandem.data.demos import DemoWriter, policy_sha256
+from tandem.data.demos import DemoWriter
 from tandem.expert.planner import Expert, Mode, expert_config
 from tandem.skills import registry
 from tandem.task.contracts import EpisodeResult
 from tandem.task.executor import Executor
 from tandem.task.layouts import resolve_layouts, task_layouts
-from tandem.task.library import SkillLibrary
+from tandem.task.library import SkillLibrary, skill_hashes
 from tandem.task.observation import task_obs_dim
 from tandem.task.spec import check_objects
 from tandem.util import git_commit
@@ -98,12 +97,7 @@ def demo_meta(
     probe = Executor(library, n_objects=objects, num_envs=1)
     return {
         "env_config": to_dict(probe.cfg),
-        "skill_checkpoints": {
-            n: policy_sha256(Path(skills) / n / "policy.safetensors")
-            if (Path(skills) / n / "policy.safetensors").is_file()
-            else "not-from-a-checkpoint"
-            for n in library.skills
-        },
+        "skill_checkpoints": skill_hashes(skills, library.skills),
         "mode": mode.value,
         "n_objects": objects,
         "layouts": layouts,

@@ -345,7 +345,9 @@ def _training_stages(methods: list[str], skills: tuple[str, ...] = ()) -> list[S
         if s.name in skills
     ]
     ship_steps = [
-        Step(("ship-skill", s, "--overwrite"), SHIP_MINUTES * 60, outputs=(f"checkpoints/skills/{s}/policy.safetensors",))
+        Step(
+            ("ship-skill", s, "--overwrite"), SHIP_MINUTES * 60, outputs=(f"checkpoints/skills/{s}/policy.safetensors",)
+        )
         for s in SKILLS
         if s in skills
     ]

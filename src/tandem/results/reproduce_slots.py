@@ -304,7 +304,19 @@ def baseline_steps(step_cls, methods: list[str], recipe: Recipe = SLOTS) -> tupl
         run, out = f"runs/baselines_{recipe.name}/hrl-{k}obj", recipe.hrl.format(k=k)
         argv = ("train-baseline", "hrl", *flags, "--run-dir", run, "--resume")
         train.append(step_cls(argv, HRL_MINUTES * 60 * k, outputs=(f"{run}/policy.safetensors",)))
-        argv = ("ship-baseline", "hrl", "--objects", str(k), "--run-dir", run, "--out", out, "--skills", recipe.library, "--overwrite")
+        argv = (
+            "ship-baseline",
+            "hrl",
+            "--objects",
+            str(k),
+            "--run-dir",
+            run,
+            "--out",
+            out,
+            "--skills",
+            recipe.library,
+            "--overwrite",
+        )
         ship.append(step_cls(argv, SHIP_MINUTES * 60 * 3, outputs=(f"{out}/policy.safetensors",)))
     return train, ship
 

@@ -16,13 +16,13 @@ import torch
 from tandem import checkpoint
 from tandem.checkpoint import CheckpointError, Header
 from tandem.config import SceneConfig, from_dict
-from tandem.data.demos import policy_sha256
 from tandem.scheduler.configuration import SCHEDULER_DEMOS, SchedulerConfig
 from tandem.scheduler.modeling import SchedulerModel, decode
 from tandem.skills import registry
 from tandem.skills.bimanual import box_extent_along
 from tandem.skills.policy import row_by_row
 from tandem.task.contracts import Decision, DecisionRequest
+from tandem.task.library import check_skill_hashes
 from tandem.task.metrics import in_bin
 from tandem.task.observation import obs_layout
 
@@ -193,24 +193,10 @@ def check_skill_weights(config: dict, library, where: str) -> None:
     every demo file records each skill's policy sha256 (``tandem gen-demos``), which
     ``train-scheduler`` keeps in its config.json's ``data``. Both libraries of the repository
     have six skills, so the vocabulary alone does not tell them apart. Checkpoints trained
-    before the hashes were kept (the shipped ones) have none and are not checked, nor is a
-    library made from policies in memory."""
-    root = getattr(library, "root", None)
-    if root is None:
-        return
-    got: dict[str, str] = {}
-    for entry in config.get("data", []):
-        for skill, want in (entry.get("skill_checkpoints") or {}).items():
-            path = Path(root) / skill / "policy.safetensors"
-            if want == "not-from-a-checkpoint" or skill not in library.skills or not path.is_file():
-                continue
-            if skill not in got:
-                got[skill] = policy_sha256(path)
-            if got[skill] != want:
-                raise CheckpointError(
-                    f"{where} was trained on demos made with another {skill} (policy sha256 {want[:12]}, "
-                    f"{str(path)!r}: {got[skill][:12]}): accepted --skills, the library its demos were made with"
-                )
+    before the hashes were kept have none and are not checked, nor is a library made from
+    policies in memory (:func:`~tandem.task.library.check_skill_hashes`)."""
+    recorded = [entry.get("skill_checkpoints") for entry in config.get("data", [])]
+    check_skill_hashes(recorded, library, where, "was trained on demos made with")
 
 
 SLOT_GOAL_RADIUS = 0.03

@@ -138,3 +138,47 @@ def _dims(name: str, neighbour: bool = False) -> tuple[int, int]:
         task = registry.make_task(name, neighbour_variant(cfg, name) if neighbour else cfg, num_envs=1)
         _DIM_CACHE[name, neighbour] = (task.obs_dim, task.action_dim)
     return _DIM_CACHE[name, neighbour]
+
+
+NOT_FROM_A_CHECKPOINT = "not-from-a-checkpoint"
+"""The hash recorded for a skill whose policy was not read from a checkpoint file (tests)."""
+
+
+def skill_hashes(root: str | Path | None, names) -> dict[str, str]:
+    """Skill name -> sha256 of ``root/<name>/policy.safetensors`` (its weights, and through
+    the checkpoint header its normalisation), or :data:`NOT_FROM_A_CHECKPOINT`: what a demo
+    file or an hrl run records of the library it was made with."""
+    from tandem.data.demos import policy_sha256
+
+    out = {}
+    for n in names:
+        path = None if root is None else Path(root) / n / "policy.safetensors"
+        out[n] = policy_sha256(path) if path is not None and path.is_file() else NOT_FROM_A_CHECKPOINT
+    return out
+
+
+def check_skill_hashes(recorded, library, where: str, made_with: str) -> None:
+    """Refuse to run a checkpoint made with other skill weights than ``library``'s:
+    ``recorded`` is a list of :func:`skill_hashes` dicts (None entries: made before hashes
+    were kept, not checked), ``made_with`` says what they record ("was trained on demos made
+    with"). A library made from policies in memory (no ``root``) is not checked."""
+    root = getattr(library, "root", None)
+    if root is None:
+        return
+    from tandem.data.demos import policy_sha256
+
+    got: dict[str, str] = {}
+    for hashes in recorded:
+        for skill, want in (hashes or {}).items():
+            path = Path(root) / skill / "policy.safetensors"
+            if want == NOT_FROM_A_CHECKPOINT or skill not in library.skills or not path.is_file():
+                continue
+            if skill not in got:
+                got[skill] = policy_sha256(path)
+            if got[skill] != want:
+                from tandem.checkpoint import CheckpointError
+
+                raise CheckpointError(
+                    f"{where} {made_with} another {skill} (policy sha256 {want[:12]}, "
+                    f"{str(path)!r}: {got[skill][:12]}): accepted --skills, the library it was made with"
+                )
