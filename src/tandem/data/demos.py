@@ -28,7 +28,6 @@ summarises a file as a JSON-serialisable dict.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import os
 import re
@@ -42,7 +41,7 @@ import numpy as np
 from tandem.skills import registry
 from tandem.task.contracts import EpisodeResult, Segment
 from tandem.task.layouts import LAYOUTS
-from tandem.util import atomic_write
+from tandem.util import atomic_write, file_sha256
 
 FORMAT = "tandem-demos"
 VERSION = 1
@@ -112,11 +111,7 @@ def policy_sha256(path: str | os.PathLike) -> str:
         path = path / "policy.safetensors"
     if not path.is_file():
         raise DatasetError(f"cannot hash {str(path)!r}: not a file")
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+    return file_sha256(path)
 
 
 # ----------------------------------------------------------------------------- attrs helpers

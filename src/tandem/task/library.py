@@ -18,10 +18,12 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from tandem.checkpoint import CheckpointError
 from tandem.config import ConfigError
 from tandem.skills import registry
 from tandem.skills.neighbour import neighbour_variant, trained_with_neighbour
 from tandem.skills.policy import SkillPolicy
+from tandem.util import file_sha256
 
 
 @dataclass
@@ -148,12 +150,10 @@ def skill_hashes(root: str | Path | None, names) -> dict[str, str]:
     """Skill name -> sha256 of ``root/<name>/policy.safetensors`` (its weights, and through
     the checkpoint header its normalisation), or :data:`NOT_FROM_A_CHECKPOINT`: what a demo
     file or an hrl run records of the library it was made with."""
-    from tandem.data.demos import policy_sha256
-
     out = {}
     for n in names:
         path = None if root is None else Path(root) / n / "policy.safetensors"
-        out[n] = policy_sha256(path) if path is not None and path.is_file() else NOT_FROM_A_CHECKPOINT
+        out[n] = file_sha256(path) if path is not None and path.is_file() else NOT_FROM_A_CHECKPOINT
     return out
 
 
@@ -165,8 +165,6 @@ def check_skill_hashes(recorded, library, where: str, made_with: str) -> None:
     root = getattr(library, "root", None)
     if root is None:
         return
-    from tandem.data.demos import policy_sha256
-
     got: dict[str, str] = {}
     for hashes in recorded:
         for skill, want in (hashes or {}).items():
@@ -174,10 +172,8 @@ def check_skill_hashes(recorded, library, where: str, made_with: str) -> None:
             if want == NOT_FROM_A_CHECKPOINT or skill not in library.skills or not path.is_file():
                 continue
             if skill not in got:
-                got[skill] = policy_sha256(path)
+                got[skill] = file_sha256(path)
             if got[skill] != want:
-                from tandem.checkpoint import CheckpointError
-
                 raise CheckpointError(
                     f"{where} {made_with} another {skill} (policy sha256 {want[:12]}, "
                     f"{str(path)!r}: {got[skill][:12]}): accepted --skills, the library it was made with"
