@@ -541,6 +541,7 @@ def test_the_slot_task_summary_and_its_page_section(tmp_path):
 
     write("ours", 9.0, [[push(0.14, 0, 2, 0)], [push(0.15, 1, 3, 1)]])  # two at once, one slot
     write("sequential", 12.0, [[push(0.14, 0, 2, 0)], [push(0.51, 2, 4, 1)]])  # one after the other
+    write("expert", 10.5, [[push(0.14, 0, 2, 0)], [push(0.51, 0, 2, 1)]])
     main(["slot-summary", str(folder)])
     out = json.loads((folder / "summary.json").read_text())["2obj_sides"]
     assert out["methods"]["ours"]["push_pairs"] == 1 and out["methods"]["ours"]["same_slot"] == 1
@@ -548,6 +549,8 @@ def test_the_slot_task_summary_and_its_page_section(tmp_path):
     assert out["ratios"]["ours/sequential"]["ed_ratio"] == pytest.approx(0.75)
     assert out["ratios"]["ours/sequential"]["ed_ratio_both_solved"] == pytest.approx(0.75)
     assert out["ratios"]["ours/sequential"]["ed_ratio_95"] == pytest.approx([0.75, 0.75])  # one layout
+    assert out["ratios"]["expert/sequential"]["ed_ratio"] == pytest.approx(10.5 / 12.0)  # the expert, imitated
+    assert "expert/expert-sequential" not in out["ratios"]  # no expert-sequential records
     # ours: both push during 1-2 s, one during 0-1 and 2-3, nothing for 6 s; sequential: one at a time
     assert out["methods"]["ours"]["time_budget_s"] == pytest.approx(
         {"two one-arm skills": 1.0, "one-arm skill, other arm idle": 2.0, "bimanual skill": 0.0}

@@ -31,7 +31,10 @@ from tandem.task.metrics import ACTIVITIES, time_budget
 
 TASKS = [("2obj_sides", "2 objects, sides"), ("2obj_mixed", "2 objects, mixed"), ("1obj", "1 object")]
 METHODS = ["expert", "expert-sequential", "ours", "sequential", "single-arm", "hrl"]
-PAIRS = [("expert", "expert-sequential"), ("ours", "sequential")]
+PAIRS = [("expert", "expert-sequential"), ("ours", "sequential"), ("expert", "sequential")]
+"""Ratios reported: each parallel schedule against its sequential counterpart, and the parallel
+expert against the learned sequential planner (what ours would read if it imitated its expert
+exactly: the learned planners can beat their experts, and the sequential one does by more)."""
 SEQUENTIAL = {s for _, s in PAIRS}
 SLOTS = SceneConfig().staging_slots
 
