@@ -324,3 +324,20 @@ def test_the_shipped_hrl_runs_only_with_the_skill_library_it_was_trained_with():
         hrl.HRLScheduler.load(ckpt, scene, SkillLibrary.load(root / own))
         with pytest.raises(CheckpointError, match="was trained with another"):
             hrl.HRLScheduler.load(ckpt, scene, SkillLibrary.load(root / other))
+    # tandem eval's way in hands the library over too
+    from tandem.eval.methods import make_scheduler
+
+    with pytest.raises(CheckpointError, match="was trained with another"):
+        make_scheduler("hrl", SceneConfig(n_boxes=1), checkpoint=str(ckpt), library=SkillLibrary.load(root / other))
+
+
+def test_an_hrl_run_resumes_only_on_the_skill_policies_it_started_with(tmp_path):
+    from tandem.baselines.train import _check_same_library
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps({"skill_checkpoints": {"push": "a" * 64, "rotate": "b" * 64}}))
+    _check_same_library(run, {"push": "a" * 64, "rotate": "b" * 64})
+    _check_same_library(run, None)  # rl-scratch runs no skills
+    with pytest.raises(ConfigError, match="was trained with another rotate"):
+        _check_same_library(run, {"push": "a" * 64, "rotate": "c" * 64})

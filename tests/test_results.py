@@ -747,3 +747,13 @@ def test_ctrl_c_under_jobs_drops_the_commands_not_started(tmp_path, monkeypatch)
     with pytest.raises(KeyboardInterrupt):
         rp.reproduce(_args(tmp_path, reuse=True, methods=("expert", "ours"), jobs=2), "r", "abc", runner, False)
     assert len(runner.calls) <= 3  # of the eval stage's 8: the one interrupted, and what was running beside it
+
+
+@pytest.mark.parametrize("task", ["table1", "slots", "approach"])
+def test_every_ship_of_a_from_scratch_run_replaces_what_its_own_tree_holds(tmp_path, task):
+    """A from-scratch run ships into its own tree, and some ships go where an earlier stage put a
+    checkpoint (Table 1's start-bank bi_pick_place over the ship stage's), or rerun after an
+    upstream stage did: ship-skill and ship-baseline refuse a filled folder without --overwrite."""
+    stages = rp.build_stages(_args(tmp_path, task=task), "tandem reproduce", "abc")
+    ships = [s.argv for st in stages for s in st.steps if s.argv[0] in ("ship-skill", "ship-baseline")]
+    assert ships and all("--overwrite" in argv for argv in ships), [a for a in ships if "--overwrite" not in a]

@@ -72,7 +72,7 @@ def test_a_chain_replays_stage_by_stage_resuming_the_one_before(tmp_path, capsys
     (tmp_path / "shipped" / "eval.json").write_text("{}")
     with pytest.raises(SystemExit):
         main(ship)
-    assert "already holds a checkpoint: --overwrite" in capsys.readouterr().err
+    assert "is not empty: accepted --overwrite" in capsys.readouterr().err
     assert (tmp_path / "shipped" / "eval.json").read_text() == "{}"
     main([*ship, "--overwrite"])  # ... unless asked to replace it
     assert json.loads((tmp_path / "shipped" / "eval.json").read_text())["episodes"] == 2

@@ -49,7 +49,9 @@ class Baseline:
     ppo: Callable[[int, int], PPOConfig]
     """(total_steps, seed) -> its default PPO settings."""
     load: Callable[..., Any]
-    """(checkpoint dir, scene, num_envs, seed) -> its scheduler (hierarchical) or runner (flat)."""
+    """(checkpoint dir, scene, num_envs, seed) -> its runner (flat; also ``perturb``,
+    ``first_episode``), or (checkpoint dir, scene, num_envs, seed, library=None) -> its
+    scheduler (hierarchical; ``library``: the skills it will run, for its checks)."""
     flat: bool = False
     default_steps: Callable[[str], tuple[int, str]] | None = None
     """(skills dir) -> its default budget and why; None: give ``--total-steps``."""

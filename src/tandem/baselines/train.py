@@ -16,6 +16,7 @@ the budget and where it came from.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Literal
@@ -25,7 +26,7 @@ import tyro
 from tandem.baselines import registry
 from tandem.baselines.checkpoint import run_dir
 from tandem.cli_errors import PPO_RUN_FILES, PPO_RUN_MARKERS, check_arg, check_fresh_run
-from tandem.config import PPOConfig, to_dict
+from tandem.config import ConfigError, PPOConfig, to_dict
 from tandem.skills import registry as skill_registry
 from tandem.task.library import SkillLibrary, library_optional, skill_hashes
 from tandem.task.spec import check_objects
@@ -106,6 +107,21 @@ def _library_hashes(args: TrainBaselineArgs, library: SkillLibrary | None) -> di
     return {"skill_checkpoints": skill_hashes(root, names)}
 
 
+def _check_same_library(run: Path, hashes: dict | None) -> None:
+    """Refuse to resume an hrl run on other skill policies than those it started with (its
+    config.json would then record the new library's hashes for weights trained on both)."""
+    path = run / "config.json"
+    if hashes is None or not path.is_file():
+        return
+    before = json.loads(path.read_text()).get("skill_checkpoints") or {}
+    for skill, want in before.items():
+        if hashes.get(skill, want) != want:
+            raise ConfigError(
+                f"{str(run)!r} was trained with another {skill} (policy sha256 {want[:12]}, now "
+                f"{hashes[skill][:12]}): accepted --skills naming the library it started with, or --overwrite"
+            )
+
+
 def train_baseline(args: TrainBaselineArgs, ppo: PPOConfig | None = None, library: SkillLibrary | None = None) -> Path:
     """Train ``args.name`` into its run directory; returns the directory.
 
@@ -141,5 +157,7 @@ def train_baseline(args: TrainBaselineArgs, ppo: PPOConfig | None = None, librar
         "ppo": to_dict(ppo),
         "note": args.note,
     }
+    if args.resume:
+        _check_same_library(out, meta.get("skill_checkpoints"))
     baseline.train(runner, ppo, out, resume=args.resume, config_dict=meta)
     return out

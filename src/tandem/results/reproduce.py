@@ -122,7 +122,7 @@ START_BANK_STEPS = (
         "--ppo.min-steps",
         "8000000",
     ),
-    ("ship-skill", "bi_pick_place"),
+    ("ship-skill", "bi_pick_place", "--overwrite"),  # over the one the ship stage shipped
 )
 START_BANK_MINUTES = (3.0, 15.0, SHIP_MINUTES)
 

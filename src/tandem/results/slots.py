@@ -5,8 +5,9 @@ JSONs and records in a folder.
 
 writes <folder>/summary.md and summary.json: per task (1 object; 2 objects, sides; 2 objects,
 mixed) and method, SR / CP / ED / two skills at once (mean +- population std over seeds),
-the ED ratios of the acceptance (each parallel method against its sequential counterpart on
-the same layouts), the ED ratio over the layouts both solved, and, for every method, how
+the ED ratios on the same layouts (those of the acceptance, each parallel method against its
+sequential counterpart, and as a reference the parallel expert against the learned sequential
+planner: ``PAIRS``), the ED ratio over the layouts both solved, and, for every method, how
 often two pushes ran at once with both goals at one staging slot (issue 15, item 6); then
 where each method's episode time goes (:func:`tandem.task.metrics.time_budget`), how much
 of a sequential schedule's time pairing could save at most (:func:`pairable`), and how often

@@ -77,8 +77,8 @@ def ship_folder(run: Path, out: Path, fill: Callable[[Path], dict], overwrite: b
     their copies. An ``out`` that exists and is not empty is refused first unless ``overwrite``."""
     if out.exists() and not overwrite and (not out.is_dir() or any(out.iterdir())):
         raise ConfigError(
-            f"--out {str(out)!r} already holds a checkpoint: --overwrite to replace it "
-            "(git keeps a tracked one), or another --out"
+            f"destination {str(out)!r} (--out) is not empty: accepted --overwrite to replace what is "
+            "there (git keeps a tracked checkpoint), or another --out"
         )
     tmp = out.with_name(f".{out.name}.tmp")
     shutil.rmtree(tmp, ignore_errors=True)
@@ -91,8 +91,10 @@ def ship_folder(run: Path, out: Path, fill: Callable[[Path], dict], overwrite: b
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    if out.exists():
+    if out.is_dir():
         shutil.rmtree(out)
+    elif out.exists():
+        out.unlink()
     tmp.rename(out)
     return result
 

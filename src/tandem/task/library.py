@@ -167,6 +167,8 @@ def check_skill_hashes(recorded, library, where: str, made_with: str) -> None:
         return
     got: dict[str, str] = {}
     for hashes in recorded:
+        if hashes is not None and not isinstance(hashes, dict):
+            raise CheckpointError(f"{where}: skill_checkpoints {hashes!r}: accepted a dict of skill name -> sha256")
         for skill, want in (hashes or {}).items():
             path = Path(root) / skill / "policy.safetensors"
             if want == NOT_FROM_A_CHECKPOINT or skill not in library.skills or not path.is_file():
@@ -176,5 +178,6 @@ def check_skill_hashes(recorded, library, where: str, made_with: str) -> None:
             if got[skill] != want:
                 raise CheckpointError(
                     f"{where} {made_with} another {skill} (policy sha256 {want[:12]}, "
-                    f"{str(path)!r}: {got[skill][:12]}): accepted --skills, the library it was made with"
+                    f"{str(path)!r}: {got[skill][:12]}): accepted --skills naming the library it was made with "
+                    "(the command in its config.json says which)"
                 )
