@@ -379,8 +379,13 @@ def slots_html(
         f"<p>{what}; 100 held-out layouts x 3 seeds, mean ± population std "
         f'over seeds. <a href="{sub}/summary.md">summary.md</a>{record}</p>',
         _grid_html(key, header, body),
-        "<p>ED of each parallel method over its sequential counterpart on the same layouts, and, as a "
-        "reference, of the parallel expert over the learned sequential planner:</p>",
+        "<p>ED of each parallel method over its sequential counterpart on the same layouts"
+        + (
+            ", and, as a reference, of the parallel expert over the learned sequential planner"
+            if any(r[1] == "expert/sequential" for r in ratios)
+            else ""
+        )
+        + ":</p>",
         _grid_html(
             f"{key}_ratios",
             [
