@@ -757,3 +757,23 @@ def test_every_ship_of_a_from_scratch_run_replaces_what_its_own_tree_holds(tmp_p
     stages = rp.build_stages(_args(tmp_path, task=task), "tandem reproduce", "abc")
     ships = [s.argv for st in stages for s in st.steps if s.argv[0] in ("ship-skill", "ship-baseline")]
     assert ships and all("--overwrite" in argv for argv in ships), [a for a in ships if "--overwrite" not in a]
+
+
+def test_jobs_run_the_demos_stages_commands_at_once(tmp_path):
+    """The experts' demo files do not read each other: with --jobs 2 the demos stage runs two
+    gen-demos at a time (both tasks), while a training stage runs one command at a time."""
+    from tqdm import tqdm
+
+    for task in ("table1", "slots"):
+        stages = {s.name: s for s in rp.build_stages(_args(tmp_path, task=task), "tandem reproduce", "abc")}
+        for name, at_once in (("demos", 2), ("schedulers", 1)):
+            stage = stages[name]
+            assert len(stage.steps) > 1
+            planned = rp.Planned(stage, False, [True] * len(stage.steps), [None] * len(stage.steps))
+            runner, state = _LoggingRunner(), tmp_path / task / name
+            state.mkdir(parents=True)
+            with tqdm(disable=True) as bar:
+                record, stop = rp._run_stage(planned, state, tmp_path, runner, bar, [], jobs=2)
+            assert runner.most_at_once == at_once, (task, name)
+            if name == "demos":
+                assert not stop and all(s["status"] == "ran" for s in record["steps"])

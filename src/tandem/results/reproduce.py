@@ -243,8 +243,8 @@ class ReproduceArgs:
     robustness: bool = True
     """Also evaluate ours, sequential and the expert under each perturbation (`tandem robustness`)."""
     jobs: int = 1
-    """Commands of an evaluation stage run at once (and `tandem robustness --jobs`); training
-    stages run one command at a time. The results do not depend on it. On 2 cores two
+    """Commands of an evaluation or demonstration stage run at once (and `tandem robustness
+    --jobs`); training stages run one command at a time. The results do not depend on it. On 2 cores two
     evaluations at once took 0.62 of the time of one after the other."""
 
     def __post_init__(self) -> None:
@@ -319,6 +319,9 @@ class Stage:
     steps: tuple[Step, ...]
     keep_going: bool = False
     """After a failed or skipped command, still run the rest (independent evaluations)."""
+    concurrent: bool = False
+    """Its commands read nothing another of them writes (the demo files of the experts), so
+    with --jobs they run at once, as a ``keep_going`` stage's do."""
     always: bool = False
     """Run on every call (no done marker): cheap and must see the latest inputs."""
 
@@ -379,7 +382,7 @@ def _training_stages(methods: list[str], skills: tuple[str, ...] = ()) -> list[S
         Stage("skills", "train the five skills with PPO", tuple(skill_steps)),
         Stage("ship", "ship the skills to checkpoints/skills", tuple(ship_steps)),
         Stage("starts", "bi_pick_place again, half from recorded task states", tuple(bank_steps)),
-        Stage("demos", "generate expert demonstrations", tuple(demo_steps)),
+        Stage("demos", "generate expert demonstrations", tuple(demo_steps), concurrent=True),
         Stage("schedulers", "train the Transformer schedulers by behaviour cloning", tuple(scheduler_steps)),
         Stage("baselines", "train the RL baselines", tuple(baseline_steps)),
         Stage("ship-baselines", "ship the RL baselines to checkpoints/baselines", tuple(baseline_ship_steps)),
@@ -449,7 +452,7 @@ def _slot_stages(args: ReproduceArgs, methods: list[str]) -> list[Stage]:
         stages += [
             Stage("skills", "replay each slot skill's chain of training stages", tuple(train)),
             Stage("ship", f"ship the skills of {recipe.library} (into the libraries it links to)", tuple(ship)),
-            Stage("demos", "generate the slot task's expert demonstrations", tuple(demos)),
+            Stage("demos", "generate the slot task's expert demonstrations", tuple(demos), concurrent=True),
             Stage("schedulers", f"train the schedulers into {recipe.schedulers}", tuple(schedulers)),
             Stage("baselines", f"train hrl on {recipe.library}", tuple(baselines)),
             Stage("ship-baselines", f"ship hrl to {Path(recipe.hrl).parent}", tuple(ship_baselines)),
@@ -661,7 +664,8 @@ def _run_concurrently(todo: list[tuple[int, Step]], log: Path, root: Path, runne
 def _run_stage(
     p: Planned, state: Path, root: Path, runner: Runner, bar: tqdm, problems: list[str], jobs: int = 1
 ) -> tuple[dict, bool]:
-    """Run a planned stage's commands in ``root`` (a ``keep_going`` stage's ``jobs`` at a time);
+    """Run a planned stage's commands in ``root`` (a ``keep_going`` or ``concurrent`` stage's
+    ``jobs`` at a time);
     returns its record for reproduce.json and whether to stop."""
     stage = p.stage
     log = state / f"{stage.name}.log"
@@ -697,7 +701,7 @@ def _run_stage(
     running = {i for i, _ in todo}
     earlier = sum(e["wall_s"] for j, e in enumerate(steps) if j not in running)
     t0 = time.perf_counter()
-    if jobs > 1 and stage.keep_going and len(todo) > 1:
+    if jobs > 1 and (stage.keep_going or stage.concurrent) and len(todo) > 1:
         _run_concurrently(todo, log, root, runner, jobs, finished)
     else:
         for i, step in todo:
