@@ -206,3 +206,135 @@ def test_collect_starts_resumes_an_interrupted_run_to_the_same_bank(tmp_path, mo
     assert len(calls) == 1  # only the chunk that was cut off ran again
     for key in st.BANK_KEYS:
         np.testing.assert_array_equal(again[key], whole[key])
+
+
+# ------------------------------------------------------------------ one-arm skills' banks
+def _two_box_snapshot(env: BimanualEnv, ids: np.ndarray, others: np.ndarray) -> dict[str, np.ndarray]:
+    snap = env.snapshot(ids, np.zeros(len(ids), dtype=int), others=others)
+    snap["omega"] = np.array([[0.16, 0.02 * (i + 1)] for i in range(len(ids))])
+    return snap
+
+
+def test_mirrored_rows_restore_the_mirror_image_state():
+    """A snapshot mirrored (mirror_rows) and restored gives the mirror image of the observed
+    state: arms swapped, joints and boxes reflected, pad targets and goal flipped."""
+    from tandem.skills.base import mirror_observation
+    from tandem.skills.start_bank import mirror_rows
+
+    src = _moved_env(n_boxes=2)
+    snap = _two_box_snapshot(src, np.arange(3), np.array([1, -1, 1]))
+    dst = BimanualEnv(EnvConfig(num_envs=3, scene=SceneConfig(n_boxes=2)), seed=5)
+    dst.reset()
+    dst.restore(np.arange(3), mirror_rows(snap, ("x", "y")))
+    want, got = mirror_observation(src.observe()), dst.observe()
+    for key in ("q", "qd", "ee_pos", "ee_yaw"):
+        np.testing.assert_allclose(got[key], want[key], atol=1e-9, err_msg=key)
+    np.testing.assert_allclose(got["box_pos"][:, 0], want["box_pos"][:, 0], atol=1e-9)
+    np.testing.assert_allclose(got["box_yaw"][:, 0], want["box_yaw"][:, 0], atol=1e-9)
+    for e in (0, 2):  # the recorded other box came along, mirrored; env 1 had none
+        np.testing.assert_allclose(got["box_pos"][e, 1], want["box_pos"][e, 1], atol=1e-9)
+        np.testing.assert_allclose(got["box_size"][e, 1], src.observe()["box_size"][e, 1])
+    assert not np.allclose(got["box_pos"][1, 1], want["box_pos"][1, 1])
+    np.testing.assert_allclose(dst.target_pos, src.target_pos[:, ::-1] * [1.0, -1.0, 1.0])
+    np.testing.assert_allclose(mirror_rows(snap, ("x", "y"))["omega"], snap["omega"] * [1.0, -1.0])
+
+
+def test_recorder_keeps_one_arm_starts_with_goal_and_other_box_in_the_right_arms_frame():
+    from types import SimpleNamespace
+
+    from tandem.expert.starts import _Recorder
+    from tandem.skills.start_bank import mirror_rows
+    from tandem.task.contracts import Decision
+
+    env = BimanualEnv(EnvConfig(num_envs=2, scene=SceneConfig(n_boxes=2)), seed=0)
+    env.reset()
+    push = registry.skill_id("push")
+    omega = np.zeros((2, 2, registry.omega_dim()))
+    omega[:, 0, :2], omega[:, 1, :2] = [0.16, 0.03], [0.52, -0.01]
+
+    class Pushes:
+        def decide(self, req):
+            e = req.env_ids
+            return Decision(np.full((len(e), 2), push), np.array([[0, 1], [1, 0]])[e], omega[e])
+
+    free = np.array([[True, True], [False, True]])  # env 1's left arm is busy
+    req = SimpleNamespace(env_ids=np.arange(2), free=free)
+    executor = SimpleNamespace(env=env, rest_pos=env.target_pos.copy(), scene=SceneConfig(n_boxes=2))
+    rec = _Recorder(Pushes(), executor, push)
+    rec.decide(req)
+    left, right = rec.rows  # the left arm's starts first
+    assert len(left["box_mass"]) == 1 and len(right["box_mass"]) == 2
+    np.testing.assert_allclose(right["omega"], [[0.52, -0.01], [0.52, -0.01]])
+    np.testing.assert_allclose(left["omega"], [[0.16, -0.03]])  # mirrored
+    want = mirror_rows(env.snapshot(np.array([0]), np.array([0]), others=np.array([1])), ("x", "y"))
+    np.testing.assert_allclose(left["box_qpos"], want["box_qpos"])
+    np.testing.assert_allclose(left["arm_qpos"], want["arm_qpos"])
+    np.testing.assert_allclose(right["other_qpos"][1], env.snapshot(np.array([1]), np.array([1]))["box_qpos"][0])
+    assert right["other_present"].tolist() == [1.0, 1.0]
+    # a box in the bin is no neighbour (env 0's right arm pushes box 1: box 0 is the other)
+    b, scene = env.backend, SceneConfig()
+    a = env.idx.box_qpos[0]
+    b.qpos[0, a : a + 3] = [*scene.bin_center, scene.bin_wall_thickness + env.layouts[0].size[0, 2] / 2]
+    b.forward(np.array([0]))
+    rec.rows.clear()
+    rec.decide(SimpleNamespace(env_ids=np.arange(1), free=np.array([[False, True]])))
+    assert rec.rows[0]["other_present"].tolist() == [0.0]
+
+
+def test_push_episodes_start_from_a_task_bank(tmp_path):
+    """A push bank's episodes get the recorded goal, box and other box (as a standing or
+    waiting neighbour), or a parked neighbour where none was recorded."""
+    from tandem.skills.neighbour import ABSENT, PARK_X, neighbour_variant
+    from tandem.skills.start_bank import StartBankError
+
+    src = _moved_env(n_boxes=2)
+    snap = _two_box_snapshot(src, np.arange(2), np.array([1, -1]))
+    np.savez(tmp_path / "bank.npz", **snap)
+    cfg = neighbour_variant(registry.default_config("push"), "push")
+    cfg = dataclasses.replace(cfg, start_bank=str(tmp_path / "bank.npz"), start_bank_prob=1.0)
+    task = registry.make_task("push", cfg, seed=0, num_envs=6)
+    obs = task.env.observe()
+    for e in range(6):
+        r = int(np.argmin(np.abs(obs["box_pos"][e, 0] - src.observe()["box_pos"][:2, 0]).sum(1)))
+        np.testing.assert_allclose(obs["box_pos"][e, 0], src.observe()["box_pos"][r, 0], atol=1e-9)
+        np.testing.assert_allclose(task.omega[e], snap["omega"][r])
+        if r == 0:
+            np.testing.assert_allclose(obs["box_pos"][e, 1], src.observe()["box_pos"][0, 1], atol=1e-9)
+            assert task.neighbour.mode[e] != ABSENT
+        else:
+            assert obs["box_pos"][e, 1, 0] > PARK_X - 1 and task.neighbour.mode[e] == ABSENT
+    task.step(np.zeros((6, task.action_dim)))
+    # a bank without goals cannot start a push: it has no goal of its own to draw
+    np.savez(tmp_path / "old.npz", **{k: snap[k] for k in BANK_KEYS})
+    with pytest.raises(StartBankError, match="records no goals"):
+        registry.make_task("push", dataclasses.replace(cfg, start_bank=str(tmp_path / "old.npz")), seed=0, num_envs=2)
+    np.savez(tmp_path / "half.npz", **{k: v for k, v in snap.items() if k != "other_mass"})
+    with pytest.raises(StartBankError, match="accepted all or none"):
+        load_start_bank(tmp_path / "half.npz")
+
+
+def test_init_from_starts_the_run_from_the_checkpoints_policy(tmp_path):
+    """train-skill --init-from: the fresh model acts as the shipped policy does (same weights
+    and observation normalisation); another skill's checkpoint and --resume are refused."""
+    import torch
+
+    from tandem.checkpoint import CheckpointError
+    from tandem.cli import TrainSkillCmd
+    from tandem.config import PPOConfig
+    from tandem.skills.neighbour import neighbour_variant
+    from tandem.skills.policy import SkillPolicy
+    from tandem.skills.train import build
+
+    ckpt = "checkpoints/skills_neighbour/push"
+    cfg = neighbour_variant(registry.default_config("push"), "push")
+    task = registry.make_task("push", cfg, seed=0, num_envs=4)
+    model, venv = build(task, PPOConfig(net_arch=(128, 128), n_steps=8, batch_size=32), init_from=ckpt)
+    obs = task.reset(seed=0)
+    with torch.no_grad():
+        got, _, _ = model.policy(torch.as_tensor(venv.normalize_obs(obs)).float(), deterministic=True)
+    want = SkillPolicy.load(ckpt).outputs(obs)
+    np.testing.assert_allclose(got.numpy(), want, atol=1e-4)
+    with pytest.raises(CheckpointError, match="not 'push'"):
+        build(task, PPOConfig(net_arch=(128, 128)), init_from="checkpoints/skills_neighbour/bi_push")
+    with pytest.raises((SystemExit, ValueError), match="init-from"):
+        TrainSkillCmd(name="push", init_from=ckpt, resume=True)

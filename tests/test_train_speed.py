@@ -45,7 +45,7 @@ def test_bench_train_refuses_bad_input():
     with pytest.raises(ConfigError, match="rollouts"):
         bench_train("push", PPOConfig(**TINY), rollouts=0, num_envs=2)
     with pytest.raises(ConfigError, match="takes no start bank"):
-        bench_train("push", PPOConfig(**TINY), rollouts=1, num_envs=2, start_bank="x.npz")
+        bench_train("rotate", PPOConfig(**TINY), rollouts=1, num_envs=2, start_bank="x.npz")
     with pytest.raises(ConfigError, match="unknown skill"):
         bench_train("jump", PPOConfig(**TINY), rollouts=1, num_envs=2)
 

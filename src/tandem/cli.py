@@ -150,6 +150,9 @@ class TrainSkillCmd:
     ppo: PPOConfig = field(default_factory=PPOConfig)
     note: str = ""
     """Free text kept in the run's config.json (e.g. why a run was resumed with changed code)."""
+    init_from: str | None = None
+    """Start from this skill checkpoint's weights and observation normalisation (a fine-tune
+    of a shipped skill, whose resume files are not shipped); not with --resume or --replay."""
     start_bank: str | None = None
     """Start this share of episodes (the skill's start_bank_prob) from recorded task states
     (`tandem collect-starts`); only for skills with a start_bank setting."""
@@ -207,6 +210,9 @@ class TrainSkillCmd:
         check_arg(self.name in registry.names(), "name", self.name, ", ".join(registry.names()))
         check_arg(self.num_envs >= 1, "--num-envs", self.num_envs, ">= 1")
         check_arg(self.stage >= 1, "--stage", self.stage, ">= 1")
+        if self.init_from is not None:
+            alone = not self.resume and self.replay is None
+            check_arg(alone, "--init-from", self.init_from, "not with --resume or --replay")
         if self.start_bank_prob is not None:
             check_arg(self.start_bank is not None, "--start-bank-prob", self.start_bank_prob, "only with --start-bank")
             check_arg(0.0 < self.start_bank_prob <= 1.0, "--start-bank-prob", self.start_bank_prob, "in (0, 1]")
@@ -230,7 +236,7 @@ def _train_skill(cmd: TrainSkillCmd) -> None:
         return
     run_dir = cmd.run_dir or f"runs/skills/{cmd.name}{'-neighbour' if cmd.neighbour else ''}"
     check_fresh_run(run_dir, PPO_RUN_MARKERS, cmd.resume, cmd.overwrite, PPO_RUN_FILES)
-    _run_training(cmd.name, skill_config(cmd), cmd.ppo, cmd.num_envs, run_dir, cmd.resume, cmd.note)
+    _run_training(cmd.name, skill_config(cmd), cmd.ppo, cmd.num_envs, run_dir, cmd.resume, cmd.note, cmd.init_from)
     print(f"trained {cmd.name}: {run_dir}")
 
 
@@ -285,13 +291,25 @@ def skill_config(cmd: TrainSkillCmd):
     return skill_cfg
 
 
-def _run_training(name: str, skill_cfg, ppo: PPOConfig, num_envs: int, run_dir: str, resume: bool, note: str):
-    """Train skill ``name`` into ``run_dir``, its config.json naming this command and commit;
-    returns (command, commit)."""
+def _run_training(
+    name: str,
+    skill_cfg,
+    ppo: PPOConfig,
+    num_envs: int,
+    run_dir: str,
+    resume: bool,
+    note: str,
+    init_from: str | None = None,
+):
+    """Train skill ``name`` into ``run_dir``, its config.json naming this command and commit
+    (and the checkpoint it started from, with its weights' sha256); returns (command, commit)."""
+    from pathlib import Path
+
+    from tandem.checkpoint import CheckpointError
     from tandem.config import to_dict
     from tandem.skills import registry
     from tandem.skills.train import train
-    from tandem.util import git_commit
+    from tandem.util import file_sha256, git_commit
 
     command, commit = command_line(), git_commit()
     meta = {
@@ -304,8 +322,19 @@ def _run_training(name: str, skill_cfg, ppo: PPOConfig, num_envs: int, run_dir: 
         "ppo": to_dict(ppo),
         "note": note,
     }
+    before = Path(run_dir) / "config.json"
+    if resume and init_from is None and before.is_file():
+        # A resumed fine-tune still started from that checkpoint: keep the record.
+        started = json.loads(before.read_text()).get("init_from")
+        if started is not None:
+            meta["init_from"] = started
+    if init_from is not None:
+        weights = Path(init_from) / "policy.safetensors"
+        if not weights.is_file():
+            raise CheckpointError(f"--init-from {init_from!r}: no skill checkpoint there (no policy.safetensors)")
+        meta["init_from"] = {"checkpoint": init_from, "sha256": file_sha256(weights)}
     task = registry.make_task(name, skill_cfg, seed=ppo.seed, num_envs=num_envs)
-    train(task, ppo, run_dir, resume=resume, config_dict=meta)
+    train(task, ppo, run_dir, resume=resume, config_dict=meta, init_from=init_from)
     return command, commit
 
 

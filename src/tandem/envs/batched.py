@@ -226,47 +226,74 @@ class BimanualEnv:
         self.episode_count[ids] += 1
 
     # ------------------------------------------------------------------ state snapshots
-    def snapshot(self, ids: np.ndarray, boxes: np.ndarray) -> dict[str, np.ndarray]:
+    def snapshot(self, ids: np.ndarray, boxes: np.ndarray, others: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """The arms' and one box's state in envs ``ids`` (box ``boxes[i]`` of env ``ids[i]``),
-        with that box's parameters and the pad targets: what :meth:`restore` takes."""
+        with that box's parameters and the pad targets: what :meth:`restore` takes. With
+        ``others`` (a box index per env, -1 for none), that second box too, under the
+        ``other_*`` keys (``other_present`` 0 where there is none)."""
         b, ix = self.backend, self.idx
         ids, boxes = np.asarray(ids), np.asarray(boxes)
-        qa = ix.box_qpos[boxes][:, None] + np.arange(7)
-        va = ix.box_dof[boxes][:, None] + np.arange(6)
-        return {
+        out = {
             "arm_qpos": b.qpos[ids[:, None], ix.qpos.reshape(-1)[None]].copy(),
             "arm_qvel": b.qvel[ids[:, None], ix.dof.reshape(-1)[None]].copy(),
-            "box_qpos": b.qpos[ids[:, None], qa].copy(),
-            "box_qvel": b.qvel[ids[:, None], va].copy(),
-            "box_size": np.stack([self.layouts[i].size[k] for i, k in zip(ids, boxes, strict=True)]),
-            "box_mass": np.array([self.layouts[i].mass[k] for i, k in zip(ids, boxes, strict=True)]),
-            "box_friction": np.array([self.layouts[i].friction[k] for i, k in zip(ids, boxes, strict=True)]),
+            **self._box_state(ids, boxes, "box_"),
             "target_pos": self.target_pos[ids].copy(),
             "target_yaw": self.target_yaw[ids].copy(),
+        }
+        if others is not None:
+            others = np.asarray(others)
+            present = others >= 0
+            state = self._box_state(ids, np.where(present, others, 0), "other_")
+            for v in state.values():
+                v[~present] = 0.0
+            out.update(state, other_present=present.astype(np.float64))
+        return out
+
+    def _box_state(self, ids: np.ndarray, boxes: np.ndarray, prefix: str) -> dict[str, np.ndarray]:
+        """Box ``boxes[i]`` of env ``ids[i]``: qpos, qvel, size, mass, friction (keys ``prefix`` + name)."""
+        b, ix = self.backend, self.idx
+        qa = ix.box_qpos[boxes][:, None] + np.arange(7)
+        va = ix.box_dof[boxes][:, None] + np.arange(6)
+        pairs = list(zip(ids, boxes, strict=True))
+        return {
+            prefix + "qpos": b.qpos[ids[:, None], qa].copy(),
+            prefix + "qvel": b.qvel[ids[:, None], va].copy(),
+            prefix + "size": np.stack([self.layouts[i].size[k] for i, k in pairs]).astype(np.float64),
+            prefix + "mass": np.array([self.layouts[i].mass[k] for i, k in pairs], dtype=np.float64),
+            prefix + "friction": np.array([self.layouts[i].friction[k] for i, k in pairs], dtype=np.float64),
         }
 
     def restore(self, ids: np.ndarray, state: dict[str, np.ndarray]) -> None:
         """Start episodes in ``ids`` from snapshots (rows of ``state``) of a one-box scene:
         the box's size, mass and friction, the arms' and box's positions and velocities, and
-        the pad targets. Envs with more boxes keep their others where :meth:`reset` put them."""
+        the pad targets. Envs with more boxes keep their others where :meth:`reset` put them,
+        except box 1 where ``state`` has ``other_*`` keys (:meth:`snapshot` with ``others``) and
+        ``other_present`` is set: it gets the recorded box."""
         ids = np.asarray(ids, dtype=np.int64)
         order = np.argsort(ids)  # the batch takes sorted ids
         ids, state = ids[order], {k: np.asarray(v)[order] for k, v in state.items()}
+        boxes = [("box_", 0)]
+        if "other_present" in state and self.cfg.scene.n_boxes > 1:
+            boxes.append(("other_", 1))
         layouts = []
         for r, i in enumerate(ids):
             lay = sample_layout(self.rngs[i], self.cfg.scene)
-            lay.size[0] = state["box_size"][r]
-            lay.mass[0] = state["box_mass"][r]
-            lay.friction[0] = state["box_friction"][r]
+            for prefix, k in boxes:
+                if prefix == "box_" or state["other_present"][r]:
+                    lay.size[k] = state[prefix + "size"][r]
+                    lay.mass[k] = state[prefix + "mass"][r]
+                    lay.friction[k] = state[prefix + "friction"][r]
             layouts.append(lay)
         self.reset(ids, layouts)
         b, ix = self.backend, self.idx
         qpos, qvel = b.qpos, b.qvel
         qpos[ids[:, None], ix.qpos.reshape(-1)[None]] = state["arm_qpos"]
         qvel[ids[:, None], ix.dof.reshape(-1)[None]] = state["arm_qvel"]
-        a, d = ix.box_qpos[0], ix.box_dof[0]
-        qpos[ids, a : a + 7] = state["box_qpos"]
-        qvel[ids, d : d + 6] = state["box_qvel"]
+        for prefix, k in boxes:
+            rows = np.flatnonzero(state["other_present"] > 0) if prefix == "other_" else np.arange(len(ids))
+            a, d = ix.box_qpos[k], ix.box_dof[k]
+            qpos[ids[rows], a : a + 7] = state[prefix + "qpos"][rows]
+            qvel[ids[rows], d : d + 6] = state[prefix + "qvel"][rows]
         b.forward(ids)
         self.target_pos[ids] = state["target_pos"]
         self.target_yaw[ids] = state["target_yaw"]

@@ -20,10 +20,12 @@ from tandem.cli_errors import check_arg
 from tandem.config import ConfigError, atomic_write_text
 from tandem.expert.planner import Expert, Mode, expert_config
 from tandem.skills import registry
-from tandem.skills.start_bank import BANK_KEYS
+from tandem.skills.start_bank import BANK_KEYS, TASK_KEYS, mirror_rows
+from tandem.skills.task import LEFT, RIGHT
 from tandem.task.executor import Executor
 from tandem.task.layouts import resolve_layouts, task_layouts
 from tandem.task.library import SkillLibrary
+from tandem.task.metrics import in_bin
 from tandem.task.spec import check_objects
 from tandem.util import atomic_write, git_commit
 
@@ -67,12 +69,17 @@ class CollectStartsArgs:
 
 class _Recorder:
     """A scheduler wrapper: passes the expert's decisions on and snapshots the envs where it
-    starts ``skill`` on both arms (bimanual) or on a free arm (one-arm), with a pad target
-    farther than ``min_rest`` from its rest pose."""
+    starts ``skill`` on both arms (a bimanual skill) or on a free arm (a one-arm skill), with a
+    pad target farther than ``min_rest`` from its rest pose.
+
+    A one-arm start also records its goal and the scene's other box, where that stands on the
+    table (not in the bin, not lifted), and a left-arm start is recorded mirrored: the bank is
+    in the right arm's frame, the one the skill is trained in (:mod:`tandem.skills.start_bank`)."""
 
     def __init__(self, inner, executor: Executor, skill_id: int, min_rest: float = 0.0):
         self.inner, self.executor, self.env, self.skill_id = inner, executor, executor.env, skill_id
         self.min_rest = min_rest
+        self.bimanual = bool(registry.bimanual_mask()[skill_id])
         self.rows: list[dict[str, np.ndarray]] = []
 
     def reset(self, env_ids, layouts):
@@ -81,16 +88,47 @@ class _Recorder:
     def decide(self, req):
         dec = self.inner.decide(req)
         starts = (np.asarray(dec.skill) == self.skill_id) & req.free
-        hit = np.flatnonzero(starts.all(1))
-        if self.min_rest > 0 and hit.size:
-            e = req.env_ids[hit]
-            rest = self.executor.rest_pos[e]  # set when the episodes begin
-            away = np.linalg.norm(self.env.target_pos[e] - rest, axis=-1).max(1) > self.min_rest
-            hit = hit[away]
-        if hit.size:
-            obj = np.asarray(dec.obj)[hit, 0]
-            self.rows.append(self.env.snapshot(req.env_ids[hit], obj))
+        if self.bimanual:
+            hit = self._away(req, np.flatnonzero(starts.all(1)))
+            if hit.size:
+                obj = np.asarray(dec.obj)[hit, 0]
+                self.rows.append(self.env.snapshot(req.env_ids[hit], obj))
+            return dec
+        for arm in (LEFT, RIGHT):
+            hit = self._away(req, np.flatnonzero(starts[:, arm]))
+            if hit.size:
+                self.rows.append(self._one_arm_rows(req, dec, hit, arm))
         return dec
+
+    def _away(self, req, hit: np.ndarray) -> np.ndarray:
+        """The starts ``hit`` (rows of ``req``) with a pad target away from rest (``min_rest``)."""
+        if self.min_rest <= 0 or not hit.size:
+            return hit
+        e = req.env_ids[hit]
+        rest = self.executor.rest_pos[e]  # set when the episodes begin
+        return hit[np.linalg.norm(self.env.target_pos[e] - rest, axis=-1).max(1) > self.min_rest]
+
+    def _one_arm_rows(self, req, dec, hit: np.ndarray, arm: int) -> dict[str, np.ndarray]:
+        e = req.env_ids[hit]
+        obj = np.asarray(dec.obj)[hit, arm]
+        obs = self.env.observe()
+        n_boxes = obs["box_pos"].shape[1]
+        other = np.full(hit.size, -1)
+        if n_boxes == 2:  # the bank keeps one other box: the scene's second
+            other = 1 - obj
+            pos, size = obs["box_pos"][e, other], obs["box_size"][e, other]
+            inside = in_bin(pos, size, self.executor.scene)
+            lifted = pos[:, 2] - size[:, 2] / 2 > RESTING_CLEARANCE
+            other = np.where(inside | lifted, -1, other)
+        rows = self.env.snapshot(e, obj, others=other)
+        spec = registry.spec_class(registry.skills()[self.skill_id])
+        rows["omega"] = np.asarray(dec.omega)[hit, arm, : spec.omega_dim].astype(np.float64)
+        return mirror_rows(rows, spec.omega_kinds) if arm == LEFT else rows
+
+
+RESTING_CLEARANCE = 0.02
+"""A box whose bottom is higher than this above the table is being carried (m): not recorded
+as standing beside a one-arm start."""
 
 
 class NoStartsError(ValueError):
@@ -192,8 +230,9 @@ def _parts_dir(args: CollectStartsArgs) -> Path:
 
 
 def _stack(rows: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-    """Recorded rows as one array per bank key."""
-    return {key: np.concatenate([r[key] for r in rows]) for key in BANK_KEYS}
+    """Recorded rows as one array per bank key (with ``TASK_KEYS`` where the rows have them)."""
+    keys = BANK_KEYS + (TASK_KEYS if rows and TASK_KEYS[0] in rows[0] else ())
+    return {key: np.concatenate([r[key] for r in rows]) for key in keys}
 
 
 def _write_part(path: Path, rows: list[dict[str, np.ndarray]]) -> None:
@@ -203,4 +242,5 @@ def _write_part(path: Path, rows: list[dict[str, np.ndarray]]) -> None:
 
 def _read_part(path: Path) -> list[dict[str, np.ndarray]]:
     with np.load(path) as f:
-        return [{key: f[key] for key in BANK_KEYS}] if int(f["n_rows"]) else []
+        keys = BANK_KEYS + (TASK_KEYS if TASK_KEYS[0] in f.files else ())
+        return [{key: f[key] for key in keys}] if int(f["n_rows"]) else []

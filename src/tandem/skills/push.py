@@ -74,6 +74,12 @@ class PushConfig:
     """The neighbour variant (off by default): goals at the staging slots, a second box standing
     in the other slot, pushed into it meanwhile with the other arm's pad behind it, or absent
     (tandem.skills.neighbour)."""
+    start_bank: str = ""
+    """Recorded task states to start training episodes from (``tandem collect-starts --skill
+    push``: each with the expert's goal and the scene's other box, as the neighbour), or "" for
+    none."""
+    start_bank_prob: float = 0.5
+    """Share of training episodes that start from ``start_bank``."""
 
 
 def single_arm_features(view: View, extra: list[np.ndarray]) -> np.ndarray:
@@ -122,6 +128,7 @@ class PushSpec:
     def __init__(self, cfg: PushConfig):
         self.cfg = cfg
         self.timeout_s = cfg.timeout_s
+        self.start_bank_prob = cfg.start_bank_prob
 
     def sample(self, rng):
         scene = self.cfg.env.scene

@@ -9,7 +9,11 @@ A skill config's ``start_bank`` names such a file; that share of training episod
 from one of its states (:class:`~tandem.skills.task.SkillTask`).
 
 The file is an ``.npz`` of plain arrays (loaded with ``allow_pickle=False``) with the keys of
-``BANK_KEYS`` and a ``meta`` JSON string (command, commit, skill checkpoints, counts).
+``BANK_KEYS`` and a ``meta`` JSON string (command, commit, skill checkpoints, counts). A bank
+of a one-arm skill also holds ``TASK_KEYS``: the goal the expert gave (``omega``) and the
+other box of the scene (``other_*``; ``other_present`` 0 where there was none on the table).
+Its states are in the frame the skill is trained in, the right arm's: a start on the left arm
+is recorded mirrored (:func:`mirror_rows`).
 """
 
 from __future__ import annotations
@@ -17,6 +21,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+
+from tandem.sim import constants as C
 
 BANK_KEYS = (
     "arm_qpos",
@@ -42,6 +48,18 @@ _SHAPES = {
 }
 
 
+TASK_KEYS = ("omega", "other_qpos", "other_qvel", "other_size", "other_mass", "other_friction", "other_present")
+"""Optional keys, all or none: the recorded goal and the other box (module docstring)."""
+_TASK_SHAPES = {
+    "other_qpos": (7,),
+    "other_qvel": (6,),
+    "other_size": (3,),
+    "other_mass": (),
+    "other_friction": (),
+    "other_present": (),
+}
+
+
 class StartBankError(ValueError):
     """A start-state bank file that is missing, corrupt or of the wrong shape."""
 
@@ -54,14 +72,58 @@ def load_start_bank(path: str | Path) -> dict[str, np.ndarray]:
     try:
         with np.load(path, allow_pickle=False) as f:
             bank = {k: np.asarray(f[k], dtype=np.float64) for k in BANK_KEYS}
+            held = [k for k in TASK_KEYS if k in f.files]
+            if held and len(held) != len(TASK_KEYS):
+                missing = [k for k in TASK_KEYS if k not in held]
+                raise StartBankError(f"start bank {str(path)!r} holds {held} but not {missing}: accepted all or none")
+            bank.update({k: np.asarray(f[k], dtype=np.float64) for k in held})
     except (OSError, ValueError, KeyError) as e:
+        if isinstance(e, StartBankError):
+            raise
         raise StartBankError(f"start bank {str(path)!r} is corrupt or incomplete: {e}") from None
     n = len(bank["box_mass"])
     if n == 0:
         raise StartBankError(f"start bank {str(path)!r} holds no states")
-    for k, shape in _SHAPES.items():
+    shapes = dict(_SHAPES)
+    if "omega" in bank:
+        if bank["omega"].ndim != 2:
+            raise StartBankError(f"start bank {str(path)!r}: omega has shape {bank['omega'].shape}, expected (n, O)")
+        shapes.update(_TASK_SHAPES, omega=bank["omega"].shape[1:])
+    for k, shape in shapes.items():
         if bank[k].shape != (n, *shape):
             raise StartBankError(f"start bank {str(path)!r}: {k} has shape {bank[k].shape}, expected {(n, *shape)}")
         if not np.isfinite(bank[k]).all():
             raise StartBankError(f"start bank {str(path)!r}: {k} holds non-finite values")
     return bank
+
+
+def has_task_keys(bank: dict[str, np.ndarray]) -> bool:
+    """Whether the bank records the goals and the other box (``TASK_KEYS``)."""
+    return "omega" in bank
+
+
+def mirror_rows(rows: dict[str, np.ndarray], omega_kinds: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """Bank rows of the mirror-image scene (about y = 0): the arms swap (their joints times
+    ``MIRROR_SIGNS``), y, yaws and the pads' targets flip, and so do the boxes' states; the goal
+    ``omega`` flips its y and yaw entries (``omega_kinds``). A left-arm start of a one-arm skill
+    so becomes the right-arm start it is trained as."""
+    signs = np.asarray(C.MIRROR_SIGNS)
+    out = dict(rows)
+    for key in ("arm_qpos", "arm_qvel"):
+        v = rows[key].reshape(-1, 2, 7)
+        out[key] = (v[:, ::-1] * signs).reshape(-1, 14)
+    for prefix in ("box_", "other_"):
+        if prefix + "qpos" not in rows:
+            continue
+        q, v = rows[prefix + "qpos"].copy(), rows[prefix + "qvel"].copy()
+        q[:, 1] *= -1
+        q[:, 3:] *= np.array([1.0, -1.0, 1.0, -1.0])  # (w, x, y, z)
+        v[:, :3] *= np.array([1.0, -1.0, 1.0])
+        v[:, 3:] *= np.array([-1.0, 1.0, -1.0])  # a pseudo-vector
+        out[prefix + "qpos"], out[prefix + "qvel"] = q, v
+    out["target_pos"] = rows["target_pos"][:, ::-1] * np.array([1.0, -1.0, 1.0])
+    out["target_yaw"] = -rows["target_yaw"][:, ::-1]
+    if "omega" in rows:
+        flip = np.array([-1.0 if k in ("y", "yaw") else 1.0 for k in omega_kinds])
+        out["omega"] = rows["omega"] * flip
+    return out

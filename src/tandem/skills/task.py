@@ -24,8 +24,19 @@ from tandem.config import EnvConfig
 from tandem.envs.batched import BimanualEnv
 from tandem.envs.layout import Layout, half_diagonal
 from tandem.skills.base import mirror_observation
-from tandem.skills.neighbour import NEIGHBOUR, NeighbourTracker, neighbour_beside, set_box_pose, yaw_quat
-from tandem.skills.start_bank import load_start_bank
+from tandem.skills.neighbour import (
+    ABSENT,
+    NEIGHBOUR,
+    STANDING,
+    WAITING,
+    NeighbourPlan,
+    NeighbourTracker,
+    draw_neighbour,
+    neighbour_beside,
+    set_box_pose,
+    yaw_quat,
+)
+from tandem.skills.start_bank import StartBankError, has_task_keys, load_start_bank
 from tandem.util import SKILL_START_STREAM, random_stream
 
 LEFT, RIGHT = 0, 1
@@ -115,6 +126,22 @@ def make_view(
     return View(obs=obs, omega=omega, targets_pos=targets_pos.copy(), targets_yaw=targets_yaw.copy())
 
 
+def check_bank_goals(bank: dict[str, np.ndarray], spec: SkillSpec, path: str) -> None:
+    """Refuse a bank whose episodes would have no goal: a skill without a goal of its own to
+    draw (``spec.goal``) needs the recorded ones, of its omega's size."""
+    if has_task_keys(bank):
+        if bank["omega"].shape[1] != spec.omega_dim:
+            raise StartBankError(
+                f"start bank {path!r} records goals of size {bank['omega'].shape[1]}, "
+                f"skill {spec.name!r} takes {spec.omega_dim}"
+            )
+    elif not hasattr(spec, "goal"):
+        raise StartBankError(
+            f"start bank {path!r} records no goals, and skill {spec.name!r} draws none for a recorded start: "
+            f"collect it again (`tandem collect-starts --skill {spec.name}` records them)"
+        )
+
+
 class SkillTask:
     """A :class:`~tandem.envs.vec_task.VecTask` running ``spec`` on N simulations.
 
@@ -161,6 +188,8 @@ class SkillTask:
         self.first_success_step = np.full(num_envs, -1)
         path = getattr(getattr(spec, "cfg", None), "start_bank", "")
         self.start_bank = load_start_bank(path) if path else None
+        if self.start_bank is not None:
+            check_bank_goals(self.start_bank, spec, path)
         self._seed_rngs(seed)
         self._sample(np.arange(num_envs))
         self.obs_dim = self.spec.features(self.view()).shape[1]
@@ -205,12 +234,18 @@ class SkillTask:
             if use.size:
                 rows = np.array([self._rngs[i].integers(len(bank["box_mass"])) for i in use])
                 self.env.restore(use, {k: v[rows] for k, v in bank.items()})
-                # The goal fits the box as the policy sees it: sides along the wrapped yaw.
-                sizes = self.env.observe()["box_size"][use, 0]
-                for i, size in zip(use, sizes, strict=True):
-                    self.omega[i] = self.spec.goal(self._rngs[i], size)
-                if self.neighbour is not None:
-                    plans.update(self._place_neighbours(use))
+                if has_task_keys(bank):
+                    # A one-arm skill's bank: the goal the expert gave, the other box as it stood.
+                    self.omega[use] = bank["omega"][rows]
+                    if self.neighbour is not None:
+                        plans.update(self._recorded_neighbours(use, bank["other_present"][rows] > 0))
+                else:
+                    # The goal fits the box as the policy sees it: sides along the wrapped yaw.
+                    sizes = self.env.observe()["box_size"][use, 0]
+                    for i, size in zip(use, sizes, strict=True):
+                        self.omega[i] = self.spec.goal(self._rngs[i], size)
+                    if self.neighbour is not None:
+                        plans.update(self._place_neighbours(use))
         if self.neighbour is not None:
             self.neighbour.begin(self.env, ids, [plans[i] for i in ids])
         self.ever_succeeded[ids] = False
@@ -225,6 +260,27 @@ class SkillTask:
             xy, radius = obs["box_pos"][i, 0, :2], float(half_diagonal(obs["box_size"][i, 0]))
             size = self.env.layouts[i].size[NEIGHBOUR]
             nb = neighbour_beside(self._rngs[i], scene, self.neighbour.cfg, xy, radius, size)
+            set_box_pose(self.env, np.array([i]), NEIGHBOUR, nb.pos[None], yaw_quat(np.array([nb.yaw])))
+            self.env.layouts[i].pos[NEIGHBOUR], self.env.layouts[i].yaw[NEIGHBOUR] = nb.pos, nb.yaw
+            plans[i] = nb.plan
+        return plans
+
+    def _recorded_neighbours(self, ids: np.ndarray, present: np.ndarray) -> dict:
+        """Beside starts restored with their other box (``present`` [n]): a neighbour standing
+        where it was recorded (standing at a staging slot, else waiting), or, where none was
+        on the table, parked; returns their plans by env id."""
+        obs, plans = self.env.observe(), {}
+        scene = self.spec.cfg.env.scene
+        slots = np.asarray(scene.staging_slots)
+        for i, here in zip(ids, present, strict=True):
+            if here:
+                xy = obs["box_pos"][i, NEIGHBOUR, :2].copy()
+                at_slot = np.linalg.norm(slots - xy, axis=1).min() <= self.neighbour.cfg.start_radius
+                plans[i] = NeighbourPlan(STANDING if at_slot else WAITING, xy)
+                continue
+            xy, radius = obs["box_pos"][i, 0, :2], float(half_diagonal(obs["box_size"][i, 0]))
+            size = self.env.layouts[i].size[NEIGHBOUR]
+            nb = draw_neighbour(self._rngs[i], scene, self.neighbour.cfg, ABSENT, [], (xy, radius), size=size)
             set_box_pose(self.env, np.array([i]), NEIGHBOUR, nb.pos[None], yaw_quat(np.array([nb.yaw])))
             self.env.layouts[i].pos[NEIGHBOUR], self.env.layouts[i].yaw[NEIGHBOUR] = nb.pos, nb.yaw
             plans[i] = nb.plan

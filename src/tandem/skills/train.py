@@ -31,7 +31,7 @@ from tqdm import tqdm
 from tandem import checkpoint
 from tandem.config import PPOConfig, atomic_write_text
 from tandem.envs.sb3 import SB3VecEnv
-from tandem.skills.policy import CheckpointError, skill_header
+from tandem.skills.policy import CheckpointError, SkillPolicy, skill_header
 from tandem.util import atomic_write
 
 INFO_KEYS = ("ever_succeeded", "first_success_step", "off_table")
@@ -234,9 +234,11 @@ def ppo_kwargs(ppo: PPOConfig) -> dict:
     }
 
 
-def build(task, ppo: PPOConfig, run_dir: str | Path | None = None, resume: bool = False):
+def build(task, ppo: PPOConfig, run_dir: str | Path | None = None, resume: bool = False, init_from: str | None = None):
     """The PPO model and its normalising env on ``task`` (fresh, or loaded from
-    ``run_dir/resume`` with ``resume``); what :func:`train` runs and ``tandem bench --train`` times."""
+    ``run_dir/resume`` with ``resume``); what :func:`train` runs and ``tandem bench --train`` times.
+    ``init_from``: a fresh model starts from that skill checkpoint's weights and observation
+    normalisation (:func:`init_from_checkpoint`)."""
     torch.set_num_threads(1)
     neighbour = getattr(task, "neighbour", None) is not None
     base = SB3VecEnv(task, info_keys=INFO_KEYS + (NEIGHBOUR_INFO_KEYS if neighbour else ()))
@@ -256,7 +258,37 @@ def build(task, ppo: PPOConfig, run_dir: str | Path | None = None, resume: bool 
         update_threads=ppo.update_threads,
         **ppo_kwargs(ppo),
     )
+    if init_from:
+        init_from_checkpoint(model, venv, init_from, task)
     return model, venv
+
+
+INIT_NORM_COUNT = 1e6
+"""The sample count the observation statistics of ``init_from`` start with: a fine-tune's
+first rollouts (16 k steps each) move them a little, not back to scratch."""
+
+
+def init_from_checkpoint(model: TandemPPO, venv: VecNormalize, path: str | Path, task) -> None:
+    """Start ``model`` from a shipped skill checkpoint: its actor, critic and action noise
+    (``policy.safetensors``, which holds the whole SB3 policy) and its observation
+    normalisation (``obs_norm.json``). The reward normalisation, the optimiser's moments and
+    the adaptive learning rate start afresh: a fine-tune, not a resume (the library files a
+    resume needs are not shipped). Refuses a checkpoint of another skill, observation size
+    (the neighbour variant's is larger) or network."""
+    spec = task.spec
+    SkillPolicy.load(path, skill=spec.name, obs_dim=task.obs_dim, action_dim=spec.action_dim)  # checks it all
+    tensors, _ = checkpoint.read(Path(path) / "policy.safetensors")
+    norm = json.loads((Path(path) / "obs_norm.json").read_text())
+    try:
+        model.policy.load_state_dict(tensors)
+    except RuntimeError as e:
+        raise CheckpointError(
+            f"--init-from {str(path)!r}: its weights do not fit this run's policy ({e}); accepted a checkpoint "
+            "of the same skill trained with the same --ppo.net-arch"
+        ) from None
+    venv.obs_rms.mean = np.asarray(norm["mean"], dtype=np.float64)
+    venv.obs_rms.var = np.asarray(norm["var"], dtype=np.float64)
+    venv.obs_rms.count = INIT_NORM_COUNT
 
 
 RESUME_ERRORS = (
@@ -308,13 +340,21 @@ def save_checkpoint(model: TandemPPO, venv: VecNormalize, run_dir: Path) -> None
     export_policy(model, venv, run_dir)
 
 
-def train(task, ppo: PPOConfig, run_dir: str | Path, resume: bool = False, config_dict: dict | None = None):
-    """Train PPO on ``task`` (a VecTask) into ``run_dir``; returns the model."""
+def train(
+    task,
+    ppo: PPOConfig,
+    run_dir: str | Path,
+    resume: bool = False,
+    config_dict: dict | None = None,
+    init_from: str | None = None,
+):
+    """Train PPO on ``task`` (a VecTask) into ``run_dir``, a fresh run from the weights of
+    ``init_from`` if given (:func:`build`); returns the model."""
     run_dir = Path(run_dir)
     (run_dir / "resume").mkdir(parents=True, exist_ok=True)
     neighbour = getattr(task, "neighbour", None) is not None
     resuming = resume and (run_dir / "resume" / "model.zip").exists()
-    model, venv = build(task, ppo, run_dir, resume)
+    model, venv = build(task, ppo, run_dir, resume, None if resuming else init_from)
     if resuming:
         _truncate_log(run_dir / "progress.csv", model.num_timesteps)
     else:
