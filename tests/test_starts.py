@@ -338,3 +338,40 @@ def test_init_from_starts_the_run_from_the_checkpoints_policy(tmp_path):
         build(task, PPOConfig(net_arch=(128, 128)), init_from="checkpoints/skills_neighbour/bi_push")
     with pytest.raises((SystemExit, ValueError), match="init-from"):
         TrainSkillCmd(name="push", init_from=ckpt, resume=True)
+
+
+def test_left_arm_push_starts_from_the_bank_mirrored(tmp_path):
+    """The bank is in the right arm's frame; a left-arm task restores its mirror image."""
+    src = _moved_env(n_boxes=2)
+    snap = _two_box_snapshot(src, np.arange(1), np.array([1]))
+    np.savez(tmp_path / "bank.npz", **snap)
+    from tandem.skills.neighbour import neighbour_variant
+    from tandem.skills.task import LEFT
+
+    cfg = neighbour_variant(registry.default_config("push"), "push")
+    cfg = dataclasses.replace(cfg, start_bank=str(tmp_path / "bank.npz"), start_bank_prob=1.0)
+    task = registry.make_task("push", cfg, seed=0, num_envs=2, arm=LEFT)
+    assert task.from_bank.all()
+    flip = np.array([1.0, -1.0, 1.0])
+    want = src.observe()["box_pos"][[0, 0], 0] * flip
+    np.testing.assert_allclose(task.env.observe()["box_pos"][:, 0], want, atol=1e-9)
+    np.testing.assert_allclose(task.omega, snap["omega"][[0, 0]] * [1.0, -1.0])
+    np.testing.assert_allclose(task.view().omega, snap["omega"][[0, 0]])  # what the policy sees
+
+
+def test_eval_skill_splits_bank_starts_from_its_own(tmp_path):
+    from tandem.skills.evaluate import EvalSkillArgs, evaluate_skill
+
+    src = _moved_env(n_boxes=2)
+    np.savez(tmp_path / "bank.npz", **_two_box_snapshot(src, np.arange(2), np.array([1, -1])))
+    args = EvalSkillArgs(
+        "push", checkpoint="checkpoints/skills_neighbour/push", episodes=8, num_envs=2,
+        start_bank=str(tmp_path / "bank.npz"), start_bank_prob=0.5,
+    )
+    r = evaluate_skill(args, progress=False)
+    parts = r["by_start"]
+    assert parts["bank"]["episodes"] + parts["own"]["episodes"] == 8
+    assert parts["bank"]["episodes"] > 0 and parts["own"]["episodes"] > 0
+    assert r["start_bank"] == str(tmp_path / "bank.npz")
+    with pytest.raises((SystemExit, ValueError), match="start-bank"):
+        EvalSkillArgs("rotate", start_bank="b.npz")

@@ -8,7 +8,9 @@ first success (what the executor sees: it ends a skill there); ``neighbour_displ
 repeats the former at the top level. For a bimanual skill ``neighbour.by_start_slot`` splits
 them by the staging slot the object started in (0 the near one; "off": at none, ``off_slot``).
 The start distribution is the one the checkpoint was trained on (its config.json's neighbour
-section, written out as ``neighbour_config``).
+section, written out as ``neighbour_config``). With ``--start-bank`` a share of the episodes
+starts from recorded task states instead, and ``by_start`` splits the figures between those
+("bank") and the rest ("own").
 """
 
 from __future__ import annotations
@@ -55,6 +57,11 @@ class EvalSkillArgs:
     neighbour: bool | None = None
     """Evaluate on the skill's neighbour variant (True) or the one-box task (False); default:
     as the checkpoint was trained (its config.json)."""
+    start_bank: str | None = None
+    """Start this share of the episodes (--start-bank-prob) from a bank of recorded task
+    states (``tandem collect-starts``; use one recorded with another --seed than the training
+    bank, for fresh starts); only for skills with a start_bank setting."""
+    start_bank_prob: float = 0.5
 
     def __post_init__(self) -> None:
         check_arg(self.name in registry.names(), "name", self.name, ", ".join(registry.names()))
@@ -64,6 +71,10 @@ class EvalSkillArgs:
             check_arg(not bimanual, "--arm", self.arm, f"both ({self.name} is bimanual: it runs on both arms)")
         for flag, v in (("--episodes", self.episodes), ("--num-envs", self.num_envs)):
             check_arg(v >= 1, flag, v, ">= 1")
+        if self.start_bank is not None:
+            banked = [n for n in registry.names() if hasattr(registry.default_config(n), "start_bank")]
+            check_arg(self.name in banked, "--start-bank", self.start_bank, f"a bank for {', '.join(banked)}")
+            check_arg(0.0 < self.start_bank_prob <= 1.0, "--start-bank-prob", self.start_bank_prob, "in (0, 1]")
 
 
 def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
@@ -73,6 +84,8 @@ def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
     neighbour = trained_with_neighbour(ckpt) if args.neighbour is None else args.neighbour
     cfg = registry.default_config(args.name)
     cfg = trained_neighbour(neighbour_variant(cfg, args.name), ckpt) if neighbour else cfg
+    if args.start_bank is not None:
+        cfg = dataclasses.replace(cfg, start_bank=args.start_bank, start_bank_prob=args.start_bank_prob)
     bimanual = registry.spec_class(args.name).bimanual
     arms = [RIGHT] if bimanual or args.arm == "right" else [LEFT] if args.arm == "left" else [LEFT, RIGHT]
     per_arm = [args.episodes // len(arms) + (1 if i < args.episodes % len(arms) else 0) for i in range(len(arms))]
@@ -93,6 +106,7 @@ def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
         slots = np.asarray(cfg.env.scene.staging_slots)
         start_radius = cfg.neighbour.start_radius
         start_slot = _start_slots(task, slots, start_radius) if neighbour and bimanual else None
+        from_bank = task.from_bank.copy()
         # Each env contributes a fixed quota of episodes, so slow and fast envs weigh alike.
         quota = np.full(n_env, n_eps // n_env) + (np.arange(n_env) < n_eps % n_env)
         count = np.zeros(n_env, dtype=np.int64)
@@ -134,12 +148,15 @@ def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
                     rec["neighbour_displaced_until_success"] = bool(ex["neighbour_displaced_until_success"][i])
                     if start_slot is not None:
                         rec["start_slot"] = int(start_slot[i])
+                if args.start_bank is not None:
+                    rec["from_bank"] = bool(from_bank[i])
                 records.append(rec)
                 count[i] += 1
                 done_eps += 1
                 bar.update(1)
             if start_slot is not None and (term | trunc).any():  # the envs that began new episodes
                 start_slot = np.where(term | trunc, _start_slots(task, slots, start_radius), start_slot)
+            from_bank = np.where(term | trunc, task.from_bank, from_bank)
         bar.close()
         if renderer is not None:
             renderer.close()
@@ -151,6 +168,8 @@ def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
             "deterministic": True,
             "neighbour_variant": neighbour,
             "warm_starts": False,
+            "start_bank": args.start_bank,
+            "start_bank_prob": args.start_bank_prob if args.start_bank else None,
         }
     )
     if neighbour:
@@ -210,6 +229,14 @@ def summarise(name: str, records: list[dict]) -> dict:
     if any("neighbour" in r for r in records):
         out["neighbour"] = summarise_neighbour(records)
         out["neighbour_displaced_share"] = out["neighbour"]["displaced_share"]
+    if any("from_bank" in r for r in records):  # --start-bank: the bank's starts and the skill's own
+        out["by_start"] = {}
+        for key, flag in (("bank", True), ("own", False)):
+            rs = [r for r in records if r["from_bank"] == flag]
+            part = {"episodes": len(rs), "success_rate": sum(r["success"] for r in rs) / len(rs) if rs else None}
+            if any("neighbour" in r for r in rs):
+                part["neighbour"] = summarise_neighbour(rs)
+            out["by_start"][key] = part
     return out
 
 

@@ -36,7 +36,7 @@ from tandem.skills.neighbour import (
     set_box_pose,
     yaw_quat,
 )
-from tandem.skills.start_bank import StartBankError, has_task_keys, load_start_bank
+from tandem.skills.start_bank import StartBankError, has_task_keys, load_start_bank, mirror_rows
 from tandem.util import SKILL_START_STREAM, random_stream
 
 LEFT, RIGHT = 0, 1
@@ -186,6 +186,8 @@ class SkillTask:
         self.omega = np.zeros((num_envs, spec.omega_dim))
         self.ever_succeeded = np.zeros(num_envs, dtype=bool)
         self.first_success_step = np.full(num_envs, -1)
+        self.from_bank = np.zeros(num_envs, dtype=bool)
+        """Per env: whether its episode started from ``start_bank``."""
         path = getattr(getattr(spec, "cfg", None), "start_bank", "")
         self.start_bank = load_start_bank(path) if path else None
         if self.start_bank is not None:
@@ -228,15 +230,20 @@ class SkillTask:
                 pos, yaw = warm(view, self._rngs[ids[0]])  # drawn from the task's seed
                 self.env.set_targets(pos[pick], yaw[pick], ids[pick])
         bank = self.start_bank
-        if bank is not None and not self.mirrored:
+        self.from_bank[ids] = False
+        if bank is not None and (not self.mirrored or has_task_keys(bank)):
             # Episodes from recorded task states: where the skills before left arms and box.
             use = ids[np.array([self._rngs[i].random() for i in ids]) < self.spec.start_bank_prob]
             if use.size:
                 rows = np.array([self._rngs[i].integers(len(bank["box_mass"])) for i in use])
-                self.env.restore(use, {k: v[rows] for k, v in bank.items()})
+                state = {k: v[rows] for k, v in bank.items()}
+                if self.mirrored:  # a one-arm bank is in the right arm's frame
+                    state = mirror_rows(state, self.spec.omega_kinds)
+                self.env.restore(use, state)
+                self.from_bank[use] = True
                 if has_task_keys(bank):
                     # A one-arm skill's bank: the goal the expert gave, the other box as it stood.
-                    self.omega[use] = bank["omega"][rows]
+                    self.omega[use] = state["omega"]
                     if self.neighbour is not None:
                         plans.update(self._recorded_neighbours(use, bank["other_present"][rows] > 0))
                 else:
