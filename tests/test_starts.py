@@ -222,6 +222,11 @@ def test_mirrored_rows_restore_the_mirror_image_state():
     from tandem.skills.start_bank import mirror_rows
 
     src = _moved_env(n_boxes=2)
+    for k in (0, 1):  # boxes sliding and spinning, so that a wrong velocity sign shows
+        d = src.idx.box_dof[k]
+        src.backend.qvel[:, d : d + 6] = [[0.1, 0.2, -0.05, 0.3, -0.4, 0.5]] * 3
+    src.target_yaw[:] = [[0.3, -0.7]] * 3
+    src.backend.forward(np.arange(3))
     snap = _two_box_snapshot(src, np.arange(3), np.array([1, -1, 1]))
     dst = BimanualEnv(EnvConfig(num_envs=3, scene=SceneConfig(n_boxes=2)), seed=5)
     dst.reset()
@@ -229,8 +234,10 @@ def test_mirrored_rows_restore_the_mirror_image_state():
     want, got = mirror_observation(src.observe()), dst.observe()
     for key in ("q", "qd", "ee_pos", "ee_yaw"):
         np.testing.assert_allclose(got[key], want[key], atol=1e-9, err_msg=key)
-    np.testing.assert_allclose(got["box_pos"][:, 0], want["box_pos"][:, 0], atol=1e-9)
-    np.testing.assert_allclose(got["box_yaw"][:, 0], want["box_yaw"][:, 0], atol=1e-9)
+    for key in ("box_pos", "box_yaw", "box_linvel", "box_angvel", "box_quat"):
+        np.testing.assert_allclose(got[key][:, 0], want[key][:, 0], atol=1e-9, err_msg=key)
+    np.testing.assert_allclose(got["box_angvel"][0, 1], want["box_angvel"][0, 1], atol=1e-9)
+    np.testing.assert_allclose(dst.target_yaw, -src.target_yaw[:, ::-1])
     for e in (0, 2):  # the recorded other box came along, mirrored; env 1 had none
         np.testing.assert_allclose(got["box_pos"][e, 1], want["box_pos"][e, 1], atol=1e-9)
         np.testing.assert_allclose(got["box_size"][e, 1], src.observe()["box_size"][e, 1])
@@ -279,6 +286,20 @@ def test_recorder_keeps_one_arm_starts_with_goal_and_other_box_in_the_right_arms
     rec.rows.clear()
     rec.decide(SimpleNamespace(env_ids=np.arange(1), free=np.array([[False, True]])))
     assert rec.rows[0]["other_present"].tolist() == [0.0]
+    # nor is one being carried, or one sliding (the other arm works on it)
+    for z, speed in ((0.2, 0.0), (None, 0.1)):
+        env.reset()
+        if z is not None:
+            b.qpos[0, a + 2] = z
+        b.qvel[0, env.idx.box_dof[0]] = speed
+        b.forward(np.array([0]))
+        rec.rows.clear()
+        rec.decide(SimpleNamespace(env_ids=np.arange(1), free=np.array([[False, True]])))
+        assert rec.rows[0]["other_present"].tolist() == [0.0], (z, speed)
+    env.reset()
+    rec.rows.clear()
+    rec.decide(SimpleNamespace(env_ids=np.arange(1), free=np.array([[False, True]])))
+    assert rec.rows[0]["other_present"].tolist() == [1.0]
 
 
 def test_push_episodes_start_from_a_task_bank(tmp_path):
@@ -340,6 +361,36 @@ def test_init_from_starts_the_run_from_the_checkpoints_policy(tmp_path):
         TrainSkillCmd(name="push", init_from=ckpt, resume=True)
 
 
+def test_a_fine_tune_resumed_before_its_first_checkpoint_starts_again_from_its_checkpoint(tmp_path, monkeypatch):
+    """--resume of an --init-from run cut off before any checkpoint: from the same weights
+    again (recorded in config.json), not from scratch; refused if those weights changed."""
+    import json
+
+    import tandem.skills.train as tr
+    from tandem.checkpoint import CheckpointError
+    from tandem.cli import _run_training
+    from tandem.config import PPOConfig
+
+    seen = []
+    def train(*a, init_from=None, config_dict=None, **k):
+        seen.append((init_from, config_dict))
+
+    monkeypatch.setattr(tr, "train", train)
+    ckpt = tmp_path / "push"
+    ckpt.mkdir()
+    (ckpt / "policy.safetensors").write_bytes(b"weights")
+    run = tmp_path / "run"
+    run.mkdir()
+    cfg = registry.default_config("push")
+    _run_training("push", cfg, PPOConfig(), 2, str(run), False, "", init_from=str(ckpt))
+    (run / "config.json").write_text(json.dumps(seen[-1][1]))
+    _run_training("push", cfg, PPOConfig(), 2, str(run), True, "")
+    assert seen[-1][0] == str(ckpt) and seen[-1][1]["init_from"]["checkpoint"] == str(ckpt)
+    (ckpt / "policy.safetensors").write_bytes(b"other weights")
+    with pytest.raises(CheckpointError, match="sha256 differs"):
+        _run_training("push", cfg, PPOConfig(), 2, str(run), True, "")
+
+
 def test_left_arm_push_starts_from_the_bank_mirrored(tmp_path):
     """The bank is in the right arm's frame; a left-arm task restores its mirror image."""
     src = _moved_env(n_boxes=2)
@@ -373,5 +424,42 @@ def test_eval_skill_splits_bank_starts_from_its_own(tmp_path):
     assert parts["bank"]["episodes"] + parts["own"]["episodes"] == 8
     assert parts["bank"]["episodes"] > 0 and parts["own"]["episodes"] > 0
     assert r["start_bank"] == str(tmp_path / "bank.npz")
-    with pytest.raises((SystemExit, ValueError), match="start-bank"):
+    with pytest.raises((SystemExit, ValueError), match="a skill that takes one"):
         EvalSkillArgs("rotate", start_bank="b.npz")
+    with pytest.raises((SystemExit, ValueError), match="only with --start-bank"):
+        EvalSkillArgs("push", start_bank_prob=0.5)
+
+
+def test_eval_skill_attributes_each_episode_to_the_start_it_had(monkeypatch):
+    """An episode that ends is counted by how it began, not by the episode the env began next."""
+    import tandem.skills.evaluate as ev
+
+    class Task:  # env 0's episodes alternate bank, own, bank, ...; each lasts one step
+        obs_dim, action_dim, max_episode_steps, num_envs = 3, 4, 1, 1
+
+        def __init__(self):
+            self.from_bank, self.n = np.array([True]), 0
+            self.env = type("E", (), {"cfg": EnvConfig()})()
+
+        def reset(self, seed=None):
+            return np.zeros((1, 3))
+
+        def step(self, act):
+            self.n += 1
+            ok = self.n % 2 == 1  # the bank episodes succeed
+            self.from_bank = np.array([not self.from_bank[0]])  # the next episode's start
+            ex = {k: np.zeros(1, bool) for k in ("physics_error", "off_table", "dropped")}
+            ex.update(ever_succeeded=np.array([ok]), first_success_step=np.array([1]))
+            return np.zeros((1, 3)), None, np.array([True]), np.array([False]), ex
+
+    class Policy:
+        def act(self, obs):
+            return np.zeros((1, 4))
+
+    monkeypatch.setattr(ev.registry, "make_task", lambda *a, **k: Task())
+    monkeypatch.setattr(ev.SkillPolicy, "load", staticmethod(lambda *a, **k: Policy()))
+    args = ev.EvalSkillArgs("push", checkpoint="checkpoints/skills/push", episodes=6, num_envs=1, arm="right",
+                            start_bank="b.npz", neighbour=False)
+    r = ev.evaluate_skill(args, progress=False)
+    assert r["by_start"]["bank"] == {"episodes": 3, "success_rate": 1.0}
+    assert r["by_start"]["own"] == {"episodes": 3, "success_rate": 0.0}

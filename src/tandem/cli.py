@@ -324,10 +324,18 @@ def _run_training(
     }
     before = Path(run_dir) / "config.json"
     if resume and init_from is None and before.is_file():
-        # A resumed fine-tune still started from that checkpoint: keep the record.
+        # A resumed fine-tune still started from that checkpoint: keep the record. Cut off
+        # before its first checkpoint, it starts again from that checkpoint's weights.
         started = json.loads(before.read_text()).get("init_from")
         if started is not None:
             meta["init_from"] = started
+            if not (Path(run_dir) / "resume" / "model.zip").is_file():
+                init_from = started["checkpoint"]
+                if file_sha256(Path(init_from) / "policy.safetensors") != started["sha256"]:
+                    raise CheckpointError(
+                        f"--resume: {str(run_dir)!r} was started from {init_from!r}, whose weights have changed "
+                        "since (sha256 differs): start again with --overwrite"
+                    )
     if init_from is not None:
         weights = Path(init_from) / "policy.safetensors"
         if not weights.is_file():

@@ -95,18 +95,20 @@ class _Recorder:
                 self.rows.append(self.env.snapshot(req.env_ids[hit], obj))
             return dec
         for arm in (LEFT, RIGHT):
-            hit = self._away(req, np.flatnonzero(starts[:, arm]))
+            hit = self._away(req, np.flatnonzero(starts[:, arm]), arm)
             if hit.size:
                 self.rows.append(self._one_arm_rows(req, dec, hit, arm))
         return dec
 
-    def _away(self, req, hit: np.ndarray) -> np.ndarray:
-        """The starts ``hit`` (rows of ``req``) with a pad target away from rest (``min_rest``)."""
+    def _away(self, req, hit: np.ndarray, arm: int | None = None) -> np.ndarray:
+        """The starts ``hit`` (rows of ``req``) with a pad target away from rest (``min_rest``):
+        either pad's for a bimanual skill, the acting arm's (``arm``) for a one-arm skill."""
         if self.min_rest <= 0 or not hit.size:
             return hit
         e = req.env_ids[hit]
         rest = self.executor.rest_pos[e]  # set when the episodes begin
-        return hit[np.linalg.norm(self.env.target_pos[e] - rest, axis=-1).max(1) > self.min_rest]
+        away = np.linalg.norm(self.env.target_pos[e] - rest, axis=-1)
+        return hit[(away.max(1) if arm is None else away[:, arm]) > self.min_rest]
 
     def _one_arm_rows(self, req, dec, hit: np.ndarray, arm: int) -> dict[str, np.ndarray]:
         e = req.env_ids[hit]
@@ -119,7 +121,8 @@ class _Recorder:
             pos, size = obs["box_pos"][e, other], obs["box_size"][e, other]
             inside = in_bin(pos, size, self.executor.scene)
             lifted = pos[:, 2] - size[:, 2] / 2 > RESTING_CLEARANCE
-            other = np.where(inside | lifted, -1, other)
+            moving = np.linalg.norm(obs["box_linvel"][e, other, :2], axis=1) > MOVING_SPEED
+            other = np.where(inside | lifted | moving, -1, other)
         rows = self.env.snapshot(e, obj, others=other)
         spec = registry.spec_class(registry.skills()[self.skill_id])
         rows["omega"] = np.asarray(dec.omega)[hit, arm, : spec.omega_dim].astype(np.float64)
@@ -129,6 +132,10 @@ class _Recorder:
 RESTING_CLEARANCE = 0.02
 """A box whose bottom is higher than this above the table is being carried (m): not recorded
 as standing beside a one-arm start."""
+MOVING_SPEED = 0.02
+"""A box sliding faster than this (m/s) is being worked on by the other arm: in training it
+would stand still as a neighbour whose motion the skill is charged for, so it is not recorded
+(5 of 891 recorded neighbours in session 32's first push bank moved so)."""
 
 
 class NoStartsError(ValueError):
@@ -158,7 +165,8 @@ def episode_runs(
 def collect_starts(args: CollectStartsArgs, command: str = "") -> Path:
     """Record the task states where the expert starts ``args.skill`` into a start bank
     (:mod:`tandem.skills.start_bank`); returns its path. ``command`` goes into its metadata."""
-    check_arg(args.skill in registry.learned(), "--skill", args.skill, ", ".join(registry.learned()))
+    banked = [n for n in registry.learned() if hasattr(registry.default_config(n), "start_bank")]
+    check_arg(args.skill in banked, "--skill", args.skill, f"a skill that trains from a bank: {', '.join(banked)}")
     library = SkillLibrary.load(args.skills)
     rows: list[dict[str, np.ndarray]] = []
     runs = episode_runs(args.objects, args.layouts, args.episodes)
@@ -208,11 +216,17 @@ def collect_starts(args: CollectStartsArgs, command: str = "") -> Path:
     return out
 
 
+PART_FORMAT = 2
+"""The chunks' format: 2 since one-arm starts keep their goal and other box (``TASK_KEYS``); a
+resume refuses chunks of another format (their settings differ in ``part_format``)."""
+
+
 def _parts_dir(args: CollectStartsArgs) -> Path:
     """``OUT.parts/``, holding the chunks of this run; emptied unless ``--resume``, and then
     refused if it was made with other settings."""
     parts = Path(args.out).with_suffix(".parts")
     settings = {k: v for k, v in dataclasses.asdict(args).items() if k not in ("out", "resume")}
+    settings["part_format"] = PART_FORMAT
     settings = json.loads(json.dumps(settings))  # tuples as lists, as read back
     if parts.is_dir() and args.resume:
         made = json.loads((parts / "settings.json").read_text()) if (parts / "settings.json").is_file() else None

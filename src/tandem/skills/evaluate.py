@@ -61,7 +61,8 @@ class EvalSkillArgs:
     """Start this share of the episodes (--start-bank-prob) from a bank of recorded task
     states (``tandem collect-starts``; use one recorded with another --seed than the training
     bank, for fresh starts); only for skills with a start_bank setting."""
-    start_bank_prob: float = 0.5
+    start_bank_prob: float | None = None
+    """With --start-bank: the share of episodes that start from it (default 0.5)."""
 
     def __post_init__(self) -> None:
         check_arg(self.name in registry.names(), "name", self.name, ", ".join(registry.names()))
@@ -73,7 +74,10 @@ class EvalSkillArgs:
             check_arg(v >= 1, flag, v, ">= 1")
         if self.start_bank is not None:
             banked = [n for n in registry.names() if hasattr(registry.default_config(n), "start_bank")]
-            check_arg(self.name in banked, "--start-bank", self.start_bank, f"a bank for {', '.join(banked)}")
+            takes = f"with --start-bank, a skill that takes one: {', '.join(banked)}"
+            check_arg(self.name in banked, "name", self.name, takes)
+        if self.start_bank_prob is not None:
+            check_arg(self.start_bank is not None, "--start-bank-prob", self.start_bank_prob, "only with --start-bank")
             check_arg(0.0 < self.start_bank_prob <= 1.0, "--start-bank-prob", self.start_bank_prob, "in (0, 1]")
 
 
@@ -85,7 +89,8 @@ def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
     cfg = registry.default_config(args.name)
     cfg = trained_neighbour(neighbour_variant(cfg, args.name), ckpt) if neighbour else cfg
     if args.start_bank is not None:
-        cfg = dataclasses.replace(cfg, start_bank=args.start_bank, start_bank_prob=args.start_bank_prob)
+        share = 0.5 if args.start_bank_prob is None else args.start_bank_prob
+        cfg = dataclasses.replace(cfg, start_bank=args.start_bank, start_bank_prob=share)
     bimanual = registry.spec_class(args.name).bimanual
     arms = [RIGHT] if bimanual or args.arm == "right" else [LEFT] if args.arm == "left" else [LEFT, RIGHT]
     per_arm = [args.episodes // len(arms) + (1 if i < args.episodes % len(arms) else 0) for i in range(len(arms))]
@@ -169,7 +174,7 @@ def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
             "neighbour_variant": neighbour,
             "warm_starts": False,
             "start_bank": args.start_bank,
-            "start_bank_prob": args.start_bank_prob if args.start_bank else None,
+            "start_bank_prob": cfg.start_bank_prob if args.start_bank else None,
         }
     )
     if neighbour:
