@@ -463,3 +463,33 @@ def test_eval_skill_attributes_each_episode_to_the_start_it_had(monkeypatch):
     r = ev.evaluate_skill(args, progress=False)
     assert r["by_start"]["bank"] == {"episodes": 3, "success_rate": 1.0}
     assert r["by_start"]["own"] == {"episodes": 3, "success_rate": 0.0}
+
+
+def test_bimanual_starts_keep_goal_and_other_box_with_goals_only():
+    """collect-starts --with-goals: a bimanual start keeps the expert's goal and the other box
+    (not mirrored: both arms act); without it, the bank is as the shipped ones were made."""
+    from types import SimpleNamespace
+
+    from tandem.expert.starts import _Recorder
+    from tandem.skills.start_bank import TASK_KEYS
+    from tandem.task.contracts import Decision
+
+    env = BimanualEnv(EnvConfig(num_envs=1, scene=SceneConfig(n_boxes=2)), seed=0)
+    env.reset()
+    turn = registry.skill_id("bi_rotate")
+    omega = np.zeros((1, 2, registry.omega_dim()))
+    omega[0, :, 0] = 0.7
+
+    class Turn:
+        def decide(self, req):
+            return Decision(np.full((1, 2), turn), np.array([[1, 1]]), omega)
+
+    executor = SimpleNamespace(env=env, rest_pos=env.target_pos.copy(), scene=SceneConfig(n_boxes=2))
+    req = SimpleNamespace(env_ids=np.arange(1), free=np.ones((1, 2), bool))
+    plain, goals = _Recorder(Turn(), executor, turn), _Recorder(Turn(), executor, turn, with_goals=True)
+    plain.decide(req), goals.decide(req)
+    assert not set(TASK_KEYS) & set(plain.rows[0])
+    row = goals.rows[0]
+    np.testing.assert_allclose(row["omega"], [[0.7]])
+    np.testing.assert_allclose(row["box_qpos"], plain.rows[0]["box_qpos"])  # box 1, as recorded, not mirrored
+    np.testing.assert_allclose(row["other_qpos"][0, :3], env.observe()["box_pos"][0, 0])

@@ -51,6 +51,10 @@ class CollectStartsArgs:
     layouts: tuple[str, ...] = ()
     """Two-object layout distributions to split the two-object episodes over (``mixed``,
     ``sides``); empty: the default one."""
+    with_goals: bool = False
+    """A bimanual skill's starts also keep the expert's goal and the scene's other box, which
+    then becomes the neighbour where it stood (a one-arm skill's always do). Off, its training
+    draws a goal and places a neighbour itself, as the shipped banks were made."""
     resume: bool = False
     """Continue an interrupted run: each chunk of --num-envs episodes is kept in OUT.parts/ as
     it ends, and a resumed run (the same settings) skips the chunks there."""
@@ -76,10 +80,11 @@ class _Recorder:
     table (not in the bin, not lifted), and a left-arm start is recorded mirrored: the bank is
     in the right arm's frame, the one the skill is trained in (:mod:`tandem.skills.start_bank`)."""
 
-    def __init__(self, inner, executor: Executor, skill_id: int, min_rest: float = 0.0):
+    def __init__(self, inner, executor: Executor, skill_id: int, min_rest: float = 0.0, with_goals: bool = False):
         self.inner, self.executor, self.env, self.skill_id = inner, executor, executor.env, skill_id
         self.min_rest = min_rest
         self.bimanual = bool(registry.bimanual_mask()[skill_id])
+        self.with_goals = with_goals
         self.rows: list[dict[str, np.ndarray]] = []
 
     def reset(self, env_ids, layouts):
@@ -90,14 +95,16 @@ class _Recorder:
         starts = (np.asarray(dec.skill) == self.skill_id) & req.free
         if self.bimanual:
             hit = self._away(req, np.flatnonzero(starts.all(1)))
-            if hit.size:
+            if hit.size and self.with_goals:
+                self.rows.append(self._task_rows(req, dec, hit, LEFT))  # a bimanual goal: the left lane
+            elif hit.size:
                 obj = np.asarray(dec.obj)[hit, 0]
                 self.rows.append(self.env.snapshot(req.env_ids[hit], obj))
             return dec
         for arm in (LEFT, RIGHT):
             hit = self._away(req, np.flatnonzero(starts[:, arm]), arm)
             if hit.size:
-                self.rows.append(self._one_arm_rows(req, dec, hit, arm))
+                self.rows.append(self._task_rows(req, dec, hit, arm))
         return dec
 
     def _away(self, req, hit: np.ndarray, arm: int | None = None) -> np.ndarray:
@@ -110,7 +117,9 @@ class _Recorder:
         away = np.linalg.norm(self.env.target_pos[e] - rest, axis=-1)
         return hit[(away.max(1) if arm is None else away[:, arm]) > self.min_rest]
 
-    def _one_arm_rows(self, req, dec, hit: np.ndarray, arm: int) -> dict[str, np.ndarray]:
+    def _task_rows(self, req, dec, hit: np.ndarray, arm: int) -> dict[str, np.ndarray]:
+        """Snapshots of the starts ``hit`` on ``arm`` with their goal and the other box (the
+        bank's ``TASK_KEYS``), mirrored into the right arm's frame for a one-arm start on the left."""
         e = req.env_ids[hit]
         obj = np.asarray(dec.obj)[hit, arm]
         obs = self.env.observe()
@@ -126,7 +135,7 @@ class _Recorder:
         rows = self.env.snapshot(e, obj, others=other)
         spec = registry.spec_class(registry.skills()[self.skill_id])
         rows["omega"] = np.asarray(dec.omega)[hit, arm, : spec.omega_dim].astype(np.float64)
-        return mirror_rows(rows, spec.omega_kinds) if arm == LEFT else rows
+        return mirror_rows(rows, spec.omega_kinds) if arm == LEFT and not self.bimanual else rows
 
 
 RESTING_CLEARANCE = 0.02
@@ -182,7 +191,7 @@ def collect_starts(args: CollectStartsArgs, command: str = "") -> Path:
             else:
                 ex = Executor(library, n_objects=k, num_envs=n, seed=args.seed + 17 * k + start)
                 expert = Expert(ex.scene, expert_config(Mode.PARALLEL, library), seed=args.seed + start)
-                rec = _Recorder(expert, ex, registry.skill_id(args.skill), args.min_rest_distance)
+                rec = _Recorder(expert, ex, registry.skill_id(args.skill), args.min_rest_distance, args.with_goals)
                 ex.run(rec, task_layouts(ex.scene, "train", args.seed + 10_000, start, n, layouts))
                 _write_part(part, rec.rows)
                 rows += rec.rows
@@ -206,6 +215,7 @@ def collect_starts(args: CollectStartsArgs, command: str = "") -> Path:
         "objects": list(args.objects),
         "layouts": list(args.layouts),
         "min_rest_distance": args.min_rest_distance,
+        "with_goals": args.with_goals,
         "episodes": sum(count for _, _, count in runs),
         "seed": args.seed,
         "states": int(len(bank["box_mass"])),
