@@ -43,7 +43,7 @@ CASES = [
     (["eval", "--objects", "2", "--layouts", "weird"], ["--layouts 'weird'", "mixed, sides"]),
     (["gen-demos", "--objects", "1", "--layouts", "sides"], ["--layouts 'sides'", "accepted default"]),
     (["dagger", "--checkpoint", "x", "--objects", "2", "--layouts", "weird"], ["--layouts 'weird'", "mixed, sides"]),
-    (["train-skill", "push", "--start-bank", "x.npz"], ["--start-bank", "'push'", "bi_rotate, bi_pick_place"]),
+    (["train-skill", "rotate", "--start-bank", "x.npz"], ["--start-bank", "'rotate'", "push", "bi_rotate"]),
     (["train-skill", "push", "--neighbour", "--far-slot", "0.5"], ["--far-slot", "'push' is not bimanual"]),
     (["train-skill", "push", "--keep-radius", "0.02"], ["--keep-radius", "skills with one: bi_rotate"]),
     (["bench", "--train", "foo"], ["--train = 'foo'", "push"]),
