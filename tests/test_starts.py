@@ -219,7 +219,7 @@ def test_mirrored_rows_restore_the_mirror_image_state():
     """A snapshot mirrored (mirror_rows) and restored gives the mirror image of the observed
     state: arms swapped, joints and boxes reflected, pad targets and goal flipped."""
     from tandem.skills.base import mirror_observation
-    from tandem.skills.start_bank import mirror_rows
+    from tandem.skills.task import mirror_rows
 
     src = _moved_env(n_boxes=2)
     for k in (0, 1):  # boxes sliding and spinning, so that a wrong velocity sign shows
@@ -230,27 +230,31 @@ def test_mirrored_rows_restore_the_mirror_image_state():
     snap = _two_box_snapshot(src, np.arange(3), np.array([1, -1, 1]))
     dst = BimanualEnv(EnvConfig(num_envs=3, scene=SceneConfig(n_boxes=2)), seed=5)
     dst.reset()
-    dst.restore(np.arange(3), mirror_rows(snap, ("x", "y")))
+    dst.restore(np.arange(3), mirror_rows(snap, registry.spec_class("push")))
     want, got = mirror_observation(src.observe()), dst.observe()
     for key in ("q", "qd", "ee_pos", "ee_yaw"):
         np.testing.assert_allclose(got[key], want[key], atol=1e-9, err_msg=key)
-    for key in ("box_pos", "box_yaw", "box_linvel", "box_angvel", "box_quat"):
-        np.testing.assert_allclose(got[key][:, 0], want[key][:, 0], atol=1e-9, err_msg=key)
-    np.testing.assert_allclose(got["box_angvel"][0, 1], want["box_angvel"][0, 1], atol=1e-9)
+    # The boxes against the reflection written out here, not the mirroring code's own signs.
+    a = src.observe()
+    flip = {"box_pos": [1, -1, 1], "box_linvel": [1, -1, 1], "box_angvel": [-1, 1, -1], "box_quat": [1, -1, 1, -1]}
+    for key, sign in flip.items():
+        np.testing.assert_allclose(got[key][:, 0], a[key][:, 0] * sign, atol=1e-9, err_msg=key)
+    np.testing.assert_allclose(got["box_yaw"][:, 0], -a["box_yaw"][:, 0], atol=1e-9)
+    np.testing.assert_allclose(got["box_angvel"][0, 1], a["box_angvel"][0, 1] * [-1, 1, -1], atol=1e-9)
     np.testing.assert_allclose(dst.target_yaw, -src.target_yaw[:, ::-1])
     for e in (0, 2):  # the recorded other box came along, mirrored; env 1 had none
         np.testing.assert_allclose(got["box_pos"][e, 1], want["box_pos"][e, 1], atol=1e-9)
         np.testing.assert_allclose(got["box_size"][e, 1], src.observe()["box_size"][e, 1])
     assert not np.allclose(got["box_pos"][1, 1], want["box_pos"][1, 1])
     np.testing.assert_allclose(dst.target_pos, src.target_pos[:, ::-1] * [1.0, -1.0, 1.0])
-    np.testing.assert_allclose(mirror_rows(snap, ("x", "y"))["omega"], snap["omega"] * [1.0, -1.0])
+    np.testing.assert_allclose(mirror_rows(snap, registry.spec_class("push"))["omega"], snap["omega"] * [1.0, -1.0])
 
 
 def test_recorder_keeps_one_arm_starts_with_goal_and_other_box_in_the_right_arms_frame():
     from types import SimpleNamespace
 
     from tandem.expert.starts import _Recorder
-    from tandem.skills.start_bank import mirror_rows
+    from tandem.skills.task import mirror_rows
     from tandem.task.contracts import Decision
 
     env = BimanualEnv(EnvConfig(num_envs=2, scene=SceneConfig(n_boxes=2)), seed=0)
@@ -273,7 +277,7 @@ def test_recorder_keeps_one_arm_starts_with_goal_and_other_box_in_the_right_arms
     assert len(left["box_mass"]) == 1 and len(right["box_mass"]) == 2
     np.testing.assert_allclose(right["omega"], [[0.52, -0.01], [0.52, -0.01]])
     np.testing.assert_allclose(left["omega"], [[0.16, -0.03]])  # mirrored
-    want = mirror_rows(env.snapshot(np.array([0]), np.array([0]), others=np.array([1])), ("x", "y"))
+    want = mirror_rows(env.snapshot(np.array([0]), np.array([0]), others=np.array([1])), registry.spec_class("push"))
     np.testing.assert_allclose(left["box_qpos"], want["box_qpos"])
     np.testing.assert_allclose(left["arm_qpos"], want["arm_qpos"])
     np.testing.assert_allclose(right["other_qpos"][1], env.snapshot(np.array([1]), np.array([1]))["box_qpos"][0])

@@ -168,7 +168,7 @@ def bench_train(
         raise ConfigError(f"--rollouts must be >= 1, got {rollouts}")
     cfg = registry.default_config(skill)
     if start_bank:
-        if not hasattr(cfg, "start_bank"):
+        if skill not in registry.banked():
             raise ConfigError(f"--start-bank: skill {skill!r} takes no start bank")
         cfg = dataclasses.replace(cfg, start_bank=start_bank)
     n_envs = num_envs or cfg.num_envs

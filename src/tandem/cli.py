@@ -282,9 +282,9 @@ def skill_config(cmd: TrainSkillCmd):
                 raise ConfigError(f"{flag}: skill {cmd.name!r} has no {field_name} setting (skills with one: {owners})")
             skill_cfg = dataclasses.replace(skill_cfg, **{field_name: value})
     if cmd.start_bank is not None:
-        if not hasattr(skill_cfg, "start_bank"):
-            banked = [n for n in registry.learned() if hasattr(registry.default_config(n), "start_bank")]
-            raise ConfigError(f"--start-bank: skill {cmd.name!r} takes no start bank: accepted for {', '.join(banked)}")
+        if cmd.name not in registry.banked():
+            banked = ", ".join(registry.banked())
+            raise ConfigError(f"--start-bank: skill {cmd.name!r} takes no start bank: accepted for {banked}")
         skill_cfg = dataclasses.replace(skill_cfg, start_bank=cmd.start_bank)
         if cmd.start_bank_prob is not None:
             skill_cfg = dataclasses.replace(skill_cfg, start_bank_prob=cmd.start_bank_prob)

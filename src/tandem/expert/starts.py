@@ -20,8 +20,8 @@ from tandem.cli_errors import check_arg
 from tandem.config import ConfigError, atomic_write_text
 from tandem.expert.planner import Expert, Mode, expert_config
 from tandem.skills import registry
-from tandem.skills.start_bank import BANK_KEYS, TASK_KEYS, mirror_rows
-from tandem.skills.task import LEFT, RIGHT
+from tandem.skills.start_bank import BANK_KEYS, TASK_KEYS, has_task_keys
+from tandem.skills.task import LEFT, RIGHT, mirror_rows
 from tandem.task.executor import Executor
 from tandem.task.layouts import resolve_layouts, task_layouts
 from tandem.task.library import SkillLibrary
@@ -84,6 +84,7 @@ class _Recorder:
         self.inner, self.executor, self.env, self.skill_id = inner, executor, executor.env, skill_id
         self.min_rest = min_rest
         self.bimanual = bool(registry.bimanual_mask()[skill_id])
+        self.spec = registry.spec_class(registry.skills()[skill_id])
         self.with_goals = with_goals
         self.rows: list[dict[str, np.ndarray]] = []
 
@@ -133,9 +134,8 @@ class _Recorder:
             moving = np.linalg.norm(obs["box_linvel"][e, other, :2], axis=1) > MOVING_SPEED
             other = np.where(inside | lifted | moving, -1, other)
         rows = self.env.snapshot(e, obj, others=other)
-        spec = registry.spec_class(registry.skills()[self.skill_id])
-        rows["omega"] = np.asarray(dec.omega)[hit, arm, : spec.omega_dim].astype(np.float64)
-        return mirror_rows(rows, spec.omega_kinds) if arm == LEFT and not self.bimanual else rows
+        rows["omega"] = np.asarray(dec.omega)[hit, arm, : self.spec.omega_dim].astype(np.float64)
+        return mirror_rows(rows, self.spec) if arm == LEFT and not self.bimanual else rows
 
 
 RESTING_CLEARANCE = 0.02
@@ -174,7 +174,7 @@ def episode_runs(
 def collect_starts(args: CollectStartsArgs, command: str = "") -> Path:
     """Record the task states where the expert starts ``args.skill`` into a start bank
     (:mod:`tandem.skills.start_bank`); returns its path. ``command`` goes into its metadata."""
-    banked = [n for n in registry.learned() if hasattr(registry.default_config(n), "start_bank")]
+    banked = registry.banked()
     check_arg(args.skill in banked, "--skill", args.skill, f"a skill that trains from a bank: {', '.join(banked)}")
     library = SkillLibrary.load(args.skills)
     rows: list[dict[str, np.ndarray]] = []
@@ -255,7 +255,7 @@ def _parts_dir(args: CollectStartsArgs) -> Path:
 
 def _stack(rows: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     """Recorded rows as one array per bank key (with ``TASK_KEYS`` where the rows have them)."""
-    keys = BANK_KEYS + (TASK_KEYS if rows and TASK_KEYS[0] in rows[0] else ())
+    keys = BANK_KEYS + (TASK_KEYS if rows and has_task_keys(rows[0]) else ())
     return {key: np.concatenate([r[key] for r in rows]) for key in keys}
 
 

@@ -100,6 +100,7 @@ def start_yaw_needing_turn(rng: np.random.Generator, yaw: float, target: float, 
 # ---------------------------------------------------------------------------- mirroring
 _Q_SIGN = np.array([1.0, -1.0, 1.0, -1.0])  # reflection y -> -y acts on (w, x, y, z) so
 _Y_SIGN = np.array([1.0, -1.0, 1.0])
+_W_SIGN = np.array([-1.0, 1.0, -1.0])  # an angular velocity: a pseudo-vector (world or body frame)
 
 
 def mirror_observation(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -124,7 +125,7 @@ def mirror_observation(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         elif key in ("box_pos", "box_linvel"):
             out[key] = v * _Y_SIGN
         elif key == "box_angvel":
-            out[key] = v * np.array([-1.0, 1.0, -1.0])  # a pseudo-vector
+            out[key] = v * _W_SIGN
         elif key == "box_quat":
             out[key] = v * _Q_SIGN
         elif key == "box_yaw":
@@ -132,3 +133,12 @@ def mirror_observation(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         else:
             out[key] = v
     return out
+
+
+def mirror_free_joint(qpos: np.ndarray, qvel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A box's free-joint state [n, 7] (position, quaternion w x y z) and velocity [n, 6]
+    (linear, angular) in the mirror-image scene, as :func:`mirror_observation` mirrors them."""
+    return (
+        np.concatenate([qpos[:, :3] * _Y_SIGN, qpos[:, 3:] * _Q_SIGN], axis=1),
+        np.concatenate([qvel[:, :3] * _Y_SIGN, qvel[:, 3:] * _W_SIGN], axis=1),
+    )

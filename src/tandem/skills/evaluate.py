@@ -73,9 +73,8 @@ class EvalSkillArgs:
         for flag, v in (("--episodes", self.episodes), ("--num-envs", self.num_envs)):
             check_arg(v >= 1, flag, v, ">= 1")
         if self.start_bank is not None:
-            banked = [n for n in registry.names() if hasattr(registry.default_config(n), "start_bank")]
-            takes = f"with --start-bank, a skill that takes one: {', '.join(banked)}"
-            check_arg(self.name in banked, "name", self.name, takes)
+            takes = f"with --start-bank, a skill that takes one: {', '.join(registry.banked())}"
+            check_arg(self.name in registry.banked(), "name", self.name, takes)
         if self.start_bank_prob is not None:
             check_arg(self.start_bank is not None, "--start-bank-prob", self.start_bank_prob, "only with --start-bank")
             check_arg(0.0 < self.start_bank_prob <= 1.0, "--start-bank-prob", self.start_bank_prob, "in (0, 1]")

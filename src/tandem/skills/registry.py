@@ -260,6 +260,12 @@ def bimanual() -> frozenset[str]:
     return frozenset(n for n in learned() if _SKILLS[n].bimanual)
 
 
+def banked() -> list[str]:
+    """The learned skills that can train from a start-state bank (their config has a
+    ``start_bank`` setting), sorted."""
+    return sorted(n for n in learned() if hasattr(default_config(n), "start_bank"))
+
+
 def names() -> list[str]:
     """The learned skills' names, sorted (what ``train-skill`` and friends accept)."""
     return sorted(learned())

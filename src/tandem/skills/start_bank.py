@@ -13,7 +13,7 @@ The file is an ``.npz`` of plain arrays (loaded with ``allow_pickle=False``) wit
 of a one-arm skill also holds ``TASK_KEYS``: the goal the expert gave (``omega``) and the
 other box of the scene (``other_*``; ``other_present`` 0 where there was none on the table).
 Its states are in the frame the skill is trained in, the right arm's: a start on the left arm
-is recorded mirrored (:func:`mirror_rows`).
+is recorded mirrored (:func:`tandem.skills.task.mirror_rows`).
 """
 
 from __future__ import annotations
@@ -21,8 +21,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-
-from tandem.sim import constants as C
 
 BANK_KEYS = (
     "arm_qpos",
@@ -101,29 +99,3 @@ def has_task_keys(bank: dict[str, np.ndarray]) -> bool:
     """Whether the bank records the goals and the other box (``TASK_KEYS``)."""
     return "omega" in bank
 
-
-def mirror_rows(rows: dict[str, np.ndarray], omega_kinds: tuple[str, ...]) -> dict[str, np.ndarray]:
-    """Bank rows of the mirror-image scene (about y = 0): the arms swap (their joints times
-    ``MIRROR_SIGNS``), y, yaws and the pads' targets flip, and so do the boxes' states; the goal
-    ``omega`` flips its y and yaw entries (``omega_kinds``). A left-arm start of a one-arm skill
-    so becomes the right-arm start it is trained as."""
-    signs = np.asarray(C.MIRROR_SIGNS)
-    out = dict(rows)
-    for key in ("arm_qpos", "arm_qvel"):
-        v = rows[key].reshape(-1, 2, 7)
-        out[key] = (v[:, ::-1] * signs).reshape(-1, 14)
-    for prefix in ("box_", "other_"):
-        if prefix + "qpos" not in rows:
-            continue
-        q, v = rows[prefix + "qpos"].copy(), rows[prefix + "qvel"].copy()
-        q[:, 1] *= -1
-        q[:, 3:] *= np.array([1.0, -1.0, 1.0, -1.0])  # (w, x, y, z)
-        v[:, :3] *= np.array([1.0, -1.0, 1.0])
-        v[:, 3:] *= np.array([-1.0, 1.0, -1.0])  # a pseudo-vector
-        out[prefix + "qpos"], out[prefix + "qvel"] = q, v
-    out["target_pos"] = rows["target_pos"][:, ::-1] * np.array([1.0, -1.0, 1.0])
-    out["target_yaw"] = -rows["target_yaw"][:, ::-1]
-    if "omega" in rows:
-        flip = np.array([-1.0 if k in ("y", "yaw") else 1.0 for k in omega_kinds])
-        out["omega"] = rows["omega"] * flip
-    return out

@@ -23,7 +23,8 @@ import numpy as np
 from tandem.config import EnvConfig
 from tandem.envs.batched import BimanualEnv
 from tandem.envs.layout import Layout, half_diagonal
-from tandem.skills.base import mirror_observation
+from tandem.sim import constants as C
+from tandem.skills.base import mirror_free_joint, mirror_observation
 from tandem.skills.neighbour import (
     ABSENT,
     NEIGHBOUR,
@@ -36,7 +37,7 @@ from tandem.skills.neighbour import (
     set_box_pose,
     yaw_quat,
 )
-from tandem.skills.start_bank import StartBankError, has_task_keys, load_start_bank, mirror_rows
+from tandem.skills.start_bank import StartBankError, has_task_keys, load_start_bank
 from tandem.util import SKILL_START_STREAM, random_stream
 
 LEFT, RIGHT = 0, 1
@@ -113,6 +114,24 @@ def mirror_omega(spec: SkillSpec, omega: np.ndarray) -> np.ndarray:
 def mirror_targets(pos: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Pad targets [N, 2, 3] and yaws [N, 2] of the mirror scene: arms swap, y and yaw flip."""
     return pos[:, ::-1] * np.array([1.0, -1.0, 1.0]), -yaw[:, ::-1]
+
+
+def mirror_rows(rows: dict[str, np.ndarray], spec: SkillSpec) -> dict[str, np.ndarray]:
+    """Start-bank rows (:mod:`tandem.skills.start_bank`) of the mirror-image scene: the arms
+    swap (joints times ``MIRROR_SIGNS``), the boxes' states, the pad targets and the goal flip
+    as :func:`mirror_observation`, :func:`mirror_targets` and :func:`mirror_omega` flip them. A
+    left-arm start of a one-arm skill so becomes the right-arm start it is trained as."""
+    signs = np.asarray(C.MIRROR_SIGNS)
+    out = dict(rows)
+    for key in ("arm_qpos", "arm_qvel"):
+        out[key] = (rows[key].reshape(-1, 2, 7)[:, ::-1] * signs).reshape(-1, 14)
+    for prefix in ("box_", "other_"):
+        if prefix + "qpos" in rows:
+            out[prefix + "qpos"], out[prefix + "qvel"] = mirror_free_joint(rows[prefix + "qpos"], rows[prefix + "qvel"])
+    out["target_pos"], out["target_yaw"] = mirror_targets(rows["target_pos"], rows["target_yaw"])
+    if "omega" in rows:
+        out["omega"] = mirror_omega(spec, rows["omega"])
+    return out
 
 
 def make_view(
@@ -238,14 +257,14 @@ class SkillTask:
                 rows = np.array([self._rngs[i].integers(len(bank["box_mass"])) for i in use])
                 state = {k: v[rows] for k, v in bank.items()}
                 if self.mirrored:  # a one-arm bank is in the right arm's frame
-                    state = mirror_rows(state, self.spec.omega_kinds)
+                    state = mirror_rows(state, self.spec)
                 self.env.restore(use, state)
                 self.from_bank[use] = True
                 if has_task_keys(bank):
                     # A one-arm skill's bank: the goal the expert gave, the other box as it stood.
                     self.omega[use] = state["omega"]
                     if self.neighbour is not None:
-                        plans.update(self._recorded_neighbours(use, bank["other_present"][rows] > 0))
+                        plans.update(self._recorded_neighbours(use, state["other_present"] > 0))
                 else:
                     # The goal fits the box as the policy sees it: sides along the wrapped yaw.
                     sizes = self.env.observe()["box_size"][use, 0]
@@ -267,10 +286,14 @@ class SkillTask:
             xy, radius = obs["box_pos"][i, 0, :2], float(half_diagonal(obs["box_size"][i, 0]))
             size = self.env.layouts[i].size[NEIGHBOUR]
             nb = neighbour_beside(self._rngs[i], scene, self.neighbour.cfg, xy, radius, size)
-            set_box_pose(self.env, np.array([i]), NEIGHBOUR, nb.pos[None], yaw_quat(np.array([nb.yaw])))
-            self.env.layouts[i].pos[NEIGHBOUR], self.env.layouts[i].yaw[NEIGHBOUR] = nb.pos, nb.yaw
-            plans[i] = nb.plan
+            plans[i] = self._put_neighbour(i, nb)
         return plans
+
+    def _put_neighbour(self, i: int, nb) -> NeighbourPlan:
+        """Move env ``i``'s box 1 to the drawn neighbour ``nb`` (layout too); returns its plan."""
+        set_box_pose(self.env, np.array([i]), NEIGHBOUR, nb.pos[None], yaw_quat(np.array([nb.yaw])))
+        self.env.layouts[i].pos[NEIGHBOUR], self.env.layouts[i].yaw[NEIGHBOUR] = nb.pos, nb.yaw
+        return nb.plan
 
     def _recorded_neighbours(self, ids: np.ndarray, present: np.ndarray) -> dict:
         """Beside starts restored with their other box (``present`` [n]): a neighbour standing
@@ -288,9 +311,7 @@ class SkillTask:
             xy, radius = obs["box_pos"][i, 0, :2], float(half_diagonal(obs["box_size"][i, 0]))
             size = self.env.layouts[i].size[NEIGHBOUR]
             nb = draw_neighbour(self._rngs[i], scene, self.neighbour.cfg, ABSENT, [], (xy, radius), size=size)
-            set_box_pose(self.env, np.array([i]), NEIGHBOUR, nb.pos[None], yaw_quat(np.array([nb.yaw])))
-            self.env.layouts[i].pos[NEIGHBOUR], self.env.layouts[i].yaw[NEIGHBOUR] = nb.pos, nb.yaw
-            plans[i] = nb.plan
+            plans[i] = self._put_neighbour(i, nb)
         return plans
 
     def reset(self, seed: int | None = None) -> np.ndarray:
