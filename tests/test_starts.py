@@ -129,9 +129,46 @@ def test_keep_place_sets_the_skill_config_or_is_refused():
 def test_collect_starts_splits_the_episodes_over_object_counts_and_layouts():
     from tandem.expert.starts import episode_runs
 
-    assert episode_runs((1, 2), ("sides", "mixed"), 1200) == [(1, None, 600), (2, "sides", 300), (2, "mixed", 300)]
-    assert episode_runs((1, 2), (), 400) == [(1, None, 200), (2, None, 200)]
-    assert episode_runs((1,), ("sides",), 50) == [(1, None, 50)]  # layouts name two-object distributions
+    assert episode_runs((1, 2), ("sides", "mixed"), 1200) == [
+        (1, None, "parallel", 600),
+        (2, "sides", "parallel", 300),
+        (2, "mixed", "parallel", 300),
+    ]
+    assert episode_runs((1, 2), (), 400) == [(1, None, "parallel", 200), (2, None, "parallel", 200)]
+    assert episode_runs((1,), ("sides",), 50) == [(1, None, "parallel", 50)]  # layouts name two-object ones
+    assert episode_runs((1, 2), ("sides",), 400, ("parallel", "sequential")) == [
+        (1, None, "parallel", 100),
+        (1, None, "sequential", 100),
+        (2, "sides", "parallel", 100),
+        (2, "sides", "sequential", 100),
+    ]
+
+
+def test_collect_starts_records_with_each_expert_mode_on_the_same_layouts(tmp_path, monkeypatch):
+    """--modes parallel sequential: half the episodes with each expert, on the same layouts, and
+    the bank's metadata names the modes. An unknown mode is refused, naming what is accepted."""
+    import json
+
+    from tandem.config import ConfigError
+    from tandem.expert import starts as st
+
+    seen = []
+    real_run = st.Executor.run
+
+    def spy_run(self, scheduler, layouts, *a, **k):
+        seen.append((str(scheduler.inner.cfg.mode), [lay.pos.tolist() for lay in layouts]))
+        return real_run(self, scheduler, layouts, *a, **k)
+
+    monkeypatch.setattr(st.Executor, "run", spy_run)
+    args = st.CollectStartsArgs(
+        skill="bi_rotate", objects=(1,), episodes=4, num_envs=2, modes=("parallel", "sequential"), out=str(tmp_path / "b.npz")
+    )
+    with np.load(st.collect_starts(args)) as bank:
+        assert json.loads(str(bank["meta"]))["modes"] == ["parallel", "sequential"]
+    assert [m for m, _ in seen] == ["parallel", "sequential"]
+    assert seen[0][1] == seen[1][1]  # the same layouts for both experts
+    with pytest.raises(ConfigError, match="--modes.*single-arm.*accepted one or more of parallel, sequential"):
+        st.CollectStartsArgs(skill="bi_rotate", modes=("single-arm",))
 
 
 def test_keep_radius_narrows_where_bi_rotate_keeps_its_box():
@@ -198,7 +235,7 @@ def test_collect_starts_resumes_an_interrupted_run_to_the_same_bank(tmp_path, mo
     cut = st.CollectStartsArgs(**{**vars(args), "out": str(tmp_path / "b.npz")})
     with pytest.raises(KeyboardInterrupt):
         st.collect_starts(cut)
-    assert [p.name for p in sorted((tmp_path / "b.parts").glob("*obj_*.npz"))] == ["1obj_default_0.npz"]
+    assert [p.name for p in sorted((tmp_path / "b.parts").glob("*obj_*.npz"))] == ["parallel_1obj_default_0.npz"]
     with pytest.raises(ConfigError, match="seed differ"):
         st.collect_starts(st.CollectStartsArgs(**{**vars(cut), "seed": 1, "resume": True}))
     calls.clear()

@@ -30,6 +30,10 @@ from tandem.task.spec import check_objects
 from tandem.util import atomic_write, git_commit
 
 
+RECORD_MODES = (str(Mode.PARALLEL), str(Mode.SEQUENTIAL))
+"""The expert modes ``collect-starts`` records with (the single-arm expert lifts nothing)."""
+
+
 @dataclass
 class CollectStartsArgs:
     """Record task states where the expert starts a skill (a start bank for its training)."""
@@ -51,6 +55,10 @@ class CollectStartsArgs:
     layouts: tuple[str, ...] = ()
     """Two-object layout distributions to split the two-object episodes over (``mixed``,
     ``sides``); empty: the default one."""
+    modes: tuple[str, ...] = ("parallel",)
+    """Expert modes to record with (``parallel``, ``sequential``); the episodes are split evenly
+    over them after the other splits. The sequential expert starts skills from states the
+    parallel one does not (both arms at rest before every bimanual skill, one box at a time)."""
     with_goals: bool = False
     """A bimanual skill's starts also keep the expert's goal and the scene's other box, which
     then becomes the neighbour where it stood (a one-arm skill's always do). Off, its training
@@ -65,9 +73,13 @@ class CollectStartsArgs:
             check_objects(k, "--objects")
         for name in self.layouts:
             resolve_layouts(name, 2)
+        check_arg(bool(self.modes), "--modes", self.modes, f"one or more of {', '.join(RECORD_MODES)}")
+        for mode in self.modes:
+            check_arg(mode in RECORD_MODES, "--modes", mode, f"one or more of {', '.join(RECORD_MODES)}")
+        check_arg(len(set(self.modes)) == len(self.modes), "--modes", self.modes, "each mode once")
         check_arg(self.min_rest_distance >= 0, "--min-rest-distance", self.min_rest_distance, ">= 0")
         check_arg(self.num_envs >= 1, "--num-envs", self.num_envs, ">= 1")
-        least = count_needed(self.objects, self.layouts)
+        least = count_needed(self.objects, self.layouts, self.modes)
         check_arg(self.episodes >= least, "--episodes", self.episodes, f">= {least} (one per task run)")
 
 
@@ -151,23 +163,24 @@ class NoStartsError(ValueError):
     """No state was recorded: the expert never started the skill under these settings."""
 
 
-def count_needed(objects: tuple[int, ...], layouts: tuple[str, ...]) -> int:
+def count_needed(objects: tuple[int, ...], layouts: tuple[str, ...], modes: tuple[str, ...] = ("parallel",)) -> int:
     """The fewest episodes that give every run of :func:`episode_runs` one: the two-object share
-    is split over ``layouts`` after the split over object counts."""
+    is split over ``layouts`` after the split over object counts, and each share over ``modes``."""
     per_object = len(layouts) if 2 in objects and layouts else 1
-    return len(objects) * per_object
+    return len(objects) * per_object * len(modes)
 
 
 def episode_runs(
-    objects: tuple[int, ...], layouts: tuple[str, ...], episodes: int
-) -> list[tuple[int, str | None, int]]:
-    """(object count, layout distribution or None for its default, episodes) per run: the
-    episodes split evenly over the object counts, a two-object share evenly over ``layouts``."""
+    objects: tuple[int, ...], layouts: tuple[str, ...], episodes: int, modes: tuple[str, ...] = ("parallel",)
+) -> list[tuple[int, str | None, str, int]]:
+    """(object count, layout distribution or None for its default, expert mode, episodes) per
+    run: the episodes split evenly over the object counts, a two-object share evenly over
+    ``layouts``, and each share evenly over ``modes``."""
     per = episodes // len(objects)
     out = []
     for k in objects:
         names = layouts if k == 2 and layouts else (None,)
-        out += [(k, name, per // len(names)) for name in names]
+        out += [(k, name, mode, per // len(names) // len(modes)) for name in names for mode in modes]
     return out
 
 
@@ -178,19 +191,20 @@ def collect_starts(args: CollectStartsArgs, command: str = "") -> Path:
     check_arg(args.skill in banked, "--skill", args.skill, f"a skill that trains from a bank: {', '.join(banked)}")
     library = SkillLibrary.load(args.skills)
     rows: list[dict[str, np.ndarray]] = []
-    runs = episode_runs(args.objects, args.layouts, args.episodes)
+    runs = episode_runs(args.objects, args.layouts, args.episodes, args.modes)
     parts = _parts_dir(args)
-    bar = tqdm(total=sum(count for _, _, count in runs), desc=f"collect {args.skill} starts", unit="ep")
-    for k, layouts, count in runs:
+    bar = tqdm(total=sum(run[-1] for run in runs), desc=f"collect {args.skill} starts", unit="ep")
+    for k, layouts, mode, count in runs:
         start = 0
         while start < count:
             n = min(args.num_envs, count - start)
-            part = parts / f"{k}obj_{layouts or 'default'}_{start}.npz"
+            part = parts / f"{mode}_{k}obj_{layouts or 'default'}_{start}.npz"
             if part.is_file():  # done before the interruption: the same seeds give the same states
                 rows += _read_part(part)
             else:
+                # Each mode runs the same layouts: the bank holds both experts' starts from them.
                 ex = Executor(library, n_objects=k, num_envs=n, seed=args.seed + 17 * k + start)
-                expert = Expert(ex.scene, expert_config(Mode.PARALLEL, library), seed=args.seed + start)
+                expert = Expert(ex.scene, expert_config(Mode(mode), library), seed=args.seed + start)
                 rec = _Recorder(expert, ex, registry.skill_id(args.skill), args.min_rest_distance, args.with_goals)
                 ex.run(rec, task_layouts(ex.scene, "train", args.seed + 10_000, start, n, layouts))
                 _write_part(part, rec.rows)
@@ -216,7 +230,8 @@ def collect_starts(args: CollectStartsArgs, command: str = "") -> Path:
         "layouts": list(args.layouts),
         "min_rest_distance": args.min_rest_distance,
         "with_goals": args.with_goals,
-        "episodes": sum(count for _, _, count in runs),
+        "modes": list(args.modes),
+        "episodes": sum(run[-1] for run in runs),
         "seed": args.seed,
         "states": int(len(bank["box_mass"])),
     }
@@ -226,9 +241,10 @@ def collect_starts(args: CollectStartsArgs, command: str = "") -> Path:
     return out
 
 
-PART_FORMAT = 2
-"""The chunks' format: 2 since one-arm starts keep their goal and other box (``TASK_KEYS``); a
-resume refuses chunks of another format (their settings differ in ``part_format``)."""
+PART_FORMAT = 3
+"""The chunks' format: 2 since one-arm starts keep their goal and other box (``TASK_KEYS``), 3
+since chunk names carry the expert mode; a resume refuses chunks of another format (their
+settings differ in ``part_format``)."""
 
 
 def _parts_dir(args: CollectStartsArgs) -> Path:
