@@ -161,7 +161,12 @@ def test_collect_starts_records_with_each_expert_mode_on_the_same_layouts(tmp_pa
 
     monkeypatch.setattr(st.Executor, "run", spy_run)
     args = st.CollectStartsArgs(
-        skill="bi_rotate", objects=(1,), episodes=4, num_envs=2, modes=("parallel", "sequential"), out=str(tmp_path / "b.npz")
+        skill="bi_rotate",
+        objects=(1,),
+        episodes=4,
+        num_envs=2,
+        modes=("parallel", "sequential"),
+        out=str(tmp_path / "b.npz"),
     )
     with np.load(st.collect_starts(args)) as bank:
         assert json.loads(str(bank["meta"]))["modes"] == ["parallel", "sequential"]

@@ -29,7 +29,6 @@ from tandem.task.metrics import in_bin
 from tandem.task.spec import check_objects
 from tandem.util import atomic_write, git_commit
 
-
 RECORD_MODES = (str(Mode.PARALLEL), str(Mode.SEQUENTIAL))
 """The expert modes ``collect-starts`` records with (the single-arm expert lifts nothing)."""
 
