@@ -152,12 +152,14 @@ def test_collect_starts_records_with_each_expert_mode_on_the_same_layouts(tmp_pa
     from tandem.config import ConfigError
     from tandem.expert import starts as st
 
-    seen = []
+    seen, rows = [], []
     real_run = st.Executor.run
 
     def spy_run(self, scheduler, layouts, *a, **k):
         seen.append((str(scheduler.inner.cfg.mode), [lay.pos.tolist() for lay in layouts]))
-        return real_run(self, scheduler, layouts, *a, **k)
+        out = real_run(self, scheduler, layouts, *a, **k)
+        rows.append(sum(len(r["box_mass"]) for r in scheduler.rows))
+        return out
 
     monkeypatch.setattr(st.Executor, "run", spy_run)
     args = st.CollectStartsArgs(
@@ -169,11 +171,15 @@ def test_collect_starts_records_with_each_expert_mode_on_the_same_layouts(tmp_pa
         out=str(tmp_path / "b.npz"),
     )
     with np.load(st.collect_starts(args)) as bank:
-        assert json.loads(str(bank["meta"]))["modes"] == ["parallel", "sequential"]
+        meta = json.loads(str(bank["meta"]))
+        assert meta["modes"] == ["parallel", "sequential"] and meta["episodes"] == 4
+        assert len(bank["box_mass"]) == sum(rows) and min(rows) > 0  # both experts' starts are in it
     assert [m for m, _ in seen] == ["parallel", "sequential"]
     assert seen[0][1] == seen[1][1]  # the same layouts for both experts
     with pytest.raises(ConfigError, match="--modes.*single-arm.*accepted one or more of parallel, sequential"):
         st.CollectStartsArgs(skill="bi_rotate", modes=("single-arm",))
+    with pytest.raises(ConfigError, match="--modes.*accepted each mode once"):
+        st.CollectStartsArgs(skill="bi_rotate", modes=("parallel", "parallel"))
 
 
 def test_keep_radius_narrows_where_bi_rotate_keeps_its_box():

@@ -12,6 +12,7 @@ import json
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal, get_args
 
 import numpy as np
 from tqdm import tqdm
@@ -29,8 +30,11 @@ from tandem.task.metrics import in_bin
 from tandem.task.spec import check_objects
 from tandem.util import atomic_write, git_commit
 
-RECORD_MODES = (str(Mode.PARALLEL), str(Mode.SEQUENTIAL))
-"""The expert modes ``collect-starts`` records with (the single-arm expert lifts nothing)."""
+RecordMode = Literal["parallel", "sequential"]
+RECORD_MODES: tuple[str, ...] = get_args(RecordMode)
+"""The expert modes ``collect-starts`` records with: the two whose schedules the skills run in
+the evaluated methods (the single-arm expert's episodes never succeed, and its demos are kept
+by another rule)."""
 
 
 @dataclass
@@ -54,7 +58,7 @@ class CollectStartsArgs:
     layouts: tuple[str, ...] = ()
     """Two-object layout distributions to split the two-object episodes over (``mixed``,
     ``sides``); empty: the default one."""
-    modes: tuple[str, ...] = ("parallel",)
+    modes: tuple[RecordMode, ...] = ("parallel",)
     """Expert modes to record with (``parallel``, ``sequential``); the episodes are split evenly
     over them after the other splits. The sequential expert starts skills from states the
     parallel one does not (both arms at rest before every bimanual skill, one box at a time)."""
