@@ -193,6 +193,32 @@ def test_rejects_bad_shape(tmp_path):
     _raises_naming(lambda: DemoDataset(path), "omega", str(OMEGA_DIM + 1))
 
 
+@pytest.mark.parametrize(
+    ("dataset", "index", "value", "accepted"),
+    [
+        ("skill", (1, 1), len(SKILLS), f"accepted 0..{len(SKILLS) - 1}"),
+        ("obj", (0, 0), 7, "accepted 0..0"),
+        ("obj", (1, 0), -1, "accepted 0..0"),
+        ("obs_history", (1, 0, 2), np.nan, "finite"),
+        ("omega", (0, 1, 0), np.inf, "finite"),
+    ],
+)
+def test_labels_out_of_range_and_non_finite_values_are_refused_by_name(tmp_path, dataset, index, value, accepted):
+    """A label beyond the file's vocabulary or object count, or a NaN / inf, is named with its
+    demo, dataset and decision when the decisions are read, and by inspect."""
+    path = tmp_path / "demos.hdf5"
+    DemoWriter(path, _meta()).append([_result(0), _result(1)], [0, 1], attempts=2)
+    assert DemoDataset(path).decisions()["skill"].max() < len(SKILLS)  # the clean file reads
+    with h5py.File(path, "r+") as f:
+        ds = f[f"data/demo_1/{dataset}"]
+        a = ds[()]
+        a[index] = value
+        ds[...] = a
+    where = f"decision {index[0]}"
+    _raises_naming(lambda: DemoDataset(path).decisions(), "demo_1", repr(dataset), where, accepted)
+    _raises_naming(lambda: inspect(path), "demo_1", repr(dataset))
+
+
 @pytest.mark.parametrize(("key", "value"), [("mode", "sequential"), ("window", 10)])
 def test_writer_rejects_different_meta(tmp_path, key, value):
     path = tmp_path / "demos.hdf5"

@@ -55,3 +55,28 @@ def test_single_arm_demos_keep_rollouts_that_brought_an_object_as_far_as_one_arm
     assert not keep(result(False, (2, 0), start=(2, 0)), Mode.SINGLE_ARM)  # it started there
     assert keep(result(False, (2, 2), start=(2, 0)), Mode.SINGLE_ARM)  # the other one got there
     assert keep(result(True, (3,)), Mode.PARALLEL) and not keep(result(False, (2,)), Mode.PARALLEL)
+
+
+def test_a_resumed_gen_demos_ends_as_an_uninterrupted_run_and_counts_each_layout_once(tmp_path, monkeypatch):
+    """Chunks of --num-envs are seeded by their first layout. Stopped at 1 demo, then resumed
+    to 3, the file holds what one run to 3 gives: the same layouts, the same arrays, and
+    attempts equal to the layouts tried (the second layout is not counted in the first run,
+    which did not take it)."""
+    import numpy as np
+
+    from tandem.data.demos import DemoDataset
+    from tandem.expert import generate as gen
+
+    monkeypatch.setattr(gen, "keep", lambda r, mode: True)  # the stand-ins never succeed: keep all
+    args = dict(objects=1, num_envs=2)
+    whole, cut = tmp_path / "whole.hdf5", tmp_path / "cut.hdf5"
+    generate(GenDemosArgs(n=3, out=str(whole), **args), library=LIB, progress=False)
+    first = generate(GenDemosArgs(n=1, out=str(cut), **args), library=LIB, progress=False)
+    assert (first["demos"], first["attempts"]) == (1, 1)
+    r = generate(GenDemosArgs(n=3, out=str(cut), **args), library=LIB, progress=False)
+    assert (r["demos"], r["attempts"]) == (3, 3)
+    a, b = DemoDataset(whole), DemoDataset(cut)
+    assert b.attempts == a.attempts == 3
+    assert [a.episode(i)["layout_index"] for i in range(3)] == [b.episode(i)["layout_index"] for i in range(3)]
+    for k, v in a.decisions().items():
+        np.testing.assert_array_equal(v, b.decisions()[k], err_msg=k)

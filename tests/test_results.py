@@ -528,10 +528,10 @@ def test_the_slot_task_summary_and_its_page_section(tmp_path):
     folder = tmp_path / "issue15"
     folder.mkdir()
 
-    def write(method, ed, schedule, success=True):
-        stat = lambda v: {"mean": v, "std": 0.0}  # noqa: E731
+    def write(method, ed, schedule, success=True, sr=1.0):
+        stat = lambda v, std=0.0: {"mean": v, "std": std}  # noqa: E731
         (folder / f"{method}_2obj_sides.json").write_text(
-            json.dumps({"sr": stat(1.0), "cp": stat(1.0), "ed": stat(ed), "two_at_once": stat(0.2)})
+            json.dumps({"sr": stat(sr), "cp": stat(1.0), "ed": stat(ed), "two_at_once": stat(0.2, 0.01)})
         )
         rec = {"seed": 0, "layout": 0, "success": success, "ed": ed, "schedule": schedule}
         (folder / f"{method}_2obj_sides_records.jsonl").write_text(json.dumps(rec) + "\n")
@@ -539,9 +539,12 @@ def test_the_slot_task_summary_and_its_page_section(tmp_path):
     def push(x, t0, t1, obj):
         return {"skill": "push", "obj": obj, "omega": [x, 0.0], "start": t0, "end": t1}
 
-    write("ours", 9.0, [[push(0.14, 0, 2, 0)], [push(0.15, 1, 3, 1)]])  # two at once, one slot
-    write("sequential", 12.0, [[push(0.14, 0, 2, 0)], [push(0.51, 2, 4, 1)]])  # one after the other
-    write("expert", 10.5, [[push(0.14, 0, 2, 0)], [push(0.51, 0, 2, 1)]])
+    moved = dict(push(0.14, 0, 2, 0), others_moved=0.03)  # moved the other box 3 cm
+    still = dict(push(0.15, 1, 3, 1), others_moved=0.0)
+    write("ours", 9.0, [[moved], [still]])  # two at once, one slot
+    write("sequential", 12.0, [[push(0.14, 0, 2, 0)], [push(0.51, 2, 4, 1)]], sr=0.9)  # one after the other
+    turn = {"skill": "rotate", "obj": 0, "omega": [0.0], "start": 2.0, "end": 3.0, "others_moved": 0.0}
+    write("expert", 10.5, [[push(0.14, 0, 2, 0), turn], [push(0.51, 0, 2, 1)]], success=False)
     main(["slot-summary", str(folder)])
     out = json.loads((folder / "summary.json").read_text())["2obj_sides"]
     assert out["methods"]["ours"]["push_pairs"] == 1 and out["methods"]["ours"]["same_slot"] == 1
@@ -560,6 +563,13 @@ def test_the_slot_task_summary_and_its_page_section(tmp_path):
     assert seq["one-arm skill, other arm idle"] == 4.0 and seq["both arms idle"] == 8.0 and seq["pairable"] == 2.0
     md = (folder / "summary.md").read_text()
     assert "| 2 objects, sides | sequential | 12.00 | 0.00 | 4.00 | 0.00 | 8.00 | 2.00 | 0.833 |" in md
+    assert "| 2 objects, sides | ours | 100.0 ± 0.0 | 100.0 ± 0.0 | 9.00 ± 0.00 | 20.0 ± 1.0 | 1 of 1 |" in md
+    assert "| 2 objects, sides | ours/sequential | 0.750 | 0.750-0.750 | +10.0 | 1 | 0.750 |" in md
+    assert "| 2 objects, sides | expert/sequential | 0.875 | 0.875-0.875 | +10.0 | 0 | - |" in md  # none both solved
+    assert "| 2 objects, sides | ours | 9.00 | 1.00 | 2.00 | 0.00 | 6.00 | 2.00 | - |" in md
+    assert "| task | method | push | rotate | all |" in md  # idle boxes moved, per skill
+    assert "| 2 objects, sides | ours | 50.0 % (2) | - | 50.0 % (2) |" in md
+    assert "| 2 objects, sides | expert | - | 0.0 % (1) | 0.0 % (1) |" in md
     html = build_report(tmp_path, COMMAND, COMMIT).read_text()
     assert "Staging slots" in html and "1 of 1" in html and "0.750" in html
     assert "Where the time goes" in html and "0.833" in html
@@ -664,6 +674,109 @@ def test_the_time_budget_counts_an_approach_beside_a_push_as_idle():
     assert b["one-arm skill, other arm idle"] == pytest.approx(2.0)
     assert b["bimanual skill"] == pytest.approx(0.5)
     assert sum(b.values()) == pytest.approx(3.0)
+
+
+def _push(obj, t0, t1, x, y=0.0):
+    return {"skill": "push", "obj": obj, "omega": [x, y], "start": t0, "end": t1}
+
+
+def test_same_slot_pushes_count_overlapping_pairs_over_records_by_the_nearest_slot():
+    """Slots at x = 0.14 and 0.51 (y = 0). Record 1: two pushes at once to the far slot (one
+    slot) and, later, a rotate beside a push (no pair); record 2: a push to each slot at once,
+    then two pushes that only touch in time (one ends as the other starts: not at once)."""
+    from tandem.results.slots import same_slot_pushes
+
+    rotate = {"skill": "rotate", "obj": 0, "omega": [0.3], "start": 3.0, "end": 4.0}
+    one = {"schedule": [[_push(0, 0, 2, 0.50, 0.02), rotate], [_push(1, 1, 3, 0.52, -0.02), _push(1, 3, 5, 0.3)]]}
+    two = {"schedule": [[_push(0, 0, 2, 0.14), _push(0, 6, 8, 0.5)], [_push(1, 0, 2, 0.51), _push(1, 4, 6, 0.5)]]}
+    assert same_slot_pushes([one]) == (1, 1)
+    assert same_slot_pushes([two]) == (1, 0)
+    assert same_slot_pushes([one, two]) == (2, 1)
+
+
+def test_pairable_time_sums_an_arms_runs_on_one_object_and_is_capped_by_either_arms_total():
+    """Two 1 s pushes of box 0 on the left beside 3 s on box 1 on the right pair for 2 s. With
+    more than two boxes the pairs' sum can exceed an arm's own one-arm time, which caps it."""
+    from tandem.results.slots import pairable
+
+    def rec(left, right):
+        return {"ed": 10.0, "schedule": [left, right]}
+
+    assert pairable(rec([_push(0, 0, 1, 0.14), _push(0, 2, 3, 0.14)], [_push(1, 0, 3, 0.51)])) == pytest.approx(2.0)
+    # left 2 s on box 0 against right 2 s on each of boxes 1 and 2: 4 s of pairs, left has 2 s
+    assert pairable(rec([_push(0, 0, 2, 0.14)], [_push(1, 0, 2, 0.51), _push(2, 2, 4, 0.51)])) == pytest.approx(2.0)
+    assert pairable(rec([_push(1, 0, 2, 0.51), _push(2, 2, 4, 0.51)], [_push(0, 0, 2, 0.14)])) == pytest.approx(2.0)
+
+
+def test_idle_box_moves_read_every_run_of_a_lane_and_count_2_cm_as_not_displaced():
+    """A run with no idle box (None) does not end the lane's count, and a box moved exactly
+    ``DISPLACED`` is not displaced (more than 2 cm is)."""
+    from tandem.results.slots import DISPLACED, idle_box_moves
+
+    def seg(moved):
+        return {"skill": "push", "obj": 0, "omega": [], "start": 0.0, "end": 1.0, "others_moved": moved}
+
+    out = idle_box_moves([{"schedule": [[seg(None), seg(DISPLACED), seg(0.03)], []]}])
+    assert out["push"] == {"runs": 2, "displaced_share": 0.5}
+
+
+def test_the_time_budget_is_the_mean_over_episodes_and_only_sequential_rows_get_a_bound():
+    """Two episodes: 4 s of two pushes at once with nothing else, and a 2 s push beside an
+    approach (the other arm only readies its pad: idle), a 1 s bimanual turn, 7 s idle. The
+    budget is their mean; the pairing bound 1 - pairable / ED is for sequential methods."""
+    from tandem.results.slots import budget, budget_cells
+
+    turn = {"skill": "bi_rotate", "obj": 0, "omega": [0.0], "start": 2.0, "end": 3.0}
+    ready = {"skill": "approach", "obj": 0, "omega": [0.0], "start": 0.0, "end": 2.0}
+    lone = {"ed": 10.0, "schedule": [[_push(0, 0, 2, 0.14), turn], [ready, turn]]}
+    pair = {"ed": 4.0, "schedule": [[_push(0, 0, 4, 0.14)], [_push(1, 0, 4, 0.51)]]}
+    b = budget([pair, lone])
+    assert b["two one-arm skills"] == pytest.approx(2.0) and b["one-arm skill, other arm idle"] == pytest.approx(1.0)
+    assert b["bimanual skill"] == pytest.approx(0.5) and b["both arms idle"] == pytest.approx(3.5)
+    assert b["pairable"] == pytest.approx(2.0)
+    row = {"time_budget_s": b, "ed": {"mean": 7.0}}
+    assert budget_cells("t", "sequential", row)[-1] == f"{1 - 2.0 / 7.0:.3f}"
+    assert budget_cells("t", "ours", row)[-1] == "-" and budget_cells("t", "expert", row)[-1] == "-"
+
+
+def test_the_interval_cell_prints_three_decimals_or_a_dash_without_an_interval():
+    from tandem.results.slots import interval_cell
+
+    assert interval_cell({"ed_ratio_95": [0.81234, 0.9]}) == "0.812-0.900"
+    assert interval_cell({"ed_ratio": 0.9}) == "-"
+
+
+def test_the_ratio_interval_is_the_central_share_of_its_paired_resamples():
+    """The interval holds ``level`` of the BOOTSTRAP paired resamples' ratios (those drawn
+    with the fixed seed 0), for 95 % and for 50 %."""
+    from tandem.results.slots import BOOTSTRAP, ratio_interval
+
+    rng = np.random.default_rng(2)
+    seq = [{"seed": 0, "layout": i, "ed": float(e)} for i, e in enumerate(rng.uniform(10, 14, 200))]
+    par = [dict(r, ed=float(e)) for r, e in zip(seq, rng.uniform(8, 14, 200), strict=True)]
+    pairs = np.array([(p["ed"], s["ed"]) for p, s in zip(par, seq, strict=True)])
+    pick = np.random.default_rng(0).integers(0, len(pairs), (BOOTSTRAP, len(pairs)))
+    ratios = pairs[pick, 0].mean(1) / pairs[pick, 1].mean(1)
+    for level in (0.95, 0.5):
+        lo, hi = ratio_interval(par, seq, level)
+        assert np.mean((ratios >= lo) & (ratios <= hi)) == pytest.approx(level, abs=0.002)
+
+
+@pytest.mark.parametrize(
+    "content, match",
+    [("{not json", "is not JSON"), (json.dumps({"sr": {"mean": 1.0}}), r"no \['cp', 'ed', 'two_at_once'\]")],
+)
+def test_the_slot_summary_names_an_eval_json_it_cannot_read(tmp_path, content, match):
+    from tandem.results.slots import summarise
+
+    with pytest.raises(FileNotFoundError, match="'.*nowhere' is not a folder of eval JSONs"):
+        summarise(tmp_path / "nowhere")
+    with pytest.raises(ConfigError, match="holds no <method>_<task>.json"):
+        summarise(tmp_path)
+    (tmp_path / "ours_1obj.json").write_text(content)
+    with pytest.raises(ConfigError, match=match) as e:
+        summarise(tmp_path)
+    assert "ours_1obj.json" in str(e.value)
 
 
 class _LoggingRunner(_FakeRunner):

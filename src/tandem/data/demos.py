@@ -286,8 +286,10 @@ class DemoWriter:
             data.attrs["total"] = total
             data.attrs["attempts"] = attempts
             layouts = [int(_py(data[f"demo_{k}"].attrs.get("layout_index", -1))) for k in range(total)]
+            # Files written before ``next_layout`` was stored: one past the last layout kept.
+            next_layout = max(int(_py(data.attrs.get("next_layout", 0))), max(layouts, default=-1) + 1)
             f.flush()
-        return total, attempts, max(layouts, default=-1) + 1
+        return total, attempts, next_layout
 
     @property
     def total(self) -> int:
@@ -301,11 +303,21 @@ class DemoWriter:
 
     @property
     def next_layout_index(self) -> int:
-        """One past the largest layout index in the file (0 if empty): where a resumed run continues."""
+        """One past the last layout whose episode is accounted for (kept, or counted in
+        ``attempts``; 0 if none): where a resumed run continues. Files written before it was
+        stored (``data.next_layout``) give one past the largest layout index they keep."""
         return self._next_layout
 
-    def append(self, results: Sequence[EpisodeResult], layout_indices: Sequence[int], attempts: int) -> int:
-        """Write (already filtered) episodes and add ``attempts`` tried episodes; returns the new total."""
+    def append(
+        self,
+        results: Sequence[EpisodeResult],
+        layout_indices: Sequence[int],
+        attempts: int,
+        next_layout: int | None = None,
+    ) -> int:
+        """Write (already filtered) episodes and add ``attempts`` tried episodes; ``next_layout``:
+        one past the last layout these attempts cover (default: one past the last kept one).
+        Returns the new total."""
         if len(results) != len(layout_indices):
             raise DatasetError(f"need one layout index per result: got {len(layout_indices)} for {len(results)}")
         if not isinstance(attempts, int | np.integer) or attempts < len(results):
@@ -329,6 +341,9 @@ class DemoWriter:
                 self._next_layout = max(self._next_layout, int(layout) + 1)
             self._attempts += int(attempts)
             data.attrs["attempts"] = self._attempts
+            if next_layout is not None:
+                self._next_layout = max(self._next_layout, int(next_layout))
+            data.attrs["next_layout"] = self._next_layout
             f.flush()
         return self._total
 
@@ -485,7 +500,28 @@ class DemoDataset:
         for k, parts in cols.items():
             dt = dtypes.get(k, np.int64)
             out[k] = np.concatenate(parts).astype(dt, copy=False) if parts else np.zeros(empty.get(k, (0,)), dt)
+        self._check_values(out)
         return out
+
+    def _check_values(self, d: dict[str, np.ndarray]) -> None:
+        """Labels within the file's vocabulary and object count, observations and omegas finite:
+        a :class:`DatasetError` names the demo, the dataset and the value."""
+        n_skills, n_objects = len(self._meta["skills"]), int(self._meta["n_objects"])
+        checks = [
+            ("skill", (d["skill"] < 0) | (d["skill"] >= n_skills), f"accepted 0..{n_skills - 1} (the file's skills)"),
+            ("obj", (d["obj"] < 0) | (d["obj"] >= n_objects), f"accepted 0..{n_objects - 1} (n_objects {n_objects})"),
+            ("obs_history", ~np.isfinite(d["history"]), "accepted finite values"),
+            ("omega", ~np.isfinite(d["omega"]), "accepted finite values"),
+        ]
+        for name, bad, accepted in checks:
+            if bad.any():
+                row = int(np.flatnonzero(bad.reshape(len(bad), -1).any(1))[0])
+                key = {"obs_history": "history"}.get(name, name)
+                value = d[key][row][bad[row]].flat[0].item()
+                raise DatasetError(
+                    f"demo file {str(self.path)!r}: demo_{int(d['demo'][row])} dataset {name!r} holds {value!r} "
+                    f"at decision {int(row - np.flatnonzero(d['demo'] == d['demo'][row])[0])}: {accepted}"
+                )
 
     def episode(self, i: int) -> dict[str, Any]:
         """One demo: its arrays (history, free, skill, obj, omega, step, low_level) and attrs (schedule as Segments)."""
@@ -555,6 +591,7 @@ def inspect(path: str | os.PathLike) -> dict[str, Any]:
     ``idle`` neither runs one. ``mean_segments`` counts non-wait skill runs (a bimanual run once).
     """
     ds = DemoDataset(path)
+    ds.decisions()  # reads every array: labels out of range or non-finite values are refused
     meta = ds.meta
     names = list(dict.fromkeys(list(meta["skills"]) + list(registry.skills())))
     usage = {arm: dict.fromkeys(names, 0) for arm in ARMS}

@@ -122,9 +122,12 @@ def generate(args: GenDemosArgs, library: SkillLibrary | None = None, progress: 
     start_total, t0 = writer.total, time.time()
     bar = tqdm(total=args.n, initial=writer.total, desc="demos", unit="demo", disable=not progress)
     attempts = faults = 0
-    # Layouts continue past the last one the file kept (a resume may retry the failed ones
-    # after it: the same layouts and expert seeds, so the same outcome).
-    first = writer.next_layout_index
+    # Layouts run in chunks of --num-envs from layout 0, each chunk seeded by its first layout.
+    # A resume reruns the chunk that holds the next layout not yet accounted for, from its
+    # start, and takes only the layouts from there on: with the same --num-envs, the file ends
+    # as an uninterrupted run's would.
+    done = writer.next_layout_index
+    first = done - done % args.num_envs
     limit = args.max_attempts or 20 * args.n
     while writer.total < args.n and attempts < limit:
         ex = Executor(
@@ -138,12 +141,18 @@ def generate(args: GenDemosArgs, library: SkillLibrary | None = None, progress: 
         lays = task_layouts(ex.scene, "train", args.seed, first, args.num_envs, layouts)
         expert = Expert(ex.scene, expert_config(mode, library), seed=args.seed * 104729 + first)
         results = ex.run(expert, lays, record_decisions=True)
-        kept = [(r, first + i) for i, r in enumerate(results) if keep(r, mode)]
+        skip = max(done - first, 0)  # layouts of this chunk the file already accounts for
+        kept = [(r, first + i) for i, r in enumerate(results) if i >= skip and keep(r, mode)]
         room = args.n - writer.total
+        # Where the file fills up, the layouts after the last demo it takes are not counted:
+        # a resume runs them.
+        end = kept[room - 1][1] + 1 if len(kept) > room else first + len(results)
         kept = kept[:room]
-        writer.append([r for r, _ in kept], [i for _, i in kept], attempts=len(results))
-        attempts += len(results)
-        faults += sum(r.fault for r in results)
+        tried = end - (first + skip)
+        writer.append([r for r, _ in kept], [i for _, i in kept], attempts=tried, next_layout=end)
+        attempts += tried
+        faults += sum(r.fault for r in results[skip : end - first])
+        done = end
         made = writer.total - start_total
         minutes = (time.time() - t0) / 60
         bar.update(len(kept))

@@ -176,7 +176,7 @@ def dagger(args: DaggerArgs, make_scheduler, library: SkillLibrary | None = None
         expert = Expert(ex.scene, expert_config(mode, library), seed=args.seed * 104729 + first)
         results = relabelled_rollouts(ex, learner, expert, lays)
         kept = [(r, first + i) for i, r in enumerate(results) if not r.fault]
-        writer.append([r for r, _ in kept], [i for _, i in kept], attempts=len(results))
+        writer.append([r for r, _ in kept], [i for _, i in kept], attempts=len(results), next_layout=first + n)
         faults += len(results) - len(kept)
         successes += sum(r.success for r, _ in kept)
         bar.update(len(kept))
