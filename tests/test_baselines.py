@@ -237,6 +237,8 @@ def test_tiny_training_changes_weights_resumes_and_evaluates(tmp_path, name):
     assert (run / "progress.csv").read_text().count("\n") >= 2 and (run / "resume" / "model.zip").is_file()
     first = weights["action_net.weight"].clone()
     steps = int(float((run / "progress.csv").read_text().splitlines()[-1].split(",")[0]))
+    with pytest.raises(ConfigError, match=r"--seed 3 \(the run: 0\)"):  # its episodes' seed stays
+        _train(name, tmp_path, steps + 16, resume=True, seed=3)
     run2, _ = _train(name, tmp_path, steps + 16, resume=True)
     rows = (run2 / "progress.csv").read_text().splitlines()
     assert int(float(rows[-1].split(",")[0])) > steps and int(float(rows[1].split(",")[0])) <= steps

@@ -58,6 +58,10 @@ CASES = [
     (["demo", "--methods", "hrl"], ["--methods = 'hrl'", "ours, sequential, single-arm"]),
     (["demo", "--methods", "ours", "ours"], ["--methods", "each method once"]),
     (["demo", "--layouts", "sides", "--objects", "1"], ["--layouts 'sides' for 1 object(s)", "accepted default"]),
+    # an output file that is a folder, refused before any episode runs
+    (["eval", "--method", "expert", "--json", "tests"], ["--json 'tests' is a folder", "accepted a file path"]),
+    (["eval", "--method", "expert", "--records", "tests"], ["--records 'tests' is a folder"]),
+    (["gen-demos", "--out", "tests"], ["--out 'tests' is a folder"]),
 ]
 
 
@@ -123,6 +127,22 @@ def test_missing_and_corrupt_files_give_one_line(capsys, tmp_path):
     cases[-2] = (cases[-2][0], "trained skill 'rotate', not 'push'")
     hrl = ["ship-baseline", "hrl", "--run-dir", str(tmp_path / "garbled"), "--out", str(tmp_path / "shipped")]
     cases.append((hrl, str(tmp_path / "garbled")))
+    run = tmp_path / "hrl-run"  # an hrl run shipped as rl-scratch, with no evaluation to notice
+    run.mkdir()
+    for f in ("policy.safetensors", "obs_norm.json", "progress.csv"):
+        (run / f).write_text("x")
+    (run / "config.json").write_text(json.dumps({"skill": "hrl", "baseline": "hrl", "objects": 1}))
+    scratch = [
+        "ship-baseline",
+        "rl-scratch",
+        "--run-dir",
+        str(run),
+        "--out",
+        str(tmp_path / "shipped"),
+        "--episodes",
+        "0",
+    ]
+    cases.append((scratch, "trained hrl on 1 object(s), not rl-scratch on 1"))
     for argv, want in cases:
         code, err = _error(capsys, argv)
         assert code == 1 and len(err.splitlines()) == 1 and err.startswith("error: "), (argv, err)
@@ -175,3 +195,14 @@ def test_overwrite_clears_the_old_run_so_a_later_resume_cannot_pick_it_up(tmp_pa
     assert (run / "resume" / "model.zip").exists()  # --resume keeps it
     check_fresh_run(run, ("progress.csv", "resume/model.zip"), False, True, ("resume", "policy.safetensors"))
     assert sorted(p.name for p in run.iterdir()) == ["keep.txt"]
+
+
+def test_a_skill_resume_with_another_seed_is_refused_before_it_trains(tmp_path, capsys):
+    """A stage may change a skill's settings, not the seed its run was drawn with."""
+    run = tmp_path / "push"
+    (run / "resume").mkdir(parents=True)
+    (run / "resume" / "model.zip").write_bytes(b"not read")
+    (run / "progress.csv").write_text("env_steps\n0\n")
+    (run / "config.json").write_text(json.dumps({"seed": 0, "skill": "push"}))
+    code, err = _error(capsys, ["train-skill", "push", "--run-dir", str(run), "--resume", "--ppo.seed", "5"])
+    assert code == 1 and "--ppo.seed 5" in err and "trained with seed 0" in err

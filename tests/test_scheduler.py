@@ -335,6 +335,7 @@ def test_training_refuses_a_diverged_loss_and_resumes_only_what_it_made(tmp_path
         train_scheduler(longer, progress=False)
     with pytest.raises(TrainingError, match="in epoch 1 .* nothing was saved"):
         train_scheduler(dataclasses.replace(args, out=str(tmp_path / "fresh")), progress=False)
+    assert not [p.name for p in (tmp_path / "fresh").rglob("*") if p.is_file()]  # as it says
     monkeypatch.setattr(training, "bc_loss", real)
     assert (out / "model.safetensors").read_bytes() == weights
     # a resume trains at this command's --train.lr, not the one saved with the optimiser state
@@ -342,7 +343,8 @@ def test_training_refuses_a_diverged_loss_and_resumes_only_what_it_made(tmp_path
 
     model = SchedulerModel(CFG, int(json.loads((out / "config.json").read_text())["obs_dim"]))
     opt = torch.optim.AdamW(model.parameters(), lr=1e-5, weight_decay=0.0)
-    epoch, _, _ = training._load_resume(out, model, opt, CFG, model_obs_dim(out))
+    data_desc = json.loads((out / "config.json").read_text())["data"]
+    epoch, _, _ = training._load_resume(out, model, opt, CFG, model_obs_dim(out), args.train, data_desc)
     assert epoch == 2 and opt.param_groups[0]["lr"] == 1e-5 and opt.param_groups[0]["weight_decay"] == 0.0
     assert len((out / "metrics.csv").read_text().splitlines()) == 3  # header + 2 epochs
     with pytest.raises(CheckpointError, match=r"--model.d-ff 32 \(the run: 64\)"):
@@ -355,6 +357,40 @@ def test_training_refuses_a_diverged_loss_and_resumes_only_what_it_made(tmp_path
     (out / "normalization.json").write_text(json.dumps(norm))
     with pytest.raises(CheckpointError, match="normalization.json holds a non-finite"):
         LearnedScheduler.load(out)
+
+
+def test_a_resume_keeps_the_runs_split_and_data_and_one_with_nothing_to_train_writes_nothing(tmp_path):
+    """--resume may train more epochs at another learning rate, but another --train.seed,
+    --train.val-fraction or other demo files are refused by name; a resume already at its
+    --train.epochs leaves every file as it was (the checkpoint still loads)."""
+    import dataclasses
+
+    from tandem.scheduler.configuration import TrainConfig
+    from tandem.scheduler.policy import LearnedScheduler
+    from tandem.scheduler.training import TrainSchedulerArgs, train_scheduler
+
+    data = _fake_demo_file(tmp_path / "d.hdf5")
+    other = _fake_demo_file(tmp_path / "e.hdf5", n_demos=3)
+    args = TrainSchedulerArgs(
+        data=(str(data),), out=str(tmp_path / "s"), model=CFG, train=TrainConfig(epochs=1, batch_size=16)
+    )
+    out = train_scheduler(args, progress=False)
+    before = {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    again = dataclasses.replace(args, resume=True, train=dataclasses.replace(args.train, lr=1e-5))
+    assert train_scheduler(again, progress=False) == out  # nothing to train: lr changed, no file touched
+    assert {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    LearnedScheduler.load(out)
+    for change, match in [
+        ({"train": dataclasses.replace(args.train, epochs=2, seed=3)}, r"--train.seed 3 \(the run: 0\)"),
+        ({"train": dataclasses.replace(args.train, epochs=2, val_fraction=0.5)}, r"--train.val-fraction 0.5"),
+        ({"data": (str(data), str(other)), "train": dataclasses.replace(args.train, epochs=2)}, r"--data .*e.hdf5"),
+    ]:
+        with pytest.raises(CheckpointError, match=match):
+            train_scheduler(dataclasses.replace(args, resume=True, **change), progress=False)
+    longer = dataclasses.replace(again, train=dataclasses.replace(again.train, epochs=2))
+    train_scheduler(longer, progress=False)
+    assert json.loads((out / "config.json").read_text())["train"]["lr"] == 1e-5  # beside the weights it trained
+    LearnedScheduler.load(out)
 
 
 @pytest.mark.parametrize(

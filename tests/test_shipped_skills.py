@@ -73,3 +73,11 @@ def test_shipped_skill_succeeds_as_often_as_its_evaluation_says(name):
     assert r["episodes"] == n
     successes = round(r["success_rate"] * n)
     assert successes >= bar(n, p), f"{successes}/{n} below the bar {bar(n, p)}/{n} from eval.json's {p}: {r}"
+
+
+def test_one_episode_of_a_one_arm_skill_runs_on_one_arm():
+    """--episodes 1 with both arms (the default) gives the one episode to the left arm."""
+    r = evaluate_skill(
+        EvalSkillArgs(name="push", checkpoint=str(ROOT / "push"), episodes=1, num_envs=2), progress=False
+    )
+    assert r["episodes"] == 1 and set(r["success_rate_by_arm"]) == {"left"}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -57,8 +58,16 @@ def test_bank_file_checks(tmp_path):
     _write_bank(tmp_path / "bad.npz", box_size=np.zeros((4, 2)))
     with pytest.raises(StartBankError, match="box_size has shape"):
         load_start_bank(tmp_path / "bad.npz")
+    _write_bank(tmp_path / "pickled.npz", box_mass=np.array([{"a": 1}] * 4, dtype=object))
+    with pytest.raises(StartBankError, match="pickled objects, not plain arrays") as e:
+        load_start_bank(tmp_path / "pickled.npz")
+    assert "allow_pickle" not in str(e.value)  # no hint to load it unsafely
+    _write_bank(tmp_path / "rotate.npz", meta=np.array(json.dumps({"skill": "bi_rotate"})))
+    assert set(load_start_bank(tmp_path / "rotate.npz", "bi_rotate")) == set(BANK_KEYS)
+    with pytest.raises(StartBankError, match="holds bi_rotate starts, not bi_pick_place ones"):
+        load_start_bank(tmp_path / "rotate.npz", "bi_pick_place")
     good = _write_bank(tmp_path / "good.npz")
-    bank = load_start_bank(tmp_path / "good.npz")
+    bank = load_start_bank(tmp_path / "good.npz", "push")  # no meta: nothing to check it against
     assert set(bank) == set(BANK_KEYS)
     np.testing.assert_allclose(bank["arm_qpos"], good["arm_qpos"])
 
@@ -424,6 +433,7 @@ def test_a_fine_tune_resumed_before_its_first_checkpoint_starts_again_from_its_c
     from tandem.config import PPOConfig
 
     seen = []
+
     def train(*a, init_from=None, config_dict=None, **k):
         seen.append((init_from, config_dict))
 
@@ -468,8 +478,12 @@ def test_eval_skill_splits_bank_starts_from_its_own(tmp_path):
     src = _moved_env(n_boxes=2)
     np.savez(tmp_path / "bank.npz", **_two_box_snapshot(src, np.arange(2), np.array([1, -1])))
     args = EvalSkillArgs(
-        "push", checkpoint="checkpoints/skills_neighbour/push", episodes=8, num_envs=2,
-        start_bank=str(tmp_path / "bank.npz"), start_bank_prob=0.5,
+        "push",
+        checkpoint="checkpoints/skills_neighbour/push",
+        episodes=8,
+        num_envs=2,
+        start_bank=str(tmp_path / "bank.npz"),
+        start_bank_prob=0.5,
     )
     r = evaluate_skill(args, progress=False)
     parts = r["by_start"]
@@ -510,8 +524,15 @@ def test_eval_skill_attributes_each_episode_to_the_start_it_had(monkeypatch):
 
     monkeypatch.setattr(ev.registry, "make_task", lambda *a, **k: Task())
     monkeypatch.setattr(ev.SkillPolicy, "load", staticmethod(lambda *a, **k: Policy()))
-    args = ev.EvalSkillArgs("push", checkpoint="checkpoints/skills/push", episodes=6, num_envs=1, arm="right",
-                            start_bank="b.npz", neighbour=False)
+    args = ev.EvalSkillArgs(
+        "push",
+        checkpoint="checkpoints/skills/push",
+        episodes=6,
+        num_envs=1,
+        arm="right",
+        start_bank="b.npz",
+        neighbour=False,
+    )
     r = ev.evaluate_skill(args, progress=False)
     assert r["by_start"]["bank"] == {"episodes": 3, "success_rate": 1.0}
     assert r["by_start"]["own"] == {"episodes": 3, "success_rate": 0.0}

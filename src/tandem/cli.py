@@ -323,6 +323,14 @@ def _run_training(
         "note": note,
     }
     before = Path(run_dir) / "config.json"
+    if resume and (Path(run_dir) / "resume" / "model.zip").is_file() and before.is_file():
+        # A stage may change the task and PPO settings, not the seed its episodes were drawn with.
+        seed = json.loads(before.read_text()).get("seed")
+        if seed is not None and seed != ppo.seed:
+            raise CheckpointError(
+                f"--resume: --ppo.seed {ppo.seed}, but {str(run_dir)!r} was trained with seed {seed}: "
+                "resume with its seed, or train into a new --run-dir"
+            )
     if resume and init_from is None and before.is_file():
         # A resumed fine-tune still started from that checkpoint: keep the record. Cut off
         # before its first checkpoint, it starts again from that checkpoint's weights.
@@ -651,6 +659,7 @@ def main(argv: list[str] | None = None) -> None:
             cmd = tyro.cli(union, args=argv, prog="tandem")
     except UsageError as e:
         _fail(str(e), 2)
+    _check_output_files(cmd, sub)
     try:
         for cls, fn in commands.values():
             if isinstance(cmd, cls):
@@ -660,6 +669,22 @@ def main(argv: list[str] | None = None) -> None:
         if isinstance(e, _user_errors()):
             _fail(str(e), 1)
         raise
+
+
+FILE_OUT = ("gen-demos", "dagger", "collect-starts")
+"""Commands whose --out is a file (the others' is a folder)."""
+
+
+def _check_output_files(cmd, sub: str) -> None:
+    """Refuse an output file path that names a folder before the command runs (it would fail
+    only when it came to write, after the work)."""
+    from pathlib import Path
+
+    names = ("json", "records", "out") if sub in FILE_OUT else ("json", "records")
+    for name in names:
+        value = getattr(cmd, name, None)
+        if isinstance(value, str) and value and Path(value).is_dir():
+            _fail(f"--{name} {value!r} is a folder: accepted a file path", 2)
 
 
 def _user_errors() -> tuple[type[Exception], ...]:

@@ -22,7 +22,7 @@ from tandem.baselines.checkpoint import checkpoint_dir, run_dir
 from tandem.baselines.registry import plot_curve
 from tandem.baselines.train import BaselineName
 from tandem.cli_errors import check_arg
-from tandem.config import atomic_write_text
+from tandem.config import ConfigError, atomic_write_text
 from tandem.skills.policy import stamp_folder
 from tandem.skills.ship import SHIPPED_FILES, ship_folder
 from tandem.task.spec import check_objects
@@ -66,6 +66,18 @@ def ship_baseline(args: ShipBaselineArgs, evaluate: Callable[[str], dict] | None
             f"run {str(run)!r} lacks {missing}: train it first "
             f"(tandem train-baseline {args.name} --objects {args.objects})"
         )
+    try:
+        cfg = json.loads((run / "config.json").read_text())
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"run {str(run)!r}: config.json is unreadable ({e})") from None
+    trained = {"baseline": cfg.get("baseline"), "objects": cfg.get("objects")} if isinstance(cfg, dict) else {}
+    wanted = {"baseline": args.name, "objects": args.objects}
+    for key, flag in (("baseline", "the baseline"), ("objects", "--objects")):
+        if trained.get(key) is not None and trained[key] != wanted[key]:
+            raise ConfigError(
+                f"run {str(run)!r} trained {trained['baseline']} on {trained['objects']} object(s), not "
+                f"{args.name} on {args.objects} ({flag}): ship it under its own name, or give its --run-dir"
+            )
 
     def fill(tmp: Path) -> dict:
         for f in SHIPPED_FILES:

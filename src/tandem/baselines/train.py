@@ -122,6 +122,29 @@ def _check_same_library(run: Path, hashes: dict | None) -> None:
             )
 
 
+RESUME_FIXED = {"seed": "--seed", "num_envs": "--num-envs", "objects": "--objects", "baseline": "the baseline"}
+"""What a resumed baseline run must keep (its config.json keys and their flags): the seed that
+draws its episodes and the batch its PPO rollouts are made of."""
+
+
+def _check_same_run(run: Path, meta: dict) -> None:
+    """Refuse a resume whose ``RESUME_FIXED`` settings differ from the run's ``config.json``."""
+    path = run / "config.json"
+    if not (run / "resume").is_dir() or not path.is_file():
+        return
+    before = json.loads(path.read_text())
+    said = [
+        f"{flag} {meta[k]} (the run: {before[k]})"
+        for k, flag in RESUME_FIXED.items()
+        if k in before and before[k] != meta[k]
+    ]
+    if said:
+        raise ConfigError(
+            f"--resume: {str(run)!r}: {'; '.join(said)}: resume with the run's settings, or train into a new "
+            "--run-dir (or --overwrite)"
+        )
+
+
 def train_baseline(args: TrainBaselineArgs, ppo: PPOConfig | None = None, library: SkillLibrary | None = None) -> Path:
     """Train ``args.name`` into its run directory; returns the directory.
 
@@ -159,5 +182,6 @@ def train_baseline(args: TrainBaselineArgs, ppo: PPOConfig | None = None, librar
     }
     if args.resume:
         _check_same_library(out, meta.get("skill_checkpoints"))
+        _check_same_run(out, meta)
     baseline.train(runner, ppo, out, resume=args.resume, config_dict=meta)
     return out

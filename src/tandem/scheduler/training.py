@@ -141,13 +141,17 @@ def train_scheduler(args: TrainSchedulerArgs, progress: bool = True, meta: dict 
     start_epoch = 0
     state_path = out / "resume" / "state.pt"
     if args.resume and state_path.exists() and (out / "model.safetensors").exists():
-        start_epoch, mean, std = _load_resume(out, model, opt, cfg, d["history"].shape[-1])
+        start_epoch, mean, std = _load_resume(out, model, opt, cfg, d["history"].shape[-1], tc, d["description"])
+        if start_epoch >= tc.epochs:
+            print(
+                f"--resume: {str(out)!r} has trained {start_epoch} epochs (--train.epochs {tc.epochs}): nothing to do"
+            )
+            return out
     else:
         if args.resume:
             print(f"--resume: no {state_path} and model.safetensors to resume from: starting fresh", flush=True)
         (out / "metrics.csv").unlink(missing_ok=True)
     norm_text = json.dumps({"mean": mean.tolist(), "std": std.tolist()})
-    atomic_write_text(out / "normalization.json", norm_text + "\n")
     config = {
         "model": to_dict(cfg),
         "train": to_dict(tc),
@@ -158,8 +162,10 @@ def train_scheduler(args: TrainSchedulerArgs, progress: bool = True, meta: dict 
         "val_decisions": int(va_idx.size),
         **(meta or {}),
     }
-    atomic_write_text(out / "config.json", json.dumps(config, indent=2) + "\n")
-    # The header hashes what a loader reads back: the files' parsed JSON.
+    # Written with each epoch's weights (_save), never before: a run that saved no epoch
+    # leaves no files, and a resume's new --train settings are described only beside
+    # weights trained with them. The header hashes what a loader reads back: the parsed JSON.
+    files = {"normalization.json": norm_text + "\n", "config.json": json.dumps(config, indent=2) + "\n"}
     described = (json.loads(json.dumps(config)), json.loads(norm_text))
     train_t = _tensors(d, tr_idx, mean, std)
     val_t = _tensors(d, va_idx, mean, std) if va_idx.size else None
@@ -188,7 +194,7 @@ def train_scheduler(args: TrainSchedulerArgs, progress: bool = True, meta: dict 
         row.update({f"train_{k}": v for k, v in _metrics(model, cfg, [t[:4096] for t in train_t]).items()})
         if val_t is not None:
             row.update({f"val_{k}": v for k, v in _metrics(model, cfg, val_t).items()})
-        _save(model, opt, epoch + 1, out, row, described)
+        _save(model, opt, epoch + 1, out, row, described, files)
         bar.set_postfix(loss=f"{row['train_loss']:.3f}", val_acc=f"{row.get('val_skill_acc_right', float('nan')):.2f}")
     from tandem.viz.curves import plot_scheduler_curve
 
@@ -202,10 +208,18 @@ class TrainingError(ValueError):
     """Training cannot go on from these settings (the loss diverged): what was saved stays."""
 
 
-def _load_resume(out: Path, model: SchedulerModel, opt, cfg: SchedulerConfig, obs_dim: int):
+RESUME_FIXED = ("seed", "val_fraction")
+"""``--train`` settings a resume must keep: they draw the split into training and validation
+decisions. The others (epochs, learning rate, weight decay, batch size) may change."""
+
+
+def _load_resume(
+    out: Path, model: SchedulerModel, opt, cfg: SchedulerConfig, obs_dim: int, tc: TrainConfig, data: list[dict]
+):
     """Load a run's weights and optimiser state into ``model`` / ``opt`` for ``--resume``;
     returns (the epoch it reached, obs mean, obs std). A :class:`CheckpointError` names the file
-    that is corrupt, or the model settings that differ from the run's own."""
+    that is corrupt, or the settings that differ from the run's own: the model's,
+    ``RESUME_FIXED`` of ``tc``, and the demo files (``data``: their descriptions, in order)."""
     from safetensors import SafetensorError
 
     lr, weight_decay = opt.param_groups[0]["lr"], opt.param_groups[0]["weight_decay"]
@@ -218,9 +232,23 @@ def _load_resume(out: Path, model: SchedulerModel, opt, cfg: SchedulerConfig, ob
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise CheckpointError(f"{where}: its config.json or normalization.json is unreadable ({e})") from None
     changed = {k: (v, getattr(cfg, k)) for k, v in saved.get("model", {}).items() if getattr(cfg, k, v) != v}
-    if changed:
-        said = ", ".join(f"--model.{k.replace('_', '-')} {new} (the run: {old})" for k, (old, new) in changed.items())
-        raise CheckpointError(f"{where}: {said}; resume with the run's settings or train into a new --out")
+    said = [f"--model.{k.replace('_', '-')} {new} (the run: {old})" for k, (old, new) in changed.items()]
+    run_train = saved.get("train", {})
+    said += [
+        f"--train.{k.replace('_', '-')} {getattr(tc, k)} (the run: {run_train[k]})"
+        for k in RESUME_FIXED
+        if k in run_train and run_train[k] != getattr(tc, k)
+    ]
+
+    def content(desc: list[dict]) -> list[dict]:  # a file's path may be spelt another way
+        return [{k: v for k, v in f.items() if k != "file"} for f in desc]
+
+    if "data" in saved and content(json.loads(json.dumps(data))) != content(saved["data"]):
+        now = [(f["file"], f["demos"]) for f in data]
+        run = [(f.get("file"), f.get("demos")) for f in saved["data"]]
+        said.append(f"--data (files, demos) {now} (the run: {run})")
+    if said:
+        raise CheckpointError(f"{where}: {'; '.join(said)}; resume with the run's settings or train into a new --out")
     if mean.shape != (obs_dim,) or std.shape != (obs_dim,):
         raise CheckpointError(f"{where}: normalization.json has {mean.size} observation entries, the demos {obs_dim}")
     check_normalization(mean, std, where)
@@ -239,9 +267,11 @@ def _load_resume(out: Path, model: SchedulerModel, opt, cfg: SchedulerConfig, ob
     return epoch, mean, std
 
 
-def _save(model, opt, epoch: int, out: Path, row: dict, described: tuple[dict, dict]) -> None:
-    """Weights (with their header; ``described``: the config and normalisation they were
-    trained with), optimiser state and the epoch's metrics row."""
+def _save(model, opt, epoch: int, out: Path, row: dict, described: tuple[dict, dict], files: dict[str, str]) -> None:
+    """The run's ``files`` (config and normalisation, as text), weights (with their header;
+    ``described``: those files parsed), optimiser state and the epoch's metrics row."""
+    for name, text in files.items():
+        atomic_write_text(out / name, text)
     state = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
     checkpoint.write(out / "model.safetensors", state, scheduler_header(*described, state, str(out)))
     atomic_write(out / "resume" / "state.pt", lambda p: torch.save({"optimizer": opt.state_dict(), "epoch": epoch}, p))

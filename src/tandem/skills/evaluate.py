@@ -97,6 +97,8 @@ def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
     policy = None
     frames: list[np.ndarray] = []
     for arm, n_eps in zip(arms, per_arm, strict=True):
+        if n_eps == 0:  # --episodes 1 with both arms: the left arm's alone
+            continue
         n_env = min(args.num_envs, n_eps)
         task = registry.make_task(args.name, cfg, seed=args.seed + 97 * arm, arm=arm, num_envs=n_env, warm_starts=False)
         if policy is None:

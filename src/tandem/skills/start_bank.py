@@ -18,6 +18,7 @@ is recorded mirrored (:func:`tandem.skills.task.mirror_rows`).
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -62,13 +63,20 @@ class StartBankError(ValueError):
     """A start-state bank file that is missing, corrupt or of the wrong shape."""
 
 
-def load_start_bank(path: str | Path) -> dict[str, np.ndarray]:
-    """Read and check a bank; refuse a missing, corrupt or malformed one by name."""
+def load_start_bank(path: str | Path, skill: str | None = None) -> dict[str, np.ndarray]:
+    """Read and check a bank; refuse a missing, corrupt or malformed one by name, and one whose
+    ``meta`` says it was recorded for another skill than ``skill`` (if given)."""
     path = Path(path)
     if not path.is_file():
         raise StartBankError(f"start bank {str(path)!r} does not exist (make it with `tandem collect-starts`)")
     try:
         with np.load(path, allow_pickle=False) as f:
+            recorded = json.loads(str(f["meta"])).get("skill") if "meta" in f.files else None
+            if skill is not None and recorded is not None and recorded != skill:
+                raise StartBankError(
+                    f"start bank {str(path)!r} holds {recorded} starts, not {skill} ones: record them with "
+                    f"`tandem collect-starts --skill {skill}`"
+                )
             bank = {k: np.asarray(f[k], dtype=np.float64) for k in BANK_KEYS}
             held = [k for k in TASK_KEYS if k in f.files]
             if held and len(held) != len(TASK_KEYS):
@@ -78,6 +86,8 @@ def load_start_bank(path: str | Path) -> dict[str, np.ndarray]:
     except (OSError, ValueError, KeyError) as e:
         if isinstance(e, StartBankError):
             raise
+        if "allow_pickle" in str(e):  # numpy's hint to load it unsafely: never taken here
+            e = "it holds pickled objects, not plain arrays"
         raise StartBankError(f"start bank {str(path)!r} is corrupt or incomplete: {e}") from None
     n = len(bank["box_mass"])
     if n == 0:
@@ -98,4 +108,3 @@ def load_start_bank(path: str | Path) -> dict[str, np.ndarray]:
 def has_task_keys(bank: dict[str, np.ndarray]) -> bool:
     """Whether the bank records the goals and the other box (``TASK_KEYS``)."""
     return "omega" in bank
-

@@ -208,7 +208,7 @@ class SkillTask:
         self.from_bank = np.zeros(num_envs, dtype=bool)
         """Per env: whether its episode started from ``start_bank``."""
         path = getattr(getattr(spec, "cfg", None), "start_bank", "")
-        self.start_bank = load_start_bank(path) if path else None
+        self.start_bank = load_start_bank(path, spec.name) if path else None
         if self.start_bank is not None:
             check_bank_goals(self.start_bank, spec, path)
         self._seed_rngs(seed)
