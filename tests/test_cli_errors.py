@@ -62,6 +62,10 @@ CASES = [
     (["eval", "--method", "expert", "--json", "tests"], ["--json 'tests' is a folder", "accepted a file path"]),
     (["eval", "--method", "expert", "--records", "tests"], ["--records 'tests' is a folder"]),
     (["gen-demos", "--out", "tests"], ["--out 'tests' is a folder"]),
+    # a setting that would do nothing
+    (["collect-starts", "--objects", "1", "--layouts", "sides"], ["--layouts", "with --objects 2 only"]),
+    (["reproduce", "--task", "slots", "--layouts", "sides", "--dry-run"], ["with --task table1 only"]),
+    (["bench", "--train", "push", "--scheduler", "x"], ["--train = 'push'", "without --scheduler"]),
 ]
 
 

@@ -890,3 +890,21 @@ def test_jobs_run_the_demos_stages_commands_at_once(tmp_path):
             assert runner.most_at_once == at_once, (task, name)
             if name == "demos":
                 assert not stop and all(s["status"] == "ran" for s in record["steps"])
+
+
+def test_the_slot_summary_refuses_records_of_another_run_than_its_eval_json(tmp_path):
+    """Records cut short, or of another run (another mean ED), beside an eval JSON: the table
+    would mix the JSON's means with the records' ratios, so it is refused naming both files."""
+    from tandem.results.slots import summarise
+
+    stat = {"mean": 1.0, "std": 0.0}
+    rec = {"seed": 0, "layout": 0, "success": True, "ed": 5.0, "schedule": [[], []]}
+    for n, ed, ok in ((2, 5.0, False), (1, 6.0, False), (1, 5.0, True)):
+        d = {"sr": stat, "cp": stat, "ed": {"mean": ed, "std": 0.0}, "two_at_once": stat, "episodes": n, "seeds": 1}
+        (tmp_path / "ours_1obj.json").write_text(json.dumps(d))
+        (tmp_path / "ours_1obj_records.jsonl").write_text(json.dumps(rec) + "\n")
+        if ok:
+            assert summarise(tmp_path)["1obj"]["methods"]["ours"]["ed"]["mean"] == 5.0
+            continue
+        with pytest.raises(ConfigError, match=r"ours_1obj_records.jsonl' holds 1 episodes .*ours_1obj.json' says"):
+            summarise(tmp_path)

@@ -57,6 +57,9 @@ class BenchArgs:
             ("--decisions", self.decisions, 1),
         ):
             check_arg(v >= lo, flag, v, f">= {lo}")
+        check_arg(
+            self.train is None or self.scheduler is None, "--train", self.train, "without --scheduler (one at a time)"
+        )
         if self.train is not None:
             from tandem.skills import registry
 

@@ -76,6 +76,12 @@ class CollectStartsArgs:
             check_objects(k, "--objects")
         for name in self.layouts:
             resolve_layouts(name, 2)
+        check_arg(
+            not self.layouts or 2 in self.objects,
+            "--layouts",
+            self.layouts,
+            "with --objects 2 only (one object has one)",
+        )
         check_arg(bool(self.modes), "--modes", self.modes, f"one or more of {', '.join(RECORD_MODES)}")
         for mode in self.modes:
             check_arg(mode in RECORD_MODES, "--modes", mode, f"one or more of {', '.join(RECORD_MODES)}")

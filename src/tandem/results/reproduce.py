@@ -254,6 +254,11 @@ class ReproduceArgs:
         bad = [name for name in self.layouts if name not in LAYOUTS[2]]
         if bad or not self.layouts:
             raise ConfigError(f"--layouts {list(self.layouts)!r}: accepted a non-empty subset of {list(LAYOUTS[2])}")
+        if self.task != "table1" and tuple(self.layouts) != tuple(LAYOUTS[2]):
+            raise ConfigError(
+                f"--layouts {list(self.layouts)!r} with --task {self.task}: accepted with --task table1 only "
+                "(the slot task evaluates both two-object distributions)"
+            )
         if self.jobs < 1:
             raise ConfigError(f"--jobs {self.jobs}: accepted an integer >= 1")
         if self.episodes < 1 or self.seeds < 1:

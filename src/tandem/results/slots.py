@@ -183,6 +183,21 @@ def _eval_json(f: Path) -> dict:
     return d
 
 
+def _check_same_run(f: Path, d: dict, recs: list[dict]) -> None:
+    """The records are those of the eval JSON ``d`` (file ``f``): as many episodes, the same
+    mean ED. A summary mixing the JSON's means with other records' ratios is refused."""
+    expected = (
+        d["episodes"] * d["seeds"] if isinstance(d.get("episodes"), int) and isinstance(d.get("seeds"), int) else None
+    )
+    ed = float(np.mean([r["ed"] for r in recs])) if recs else float("nan")
+    if (expected is not None and len(recs) != expected) or not abs(ed - d["ed"]["mean"]) < 1e-6:
+        raise ConfigError(
+            f"slot summary: {str(f.with_name(f.stem + '_records.jsonl'))!r} holds {len(recs)} episodes of mean ED "
+            f"{ed:.4f} s, but {str(f)!r} says {expected if expected is not None else '?'} of {d['ed']['mean']:.4f} s: "
+            "accepted the records of the same `tandem eval` run"
+        )
+
+
 def summarise(folder: str | Path) -> dict:
     """Write ``folder/summary.{md,json}``; returns the JSON's content."""
     root = Path(folder)
@@ -205,6 +220,7 @@ def summarise(folder: str | Path) -> dict:
                 continue
             d = _eval_json(f)
             recs = read_records(root / f"{m}_{task}_records.jsonl", ("seed", "layout", "success", "ed", "schedule"))
+            _check_same_run(f, d, recs)
             pairs, same = same_slot_pushes(recs)
             rows[m] = {k: d[k] for k in ("sr", "cp", "ed", "two_at_once")} | {
                 "push_pairs": pairs,
