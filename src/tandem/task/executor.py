@@ -123,7 +123,9 @@ class Executor:
         self.begin(layouts, scheduler)
         if on_begin is not None:
             on_begin(self)
-        bar = tqdm(total=self.max_steps, desc="episodes", unit="step", disable=not progress, leave=False)
+        bar = tqdm(
+            total=self.max_steps, desc="policy steps, to the time limit", unit="step", disable=not progress, leave=False
+        )
         while not self.finished:
             req = self.request()
             if req is not None:
