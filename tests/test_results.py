@@ -531,7 +531,7 @@ def test_the_slot_task_summary_and_its_page_section(tmp_path):
     def write(method, ed, schedule, success=True, sr=1.0):
         stat = lambda v, std=0.0: {"mean": v, "std": std}  # noqa: E731
         (folder / f"{method}_2obj_sides.json").write_text(
-            json.dumps({"sr": stat(sr), "cp": stat(1.0), "ed": stat(ed), "two_at_once": stat(0.2, 0.01)})
+            json.dumps({"sr": stat(sr), "cp": stat(1.0), "ed": stat(ed), "two_at_once": stat(0.2, 0.1)})
         )
         rec = {"seed": 0, "layout": 0, "success": success, "ed": ed, "schedule": schedule}
         (folder / f"{method}_2obj_sides_records.jsonl").write_text(json.dumps(rec) + "\n")
@@ -563,7 +563,7 @@ def test_the_slot_task_summary_and_its_page_section(tmp_path):
     assert seq["one-arm skill, other arm idle"] == 4.0 and seq["both arms idle"] == 8.0 and seq["pairable"] == 2.0
     md = (folder / "summary.md").read_text()
     assert "| 2 objects, sides | sequential | 12.00 | 0.00 | 4.00 | 0.00 | 8.00 | 2.00 | 0.833 |" in md
-    assert "| 2 objects, sides | ours | 100.0 ± 0.0 | 100.0 ± 0.0 | 9.00 ± 0.00 | 20.0 ± 1.0 | 1 of 1 |" in md
+    assert "| 2 objects, sides | ours | 100.0 ± 0.0 | 100.0 ± 0.0 | 9.00 ± 0.00 | 20.0 ± 10.0 | 1 of 1 |" in md
     assert "| 2 objects, sides | ours/sequential | 0.750 | 0.750-0.750 | +10.0 | 1 | 0.750 |" in md
     assert "| 2 objects, sides | expert/sequential | 0.875 | 0.875-0.875 | +10.0 | 0 | - |" in md  # none both solved
     assert "| 2 objects, sides | ours | 9.00 | 1.00 | 2.00 | 0.00 | 6.00 | 2.00 | - |" in md
