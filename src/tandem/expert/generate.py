@@ -57,7 +57,7 @@ class GenDemosArgs:
     """Give up after this many episodes in this run (0: 20 x n); reported, not an error."""
 
     json: str | None = None
-    """Also write the run's summary (demos, attempts, success rate) here."""
+    """Also write the run's summary (demos, attempts, the file's success rate: demos / attempts) here."""
 
     def __post_init__(self) -> None:
         check_objects(self.objects, "--objects")
@@ -172,6 +172,7 @@ def generate(args: GenDemosArgs, library: SkillLibrary | None = None, progress: 
         "attempts": writer.attempts,
         "faults": faults,
         "new_demos": writer.total - start_total,
+        "success_rate": writer.total / writer.attempts if writer.attempts else None,
         "minutes": minutes,
         "demos_per_min": (writer.total - start_total) / max(minutes, 1e-9),
     }

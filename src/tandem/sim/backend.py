@@ -3,7 +3,10 @@
 Environments, skills and controllers only see :class:`PhysicsBackend`: numpy arrays with a
 leading simulation axis and a handful of calls. :class:`MujocoBatchBackend` implements it on
 ``mujoco.batch.Batch`` (C threads over CPU cores); a GPU backend on the same MJCF (MuJoCo Warp)
-implements the same protocol without touching the layers above.
+would implement the same protocol without touching the environments, skills and controllers.
+The benchmarks (``tandem.bench``, ``tandem.bench_train``) also time and report this backend's
+own ``step_raw`` and ``nthread``, outside the protocol: another backend needs those two for
+``tandem bench``.
 """
 
 from __future__ import annotations
