@@ -243,7 +243,8 @@ def test_a_command_runs_in_the_tree_it_is_given(tmp_path):
     tree = tmp_path / "tree"
     (tree / "issue15").mkdir(parents=True)
     stat = {"mean": 1.0, "std": 0.0}
-    (tree / "issue15" / "ours_1obj.json").write_text(json.dumps(dict.fromkeys(("sr", "cp", "ed", "two_at_once"), stat)))
+    evaluation = dict.fromkeys(("sr", "cp", "two_at_once"), stat) | {"ed": {"mean": 5.0, "std": 0.0}}
+    (tree / "issue15" / "ours_1obj.json").write_text(json.dumps(evaluation))
     rec = {"seed": 0, "layout": 0, "success": True, "ed": 5.0, "schedule": [[], []]}
     (tree / "issue15" / "ours_1obj_records.jsonl").write_text(json.dumps(rec) + "\n")
     log = tmp_path / "log.txt"
