@@ -207,7 +207,7 @@ class TrainSkillCmd:
     def __post_init__(self) -> None:
         from tandem.skills import registry
 
-        check_arg(self.name in registry.names(), "name", self.name, ", ".join(registry.names()))
+        check_arg(self.name in registry.names(), "SKILL", self.name, ", ".join(registry.names()))
         check_arg(self.num_envs >= 1, "--num-envs", self.num_envs, ">= 1")
         check_arg(self.stage >= 1, "--stage", self.stage, ">= 1")
         if self.init_from is not None:

@@ -64,8 +64,9 @@ class TrainConfig:
         if not 0.0 <= self.val_fraction < 1.0:
             raise ConfigError(f"train.val_fraction = {self.val_fraction!r} is invalid: accepted 0 <= v < 1")
         if not 0.0 < self.lr < math.inf:
-            raise ConfigError(f"train.lr = {self.lr!r} is invalid: accepted a finite number > 0")
+            raise ConfigError(f"--train.lr = {self.lr!r} is invalid: accepted a finite number > 0")
         if not 0.0 <= self.weight_decay < math.inf:
-            raise ConfigError(f"train.weight_decay = {self.weight_decay!r} is invalid: accepted a finite number >= 0")
-        if self.epochs < 1 or self.batch_size < 1:
-            raise ConfigError(f"train.epochs / batch_size must be >= 1, got {self.epochs} / {self.batch_size}")
+            raise ConfigError(f"--train.weight-decay = {self.weight_decay!r} is invalid: accepted a finite number >= 0")
+        for flag, value in (("--train.epochs", self.epochs), ("--train.batch-size", self.batch_size)):
+            if value < 1:
+                raise ConfigError(f"{flag} = {value!r} is invalid: accepted an integer >= 1")

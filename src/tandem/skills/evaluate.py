@@ -65,7 +65,7 @@ class EvalSkillArgs:
     """With --start-bank: the share of episodes that start from it (default 0.5)."""
 
     def __post_init__(self) -> None:
-        check_arg(self.name in registry.names(), "name", self.name, ", ".join(registry.names()))
+        check_arg(self.name in registry.names(), "SKILL", self.name, ", ".join(registry.names()))
         check_arg(self.arm in ("left", "right", "both"), "--arm", self.arm, "left, right, both")
         if self.arm != "both":
             bimanual = registry.entry(self.name).bimanual
@@ -74,7 +74,7 @@ class EvalSkillArgs:
             check_arg(v >= 1, flag, v, ">= 1")
         if self.start_bank is not None:
             takes = f"with --start-bank, a skill that takes one: {', '.join(registry.banked())}"
-            check_arg(self.name in registry.banked(), "name", self.name, takes)
+            check_arg(self.name in registry.banked(), "SKILL", self.name, takes)
         if self.start_bank_prob is not None:
             check_arg(self.start_bank is not None, "--start-bank-prob", self.start_bank_prob, "only with --start-bank")
             check_arg(0.0 < self.start_bank_prob <= 1.0, "--start-bank-prob", self.start_bank_prob, "in (0, 1]")

@@ -50,7 +50,7 @@ class ShipSkillArgs:
     """Seed of the evaluation's goals."""
 
     def __post_init__(self) -> None:
-        check_arg(self.name in registry.names(), "name", self.name, ", ".join(registry.names()))
+        check_arg(self.name in registry.names(), "SKILL", self.name, ", ".join(registry.names()))
         check_arg(self.episodes >= 1, "--episodes", self.episodes, ">= 1")
 
 
