@@ -402,7 +402,9 @@ def test_a_resume_keeps_the_runs_split_and_data_and_one_with_nothing_to_train_wr
         (lambda: SchedulerConfig(dropout=2.0), "scheduler.dropout"),
         (lambda: _train_cfg(lr=-1.0), "train.lr"),
         (lambda: _train_cfg(lr=float("nan")), "train.lr"),
-        (lambda: _train_cfg(weight_decay=-1.0), "train.weight_decay"),
+        (lambda: _train_cfg(weight_decay=-1.0), "--train.weight-decay"),
+        (lambda: _train_cfg(epochs=0), "--train.epochs = 0"),
+        (lambda: _train_cfg(batch_size=0), "--train.batch-size = 0"),
     ],
 )
 def test_scheduler_settings_out_of_range_are_refused(make, field):
