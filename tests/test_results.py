@@ -908,3 +908,27 @@ def test_the_slot_summary_refuses_records_of_another_run_than_its_eval_json(tmp_
             continue
         with pytest.raises(ConfigError, match=r"ours_1obj_records.jsonl' holds 1 episodes .*ours_1obj.json' says"):
             summarise(tmp_path)
+
+
+def test_the_slot_summary_refuses_eval_jsons_of_another_method_task_or_layout_stream(tmp_path):
+    """Each eval JSON is of the method and task its file name says, and all are of the same
+    layouts: the ratios pair episodes by (seed, layout)."""
+    from tandem.results.slots import summarise
+
+    stat = {"mean": 1.0, "std": 0.0}
+    rec = {"seed": 0, "layout": 0, "success": True, "ed": 1.0, "schedule": [[], []]}
+
+    def write(name, **fields):
+        d = {"sr": stat, "cp": stat, "ed": stat, "two_at_once": stat, "split": "eval", "first_seed": 0} | fields
+        (tmp_path / f"{name}_2obj_sides.json").write_text(json.dumps(d))
+        (tmp_path / f"{name}_2obj_sides_records.jsonl").write_text(json.dumps(rec) + "\n")
+
+    write("ours", method="ours", objects=2, layouts="sides")
+    write("sequential", method="sequential", objects=2, layouts="sides")
+    assert "ours/sequential" in summarise(tmp_path)["2obj_sides"]["ratios"]
+    write("sequential", method="sequential", objects=2, layouts="mixed")
+    with pytest.raises(ConfigError, match=r"holds \{'layouts': 'mixed'\}, but its name says"):
+        summarise(tmp_path)
+    write("sequential", method="sequential", objects=2, layouts="sides", split="validation")
+    with pytest.raises(ConfigError, match="accepted eval JSONs of the same layouts"):
+        summarise(tmp_path)

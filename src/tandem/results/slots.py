@@ -183,6 +183,19 @@ def _eval_json(f: Path) -> dict:
     return d
 
 
+STREAM_KEYS = ("split", "first_seed", "seeds", "episodes", "perturbation")
+"""What every eval JSON of a summary must share: the layouts, paired by (seed, layout)."""
+
+
+def _check_names(f: Path, d: dict, method: str, task: str) -> None:
+    """The eval JSON ``f`` is of the method and task its name says (where it records them)."""
+    objects, layouts = (1, None) if task == "1obj" else (2, task.removeprefix("2obj_"))
+    said = {"method": method, "objects": objects} | ({"layouts": layouts} if layouts else {})
+    wrong = {k: d[k] for k, v in said.items() if k in d and d[k] != v}
+    if wrong:
+        raise ConfigError(f"slot summary: {str(f)!r} holds {wrong}, but its name says {said}")
+
+
 def _check_same_run(f: Path, d: dict, recs: list[dict]) -> None:
     """The records are those of the eval JSON ``d`` (file ``f``): as many episodes, the same
     mean ED. A summary mixing the JSON's means with other records' ratios is refused."""
@@ -208,6 +221,7 @@ def summarise(folder: str | Path) -> dict:
             f"slot summary: {str(root)!r} holds no <method>_<task>.json (write them with `tandem eval --json`)"
         )
     out: dict = {}
+    streams: dict = {}
     lines = [
         "| task | method | SR (%) | CP (%) | ED (s) | two skills at once (% of time) | pushes at once, one slot |",
         "| --- | --- | --- | --- | --- | --- | --- |",
@@ -221,6 +235,14 @@ def summarise(folder: str | Path) -> dict:
             d = _eval_json(f)
             recs = read_records(root / f"{m}_{task}_records.jsonl", ("seed", "layout", "success", "ed", "schedule"))
             _check_same_run(f, d, recs)
+            _check_names(f, d, m, task)
+            stream = {k: d[k] for k in STREAM_KEYS if k in d}
+            if stream and streams.setdefault("first", (f, stream))[1] != stream:
+                first, want = streams["first"]
+                raise ConfigError(
+                    f"slot summary: {str(f)!r} was evaluated on {stream}, {str(first)!r} on {want}: "
+                    "accepted eval JSONs of the same layouts (split, seeds, episodes, perturbation)"
+                )
             pairs, same = same_slot_pushes(recs)
             rows[m] = {k: d[k] for k in ("sr", "cp", "ed", "two_at_once")} | {
                 "push_pairs": pairs,
