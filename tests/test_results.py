@@ -899,10 +899,11 @@ def test_the_slot_summary_refuses_records_of_another_run_than_its_eval_json(tmp_
 
     stat = {"mean": 1.0, "std": 0.0}
     rec = {"seed": 0, "layout": 0, "success": True, "ed": 5.0, "schedule": [[], []]}
-    for n, ed, ok in ((2, 5.0, False), (1, 6.0, False), (1, 5.0, True)):
-        d = {"sr": stat, "cp": stat, "ed": {"mean": ed, "std": 0.0}, "two_at_once": stat, "episodes": n, "seeds": 1}
+    two = json.dumps(rec) + "\n" + json.dumps(dict(rec, seed=1)) + "\n"  # one episode of each of two seeds
+    for n, seeds, ed, ok in ((2, 1, 5.0, False), (1, 1, 6.0, False), (1, 1, 5.0, True), (1, 2, 5.0, True)):
+        d = {"sr": stat, "cp": stat, "ed": {"mean": ed, "std": 0.0}, "two_at_once": stat, "episodes": n, "seeds": seeds}
         (tmp_path / "ours_1obj.json").write_text(json.dumps(d))
-        (tmp_path / "ours_1obj_records.jsonl").write_text(json.dumps(rec) + "\n")
+        (tmp_path / "ours_1obj_records.jsonl").write_text(json.dumps(rec) + "\n" if seeds == 1 else two)
         if ok:
             assert summarise(tmp_path)["1obj"]["methods"]["ours"]["ed"]["mean"] == 5.0
             continue
