@@ -45,6 +45,45 @@ def test_stages_and_cp_on_hand_made_objects():
     assert completion_progress(np.array([[3, 3], [2, 0], [0, 0]])).tolist() == [1.0, pytest.approx(1 / 3), 0.0]
 
 
+def test_with_slots_a_box_at_either_staging_slot_is_reachable():
+    """The far slot (x 0.51) lies beyond the shared region (x <= 0.40): in the slot task, where
+    the skills work at the slots, a box there is reachable (CP's first stage), aligned or not;
+    without ``slots`` (Table 1's scene) only the shared region counts."""
+    size = np.array([[0.25, 0.25, 0.14]] * 4)
+    far, near = SCENE.staging_slots[1], SCENE.staging_slots[0]
+    pos = np.array(
+        [
+            [far[0], far[1], 0.07],  # at the far slot, aligned
+            [far[0] + 0.05, 0.03, 0.07],  # within 0.08 of it, turned
+            [far[0] + 0.07, 0.05, 0.07],  # 0.086 from it: not at it
+            [near[0] - 0.04, 0.0, 0.07],  # pushed past the near slot, outside the region
+        ]
+    )
+    yaw = np.array([0.0, 0.5, 0.0, 0.0])
+    placed = np.zeros(4, dtype=bool)
+    assert object_stage(pos, yaw, placed, SCENE).tolist() == [0, 0, 0, 0]
+    assert object_stage(pos, yaw, placed, SCENE, slots=True).tolist() == [2, 1, 0, 2]
+
+
+def test_the_executor_reports_slot_stages_in_cp_only_with_a_slot_library():
+    """CP reads the slot stages where the library's push was trained for the slots; the stages
+    that the single-arm demos' filter and hrl's reward read (``max_stage``) stay the region's."""
+    from pathlib import Path
+
+    root = Path(__file__).parents[1] / "checkpoints"
+    slot, table1 = SkillLibrary.load(root / "skills_neighbour"), SkillLibrary.load(root / "skills")
+    scene = SceneConfig(n_boxes=2)
+    far = scene.staging_slots[1]
+    lay = task_layout(scene, "validation", 0, 0)
+    lay.pos[0, :2] = far  # the first box waits at the far slot from the start
+    lay.yaw[0] = 0.0
+    for library, stage in ((slot, 2), (table1, 0)):
+        ex = Executor(library, n_objects=2, num_envs=1, seed=0)
+        ex.begin([lay])
+        assert ex.slot_stages == (library is slot)
+        assert ex.cp_stage[0, 0] == stage and ex.max_stage[0, 0] == 0
+
+
 def test_a_box_inside_the_bin_is_placed_only_at_rest_and_released():
     """Stage 3 is the task's success for one box: inside and set down, at rest, no paddle on it."""
     size = np.array([[0.25, 0.25, 0.14]])

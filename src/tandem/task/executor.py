@@ -175,7 +175,13 @@ class Executor:
         true = self.true_obs = env.observe()
         self.obs = self.perceive(true)
         # [N, K]: the highest stage each object reached so far (frozen once its episode is done).
+        # max_stage reads the shared region only: the single-arm demos' filter and hrl's reward
+        # are made of it. cp_stage, what CP reports, also counts a box at a staging slot as
+        # reachable where the library's skills work at the slots (metrics.object_stage).
+        push = self.library.skills.get("push")
+        self.slot_stages = push is not None and has_neighbour(push.spec)
         self.max_stage, _ = observed_stage_and_success(true, self.scene)
+        self.cp_stage, _ = observed_stage_and_success(true, self.scene, self.slot_stages)
         self.start_stage = self.max_stage.copy()
         self.history = History(n, self.window)
         self.history.reset(ids, task_observation(self.obs, self.skill, self.scene))
@@ -222,6 +228,7 @@ class Executor:
         stage, _ = observed_stage_and_success(_subset(true, ids), self.scene)
         self.max_stage[ids] = stage
         self.start_stage[ids] = stage
+        self.cp_stage[ids] = observed_stage_and_success(_subset(true, ids), self.scene, self.slot_stages)[0]
         self.history.reset(ids, task_observation(_subset(obs, ids), self.skill[ids], self.scene))
 
     @property
@@ -283,6 +290,9 @@ class Executor:
         self._end_skills(obs, step + 1, self.segments, self.done)
         stage, success = observed_stage_and_success(true, self.scene)
         self.max_stage = np.where(self.done[:, None], self.max_stage, np.maximum(self.max_stage, stage))
+        if self.slot_stages:
+            stage = observed_stage_and_success(true, self.scene, slots=True)[0]
+        self.cp_stage = np.where(self.done[:, None], self.cp_stage, np.maximum(self.cp_stage, stage))
         now_ok = success & ~self.done
         self.success |= now_ok
         self.success_time[now_ok] = (step + 1) * dt
@@ -294,7 +304,7 @@ class Executor:
     def finish(self) -> list[EpisodeResult]:
         """Close the episodes still running at the time limit; one result per env."""
         self._close_all(np.flatnonzero(~self.done), self.time_limit, self.segments, "unfinished")
-        cp = completion_progress(self.max_stage)
+        cp = completion_progress(self.cp_stage)
         ed = episode_duration(self.success_time, self.time_limit)
         return [
             EpisodeResult(

@@ -2,7 +2,8 @@
 
 Stages of one object, in their optimal order (the order the task has to achieve them):
 
-1. ``reachable``: the object's centre is in the shared region (both arms reach it);
+1. ``reachable``: the object's centre is in the shared region (both arms reach it), or, in
+   the slot task, at a staging slot (:data:`SLOT_REACH`; the far slot lies beyond the region);
 2. ``aligned``: its yaw is within 0.1 rad of a lifting yaw (0 modulo pi/2);
 3. ``in_bin``: it is placed in the bin (:func:`placed_in_bin`): inside the bin's walls and set
    down (on its floor, or on the other box), at rest, and released (no paddle touches it).
@@ -69,13 +70,25 @@ def placed_in_bin(
     return in_bin(box_pos, box_size, scene) & at_rest(box_linvel) & released(pad_box_contact)
 
 
-def object_stage(box_pos: np.ndarray, box_yaw: np.ndarray, placed: np.ndarray, scene: SceneConfig) -> np.ndarray:
+SLOT_REACH = 0.08
+"""With ``slots``, a box this close to a staging slot's centre (m) is reachable: both arms
+reach the slots (``SceneConfig.staging_slots``; the far one lies beyond the shared region),
+and the slot experts treat a box this close as at the slot (``expert.planner.SLOT_CAPTURE``)."""
+
+
+def object_stage(
+    box_pos: np.ndarray, box_yaw: np.ndarray, placed: np.ndarray, scene: SceneConfig, slots: bool = False
+) -> np.ndarray:
     """Highest stage each object holds now, [..., K] int in 0..3 (0: not even reachable).
 
     box_pos [..., K, 3]; box_yaw [..., K] wrapped to [-pi/4, pi/4); placed [..., K] from
-    :func:`placed_in_bin` (stage 3).
+    :func:`placed_in_bin` (stage 3). ``slots``: a box at a staging slot (within
+    :data:`SLOT_REACH`) is reachable too, as the slot task's skills and experts work there.
     """
     shared = scene.shared.contains(box_pos[..., :2])
+    if slots:
+        at_slot = np.linalg.norm(box_pos[..., None, :2] - np.asarray(scene.staging_slots), axis=-1).min(-1)
+        shared = shared | (at_slot < SLOT_REACH)
     aligned = np.abs(box_yaw) < ALIGN_TOL
     stage = np.where(shared, 1, 0) + np.where(shared & aligned, 1, 0)
     return np.where(placed, 3, stage)
@@ -91,10 +104,13 @@ def task_success(placed: np.ndarray) -> np.ndarray:
     return np.asarray(placed, dtype=bool).all(-1)
 
 
-def observed_stage_and_success(obs: dict[str, np.ndarray], scene: SceneConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Stages [N, K] and task success [N] of a state, from a ``BimanualEnv.observe()`` dict."""
+def observed_stage_and_success(
+    obs: dict[str, np.ndarray], scene: SceneConfig, slots: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """Stages [N, K] (``slots``: see :func:`object_stage`) and task success [N] of a state,
+    from a ``BimanualEnv.observe()`` dict."""
     placed = placed_in_bin(obs["box_pos"], obs["box_linvel"], obs["box_size"], obs["pad_box_contact"], scene)
-    return object_stage(obs["box_pos"], obs["box_yaw"], placed, scene), task_success(placed)
+    return object_stage(obs["box_pos"], obs["box_yaw"], placed, scene, slots), task_success(placed)
 
 
 def episode_duration(success_time: np.ndarray, time_limit: float) -> np.ndarray:
