@@ -49,7 +49,6 @@ def test_with_slots_a_box_at_either_staging_slot_is_reachable():
     """The far slot (x 0.51) lies beyond the shared region (x <= 0.40): in the slot task, where
     the skills work at the slots, a box there is reachable (CP's first stage), aligned or not;
     without ``slots`` (Table 1's scene) only the shared region counts."""
-    size = np.array([[0.25, 0.25, 0.14]] * 4)
     far, near = SCENE.staging_slots[1], SCENE.staging_slots[0]
     pos = np.array(
         [
