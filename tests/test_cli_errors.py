@@ -210,3 +210,21 @@ def test_a_skill_resume_with_another_seed_is_refused_before_it_trains(tmp_path, 
     (run / "config.json").write_text(json.dumps({"seed": 0, "skill": "push"}))
     code, err = _error(capsys, ["train-skill", "push", "--run-dir", str(run), "--resume", "--ppo.seed", "5"])
     assert code == 1 and "--ppo.seed 5" in err and "trained with seed 0" in err
+
+
+def test_a_skill_resume_that_changes_what_its_checkpoint_keeps_is_refused(tmp_path, capsys):
+    """PPO settings outside stages.RESUME_FIELDS and the number of envs come from the resumed
+    checkpoint, so a command that changes them would be recorded but not run: refused."""
+    from tandem.config import PPOConfig, to_dict
+
+    run = tmp_path / "push"
+    (run / "resume").mkdir(parents=True)
+    (run / "resume" / "model.zip").write_bytes(b"not read")
+    (run / "progress.csv").write_text("env_steps\n0\n")
+    saved = {"seed": 0, "skill": "push", "num_envs": 4, "ppo": json.loads(json.dumps(to_dict(PPOConfig())))}
+    (run / "config.json").write_text(json.dumps(saved))
+    argv = ["train-skill", "push", "--run-dir", str(run), "--resume", "--num-envs", "4"]
+    code, err = _error(capsys, [*argv, "--ppo.learning-rate", "0.001"])
+    assert code == 1 and "--ppo.learning-rate 0.001 (the run: 0.0003)" in err and "total-steps" in err
+    code, err = _error(capsys, [*argv[:-1], "8"])
+    assert code == 1 and "--num-envs 8 (the run: 4)" in err

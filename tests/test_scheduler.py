@@ -388,6 +388,13 @@ def test_a_resume_keeps_the_runs_split_and_data_and_one_with_nothing_to_train_wr
         with pytest.raises(CheckpointError, match=match):
             train_scheduler(dataclasses.replace(args, resume=True, **change), progress=False)
     longer = dataclasses.replace(again, train=dataclasses.replace(again.train, epochs=2))
+    norm = (out / "normalization.json").read_text()
+    stale = json.loads(norm)
+    stale["mean"][0] += 0.5
+    (out / "normalization.json").write_text(json.dumps(stale))
+    with pytest.raises(CheckpointError, match="model.safetensors"):  # not the weights' normalisation
+        train_scheduler(longer, progress=False)
+    (out / "normalization.json").write_text(norm)
     train_scheduler(longer, progress=False)
     assert json.loads((out / "config.json").read_text())["train"]["lr"] == 1e-5  # beside the weights it trained
     LearnedScheduler.load(out)

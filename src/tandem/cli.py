@@ -324,13 +324,33 @@ def _run_training(
     }
     before = Path(run_dir) / "config.json"
     if resume and (Path(run_dir) / "resume" / "model.zip").is_file() and before.is_file():
-        # A stage may change the task and PPO settings, not the seed its episodes were drawn with.
-        seed = json.loads(before.read_text()).get("seed")
+        # A stage may change the task and the PPO settings of stages.RESUME_FIELDS; the others
+        # (the seed, the learning rate, rollout and batch sizes, ...) and the number of envs the
+        # run keeps from its checkpoint, so a command that changes them is refused, not recorded.
+        from tandem.skills.stages import RESUME_FIELDS, fixed_changes
+
+        saved = json.loads(before.read_text())
+        seed = saved.get("seed")
         if seed is not None and seed != ppo.seed:
             raise CheckpointError(
                 f"--resume: --ppo.seed {ppo.seed}, but {str(run_dir)!r} was trained with seed {seed}: "
                 "resume with its seed, or train into a new --run-dir"
             )
+        if isinstance(saved.get("ppo"), dict) and "num_envs" in saved:
+            now = {"ppo": json.loads(json.dumps(to_dict(ppo), default=str)), "num_envs": num_envs}  # as saved
+            fixed = fixed_changes({"ppo": saved["ppo"], "num_envs": saved["num_envs"]}, now)
+            if fixed:
+                said = ", ".join(
+                    f"--{'ppo.' if k != 'num_envs' else ''}{k.replace('_', '-')} "
+                    f"{now['ppo'][k] if k != 'num_envs' else num_envs} "
+                    f"(the run: {saved['ppo'][k] if k != 'num_envs' else saved['num_envs']})"
+                    for k in fixed
+                )
+                raise CheckpointError(
+                    f"--resume: {said}: {str(run_dir)!r} keeps these from its checkpoint; a resume may change "
+                    f"the task and --ppo.{{{', '.join(f.replace('_', '-') for f in RESUME_FIELDS)}}} only "
+                    "(or train into a new --run-dir)"
+                )
     if resume and init_from is None and before.is_file():
         # A resumed fine-tune still started from that checkpoint: keep the record. Cut off
         # before its first checkpoint, it starts again from that checkpoint's weights.

@@ -187,7 +187,8 @@ def train_decisions(
     model_path = run_dir / "resume" / "model.zip"
     norm_path = run_dir / "resume" / "normaliser.json"
     normaliser = Normaliser(collector.obs_dim, ppo.gamma)
-    if resume and model_path.exists():
+    resumed = resume and model_path.exists()
+    if resumed:
         try:
             model = DecisionPPO.load(str(model_path), env=stub, device="cpu")
         except RESUME_ERRORS as e:
@@ -209,10 +210,13 @@ def train_decisions(
         )
         (run_dir / "progress.csv").unlink(missing_ok=True)
     model.collector, model.normaliser, model.data_seed = collector, normaliser, ppo.seed
-    if config_dict is not None:
-        atomic_write_text(run_dir / "config.json", json.dumps(config_dict, indent=2, default=str) + "\n")
+    config_text = None if config_dict is None else json.dumps(config_dict, indent=2, default=str) + "\n"
+    if config_text is not None and not resumed:  # a resume's config goes beside its next weights
+        atomic_write_text(run_dir / "config.json", config_text)
 
     def save() -> None:
+        if config_text is not None:
+            atomic_write_text(run_dir / "config.json", config_text)
         atomic_write(model_path, lambda p: model.save(str(p)))
         atomic_write_text(norm_path, json.dumps(normaliser.state()) + "\n")
         export_policy(model, normaliser, run_dir)

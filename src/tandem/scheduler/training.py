@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors.torch import load_file
 from tqdm import tqdm
 
 from tandem import checkpoint
@@ -220,7 +219,6 @@ def _load_resume(
     returns (the epoch it reached, obs mean, obs std). A :class:`CheckpointError` names the file
     that is corrupt, or the settings that differ from the run's own: the model's,
     ``RESUME_FIXED`` of ``tc``, and the demo files (``data``: their descriptions, in order)."""
-    from safetensors import SafetensorError
 
     lr, weight_decay = opt.param_groups[0]["lr"], opt.param_groups[0]["weight_decay"]
 
@@ -252,9 +250,13 @@ def _load_resume(
     if mean.shape != (obs_dim,) or std.shape != (obs_dim,):
         raise CheckpointError(f"{where}: normalization.json has {mean.size} observation entries, the demos {obs_dim}")
     check_normalization(mean, std, where)
+    # The weights' header must describe the files beside them, as for a load: a resume from a
+    # stale or edited normalization.json would otherwise train on it and re-stamp it.
+    tensors, header = checkpoint.read(out / "model.safetensors")
+    checkpoint.check(out / "model.safetensors", header, scheduler_header(saved, norm, tensors, where))
     try:
-        model.load_state_dict(load_file(str(out / "model.safetensors")))
-    except (SafetensorError, OSError, RuntimeError) as e:
+        model.load_state_dict(tensors)
+    except RuntimeError as e:
         raise CheckpointError(f"{where}: model.safetensors is corrupt or of another model ({e})") from None
     try:
         state = torch.load(out / "resume" / "state.pt", weights_only=True)

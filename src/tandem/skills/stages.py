@@ -73,6 +73,15 @@ RESUME_FIELDS += ("posture_ramp_steps", "posture_ramp_from")
 batch sizes, nets, ...) it keeps from the checkpoint it resumes, as stable-baselines3 loads it."""
 
 
+def fixed_changes(before: dict, now: dict) -> list[str]:
+    """What ``now`` changes of ``before`` that a resumed run keeps from its checkpoint: the PPO
+    fields outside :data:`RESUME_FIELDS` (only those both record: a field added to the config
+    after a run is filled), and ``num_envs``. Each dict has ``ppo`` and ``num_envs``."""
+    keys = set(before["ppo"]) & set(now["ppo"])
+    out = sorted(k for k in keys if before["ppo"][k] != now["ppo"][k] and k not in RESUME_FIELDS)
+    return out + (["num_envs"] if before["num_envs"] != now["num_envs"] else [])
+
+
 def check_resumable(data: dict, n: int) -> None:
     """Refuse a stage ``n`` > 1 that changes what a resumed run cannot: a PPO field outside
     :data:`RESUME_FIELDS`, or the number of envs (the normalisation statistics are per run)."""

@@ -359,10 +359,16 @@ def train(
         _truncate_log(run_dir / "progress.csv", model.num_timesteps)
     else:
         (run_dir / "progress.csv").unlink(missing_ok=True)
-    if config_dict is not None:
-        atomic_write_text(run_dir / "config.json", json.dumps(config_dict, indent=2, default=str) + "\n")
+    # The config goes beside the weights it describes: a resume's with its next checkpoint (the
+    # exported policy's header hashes it), a fresh run's now (a fine-tune cut off before its
+    # first checkpoint starts again from what it records).
+    config_text = None if config_dict is None else json.dumps(config_dict, indent=2, default=str) + "\n"
+    if config_text is not None and not resuming:
+        atomic_write_text(run_dir / "config.json", config_text)
 
     def save() -> None:
+        if config_text is not None:
+            atomic_write_text(run_dir / "config.json", config_text)
         save_checkpoint(model, venv, run_dir)
 
     remaining = max(0, ppo.total_steps - model.num_timesteps)
