@@ -186,3 +186,31 @@ def test_warm_starts_are_a_training_switch_and_off_in_eval_skill(name, monkeypat
         progress=False,
     )
     assert made and all(not t.warm_starts for t in made) and r["warm_starts"] is False
+
+
+def test_a_run_killed_after_a_checkpoint_resumes_with_every_update_it_made(tmp_path, monkeypatch):
+    """A checkpoint is written after the update of the rollout it closes: killed right after
+    one, the resumed run ends with as many PPO updates as an uninterrupted one (written
+    before the update, each resume lost one)."""
+    from tandem.cli import main
+    from tandem.skills import train as train_mod
+
+    argv = ["train-skill", "push", "--num-envs", "4", "--ppo.n-steps", "8", "--ppo.batch-size", "16"]
+    argv += ["--ppo.checkpoint-every", "1", "--ppo.n-epochs", "1", "--ppo.total-steps", "128"]
+    main([*argv, "--run-dir", str(tmp_path / "whole")])
+    real, calls = train_mod.save_checkpoint, []
+
+    def killed_after_the_second(*a, **k):
+        real(*a, **k)
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(train_mod, "save_checkpoint", killed_after_the_second)
+    with pytest.raises(KeyboardInterrupt):
+        main([*argv, "--run-dir", str(tmp_path / "cut")])
+    monkeypatch.setattr(train_mod, "save_checkpoint", real)
+    main([*argv, "--run-dir", str(tmp_path / "cut"), "--resume"])
+    runs = [train_mod.TandemPPO.load(str(tmp_path / r / "resume" / "model.zip"), device="cpu") for r in ("whole", "cut")]
+    assert [m.num_timesteps for m in runs] == [128, 128]
+    assert runs[1]._n_updates == runs[0]._n_updates

@@ -66,6 +66,7 @@ class _Progress(BaseCallback):
         self.ep_displaced: list[float] = []
         self.neighbour = neighbour
         self.rollouts = 0
+        self.save_due = False
         self.t0 = time.time()
         self.bar = None
         self.csv_path = run_dir / "progress.csv"
@@ -101,6 +102,12 @@ class _Progress(BaseCallback):
         return not self.stop
 
     def _on_rollout_start(self) -> None:
+        # A checkpoint due at the last rollout's end is written now, after that rollout's
+        # update: written before it, a resume would collect the rollout again without ever
+        # applying its update (one PPO update lost per resume).
+        if self.save_due:
+            self.save_fn()
+            self.save_due = False
         if self.posture is not None:
             self.posture(self.num_timesteps)
 
@@ -136,7 +143,7 @@ class _Progress(BaseCallback):
         self.ep_time.clear()
         self.ep_displaced.clear()
         if self.rollouts % self.every == 0:
-            self.save_fn()
+            self.save_due = True
 
     def _on_training_end(self) -> None:
         self.bar.close()
