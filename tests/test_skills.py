@@ -211,6 +211,8 @@ def test_a_run_killed_after_a_checkpoint_resumes_with_every_update_it_made(tmp_p
         main([*argv, "--run-dir", str(tmp_path / "cut")])
     monkeypatch.setattr(train_mod, "save_checkpoint", real)
     main([*argv, "--run-dir", str(tmp_path / "cut"), "--resume"])
-    runs = [train_mod.TandemPPO.load(str(tmp_path / r / "resume" / "model.zip"), device="cpu") for r in ("whole", "cut")]
+    runs = [
+        train_mod.TandemPPO.load(str(tmp_path / r / "resume" / "model.zip"), device="cpu") for r in ("whole", "cut")
+    ]
     assert [m.num_timesteps for m in runs] == [128, 128]
     assert runs[1]._n_updates == runs[0]._n_updates
