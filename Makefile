@@ -30,7 +30,7 @@ bench: $(STAMP)
 
 # Mutation testing of task/metrics.py, task/executor.py, eval/run.py and results/slots.py
 # ([tool.mutmut] in pyproject.toml): lists the mutants the tests let survive. Long: over an
-# hour on 2 cores (results/slots.py alone: 15 min).
+# hour on 2 cores (results/slots.py alone: 16 min).
 mutate: $(STAMP)
 	MUJOCO_GL=egl $(BIN)/mutmut run --max-children 2
 	$(BIN)/mutmut results

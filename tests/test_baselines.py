@@ -239,6 +239,9 @@ def test_tiny_training_changes_weights_resumes_and_evaluates(tmp_path, name):
     steps = int(float((run / "progress.csv").read_text().splitlines()[-1].split(",")[0]))
     with pytest.raises(ConfigError, match=r"--seed 3 \(the run: 0\)"):  # its episodes' seed stays
         _train(name, tmp_path, steps + 16, resume=True, seed=3)
+    if name == "hrl":  # and so do the baseline's own settings
+        with pytest.raises(ConfigError, match=r"config joint_bimanual True \(the run: False\)"):
+            _train(name, tmp_path, steps + 16, resume=True, joint_bimanual=True)
     run2, _ = _train(name, tmp_path, steps + 16, resume=True)
     rows = (run2 / "progress.csv").read_text().splitlines()
     assert int(float(rows[-1].split(",")[0])) > steps and int(float(rows[1].split(",")[0])) <= steps

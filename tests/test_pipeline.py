@@ -80,3 +80,29 @@ def test_a_resumed_gen_demos_ends_as_an_uninterrupted_run_and_counts_each_layout
     assert [a.episode(i)["layout_index"] for i in range(3)] == [b.episode(i)["layout_index"] for i in range(3)]
     for k, v in a.decisions().items():
         np.testing.assert_array_equal(v, b.decisions()[k], err_msg=k)
+
+
+def test_a_resumed_gen_demos_skips_the_layouts_its_file_already_tried(tmp_path, monkeypatch):
+    """Kept by a rule of the layout (the stand-ins never succeed), the first run ends on a
+    rejected layout; the file stores where it got to (``next_layout``), so the resume neither
+    tries that layout again nor counts it twice, and ends as one run to the same count."""
+    import numpy as np
+
+    from tandem.data.demos import DemoDataset
+    from tandem.expert import generate as gen
+
+    def by_layout(r, mode):  # a fixed function of the episode's first observation
+        return int(abs(float(np.asarray(r.decisions[0]["history"])[-1, :8].sum())) * 1e4) % 3 != 0
+
+    monkeypatch.setattr(gen, "keep", by_layout)
+    args = dict(objects=1, num_envs=2)
+    whole, cut = tmp_path / "whole.hdf5", tmp_path / "cut.hdf5"
+    generate(GenDemosArgs(n=5, out=str(whole), **args), library=LIB, progress=False)
+    first = generate(GenDemosArgs(n=3, out=str(cut), **args), library=LIB, progress=False)
+    generate(GenDemosArgs(n=5, out=str(cut), **args), library=LIB, progress=False)
+    a, b = DemoDataset(whole), DemoDataset(cut)
+    layouts = [a.episode(i)["layout_index"] for i in range(5)]
+    assert layouts == [0, 1, 2, 4, 5]  # layout 3 is rejected, after the first run's last demo
+    assert first["attempts"] == 4  # it tried layout 3 and stored that
+    assert [b.episode(i)["layout_index"] for i in range(5)] == layouts
+    assert b.attempts == a.attempts == 6

@@ -81,6 +81,13 @@ def test_the_executor_reports_slot_stages_in_cp_only_with_a_slot_library():
         ex.begin([lay])
         assert ex.slot_stages == (library is slot)
         assert ex.cp_stage[0, 0] == stage and ex.max_stage[0, 0] == 0
+        ex.step()  # nothing runs: the box stays where it stands
+        assert ex.cp_stage[0, 0] == stage and ex.max_stage[0, 0] == 0
+        other = int(ex.cp_stage[0, 1])
+        assert ex.finish()[0].cp == pytest.approx((stage + other) / 6)  # CP reads cp_stage
+        moved = task_layout(scene, "validation", 0, 0)  # the same layout, the box where it was drawn
+        ex.restart(np.array([0]), [moved])
+        assert ex.cp_stage[0, 0] == ex.max_stage[0, 0]  # a new episode's stages start afresh
 
 
 def test_a_box_inside_the_bin_is_placed_only_at_rest_and_released():

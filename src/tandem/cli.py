@@ -692,7 +692,10 @@ def main(argv: list[str] | None = None) -> None:
 
 
 FILE_OUT = ("gen-demos", "dagger", "collect-starts")
-"""Commands whose --out is a file (the others' is a folder)."""
+"""Commands whose --out is a data file, checked here (the training and shipping commands' is a
+folder; demo's and the plots' a video or image file, which their writers name if it fails)."""
+RECORDS_IN = ("plot-schedule",)
+"""Commands whose ``records`` is an input, not an output."""
 
 
 def _check_output_files(cmd, sub: str) -> None:
@@ -700,7 +703,8 @@ def _check_output_files(cmd, sub: str) -> None:
     only when it came to write, after the work)."""
     from pathlib import Path
 
-    names = ("json", "records", "out") if sub in FILE_OUT else ("json", "records")
+    names = ("json", "out") if sub in FILE_OUT else ("json",)
+    names += () if sub in RECORDS_IN else ("records",)
     for name in names:
         value = getattr(cmd, name, None)
         if isinstance(value, str) and value and Path(value).is_dir():

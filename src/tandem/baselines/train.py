@@ -130,14 +130,21 @@ draws its episodes and the batch its PPO rollouts are made of."""
 def _check_same_run(run: Path, meta: dict) -> None:
     """Refuse a resume whose ``RESUME_FIXED`` settings differ from the run's ``config.json``."""
     path = run / "config.json"
-    if not (run / "resume").is_dir() or not path.is_file():
-        return
+    if not (run / "resume" / "model.zip").is_file() or not path.is_file():
+        return  # nothing to resume: the run starts fresh
     before = json.loads(path.read_text())
     said = [
         f"{flag} {meta[k]} (the run: {before[k]})"
         for k, flag in RESUME_FIXED.items()
         if k in before and before[k] != meta[k]
     ]
+    run_cfg, now_cfg = before.get("config"), json.loads(json.dumps(meta["config"], default=str))
+    if isinstance(run_cfg, dict):  # the baseline's own settings (hrl's --joint-bimanual, ...)
+        said += [
+            f"config {k} {now_cfg.get(k)!r} (the run: {run_cfg[k]!r})"
+            for k in sorted(set(run_cfg) & set(now_cfg))
+            if run_cfg[k] != now_cfg[k] and k not in RESUME_FIXED
+        ]
     if said:
         raise ConfigError(
             f"--resume: {str(run)!r}: {'; '.join(said)}: resume with the run's settings, or train into a new "

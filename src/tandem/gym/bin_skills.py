@@ -220,7 +220,9 @@ class BinSkillsTask:
             "physics_error": physics,
             **terms,
             "success": terminated.copy(),
-            "cp": np.where(ended, cp, 0.0),
+            # as tandem eval reports it (the slot stages with a slot library); the reward's CP
+            # terms keep the region's stages (Executor.max_stage), as hrl's do
+            "cp": np.where(ended, completion_progress(ex.cp_stage), 0.0),
             "ed": np.where(ended, ed, 0.0),
         }
         self.cp = cp

@@ -238,10 +238,16 @@ def _load_resume(
         if k in run_train and run_train[k] != getattr(tc, k)
     ]
 
-    def content(desc: list[dict]) -> list[dict]:  # a file's path may be spelt another way
-        return [{k: v for k, v in f.items() if k != "file"} for f in desc]
+    def content(desc: list[dict], keys: set[str]) -> list[dict]:  # a file's path may be spelt another way
+        return [{k: v for k, v in f.items() if k in keys} for f in desc]
 
-    if "data" in saved and content(json.loads(json.dumps(data))) != content(saved["data"]):
+    now_data = json.loads(json.dumps(data))
+    # the keys both record (a run made before a key was described has none of it)
+    keys = {k for f in now_data for k in f} & {k for f in saved.get("data", []) if isinstance(f, dict) for k in f}
+    keys.discard("file")
+    if "data" in saved and (
+        len(now_data) != len(saved["data"]) or content(now_data, keys) != content(saved["data"], keys)
+    ):
         now = [(f["file"], f["demos"]) for f in data]
         run = [(f.get("file"), f.get("demos")) for f in saved["data"]]
         said.append(f"--data (files, demos) {now} (the run: {run})")
