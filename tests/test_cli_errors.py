@@ -207,9 +207,12 @@ def test_a_skill_resume_with_another_seed_is_refused_before_it_trains(tmp_path, 
     (run / "resume").mkdir(parents=True)
     (run / "resume" / "model.zip").write_bytes(b"not read")
     (run / "progress.csv").write_text("env_steps\n0\n")
-    (run / "config.json").write_text(json.dumps({"seed": 0, "skill": "push"}))
+    from tandem.config import PPOConfig, to_dict
+
+    saved = {"seed": 0, "skill": "push", "num_envs": 128, "ppo": json.loads(json.dumps(to_dict(PPOConfig())))}
+    (run / "config.json").write_text(json.dumps(saved))
     code, err = _error(capsys, ["train-skill", "push", "--run-dir", str(run), "--resume", "--ppo.seed", "5"])
-    assert code == 1 and "--ppo.seed 5" in err and "trained with seed 0" in err
+    assert code == 1 and "--ppo.seed 5 (the run: 0)" in err and "keeps these from its checkpoint" in err
 
 
 def test_a_skill_resume_that_changes_what_its_checkpoint_keeps_is_refused(tmp_path, capsys):

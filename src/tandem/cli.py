@@ -330,22 +330,13 @@ def _run_training(
         from tandem.skills.stages import RESUME_FIELDS, fixed_changes
 
         saved = json.loads(before.read_text())
-        seed = saved.get("seed")
-        if seed is not None and seed != ppo.seed:
-            raise CheckpointError(
-                f"--resume: --ppo.seed {ppo.seed}, but {str(run_dir)!r} was trained with seed {seed}: "
-                "resume with its seed, or train into a new --run-dir"
-            )
         if isinstance(saved.get("ppo"), dict) and "num_envs" in saved:
             now = {"ppo": json.loads(json.dumps(to_dict(ppo), default=str)), "num_envs": num_envs}  # as saved
             fixed = fixed_changes({"ppo": saved["ppo"], "num_envs": saved["num_envs"]}, now)
             if fixed:
-                said = ", ".join(
-                    f"--{'ppo.' if k != 'num_envs' else ''}{k.replace('_', '-')} "
-                    f"{now['ppo'][k] if k != 'num_envs' else num_envs} "
-                    f"(the run: {saved['ppo'][k] if k != 'num_envs' else saved['num_envs']})"
-                    for k in fixed
-                )
+                flags = {k: (f"--ppo.{k}", now["ppo"][k], saved["ppo"][k]) for k in fixed if k != "num_envs"}
+                flags |= {"num_envs": ("--num_envs", num_envs, saved["num_envs"])} if "num_envs" in fixed else {}
+                said = ", ".join(f"{f.replace('_', '-')} {new} (the run: {old})" for f, new, old in flags.values())
                 raise CheckpointError(
                     f"--resume: {said}: {str(run_dir)!r} keeps these from its checkpoint; a resume may change "
                     f"the task and --ppo.{{{', '.join(f.replace('_', '-') for f in RESUME_FIELDS)}}} only "

@@ -42,7 +42,7 @@ from tandem.skills.bimanual import box_extent_along
 from tandem.skills.neighbour import has_neighbour, in_disc
 from tandem.skills.task import LEFT, RIGHT, is_tilted
 from tandem.task.contracts import Decision, DecisionRequest
-from tandem.task.metrics import in_bin
+from tandem.task.metrics import SLOT_REACH, in_bin
 from tandem.util import EXPERT_STREAM, random_stream
 
 WAIT = registry.wait_id()
@@ -640,7 +640,7 @@ def next_steps(
     return needs
 
 
-SLOT_CAPTURE = 0.08
+SLOT_CAPTURE = SLOT_REACH
 """With staging slots, a box this close to a slot's centre (m) counts as in the shared region,
 where the bimanual skills work: the skills trained with a neighbour start at either slot (the
 far one lies outside the region; the near one 0.02 m inside its edge, where a bimanual skill

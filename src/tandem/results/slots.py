@@ -221,7 +221,7 @@ def summarise(folder: str | Path) -> dict:
             f"slot summary: {str(root)!r} holds no <method>_<task>.json (write them with `tandem eval --json`)"
         )
     out: dict = {}
-    streams: dict = {}
+    first: tuple[Path, dict] | None = None  # the first eval JSON that records its layouts, and them
     lines = [
         "| task | method | SR (%) | CP (%) | ED (s) | two skills at once (% of time) | pushes at once, one slot |",
         "| --- | --- | --- | --- | --- | --- | --- |",
@@ -237,10 +237,10 @@ def summarise(folder: str | Path) -> dict:
             _check_same_run(f, d, recs)
             _check_names(f, d, m, task)
             stream = {k: d[k] for k in STREAM_KEYS if k in d}
-            if stream and streams.setdefault("first", (f, stream))[1] != stream:
-                first, want = streams["first"]
+            first = first or ((f, stream) if stream else None)
+            if stream and stream != first[1]:
                 raise ConfigError(
-                    f"slot summary: {str(f)!r} was evaluated on {stream}, {str(first)!r} on {want}: "
+                    f"slot summary: {str(f)!r} was evaluated on {stream}, {str(first[0])!r} on {first[1]}: "
                     "accepted eval JSONs of the same layouts (split, seeds, episodes, perturbation)"
                 )
             pairs, same = same_slot_pushes(recs)

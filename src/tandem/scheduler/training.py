@@ -163,9 +163,8 @@ def train_scheduler(args: TrainSchedulerArgs, progress: bool = True, meta: dict 
     }
     # Written with each epoch's weights (_save), never before: a run that saved no epoch
     # leaves no files, and a resume's new --train settings are described only beside
-    # weights trained with them. The header hashes what a loader reads back: the parsed JSON.
-    files = {"normalization.json": norm_text + "\n", "config.json": json.dumps(config, indent=2) + "\n"}
-    described = (json.loads(json.dumps(config)), json.loads(norm_text))
+    # weights trained with them.
+    files = {"config.json": json.dumps(config, indent=2) + "\n", "normalization.json": norm_text + "\n"}
     train_t = _tensors(d, tr_idx, mean, std)
     val_t = _tensors(d, va_idx, mean, std) if va_idx.size else None
     bar = tqdm(range(start_epoch, tc.epochs), desc="train-scheduler", unit="epoch", disable=not progress)
@@ -193,7 +192,7 @@ def train_scheduler(args: TrainSchedulerArgs, progress: bool = True, meta: dict 
         row.update({f"train_{k}": v for k, v in _metrics(model, cfg, [t[:4096] for t in train_t]).items()})
         if val_t is not None:
             row.update({f"val_{k}": v for k, v in _metrics(model, cfg, val_t).items()})
-        _save(model, opt, epoch + 1, out, row, described, files)
+        _save(model, opt, epoch + 1, out, row, files)
         bar.set_postfix(loss=f"{row['train_loss']:.3f}", val_acc=f"{row.get('val_skill_acc_right', float('nan')):.2f}")
     from tandem.viz.curves import plot_scheduler_curve
 
@@ -275,12 +274,14 @@ def _load_resume(
     return epoch, mean, std
 
 
-def _save(model, opt, epoch: int, out: Path, row: dict, described: tuple[dict, dict], files: dict[str, str]) -> None:
-    """The run's ``files`` (config and normalisation, as text), weights (with their header;
-    ``described``: those files parsed), optimiser state and the epoch's metrics row."""
+def _save(model, opt, epoch: int, out: Path, row: dict, files: dict[str, str]) -> None:
+    """The run's ``files`` (config.json and normalization.json, as text), the weights with the
+    header that describes them (it hashes what a loader reads back: the files' parsed JSON),
+    optimiser state and the epoch's metrics row."""
     for name, text in files.items():
         atomic_write_text(out / name, text)
     state = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
+    described = (json.loads(files["config.json"]), json.loads(files["normalization.json"]))
     checkpoint.write(out / "model.safetensors", state, scheduler_header(*described, state, str(out)))
     atomic_write(out / "resume" / "state.pt", lambda p: torch.save({"optimizer": opt.state_dict(), "epoch": epoch}, p))
     path = out / "metrics.csv"

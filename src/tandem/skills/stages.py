@@ -87,12 +87,10 @@ def check_resumable(data: dict, n: int) -> None:
     :data:`RESUME_FIELDS`, or the number of envs (the normalisation statistics are per run)."""
     if n <= 1:
         return
-    before, now = stage(data, n - 1), stage(data, n)
-    changed = sorted(k for k in set(before["ppo"]) | set(now["ppo"]) if before["ppo"].get(k) != now["ppo"].get(k))
-    fixed = [k for k in changed if k not in RESUME_FIELDS]
-    if fixed or before["num_envs"] != now["num_envs"]:
+    fixed = fixed_changes(stage(data, n - 1), stage(data, n))
+    if fixed:
         raise ConfigError(
-            f"stage {n} changes {fixed or ['num_envs']} from stage {n - 1}, which a resumed run keeps from "
+            f"stage {n} changes {fixed} from stage {n - 1}, which a resumed run keeps from "
             f"its checkpoint: accepted changes to {list(RESUME_FIELDS)} only"
         )
 

@@ -50,7 +50,14 @@ from tandem.skills.neighbour import has_neighbour
 from tandem.skills.task import LEFT, RIGHT, make_view, mirror_targets
 from tandem.task.contracts import Decision, DecisionRequest, EpisodeResult, Scheduler, Segment
 from tandem.task.library import SkillLibrary
-from tandem.task.metrics import completion_progress, episode_duration, in_bin, observed_stage_and_success
+from tandem.task.metrics import (
+    completion_progress,
+    episode_duration,
+    in_bin,
+    object_stage,
+    placed_in_bin,
+    task_success,
+)
 from tandem.task.observation import History, task_observation
 from tandem.task.spec import TaskSpec
 
@@ -96,6 +103,9 @@ class Executor:
         self.perceive = ObservationNoise(self.perturb, seed, first_episode)
         """The true observation -> what the methods see (itself when there is no noise)."""
         self.library = library
+        push = library.skills.get("push")
+        self.slot_stages = push is not None and has_neighbour(push.spec)
+        """CP counts a box at a staging slot as reachable: the library's push is slot-trained (:meth:`_stages`)."""
         self.n_objects = n_objects
         self.num_envs = num_envs
         self.window = window
@@ -175,13 +185,7 @@ class Executor:
         true = self.true_obs = env.observe()
         self.obs = self.perceive(true)
         # [N, K]: the highest stage each object reached so far (frozen once its episode is done).
-        # max_stage reads the shared region only: the single-arm demos' filter and hrl's reward
-        # are made of it. cp_stage, what CP reports, also counts a box at a staging slot as
-        # reachable where the library's skills work at the slots (metrics.object_stage).
-        push = self.library.skills.get("push")
-        self.slot_stages = push is not None and has_neighbour(push.spec)
-        self.max_stage, _ = observed_stage_and_success(true, self.scene)
-        self.cp_stage, _ = observed_stage_and_success(true, self.scene, self.slot_stages)
+        self.max_stage, self.cp_stage, _ = self._stages(true)
         self.start_stage = self.max_stage.copy()
         self.history = History(n, self.window)
         self.history.reset(ids, task_observation(self.obs, self.skill, self.scene))
@@ -225,10 +229,10 @@ class Executor:
         self.fault[ids] = False
         true = self.true_obs = env.observe()
         obs = self.obs = self.perceive(true)
-        stage, _ = observed_stage_and_success(_subset(true, ids), self.scene)
+        stage, cp_stage, _ = self._stages(_subset(true, ids))
         self.max_stage[ids] = stage
         self.start_stage[ids] = stage
-        self.cp_stage[ids] = observed_stage_and_success(_subset(true, ids), self.scene, self.slot_stages)[0]
+        self.cp_stage[ids] = cp_stage
         self.history.reset(ids, task_observation(_subset(obs, ids), self.skill[ids], self.scene))
 
     @property
@@ -288,11 +292,9 @@ class Executor:
             for e in np.flatnonzero(~self.done):
                 self.low[e].append(flat[e])
         self._end_skills(obs, step + 1, self.segments, self.done)
-        stage, success = observed_stage_and_success(true, self.scene)
+        stage, cp_stage, success = self._stages(true)
         self.max_stage = np.where(self.done[:, None], self.max_stage, np.maximum(self.max_stage, stage))
-        if self.slot_stages:
-            stage = observed_stage_and_success(true, self.scene, slots=True)[0]
-        self.cp_stage = np.where(self.done[:, None], self.cp_stage, np.maximum(self.cp_stage, stage))
+        self.cp_stage = np.where(self.done[:, None], self.cp_stage, np.maximum(self.cp_stage, cp_stage))
         now_ok = success & ~self.done
         self.success |= now_ok
         self.success_time[now_ok] = (step + 1) * dt
@@ -300,6 +302,23 @@ class Executor:
             self._close_all(np.flatnonzero(now_ok), (step + 1) * dt, self.segments, "unfinished")
             self.done |= now_ok
         self.step_index = step + 1
+
+    def _stages(self, true: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The objects' stages [N, K] of a true state, twice, and task success [N]. The first
+        reads the shared region only: the single-arm demos' filter and hrl's reward are made of
+        it (``max_stage``). The second, what CP reports (``cp_stage``), also counts a box at a
+        staging slot as reachable where the library's skills work at the slots
+        (:func:`~tandem.task.metrics.object_stage`); else it is the first."""
+        placed = placed_in_bin(
+            true["box_pos"], true["box_linvel"], true["box_size"], true["pad_box_contact"], self.scene
+        )
+        stage = object_stage(true["box_pos"], true["box_yaw"], placed, self.scene)
+        cp_stage = (
+            object_stage(true["box_pos"], true["box_yaw"], placed, self.scene, slots=True)
+            if self.slot_stages
+            else stage
+        )
+        return stage, cp_stage, task_success(placed)
 
     def finish(self) -> list[EpisodeResult]:
         """Close the episodes still running at the time limit; one result per env."""

@@ -104,13 +104,10 @@ def task_success(placed: np.ndarray) -> np.ndarray:
     return np.asarray(placed, dtype=bool).all(-1)
 
 
-def observed_stage_and_success(
-    obs: dict[str, np.ndarray], scene: SceneConfig, slots: bool = False
-) -> tuple[np.ndarray, np.ndarray]:
-    """Stages [N, K] (``slots``: see :func:`object_stage`) and task success [N] of a state,
-    from a ``BimanualEnv.observe()`` dict."""
+def observed_stage_and_success(obs: dict[str, np.ndarray], scene: SceneConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Stages [N, K] and task success [N] of a state, from a ``BimanualEnv.observe()`` dict."""
     placed = placed_in_bin(obs["box_pos"], obs["box_linvel"], obs["box_size"], obs["pad_box_contact"], scene)
-    return object_stage(obs["box_pos"], obs["box_yaw"], placed, scene, slots), task_success(placed)
+    return object_stage(obs["box_pos"], obs["box_yaw"], placed, scene), task_success(placed)
 
 
 def episode_duration(success_time: np.ndarray, time_limit: float) -> np.ndarray:
