@@ -344,8 +344,9 @@ def test_training_refuses_a_diverged_loss_and_resumes_only_what_it_made(tmp_path
     model = SchedulerModel(CFG, int(json.loads((out / "config.json").read_text())["obs_dim"]))
     opt = torch.optim.AdamW(model.parameters(), lr=1e-5, weight_decay=0.0)
     data_desc = json.loads((out / "config.json").read_text())["data"]
-    epoch, _, _ = training._load_resume(out, model, opt, CFG, model_obs_dim(out), args.train, data_desc)
+    epoch, _, _, streams = training._load_resume(out, model, opt, CFG, model_obs_dim(out), args.train, data_desc)
     assert epoch == 2 and opt.param_groups[0]["lr"] == 1e-5 and opt.param_groups[0]["weight_decay"] == 0.0
+    assert streams is not None
     assert len((out / "metrics.csv").read_text().splitlines()) == 3  # header + 2 epochs
     with pytest.raises(CheckpointError, match=r"--model.d-ff 32 \(the run: 64\)"):
         train_scheduler(dataclasses.replace(longer, model=dataclasses.replace(CFG, d_ff=32)), progress=False)
@@ -465,3 +466,27 @@ def test_the_shipped_slot_ours_runs_only_with_the_skill_weights_of_its_demos():
     LearnedScheduler.load(ours, library=SkillLibrary.load(root / "skills_neighbour"))
     with pytest.raises(CheckpointError, match="trained on demos made with another"):
         LearnedScheduler.load(ours, library=SkillLibrary.load(root / "candidates" / "skills_neighbour_s19"))
+
+
+def test_a_resumed_run_ends_with_the_weights_of_an_uninterrupted_one(tmp_path):
+    """The epochs' shuffles and dropout continue across --resume: 1 epoch then a resume to 3
+    gives the weights of 3 epochs in one run (both streams are saved in resume/state.pt)."""
+    import dataclasses
+
+    from safetensors.torch import load_file
+
+    from tandem.scheduler.configuration import TrainConfig
+    from tandem.scheduler.training import TrainSchedulerArgs, train_scheduler
+
+    data = _fake_demo_file(tmp_path / "d.hdf5")
+    cfg = dataclasses.replace(CFG, dropout=0.3)  # so that torch's stream matters too
+    run = TrainSchedulerArgs(data=(str(data),), model=cfg, train=TrainConfig(epochs=3, batch_size=8))
+    whole = train_scheduler(dataclasses.replace(run, out=str(tmp_path / "whole")), progress=False)
+    part = dataclasses.replace(run, out=str(tmp_path / "part"), train=dataclasses.replace(run.train, epochs=1))
+    train_scheduler(part, progress=False)
+    torch.manual_seed(123)  # what ran in between moves the global stream; the resume restores it
+    resumed = train_scheduler(dataclasses.replace(part, train=run.train, resume=True), progress=False)
+    a, b = load_file(whole / "model.safetensors"), load_file(resumed / "model.safetensors")
+    assert a.keys() == b.keys()
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)

@@ -5,7 +5,8 @@ Run directory (files written atomically):
     normalization.json    per-feature mean / std of the observation history
     config.json           scheduler and training config, data description, command, commit
     metrics.csv           per epoch: losses, skill accuracy per arm, object accuracy, omega error
-    resume/state.pt       optimiser and epoch, loaded with weights_only=True (--resume)
+    resume/state.pt       optimiser, epoch and random-stream states, loaded with weights_only=True
+                          (--resume: a resumed run continues the epochs' shuffles and dropout)
 """
 
 from __future__ import annotations
@@ -140,12 +141,19 @@ def train_scheduler(args: TrainSchedulerArgs, progress: bool = True, meta: dict 
     start_epoch = 0
     state_path = out / "resume" / "state.pt"
     if args.resume and state_path.exists() and (out / "model.safetensors").exists():
-        start_epoch, mean, std = _load_resume(out, model, opt, cfg, d["history"].shape[-1], tc, d["description"])
+        start_epoch, mean, std, streams = _load_resume(
+            out, model, opt, cfg, d["history"].shape[-1], tc, d["description"]
+        )
         if start_epoch >= tc.epochs:
             print(
                 f"--resume: {str(out)!r} has trained {start_epoch} epochs (--train.epochs {tc.epochs}): nothing to do"
             )
             return out
+        if streams is None:
+            print(f"--resume: {state_path} predates saved random streams: the epochs' shuffles start again", flush=True)
+        else:
+            rng.bit_generator.state = streams[0]
+            torch.set_rng_state(streams[1])
     else:
         if args.resume:
             print(f"--resume: no {state_path} and model.safetensors to resume from: starting fresh", flush=True)
@@ -192,7 +200,7 @@ def train_scheduler(args: TrainSchedulerArgs, progress: bool = True, meta: dict 
         row.update({f"train_{k}": v for k, v in _metrics(model, cfg, [t[:4096] for t in train_t]).items()})
         if val_t is not None:
             row.update({f"val_{k}": v for k, v in _metrics(model, cfg, val_t).items()})
-        _save(model, opt, epoch + 1, out, row, files)
+        _save(model, opt, epoch + 1, out, row, files, rng)
         bar.set_postfix(loss=f"{row['train_loss']:.3f}", val_acc=f"{row.get('val_skill_acc_right', float('nan')):.2f}")
     from tandem.viz.curves import plot_scheduler_curve
 
@@ -215,7 +223,8 @@ def _load_resume(
     out: Path, model: SchedulerModel, opt, cfg: SchedulerConfig, obs_dim: int, tc: TrainConfig, data: list[dict]
 ):
     """Load a run's weights and optimiser state into ``model`` / ``opt`` for ``--resume``;
-    returns (the epoch it reached, obs mean, obs std). A :class:`CheckpointError` names the file
+    returns (the epoch it reached, obs mean, obs std, the (numpy, torch) random-stream states
+    after that epoch, or None for a run saved before they were). A :class:`CheckpointError` names the file
     that is corrupt, or the settings that differ from the run's own: the model's,
     ``RESUME_FIXED`` of ``tc``, and the demo files (``data``: their descriptions, in order)."""
 
@@ -267,23 +276,30 @@ def _load_resume(
         state = torch.load(out / "resume" / "state.pt", weights_only=True)
         opt.load_state_dict(state["optimizer"])
         epoch = int(state["epoch"])
-    except (OSError, RuntimeError, ValueError, KeyError, EOFError, pickle.UnpicklingError) as e:
+        streams = (state["numpy_rng"], state["torch_rng"]) if "numpy_rng" in state else None
+        if streams is not None:  # checked here, so that a corrupt one is reported as such
+            np.random.default_rng().bit_generator.state = streams[0]
+            torch.Generator().set_state(streams[1])
+    except (OSError, RuntimeError, ValueError, TypeError, KeyError, EOFError, pickle.UnpicklingError) as e:
         raise CheckpointError(f"{where}: resume/state.pt is corrupt ({type(e).__name__})") from None
     for group in opt.param_groups:  # this command's --train.lr and --train.weight-decay, not the saved ones
         group["lr"], group["weight_decay"] = lr, weight_decay
-    return epoch, mean, std
+    return epoch, mean, std, streams
 
 
-def _save(model, opt, epoch: int, out: Path, row: dict, files: dict[str, str]) -> None:
+def _save(model, opt, epoch: int, out: Path, row: dict, files: dict[str, str], rng: np.random.Generator) -> None:
     """The run's ``files`` (config.json and normalization.json, as text), the weights with the
     header that describes them (it hashes what a loader reads back: the files' parsed JSON),
-    optimiser state and the epoch's metrics row."""
+    optimiser state with the random streams (numpy's shuffles, torch's dropout) where the next
+    epoch starts, and the epoch's metrics row."""
     for name, text in files.items():
         atomic_write_text(out / name, text)
     state = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
     described = (json.loads(files["config.json"]), json.loads(files["normalization.json"]))
     checkpoint.write(out / "model.safetensors", state, scheduler_header(*described, state, str(out)))
-    atomic_write(out / "resume" / "state.pt", lambda p: torch.save({"optimizer": opt.state_dict(), "epoch": epoch}, p))
+    resume = {"optimizer": opt.state_dict(), "epoch": epoch}
+    resume.update(numpy_rng=rng.bit_generator.state, torch_rng=torch.get_rng_state())
+    atomic_write(out / "resume" / "state.pt", lambda p: torch.save(resume, p))
     path = out / "metrics.csv"
     new = not path.exists()
     with path.open("a", newline="") as f:
