@@ -1,6 +1,7 @@
 """The RL baselines: rl-scratch's reward terms, hrl's action encoding and episodes, tiny trainings
 that change weights and resume, and `tandem eval` on just-trained checkpoints."""
 
+import csv
 import json
 from pathlib import Path
 
@@ -235,6 +236,8 @@ def test_tiny_training_changes_weights_resumes_and_evaluates(tmp_path, name):
     cfg = json.loads((run / "config.json").read_text())
     assert cfg["baseline"] == name and cfg["objects"] == 1 and "git_commit" in cfg and "budget" in cfg
     assert (run / "progress.csv").read_text().count("\n") >= 2 and (run / "resume" / "model.zip").is_file()
+    log = list(csv.DictReader((run / "progress.csv").open()))
+    assert all(np.isfinite(float(r["mean_raw_reward"])) for r in log)  # the env's or decisions' own reward
     first = weights["action_net.weight"].clone()
     steps = int(float((run / "progress.csv").read_text().splitlines()[-1].split(",")[0]))
     with pytest.raises(ConfigError, match=r"--seed 3 \(the run: 0\)"):  # its episodes' seed stays

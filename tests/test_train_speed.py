@@ -202,3 +202,27 @@ def test_plot_curves_compares_runs_and_refuses_missing_logs(tmp_path, capsys):
         with pytest.raises(SystemExit):
             main(["plot-curves", *argv])
         assert says in capsys.readouterr().err
+
+
+def test_progress_logs_the_envs_own_step_reward_beside_ppos_normalised_one(tmp_path):
+    import csv
+
+    from tandem.skills import registry
+    from tandem.skills.train import train
+
+    task = registry.make_task("push", num_envs=4, seed=0)
+    seen, real = [], task.step
+
+    def spy(actions):
+        out = real(actions)
+        seen.append(np.asarray(out[1], np.float64).copy())
+        return out
+
+    task.step = spy
+    train(task, PPOConfig(**{**TINY, "total_steps": 64}), tmp_path, config_dict={"skill": "push"})
+    rows = list(csv.DictReader((tmp_path / "progress.csv").open()))
+    assert len(rows) == 2  # two rollouts of 8 steps x 4 envs
+    for k, row in enumerate(rows):
+        raw = np.mean(seen[8 * k : 8 * (k + 1)])
+        assert float(row["mean_raw_reward"]) == pytest.approx(raw)
+        assert float(row["mean_reward"]) != pytest.approx(raw)  # VecNormalize's scale, not the env's

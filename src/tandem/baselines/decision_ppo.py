@@ -152,7 +152,11 @@ class DecisionPPO(PPO):
                 last = t == len(ep.actions) - 1
                 info = {"ever_succeeded": ep.success and last, "first_success_step": ep.success_step}
                 self.num_timesteps += 1
-                callback.update_locals({"dones": np.array([last]), "infos": [info], "rollout_buffer": buf})
+                # ``rewards``: the decision's own reward (the buffer holds the normalised one)
+                raw = np.asarray(ep.rewards[t : t + 1], np.float64)
+                callback.update_locals(
+                    {"dones": np.array([last]), "infos": [info], "rollout_buffer": buf, "rewards": raw}
+                )
                 if not callback.on_step():
                     return False
         callback.update_locals({"rollout_buffer": buf})

@@ -64,6 +64,7 @@ class _Progress(BaseCallback):
         self.ep_success: list[float] = []
         self.ep_time: list[float] = []
         self.ep_displaced: list[float] = []
+        self.raw_reward = [0.0, 0]  # the rollout's sum of unnormalised step rewards, and their count
         self.neighbour = neighbour
         self.rollouts = 0
         self.save_due = False
@@ -98,6 +99,11 @@ class _Progress(BaseCallback):
                 self.ep_time.append(infos[i]["first_success_step"] / self.policy_hz)
             if self.neighbour and infos[i]["neighbour_mode"] != 0:
                 self.ep_displaced.append(float(infos[i]["neighbour_displaced"]))
+        # the env's own rewards: VecNormalize keeps them; hrl's decisions pass them unnormalised
+        norm = self.model.get_vec_normalize_env()
+        rewards = norm.get_original_reward() if norm is not None else self.locals["rewards"]
+        self.raw_reward[0] += float(np.sum(rewards))
+        self.raw_reward[1] += int(np.size(rewards))
         self.bar.update(self.training_env.num_envs)
         return not self.stop
 
@@ -120,7 +126,9 @@ class _Progress(BaseCallback):
             "success_rate": sr,
             "episodes": len(self.ep_success),
             "mean_time_to_success_s": float(np.mean(self.ep_time)) if self.ep_time else float("nan"),
+            # PPO's reward (VecNormalize scales it) and the task's own, as the env returned it
             "mean_reward": float(np.mean(self.locals["rollout_buffer"].rewards)),
+            "mean_raw_reward": self.raw_reward[0] / max(self.raw_reward[1], 1),
             # The rate of this rollout's update (the adaptive schedule moves it).
             "learning_rate": float(self.model.lr_schedule(self.model._current_progress_remaining)),
         }
@@ -142,6 +150,7 @@ class _Progress(BaseCallback):
         self.ep_success.clear()
         self.ep_time.clear()
         self.ep_displaced.clear()
+        self.raw_reward = [0.0, 0]
         if self.rollouts % self.every == 0:
             self.save_due = True
 

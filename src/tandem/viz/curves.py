@@ -70,7 +70,9 @@ def plot_training_curve(csv_path: str | Path, out: str | Path, title: str = "", 
     for i in range(1, len(sr)):
         if np.isnan(sr[i]):
             sr[i] = sr[i - 1]
-    ret = np.array([float(r["mean_reward"]) for r in rows])
+    # The env's own step reward where the log has it (since it was logged), else PPO's normalised one
+    raw = all(r.get("mean_raw_reward") not in (None, "") for r in rows)
+    ret = np.array([float(r["mean_raw_reward"] if raw else r["mean_reward"]) for r in rows])
     fig, ax = plt.subplots(2, 2, figsize=(10, 6), sharey="row")
     for col, (x, label) in enumerate(((steps / 1e6, f"{step_unit} (M)"), (mins, "wall-clock minutes"))):
         ax[0, col].plot(x, sr, color="#54a24b")
@@ -78,7 +80,7 @@ def plot_training_curve(csv_path: str | Path, out: str | Path, title: str = "", 
         ax[1, col].plot(x, ret, color="#4c78a8")
         ax[1, col].set_xlabel(label)
     ax[0, 0].set_ylabel("success rate")
-    ax[1, 0].set_ylabel("mean step reward (normalised)")
+    ax[1, 0].set_ylabel("mean step reward" if raw else "mean step reward (normalised)")
     return _save(fig, out, title)
 
 
