@@ -132,6 +132,9 @@ def test_sequential_planner_starts_one_skill_at_a_time():
     free = np.array([[True, False], [True, False]])
     running = np.array([[-1, push], [-1, WAIT]])
     assert wait_beside_a_running_skill(skill, free, running).tolist() == [[WAIT, rotate], [push, rotate]]
+    # and the same for the right arm beside the left arm's skill
+    free, running = free[:, ::-1].copy(), np.array([[push, -1], [WAIT, -1]])
+    assert wait_beside_a_running_skill(skill, free, running).tolist() == [[push, WAIT], [push, rotate]]
 
 
 def _fake_demo_file(path, n_demos=4):
@@ -490,3 +493,68 @@ def test_a_resumed_run_ends_with_the_weights_of_an_uninterrupted_one(tmp_path):
     assert a.keys() == b.keys()
     for k in a:
         torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+
+
+def test_slot_decoding_snaps_each_arms_push_and_leaves_other_skills_goals_alone():
+    """A lone push of either arm goes to the slot nearest its regressed goal (the far one too),
+    two pushes regressed to different slots keep them, a push beside one holding the far slot
+    takes the near one, and the goals of skills that are not pushes are left as regressed."""
+    from tandem.config import SceneConfig
+    from tandem.scheduler.policy import SLOT_GOAL_RADIUS, slot_goals
+
+    slots = np.asarray(SceneConfig().staging_slots)
+    push, wait, rotate, pick = _ids("push", "wait", "rotate", "bi_pick_place")
+    # box 0 nearer the bin in x, but further along y: the x order decides, not y
+    box = np.array([[[0.36, 0.30, 0.07], [0.40, -0.30, 0.07]]])
+    none = np.full((1, 2), -1)
+    omega = np.zeros((1, 2, registry.omega_dim()))
+    omega[0, :, :2] = [[0.9, 0.9], [0.47, 0.02]]  # the right arm's regressed near the far slot
+    out, chosen = slot_goals(np.array([[wait, push]]), np.array([[0, 1]]), omega, box, slots, none)
+    assert chosen.tolist() == [[-1, 1]]
+    np.testing.assert_allclose(out[0, 0], omega[0, 0])  # the waiting arm's omega untouched
+    off = np.array([0.47, 0.02]) - slots[1]
+    np.testing.assert_allclose(out[0, 1, :2], slots[1] + off * SLOT_GOAL_RADIUS / np.linalg.norm(off))
+    # two pushes regressed to different slots keep them, whatever the boxes' order
+    omega[0, :, :2] = [[0.50, 0.0], [0.15, 0.0]]
+    _, chosen = slot_goals(np.array([[push, push]]), np.array([[0, 1]]), omega, box, slots, none)
+    assert chosen.tolist() == [[1, 0]]
+    # two on one slot: the box nearer the bin in x (box 0, x 0.36) to the near slot
+    omega[0, :, :2] = [[0.30, 0.0], [0.31, 0.0]]
+    _, chosen = slot_goals(np.array([[push, push]]), np.array([[0, 1]]), omega, box, slots, none)
+    assert chosen.tolist() == [[0, 1]]
+    # a push regressed at the far slot while the other arm's push holds it: the near one
+    omega[0, 0, :2] = [0.51, 0.0]
+    _, chosen = slot_goals(np.array([[push, wait]]), np.array([[0, 0]]), omega, box, slots, np.array([[-1, 1]]))
+    assert chosen.tolist() == [[0, -1]]
+    # turns and lifts keep their regressed omegas (a lift's x, y are its bin target)
+    omega = np.random.default_rng(0).normal(size=(2, 2, registry.omega_dim()))
+    skill = np.array([[rotate, wait], [pick, pick]])
+    out, chosen = slot_goals(skill, np.zeros((2, 2), int), omega, np.repeat(box, 2, 0), slots, np.full((2, 2), -1))
+    np.testing.assert_array_equal(out, omega)
+    assert (chosen == -1).all()
+
+
+def test_bin_side_decoding_reads_the_left_arms_goal_and_the_boxs_width_across_the_bin():
+    """The bimanual lift's target is the left arm's (both arms get it); its outermost place
+    depends on the box's extent along y at the regressed yaw; a regressed y of exactly 0 goes
+    to +y; one object keeps its regressed target."""
+    from tandem.config import SceneConfig
+    from tandem.scheduler.policy import bin_goals
+    from tandem.skills.bimanual import box_extent_along
+
+    scene = SceneConfig(n_boxes=2)
+    pick = registry.skill_id("bi_pick_place")
+    size = np.array([[[0.30, 0.20, 0.2], [0.24, 0.24, 0.2]]])  # box 0 longer in x than y
+    box = np.array([[[0.15, 0.0, 0.07], [0.51, 0.0, 0.07]]])
+    omega = np.zeros((1, 2, registry.omega_dim()))
+    omega[0, 0] = [-0.3, 0.0, 0.1, 0.0]  # the left arm: y exactly 0, yaw 0
+    omega[0, 1] = [-0.2, -0.1, 0.2, 0.5]  # the right arm's own regression is not read
+    out = bin_goals(np.array([[pick, pick]]), np.array([[0, 1]]), omega, box, size, np.zeros((1, 2)), scene)
+    y_max = float(scene.bin_slot_y(box_extent_along(size[0, 0][None], np.array([0.0]), np.pi / 2)[0]))
+    assert y_max != pytest.approx(float(scene.bin_slot_y(0.15)))  # its half width across y (0.10), not along x
+    np.testing.assert_allclose(out[0, :, 1], y_max)
+    # one object: the target stays as regressed
+    one = bin_goals(
+        np.array([[pick, pick]]), np.zeros((1, 2), int), omega, box[:, :1], size[:, :1], np.zeros((1, 1)), scene
+    )
+    np.testing.assert_array_equal(one, omega)
