@@ -349,3 +349,15 @@ def test_an_hrl_run_resumes_only_on_the_skill_policies_it_started_with(tmp_path)
     _check_same_library(run, None)  # rl-scratch runs no skills
     with pytest.raises(ConfigError, match="was trained with another rotate"):
         _check_same_library(run, {"push": "a" * 64, "rotate": "c" * 64})
+
+
+def test_hrls_ppo_follows_the_adaptive_learning_rate(tmp_path):
+    """lr_schedule adaptive steers hrl's rate by each update's KL, as for the skills
+    (DecisionPPO is tandem's PPO; it had kept the first rate throughout)."""
+    import dataclasses
+
+    args = TrainBaselineArgs(name="hrl", objects=1, run_dir=str(tmp_path / "hrl"), num_envs=2)
+    ppo = dataclasses.replace(PPOConfig(total_steps=48, **TINY), lr_schedule="adaptive")
+    run = train_baseline(args, ppo=ppo, library=LIB)
+    rates = [float(r["learning_rate"]) for r in csv.DictReader((run / "progress.csv").open())]
+    assert rates[0] == ppo.learning_rate and len(set(rates)) > 1  # the updates' KL moved it

@@ -23,7 +23,6 @@ from pathlib import Path
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
@@ -31,7 +30,15 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 from tandem.baselines.hrl import DecisionCollector, DecisionEpisode
 from tandem.checkpoint import CheckpointError
 from tandem.config import PPOConfig, atomic_write_text
-from tandem.skills.train import RESUME_ERRORS, _Progress, _resume_message, _truncate_log, export_policy, ppo_kwargs
+from tandem.skills.train import (
+    RESUME_ERRORS,
+    TandemPPO,
+    _Progress,
+    _resume_message,
+    _truncate_log,
+    export_policy,
+    ppo_kwargs,
+)
 from tandem.util import atomic_write
 
 
@@ -113,7 +120,7 @@ class _Spaces(VecEnv):
         return [False]
 
 
-class DecisionPPO(PPO):
+class DecisionPPO(TandemPPO):
     """PPO whose rollout is one batch of executor episodes (module docstring).
 
     Set ``collector``, ``normaliser`` and ``data_seed`` after construction or loading.
