@@ -558,3 +558,31 @@ def test_bin_side_decoding_reads_the_left_arms_goal_and_the_boxs_width_across_th
         np.array([[pick, pick]]), np.zeros((1, 2), int), omega, box[:, :1], size[:, :1], np.zeros((1, 1)), scene
     )
     np.testing.assert_array_equal(one, omega)
+
+
+def test_a_normalisation_with_a_zero_std_or_a_non_finite_mean_is_refused():
+    from tandem.scheduler.policy import check_normalization
+
+    check_normalization(np.zeros(3), np.ones(3), "x")  # finite, std > 0: accepted
+    for mean, std in [(np.zeros(3), np.array([1.0, 0.0, 1.0])), (np.array([0.0, np.nan, 0.0]), np.ones(3))]:
+        with pytest.raises(CheckpointError, match="x: normalization.json holds a non-finite mean or a std <= 0"):
+            check_normalization(mean, std, "x")
+
+
+def test_an_episodes_reset_frees_the_slots_its_pushes_held(tmp_path):
+    """A push's slot is held until its episode ends: the next episode in that env starts with
+    both slots free (else its first push would avoid a slot nothing holds)."""
+    from tandem.scheduler.configuration import TrainConfig
+    from tandem.scheduler.policy import LearnedScheduler
+    from tandem.scheduler.training import TrainSchedulerArgs, train_scheduler
+
+    data = _fake_demo_file(tmp_path / "d.hdf5")
+    out = train_scheduler(
+        TrainSchedulerArgs(data=(str(data),), out=str(tmp_path / "s"), model=CFG, train=TrainConfig(epochs=1)),
+        progress=False,
+    )
+    sched = LearnedScheduler.load(out)
+    sched.push_slot[3] = np.array([1, 0])
+    sched.push_slot[4] = np.array([0, -1])
+    sched.reset([3], layouts=None)
+    assert sched.push_slot[3].tolist() == [-1, -1] and sched.push_slot[4].tolist() == [0, -1]
