@@ -586,3 +586,62 @@ def test_an_episodes_reset_frees_the_slots_its_pushes_held(tmp_path):
     sched.push_slot[4] = np.array([0, -1])
     sched.reset([3], layouts=None)
     assert sched.push_slot[3].tolist() == [-1, -1] and sched.push_slot[4].tolist() == [0, -1]
+
+
+def test_a_slot_scheduler_decides_slot_goals_and_holds_them_while_its_pushes_run(tmp_path, monkeypatch):
+    """LearnedScheduler with ``places`` (a slot library's scene) runs its regressed goals through
+    the slot decoding: two pushes started together between the slots go one to each slot, and a
+    push decided while the other arm's push runs takes the slot that push does not hold;
+    a busy arm's row starts nothing. Without ``places`` the goals stay as regressed."""
+    from tandem.config import SceneConfig
+    from tandem.scheduler import policy
+    from tandem.scheduler.configuration import TrainConfig
+    from tandem.scheduler.training import TrainSchedulerArgs, train_scheduler
+    from tandem.task.contracts import DecisionRequest
+    from tandem.task.observation import task_obs_dim
+
+    data = _fake_demo_file(tmp_path / "d.hdf5")
+    out = train_scheduler(
+        TrainSchedulerArgs(data=(str(data),), out=str(tmp_path / "s"), model=CFG, train=TrainConfig(epochs=1)),
+        progress=False,
+    )
+    push, wait = _ids("push", "wait")
+    regressed = np.zeros((1, 2, registry.omega_dim()))
+    regressed[0, :, :2] = [[0.33, 0.0], [0.32, 0.0]]  # both between the slots, nearer the near one
+    monkeypatch.setattr(
+        policy,
+        "decode",
+        lambda out, free, n_obj, bim, one_skill=False: (np.array([[push, push]]), np.array([[0, 1]]), regressed),
+    )
+    scene = SceneConfig(n_boxes=2)
+    slots = np.asarray(scene.staging_slots)
+    box = np.array([[[0.40, 0.30, 0.07], [0.36, -0.30, 0.07]]])  # box 1 nearer the bin: the near slot
+    obs = {"box_pos": box, "box_size": np.full((1, 2, 3), 0.24), "box_yaw": np.zeros((1, 2))}
+
+    def request(free, running):
+        return DecisionRequest(
+            env_ids=np.array([0]),
+            free=np.array([free]),
+            history=np.zeros((1, CFG.window, task_obs_dim()), np.float32),
+            obs=obs,
+            time=np.zeros(1),
+            running=np.array([running]),
+            running_obj=np.array([[0, 1]]),
+        )
+
+    plain = policy.LearnedScheduler.load(out)
+    np.testing.assert_array_equal(plain.decide(request([True, True], [-1, -1])).omega, regressed)
+    sched = policy.LearnedScheduler.load(out, places=scene)
+    sched.reset([0], None)
+    d = sched.decide(request([True, True], [-1, -1]))
+    assert np.linalg.norm(d.omega[0, 0, :2] - slots[1]) < 0.2 and np.linalg.norm(d.omega[0, 1, :2] - slots[0]) < 0.2
+    assert sched.push_slot[0].tolist() == [1, 0]
+    # the right arm's push has run to the near slot and ended; the left arm's still runs to the far one
+    d = sched.decide(request([False, True], [push, -1]))
+    assert np.linalg.norm(d.omega[0, 1, :2] - slots[0]) < 0.2  # the near one: the far one is held
+    assert sched.push_slot[0].tolist() == [1, 0]  # the busy left arm started nothing
+    regressed[0, 1, :2] = [0.50, 0.0]  # regressed right at the held far slot
+    d = sched.decide(request([False, True], [push, -1]))
+    assert np.linalg.norm(d.omega[0, 1, :2] - slots[0]) < 0.2
+    d = sched.decide(request([False, True], [wait, -1]))  # beside a wait nothing is held
+    assert np.linalg.norm(d.omega[0, 1, :2] - slots[1]) < 0.2
