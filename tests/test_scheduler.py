@@ -645,3 +645,25 @@ def test_a_slot_scheduler_decides_slot_goals_and_holds_them_while_its_pushes_run
     assert np.linalg.norm(d.omega[0, 1, :2] - slots[0]) < 0.2
     d = sched.decide(request([False, True], [wait, -1]))  # beside a wait nothing is held
     assert np.linalg.norm(d.omega[0, 1, :2] - slots[1]) < 0.2
+
+
+def test_a_scheduler_of_another_skill_vocabulary_is_refused_by_name(tmp_path):
+    """A checkpoint records the skills its heads were trained on; loaded beside a library
+    that gives other skills (here the six-skill one against a seven-skill checkpoint), it is
+    refused with both lists, before its weights are read."""
+    from tandem.config import ConfigError
+    from tandem.scheduler.configuration import TrainConfig
+    from tandem.scheduler.policy import LearnedScheduler
+    from tandem.scheduler.training import TrainSchedulerArgs, train_scheduler
+
+    data = _fake_demo_file(tmp_path / "d.hdf5")
+    out = train_scheduler(
+        TrainSchedulerArgs(data=(str(data),), out=str(tmp_path / "s"), model=CFG, train=TrainConfig(epochs=1)),
+        progress=False,
+    )
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["skills"] == list(registry.skills())
+    cfg["skills"] = [*cfg["skills"], "approach"]
+    (out / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(ConfigError, match=r"was trained on the skills \[.*'approach'\], but the loaded skill library"):
+        LearnedScheduler.load(out)
