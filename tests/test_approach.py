@@ -14,6 +14,7 @@ from tandem.expert.planner import (
     BI_PUSH,
     BI_ROTATE,
     PUSH,
+    ROTATE,
     ExpertConfig,
     Mode,
     Need,
@@ -144,6 +145,19 @@ def test_the_expert_approaches_only_beside_the_push_of_the_last_box():
         # A push already running on the right arm, box 1 the last: the free left arm approaches it.
         out = approach_beside_push([], [], {}, np.array([True, False]), np.array([-1, PUSH]), np.array([0, 1]))
         assert out == [Start(aid, 1, 0)]
+        # A busy arm, or one given a skill already, does not approach; nor does one beside a
+        # skill that is not a push (the right arm turning box 0, or running a push while free).
+        busy = np.array([True, False])  # the right arm, which would approach, busy
+        assert approach_beside_push(push_left, [0], {0: Need(PUSH, 0)}, busy, idle, np.zeros(2, int)) == []
+        both = [*push_left, Start(ROTATE, 0, 1)]
+        assert approach_beside_push(both, [0], {0: Need(PUSH, 0)}, free, idle, np.zeros(2, int)) == []
+        turn = [Start(ROTATE, 0, 0)]
+        assert approach_beside_push(turn, [0], {0: Need(ROTATE, 0)}, free, idle, np.zeros(2, int)) == []
+        free_right = np.array([True, True])  # the right arm free: its last push has ended
+        assert approach_beside_push([], [1], {}, free_right, np.array([-1, PUSH]), np.array([0, 1])) == []
+        # the right arm's push, then the left arm free: it approaches (the loop goes on past the right arm)
+        out = approach_beside_push([Start(PUSH, 0, 1)], [0], {0: Need(PUSH, 1)}, free, idle, np.zeros(2, int))
+        assert out == [Start(aid, 0, 0)]
 
 
 def test_rest_rules_before_a_bimanual_skill():
@@ -163,6 +177,9 @@ def test_rest_rules_before_a_bimanual_skill():
     assert rest_rule(True, "after_push", far, np.array([BI_PICK, BI_PICK]), last_obj)(1, BI_ROTATE)
     assert rest_rule(True, "after_push", far, np.array([BI_ROTATE, BI_ROTATE]), last_obj)(0, BI_PUSH)
     assert not rest_rule(True, "after_push", np.zeros(2, bool), np.array([BI_PICK, BI_PICK]), last_obj)(1, BI_ROTATE)
+    # pads back at rest after pushes: nothing to rest for
+    assert not rest_rule(True, "after_push", np.zeros(2, bool), np.array([PUSH, PUSH]), last_obj)(0, BI_PUSH)
+    assert rest_rule(True, "never", far, last, last_obj)(0, BI_PUSH) is False
     with pytest.raises(ValueError, match="accepted"):
         rest_rule(True, "sometimes", far, last, last_obj)
     assert ExpertConfig().rest_before_bimanual is True

@@ -166,6 +166,10 @@ def test_far_slot_free_and_boxes_waiting_behind():
     idle = np.array([-1, -1]), np.array([0, 0])
     assert not far_slot_free([0, 1], ["shared", "near"], pos, set(), *idle, {}, SCENE)  # a box stands there
     assert far_slot_free([0], ["shared"], pos, set(), *idle, {}, SCENE)  # the other is done
+    # a box in the shared region's slack beyond its far end (x 0.40) stands at the far slot too
+    slack = np.array([[0.15, 0.0, 0.07], [0.42, 0.0, 0.07]])
+    assert box_region(slack[1, :2], SCENE) == "shared"
+    assert not far_slot_free([0, 1], ["shared", "shared"], slack, set(), *idle, {}, SCENE)
     # a push running to the far slot holds it; one to the near slot does not
     pushing_left = np.array([PUSH, -1]), np.array([1, 0])
     far = np.array([[0.15, 0.0, 0.07], [0.40, 0.3, 0.07]])
