@@ -155,7 +155,7 @@ def test_the_expert_approaches_only_beside_the_push_of_the_last_box():
         assert approach_beside_push(turn, [0], {0: Need(ROTATE, 0)}, free, idle, np.zeros(2, int)) == []
         free_right = np.array([True, True])  # the right arm free: its last push has ended
         assert approach_beside_push([], [1], {}, free_right, np.array([-1, PUSH]), np.array([0, 1])) == []
-        # the right arm's push, then the left arm free: it approaches (the loop goes on past the right arm)
+        # the right arm's push starting: the free left arm approaches its box
         out = approach_beside_push([Start(PUSH, 0, 1)], [0], {0: Need(PUSH, 1)}, free, idle, np.zeros(2, int))
         assert out == [Start(aid, 0, 0)]
 

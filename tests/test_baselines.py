@@ -361,3 +361,21 @@ def test_hrls_ppo_follows_the_adaptive_learning_rate(tmp_path):
     run = train_baseline(args, ppo=ppo, library=LIB)
     rates = [float(r["learning_rate"]) for r in csv.DictReader((run / "progress.csv").open())]
     assert rates[0] == ppo.learning_rate and len(set(rates)) > 1  # the updates' KL moved it
+
+
+def test_hrls_log_holds_the_mean_of_its_decisions_own_rewards(tmp_path, monkeypatch):
+    from tandem.baselines import hrl
+
+    seen, real = [], hrl.DecisionCollector.collect
+
+    def spy(self, decide, layouts):
+        episodes = real(self, decide, layouts)
+        seen.append(np.concatenate([ep.rewards for ep in episodes if len(ep.actions)]))
+        return episodes
+
+    monkeypatch.setattr(hrl.DecisionCollector, "collect", spy)
+    run, _ = _train("hrl", tmp_path, 32)
+    rows = list(csv.DictReader((run / "progress.csv").open()))
+    assert len(rows) == len(seen) >= 1
+    for row, rewards in zip(rows, seen, strict=True):
+        assert float(row["mean_raw_reward"]) == pytest.approx(float(np.mean(rewards)))

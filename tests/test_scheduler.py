@@ -667,3 +667,26 @@ def test_a_scheduler_of_another_skill_vocabulary_is_refused_by_name(tmp_path):
     (out / "config.json").write_text(json.dumps(cfg))
     with pytest.raises(ConfigError, match=r"was trained on the skills \[.*'approach'\], but the loaded skill library"):
         LearnedScheduler.load(out)
+
+
+def test_a_resume_from_a_state_without_streams_says_so_and_a_corrupt_stream_is_refused(tmp_path, capsys):
+    import dataclasses
+
+    from tandem.scheduler.configuration import TrainConfig
+    from tandem.scheduler.training import TrainSchedulerArgs, train_scheduler
+
+    data = _fake_demo_file(tmp_path / "d.hdf5")
+    args = TrainSchedulerArgs(data=(str(data),), out=str(tmp_path / "s"), model=CFG, train=TrainConfig(epochs=1))
+    out = train_scheduler(args, progress=False)
+    state_path = out / "resume" / "state.pt"
+    state = torch.load(state_path, weights_only=True)
+    longer = dataclasses.replace(args, resume=True, train=dataclasses.replace(args.train, epochs=2))
+    torch.save({"optimizer": state["optimizer"], "epoch": 1}, state_path)  # as saved before the streams
+    train_scheduler(longer, progress=False)
+    assert "predates saved random streams" in capsys.readouterr().out
+    for bad in ({**state, "numpy_rng": "PCG64"}, {**state, "torch_rng": torch.zeros(3)}):
+        torch.save(bad, state_path)
+        with pytest.raises(CheckpointError, match="resume/state.pt is corrupt"):
+            train_scheduler(
+                dataclasses.replace(longer, train=dataclasses.replace(args.train, epochs=3)), progress=False
+            )

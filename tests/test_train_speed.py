@@ -226,3 +226,21 @@ def test_progress_logs_the_envs_own_step_reward_beside_ppos_normalised_one(tmp_p
         raw = np.mean(seen[8 * k : 8 * (k + 1)])
         assert float(row["mean_raw_reward"]) == pytest.approx(raw)
         assert float(row["mean_reward"]) != pytest.approx(raw)  # VecNormalize's scale, not the env's
+
+
+def test_the_reward_curve_is_the_envs_own_reward_where_the_log_has_it(tmp_path, monkeypatch):
+    from tandem.viz import curves
+
+    labels = []
+    real = curves._save
+    monkeypatch.setattr(
+        curves, "_save", lambda fig, out, title: labels.append(fig.axes[2].get_ylabel()) or real(fig, out, title)
+    )
+    head = "env_steps,wall_minutes,success_rate,episodes,mean_time_to_success_s,mean_reward"
+    old = tmp_path / "old.csv"
+    old.write_text(head + "\n100,0.1,0.0,1,nan,0.1\n200,0.2,0.5,4,1.0,0.2\n")
+    new = tmp_path / "new.csv"
+    new.write_text(head + ",mean_raw_reward\n100,0.1,0.0,1,nan,0.1,3.0\n200,0.2,0.5,4,1.0,0.2,4.0\n")
+    curves.plot_training_curve(old, tmp_path / "old.png")
+    curves.plot_training_curve(new, tmp_path / "new.png")
+    assert labels == ["mean step reward (normalised)", "mean step reward"]

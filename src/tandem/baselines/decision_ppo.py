@@ -4,7 +4,8 @@ A rollout is one :meth:`~tandem.baselines.hrl.DecisionCollector.collect` batch: 
 episodes on one batched executor, the policy sampling every decision inside the executor's loop.
 Their decisions, concatenated episode by episode (each episode's first decision marked as an
 episode start, its last one terminal, so GAE never crosses episodes), fill a ``RolloutBuffer`` of
-that length, and SB3's ``PPO.train`` updates on it. Observations and rewards are normalised as
+that length, and SB3's ``PPO.train`` updates on it (through tandem's ``TandemPPO``: its update
+threads and adaptive learning rate). Observations and rewards are normalised as
 ``VecNormalize`` does (running mean and variance, clipped at 10; rewards divided by the running
 standard deviation of the discounted return).
 
@@ -217,10 +218,12 @@ def train_decisions(
             stub,
             n_steps=ppo.batch_size,  # unused (rollouts are whole episodes); sized to keep SB3's checks quiet
             policy_kwargs={"net_arch": list(ppo.net_arch)},
+            update_threads=ppo.update_threads,
             **ppo_kwargs(ppo),
         )
         (run_dir / "progress.csv").unlink(missing_ok=True)
     model.collector, model.normaliser, model.data_seed = collector, normaliser, ppo.seed
+    model.update_threads = ppo.update_threads  # a property of this machine, not of the run
     config_text = None if config_dict is None else json.dumps(config_dict, indent=2, default=str) + "\n"
     if config_text is not None and not resumed:  # a resume's config goes beside its next weights
         atomic_write_text(run_dir / "config.json", config_text)

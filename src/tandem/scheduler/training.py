@@ -150,7 +150,10 @@ def train_scheduler(args: TrainSchedulerArgs, progress: bool = True, meta: dict 
             )
             return out
         if streams is None:
-            print(f"--resume: {state_path} predates saved random streams: the epochs' shuffles start again", flush=True)
+            print(
+                f"--resume: {state_path} predates saved random streams: the epochs' shuffles and dropout start again",
+                flush=True,
+            )
         else:
             rng.bit_generator.state = streams[0]
             torch.set_rng_state(streams[1])

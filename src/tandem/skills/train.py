@@ -2,8 +2,10 @@
 
 Files in the run directory (written atomically):
     config.json           resolved skill and training config
-    progress.csv          one row per PPO rollout: env steps, wall minutes, return, success, terms;
-                          with a neighbour, also the share of its episodes in which it was displaced
+    progress.csv          one row per PPO rollout: env steps, wall minutes, success rate, time to
+                          success, mean step reward (PPO's normalised one and the env's own,
+                          ``mean_raw_reward``), learning rate; with a neighbour, also the share
+                          of its episodes in which it was displaced
     resume/model.zip      SB3 model (library format: only for --resume; it unpickles)
     resume/vecnormalize.pkl
     policy.safetensors    the actor weights, for use (no pickle), with a header naming them
