@@ -28,9 +28,10 @@ bench: $(STAMP)
 	$(BIN)/tandem bench --json results/bench/env.json
 	$(BIN)/tandem bench --scheduler checkpoints/scheduler/ours --env.num-envs 128 --json results/bench/scheduler_ours.json
 
-# Mutation testing of task/metrics.py, task/executor.py, eval/run.py and results/slots.py
-# ([tool.mutmut] in pyproject.toml): lists the mutants the tests let survive. Long: over an
-# hour on 2 cores (results/slots.py alone: 16 min).
+# Mutation testing of task/metrics.py, task/executor.py, eval/run.py, results/slots.py,
+# scheduler/policy.py and expert/planner.py ([tool.mutmut] in pyproject.toml): lists the
+# mutants the tests let survive. Long: over an hour on 2 cores (results/slots.py alone: 16 min
+# and scheduler/policy.py 19 min with one child; expert/planner.py 8 min with two).
 mutate: $(STAMP)
 	MUJOCO_GL=egl $(BIN)/mutmut run --max-children 2
 	$(BIN)/mutmut results
