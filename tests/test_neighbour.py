@@ -610,3 +610,27 @@ def test_the_task_library_loads_a_neighbour_checkpoint_as_its_variant(tmp_path):
         assert not shipped.spec.cfg.neighbour.enabled
         assert not expert_config(Mode.PARALLEL, SkillLibrary.load(SHIPPED, names=("push",))).two_slots
         assert shipped.spec.features(task.view()).shape[1] == task.obs_dim - neighbour_feature_dim(1)
+
+
+def test_summary_splits_bank_and_own_starts_and_names_what_it_lacks():
+    """With --start-bank the summary splits success and the displaced share by where the
+    episode started (the figures the neighbour experiments quote for a skill's new start
+    distribution); an absent neighbour has no displaced share; no success, no mean time."""
+    recs = [
+        {"arm": "right", "success": s, "time_to_success_s": 1.0, "failure": None, "neighbour": m,
+         "neighbour_displaced": d, "neighbour_displaced_until_success": d, "from_bank": b}
+        for s, m, d, b in [(True, "standing", True, True), (True, "waiting", False, True),
+                           (False, "absent", False, True), (True, "standing", False, False),
+                           (False, "moving", False, False)]
+    ]  # fmt: skip
+    r = summarise("push", recs)
+    assert r["skill"] == "push" and r["episodes"] == 5 and r["success_rate"] == 0.6
+    bank, own = r["by_start"]["bank"], r["by_start"]["own"]
+    assert bank["episodes"] == 3 and bank["success_rate"] == pytest.approx(2 / 3)
+    assert bank["neighbour"]["displaced_share"] == 0.5 and own["neighbour"]["displaced_share"] == 0.0
+    assert "displaced_share" not in r["neighbour"]["by_mode"]["absent"]
+    failed = [{**x, "success": False} for x in recs]
+    assert summarise("push", failed)["mean_time_to_success_s"] is None
+    none_from_bank = summarise("push", [{**x, "from_bank": False} for x in recs])["by_start"]["bank"]
+    assert none_from_bank == {"episodes": 0, "success_rate": None}
+    assert summarise("push", [])["success_rate"] == 0.0
