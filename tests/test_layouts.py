@@ -47,6 +47,24 @@ def test_default_layouts_are_todays_byte_for_byte(split, objects):
         assert _digest(got) == TODAY[(split, objects)], layouts
 
 
+SIDES = {
+    "train": "61e18f68d050c2c8080e93b9b9cfe7eb9688a99daa30b4adb1cbe0dca65db23a",
+    "validation": "9dd6c8ab5ffc59a4bebc350d91088d48647a6389e6c4f9faa490c664d82629d2",
+    "eval": "a7e11f0e4b8c1819f5ad78307923d7f3655f87324c53a30a7c5b9f6dd4503f1c",
+}
+"""SHA-256 of the ``sides`` layouts 0-99 of seeds 0-2 (``_digest``): the same with the code of
+14b4f47, which introduced them, and of 75186ce; every slot-task demo, checkpoint and result
+used these."""
+
+
+@pytest.mark.parametrize("split", sorted(SIDES))
+def test_sides_layouts_are_the_slot_tasks_byte_for_byte(split):
+    got = [lay for seed in range(3) for lay in task_layouts(TWO, split, seed, 0, 100, "sides")]
+    assert _digest(got) == SIDES[split]
+    # a run from layout 50 draws layouts 50-99, not 0-49 again
+    assert _digest(task_layouts(TWO, split, 0, 50, 50, "sides")) == _digest(got[50:100])
+
+
 def test_sides_puts_one_box_in_each_one_arm_region_either_way_round():
     lays = task_layouts(TWO, "validation", 0, 0, 200, "sides")
     left_first = 0

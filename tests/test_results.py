@@ -933,3 +933,15 @@ def test_the_slot_summary_refuses_eval_jsons_of_another_method_task_or_layout_st
     write("sequential", method="sequential", objects=2, layouts="sides", split="validation")
     with pytest.raises(ConfigError, match="accepted eval JSONs of the same layouts"):
         summarise(tmp_path)
+
+
+def test_table_rows_follow_the_method_registrys_order_then_names():
+    from tandem.results.table import METHOD_ORDER, table_grid
+
+    names = ["zzz-new", "sequential", "rl-scratch", "ours", "expert", "aaa-new"]
+    rows = [_eval_row(m, 1, 0.5, 0.5, 5.0) for m in names]
+    _, body = table_grid(rows)
+    got = [line[0] for line in body]
+    known = [m for m in METHOD_ORDER if m in names]
+    assert got == [*known, "aaa-new", "zzz-new"]  # registered ones in its order, then others by name
+    assert METHOD_ORDER.index("expert") < METHOD_ORDER.index("ours") < METHOD_ORDER.index("rl-scratch")
