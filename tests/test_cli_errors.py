@@ -201,16 +201,23 @@ def test_overwrite_clears_the_old_run_so_a_later_resume_cannot_pick_it_up(tmp_pa
     assert sorted(p.name for p in run.iterdir()) == ["keep.txt"]
 
 
-def test_a_skill_resume_with_another_seed_is_refused_before_it_trains(tmp_path, capsys):
-    """A stage may change a skill's settings, not the seed its run was drawn with."""
+def _resumable_push_run(tmp_path, num_envs: int):
+    """A push run folder that --resume would pick up (a checkpoint never read, and the
+    config.json of a run with the default PPO settings and ``num_envs`` envs)."""
+    from tandem.config import PPOConfig, to_dict
+
     run = tmp_path / "push"
     (run / "resume").mkdir(parents=True)
     (run / "resume" / "model.zip").write_bytes(b"not read")
     (run / "progress.csv").write_text("env_steps\n0\n")
-    from tandem.config import PPOConfig, to_dict
-
-    saved = {"seed": 0, "skill": "push", "num_envs": 128, "ppo": json.loads(json.dumps(to_dict(PPOConfig())))}
+    saved = {"seed": 0, "skill": "push", "num_envs": num_envs, "ppo": json.loads(json.dumps(to_dict(PPOConfig())))}
     (run / "config.json").write_text(json.dumps(saved))
+    return run
+
+
+def test_a_skill_resume_with_another_seed_is_refused_before_it_trains(tmp_path, capsys):
+    """A stage may change a skill's settings, not the seed its run was drawn with."""
+    run = _resumable_push_run(tmp_path, 128)
     code, err = _error(capsys, ["train-skill", "push", "--run-dir", str(run), "--resume", "--ppo.seed", "5"])
     assert code == 1 and "--ppo.seed 5 (the run: 0)" in err and "keeps these from its checkpoint" in err
 
@@ -218,14 +225,7 @@ def test_a_skill_resume_with_another_seed_is_refused_before_it_trains(tmp_path, 
 def test_a_skill_resume_that_changes_what_its_checkpoint_keeps_is_refused(tmp_path, capsys):
     """PPO settings outside stages.RESUME_FIELDS and the number of envs come from the resumed
     checkpoint, so a command that changes them would be recorded but not run: refused."""
-    from tandem.config import PPOConfig, to_dict
-
-    run = tmp_path / "push"
-    (run / "resume").mkdir(parents=True)
-    (run / "resume" / "model.zip").write_bytes(b"not read")
-    (run / "progress.csv").write_text("env_steps\n0\n")
-    saved = {"seed": 0, "skill": "push", "num_envs": 4, "ppo": json.loads(json.dumps(to_dict(PPOConfig())))}
-    (run / "config.json").write_text(json.dumps(saved))
+    run = _resumable_push_run(tmp_path, 4)
     argv = ["train-skill", "push", "--run-dir", str(run), "--resume", "--num-envs", "4"]
     code, err = _error(capsys, [*argv, "--ppo.learning-rate", "0.001"])
     assert code == 1 and "--ppo.learning-rate 0.001 (the run: 0.0003)" in err and "total-steps" in err

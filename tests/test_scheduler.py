@@ -347,9 +347,11 @@ def test_training_refuses_a_diverged_loss_and_resumes_only_what_it_made(tmp_path
     model = SchedulerModel(CFG, int(json.loads((out / "config.json").read_text())["obs_dim"]))
     opt = torch.optim.AdamW(model.parameters(), lr=1e-5, weight_decay=0.0)
     data_desc = json.loads((out / "config.json").read_text())["data"]
-    epoch, _, _, streams = training._load_resume(out, model, opt, CFG, model_obs_dim(out), args.train, data_desc)
+    rng = np.random.default_rng(99)
+    epoch, _, _, streams = training._load_resume(out, model, opt, CFG, model_obs_dim(out), args.train, data_desc, rng)
     assert epoch == 2 and opt.param_groups[0]["lr"] == 1e-5 and opt.param_groups[0]["weight_decay"] == 0.0
-    assert streams is not None
+    saved = torch.load(out / "resume" / "state.pt", weights_only=True)
+    assert streams is True and rng.bit_generator.state == saved["numpy_rng"]  # the run's stream, not seed 99's
     assert len((out / "metrics.csv").read_text().splitlines()) == 3  # header + 2 epochs
     with pytest.raises(CheckpointError, match=r"--model.d-ff 32 \(the run: 64\)"):
         train_scheduler(dataclasses.replace(longer, model=dataclasses.replace(CFG, d_ff=32)), progress=False)

@@ -334,9 +334,13 @@ def _run_training(
             now = {"ppo": json.loads(json.dumps(to_dict(ppo), default=str)), "num_envs": num_envs}  # as saved
             fixed = fixed_changes({"ppo": saved["ppo"], "num_envs": saved["num_envs"]}, now)
             if fixed:
-                flags = {k: (f"--ppo.{k}", now["ppo"][k], saved["ppo"][k]) for k in fixed if k != "num_envs"}
-                flags |= {"num_envs": ("--num_envs", num_envs, saved["num_envs"])} if "num_envs" in fixed else {}
-                said = ", ".join(f"{f.replace('_', '-')} {new} (the run: {old})" for f, new, old in flags.values())
+                said = [
+                    f"--ppo.{k.replace('_', '-')} {now['ppo'][k]} (the run: {saved['ppo'][k]})"
+                    for k in fixed
+                    if k != "num_envs"
+                ]
+                said += [f"--num-envs {num_envs} (the run: {saved['num_envs']})"] if "num_envs" in fixed else []
+                said = ", ".join(said)
                 raise CheckpointError(
                     f"--resume: {said}: {str(run_dir)!r} keeps these from its checkpoint; a resume may change "
                     f"the task and --ppo.{{{', '.join(f.replace('_', '-') for f in RESUME_FIELDS)}}} only "

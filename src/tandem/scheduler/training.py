@@ -142,21 +142,18 @@ def train_scheduler(args: TrainSchedulerArgs, progress: bool = True, meta: dict 
     state_path = out / "resume" / "state.pt"
     if args.resume and state_path.exists() and (out / "model.safetensors").exists():
         start_epoch, mean, std, streams = _load_resume(
-            out, model, opt, cfg, d["history"].shape[-1], tc, d["description"]
+            out, model, opt, cfg, d["history"].shape[-1], tc, d["description"], rng
         )
         if start_epoch >= tc.epochs:
             print(
                 f"--resume: {str(out)!r} has trained {start_epoch} epochs (--train.epochs {tc.epochs}): nothing to do"
             )
             return out
-        if streams is None:
+        if not streams:
             print(
                 f"--resume: {state_path} predates saved random streams: the epochs' shuffles and dropout start again",
                 flush=True,
             )
-        else:
-            rng.bit_generator.state = streams[0]
-            torch.set_rng_state(streams[1])
     else:
         if args.resume:
             print(f"--resume: no {state_path} and model.safetensors to resume from: starting fresh", flush=True)
@@ -223,13 +220,21 @@ decisions. The others (epochs, learning rate, weight decay, batch size) may chan
 
 
 def _load_resume(
-    out: Path, model: SchedulerModel, opt, cfg: SchedulerConfig, obs_dim: int, tc: TrainConfig, data: list[dict]
+    out: Path,
+    model: SchedulerModel,
+    opt,
+    cfg: SchedulerConfig,
+    obs_dim: int,
+    tc: TrainConfig,
+    data: list[dict],
+    rng: np.random.Generator,
 ):
-    """Load a run's weights and optimiser state into ``model`` / ``opt`` for ``--resume``;
-    returns (the epoch it reached, obs mean, obs std, the (numpy, torch) random-stream states
-    after that epoch, or None for a run saved before they were). A :class:`CheckpointError` names the file
-    that is corrupt, or the settings that differ from the run's own: the model's,
-    ``RESUME_FIXED`` of ``tc``, and the demo files (``data``: their descriptions, in order)."""
+    """Load a run's weights, optimiser state and random streams into ``model`` / ``opt`` /
+    ``rng`` and torch's for ``--resume``; returns (the epoch it reached, obs mean, obs std,
+    whether the streams were restored: False for a run saved before they were). A
+    :class:`CheckpointError` names the file that is corrupt, or the settings that differ from
+    the run's own: the model's, ``RESUME_FIXED`` of ``tc``, and the demo files (``data``: their
+    descriptions, in order)."""
 
     lr, weight_decay = opt.param_groups[0]["lr"], opt.param_groups[0]["weight_decay"]
 
@@ -279,10 +284,10 @@ def _load_resume(
         state = torch.load(out / "resume" / "state.pt", weights_only=True)
         opt.load_state_dict(state["optimizer"])
         epoch = int(state["epoch"])
-        streams = (state["numpy_rng"], state["torch_rng"]) if "numpy_rng" in state else None
-        if streams is not None:  # checked here, so that a corrupt one is reported as such
-            np.random.default_rng().bit_generator.state = streams[0]
-            torch.Generator().set_state(streams[1])
+        streams = "numpy_rng" in state
+        if streams:  # where the run's next epoch would have drawn from
+            rng.bit_generator.state = state["numpy_rng"]
+            torch.set_rng_state(state["torch_rng"])
     except (OSError, RuntimeError, ValueError, TypeError, KeyError, EOFError, pickle.UnpicklingError) as e:
         raise CheckpointError(f"{where}: resume/state.pt is corrupt ({type(e).__name__})") from None
     for group in opt.param_groups:  # this command's --train.lr and --train.weight-decay, not the saved ones
@@ -300,8 +305,12 @@ def _save(model, opt, epoch: int, out: Path, row: dict, files: dict[str, str], r
     state = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
     described = (json.loads(files["config.json"]), json.loads(files["normalization.json"]))
     checkpoint.write(out / "model.safetensors", state, scheduler_header(*described, state, str(out)))
-    resume = {"optimizer": opt.state_dict(), "epoch": epoch}
-    resume.update(numpy_rng=rng.bit_generator.state, torch_rng=torch.get_rng_state())
+    resume = {
+        "optimizer": opt.state_dict(),
+        "epoch": epoch,
+        "numpy_rng": rng.bit_generator.state,
+        "torch_rng": torch.get_rng_state(),
+    }
     atomic_write(out / "resume" / "state.pt", lambda p: torch.save(resume, p))
     path = out / "metrics.csv"
     new = not path.exists()

@@ -75,6 +75,7 @@ class _Progress(BaseCallback):
         self.csv_path = run_dir / "progress.csv"
 
     def _on_training_start(self) -> None:
+        self._norm = self.model.get_vec_normalize_env()  # None for hrl's decisions
         self.bar = tqdm(
             total=self.total,
             initial=self.num_timesteps,
@@ -102,8 +103,7 @@ class _Progress(BaseCallback):
             if self.neighbour and infos[i]["neighbour_mode"] != 0:
                 self.ep_displaced.append(float(infos[i]["neighbour_displaced"]))
         # the env's own rewards: VecNormalize keeps them; hrl's decisions pass them unnormalised
-        norm = self.model.get_vec_normalize_env()
-        rewards = norm.get_original_reward() if norm is not None else self.locals["rewards"]
+        rewards = self._norm.get_original_reward() if self._norm is not None else self.locals["rewards"]
         self.raw_reward[0] += float(np.sum(rewards))
         self.raw_reward[1] += int(np.size(rewards))
         self.bar.update(self.training_env.num_envs)
