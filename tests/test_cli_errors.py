@@ -52,7 +52,7 @@ CASES = [
     (["eval", "--bogus", "1"], ["--bogus", "tandem eval --help"]),
     (["plot-schedule"], ["missing records"]),
     (["train-skill", "push", "--ppo.gamma", "2"], ["ppo.gamma", "= 2.0", "0 < gamma <= 1"]),
-    (["train-scheduler", "--model.dropout", "2"], ["scheduler.dropout = 2.0", "0 <= dropout < 1"]),
+    (["train-scheduler", "--model.dropout", "2"], ["--model.dropout = 2.0", "0 <= dropout < 1"]),
     (["collect-starts", "--episodes", "1", "--objects", "1", "2"], ["--episodes = 1", ">= 2"]),
     (["collect-starts", "--episodes", "3", "--objects", "1", "2", "--layouts", "mixed", "sides"], [">= 4"]),
     (["demo", "--methods", "hrl"], ["--methods = 'hrl'", "ours, sequential, single-arm"]),

@@ -409,12 +409,12 @@ def test_a_resume_keeps_the_runs_split_and_data_and_one_with_nothing_to_train_wr
 @pytest.mark.parametrize(
     ("make", "field"),
     [
-        (lambda: SchedulerConfig(d_model=0), "scheduler.d_model"),
-        (lambda: SchedulerConfig(n_layers=0), "scheduler.n_layers"),
-        (lambda: SchedulerConfig(d_ff=0), "scheduler.d_ff"),
-        (lambda: SchedulerConfig(dropout=2.0), "scheduler.dropout"),
-        (lambda: _train_cfg(lr=-1.0), "train.lr"),
-        (lambda: _train_cfg(lr=float("nan")), "train.lr"),
+        (lambda: SchedulerConfig(d_model=0), "--model.d-model"),
+        (lambda: SchedulerConfig(n_layers=0), "--model.n-layers"),
+        (lambda: SchedulerConfig(d_ff=0), "--model.d-ff"),
+        (lambda: SchedulerConfig(dropout=2.0), "--model.dropout"),
+        (lambda: _train_cfg(lr=-1.0), "--train.lr"),
+        (lambda: _train_cfg(lr=float("nan")), "--train.lr"),
         (lambda: _train_cfg(weight_decay=-1.0), "--train.weight-decay"),
         (lambda: _train_cfg(epochs=0), "--train.epochs = 0"),
         (lambda: _train_cfg(batch_size=0), "--train.batch-size = 0"),

@@ -128,3 +128,24 @@ def test_entries_carry_what_the_rest_reads():
     assert registry.skills() == ("wait", "push", "rotate", "bi_push", "bi_rotate", "bi_pick_place")
     assert registry.bimanual_mask().tolist() == [False, False, False, True, True, True]
     assert registry.omega_dim() == 4 and registry.slot_dim() == 4
+
+
+def test_a_spec_without_right_omega_kinds_is_refused():
+    """A spec that does not say what its omega entries are would run its left-arm omegas
+    unmirrored: the task refuses it by name."""
+    from tandem.skills.push import PushConfig
+    from tandem.skills.task import SkillTask
+
+    class NoKinds(PushSpec):
+        omega_kinds = None
+
+    class Short(PushSpec):
+        omega_kinds = ("x",)
+
+    class Unknown(PushSpec):
+        omega_kinds = ("x", "roll")
+
+    cfg = PushConfig()
+    for spec in (NoKinds, Short, Unknown):
+        with pytest.raises(ConfigError, match=f"skill spec {spec.__name__}: omega_kinds"):
+            SkillTask(spec(cfg), 1, cfg.env)

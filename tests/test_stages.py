@@ -105,7 +105,7 @@ def test_a_replay_builds_on_nothing_but_the_stage_before_it_of_its_chain(tmp_pat
         stages.check_replay(run, data, 1)
 
 
-def test_a_bad_stages_file_is_refused_by_name(tmp_path):
+def test_a_bad_stages_file_is_refused_by_name(tmp_path, capsys):
     chain = _chain(tmp_path)
     data = json.loads(chain.read_text())
     del data["stages"][1]["ppo"]
@@ -120,8 +120,11 @@ def test_a_bad_stages_file_is_refused_by_name(tmp_path):
         stages.load(bad)
     with pytest.raises(ConfigError, match="has stages 1..2"):
         stages.stage(stages.load(chain), 3)
-    with pytest.raises(SystemExit, match="holds the stages of 'bi_push', not 'bi_rotate'"):
+    with pytest.raises(SystemExit) as e:
         main(["train-skill", "bi_rotate", "--replay", str(chain), "--run-dir", str(tmp_path / "r")])
+    assert e.value.code == 1
+    err = capsys.readouterr().err
+    assert err.startswith("error: --replay") and "holds the stages of 'bi_push', not 'bi_rotate'" in err
 
 
 @pytest.mark.parametrize("name", ["push", "bi_push", "bi_rotate", "bi_pick_place"])

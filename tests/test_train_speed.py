@@ -51,7 +51,7 @@ def test_bench_train_refuses_bad_input():
 
 
 def test_adaptive_lr_follows_kl_within_bounds():
-    from tandem.skills.train import LR_BOUNDS, AdaptiveLR
+    from tandem.skills.ppo import LR_BOUNDS, AdaptiveLR
 
     lr = AdaptiveLR(1e-3, target_kl=0.01)
     lr.update(0.03)  # above 2 x target: down
@@ -77,7 +77,8 @@ def test_ppo_config_refuses_unknown_schedule_and_threads():
 
 def test_adaptive_rate_moves_and_resumes_and_threads_are_restored(tmp_path):
     from tandem.skills import registry
-    from tandem.skills.train import AdaptiveLR, TandemPPO, build, train
+    from tandem.skills.ppo import AdaptiveLR, TandemPPO
+    from tandem.skills.train import build, train
 
     torch.set_num_threads(1)
     ppo = PPOConfig(total_steps=64, lr_schedule="adaptive", learning_rate=1e-4, update_threads=2, **TINY)

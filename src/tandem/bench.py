@@ -1,4 +1,6 @@
-"""``tandem bench``: batched-env speed against raw MuJoCo stepping on the same threads."""
+"""``tandem bench``: batched-env speed against raw MuJoCo stepping on the same threads; with
+``--scheduler``, a scheduler's decision latency; with ``--train``, PPO training throughput
+(:mod:`tandem.bench_train`)."""
 
 from __future__ import annotations
 

@@ -162,7 +162,8 @@ def bench_train(
     Returns the metrics dict (rates, ratio, per-part seconds per 1,000 env steps, CPU, load).
     """
     from tandem.skills import registry
-    from tandem.skills.train import _Progress, build, save_checkpoint
+    from tandem.skills.ppo import Progress
+    from tandem.skills.train import build, save_checkpoint
 
     if rollouts < 1:
         raise ConfigError(f"--rollouts must be >= 1, got {rollouts}")
@@ -200,7 +201,7 @@ def bench_train(
                 save_checkpoint(model, venv, run_dir)
 
         total_steps = per_rollout * (rollouts + 1)
-        log = _Progress(run_dir, total_steps, ppo.checkpoint_every, cfg.env.policy_hz, save, 2.0, 0)
+        log = Progress(run_dir, total_steps, ppo.checkpoint_every, cfg.env.policy_hz, save, 2.0, 0)
         timers.wrap(log, "_on_step", "logging")
         timers.wrap(log, "_on_rollout_end", "logging")
         inter = _Interleave(probe, venv, timers, ppo.n_steps)

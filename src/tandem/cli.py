@@ -140,7 +140,7 @@ class TrainSkillCmd:
     name: Annotated[str, tyro.conf.Positional]
     """Skill to train (see tandem.skills.registry)."""
     run_dir: str | None = None
-    """Output directory (default runs/skills/<name>)."""
+    """Output directory (default runs/skills/<name>; with --replay, runs/skills/<name>-replay)."""
     resume: bool = False
     """Continue from run_dir/resume/ after an interruption."""
     overwrite: bool = False
@@ -375,7 +375,10 @@ def _replay_stage(cmd: TrainSkillCmd, default_cfg) -> None:
 
     data = stages.load(cmd.replay)
     if data["skill"] != cmd.name:
-        raise SystemExit(f"error: --replay {cmd.replay!r} holds the stages of {data['skill']!r}, not {cmd.name!r}")
+        raise ConfigError(
+            f"--replay {cmd.replay!r} holds the stages of {data['skill']!r}, not {cmd.name!r}: accepted "
+            f"tandem train-skill {data['skill']} --replay {cmd.replay}"
+        )
     stage = stages.stage(data, cmd.stage, cmd.replay)
     skill_cfg, ppo, num_envs = stages.configs(data, cmd.stage, default_cfg)
     stages.check_resumable(data, cmd.stage)

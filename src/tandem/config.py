@@ -1,4 +1,4 @@
-"""Dataclass configs for the scene, physics, controller and batched environment.
+"""Dataclass configs for the scene, physics, controller, batched environment and PPO.
 
 Every field has a docstring (tyro shows it as CLI help), every config validates itself in
 ``__post_init__`` with an error that names the field, the value and what is accepted, and a

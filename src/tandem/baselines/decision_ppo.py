@@ -31,15 +31,8 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 from tandem.baselines.hrl import DecisionCollector, DecisionEpisode
 from tandem.checkpoint import CheckpointError
 from tandem.config import PPOConfig, atomic_write_text
-from tandem.skills.train import (
-    RESUME_ERRORS,
-    TandemPPO,
-    _Progress,
-    _resume_message,
-    _truncate_log,
-    export_policy,
-    ppo_kwargs,
-)
+from tandem.skills.ppo import RESUME_ERRORS, Progress, TandemPPO, ppo_kwargs, resume_message, truncate_log
+from tandem.skills.train import export_policy
 from tandem.util import atomic_write
 
 
@@ -204,12 +197,12 @@ def train_decisions(
         try:
             model = DecisionPPO.load(str(model_path), env=stub, device="cpu")
         except RESUME_ERRORS as e:
-            raise CheckpointError(_resume_message(model_path, e)) from None
+            raise CheckpointError(resume_message(model_path, e)) from None
         try:
             normaliser.load_state(json.loads(norm_path.read_text()))
         except RESUME_ERRORS as e:
-            raise CheckpointError(_resume_message(norm_path, e)) from None
-        _truncate_log(run_dir / "progress.csv", model.num_timesteps)
+            raise CheckpointError(resume_message(norm_path, e)) from None
+        truncate_log(run_dir / "progress.csv", model.num_timesteps)
     else:
         if resume:
             print(f"no checkpoint at {model_path}: starting fresh")
@@ -237,7 +230,7 @@ def train_decisions(
 
     remaining = max(0, ppo.total_steps - model.num_timesteps)
     policy_hz = collector.executor.env.cfg.policy_hz
-    cb = _Progress(run_dir, ppo.total_steps, ppo.checkpoint_every, policy_hz, save, ppo.stop_success, ppo.min_steps)
+    cb = Progress(run_dir, ppo.total_steps, ppo.checkpoint_every, policy_hz, save, ppo.stop_success, ppo.min_steps)
     model.learn(remaining, callback=cb, reset_num_timesteps=False, progress_bar=False)
     save()
     return model

@@ -39,7 +39,8 @@ end), named terms:
 
 ==========  ================================================================================
 r_progress  ``progress`` x the rise of CP (mean over objects of the highest stage reached / 3)
-r_suc       ``success`` once, when the task is solved (every object in the bin, at rest)
+r_suc       ``success`` once, when the task is solved (every object in the bin, at rest and
+            released: ``metrics.placed_in_bin``)
 c_time      -``time_cost`` x the seconds the decision's interval lasted
 ==========  ================================================================================
 
@@ -336,7 +337,7 @@ class DecisionCollector:
 
 
 class HRLScheduler:
-    """The trained hrl policy as an executor :class:`~tandem.task.executor.Scheduler`:
+    """The trained hrl policy as an executor :class:`~tandem.task.contracts.Scheduler`:
     deterministic (the most likely choice of every action entry)."""
 
     def __init__(self, policy: SkillPolicy, cfg: HRLConfig, scene: SceneConfig):

@@ -1,1 +1,2 @@
-"""Evaluation of methods on the bin task, and the Table 1 reproduction."""
+"""Evaluation of methods on the bin task: the method registry and ``tandem eval``. Table 1's
+reproduction is :mod:`tandem.results.reproduce`."""

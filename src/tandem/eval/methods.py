@@ -56,7 +56,8 @@ class Method:
 
     name: str
     make: Callable[..., Any]
-    """Scheduler methods: (scene, seed, checkpoint, first_episode=) -> Scheduler. Flat methods:
+    """Scheduler methods: (scene, seed, checkpoint, first_episode=) -> Scheduler, with ``library=``
+    (the skill library it will run) for those that ``reads_library``. Flat methods:
     (scene, num_envs, seed, checkpoint, perturb=, first_episode=) -> a runner with
     ``run(layouts, on_step)``. ``first_episode`` keys a random method's per-episode streams
     by the episode's index in its seed's stream (:func:`tandem.eval.run.evaluate`)."""

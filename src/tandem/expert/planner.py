@@ -208,7 +208,7 @@ def expert_config(mode: Mode, library=None) -> ExpertConfig:
 
 
 class Expert:
-    """A :class:`~tandem.task.executor.Scheduler` with privileged access to the state."""
+    """A :class:`~tandem.task.contracts.Scheduler` with privileged access to the state."""
 
     def __init__(self, scene: SceneConfig, cfg: ExpertConfig = ExpertConfig(), seed: int = 0, first_episode: int = 0):
         """``first_episode``: how many episodes of this seed's stream came before the first

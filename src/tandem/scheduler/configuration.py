@@ -33,19 +33,23 @@ class SchedulerConfig:
 
     def __post_init__(self) -> None:
         if self.window < 1:
-            raise ConfigError(f"scheduler.window = {self.window!r} is invalid: accepted >= 1")
+            raise ConfigError(f"--model.window = {self.window!r} is invalid: accepted >= 1")
         for name in ("d_model", "n_layers", "n_heads", "d_ff"):
             if getattr(self, name) < 1:
-                raise ConfigError(f"scheduler.{name} = {getattr(self, name)!r} is invalid: accepted >= 1")
+                raise ConfigError(
+                    f"--model.{name.replace('_', '-')} = {getattr(self, name)!r} is invalid: accepted >= 1"
+                )
         if not 0.0 <= self.dropout < 1.0:
-            raise ConfigError(f"scheduler.dropout = {self.dropout!r} is invalid: accepted 0 <= dropout < 1")
+            raise ConfigError(f"--model.dropout = {self.dropout!r} is invalid: accepted 0 <= dropout < 1")
         if self.d_model % self.n_heads:
             raise ConfigError(
-                f"scheduler.d_model = {self.d_model} is invalid: accepted a multiple of n_heads = {self.n_heads}"
+                f"--model.d-model = {self.d_model} is invalid: accepted a multiple of --model.n-heads = {self.n_heads}"
             )
         for name in ("lambda_omega", "lambda_object"):
             if getattr(self, name) < 0:
-                raise ConfigError(f"scheduler.{name} = {getattr(self, name)!r} is invalid: accepted >= 0")
+                raise ConfigError(
+                    f"--model.{name.replace('_', '-')} = {getattr(self, name)!r} is invalid: accepted >= 0"
+                )
 
 
 @dataclass(frozen=True)
@@ -62,7 +66,7 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.val_fraction < 1.0:
-            raise ConfigError(f"train.val_fraction = {self.val_fraction!r} is invalid: accepted 0 <= v < 1")
+            raise ConfigError(f"--train.val-fraction = {self.val_fraction!r} is invalid: accepted 0 <= v < 1")
         if not 0.0 < self.lr < math.inf:
             raise ConfigError(f"--train.lr = {self.lr!r} is invalid: accepted a finite number > 0")
         if not 0.0 <= self.weight_decay < math.inf:

@@ -191,8 +191,8 @@ class LearnedScheduler:
 def check_skill_weights(config: dict, library, where: str) -> None:
     """Refuse a scheduler whose demos were made with other skill weights than ``library``'s:
     every demo file records each skill's policy sha256 (``tandem gen-demos``), which
-    ``train-scheduler`` keeps in its config.json's ``data``. Both libraries of the repository
-    have six skills, so the vocabulary alone does not tell them apart. Checkpoints trained
+    ``train-scheduler`` keeps in its config.json's ``data``. The shipped libraries have the
+    same six skills (Table 1's and the slot one), so the vocabulary alone does not tell them apart. Checkpoints trained
     before the hashes were kept have none and are not checked, nor is a library made from
     policies in memory (:func:`~tandem.task.library.check_skill_hashes`)."""
     recorded = [entry.get("skill_checkpoints") for entry in config.get("data", [])]

@@ -1,7 +1,7 @@
 """``tandem eval-skill``: success rate, time to success and failure breakdown of a skill.
 
 With a neighbour (``--neighbour True``, or a checkpoint trained with one) the JSON also holds
-``neighbour``: per mode (absent, standing, moving) the episodes and their success rate, and
+``neighbour``: per mode (absent, standing, moving, waiting) the episodes and their success rate, and
 for the episodes with a neighbour the share in which it was displaced (moved more than
 ``neighbour.displaced`` = 2 cm from where it came to rest) during the episode and up to the
 first success (what the executor sees: it ends a skill there); ``neighbour_displaced_share``

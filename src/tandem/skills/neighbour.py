@@ -3,7 +3,7 @@
 A skill config's ``neighbour`` section (:class:`NeighbourConfig`) is off by default, so the
 shipped skills' observations and start states stay as they were trained. Turned on, the
 skill's task holds two boxes: box 0 is the skill's object, box 1 (:data:`NEIGHBOUR`) its
-neighbour, and every episode draws one of three modes:
+neighbour, and every episode draws one of four modes:
 
 ``absent``
     The neighbour is parked on the floor beside the table, out of every reach; its

@@ -20,7 +20,7 @@ from typing import Protocol
 
 import numpy as np
 
-from tandem.config import EnvConfig
+from tandem.config import ConfigError, EnvConfig
 from tandem.envs.batched import BimanualEnv
 from tandem.envs.layout import Layout, half_diagonal
 from tandem.sim import constants as C
@@ -82,6 +82,9 @@ class SkillSpec(Protocol):
     name: str
     bimanual: bool
     omega_dim: int
+    omega_kinds: tuple[str, ...]
+    """What each omega entry is, [omega_dim]: ``"x"``, ``"y"``, ``"z"`` (m) or ``"yaw"`` (rad);
+    a one-arm skill's left-arm omega is its mirror image (y and yaw negated, :func:`mirror_omega`)."""
     action_dim: int
     timeout_s: float
 
@@ -101,11 +104,25 @@ class SkillSpec(Protocol):
         """Reward terms and outcome of the step that led to ``view``; power [N] in W."""
 
 
+OMEGA_KINDS = ("x", "y", "z", "yaw")
+"""The accepted ``SkillSpec.omega_kinds`` entries."""
+
+
+def check_omega_kinds(spec: SkillSpec) -> None:
+    """Refuse a spec whose ``omega_kinds`` is missing, of another length than its omega, or
+    names an unknown kind: its left-arm omegas would not be mirrored right."""
+    kinds = getattr(spec, "omega_kinds", None)
+    if kinds is None or len(kinds) != spec.omega_dim or not set(kinds) <= set(OMEGA_KINDS):
+        raise ConfigError(
+            f"skill spec {type(spec).__name__}: omega_kinds = {kinds!r} is invalid: accepted a tuple of "
+            f"{spec.omega_dim} (its omega_dim) of {OMEGA_KINDS}"
+        )
+
+
 def mirror_omega(spec: SkillSpec, omega: np.ndarray) -> np.ndarray:
     """Reflect omega about y = 0: (x, y) -> (x, -y); a yaw -> -yaw."""
     out = omega.copy()
-    kinds = getattr(spec, "omega_kinds", ())
-    for i, kind in enumerate(kinds):
+    for i, kind in enumerate(spec.omega_kinds):
         if kind in ("y", "yaw"):
             out[..., i] = -out[..., i]
     return out
@@ -187,6 +204,7 @@ class SkillTask:
     ):
         if arm not in (LEFT, RIGHT):
             raise ValueError(f"arm must be 0 (left) or 1 (right), got {arm!r}")
+        check_omega_kinds(spec)
         self.spec = spec
         self.arm = arm
         self.warm_starts = warm_starts

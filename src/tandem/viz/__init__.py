@@ -1,1 +1,2 @@
-"""Plots, charts and the results report."""
+"""Charts: training curves, the scene's top view, per-arm schedule (Gantt) charts. The results
+report and its bar charts are in :mod:`tandem.results`."""
