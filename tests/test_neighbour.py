@@ -192,20 +192,20 @@ def test_penalty_terms_and_the_displaced_flag():
 def test_penalty_flags_set_the_neighbour_config_the_task_scores_with():
     """train-skill's --shift-penalty / --shift-cap / --speed-penalty reach the reward terms; they
     need --neighbour, and a bad value names the field."""
-    from tandem.cli import TrainSkillCmd, skill_config
+    from tandem.skills.train_command import TrainSkillArgs, skill_config
 
     cfg = skill_config(
-        TrainSkillCmd(name="bi_rotate", neighbour=True, shift_penalty=100.0, shift_cap=0.05, speed_penalty=10.0)
+        TrainSkillArgs(name="bi_rotate", neighbour=True, shift_penalty=100.0, shift_cap=0.05, speed_penalty=10.0)
     )
     t = neighbour_terms(cfg.neighbour, np.array([0.01, 0.2]), np.array([0.1, 0.0]))
     np.testing.assert_allclose(t["c_neighbour_shift"], [-1.0, -5.0])  # capped at 0.05 m
     np.testing.assert_allclose(t["c_neighbour_speed"], [-1.0, 0.0])
-    default = skill_config(TrainSkillCmd(name="bi_rotate", neighbour=True)).neighbour
+    default = skill_config(TrainSkillArgs(name="bi_rotate", neighbour=True)).neighbour
     assert (default.shift_penalty, default.shift_cap, default.speed_penalty) == (20.0, 0.25, 2.0)
     with pytest.raises(ConfigError, match="--shift-penalty = 100.0 is invalid: accepted only with --neighbour"):
-        TrainSkillCmd(name="bi_rotate", shift_penalty=100.0)
+        TrainSkillArgs(name="bi_rotate", shift_penalty=100.0)
     with pytest.raises(ConfigError, match="neighbour.shift_cap"):
-        skill_config(TrainSkillCmd(name="push", neighbour=True, shift_cap=0.0))
+        skill_config(TrainSkillArgs(name="push", neighbour=True, shift_cap=0.0))
 
 
 def _geom_distance(model, data, a, b) -> float:
@@ -437,11 +437,11 @@ def test_far_slot_sets_the_share_of_starts_at_the_far_slot(name):
     assert 0.35 < at_far(None) < 0.65  # every slot alike
     with pytest.raises(ConfigError, match="neighbour.far_slot"):
         NeighbourConfig(far_slot=1.5)
-    from tandem.cli import TrainSkillCmd, skill_config
+    from tandem.skills.train_command import TrainSkillArgs, skill_config
 
-    assert skill_config(TrainSkillCmd(name=name, neighbour=True, far_slot=0.1)).neighbour.far_slot == 0.1
+    assert skill_config(TrainSkillArgs(name=name, neighbour=True, far_slot=0.1)).neighbour.far_slot == 0.1
     with pytest.raises(ConfigError, match="--far-slot: skill 'push' is not bimanual"):
-        TrainSkillCmd(name="push", neighbour=True, far_slot=0.1)  # refused while parsing
+        TrainSkillArgs(name="push", neighbour=True, far_slot=0.1)  # refused while parsing
 
 
 BEFORE_OFF_SLOT = {
@@ -482,26 +482,26 @@ def test_off_slot_starts_lie_in_the_shared_region_beside_a_waiting_neighbour(nam
         assert all(spec.sample_with_neighbour(rng)[2].mode == ABSENT for _ in range(20))
     with pytest.raises(ConfigError, match="neighbour.off_slot"):
         NeighbourConfig(off_slot=-0.1)
-    from tandem.cli import TrainSkillCmd, skill_config
+    from tandem.skills.train_command import TrainSkillArgs, skill_config
 
-    assert skill_config(TrainSkillCmd(name=name, neighbour=True, off_slot=0.3)).neighbour.off_slot == 0.3
+    assert skill_config(TrainSkillArgs(name=name, neighbour=True, off_slot=0.3)).neighbour.off_slot == 0.3
     with pytest.raises(ConfigError, match="--off-slot: skill 'push' is not bimanual"):
-        TrainSkillCmd(name="push", neighbour=True, off_slot=0.3)  # refused while parsing
+        TrainSkillArgs(name="push", neighbour=True, off_slot=0.3)  # refused while parsing
 
 
 def test_train_skill_share_flags_set_the_neighbour_modes():
-    from tandem.cli import TrainSkillCmd, skill_config
+    from tandem.skills.train_command import TrainSkillArgs, skill_config
 
-    nc = skill_config(TrainSkillCmd(name="push", neighbour=True, standing=0.2, moving=0.25, waiting=0.3)).neighbour
+    nc = skill_config(TrainSkillArgs(name="push", neighbour=True, standing=0.2, moving=0.25, waiting=0.3)).neighbour
     assert (nc.standing, nc.moving, nc.waiting) == (0.2, 0.25, 0.3)
     spec = registry.spec_class("push")(_on("push", standing=0.2, moving=0.25, waiting=0.3))
     rng = np.random.default_rng(2)
     modes = np.bincount([spec.sample_with_neighbour(rng)[2].mode for _ in range(400)], minlength=4) / 400
     assert abs(modes[STANDING] - 0.2) < 0.06 and abs(modes[WAITING] - 0.3) < 0.06 and abs(modes[ABSENT] - 0.25) < 0.06
     with pytest.raises(ConfigError, match="accepted a sum <= 1"):
-        skill_config(TrainSkillCmd(name="push", neighbour=True, standing=0.6, waiting=0.6))
+        skill_config(TrainSkillArgs(name="push", neighbour=True, standing=0.6, waiting=0.6))
     with pytest.raises(ConfigError, match="--waiting = 0.3 is invalid: accepted only with --neighbour"):
-        TrainSkillCmd(name="push", waiting=0.3)
+        TrainSkillArgs(name="push", waiting=0.3)
 
 
 def test_eval_uses_the_start_distribution_the_checkpoint_was_trained_on(tmp_path):

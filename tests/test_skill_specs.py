@@ -158,9 +158,9 @@ def _fresh_view(name: str, n: int, **changes):
     """A fresh task's view of skill ``name`` (n envs), its config changed by ``changes``."""
     import dataclasses
 
-    from tandem.cli import TrainSkillCmd, skill_config
+    from tandem.skills.train_command import TrainSkillArgs, skill_config
 
-    cfg = dataclasses.replace(skill_config(TrainSkillCmd(name=name)), num_envs=n, **changes)
+    cfg = dataclasses.replace(skill_config(TrainSkillArgs(name=name)), num_envs=n, **changes)
     task = registry.make_task(name, cfg, seed=0, num_envs=n)
     task.reset(seed=0)
     return task.spec, task.view()

@@ -115,24 +115,24 @@ def test_recorder_keeps_only_starts_away_from_rest_when_asked():
 
 
 def test_start_bank_prob_needs_a_bank_and_a_share():
-    from tandem.cli import TrainSkillCmd
+    from tandem.skills.train_command import TrainSkillArgs
 
     with pytest.raises((SystemExit, ValueError), match="start-bank-prob"):
-        TrainSkillCmd(name="bi_rotate", start_bank_prob=0.5)
+        TrainSkillArgs(name="bi_rotate", start_bank_prob=0.5)
     with pytest.raises((SystemExit, ValueError), match="start-bank-prob"):
-        TrainSkillCmd(name="bi_rotate", start_bank="b.npz", start_bank_prob=1.5)
-    assert TrainSkillCmd(name="bi_rotate", start_bank="b.npz", start_bank_prob=0.6).start_bank_prob == 0.6
+        TrainSkillArgs(name="bi_rotate", start_bank="b.npz", start_bank_prob=1.5)
+    assert TrainSkillArgs(name="bi_rotate", start_bank="b.npz", start_bank_prob=0.6).start_bank_prob == 0.6
 
 
 def test_keep_place_sets_the_skill_config_or_is_refused():
-    from tandem.cli import TrainSkillCmd, skill_config
+    from tandem.skills.train_command import TrainSkillArgs, skill_config
 
-    assert skill_config(TrainSkillCmd(name="bi_rotate", neighbour=True, keep_place=2.0)).keep_place == 2.0
-    assert skill_config(TrainSkillCmd(name="bi_rotate")).keep_place == 0.5  # the skill's default
+    assert skill_config(TrainSkillArgs(name="bi_rotate", neighbour=True, keep_place=2.0)).keep_place == 2.0
+    assert skill_config(TrainSkillArgs(name="bi_rotate")).keep_place == 0.5  # the skill's default
     with pytest.raises(ConfigError, match="--keep-place: skill 'push' has no keep_place"):
-        TrainSkillCmd(name="push", keep_place=1.0)  # refused while parsing
+        TrainSkillArgs(name="push", keep_place=1.0)  # refused while parsing
     with pytest.raises((SystemExit, ValueError), match="keep-place"):
-        TrainSkillCmd(name="bi_rotate", keep_place=-1.0)
+        TrainSkillArgs(name="bi_rotate", keep_place=-1.0)
 
 
 def test_collect_starts_splits_the_episodes_over_object_counts_and_layouts():
@@ -194,15 +194,15 @@ def test_collect_starts_records_with_each_expert_mode_on_the_same_layouts(tmp_pa
 def test_keep_radius_narrows_where_bi_rotate_keeps_its_box():
     import dataclasses
 
-    from tandem.cli import TrainSkillCmd, skill_config
     from tandem.skills import registry
+    from tandem.skills.train_command import TrainSkillArgs, skill_config
 
-    cfg = skill_config(TrainSkillCmd(name="bi_rotate", neighbour=True, keep_place=2.0, keep_radius=0.02))
+    cfg = skill_config(TrainSkillArgs(name="bi_rotate", neighbour=True, keep_place=2.0, keep_radius=0.02))
     assert cfg.keep_radius == 0.02
     with pytest.raises(
         ConfigError, match=r"--keep-radius: skill .push. has no keep_radius setting \(skills with one: bi_rotate\)"
     ):
-        TrainSkillCmd(name="push", keep_radius=0.02)
+        TrainSkillArgs(name="push", keep_radius=0.02)
     task = registry.make_task("bi_rotate", dataclasses.replace(cfg, num_envs=2), seed=0, num_envs=2)
     task.reset(seed=0)
     view = task.view()
@@ -218,10 +218,10 @@ def test_keep_radius_narrows_where_bi_rotate_keeps_its_box():
 def test_place_radius_makes_a_turn_succeed_only_at_a_slot():
     import dataclasses
 
-    from tandem.cli import TrainSkillCmd, skill_config
     from tandem.skills import registry
+    from tandem.skills.train_command import TrainSkillArgs, skill_config
 
-    cfg = skill_config(TrainSkillCmd(name="bi_rotate", neighbour=True, place_radius=0.03))
+    cfg = skill_config(TrainSkillArgs(name="bi_rotate", neighbour=True, place_radius=0.03))
     assert cfg.place_radius == 0.03
     for place_radius, expected in ((0.03, [True, False]), (None, [True, True])):
         c = dataclasses.replace(cfg, num_envs=2, place_radius=place_radius)
@@ -401,11 +401,11 @@ def test_init_from_starts_the_run_from_the_checkpoints_policy(tmp_path):
     import torch
 
     from tandem.checkpoint import CheckpointError
-    from tandem.cli import TrainSkillCmd
     from tandem.config import PPOConfig
     from tandem.skills.neighbour import neighbour_variant
     from tandem.skills.policy import SkillPolicy
     from tandem.skills.train import build
+    from tandem.skills.train_command import TrainSkillArgs
 
     ckpt = "checkpoints/skills_neighbour/push"
     cfg = neighbour_variant(registry.default_config("push"), "push")
@@ -419,7 +419,7 @@ def test_init_from_starts_the_run_from_the_checkpoints_policy(tmp_path):
     with pytest.raises(CheckpointError, match="not 'push'"):
         build(task, PPOConfig(net_arch=(128, 128)), init_from="checkpoints/skills_neighbour/bi_push")
     with pytest.raises((SystemExit, ValueError), match="init-from"):
-        TrainSkillCmd(name="push", init_from=ckpt, resume=True)
+        TrainSkillArgs(name="push", init_from=ckpt, resume=True)
 
 
 def test_a_fine_tune_resumed_before_its_first_checkpoint_starts_again_from_its_checkpoint(tmp_path, monkeypatch):
@@ -429,8 +429,8 @@ def test_a_fine_tune_resumed_before_its_first_checkpoint_starts_again_from_its_c
 
     import tandem.skills.train as tr
     from tandem.checkpoint import CheckpointError
-    from tandem.cli import _run_training
     from tandem.config import PPOConfig
+    from tandem.skills.train_command import run_training
 
     seen = []
 
@@ -444,13 +444,13 @@ def test_a_fine_tune_resumed_before_its_first_checkpoint_starts_again_from_its_c
     run = tmp_path / "run"
     run.mkdir()
     cfg = registry.default_config("push")
-    _run_training("push", cfg, PPOConfig(), 2, str(run), False, "", init_from=str(ckpt))
+    run_training("push", cfg, PPOConfig(), 2, str(run), False, "", init_from=str(ckpt))
     (run / "config.json").write_text(json.dumps(seen[-1][1]))
-    _run_training("push", cfg, PPOConfig(), 2, str(run), True, "")
+    run_training("push", cfg, PPOConfig(), 2, str(run), True, "")
     assert seen[-1][0] == str(ckpt) and seen[-1][1]["init_from"]["checkpoint"] == str(ckpt)
     (ckpt / "policy.safetensors").write_bytes(b"other weights")
     with pytest.raises(CheckpointError, match="sha256 differs"):
-        _run_training("push", cfg, PPOConfig(), 2, str(run), True, "")
+        run_training("push", cfg, PPOConfig(), 2, str(run), True, "")
 
 
 def test_left_arm_push_starts_from_the_bank_mirrored(tmp_path):
