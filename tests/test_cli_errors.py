@@ -62,6 +62,22 @@ CASES = [
     (["eval", "--method", "expert", "--json", "tests"], ["--json 'tests' is a folder", "accepted a file path"]),
     (["eval", "--method", "expert", "--records", "tests"], ["--records 'tests' is a folder"]),
     (["gen-demos", "--out", "tests"], ["--out 'tests' is a folder"]),
+    # an output the command could write only after its work, refused before it
+    (["eval", "--json", "README.md/m.json"], ["--json 'README.md/m.json'", "is a file, not a folder"]),
+    (["eval", "--video", "README.md/v"], ["--video 'README.md/v'", "is a file, not a folder"]),
+    (["robustness", "--out", "README.md"], ["--out 'README.md' is a file", "accepted a folder path"]),
+    (["demo", "--out", "runs/demo/rollout.txt"], ["--out 'runs/demo/rollout.txt'", "ending in .mp4"]),
+    (["eval-skill", "push", "--video", "runs/vid"], ["--video 'runs/vid'", "ending in .mp4"]),
+    (["plot-curves", "--csv", "x", "--out", "runs/c.txt"], ["--out 'runs/c.txt'", ".png"]),
+    (["scene", "--plot", "runs/scene"], ["--plot 'runs/scene'", ".png"]),
+    (["scene", "--xml", "tests"], ["--xml 'tests' is a folder"]),
+    # a negative seed, wherever the command takes one
+    (["gen-demos", "--seed", "-1"], ["--seed = -1", ">= 0"]),
+    (["eval-skill", "push", "--seed", "-1"], ["--seed = -1", ">= 0"]),
+    (["train-skill", "push", "--ppo.seed", "-1"], ["--ppo.seed = -1", ">= 0"]),
+    (["train-scheduler", "--data", "x", "--train.seed", "-1"], ["--train.seed = -1", ">= 0"]),
+    (["train-baseline", "hrl", "--seed", "-1"], ["--seed = -1", ">= 0"]),
+    (["dagger", "--checkpoint", "x", "--seed", "-1"], ["--seed = -1", ">= 0"]),
     # a setting that would do nothing
     (["collect-starts", "--objects", "1", "--layouts", "sides"], ["--layouts", "with --objects 2 only"]),
     (["reproduce", "--task", "slots", "--layouts", "sides", "--dry-run"], ["with --task table1 only"]),
@@ -154,6 +170,20 @@ def test_missing_and_corrupt_files_give_one_line(capsys, tmp_path):
     assert not (tmp_path / ".shipped.tmp").exists() and not (tmp_path / "shipped").exists()  # nothing left behind
 
 
+def test_a_dagger_run_that_fails_on_its_checkpoint_leaves_no_demo_file(tmp_path, capsys):
+    """The file's metadata names its driver: an empty one left behind would refuse the run with
+    the corrected checkpoint."""
+    bad = _mkdir(tmp_path / "ckpt")
+    for f in (REPO / "checkpoints/scheduler/ours").iterdir():
+        if f.is_file():
+            (bad / f.name).write_bytes(f.read_bytes())
+    (bad / "model.safetensors").write_bytes((REPO / "checkpoints/scheduler/ours/model.safetensors").read_bytes()[:1000])
+    out = tmp_path / "dagger.hdf5"
+    code, err = _error(capsys, ["dagger", "--checkpoint", str(bad), "--n", "2", "--num-envs", "2", "--out", str(out)])
+    assert code == 1 and "is corrupt" in err
+    assert not out.exists()
+
+
 def test_a_checkpoint_of_another_kind_is_named_so_before_any_episode_runs(capsys):
     code, err = _error(capsys, ["eval", "--method", "hrl", "--checkpoint", str(REPO / "checkpoints/scheduler/ours")])
     assert code == 1 and err.startswith("error: ") and len(err.splitlines()) == 1, err
@@ -231,3 +261,50 @@ def test_a_skill_resume_that_changes_what_its_checkpoint_keeps_is_refused(tmp_pa
     assert code == 1 and "--ppo.learning-rate 0.001 (the run: 0.0003)" in err and "total-steps" in err
     code, err = _error(capsys, [*argv[:-1], "8"])
     assert code == 1 and "--num-envs 8 (the run: 4)" in err
+
+
+@pytest.mark.parametrize("text", ["{not json", "[1, 2]"])
+def test_a_skill_resume_with_a_corrupt_config_is_refused_by_name(tmp_path, capsys, text):
+    run = _resumable_push_run(tmp_path, 128)
+    (run / "config.json").write_text(text)
+    code, err = _error(capsys, ["train-skill", "push", "--run-dir", str(run), "--resume"])
+    assert code == 1 and "config.json' is corrupt" in err and "--overwrite" in err
+
+
+def test_shipping_into_the_run_folder_itself_is_refused(tmp_path, capsys):
+    """It would replace the run, resume files and all, by the shipped copy."""
+    run = _resumable_push_run(tmp_path, 128)
+    (run / "policy.safetensors").write_bytes(b"x")
+    (run / "obs_norm.json").write_text("{}")
+    for out in (run, tmp_path):
+        code, err = _error(capsys, ["ship-skill", "push", "--run-dir", str(run), "--out", str(out), "--overwrite"])
+        assert code == 1 and "holds the run" in err, err
+    assert (run / "resume" / "model.zip").exists()
+
+
+def test_an_interrupted_command_says_how_to_go_on_in_one_line(capsys, monkeypatch):
+    from tandem.expert import generate
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(generate, "generate", interrupted)
+    code, err = _error(capsys, ["gen-demos", "--out", "runs/never.hdf5"])
+    assert code == 130 and len(err.splitlines()) == 1
+    assert err.startswith("error: tandem gen-demos interrupted") and "--resume" in err
+
+
+def test_every_evaluating_command_takes_json():
+    """The project's rule: every command that evaluates can write its metrics with --json PATH."""
+    import dataclasses
+
+    from tandem.baselines.ship import ShipBaselineArgs
+    from tandem.bench import BenchArgs
+    from tandem.demo import DemoArgs
+    from tandem.eval.run import EvalArgs
+    from tandem.results.robustness import RobustnessArgs
+    from tandem.skills.evaluate import EvalSkillArgs
+    from tandem.skills.ship import ShipSkillArgs
+
+    for cls in (EvalArgs, EvalSkillArgs, ShipSkillArgs, ShipBaselineArgs, RobustnessArgs, DemoArgs, BenchArgs):
+        assert "json" in {f.name for f in dataclasses.fields(cls)}, cls.__name__

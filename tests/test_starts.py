@@ -258,6 +258,9 @@ def test_collect_starts_resumes_an_interrupted_run_to_the_same_bank(tmp_path, mo
     assert [p.name for p in sorted((tmp_path / "b.parts").glob("*obj_*.npz"))] == ["parallel_1obj_default_0.npz"]
     with pytest.raises(ConfigError, match="seed differ"):
         st.collect_starts(st.CollectStartsArgs(**{**vars(cut), "seed": 1, "resume": True}))
+    with pytest.raises(ConfigError, match="holds 1 chunk"):  # started again without --resume: kept, refused
+        st.collect_starts(cut)
+    assert (tmp_path / "b.parts" / "parallel_1obj_default_0.npz").is_file()
     calls.clear()
     again = np.load(st.collect_starts(st.CollectStartsArgs(**{**vars(cut), "resume": True})))
     assert len(calls) == 1  # only the chunk that was cut off ran again

@@ -245,3 +245,18 @@ def test_the_reward_curve_is_the_envs_own_reward_where_the_log_has_it(tmp_path, 
     curves.plot_training_curve(old, tmp_path / "old.png")
     curves.plot_training_curve(new, tmp_path / "new.png")
     assert labels == ["mean step reward (normalised)", "mean step reward"]
+
+
+def test_a_resume_drops_log_rows_past_its_checkpoint_and_a_row_cut_off_mid_line(tmp_path):
+    from tandem.skills.ppo import truncate_log
+
+    log = tmp_path / "progress.csv"
+    log.write_text("env_steps,success_rate\n100,0.1\n200,0.2\n300,0.3\n40")  # cut off mid-row
+    truncate_log(log, 200)
+    assert log.read_text() == "env_steps,success_rate\n100,0.1\n200,0.2\n"
+    log.write_text("env_steps,success_rate\n100,0.1\n200,0.")  # a short row that would parse
+    truncate_log(log, 10_000)
+    assert log.read_text() == "env_steps,success_rate\n100,0.1\n200,0.\n"  # whole fields: kept, line ended
+    log.write_text("env_steps,success_rate\n100,0.1\n2")
+    truncate_log(log, 10_000)
+    assert log.read_text() == "env_steps,success_rate\n100,0.1\n"

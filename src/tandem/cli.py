@@ -141,8 +141,7 @@ def _eval_skill(cmd) -> None:
 def _ship_skill(cmd) -> None:
     from tandem.skills.ship import ship_skill
 
-    r = ship_skill(cmd)
-    print(json.dumps(r, indent=2))
+    _print_json(ship_skill(cmd), cmd.json)
 
 
 @dataclass
@@ -236,16 +235,22 @@ def _inspect_demos(cmd: InspectDemosCmd) -> None:
 
 
 def _gen_demos(cmd) -> None:
+    from tandem.data.demos import no_empty_file_left
     from tandem.expert.generate import generate
 
-    _print_json(generate(cmd), cmd.json)
+    with no_empty_file_left(cmd.out):
+        summary = generate(cmd)
+    _print_json(summary, cmd.json)
 
 
 def _dagger(cmd) -> None:
+    from tandem.data.demos import no_empty_file_left
     from tandem.eval.methods import make_scheduler
     from tandem.scheduler.dagger import dagger
 
-    _print_json(dagger(cmd, make_scheduler), cmd.json)
+    with no_empty_file_left(cmd.out):
+        summary = dagger(cmd, make_scheduler)
+    _print_json(summary, cmd.json)
 
 
 def _print_json(summary: dict, path: str | None) -> None:
@@ -290,9 +295,15 @@ def _report(cmd) -> None:
 
 def _robustness(cmd) -> None:
 
+    from pathlib import Path
+
+    from tandem.config import atomic_write_text
     from tandem.results.robustness import run_robustness
 
-    print(f"wrote {run_robustness(cmd, command=command_line(quoted=True))}")
+    md = run_robustness(cmd, command=command_line(quoted=True))
+    if cmd.json:
+        atomic_write_text(cmd.json, Path(md).with_suffix(".json").read_text())
+    print(f"wrote {md}")
 
 
 def _train_baseline(cmd) -> None:
@@ -320,7 +331,7 @@ def _ship_baseline(cmd) -> None:
         r = ship_baseline(cmd, evaluate=score)
     except FileNotFoundError as e:
         raise SystemExit(f"error: {e}") from None
-    print(json.dumps({k: v for k, v in r.items() if k != "per_seed"}, indent=2))
+    _print_json({k: v for k, v in r.items() if k != "per_seed"}, cmd.json)
 
 
 def _collect_starts(cmd) -> None:
@@ -415,11 +426,19 @@ def main(argv: list[str] | None = None) -> None:
     except UsageError as e:
         _fail(str(e), 2)
     _check_output_files(cmd, sub)
+    _check_seeds(cmd)
     try:
         for cls, fn in commands.values():
             if isinstance(cmd, cls):
                 fn(cmd)
                 return
+    except KeyboardInterrupt:
+        _fail(
+            f"tandem {sub} interrupted: what it wrote is kept (files are written whole); the training commands "
+            "and collect-starts go on from there with the same command and --resume, gen-demos and dagger with "
+            "the same command",
+            130,
+        )
     except Exception as e:
         if isinstance(e, _user_errors()):
             _fail(str(e), 1)
@@ -431,19 +450,92 @@ FILE_OUT = ("gen-demos", "dagger", "collect-starts")
 folder; demo's and the plots' a video or image file, which their writers name if it fails)."""
 RECORDS_IN = ("plot-schedule",)
 """Commands whose ``records`` is an input, not an output."""
+VIDEO_OUT = {("demo", "out"), ("eval-skill", "video")}
+"""Outputs that are an MP4 file (imageio-ffmpeg picks the format by the suffix)."""
+IMAGE_OUT = {("plot-curves", "out"), ("scene", "plot")}
+"""Outputs that are an image file (matplotlib picks the format by the suffix)."""
+FOLDER_OUT = {
+    ("eval", "video"),
+    ("plot-schedule", "out"),
+    ("robustness", "out"),
+    ("report", "out"),
+    ("reproduce", "root"),
+    ("train-scheduler", "out"),
+    ("ship-skill", "out"),
+    ("ship-baseline", "out"),
+    ("train-skill", "run_dir"),
+    ("train-baseline", "run_dir"),
+}
+"""Outputs that are a folder."""
+
+
+def _output_paths(cmd, sub: str) -> list[tuple[str, str, str]]:
+    """(flag, path, kind) of each output the command was given: kind ``file``, ``video``,
+    ``image`` or ``folder``."""
+    names = ("json", "out") if sub in FILE_OUT else ("json",)
+    names += () if sub in RECORDS_IN else ("records",)
+    names += ("xml",) if sub == "scene" else ()
+    found = [(n, "file") for n in names]
+    found += [
+        (n, kind)
+        for kinds, kind in ((VIDEO_OUT, "video"), (IMAGE_OUT, "image"), (FOLDER_OUT, "folder"))
+        for s, n in kinds
+        if s == sub
+    ]
+    out = []
+    for name, kind in found:
+        value = getattr(cmd, name, None)
+        if isinstance(value, str) and value:
+            out.append((f"--{name.replace('_', '-')}", value, kind))
+    return out
 
 
 def _check_output_files(cmd, sub: str) -> None:
-    """Refuse an output file path that names a folder before the command runs (it would fail
-    only when it came to write, after the work)."""
+    """Refuse, before the command runs, an output it could write only after its work and then
+    fail to: a file path that names a folder, a folder path that names a file, a path under a
+    file or in a folder this user cannot write, a video or image with a suffix its writer does
+    not know."""
+    import os
     from pathlib import Path
 
-    names = ("json", "out") if sub in FILE_OUT else ("json",)
-    names += () if sub in RECORDS_IN else ("records",)
-    for name in names:
-        value = getattr(cmd, name, None)
-        if isinstance(value, str) and value and Path(value).is_dir():
-            _fail(f"--{name} {value!r} is a folder: accepted a file path", 2)
+    for flag, value, kind in _output_paths(cmd, sub):
+        path = Path(value)
+        if kind != "folder" and path.is_dir():
+            _fail(f"{flag} {value!r} is a folder: accepted a file path", 2)
+        if kind == "folder" and path.exists() and not path.is_dir():
+            _fail(f"{flag} {value!r} is a file: accepted a folder path", 2)
+        if kind == "video" and path.suffix.lower() != ".mp4":
+            _fail(f"{flag} {value!r}: accepted a path ending in .mp4", 2)
+        if kind == "image":
+            from matplotlib.backend_bases import FigureCanvasBase
+
+            known = sorted(FigureCanvasBase.get_supported_filetypes())
+            if path.suffix.lower().lstrip(".") not in known:
+                _fail(f"{flag} {value!r}: accepted a path ending in one of {', '.join('.' + k for k in known)}", 2)
+        ancestor = (path if kind == "folder" else path.parent).absolute()
+        while not ancestor.exists():
+            ancestor = ancestor.parent
+        if not ancestor.is_dir():
+            _fail(f"{flag} {value!r}: {str(ancestor)!r} is a file, not a folder: accepted a path in a folder", 2)
+        if not os.access(ancestor, os.W_OK | os.X_OK):
+            _fail(
+                f"{flag} {value!r}: folder {str(ancestor)!r} is not writable: accepted a path in a writable folder", 2
+            )
+
+
+def _check_seeds(cmd, prefix: str = "--") -> None:
+    """Refuse a negative seed anywhere in the command's arguments (``--seed``, ``--ppo.seed``,
+    ``--train.seed``, ...): numpy's generators take none, and would say so only as a traceback
+    once the command had set up its work."""
+    import dataclasses
+
+    for f in dataclasses.fields(cmd):
+        value = getattr(cmd, f.name, None)
+        flag = prefix + f.name.replace("_", "-")
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            _check_seeds(value, flag + ".")
+        elif f.name.endswith("seed") and isinstance(value, int) and not isinstance(value, bool) and value < 0:
+            _fail(f"{flag} = {value} is invalid: accepted an integer >= 0", 2)
 
 
 def _user_errors() -> tuple[type[Exception], ...]:

@@ -46,6 +46,8 @@ class ShipBaselineArgs:
     episodes: int = 100
     """Evaluation episodes per seed (0: no evaluation)."""
     seeds: int = 3
+    json: str | None = None
+    """Also write the evaluation's metrics (those it prints) here."""
     skills: str = "checkpoints/skills"
     """The skill library hrl runs on."""
 

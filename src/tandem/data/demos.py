@@ -31,7 +31,8 @@ import dataclasses
 import json
 import os
 import re
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -228,6 +229,28 @@ def _demo_index(name: str) -> int | None:
 
 
 # ----------------------------------------------------------------------------- writing
+@contextmanager
+def no_empty_file_left(path: str | os.PathLike) -> Iterator[None]:
+    """Around a command that creates demo file ``path``: if it fails before the file holds an
+    episode (a corrupt checkpoint, a bad setting found late), the empty file it made goes
+    again, so that its metadata (seed, driver) does not refuse the corrected command. A file
+    that was there before, or holds anything, stays."""
+    path = Path(path)
+    existed = path.exists()
+    try:
+        yield
+    except BaseException:
+        if not existed and path.is_file():
+            try:
+                with h5py.File(path, "r") as f:
+                    empty = int(_py(f["data"].attrs.get("attempts", 0))) == 0 and not len(f["data"])
+            except (OSError, KeyError):
+                empty = False
+            if empty:
+                path.unlink()
+        raise
+
+
 class DemoWriter:
     """Creates a demo file, or opens one for appending; each :meth:`append` opens, writes, flushes, closes."""
 

@@ -69,6 +69,9 @@ class CollectStartsArgs:
     resume: bool = False
     """Continue an interrupted run: each chunk of --num-envs episodes is kept in OUT.parts/ as
     it ends, and a resumed run (the same settings) skips the chunks there."""
+    overwrite: bool = False
+    """Start again over the chunks an interrupted run left in OUT.parts/ (without it, and
+    without --resume, they are refused, not deleted)."""
 
     def __post_init__(self) -> None:
         check_arg(bool(self.objects), "--objects", self.objects, "one or more object counts")
@@ -260,7 +263,7 @@ def _parts_dir(args: CollectStartsArgs) -> Path:
     """``OUT.parts/``, holding the chunks of this run; emptied unless ``--resume``, and then
     refused if it was made with other settings."""
     parts = Path(args.out).with_suffix(".parts")
-    settings = {k: v for k, v in dataclasses.asdict(args).items() if k not in ("out", "resume")}
+    settings = {k: v for k, v in dataclasses.asdict(args).items() if k not in ("out", "resume", "overwrite")}
     settings["part_format"] = PART_FORMAT
     settings = json.loads(json.dumps(settings))  # tuples as lists, as read back
     if parts.is_dir() and args.resume:
@@ -272,6 +275,12 @@ def _parts_dir(args: CollectStartsArgs) -> Path:
                 "resume with the same ones, or start again without --resume"
             )
         return parts
+    chunks = sorted(parts.glob("*.npz")) if parts.is_dir() else []
+    if chunks and not args.overwrite:
+        raise ConfigError(
+            f"{str(parts)!r} holds {len(chunks)} chunk(s) of an interrupted run: --resume to continue it, "
+            "--overwrite to start again, or another --out"
+        )
     shutil.rmtree(parts, ignore_errors=True)
     parts.mkdir(parents=True)
     atomic_write_text(parts / "settings.json", json.dumps(settings, indent=2) + "\n")

@@ -60,6 +60,8 @@ class RobustnessArgs:
     """Directory of the shipped skill checkpoints."""
     out: str = "results"
     """Results directory: writes robustness/*.json, robustness.md and robustness.json."""
+    json: str | None = None
+    """Also write the table's rows (robustness.json) here."""
     jobs: int = 1
     """Evaluations run at once, in worker processes (``tandem.eval.run.evaluate_many``). The
     results do not depend on it."""

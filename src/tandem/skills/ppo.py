@@ -246,12 +246,27 @@ def resume_message(path: Path, e: Exception) -> str:
 
 
 def truncate_log(path: Path, steps: int) -> None:
-    """Drop log rows written after the checkpoint a resume starts from (they will be redone)."""
+    """Drop log rows written after the checkpoint a resume starts from (they will be redone),
+    and a row cut off mid-line by the interruption (other fields than the header's, or an
+    unreadable step count), so that the resumed rows start on a line of their own."""
     if not path.exists():
         return
-    rows = list(csv.DictReader(path.open()))
-    keep = [r for r in rows if int(float(r["env_steps"])) <= steps]
-    if len(keep) == len(rows):
+    with path.open(newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
         return
-    lines = [",".join(rows[0].keys())] + [",".join(r.values()) for r in keep]
-    atomic_write_text(path, "\n".join(lines) + "\n")
+    header, body = rows[0], rows[1:]
+    where = header.index("env_steps") if "env_steps" in header else None
+
+    def kept(row: list[str]) -> bool:
+        if len(row) != len(header) or where is None:
+            return False
+        try:
+            return int(float(row[where])) <= steps
+        except ValueError:
+            return False
+
+    keep = [r for r in body if kept(r)]
+    if len(keep) == len(body) and path.read_text().endswith("\n"):
+        return
+    atomic_write_text(path, "\n".join(",".join(r) for r in [header, *keep]) + "\n")

@@ -48,6 +48,8 @@ class ShipSkillArgs:
     """Evaluation episodes (fresh goals) for eval.json."""
     seed: int = 1000
     """Seed of the evaluation's goals."""
+    json: str | None = None
+    """Also write the evaluation (the shipped folder's eval.json) here."""
 
     def __post_init__(self) -> None:
         check_arg(self.name in registry.names(), "SKILL", self.name, ", ".join(registry.names()))
@@ -75,6 +77,11 @@ def ship_folder(run: Path, out: Path, fill: Callable[[Path], dict], overwrite: b
     temporary sibling (copies, stamps, evaluates; returns the result), which then replaces
     ``out``. A failed ship leaves nothing behind, and its errors name the run's files, not
     their copies. An ``out`` that exists and is not empty is refused first unless ``overwrite``."""
+    if out.resolve() == run.resolve() or out.resolve() in run.resolve().parents:
+        raise ConfigError(
+            f"destination {str(out)!r} (--out) holds the run {str(run)!r} (--run-dir): shipping there would "
+            "delete the run's resume files; accepted another --out"
+        )
     if out.exists() and not overwrite and (not out.is_dir() or any(out.iterdir())):
         raise ConfigError(
             f"destination {str(out)!r} (--out) is not empty: accepted --overwrite to replace what is "

@@ -206,13 +206,23 @@ def run_training(
         "note": note,
     }
     before = Path(run_dir) / "config.json"
-    if resume and (Path(run_dir) / "resume" / "model.zip").is_file() and before.is_file():
+    saved = None
+    if resume and before.is_file():
+        try:
+            saved = json.loads(before.read_text())
+            if not isinstance(saved, dict):
+                raise ValueError(f"a JSON {type(saved).__name__}, not an object")
+        except (ValueError, UnicodeDecodeError) as e:
+            raise CheckpointError(
+                f"--resume: {str(before)!r} is corrupt ({e}): it records the run's settings; restore it, or start "
+                "again with --overwrite"
+            ) from None
+    if resume and (Path(run_dir) / "resume" / "model.zip").is_file() and saved is not None:
         # A stage may change the task and the PPO settings of stages.RESUME_FIELDS; the others
         # (the seed, the learning rate, rollout and batch sizes, ...) and the number of envs the
         # run keeps from its checkpoint, so a command that changes them is refused, not recorded.
         from tandem.skills.stages import RESUME_FIELDS, fixed_changes
 
-        saved = json.loads(before.read_text())
         if isinstance(saved.get("ppo"), dict) and "num_envs" in saved:
             now = {"ppo": json.loads(json.dumps(to_dict(ppo), default=str)), "num_envs": num_envs}  # as saved
             fixed = fixed_changes({"ppo": saved["ppo"], "num_envs": saved["num_envs"]}, now)
@@ -229,10 +239,10 @@ def run_training(
                     f"the task and --ppo.{{{', '.join(f.replace('_', '-') for f in RESUME_FIELDS)}}} only "
                     "(or train into a new --run-dir)"
                 )
-    if resume and init_from is None and before.is_file():
+    if resume and init_from is None and saved is not None:
         # A resumed fine-tune still started from that checkpoint: keep the record. Cut off
         # before its first checkpoint, it starts again from that checkpoint's weights.
-        started = json.loads(before.read_text()).get("init_from")
+        started = saved.get("init_from")
         if started is not None:
             meta["init_from"] = started
             if not (Path(run_dir) / "resume" / "model.zip").is_file():
