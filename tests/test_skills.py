@@ -207,8 +207,9 @@ def test_a_run_killed_after_a_checkpoint_resumes_with_every_update_it_made(tmp_p
             raise KeyboardInterrupt
 
     monkeypatch.setattr(train_mod, "save_checkpoint", killed_after_the_second)
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(SystemExit) as stopped:  # Ctrl-C: main's one line, exit status 130
         main([*argv, "--run-dir", str(tmp_path / "cut")])
+    assert stopped.value.code == 130
     monkeypatch.setattr(train_mod, "save_checkpoint", real)
     main([*argv, "--run-dir", str(tmp_path / "cut"), "--resume"])
     runs = [
