@@ -308,3 +308,42 @@ def test_every_evaluating_command_takes_json():
 
     for cls in (EvalArgs, EvalSkillArgs, ShipSkillArgs, ShipBaselineArgs, RobustnessArgs, DemoArgs, BenchArgs):
         assert "json" in {f.name for f in dataclasses.fields(cls)}, cls.__name__
+
+
+@pytest.mark.parametrize(
+    ("file", "text", "says"),
+    [
+        ("config.json", "[1, 2]", "config.json holds a JSON list, not an object"),
+        ("config.json", "{}", "config.json lacks 'model'"),
+        ("config.json", "{oops", "config.json is not valid JSON"),
+        ("normalization.json", '{"mean": [0]}', "normalization.json lacks 'std'"),
+    ],
+)
+def test_a_scheduler_checkpoint_names_the_file_and_what_is_wrong_with_it(tmp_path, file, text, says):
+    from tandem.checkpoint import CheckpointError
+    from tandem.scheduler.policy import LearnedScheduler
+
+    bad = _mkdir(tmp_path / "ckpt")
+    for f in (REPO / "checkpoints/scheduler/ours").iterdir():
+        if f.is_file():
+            (bad / f.name).write_bytes(f.read_bytes())
+    (bad / file).write_text(text)
+    with pytest.raises(CheckpointError, match=says):
+        LearnedScheduler.load(bad)
+
+
+@pytest.mark.parametrize(
+    ("file", "text", "says"),
+    [("config.json", "[]", "config.json holds a JSON list"), ("obs_norm.json", '{"mean": []}', "lacks 'var'")],
+)
+def test_a_skill_checkpoint_names_the_file_and_what_is_wrong_with_it(tmp_path, file, text, says):
+    from tandem.checkpoint import CheckpointError
+    from tandem.skills.policy import SkillPolicy
+
+    bad = _mkdir(tmp_path / "push")
+    for f in (REPO / "checkpoints/skills/push").iterdir():
+        if f.is_file():
+            (bad / f.name).write_bytes(f.read_bytes())
+    (bad / file).write_text(text)
+    with pytest.raises(CheckpointError, match=says):
+        SkillPolicy.load(bad)

@@ -55,6 +55,26 @@ class CheckpointError(ValueError):
     """A checkpoint is missing, corrupt, or does not fit the skill, config or caller it is loaded for."""
 
 
+def read_json_object(path: str | os.PathLike, where: str) -> dict[str, Any]:
+    """The JSON object in checkpoint file ``path``; a :class:`CheckpointError` naming ``where``,
+    the file and what is wrong (not JSON, not an object, not text)."""
+    path = Path(path)
+    try:
+        value = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise CheckpointError(f"{where}: {path.name} is not valid JSON ({e})") from None
+    if not isinstance(value, dict):
+        raise CheckpointError(f"{where}: {path.name} holds a JSON {type(value).__name__}, not an object")
+    return value
+
+
+def require_keys(record: dict[str, Any], keys: tuple[str, ...], file: str, where: str) -> None:
+    """Refuse a checkpoint file's object that lacks any of ``keys``, naming them."""
+    missing = [k for k in keys if k not in record]
+    if missing:
+        raise CheckpointError(f"{where}: {file} lacks {', '.join(map(repr, missing))}")
+
+
 def canonical_json(obj: Any) -> str:
     """One fixed text for a JSON value: keys sorted, no spaces, ASCII, NaN refused."""
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False)

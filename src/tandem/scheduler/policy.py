@@ -128,13 +128,18 @@ class LearnedScheduler:
             if not (path / file).is_file():
                 raise CheckpointError(f"scheduler checkpoint {str(path)!r} has no {file}")
         where = f"scheduler checkpoint {str(path)!r}"
+        cfg_all = checkpoint.read_json_object(path / "config.json", where)
+        checkpoint.require_keys(cfg_all, ("model",), "config.json", where)
+        norm = checkpoint.read_json_object(path / "normalization.json", where)
+        checkpoint.require_keys(norm, ("mean", "std"), "normalization.json", where)
         try:
-            cfg_all = json.loads((path / "config.json").read_text())
             cfg = from_dict(SchedulerConfig, cfg_all["model"])
-            norm = json.loads((path / "normalization.json").read_text())
+        except (TypeError, ValueError, KeyError) as e:
+            raise CheckpointError(f"{where}: config.json's 'model' is not a scheduler config ({e})") from None
+        try:
             mean, std = np.asarray(norm["mean"], float), np.asarray(norm["std"], float)
-        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
-            raise CheckpointError(f"{where}: unreadable config.json or normalization.json ({e})") from None
+        except (TypeError, ValueError) as e:
+            raise CheckpointError(f"{where}: normalization.json holds a value that is not a number ({e})") from None
         check_normalization(mean, std, where)
         registry.check_vocabulary(cfg_all.get("skills"), where)
         check_skill_weights(cfg_all, library, where)

@@ -137,14 +137,15 @@ class SkillPolicy:
         for name, f in files.items():
             if not f.is_file():
                 raise CheckpointError(f"skill checkpoint {str(path)!r} has no {name}")
+        where = f"skill checkpoint {str(path)!r}"
+        cfg = checkpoint.read_json_object(files["config.json"], where)
+        norm = checkpoint.read_json_object(files["obs_norm.json"], where)
+        checkpoint.require_keys(norm, ("mean", "var", "clip_obs", "epsilon"), "obs_norm.json", where)
         try:
-            cfg = json.loads(files["config.json"].read_text())
-            norm = json.loads(files["obs_norm.json"].read_text())
             mean, var = np.asarray(norm["mean"], float), np.asarray(norm["var"], float)
             clip, eps = float(norm["clip_obs"]), float(norm["epsilon"])
-        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
-            raise CheckpointError(f"skill checkpoint {str(path)!r}: unreadable config or normalisation ({e})") from None
-        where = f"skill checkpoint {str(path)!r}"
+        except (TypeError, ValueError) as e:
+            raise CheckpointError(f"{where}: obs_norm.json holds a value that is not a number ({e})") from None
         finite = np.isfinite(mean).all() and np.isfinite(var).all() and np.isfinite([clip, eps]).all()
         if not (finite and (var >= 0).all()):
             raise CheckpointError(f"{where}: obs_norm.json holds a non-finite value or a negative variance")
