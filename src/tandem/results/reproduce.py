@@ -272,6 +272,11 @@ class ReproduceArgs:
             raise ConfigError(
                 f"--skills {list(self.skills)!r} with --reuse: accepted without --reuse (it trains nothing)"
             )
+        if self.reuse and self.root is not None and not (Path(self.root) / "checkpoints").is_dir():
+            raise ConfigError(
+                f"--root {self.root!r} with --reuse holds no checkpoints/ folder: accepted a tree that a from-scratch "
+                "run made (or the repository, the default)"
+            )
         if not self.reuse and not self.dry_run and self.tree.resolve() == REPO:
             raise ConfigError(
                 f"--root {self.root!r} from scratch in the repository: accepted another directory "
