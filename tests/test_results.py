@@ -296,6 +296,18 @@ def test_report_has_the_table_and_images_that_exist(tmp_path, monkeypatch):
     assert "86.0 ± 0.8" in build_report(results, COMMAND, COMMIT).read_text()
 
 
+def test_a_report_with_a_corrupt_input_rewrites_nothing(tmp_path, monkeypatch):
+    """Every input is read before a file is written: the failed rebuild leaves the last one whole."""
+    monkeypatch.chdir(tmp_path)
+    results = _results_fixture(tmp_path).parent
+    before = {p: p.read_bytes() for p in results.rglob("*") if p.is_file()}
+    _mkdir(results / "robustness")
+    (results / "robustness" / "ours_1obj_mass.json").write_text("{corrupt")
+    with pytest.raises(SystemExit):
+        main(["report", "--out", "results", "--command", "another", "--commit", "c0ffee"])
+    assert {p: p.read_bytes() for p in before} == before
+
+
 def test_report_without_eval_results_is_a_clear_error(tmp_path):
     with pytest.raises(SystemExit, match="no eval results in .*eval"):
         main(["report", "--out", str(tmp_path / "results")])
