@@ -541,8 +541,8 @@ def test_bin_side_decoding_reads_the_left_arms_goal_and_the_boxs_width_across_th
     depends on the box's extent along y at the regressed yaw; a regressed y of exactly 0 goes
     to +y; one object keeps its regressed target."""
     from tandem.config import SceneConfig
+    from tandem.envs.box_pose import box_extent_along
     from tandem.scheduler.policy import bin_goals
-    from tandem.skills.bimanual import box_extent_along
 
     scene = SceneConfig(n_boxes=2)
     pick = registry.skill_id("bi_pick_place")

@@ -5,8 +5,9 @@ import json
 import numpy as np
 import pytest
 
+from tandem.envs.box_pose import box_extent_along
 from tandem.skills import registry
-from tandem.skills.bimanual import box_extent_along, grasp_state, grasp_targets
+from tandem.skills.bimanual import grasp_state, grasp_targets
 from tandem.skills.evaluate import summarise
 from tandem.skills.policy import CheckpointError, SkillPolicy
 from tandem.skills.rotate import distance_to_box
@@ -133,7 +134,7 @@ def test_skill_policy_loader_refuses_bad_checkpoints(tmp_path):
     with pytest.raises(CheckpointError, match="corrupt"):
         SkillPolicy.load(tmp_path)
     (tmp_path / "obs_norm.json").write_text("{")
-    with pytest.raises(CheckpointError, match="unreadable"):
+    with pytest.raises(CheckpointError, match="obs_norm.json is not valid JSON"):
         SkillPolicy.load(tmp_path)
     (tmp_path / "obs_norm.json").write_text(json.dumps({**norm, "var": [float("nan")] * len(norm["var"])}))
     with pytest.raises(CheckpointError, match="obs_norm.json holds a non-finite value"):

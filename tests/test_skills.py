@@ -72,12 +72,12 @@ def test_mirrored_state_gives_mirrored_observation_and_is_an_involution():
 
 
 def test_push_task_goals_rewards_and_mirrored_arm():
+    from tandem.skills import registry
     from tandem.skills.push import PushConfig
-    from tandem.skills.push import make_push_task as PushTask
 
     cfg = PushConfig(num_envs=4)
     for arm in (1, 0):
-        task = PushTask(cfg, seed=1, arm=arm)
+        task = registry.make_task("push", cfg, seed=1, arm=arm)
         obs = task.reset(seed=1)
         assert obs.shape == (4, task.obs_dim) and np.isfinite(obs).all()
         shared = cfg.env.scene.shared
@@ -92,11 +92,11 @@ def test_push_task_goals_rewards_and_mirrored_arm():
 
 def test_tiny_training_run_changes_weights_and_exports(tmp_path):
     from tandem.config import PPOConfig
+    from tandem.skills import registry
     from tandem.skills.push import PushConfig
-    from tandem.skills.push import make_push_task as PushTask
     from tandem.skills.train import train
 
-    task = PushTask(PushConfig(num_envs=4), seed=0)
+    task = registry.make_task("push", PushConfig(num_envs=4), seed=0)
     ppo = PPOConfig(total_steps=64, n_steps=8, batch_size=16, n_epochs=1, net_arch=(16,), checkpoint_every=1)
     model = train(task, ppo, tmp_path, config_dict={"skill": "push"})
     weights = load_file(str(tmp_path / "policy.safetensors"))
@@ -112,7 +112,7 @@ def test_tiny_training_run_changes_weights_and_exports(tmp_path):
     first = model.policy.state_dict()["action_net.weight"].clone()
     # Resuming continues from the checkpoint rather than starting over.
     ppo2 = PPOConfig(total_steps=128, n_steps=8, batch_size=16, n_epochs=1, net_arch=(16,), checkpoint_every=1)
-    model2 = train(PushTask(PushConfig(num_envs=4), seed=0), ppo2, tmp_path, resume=True)
+    model2 = train(registry.make_task("push", PushConfig(num_envs=4), seed=0), ppo2, tmp_path, resume=True)
     assert model2.num_timesteps >= 128
     assert not np.allclose(first.numpy(), model2.policy.state_dict()["action_net.weight"].numpy())
     # Resuming files made for another task, or corrupt ones, is refused naming the file.
@@ -125,7 +125,7 @@ def test_tiny_training_run_changes_weights_and_exports(tmp_path):
     zipped = tmp_path / "resume" / "model.zip"
     zipped.write_bytes(zipped.read_bytes()[:100])
     with pytest.raises(CheckpointError, match=r"model.zip.*corrupt"):
-        train(PushTask(PushConfig(num_envs=4), seed=0), ppo3, tmp_path, resume=True)
+        train(registry.make_task("push", PushConfig(num_envs=4), seed=0), ppo3, tmp_path, resume=True)
 
 
 @pytest.mark.parametrize(

@@ -17,9 +17,10 @@ import pytest
 
 from tandem.config import ConfigError, PhysicsConfig, SceneConfig
 from tandem.control.ik import solve_pad_pose
+from tandem.envs.box_pose import box_extent_along
 from tandem.sim import constants as C
 from tandem.sim.scene import build_model
-from tandem.skills.bimanual import GraspConfig, box_extent_along, pregrasp_targets
+from tandem.skills.bimanual import GraspConfig, pregrasp_targets
 
 SCENE = SceneConfig(n_boxes=2)
 GAPS = (0.0, 0.03, GraspConfig().open_gap)

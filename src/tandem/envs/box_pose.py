@@ -1,5 +1,7 @@
-"""A box's yaw from its orientation, wrapped to its footprint's symmetry: pure functions that the
-batched env's observations and the perturbations' pose noise share."""
+"""A box's yaw from its orientation, wrapped to its footprint's symmetry, and its footprint's
+extent along a direction: pure functions that the batched env's observations, the
+perturbations' pose noise, the bimanual skills' grasps, the expert and the scheduler's slot
+decoding share."""
 
 from __future__ import annotations
 
@@ -25,3 +27,9 @@ def box_yaw_and_size(box_quat: np.ndarray, size: np.ndarray) -> tuple[np.ndarray
     quarter_turns = np.rint((raw_yaw - box_yaw) / (np.pi / 2)).astype(np.int64)
     odd = (quarter_turns % 2 == 1)[..., None]
     return box_yaw, np.where(odd, size[..., [1, 0, 2]], size)
+
+
+def box_extent_along(size: np.ndarray, box_yaw: np.ndarray, axis_yaw: np.ndarray) -> np.ndarray:
+    """Half extent of box footprints [N, 3] (full sides) along a world direction at axis_yaw, m."""
+    d = axis_yaw - box_yaw
+    return 0.5 * (np.abs(np.cos(d)) * size[:, 0] + np.abs(np.sin(d)) * size[:, 1])

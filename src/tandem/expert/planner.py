@@ -35,10 +35,10 @@ from typing import NamedTuple
 import numpy as np
 
 from tandem.config import ConfigError, SceneConfig
+from tandem.envs.box_pose import box_extent_along
 from tandem.envs.layout import Layout
 from tandem.skills import approach as approach_skill
 from tandem.skills import registry
-from tandem.skills.bimanual import box_extent_along
 from tandem.skills.neighbour import has_neighbour, in_disc
 from tandem.skills.task import LEFT, RIGHT, is_tilted
 from tandem.task.contracts import Decision, DecisionRequest

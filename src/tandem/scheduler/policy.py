@@ -16,10 +16,10 @@ import torch
 from tandem import checkpoint
 from tandem.checkpoint import CheckpointError, Header
 from tandem.config import SceneConfig, from_dict
+from tandem.envs.box_pose import box_extent_along
 from tandem.scheduler.configuration import SCHEDULER_DEMOS, SchedulerConfig
 from tandem.scheduler.modeling import SchedulerModel, decode
 from tandem.skills import registry
-from tandem.skills.bimanual import box_extent_along
 from tandem.skills.policy import row_by_row
 from tandem.task.contracts import Decision, DecisionRequest
 from tandem.task.library import check_skill_hashes

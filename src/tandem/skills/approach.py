@@ -19,7 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from tandem.skills.bimanual import PAD_YAW_OFFSET, SIDE, GraspConfig, box_extent_along
+from tandem.envs.box_pose import box_extent_along
+from tandem.skills.bimanual import PAD_YAW_OFFSET, SIDE, GraspConfig
 
 NAME = "approach"
 GAP = 0.03

@@ -25,6 +25,7 @@ import numpy as np
 
 from tandem.config import EnvConfig, SceneConfig
 from tandem.envs.batched import PAD_FORCE_SCALE
+from tandem.envs.box_pose import box_extent_along
 from tandem.envs.layout import sample_layout
 from tandem.skills.base import (
     SUCCESS_POS,
@@ -67,12 +68,6 @@ class GraspConfig:
     """Widest opening: pad targets this far outside the box face, m."""
     min_height: float = 0.055
     """Lowest grasp-centre height (pad bottom just above the table), m."""
-
-
-def box_extent_along(size: np.ndarray, box_yaw: np.ndarray, axis_yaw: np.ndarray) -> np.ndarray:
-    """Half extent of box footprints [N, 3] (full sides) along a world direction at axis_yaw, m."""
-    d = axis_yaw - box_yaw
-    return 0.5 * (np.abs(np.cos(d)) * size[:, 0] + np.abs(np.sin(d)) * size[:, 1])
 
 
 def grasp_state(view: View) -> tuple[np.ndarray, np.ndarray]:

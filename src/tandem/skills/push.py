@@ -37,7 +37,7 @@ from tandem.skills.neighbour import (
     slot_goal,
     with_neighbour,
 )
-from tandem.skills.task import RIGHT, SkillTask, StepScore, View, off_table_mask
+from tandem.skills.task import RIGHT, StepScore, View, off_table_mask
 
 
 @dataclass(frozen=True)
@@ -216,8 +216,3 @@ class PushSpec:
         scene = self.cfg.env.scene
         off = off_table_mask(box, scene.table_x, scene.table_half_width)
         return StepScore(terms=terms, success=success, dropped=np.zeros_like(off), off_table=off)
-
-
-def make_push_task(cfg: PushConfig | None = None, seed: int = 0, arm: int = RIGHT) -> SkillTask:
-    cfg = cfg or PushConfig()
-    return SkillTask(PushSpec(cfg), cfg.num_envs, cfg.env, seed=seed, arm=arm)
