@@ -72,12 +72,13 @@ CASES = [
     (["scene", "--plot", "runs/scene"], ["--plot 'runs/scene'", ".png"]),
     (["scene", "--xml", "tests"], ["--xml 'tests' is a folder"]),
     # a negative seed, wherever the command takes one
-    (["gen-demos", "--seed", "-1"], ["--seed = -1", ">= 0"]),
-    (["eval-skill", "push", "--seed", "-1"], ["--seed = -1", ">= 0"]),
-    (["train-skill", "push", "--ppo.seed", "-1"], ["--ppo.seed = -1", ">= 0"]),
-    (["train-scheduler", "--data", "x", "--train.seed", "-1"], ["--train.seed = -1", ">= 0"]),
-    (["train-baseline", "hrl", "--seed", "-1"], ["--seed = -1", ">= 0"]),
-    (["dagger", "--checkpoint", "x", "--seed", "-1"], ["--seed = -1", ">= 0"]),
+    (["gen-demos", "--seed", "-1"], ["--seed = -1", "0 .. 4294967295"]),
+    (["eval-skill", "push", "--seed", "-1"], ["--seed = -1", "0 .. 4294967295"]),
+    (["train-skill", "push", "--ppo.seed", "-1"], ["--ppo.seed = -1", "in 0 .."]),
+    (["train-scheduler", "--data", "x", "--train.seed", "-1"], ["--train.seed = -1", "in 0 .."]),
+    (["train-baseline", "hrl", "--seed", "-1"], ["--seed = -1", "0 .. 4294967295"]),
+    (["dagger", "--checkpoint", "x", "--seed", "-1"], ["--seed = -1", "0 .. 4294967295"]),
+    (["train-skill", "push", "--ppo.seed", str(2**32)], ["--ppo.seed = 4294967296", "0 .. 4294967295"]),
     # a setting that would do nothing
     (["collect-starts", "--objects", "1", "--layouts", "sides"], ["--layouts", "with --objects 2 only"]),
     (["reproduce", "--task", "slots", "--layouts", "sides", "--dry-run"], ["with --task table1 only"]),
@@ -280,7 +281,7 @@ def test_shipping_into_the_run_folder_itself_is_refused(tmp_path, capsys):
     run = _resumable_push_run(tmp_path, 128)
     (run / "policy.safetensors").write_bytes(b"x")
     (run / "obs_norm.json").write_text("{}")
-    for out in (run, tmp_path):
+    for out in (run, tmp_path, run / "resume"):
         code, err = _error(capsys, ["ship-skill", "push", "--run-dir", str(run), "--out", str(out), "--overwrite"])
         assert code == 1 and "holds the run" in err, err
     assert (run / "resume" / "model.zip").exists()
@@ -295,7 +296,8 @@ def test_an_interrupted_command_says_how_to_go_on_in_one_line(capsys, monkeypatc
     monkeypatch.setattr(generate, "generate", interrupted)
     code, err = _error(capsys, ["gen-demos", "--out", "runs/never.hdf5"])
     assert code == 130 and len(err.splitlines()) == 1
-    assert err.startswith("error: tandem gen-demos interrupted") and "--resume" in err
+    assert err.startswith("error: tandem gen-demos interrupted") and "the same command goes on" in err
+    assert "--resume" not in err  # gen-demos takes none: its file is its state
 
 
 def test_every_evaluating_command_takes_json():
@@ -351,3 +353,17 @@ def test_a_skill_checkpoint_names_the_file_and_what_is_wrong_with_it(tmp_path, f
     (bad / file).write_text(text)
     with pytest.raises(CheckpointError, match=says):
         SkillPolicy.load(bad)
+
+
+def test_robustness_and_ship_skill_write_their_metrics_to_json(tmp_path, capsys):
+    out = tmp_path / "results"
+    argv = ["robustness", "--methods", "expert", "--objects", "1", "--conditions", "mass", "--episodes", "2"]
+    main([*argv, "--seeds", "1", "--num-envs", "2", "--out", str(out), "--json", str(tmp_path / "r.json")])
+    assert json.loads((tmp_path / "r.json").read_text()) == json.loads((out / "robustness.json").read_text())
+    run = tmp_path / "push"
+    train = ["train-skill", "push", "--num-envs", "4", "--ppo.n-steps", "8", "--ppo.batch-size", "16"]
+    main([*train, "--ppo.n-epochs", "1", "--ppo.total-steps", "32", "--run-dir", str(run)])
+    ship = ["ship-skill", "push", "--run-dir", str(run), "--out", str(tmp_path / "shipped"), "--episodes", "2"]
+    main([*ship, "--json", str(tmp_path / "s.json")])
+    shipped = json.loads((tmp_path / "shipped" / "eval.json").read_text())
+    assert json.loads((tmp_path / "s.json").read_text()) == shipped and shipped["episodes"] == 2

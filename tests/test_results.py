@@ -419,7 +419,7 @@ def test_dry_run_lists_the_pipeline(tmp_path, monkeypatch, capsys):
     for cmd in (
         "tandem train-skill push --resume --ppo.total-steps 7500000 --ppo.min-steps 6000000",
         "tandem train-skill bi_pick_place --resume --ppo.total-steps 6000000",
-        "tandem collect-starts --skills checkpoints/skills --out runs/skills/bi_pick_place/start_bank.npz",
+        "tandem collect-starts --skills checkpoints/skills --out runs/skills/bi_pick_place/start_bank.npz --resume",
         "tandem ship-skill bi_rotate",
         "tandem gen-demos --objects 2 --n 1000 --mode parallel --out runs/demos/parallel_2obj.hdf5",
         "tandem gen-demos --objects 1 --n 1000 --mode sequential --out runs/demos/sequential_1obj.hdf5",

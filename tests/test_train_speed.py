@@ -260,3 +260,13 @@ def test_a_resume_drops_log_rows_past_its_checkpoint_and_a_row_cut_off_mid_line(
     log.write_text("env_steps,success_rate\n100,0.1\n2")
     truncate_log(log, 10_000)
     assert log.read_text() == "env_steps,success_rate\n100,0.1\n"
+
+
+def test_resume_files_pickled_before_the_ppo_module_still_find_the_adaptive_rate():
+    """SB3's model.zip pickles the learning-rate object by its module path; runs written before
+    skills/ppo.py existed name tandem.skills.train.AdaptiveLR."""
+    import pickle
+
+    from tandem.skills.ppo import AdaptiveLR
+
+    assert pickle.loads(b"ctandem.skills.train\nAdaptiveLR\n.") is AdaptiveLR

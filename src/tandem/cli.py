@@ -434,9 +434,7 @@ def main(argv: list[str] | None = None) -> None:
                 return
     except KeyboardInterrupt:
         _fail(
-            f"tandem {sub} interrupted: what it wrote is kept (files are written whole); the training commands "
-            "and collect-starts go on from there with the same command and --resume, gen-demos and dagger with "
-            "the same command",
+            f"tandem {sub} interrupted: what it wrote is kept (files are written whole); {GO_ON.get(sub, GO_ON[''])}",
             130,
         )
     except Exception as e:
@@ -446,8 +444,8 @@ def main(argv: list[str] | None = None) -> None:
 
 
 FILE_OUT = ("gen-demos", "dagger", "collect-starts")
-"""Commands whose --out is a data file, checked here (the training and shipping commands' is a
-folder; demo's and the plots' a video or image file, which their writers name if it fails)."""
+"""Commands whose --out is a data file (the training and shipping commands' is a folder,
+``FOLDER_OUT``; demo's and the plots' a video or image file, ``VIDEO_OUT`` and ``IMAGE_OUT``)."""
 RECORDS_IN = ("plot-schedule",)
 """Commands whose ``records`` is an input, not an output."""
 VIDEO_OUT = {("demo", "out"), ("eval-skill", "video")}
@@ -523,9 +521,23 @@ def _check_output_files(cmd, sub: str) -> None:
             )
 
 
+GO_ON = {
+    **dict.fromkeys(
+        ("train-skill", "train-scheduler", "train-baseline", "collect-starts"),
+        "the same command with --resume goes on from its last checkpoint",
+    ),
+    **dict.fromkeys(("gen-demos", "dagger"), "the same command goes on from the episodes in its file"),
+    "reproduce": "the same command goes on from its finished steps",
+    "robustness": "the same command reuses the evaluations it finished",
+    "": "run it again",
+}
+"""What to do after Ctrl-C, by command (``main``)."""
+
+
 def _check_seeds(cmd, prefix: str = "--") -> None:
-    """Refuse a negative seed anywhere in the command's arguments (``--seed``, ``--ppo.seed``,
-    ``--train.seed``, ...): numpy's generators take none, and would say so only as a traceback
+    """Refuse a seed outside 0 .. 2**32 - 1 anywhere in the command's arguments (``--seed``,
+    ``--ppo.seed``, ``--train.seed``, ...): numpy's generators take no negative one and
+    stable-baselines3's global seeding no larger one, and each would say so only as a traceback
     once the command had set up its work."""
     import dataclasses
 
@@ -534,8 +546,9 @@ def _check_seeds(cmd, prefix: str = "--") -> None:
         flag = prefix + f.name.replace("_", "-")
         if dataclasses.is_dataclass(value) and not isinstance(value, type):
             _check_seeds(value, flag + ".")
-        elif f.name.endswith("seed") and isinstance(value, int) and not isinstance(value, bool) and value < 0:
-            _fail(f"{flag} = {value} is invalid: accepted an integer >= 0", 2)
+        elif f.name.endswith("seed") and isinstance(value, int) and not isinstance(value, bool):
+            if not 0 <= value < 2**32:
+                _fail(f"{flag} = {value} is invalid: accepted an integer in 0 .. {2**32 - 1}", 2)
 
 
 def _user_errors() -> tuple[type[Exception], ...]:

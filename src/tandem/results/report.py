@@ -110,7 +110,7 @@ def build_all(args: ReportArgs) -> Path:
     rows = load_eval_dir(out / "eval")
     if not rows:
         raise FileNotFoundError(f"no eval results in {out / 'eval'}: run `tandem eval --json {out}/eval/M_Kobj.json`")
-    if (out / "robustness").is_dir():  # read (and refuse) every input before a file is rewritten
+    if (out / "robustness").is_dir():  # read (and refuse) the robustness rows before a file is rewritten
         robustness.load_robustness_dir(out / "robustness")
     write_table(rows, out, command, commit)
     plot_bars(rows, out / "plots" / "table1_bars.png")

@@ -110,7 +110,7 @@ START_BANK = "runs/skills/bi_pick_place/start_bank.npz"
 """bi_pick_place's second phase starts half its episodes from task states where the expert,
 with the skills of the first phase, started it (``tandem collect-starts``)."""
 START_BANK_STEPS = (
-    ("collect-starts", "--skills", "checkpoints/skills", "--out", START_BANK),
+    ("collect-starts", "--skills", "checkpoints/skills", "--out", START_BANK, "--resume"),
     (
         "train-skill",
         "bi_pick_place",

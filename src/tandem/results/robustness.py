@@ -304,7 +304,9 @@ def rebuild(out_dir: str | Path) -> dict[str, Path] | None:
     if (out / "robustness.json").is_file():
         try:
             recorded = json.loads((out / "robustness.json").read_text())
-        except json.JSONDecodeError:
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            recorded = {}
+        if not isinstance(recorded, dict):  # only its command and commit are read: rebuilt below
             recorded = {}
     from tandem.util import git_commit
 

@@ -77,10 +77,11 @@ def ship_folder(run: Path, out: Path, fill: Callable[[Path], dict], overwrite: b
     temporary sibling (copies, stamps, evaluates; returns the result), which then replaces
     ``out``. A failed ship leaves nothing behind, and its errors name the run's files, not
     their copies. An ``out`` that exists and is not empty is refused first unless ``overwrite``."""
-    if out.resolve() == run.resolve() or out.resolve() in run.resolve().parents:
+    where, trained = out.resolve(), run.resolve()
+    if where == trained or where in trained.parents or trained in where.parents:
         raise ConfigError(
-            f"destination {str(out)!r} (--out) holds the run {str(run)!r} (--run-dir): shipping there would "
-            "delete the run's resume files; accepted another --out"
+            f"destination {str(out)!r} (--out) holds the run {str(run)!r} (--run-dir) or lies inside it: shipping "
+            "there would delete the run's files (its resume files too); accepted an --out outside the run"
         )
     if out.exists() and not overwrite and (not out.is_dir() or any(out.iterdir())):
         raise ConfigError(
