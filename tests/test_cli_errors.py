@@ -83,6 +83,7 @@ CASES = [
     (["collect-starts", "--objects", "1", "--layouts", "sides"], ["--layouts", "with --objects 2 only"]),
     (["reproduce", "--task", "slots", "--layouts", "sides", "--dry-run"], ["with --task table1 only"]),
     (["bench", "--train", "push", "--scheduler", "x"], ["--train = 'push'", "without --scheduler"]),
+    (["eval", "--resume"], ["--resume: accepted with --json or --records"]),
     (
         ["reproduce", "--reuse", "--root", "runs/no-such-tree"],
         ["--root 'runs/no-such-tree' with --reuse", "no checkpoints/"],

@@ -70,6 +70,46 @@ def test_eval_averages_episodes_per_seed_then_seeds(tmp_path):
         assert np.mean([x["cp"] for x in lines if x["seed"] == seed]) == pytest.approx(cp[seed])
 
 
+def test_an_interrupted_eval_resumes_to_the_files_of_an_uninterrupted_one(tmp_path, monkeypatch):
+    """Each finished batch is kept beside --json until the run ends; --resume simulates only the
+    batches that are not there, and the metrics and records come out byte for byte the same."""
+    import dataclasses
+
+    from tandem.eval import run as run_mod
+
+    base = EvalArgs(method="do-nothing", objects=1, episodes=4, seeds=2, num_envs=2)
+
+    def args(name, **kw):
+        return dataclasses.replace(
+            base, json=str(tmp_path / f"{name}.json"), records=str(tmp_path / f"{name}.jsonl"), **kw
+        )
+
+    evaluate(args("whole"), library=LIB, progress=False)
+    real, calls = run_mod.run_unit, []
+
+    def stops_at_the_third(*a, **k):
+        calls.append(a[2:])
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(run_mod, "run_unit", stops_at_the_third)
+    with pytest.raises(KeyboardInterrupt):
+        evaluate(args("cut"), library=LIB, progress=False)
+    parts = tmp_path / "cut.json.parts"
+    assert sorted(f.name for f in parts.glob("seed*.json")) == ["seed0_from0_n2.json", "seed0_from2_n2.json"]
+    with pytest.raises(ConfigError, match="episodes differ"):
+        evaluate(args("cut", resume=True, episodes=6), library=LIB, progress=False)
+    calls.clear()
+    monkeypatch.setattr(run_mod, "run_unit", lambda *a, **k: (calls.append(a[2:]), real(*a, **k))[1])
+    evaluate(args("cut", resume=True), library=LIB, progress=False)
+    assert calls == [(1, 0, 2), (1, 2, 2)]  # seed 1's two batches only
+    for suffix in (".json", ".jsonl"):
+        whole, cut = (tmp_path / f"whole{suffix}").read_text(), (tmp_path / f"cut{suffix}").read_text()
+        assert cut.replace("cut", "whole") == whole if suffix == ".json" else cut == whole
+    assert not parts.exists()  # the run ended: its batches are in the files
+
+
 # ------------------------------------------------------------------------------ method wiring
 def test_expert_methods_run_their_modes_and_do_nothing_waits():
     from tandem.expert.planner import Mode

@@ -66,6 +66,11 @@ class EvalArgs:
     """Write every episode's schedule record (JSON lines) here."""
     json: str | None = None
     """Write the metrics here."""
+    resume: bool = False
+    """Go on from an interrupted run with the same settings: with --json or --records, each
+    finished batch is kept in <that path>.parts/ until the run ends, and a resumed run reuses
+    those instead of simulating them again (the results are the same: each episode depends only
+    on its seed and layout index). Without --resume a run starts afresh."""
     jobs: int = 1
     """Worker processes, each running whole batches (``--num-envs`` episodes of a seed at a
     time), so that one batch's Python keeps a core busy while another's physics runs. The
@@ -85,6 +90,8 @@ class EvalArgs:
             ("--jobs", self.jobs),
         ):
             check_arg(v >= 1, flag, v, ">= 1")
+        if self.resume and not (self.json or self.records):
+            raise ConfigError("--resume: accepted with --json or --records (the batches are kept beside them)")
 
 
 def evaluate(
@@ -110,6 +117,7 @@ def evaluate(
     _check_method(args, library)
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     units = [(seed, start, n) for seed in seeds for start, n in chunks(args.episodes, args.num_envs)]
+    kept = BatchStore.open(args)
     bar = tqdm(
         total=args.episodes * args.seeds, desc=f"{args.method}, {args.objects} obj", unit="ep", disable=not progress
     )
@@ -121,11 +129,23 @@ def evaluate(
         if progress_fn is not None:
             progress_fn(unit[2])
 
+    def finished(unit, results) -> None:
+        if kept is not None:
+            kept.save(unit, results)
+        done(unit, results)
+
+    todo = []
+    for unit in units:
+        again = kept.load(unit) if kept is not None else None
+        if again is None:
+            todo.append(unit)
+        else:
+            done(unit, again)
     if args.jobs == 1:
-        for unit in units:
-            done(unit, run_unit(args, library, *unit))
+        for unit in todo:
+            finished(unit, run_unit(args, library, *unit))
     else:
-        _run_parallel(args, units, done)
+        _run_parallel(args, todo, finished)
     bar.close()
     per_seed = []
     records = []
@@ -150,7 +170,96 @@ def evaluate(
         atomic_write_text(args.records, "".join(json.dumps(r) + "\n" for r in records))
     if args.json:
         atomic_write_text(args.json, json.dumps(result, indent=2) + "\n")
+    if kept is not None:
+        kept.clear()
     return result
+
+
+class BatchStore:
+    """The finished batches of one evaluation, kept in ``<--json or --records>.parts/`` so that
+    ``--resume`` can go on from them: one JSON file per batch (its episodes' results, no
+    decisions or low-level observations, which evaluation does not keep), and the settings
+    that made them (a resume with other settings is refused)."""
+
+    IGNORED = ("json", "records", "resume", "jobs", "video")
+    """Settings a batch's results do not depend on."""
+
+    def __init__(self, folder: Path, settings: dict):
+        self.folder, self.settings = folder, settings
+
+    @classmethod
+    def open(cls, args: EvalArgs) -> BatchStore | None:
+        """The run's store (None without --json and --records): emptied unless --resume, and
+        then refused if its batches were made with other settings."""
+        import shutil
+
+        target = args.json or args.records
+        if not target:
+            return None
+        folder = Path(target).with_name(Path(target).name + ".parts")
+        settings = json.loads(json.dumps({k: v for k, v in dataclasses.asdict(args).items() if k not in cls.IGNORED}))
+        if args.resume and folder.is_dir():
+            try:
+                made = json.loads((folder / "settings.json").read_text())
+            except (OSError, ValueError):
+                made = None
+            if made != settings:
+                changed = sorted(k for k in settings if not isinstance(made, dict) or made.get(k) != settings[k])
+                which = ", ".join(changed) or "unreadable"
+                raise ConfigError(
+                    f"--resume: {str(folder)!r} holds batches made with other settings ({which} differ): resume "
+                    "with the same ones, or run again without --resume"
+                )
+            return cls(folder, settings)
+        shutil.rmtree(folder, ignore_errors=True)
+        folder.mkdir(parents=True)
+        atomic_write_text(folder / "settings.json", json.dumps(settings, indent=1) + "\n")
+        return cls(folder, settings)
+
+    def _path(self, unit: tuple[int, int, int]) -> Path:
+        seed, start, n = unit
+        return self.folder / f"seed{seed}_from{start}_n{n}.json"
+
+    def save(self, unit: tuple[int, int, int], results: list) -> None:
+        rows = [
+            {
+                "success": bool(r.success),
+                "cp": float(r.cp),
+                "ed": float(r.ed),
+                "fault": bool(r.fault),
+                "max_stage": [int(s) for s in r.max_stage],
+                "start_stage": [int(s) for s in r.start_stage],
+                "schedule": [[dataclasses.asdict(s) for s in lane] for lane in r.schedule],
+            }
+            for r in results
+        ]
+        atomic_write_text(self._path(unit), json.dumps(rows) + "\n")
+
+    def load(self, unit: tuple[int, int, int]) -> list | None:
+        """The batch's results, or None if it is not kept (or its file is unreadable: run again)."""
+        from tandem.task.contracts import EpisodeResult, Segment
+
+        try:
+            rows = json.loads(self._path(unit).read_text())
+            return [
+                EpisodeResult(
+                    success=r["success"],
+                    cp=r["cp"],
+                    ed=r["ed"],
+                    fault=r["fault"],
+                    max_stage=tuple(r["max_stage"]),
+                    start_stage=tuple(r["start_stage"]),
+                    schedule=[[Segment(**s) for s in lane] for lane in r["schedule"]],
+                )
+                for r in rows
+            ]
+        except (OSError, ValueError, KeyError, TypeError):
+            return None
+
+    def clear(self) -> None:
+        import shutil
+
+        shutil.rmtree(self.folder, ignore_errors=True)
 
 
 def chunks(episodes: int, num_envs: int) -> list[tuple[int, int]]:
