@@ -527,6 +527,7 @@ GO_ON = {
         "the same command with --resume goes on from its last checkpoint",
     ),
     **dict.fromkeys(("gen-demos", "dagger"), "the same command goes on from the episodes in its file"),
+    "eval": "the same command with --resume goes on from its finished batches (kept with --json or --records)",
     "reproduce": "the same command goes on from its finished steps",
     "robustness": "the same command reuses the evaluations it finished",
     "": "run it again",
