@@ -46,7 +46,11 @@ class DemoArgs:
     shipped ones a scripted pick-and-place is rendered."""
     skills: str = "checkpoints/skills_neighbour"
     """The skill library the schedulers run (the one they were trained with)."""
-    episodes: int = 4
+    episodes: int = 16
+    """Layouts each method runs (the video films the first). Per episode the ED of ours and of
+    the sequential planner spreads by about 2.3 s (sd, held-out ``sides``): over 4 layouts
+    their means are about 1.6 s apart by chance alone, as far as their whole difference; over
+    16, about 0.8 s."""
     objects: int = 2
     layouts: str | None = None
     """Layout distribution (``tandem eval --layouts``); None: ``sides`` with two objects (each
