@@ -301,6 +301,12 @@ def test_an_interrupted_command_says_how_to_go_on_in_one_line(capsys, monkeypatc
     assert "--resume" not in err  # gen-demos takes none: its file is its state
 
 
+def test_an_input_file_that_is_a_folder_is_named_so(capsys):
+    for argv in (["plot-schedule", "tests"], ["inspect-demos", "tests"]):
+        code, err = _error(capsys, argv)
+        assert code == 1 and "'tests' is a folder" in err, err
+
+
 def test_every_evaluating_command_takes_json():
     """The project's rule: every command that evaluates can write its metrics with --json PATH."""
     import dataclasses

@@ -204,6 +204,8 @@ def _check_meta(meta: dict[str, Any]) -> dict[str, Any]:
 def _open(path: Path, mode: str) -> h5py.File:
     if not path.exists():
         raise DatasetError(f"demo file {str(path)!r} does not exist")
+    if path.is_dir():
+        raise DatasetError(f"demo file {str(path)!r} is a folder: accepted an HDF5 file of `tandem gen-demos`")
     if not h5py.is_hdf5(path):
         raise DatasetError(f"demo file {str(path)!r} is not an HDF5 file or is corrupt")
     try:

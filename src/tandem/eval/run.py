@@ -485,6 +485,8 @@ def read_records(path: str | Path, keys: tuple[str, ...] = RECORD_KEYS) -> list[
     """The episode records of a ``tandem eval --records`` file; a :class:`ConfigError` names the
     file and line of one that lacks a key of ``keys`` (what the reader uses) or is not JSON."""
     path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"records file {str(path)!r} is a folder: accepted a `tandem eval --records FILE` file")
     if not path.is_file():
         raise ConfigError(f"records file {str(path)!r} does not exist: write one with `tandem eval --records FILE`")
     try:
