@@ -98,7 +98,7 @@ def test_an_interrupted_eval_resumes_to_the_files_of_an_uninterrupted_one(tmp_pa
         evaluate(args("cut"), library=LIB, progress=False)
     parts = tmp_path / "cut.json.parts"
     assert sorted(f.name for f in parts.glob("seed*.json")) == ["seed0_from0_n2.json", "seed0_from2_n2.json"]
-    with pytest.raises(ConfigError, match="episodes differ"):
+    with pytest.raises(ConfigError, match=r"changed: episodes\)"):
         evaluate(args("cut", resume=True, episodes=6), library=LIB, progress=False)
     calls.clear()
     monkeypatch.setattr(run_mod, "run_unit", lambda *a, **k: (calls.append(a[2:]), real(*a, **k))[1])
@@ -108,6 +108,61 @@ def test_an_interrupted_eval_resumes_to_the_files_of_an_uninterrupted_one(tmp_pa
         whole, cut = (tmp_path / f"whole{suffix}").read_text(), (tmp_path / f"cut{suffix}").read_text()
         assert cut.replace("cut", "whole") == whole if suffix == ".json" else cut == whole
     assert not parts.exists()  # the run ended: its batches are in the files
+
+
+def test_a_resume_never_mixes_in_batches_it_cannot_vouch_for(tmp_path, monkeypatch):
+    """Kept batches are reused only if made by the same skill files, and only if whole; a
+    missing settings file, or a file where the batches go, is refused by name."""
+    import dataclasses
+    import json
+
+    from tandem.eval import run as run_mod
+
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    (lib / "library.json").write_text("{}")
+    args = EvalArgs(
+        method="do-nothing", objects=1, episodes=4, seeds=1, num_envs=2, skills=str(lib), json=str(tmp_path / "m.json")
+    )
+    real, calls = run_mod.run_unit, []
+
+    def stops_at_the_second(*a, **k):
+        calls.append(a[2:])
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(run_mod, "run_unit", stops_at_the_second)
+    with pytest.raises(KeyboardInterrupt):
+        evaluate(args, library=LIB, progress=False)
+    parts = tmp_path / "m.json.parts"
+    kept = parts / "seed0_from0_n2.json"
+    assert kept.is_file()
+    again = dataclasses.replace(args, resume=True)
+    (lib / "library.json").write_text('{"changed": 1}')  # same path, other contents
+    with pytest.raises(ConfigError, match="changed: the skill library's files"):
+        evaluate(again, library=LIB, progress=False)
+    (lib / "library.json").write_text("{}")
+    (lib / "eval.json").write_text("{}")  # an evaluation's results decide nothing
+    kept.write_text(json.dumps(json.loads(kept.read_text())[:1]))  # a batch cut short: run again
+    calls.clear()
+    monkeypatch.setattr(run_mod, "run_unit", lambda *a, **k: (calls.append(a[2:]), real(*a, **k))[1])
+    evaluate(again, library=LIB, progress=False)
+    assert calls == [(0, 0, 2), (0, 2, 2)]
+    assert json.loads((tmp_path / "m.json").read_text())["per_seed"][0]["ed"] == 10.0
+    monkeypatch.setattr(run_mod, "run_unit", stops_at_the_second)
+    calls.clear()
+    with pytest.raises(KeyboardInterrupt):
+        evaluate(args, library=LIB, progress=False)
+    (parts / "settings.json").unlink()
+    with pytest.raises(ConfigError, match="settings.json' is missing or unreadable"):
+        evaluate(again, library=LIB, progress=False)
+    import shutil
+
+    shutil.rmtree(parts)
+    parts.write_text("")
+    with pytest.raises(ConfigError, match="m.json.parts' is a file"):
+        evaluate(args, library=LIB, progress=False)
 
 
 # ------------------------------------------------------------------------------ method wiring
@@ -152,7 +207,8 @@ def _request(free, running=None):
     history[:, :, 2 * ARM_DIM] = 1.0  # object 0 present
     history[0, :, 0] = 1.0  # row 0 marked (_Tables)
     running = np.where(free, -1, PUSH) if running is None else running
-    return DecisionRequest(np.arange(n), free, history, {}, np.zeros(n), running, np.zeros((n, 2), dtype=np.int64))
+    obs = {"box_pos": np.tile([0.25, 0.0, 0.07], (n, 1, 1)), "box_size": np.full((n, 1, 3), 0.2)}  # on the table
+    return DecisionRequest(np.arange(n), free, history, obs, np.zeros(n), running, np.zeros((n, 2), dtype=np.int64))
 
 
 def _learned(method):
@@ -373,6 +429,7 @@ def _rows(req, idx):
         env_ids=req.env_ids[idx],
         free=req.free[idx],
         history=req.history[idx],
+        obs={k: v[idx] for k, v in req.obs.items()},
         time=req.time[idx],
         running=req.running[idx],
         running_obj=req.running_obj[idx],

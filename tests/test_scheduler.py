@@ -64,6 +64,24 @@ def test_decoding_never_splits_a_bimanual_skill():
     assert both.any() and (~both).any()
 
 
+def test_decoding_starts_no_skill_on_an_object_out_of_reach():
+    push, bi_push = skill_id("push"), skill_id("bi_push")
+    n = 3
+    skill = np.full((n, 2, N_SKILLS), -5.0)
+    skill[0, :, bi_push] = 3.0  # row 0: both arms' best is a bimanual push
+    skill[1:, :, push] = 3.0  # rows 1-2: each arm pushes
+    obj = np.zeros((n, 2, MAX_OBJECTS))
+    obj[:, :, 0] = 4.0  # every head prefers object 0
+    out = {"skill": skill, "object": obj, "omega": np.zeros((n, 2, N_SKILLS, OMEGA_DIM))}
+    free = np.ones((n, 2), bool)
+    assert (decode(out, free, 2, BIMANUAL)[1] == 0).all()
+    ok = np.array([[False, True], [False, True], [False, False]])  # object 0 in the bin; row 2: both
+    sk, ob, _ = decode(out, free, 2, BIMANUAL, objects_ok=ok)
+    assert sk[0].tolist() == [bi_push, bi_push] and ob[0].tolist() == [1, 1]  # the other box, still one
+    assert sk[1].tolist() == [push, push] and ob[1].tolist() == [1, 1]
+    assert sk[2].tolist() == [WAIT, WAIT]  # nothing left to work on
+
+
 def test_decoding_reads_the_right_arm_given_the_left_arms_choice():
 
     push = skill_id("push")
@@ -613,7 +631,11 @@ def test_a_slot_scheduler_decides_slot_goals_and_holds_them_while_its_pushes_run
     monkeypatch.setattr(
         policy,
         "decode",
-        lambda out, free, n_obj, bim, one_skill=False: (np.array([[push, push]]), np.array([[0, 1]]), regressed),
+        lambda out, free, n_obj, bim, one_skill=False, objects_ok=None: (
+            np.array([[push, push]]),
+            np.array([[0, 1]]),
+            regressed,
+        ),
     )
     scene = SceneConfig(n_boxes=2)
     slots = np.asarray(scene.staging_slots)
@@ -692,3 +714,36 @@ def test_a_resume_from_a_state_without_streams_says_so_and_a_corrupt_stream_is_r
             train_scheduler(
                 dataclasses.replace(longer, train=dataclasses.replace(args.train, epochs=3)), progress=False
             )
+
+
+def test_a_learned_scheduler_starts_nothing_on_a_box_in_the_bin_or_off_the_table():
+    from tandem.config import SceneConfig
+    from tandem.scheduler.modeling import SchedulerModel
+    from tandem.scheduler.policy import LearnedScheduler
+    from tandem.task.contracts import DecisionRequest
+    from tandem.task.observation import OBJ_FIELDS, obs_layout
+
+    layout, n = obs_layout(), 64
+    torch.manual_seed(0)
+    model = SchedulerModel(CFG, layout.dim)
+    scene = SceneConfig(n_boxes=2)
+    sched = LearnedScheduler(model, np.zeros(layout.dim), np.ones(layout.dim), scene=scene)
+    history = np.random.default_rng(0).normal(0, 1, (n, CFG.window, layout.dim)).astype(np.float32)
+    objects = history[..., layout.slice("objects")].reshape(n, CFG.window, MAX_OBJECTS, -1)
+    objects[..., OBJ_FIELDS["present"]] = 0.0
+    objects[..., :2, OBJ_FIELDS["present"]] = 1.0  # two boxes
+    history[..., layout.slice("objects")] = objects.reshape(n, CFG.window, -1)
+    table, in_bin, floor = [0.25, 0.1, 0.07], [*scene.bin_center, 0.09], [0.25, -0.1, -0.3]
+
+    def request(*pos):
+        obs = {"box_pos": np.tile(np.array(pos, float), (n, 1, 1)), "box_size": np.full((n, 2, 3), 0.2)}
+        free, none = np.ones((n, 2), bool), np.full((n, 2), -1)
+        return DecisionRequest(np.arange(n), free, history, obs, np.zeros(n), none, none)
+
+    dec = sched.decide(request(table, table))
+    working = dec.skill != WAIT
+    assert (dec.obj[working] == 0).any() and (dec.obj[working] == 1).any()  # both boxes get chosen
+    dec = sched.decide(request(in_bin, table))
+    working = dec.skill != WAIT
+    assert working.any() and (dec.obj[working] == 1).all()
+    assert (sched.decide(request(in_bin, floor)).skill == WAIT).all()

@@ -15,6 +15,7 @@ from tandem.task.metrics import (
     episode_duration,
     in_bin,
     object_stage,
+    out_of_reach,
     placed_in_bin,
     task_success,
 )
@@ -43,6 +44,22 @@ def test_stages_and_cp_on_hand_made_objects():
     # A box held above the bin is not in it.
     assert not in_bin(np.array([[-0.30, 0.0, 0.30]]), size[:1], SCENE)[0]
     assert completion_progress(np.array([[3, 3], [2, 0], [0, 0]])).tolist() == [1.0, pytest.approx(1 / 3), 0.0]
+
+
+def test_boxes_in_the_bin_or_off_the_table_are_out_of_reach():
+    size = np.array([[0.25, 0.25, 0.14]] * 5)
+    pos = np.array(
+        [
+            [0.25, 0.00, 0.07],  # on the table
+            [-0.30, 0.00, 0.09],  # in the bin
+            [-0.30, 0.00, 0.30],  # held above the bin: still to set down
+            [0.25, 0.00, -0.30],  # fallen below the table top
+            [0.25, SCENE.table_half_width + 0.05, 0.07],  # past the table's side edge
+        ]
+    )
+    assert out_of_reach(pos, size, SCENE).tolist() == [False, True, False, True, True]
+    # batched [n, K, ...] as the schedulers pass them
+    assert out_of_reach(pos[None, :2], size[None, :2], SCENE).tolist() == [[False, True]]
 
 
 def test_with_slots_a_box_at_either_staging_slot_is_reachable():

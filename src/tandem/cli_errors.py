@@ -35,8 +35,11 @@ def check_arg(ok: bool, flag: str, value: Any, accepted: str) -> None:
 
 
 def _name(arg) -> str:
-    """How the user spells an argument: its flag, or a positional's field name."""
+    """How the user spells an argument: its flag, or a positional's field name in capitals
+    (``NAME``, as the commands' own checks name positionals: ``SKILL``)."""
     names = [n.removeprefix(INTERNAL_PREFIX) for n in arg.lowered.name_or_flags]
+    if names and not any(n.startswith("-") for n in names):
+        return "/".join(n.upper() for n in names)
     return "/".join(names) if names else str(arg.lowered.metavar)
 
 

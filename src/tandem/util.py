@@ -126,3 +126,29 @@ def file_sha256(path: str | os.PathLike) -> str:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
+
+
+def decides_behaviour(name: str) -> bool:
+    """Whether a checkpoint folder's file decides what the checkpoint does: weights
+    (``*.safetensors``) and any JSON but an evaluation's results (``eval*.json``) and stage
+    records (``stages.json``): configs, normalisation, a library's manifest."""
+    if name.endswith(".safetensors"):
+        return True
+    return name.endswith(".json") and not name.startswith("eval") and name != "stages.json"
+
+
+def folder_digest(path: str | os.PathLike) -> str | None:
+    """sha256 over the files of a folder that :func:`decides_behaviour` (links followed;
+    ``resume/`` folders, which hold the training library's own files, left out): their paths
+    relative to it and their bytes. None if ``path`` is not a folder."""
+    root = Path(path)
+    if not root.is_dir():
+        return None
+    h = hashlib.sha256()
+    found = []
+    for top, dirs, files in os.walk(root, followlinks=True):
+        dirs[:] = sorted(d for d in dirs if d != "resume")
+        found += [Path(top, f) for f in files if decides_behaviour(f)]
+    for f in sorted(found, key=lambda p: p.relative_to(root).as_posix()):
+        h.update(f.relative_to(root).as_posix().encode() + b"\0" + file_sha256(f).encode() + b"\n")
+    return h.hexdigest()

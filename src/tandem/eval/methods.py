@@ -127,6 +127,7 @@ def _learned(name: str, allowed: list[str] | None = None, one_at_a_time: bool = 
             name=name,
             places=places,
             library=library,
+            scene=scene,
         )
 
     return factory

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import multiprocessing
+import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -70,7 +71,9 @@ class EvalArgs:
     """Go on from an interrupted run with the same settings: with --json or --records, each
     finished batch is kept in <that path>.parts/ until the run ends, and a resumed run reuses
     those instead of simulating them again (the results are the same: each episode depends only
-    on its seed and layout index). Without --resume a run starts afresh."""
+    on its seed and layout index). Refused if the batches were made with other settings, skill
+    or checkpoint files, code commit or machine; a batch filmed with --video runs again. Without
+    --resume a run starts afresh."""
     jobs: int = 1
     """Worker processes, each running whole batches (``--num-envs`` episodes of a seed at a
     time), so that one batch's Python keeps a core busy while another's physics runs. The
@@ -117,7 +120,8 @@ def evaluate(
     _check_method(args, library)
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     units = [(seed, start, n) for seed in seeds for start, n in chunks(args.episodes, args.num_envs)]
-    kept = BatchStore.open(args)
+    checkpoint = checkpoint_for(args.method, args.objects, args.checkpoint, library)
+    kept = BatchStore.open(args, checkpoint)
     bar = tqdm(
         total=args.episodes * args.seeds, desc=f"{args.method}, {args.objects} obj", unit="ep", disable=not progress
     )
@@ -136,7 +140,8 @@ def evaluate(
 
     todo = []
     for unit in units:
-        again = kept.load(unit) if kept is not None else None
+        # A seed's first batch is filmed (--video) as it runs: with a video asked for, it runs again.
+        again = kept.load(unit) if kept is not None and not (args.video and unit[1] == 0) else None
         if again is None:
             todo.append(unit)
         else:
@@ -164,7 +169,7 @@ def evaluate(
                     "schedule": [[dataclasses.asdict(s) for s in lane] for lane in r.schedule],
                 }
             )
-    result = summarise(args, per_seed, checkpoint_for(args.method, args.objects, args.checkpoint, library))
+    result = summarise(args, per_seed, checkpoint)
     if args.records:
         Path(args.records).parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(args.records, "".join(json.dumps(r) + "\n" for r in records))
@@ -187,30 +192,66 @@ class BatchStore:
     def __init__(self, folder: Path, settings: dict):
         self.folder, self.settings = folder, settings
 
+    @staticmethod
+    def settings_of(args: EvalArgs, checkpoint: str | None) -> dict:
+        """What a batch's results depend on: the arguments but ``IGNORED``, and ``inputs``: the
+        contents of the skill library and of the ``checkpoint`` the method loads
+        (:func:`~tandem.util.folder_digest`), the code's commit and the machine
+        (:func:`~tandem.numerics.environment`), so that batches made by other weights, code or
+        floats are never mixed with this run's."""
+        from tandem.util import folder_digest, git_commit
+
+        settings = {k: v for k, v in dataclasses.asdict(args).items() if k not in BatchStore.IGNORED}
+        settings["inputs"] = {
+            "skills": None if is_flat(args.method) else folder_digest(args.skills),
+            "checkpoint": None if checkpoint is None else folder_digest(checkpoint),
+            "commit": git_commit(),
+            "environment": numerics.environment(),
+        }
+        return json.loads(json.dumps(settings))
+
     @classmethod
-    def open(cls, args: EvalArgs) -> BatchStore | None:
+    def open(cls, args: EvalArgs, checkpoint: str | None = None) -> BatchStore | None:
         """The run's store (None without --json and --records): emptied unless --resume, and
-        then refused if its batches were made with other settings."""
+        then refused if its batches were made with other settings (:meth:`settings_of`;
+        ``checkpoint``: the one the method loads)."""
         import shutil
 
         target = args.json or args.records
         if not target:
             return None
         folder = Path(target).with_name(Path(target).name + ".parts")
-        settings = json.loads(json.dumps({k: v for k, v in dataclasses.asdict(args).items() if k not in cls.IGNORED}))
+        if folder.exists() and not folder.is_dir():
+            raise ConfigError(
+                f"{str(folder)!r} is a file: it is where this run keeps its finished batches; accepted "
+                "nothing there, or a folder of an earlier run's batches"
+            )
+        settings = cls.settings_of(args, checkpoint)
         if args.resume and folder.is_dir():
             try:
                 made = json.loads((folder / "settings.json").read_text())
             except (OSError, ValueError):
                 made = None
-            if made != settings:
-                changed = sorted(k for k in settings if not isinstance(made, dict) or made.get(k) != settings[k])
-                which = ", ".join(changed) or "unreadable"
+            if not isinstance(made, dict):
                 raise ConfigError(
-                    f"--resume: {str(folder)!r} holds batches made with other settings ({which} differ): resume "
-                    "with the same ones, or run again without --resume"
+                    f"--resume: {str(folder / 'settings.json')!r} is missing or unreadable, so its batches "
+                    "cannot be told apart from another run's: run again without --resume"
+                )
+            if made != settings:
+                changed = [k for k in sorted(set(settings) | set(made)) if made.get(k) != settings.get(k)]
+                if "inputs" in changed:
+                    now, then = settings["inputs"], made.get("inputs") or {}
+                    what = {"skills": "the skill library's files", "checkpoint": "the checkpoint's files"}
+                    what |= {"commit": "the code's commit", "environment": "the machine or packages"}
+                    changed.remove("inputs")
+                    changed += [what[k] for k in what if now.get(k) != then.get(k)]
+                raise ConfigError(
+                    f"--resume: {str(folder)!r} holds batches made otherwise (changed: {', '.join(changed)}): "
+                    "resume with the same settings, or run again without --resume"
                 )
             return cls(folder, settings)
+        if args.resume:
+            print(f"--resume: no batches kept at {str(folder)!r}: starting afresh", file=sys.stderr)
         shutil.rmtree(folder, ignore_errors=True)
         folder.mkdir(parents=True)
         atomic_write_text(folder / "settings.json", json.dumps(settings, indent=1) + "\n")
@@ -236,11 +277,14 @@ class BatchStore:
         atomic_write_text(self._path(unit), json.dumps(rows) + "\n")
 
     def load(self, unit: tuple[int, int, int]) -> list | None:
-        """The batch's results, or None if it is not kept (or its file is unreadable: run again)."""
+        """The batch's results, or None if it is not kept (or its file is unreadable or holds
+        another number of episodes: run again)."""
         from tandem.task.contracts import EpisodeResult, Segment
 
         try:
             rows = json.loads(self._path(unit).read_text())
+            if not isinstance(rows, list) or len(rows) != unit[2]:
+                return None  # not this batch's episodes: run it again
             return [
                 EpisodeResult(
                     success=r["success"],

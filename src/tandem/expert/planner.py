@@ -42,7 +42,7 @@ from tandem.skills import registry
 from tandem.skills.neighbour import has_neighbour, in_disc
 from tandem.skills.task import LEFT, RIGHT, is_tilted
 from tandem.task.contracts import Decision, DecisionRequest
-from tandem.task.metrics import SLOT_REACH, in_bin
+from tandem.task.metrics import SLOT_REACH, in_bin, out_of_reach
 from tandem.util import EXPERT_STREAM, random_stream
 
 WAIT = registry.wait_id()
@@ -527,14 +527,15 @@ def box_symbols(
     pos: np.ndarray, yaw: np.ndarray, size: np.ndarray, quat: np.ndarray, scene: SceneConfig
 ) -> tuple[list[str], np.ndarray, np.ndarray]:
     """Every box's symbolic state: (region [K] (:func:`box_region`), aligned [K] bool (yaw
-    within ``LIFT_YAW`` of 0), done [K] bool (in the bin, or knocked onto an edge, which is
-    beyond every skill: left alone)).
+    within ``LIFT_YAW`` of 0), done [K] bool (in the bin or off the table,
+    :func:`~tandem.task.metrics.out_of_reach`, or knocked onto an edge, which no skill was
+    trained for: left alone)).
 
     pos [K, 3] m, yaw [K] rad, size [K, 3] m (full sides), quat [K, 4] (w, x, y, z).
     """
     region = [box_region(p, scene) for p in pos[:, :2]]
     aligned = np.abs(yaw) < LIFT_YAW
-    done = in_bin(pos, size, scene) | is_tilted(quat)
+    done = out_of_reach(pos, size, scene) | is_tilted(quat)
     return region, aligned, done
 
 

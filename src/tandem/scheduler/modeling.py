@@ -162,7 +162,14 @@ def bc_loss(
     return loss, {k: float(v.detach()) for k, v in terms.items()}
 
 
-def decode(out: dict[str, np.ndarray], free: np.ndarray, n_objects: int, bimanual: np.ndarray, one_skill: bool = False):
+def decode(
+    out: dict[str, np.ndarray],
+    free: np.ndarray,
+    n_objects: int,
+    bimanual: np.ndarray,
+    one_skill: bool = False,
+    objects_ok: np.ndarray | None = None,
+):
     """Consistent choices from the heads (numpy, [n, ...]): skills [n, 2], objects [n, 2], omega [n, 2, O].
 
     ``out`` holds the heads of both arms ("skill" [n, 2, S], "object" [n, 2, K], "omega"
@@ -176,7 +183,9 @@ def decode(out: dict[str, np.ndarray], free: np.ndarray, n_objects: int, bimanua
       arms' log-probabilities of it; the object: the best joint one);
     - otherwise single-arm skills; a lone free arm picks among single-arm skills only;
     - ``one_skill`` (the sequential-only planner): at most one skill per decision, so after a
-      left one-arm skill the right arm's answer is ``wait``.
+      left one-arm skill the right arm's answer is ``wait``;
+    - ``objects_ok`` [n, >= n_objects] bool: the objects a skill may be started on (None: all);
+      each arm's object is the likeliest of those, and where there is none both arms wait.
     """
     n, s_n = out["skill"].shape[0], out["skill"].shape[-1]
     wait = registry.wait_id()
@@ -213,12 +222,17 @@ def decode(out: dict[str, np.ndarray], free: np.ndarray, n_objects: int, bimanua
     # Objects and omega: the left arm's heads, and the right arm's given the left arm's choice.
     obj_left = log_softmax(out["object"][:, 0, :n_objects])
     obj_right = log_softmax(given["object"][rows, c, :n_objects])
+    if objects_ok is not None:
+        ok = np.asarray(objects_ok, dtype=bool)[:, :n_objects]
+        obj_left, obj_right = np.where(ok, obj_left, -np.inf), np.where(ok, obj_right, -np.inf)
     obj = np.stack([obj_left.argmax(-1), obj_right.argmax(-1)], -1)
     take_bi = bimanual[skill[:, 0]] & (c < s_n) & lf & rf
     obj[take_bi] = (obj_left + obj_right).argmax(-1)[take_bi, None]
     omega = np.stack([out["omega"][rows, 0, skill[:, 0]], given["omega"][rows, c, skill[:, 1]]], 1)
     # Both arms of a bimanual skill act on one omega: their mean.
     omega[take_bi] = omega[take_bi].mean(1, keepdims=True)
+    if objects_ok is not None:
+        skill[~ok.any(1)] = wait
     assert skill.shape == (n, 2)
     return skill, obj, omega
 

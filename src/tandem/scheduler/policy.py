@@ -23,7 +23,7 @@ from tandem.skills import registry
 from tandem.skills.policy import row_by_row
 from tandem.task.contracts import Decision, DecisionRequest
 from tandem.task.library import check_skill_hashes
-from tandem.task.metrics import in_bin
+from tandem.task.metrics import in_bin, out_of_reach
 from tandem.task.observation import obs_layout
 
 
@@ -95,6 +95,7 @@ class LearnedScheduler:
         allowed: np.ndarray | None = None,
         one_at_a_time: bool = False,
         places: SceneConfig | None = None,
+        scene: SceneConfig | None = None,
     ):
         torch.set_num_threads(1)  # one small batch per decision: threads cost more than they give
         self.model = model.eval()
@@ -105,6 +106,9 @@ class LearnedScheduler:
         self.places = places
         """The scene, when it runs a slot library: push goals decoded as staging slots
         (:func:`slot_goals`) and bin targets as bin sides (:func:`bin_goals`); None: as regressed."""
+        self.scene = scene if scene is not None else places
+        """The scene, when boxes out of reach (:func:`~tandem.task.metrics.out_of_reach`: in the
+        bin, off the table) are not offered to the object heads; None: every present box is."""
         self.push_slot: dict[int, np.ndarray] = {}
         """Per env and arm: the slot of the push it started last (-1: none)."""
 
@@ -117,12 +121,14 @@ class LearnedScheduler:
         name: str | None = None,
         places: SceneConfig | None = None,
         library=None,
+        scene: SceneConfig | None = None,
     ) -> LearnedScheduler:
         """From a checkpoint of ``tandem train-scheduler``; ``name``: the scheduler it must be
         (ours, sequential, single-arm; None: any); ``places``: the scene, when it runs a slot
         library (goals decoded as places: :func:`slot_goals`, :func:`bin_goals`); ``library``:
         the skill library it will run, refused when its weights are not those the demos were
-        made with (:func:`check_skill_weights`)."""
+        made with (:func:`check_skill_weights`); ``scene``: the task's scene, so that no skill is
+        started on a box out of reach (in the bin, off the table)."""
         path = Path(path)
         for file in ("model.safetensors", "normalization.json", "config.json"):
             if not (path / file).is_file():
@@ -155,7 +161,7 @@ class LearnedScheduler:
         except RuntimeError as e:
             raise CheckpointError(f"{where}: weights do not load ({e})") from None
         allowed = None if allowed_skills is None else np.asarray(allowed_skills)
-        return cls(model, mean, std, allowed, one_at_a_time, places)
+        return cls(model, mean, std, allowed, one_at_a_time, places, scene)
 
     def reset(self, env_ids, layouts) -> None:
         for e in env_ids:
@@ -175,7 +181,10 @@ class LearnedScheduler:
         present = obs_layout().present(req.history[:, -1])
         n_obj = int(present.sum(1).max()) if present.size else 1
         bimanual = registry.bimanual_mask()
-        skill, obj, omega = decode(out, req.free, max(n_obj, 1), bimanual, one_skill=self.one_at_a_time)
+        ok = None
+        if self.scene is not None:  # no skill on a box in the bin or off the table
+            ok = ~out_of_reach(req.obs["box_pos"], req.obs["box_size"], self.scene)
+        skill, obj, omega = decode(out, req.free, max(n_obj, 1), bimanual, one_skill=self.one_at_a_time, objects_ok=ok)
         if self.one_at_a_time:
             skill = wait_beside_a_running_skill(skill, req.free, req.running)
         if self.places is not None:

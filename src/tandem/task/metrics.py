@@ -28,6 +28,7 @@ from __future__ import annotations
 import numpy as np
 
 from tandem.config import SceneConfig
+from tandem.skills.task import off_table_mask
 
 STAGES = ("reachable", "aligned", "in_bin")
 ALIGN_TOL = 0.1
@@ -48,6 +49,19 @@ def in_bin(box_pos: np.ndarray, box_size: np.ndarray, scene: SceneConfig) -> np.
     d = np.abs(box_pos[..., :2] - np.asarray(scene.bin_center))
     low = box_pos[..., 2] - box_size[..., 2] / 2 < STACK_CLEARANCE
     return (d < half).all(-1) & low
+
+
+def out_of_reach(box_pos: np.ndarray, box_size: np.ndarray, scene: SceneConfig) -> np.ndarray:
+    """[..., K] bool: boxes no skill can act on: :func:`in_bin`, or off the table (fallen below
+    its top or past its edges). A learned scheduler's object heads skip them
+    (:class:`~tandem.scheduler.policy.LearnedScheduler`); the executor turns a skill on a box
+    in the bin into ``wait`` whoever chose it. (A box knocked onto an edge,
+    :func:`~tandem.skills.task.is_tilted`, is not among them: a push has set such a box back
+    on its face, after which it was lifted; the expert leaves it alone, ``box_symbols``.)
+    box_pos, box_size [..., K, 3] m."""
+    shape = box_pos.shape[:-1]
+    off = off_table_mask(box_pos.reshape(-1, 3), scene.table_x, scene.table_half_width).reshape(shape)
+    return in_bin(box_pos, box_size, scene) | off
 
 
 def at_rest(box_linvel: np.ndarray) -> np.ndarray:
