@@ -297,6 +297,7 @@ def test_eval_gives_each_seed_its_layouts_seed_and_batches(monkeypatch, tmp_path
         "faults": 0,
     }
     assert r["two_at_once"] == {"mean": 0.0, "std": 0.0}
+    assert r["skill_outcomes"] == {}  # a flat method runs no skills
     assert r["per_seed"][1]["cp"] == pytest.approx(0.34)
     assert json.loads(out.read_text()) == r
     lines = [json.loads(x) for x in rec.read_text().splitlines()]
@@ -479,7 +480,11 @@ def test_eval_in_worker_processes_gives_what_one_process_gives(tmp_path):
         rec = tmp_path / f"r{jobs}.jsonl"
         args = EvalArgs(method="expert", objects=1, episodes=3, seeds=2, num_envs=2, records=str(rec), jobs=jobs)
         r = evaluate(args, progress=False)
-        out[jobs] = (r["per_seed"], [json.loads(x) for x in rec.read_text().splitlines()])
+        out[jobs] = (r["per_seed"], [json.loads(x) for x in rec.read_text().splitlines()], r["skill_outcomes"])
+    # every learned skill run of the records, each bimanual one once, by how it ended
+    runs = {(x["seed"], x["layout"], s["skill"], s["start"]) for x in out[1][1] for lane in x["schedule"] for s in lane}
+    learned = [k for k in runs if k[2] not in ("wait", "approach")]
+    assert sum(sum(v.values()) for v in out[1][2].values()) == len(learned) > 0
     assert [(x["seed"], x["layout"]) for x in out[2][1]] == [(s, i) for s in range(2) for i in range(3)]
     assert out[2] == out[1]
     assert len({json.dumps(x["schedule"]) for x in out[1][1]}) > 1  # the episodes differ, so order counts

@@ -17,6 +17,7 @@ from tandem.task.metrics import (
     object_stage,
     out_of_reach,
     placed_in_bin,
+    skill_outcomes,
     task_success,
 )
 
@@ -586,3 +587,13 @@ def test_time_budget_splits_an_episode_by_what_the_arms_do():
             "both arms idle": 1.0,  # 2.5-3, 4-4.5
         }
     )
+
+
+def test_skill_outcomes_count_a_bimanual_run_once_and_no_waits():
+    left = [("push", 0.0, "timeout"), ("wait", 4.0, "timeout"), ("bi_rotate", 4.5, "success"), ("push", 5.0, "success")]
+    right = [("push", 0.0, "success"), ("bi_rotate", 4.5, "success"), ("bi_pick_place", 6.0, "dropped")]
+    assert skill_outcomes([left, right], {"bi_rotate", "bi_pick_place"}) == {
+        "push": {"timeout": 1, "success": 2},  # two pushes at once are two runs
+        "bi_rotate": {"success": 1},
+        "bi_pick_place": {"dropped": 1},
+    }

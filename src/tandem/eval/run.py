@@ -24,7 +24,7 @@ from tandem.skills import registry
 from tandem.task.executor import Executor
 from tandem.task.layouts import resolve_layouts, task_layouts
 from tandem.task.library import SkillLibrary
-from tandem.task.metrics import two_at_once
+from tandem.task.metrics import skill_outcomes, two_at_once
 from tandem.task.spec import check_objects
 
 
@@ -170,6 +170,7 @@ def evaluate(
                 }
             )
     result = summarise(args, per_seed, checkpoint)
+    result["skill_outcomes"] = pooled_outcomes(r for seed in seeds for _, part in by_seed[seed] for r in part)
     if args.records:
         Path(args.records).parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(args.records, "".join(json.dumps(r) + "\n" for r in records))
@@ -432,6 +433,19 @@ def episode_metrics(results: list) -> dict:
     }
 
 
+def pooled_outcomes(results) -> dict:
+    """:func:`~tandem.task.metrics.skill_outcomes` summed over episodes: {skill: {outcome:
+    runs}}, skills and outcomes in name order (empty for a flat method: no schedule)."""
+    total: dict[str, dict[str, int]] = {}
+    scripted, bimanual = registry.scripted(), registry.bimanual()
+    for r in results:
+        lanes = [[(s.skill, s.start, s.outcome) for s in lane] for lane in (r.schedule or [[], []])]
+        for name, counts in skill_outcomes(lanes, bimanual, scripted).items():
+            for outcome, n in counts.items():
+                total.setdefault(name, {})[outcome] = total.get(name, {}).get(outcome, 0) + n
+    return {k: dict(sorted(v.items())) for k, v in sorted(total.items())}
+
+
 def _two_at_once(r, one_arm: set[str]) -> float:
     """:func:`~tandem.task.metrics.two_at_once` of an episode (0 for a flat method: no schedule)."""
     lanes = [[(s.skill, s.start, s.end) for s in lane] for lane in (r.schedule or [[], []])]
@@ -449,7 +463,9 @@ def summarise(args: EvalArgs, per_seed: list[dict], checkpoint: str | None = Non
     time with two skills at once (``two_at_once``, :func:`~tandem.task.metrics.two_at_once`;
     0 for a method without a schedule); with the first seed, the
     perturbation (all fields; ``perturbation`` its short label), the physics faults, the skill
-    library and ``checkpoint``, the one the method loaded (:func:`~tandem.eval.methods.checkpoint_for`)."""
+    library and ``checkpoint``, the one the method loaded (:func:`~tandem.eval.methods.checkpoint_for`).
+    (:func:`evaluate` adds ``skill_outcomes``, :func:`pooled_outcomes`: how the skill runs of
+    all seeds ended.)"""
 
     def stat(key):
         v = np.array([p[key] for p in per_seed])

@@ -142,6 +142,25 @@ def two_at_once(lanes: list[list[tuple[str, float, float]]], ed: float, one_arm:
     return float(both / ed)
 
 
+def skill_outcomes(
+    lanes: list[list[tuple[str, float, str]]], bimanual: set[str], scripted: frozenset[str] = frozenset({"wait"})
+) -> dict:
+    """How each skill run of an episode ended: {skill: {outcome: runs}}, a run of a skill of
+    ``bimanual`` counted once (it is a segment in both lanes, with the same start), the skills
+    of ``scripted`` left out. ``lanes``: per arm, its segments as (skill name, start s,
+    outcome) (:class:`~tandem.task.contracts.Segment`: success, timeout, dropped, off_table,
+    unfinished, ...). Where a method fails: timed-out pushes, dropped lifts."""
+    seen, out = set(), {}
+    for lane in lanes:
+        for name, start, outcome in lane:
+            if name in scripted or (name in bimanual and (name, round(start, 6)) in seen):
+                continue
+            seen.add((name, round(start, 6)))
+            out.setdefault(name, {})
+            out[name][outcome] = out[name].get(outcome, 0) + 1
+    return out
+
+
 ACTIVITIES = ("two one-arm skills", "one-arm skill, other arm idle", "bimanual skill", "both arms idle")
 """What the two arms are doing at an instant (:func:`time_budget`); an arm is idle while it
 runs nothing or a scripted skill (``wait``, ``approach``)."""
