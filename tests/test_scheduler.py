@@ -747,3 +747,19 @@ def test_a_learned_scheduler_starts_nothing_on_a_box_in_the_bin_or_off_the_table
     working = dec.skill != WAIT
     assert working.any() and (dec.obj[working] == 1).all()
     assert (sched.decide(request(in_bin, floor)).skill == WAIT).all()
+
+
+def test_a_free_arm_starts_no_learned_skill_on_the_box_the_other_arm_works():
+    from tandem.scheduler.policy import wait_beside_work_on_its_box
+
+    push, rotate = skill_id("push"), skill_id("rotate")
+    skill = np.array([[WAIT, rotate], [WAIT, rotate], [WAIT, rotate], [push, rotate]])
+    obj = np.array([[0, 1], [0, 0], [0, 1], [0, 1]])
+    free = np.array([[False, True], [False, True], [False, True], [True, True]])
+    running = np.array([[push, -1], [push, -1], [WAIT, -1], [-1, -1]])
+    running_obj = np.array([[1, 0], [1, 0], [1, 0], [0, 0]])
+    out = wait_beside_work_on_its_box(skill, obj, free, running, running_obj)
+    assert out[0].tolist() == [WAIT, WAIT]  # box 1 is being pushed: the right arm waits
+    assert out[1].tolist() == [WAIT, rotate]  # another box: it turns it
+    assert out[2].tolist() == [WAIT, rotate]  # beside a wait the box is free
+    assert out[3].tolist() == [push, rotate]  # two free arms

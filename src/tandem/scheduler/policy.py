@@ -185,6 +185,7 @@ class LearnedScheduler:
         if self.scene is not None:  # no skill on a box in the bin or off the table
             ok = ~out_of_reach(req.obs["box_pos"], req.obs["box_size"], self.scene)
         skill, obj, omega = decode(out, req.free, max(n_obj, 1), bimanual, one_skill=self.one_at_a_time, objects_ok=ok)
+        skill = wait_beside_work_on_its_box(skill, obj, req.free, req.running, req.running_obj)
         if self.one_at_a_time:
             skill = wait_beside_a_running_skill(skill, req.free, req.running)
         if self.places is not None:
@@ -300,6 +301,22 @@ def bin_goals(
         side = -np.sign(box_pos[j, others[0], 1]) if others else np.sign(omega[j, 0, 1])
         omega[j, :, 1] = (side or 1.0) * y_max
     return omega
+
+
+def wait_beside_work_on_its_box(
+    skill: np.ndarray, obj: np.ndarray, free: np.ndarray, running: np.ndarray, running_obj: np.ndarray
+) -> np.ndarray:
+    """[n, 2] skills with a free arm's learned skill set to ``wait`` where the other arm runs a
+    learned skill on the same box (a scripted one, ``approach``, may stand beside it), as the
+    expert gives a box worked on no other step (``running_work``). None of 800 validation
+    episodes of ours and the sequential planner had one (session 37); the out-of-reach mask of
+    :func:`~tandem.scheduler.modeling.decode` could otherwise move a free arm's choice from a
+    box in the bin onto the box the other arm pushes."""
+    skill, scripted = skill.copy(), [registry.skill_id(n) for n in registry.scripted() if n in registry.skills()]
+    learned = ~np.isin(skill, scripted)
+    other_works = ~free[:, ::-1] & ~np.isin(running[:, ::-1], scripted) & (running[:, ::-1] >= 0)
+    skill[free & learned & other_works & (obj == running_obj[:, ::-1])] = registry.wait_id()
+    return skill
 
 
 def wait_beside_a_running_skill(skill: np.ndarray, free: np.ndarray, running: np.ndarray) -> np.ndarray:
