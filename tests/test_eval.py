@@ -17,6 +17,7 @@ from tandem.task.metrics import completion_progress, object_stage
 from tandem.task.observation import ARM_DIM, task_obs_dim
 
 BIMANUAL, SKILLS, WAIT, skill_id = _skills.bimanual_mask(), _skills.skills(), _skills.wait_id(), _skills.skill_id
+BIMANUAL_NAMES = _skills.bimanual()
 TASK_OBS_DIM = task_obs_dim()
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -144,6 +145,8 @@ def test_a_resume_never_mixes_in_batches_it_cannot_vouch_for(tmp_path, monkeypat
         evaluate(again, library=LIB, progress=False)
     (lib / "library.json").write_text("{}")
     (lib / "eval.json").write_text("{}")  # an evaluation's results decide nothing
+    (lib / "eval.json.parts").mkdir()  # nor the batches another evaluation keeps in the folder
+    (lib / "eval.json.parts" / "settings.json").write_text("{}")
     kept.write_text(json.dumps(json.loads(kept.read_text())[:1]))  # a batch cut short: run again
     calls.clear()
     monkeypatch.setattr(run_mod, "run_unit", lambda *a, **k: (calls.append(a[2:]), real(*a, **k))[1])
@@ -482,7 +485,12 @@ def test_eval_in_worker_processes_gives_what_one_process_gives(tmp_path):
         r = evaluate(args, progress=False)
         out[jobs] = (r["per_seed"], [json.loads(x) for x in rec.read_text().splitlines()], r["skill_outcomes"])
     # every learned skill run of the records, each bimanual one once, by how it ended
-    runs = {(x["seed"], x["layout"], s["skill"], s["start"]) for x in out[1][1] for lane in x["schedule"] for s in lane}
+    runs = {
+        (x["seed"], x["layout"], s["skill"], s["start"], arm if s["skill"] not in BIMANUAL_NAMES else None)
+        for x in out[1][1]
+        for arm, lane in enumerate(x["schedule"])
+        for s in lane
+    }
     learned = [k for k in runs if k[2] not in ("wait", "approach")]
     assert sum(sum(v.values()) for v in out[1][2].values()) == len(learned) > 0
     assert [(x["seed"], x["layout"]) for x in out[2][1]] == [(s, i) for s in range(2) for i in range(3)]
@@ -563,3 +571,26 @@ def test_a_scheduler_for_a_slot_library_is_the_one_its_manifest_names(monkeypatc
     with pytest.raises(RuntimeError, match="stop"):  # a checkpoint given is used as given
         methods.make_scheduler("ours", scene, checkpoint="mine", library=s19)
     assert loaded[-1] == "mine"
+
+
+def test_the_code_version_tells_uncommitted_edits_apart(tmp_path):
+    import subprocess
+
+    from tandem.util import code_version
+
+    git = ["git", "-C", str(tmp_path), "-c", "user.name=t", "-c", "user.email=t@t"]
+    subprocess.run([*git, "init", "-q"], check=True)
+    (tmp_path / "src").mkdir()
+    (tmp_path / "src" / "a.py").write_text("x = 1\n")
+    (tmp_path / "README.md").write_text("doc\n")
+    subprocess.run([*git, "add", "-A"], check=True)
+    subprocess.run([*git, "commit", "-qm", "c"], check=True)
+    clean = code_version(tmp_path)
+    assert "+" not in clean and len(clean) == 40
+    (tmp_path / "README.md").write_text("other doc\n")  # not code
+    assert code_version(tmp_path) == clean
+    (tmp_path / "src" / "a.py").write_text("x = 2\n")
+    two = code_version(tmp_path)
+    (tmp_path / "src" / "a.py").write_text("x = 3\n")
+    assert two.startswith(clean + "+") and code_version(tmp_path) not in (clean, two)
+    assert code_version(tmp_path / "src" / "nowhere") == "unknown"

@@ -56,6 +56,29 @@ def git_commit(root: Path = REPO) -> str:
     return (sha + ("+dirty" if dirty else "")) if sha else "unknown"
 
 
+CODE = ("src", "pyproject.toml", "requirements.lock")
+"""The tracked paths whose contents are tandem's code and its pinned environment."""
+
+
+def code_version(root: Path = REPO) -> str:
+    """The code as it stands: the commit and the sha256 of the uncommitted changes to
+    :data:`CODE` (``git diff HEAD``), or 'unknown' outside a git checkout. Unlike
+    :func:`git_commit` it tells two different sets of uncommitted edits apart, and ignores
+    changes outside the code (docs, checkpoints' evaluation files)."""
+    try:
+        sha = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5
+        ).stdout.strip()
+        diff = subprocess.run(
+            ["git", "-C", str(root), "diff", "HEAD", "--", *CODE], capture_output=True, timeout=30
+        ).stdout
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    if not sha:
+        return "unknown"
+    return sha + (f"+{hashlib.sha256(diff).hexdigest()[:12]}" if diff else "")
+
+
 # ----------------------------------------------------------------------------- files
 def atomic_write(
     path: str | os.PathLike,
@@ -128,26 +151,30 @@ def file_sha256(path: str | os.PathLike) -> str:
     return h.hexdigest()
 
 
+BEHAVIOUR_FILES = ("config.json", "normalization.json", "obs_norm.json", "library.json")
+"""The JSON files of a checkpoint folder that decide what it does (beside its ``*.safetensors``
+weights): configs, observation normalisation, a skill library's manifest. Not its evaluation
+results (``eval*.json``), stage records, demo statistics or resume files."""
+
+
 def decides_behaviour(name: str) -> bool:
-    """Whether a checkpoint folder's file decides what the checkpoint does: weights
-    (``*.safetensors``) and any JSON but an evaluation's results (``eval*.json``) and stage
-    records (``stages.json``): configs, normalisation, a library's manifest."""
-    if name.endswith(".safetensors"):
-        return True
-    return name.endswith(".json") and not name.startswith("eval") and name != "stages.json"
+    """Whether a checkpoint folder's file named ``name`` decides what the checkpoint does:
+    weights (``*.safetensors``) and :data:`BEHAVIOUR_FILES`."""
+    return name.endswith(".safetensors") or name in BEHAVIOUR_FILES
 
 
 def folder_digest(path: str | os.PathLike) -> str | None:
     """sha256 over the files of a folder that :func:`decides_behaviour` (links followed;
-    ``resume/`` folders, which hold the training library's own files, left out): their paths
-    relative to it and their bytes. None if ``path`` is not a folder."""
+    ``resume/`` folders, which hold the training library's own files, and ``*.parts/`` ones,
+    an evaluation's kept batches, left out): their paths relative to it and their bytes. None
+    if ``path`` is not a folder."""
     root = Path(path)
     if not root.is_dir():
         return None
     h = hashlib.sha256()
     found = []
     for top, dirs, files in os.walk(root, followlinks=True):
-        dirs[:] = sorted(d for d in dirs if d != "resume")
+        dirs[:] = sorted(d for d in dirs if d != "resume" and not d.endswith(".parts"))
         found += [Path(top, f) for f in files if decides_behaviour(f)]
     for f in sorted(found, key=lambda p: p.relative_to(root).as_posix()):
         h.update(f.relative_to(root).as_posix().encode() + b"\0" + file_sha256(f).encode() + b"\n")

@@ -72,7 +72,7 @@ class EvalArgs:
     finished batch is kept in <that path>.parts/ until the run ends, and a resumed run reuses
     those instead of simulating them again (the results are the same: each episode depends only
     on its seed and layout index). Refused if the batches were made with other settings, skill
-    or checkpoint files, code commit or machine; a batch filmed with --video runs again. Without
+    or checkpoint files, code or machine; a batch filmed with --video runs again. Without
     --resume a run starts afresh."""
     jobs: int = 1
     """Worker processes, each running whole batches (``--num-envs`` episodes of a seed at a
@@ -197,16 +197,16 @@ class BatchStore:
     def settings_of(args: EvalArgs, checkpoint: str | None) -> dict:
         """What a batch's results depend on: the arguments but ``IGNORED``, and ``inputs``: the
         contents of the skill library and of the ``checkpoint`` the method loads
-        (:func:`~tandem.util.folder_digest`), the code's commit and the machine
+        (:func:`~tandem.util.folder_digest`), the code (:func:`~tandem.util.code_version`) and the machine
         (:func:`~tandem.numerics.environment`), so that batches made by other weights, code or
         floats are never mixed with this run's."""
-        from tandem.util import folder_digest, git_commit
+        from tandem.util import code_version, folder_digest
 
         settings = {k: v for k, v in dataclasses.asdict(args).items() if k not in BatchStore.IGNORED}
         settings["inputs"] = {
             "skills": None if is_flat(args.method) else folder_digest(args.skills),
             "checkpoint": None if checkpoint is None else folder_digest(checkpoint),
-            "commit": git_commit(),
+            "code": code_version(),
             "environment": numerics.environment(),
         }
         return json.loads(json.dumps(settings))
@@ -240,10 +240,17 @@ class BatchStore:
                 )
             if made != settings:
                 changed = [k for k in sorted(set(settings) | set(made)) if made.get(k) != settings.get(k)]
-                if "inputs" in changed:
+                if "inputs" in changed and "inputs" not in made:
+                    changed[changed.index("inputs")] = (
+                        "the inputs, which its settings.json (an older one) does not record"
+                    )
+                elif "inputs" in changed:
                     now, then = settings["inputs"], made.get("inputs") or {}
                     what = {"skills": "the skill library's files", "checkpoint": "the checkpoint's files"}
-                    what |= {"commit": "the code's commit", "environment": "the machine or packages"}
+                    what |= {
+                        "code": "the code (its commit or uncommitted changes)",
+                        "environment": "the machine or packages",
+                    }
                     changed.remove("inputs")
                     changed += [what[k] for k in what if now.get(k) != then.get(k)]
                 raise ConfigError(
