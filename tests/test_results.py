@@ -548,15 +548,23 @@ def test_the_slot_task_summary_and_its_page_section(tmp_path):
         rec = {"seed": 0, "layout": 0, "success": success, "ed": ed, "schedule": schedule}
         (folder / f"{method}_2obj_sides_records.jsonl").write_text(json.dumps(rec) + "\n")
 
-    def push(x, t0, t1, obj):
-        return {"skill": "push", "obj": obj, "omega": [x, 0.0], "start": t0, "end": t1}
+    def push(x, t0, t1, obj, outcome="success"):
+        return {"skill": "push", "obj": obj, "omega": [x, 0.0], "start": t0, "end": t1, "outcome": outcome}
 
     moved = dict(push(0.14, 0, 2, 0), others_moved=0.03)  # moved the other box 3 cm
     still = dict(push(0.15, 1, 3, 1), others_moved=0.0)
     write("ours", 9.0, [[moved], [still]])  # two at once, one slot
     write("sequential", 12.0, [[push(0.14, 0, 2, 0)], [push(0.51, 2, 4, 1)]], sr=0.9)  # one after the other
-    turn = {"skill": "rotate", "obj": 0, "omega": [0.0], "start": 2.0, "end": 3.0, "others_moved": 0.0}
-    write("expert", 10.5, [[push(0.14, 0, 2, 0), turn], [push(0.51, 0, 2, 1)]], success=False)
+    turn = {
+        "skill": "rotate",
+        "obj": 0,
+        "omega": [0.0],
+        "start": 2.0,
+        "end": 3.0,
+        "others_moved": 0.0,
+        "outcome": "success",
+    }
+    write("expert", 10.5, [[push(0.14, 0, 2, 0), turn], [push(0.51, 0, 2, 1, "timeout")]], success=False)
     main(["slot-summary", str(folder)])
     out = json.loads((folder / "summary.json").read_text())["2obj_sides"]
     assert out["methods"]["ours"]["push_pairs"] == 1 and out["methods"]["ours"]["same_slot"] == 1
@@ -582,6 +590,13 @@ def test_the_slot_task_summary_and_its_page_section(tmp_path):
     assert "| task | method | push | rotate | all |" in md  # idle boxes moved, per skill
     assert "| 2 objects, sides | ours | 50.0 % (2) | - | 50.0 % (2) |" in md
     assert "| 2 objects, sides | expert | - | 0.0 % (1) | 0.0 % (1) |" in md
+    # how the skill runs ended: timed out / lost / runs; two pushes at once are two runs
+    assert "| 2 objects, sides | expert | 1 / 0 / 2 | 0 / 0 / 1 |" in md
+    assert "| 2 objects, sides | ours | 0 / 0 / 2 | - |" in md
+    assert out["methods"]["expert"]["skill_outcomes"] == {
+        "push": {"success": 1, "timeout": 1},
+        "rotate": {"success": 1},
+    }
     html = build_report(tmp_path, COMMAND, COMMIT).read_text()
     assert "Staging slots" in html and "1 of 1" in html and "0.750" in html
     assert "Where the time goes" in html and "0.833" in html

@@ -28,7 +28,7 @@ import tyro
 from tandem.config import ConfigError, SceneConfig, atomic_write_text
 from tandem.eval.run import read_records
 from tandem.skills import registry
-from tandem.task.metrics import ACTIVITIES, time_budget
+from tandem.task.metrics import ACTIVITIES, skill_outcomes, time_budget
 
 TASKS = [("2obj_sides", "2 objects, sides"), ("2obj_mixed", "2 objects, mixed"), ("1obj", "1 object")]
 METHODS = ["expert", "expert-sequential", "ours", "sequential", "single-arm", "hrl"]
@@ -211,6 +211,49 @@ def _check_same_run(f: Path, d: dict, recs: list[dict]) -> None:
         )
 
 
+def outcomes(records: list[dict]) -> dict[str, dict[str, int]]:
+    """Every learned skill run of ``records`` by how it ended ({skill: {outcome: runs}},
+    :func:`~tandem.task.metrics.skill_outcomes`, a bimanual run once)."""
+    total: dict[str, dict[str, int]] = {}
+    for r in records:
+        lanes = [[(s["skill"], s["start"], s.get("outcome", "unrecorded")) for s in lane] for lane in r["schedule"]]
+        for name, counts in skill_outcomes(lanes, registry.bimanual(), registry.scripted()).items():
+            for outcome, n in counts.items():
+                total.setdefault(name, {})[outcome] = total.get(name, {}).get(outcome, 0) + n
+    return total
+
+
+def outcome_lines(out: dict) -> list[str]:
+    """The summary's table of how each method's skill runs ended, per task."""
+    rows = [
+        (title, m, c["skill_outcomes"])
+        for task, title in TASKS
+        for m, c in out.get(task, {}).get("methods", {}).items()
+        if c.get("skill_outcomes")
+    ]
+    if not rows:
+        return []
+    names = [n for n in registry.learned() if any(n in o for _, _, o in rows)]
+    header = ["task", "method", *names]
+    lines = [
+        "",
+        "How the skill runs ended (all episodes; a bimanual run once): timed out / dropped or off "
+        "the table / runs. A failed run is planned again; an episode fails when its time runs out "
+        "or a box is lost (`skill_outcomes`, `tandem.task.metrics`).",
+        "",
+        "| " + " | ".join(header) + " |",
+        "|" + " --- |" * len(header),
+    ]
+    for title, m, o in rows:
+        cells = []
+        for n in names:
+            c = o.get(n, {})
+            lost = c.get("dropped", 0) + c.get("off_table", 0)
+            cells.append(f"{c.get('timeout', 0)} / {lost} / {sum(c.values())}" if c else "-")
+        lines.append("| " + " | ".join([title, m, *cells]) + " |")
+    return lines
+
+
 def summarise(folder: str | Path) -> dict:
     """Write ``folder/summary.{md,json}``; returns the JSON's content."""
     root = Path(folder)
@@ -245,6 +288,7 @@ def summarise(folder: str | Path) -> dict:
                 )
             pairs, same = same_slot_pushes(recs)
             rows[m] = {k: d[k] for k in ("sr", "cp", "ed", "two_at_once")} | {
+                "skill_outcomes": outcomes(recs),
                 "push_pairs": pairs,
                 "same_slot": same,
                 "idle_box_moves": idle_box_moves(recs),
@@ -322,6 +366,7 @@ def summarise(folder: str | Path) -> dict:
                 + " | ".join([title, m, *cells, f"{100 * mv['all']['displaced_share']:.1f} % ({mv['all']['runs']})"])
                 + " |"
             )
+    lines += outcome_lines(out)
     atomic_write_text(root / "summary.md", "\n".join(lines) + "\n")
     atomic_write_text(root / "summary.json", json.dumps(out, indent=2) + "\n")
     print("\n".join(lines))
