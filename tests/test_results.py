@@ -600,6 +600,7 @@ def test_the_slot_task_summary_and_its_page_section(tmp_path):
     html = build_report(tmp_path, COMMAND, COMMIT).read_text()
     assert "Staging slots" in html and "1 of 1" in html and "0.750" in html
     assert "Where the time goes" in html and "0.833" in html
+    assert "How the skill runs ended" in html and "1 / 0 / 2" in html
     assert "idle box moved &gt; 2 cm (runs)" in html or "idle box moved > 2 cm (runs)" in html
     assert 'href="issue15/reproduce.json"' not in html  # no record, no link
     assert "approach library" not in html

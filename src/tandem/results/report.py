@@ -30,7 +30,7 @@ from urllib.parse import quote
 from tandem.config import atomic_write_text
 from tandem.results import robustness
 from tandem.results.reproduce import BASELINE_RUNS
-from tandem.results.slots import BUDGET_HEADER, budget_cells, interval_cell
+from tandem.results.slots import BUDGET_HEADER, OUTCOMES_NOTE, budget_cells, interval_cell, outcome_table
 from tandem.results.table import (
     METRIC_LABELS,
     METRICS,
@@ -409,6 +409,12 @@ def slots_html(
             "for a sequential method, 1 - pairable / ED bounds the ED ratio that pairing its one-arm "
             "skills could reach:</p>",
             _grid_html(f"{key}_budget", BUDGET_HEADER, budget),
+        ]
+    outcome_header, outcomes = outcome_table(summary)
+    if outcomes:
+        parts += [
+            f"<p>{_e(OUTCOMES_NOTE.replace('`', ''))}</p>",
+            _grid_html(f"{key}_outcomes", outcome_header, outcomes),
         ]
     return "\n".join([*parts, _gantt_html(root, f"{sub}/gantt", heading.split(":")[0] + ": schedules")])
 

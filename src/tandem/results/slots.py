@@ -223,35 +223,41 @@ def outcomes(records: list[dict]) -> dict[str, dict[str, int]]:
     return total
 
 
-def outcome_lines(out: dict) -> list[str]:
-    """The summary's table of how each method's skill runs ended, per task."""
+def outcome_table(out: dict) -> tuple[list[str], list[list[str]]]:
+    """The header and rows of how each method's skill runs ended, per task (``out``: the
+    summary's content): per learned skill, timed out / dropped or off the table / runs."""
     rows = [
         (title, m, c["skill_outcomes"])
         for task, title in TASKS
         for m, c in out.get(task, {}).get("methods", {}).items()
         if c.get("skill_outcomes")
     ]
-    if not rows:
-        return []
     names = [n for n in registry.learned() if any(n in o for _, _, o in rows)]
-    header = ["task", "method", *names]
-    lines = [
-        "",
-        "How the skill runs ended (all episodes; a bimanual run once): timed out / dropped or off "
-        "the table / runs. A failed run is planned again; an episode fails when its time runs out "
-        "or a box is lost (`skill_outcomes`, `tandem.task.metrics`).",
-        "",
-        "| " + " | ".join(header) + " |",
-        "|" + " --- |" * len(header),
-    ]
+    body = []
     for title, m, o in rows:
         cells = []
         for n in names:
             c = o.get(n, {})
             lost = c.get("dropped", 0) + c.get("off_table", 0)
             cells.append(f"{c.get('timeout', 0)} / {lost} / {sum(c.values())}" if c else "-")
-        lines.append("| " + " | ".join([title, m, *cells]) + " |")
-    return lines
+        body.append([title, m, *cells])
+    return ["task", "method", *names], body
+
+
+OUTCOMES_NOTE = (
+    "How the skill runs ended (all episodes; a bimanual run once): timed out / dropped or off the "
+    "table / runs. A failed run is planned again; an episode fails when its time runs out or a box "
+    "is lost (`skill_outcomes`, `tandem.task.metrics`)."
+)
+
+
+def outcome_lines(out: dict) -> list[str]:
+    """The summary's table of how each method's skill runs ended (:func:`outcome_table`)."""
+    header, body = outcome_table(out)
+    if not body:
+        return []
+    lines = ["", OUTCOMES_NOTE, "", "| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+    return lines + ["| " + " | ".join(row) + " |" for row in body]
 
 
 def summarise(folder: str | Path) -> dict:
