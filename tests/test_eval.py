@@ -225,8 +225,11 @@ def _learned(method):
 def test_ours_may_choose_bimanual_and_parallel_skills():
     dec = _learned("ours").decide(_request(np.ones((2, 2), bool)))
     assert dec.skill.tolist() == [[BI_ROTATE, BI_ROTATE], [PUSH, ROTATE]]
-    dec = _learned("ours").decide(_request(np.array([[True, False]])))
-    assert dec.skill[0, 0] == PUSH  # beside the right arm's running push
+    req = _request(np.array([[True, False]]))
+    req.running_obj[:] = [0, 1]  # the right arm pushes another box
+    assert _learned("ours").decide(req).skill[0, 0] == PUSH  # beside the right arm's running push
+    req.running_obj[:] = [0, 0]  # the right arm pushes the box the left arm would choose
+    assert _learned("ours").decide(req).skill[0, 0] == WAIT
 
 
 def test_sequential_starts_one_skill_at_a_time():
