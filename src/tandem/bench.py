@@ -157,9 +157,9 @@ def _bench_scheduler(args: BenchArgs, progress: bool) -> dict:
     from tandem.task.observation import History, task_observation
 
     machine = machine_info()
-    sched = LearnedScheduler.load(args.scheduler)
     n = args.env.num_envs
     cfg = dataclasses.replace(args.env, scene=dataclasses.replace(args.env.scene, n_boxes=2))
+    sched = LearnedScheduler.load(args.scheduler, scene=cfg.scene)  # as evaluated: boxes out of reach masked
     env = BimanualEnv(cfg, seed=args.seed)
     env.reset()
     obs = env.observe()
