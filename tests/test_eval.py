@@ -71,6 +71,19 @@ def test_eval_averages_episodes_per_seed_then_seeds(tmp_path):
         assert np.mean([x["cp"] for x in lines if x["seed"] == seed]) == pytest.approx(cp[seed])
 
 
+def _interrupted_at(n, real, calls):
+    """A ``run_unit`` stand-in that records each batch in ``calls`` and raises
+    KeyboardInterrupt at the n-th, as Ctrl-C would."""
+
+    def run_unit(*a, **k):
+        calls.append(a[2:])
+        if len(calls) == n:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    return run_unit
+
+
 def test_an_interrupted_eval_resumes_to_the_files_of_an_uninterrupted_one(tmp_path, monkeypatch):
     """Each finished batch is kept beside --json until the run ends; --resume simulates only the
     batches that are not there, and the metrics and records come out byte for byte the same."""
@@ -87,14 +100,7 @@ def test_an_interrupted_eval_resumes_to_the_files_of_an_uninterrupted_one(tmp_pa
 
     evaluate(args("whole"), library=LIB, progress=False)
     real, calls = run_mod.run_unit, []
-
-    def stops_at_the_third(*a, **k):
-        calls.append(a[2:])
-        if len(calls) == 3:
-            raise KeyboardInterrupt
-        return real(*a, **k)
-
-    monkeypatch.setattr(run_mod, "run_unit", stops_at_the_third)
+    monkeypatch.setattr(run_mod, "run_unit", _interrupted_at(3, real, calls))
     with pytest.raises(KeyboardInterrupt):
         evaluate(args("cut"), library=LIB, progress=False)
     parts = tmp_path / "cut.json.parts"
@@ -126,14 +132,7 @@ def test_a_resume_never_mixes_in_batches_it_cannot_vouch_for(tmp_path, monkeypat
         method="do-nothing", objects=1, episodes=4, seeds=1, num_envs=2, skills=str(lib), json=str(tmp_path / "m.json")
     )
     real, calls = run_mod.run_unit, []
-
-    def stops_at_the_second(*a, **k):
-        calls.append(a[2:])
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        return real(*a, **k)
-
-    monkeypatch.setattr(run_mod, "run_unit", stops_at_the_second)
+    monkeypatch.setattr(run_mod, "run_unit", _interrupted_at(2, real, calls))
     with pytest.raises(KeyboardInterrupt):
         evaluate(args, library=LIB, progress=False)
     parts = tmp_path / "m.json.parts"
@@ -153,8 +152,8 @@ def test_a_resume_never_mixes_in_batches_it_cannot_vouch_for(tmp_path, monkeypat
     evaluate(again, library=LIB, progress=False)
     assert calls == [(0, 0, 2), (0, 2, 2)]
     assert json.loads((tmp_path / "m.json").read_text())["per_seed"][0]["ed"] == 10.0
-    monkeypatch.setattr(run_mod, "run_unit", stops_at_the_second)
     calls.clear()
+    monkeypatch.setattr(run_mod, "run_unit", _interrupted_at(2, real, calls))
     with pytest.raises(KeyboardInterrupt):
         evaluate(args, library=LIB, progress=False)
     (parts / "settings.json").unlink()

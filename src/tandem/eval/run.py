@@ -24,7 +24,7 @@ from tandem.skills import registry
 from tandem.task.executor import Executor
 from tandem.task.layouts import resolve_layouts, task_layouts
 from tandem.task.library import SkillLibrary
-from tandem.task.metrics import skill_outcomes, two_at_once
+from tandem.task.metrics import pooled_outcomes, two_at_once
 from tandem.task.spec import check_objects
 
 
@@ -170,7 +170,7 @@ def evaluate(
                 }
             )
     result = summarise(args, per_seed, checkpoint)
-    result["skill_outcomes"] = pooled_outcomes(r for seed in seeds for _, part in by_seed[seed] for r in part)
+    result["skill_outcomes"] = record_outcomes(records)
     if args.records:
         Path(args.records).parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(args.records, "".join(json.dumps(r) + "\n" for r in records))
@@ -440,17 +440,15 @@ def episode_metrics(results: list) -> dict:
     }
 
 
-def pooled_outcomes(results) -> dict:
-    """:func:`~tandem.task.metrics.skill_outcomes` summed over episodes: {skill: {outcome:
-    runs}}, skills and outcomes in name order (empty for a flat method: no schedule)."""
-    total: dict[str, dict[str, int]] = {}
-    scripted, bimanual = registry.scripted(), registry.bimanual()
-    for r in results:
-        lanes = [[(s.skill, s.start, s.outcome) for s in lane] for lane in (r.schedule or [[], []])]
-        for name, counts in skill_outcomes(lanes, bimanual, scripted).items():
-            for outcome, n in counts.items():
-                total.setdefault(name, {})[outcome] = total.get(name, {}).get(outcome, 0) + n
-    return {k: dict(sorted(v.items())) for k, v in sorted(total.items())}
+def record_outcomes(records: list[dict]) -> dict[str, dict[str, int]]:
+    """How every learned skill run of episode ``records`` (``--records`` lines) ended:
+    {skill: {outcome: runs}} (:func:`~tandem.task.metrics.pooled_outcomes`, a bimanual run
+    once; empty for a flat method: no schedule)."""
+    lanes = (
+        [[(s["skill"], s["start"], s.get("outcome", "unrecorded")) for s in lane] for lane in r["schedule"] or [[], []]]
+        for r in records
+    )
+    return pooled_outcomes(lanes, registry.bimanual(), registry.scripted())
 
 
 def _two_at_once(r, one_arm: set[str]) -> float:
@@ -471,7 +469,7 @@ def summarise(args: EvalArgs, per_seed: list[dict], checkpoint: str | None = Non
     0 for a method without a schedule); with the first seed, the
     perturbation (all fields; ``perturbation`` its short label), the physics faults, the skill
     library and ``checkpoint``, the one the method loaded (:func:`~tandem.eval.methods.checkpoint_for`).
-    (:func:`evaluate` adds ``skill_outcomes``, :func:`pooled_outcomes`: how the skill runs of
+    (:func:`evaluate` adds ``skill_outcomes``, :func:`record_outcomes`: how the skill runs of
     all seeds ended.)"""
 
     def stat(key):

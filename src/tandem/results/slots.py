@@ -26,9 +26,9 @@ import numpy as np
 import tyro
 
 from tandem.config import ConfigError, SceneConfig, atomic_write_text
-from tandem.eval.run import read_records
+from tandem.eval.run import read_records, record_outcomes
 from tandem.skills import registry
-from tandem.task.metrics import ACTIVITIES, skill_outcomes, time_budget
+from tandem.task.metrics import ACTIVITIES, time_budget
 
 TASKS = [("2obj_sides", "2 objects, sides"), ("2obj_mixed", "2 objects, mixed"), ("1obj", "1 object")]
 METHODS = ["expert", "expert-sequential", "ours", "sequential", "single-arm", "hrl"]
@@ -211,18 +211,6 @@ def _check_same_run(f: Path, d: dict, recs: list[dict]) -> None:
         )
 
 
-def outcomes(records: list[dict]) -> dict[str, dict[str, int]]:
-    """Every learned skill run of ``records`` by how it ended ({skill: {outcome: runs}},
-    :func:`~tandem.task.metrics.skill_outcomes`, a bimanual run once)."""
-    total: dict[str, dict[str, int]] = {}
-    for r in records:
-        lanes = [[(s["skill"], s["start"], s.get("outcome", "unrecorded")) for s in lane] for lane in r["schedule"]]
-        for name, counts in skill_outcomes(lanes, registry.bimanual(), registry.scripted()).items():
-            for outcome, n in counts.items():
-                total.setdefault(name, {})[outcome] = total.get(name, {}).get(outcome, 0) + n
-    return total
-
-
 def outcome_table(out: dict) -> tuple[list[str], list[list[str]]]:
     """The header and rows of how each method's skill runs ended, per task (``out``: the
     summary's content): per learned skill, timed out / dropped or off the table / runs."""
@@ -294,7 +282,7 @@ def summarise(folder: str | Path) -> dict:
                 )
             pairs, same = same_slot_pushes(recs)
             rows[m] = {k: d[k] for k in ("sr", "cp", "ed", "two_at_once")} | {
-                "skill_outcomes": outcomes(recs),
+                "skill_outcomes": record_outcomes(recs),
                 "push_pairs": pairs,
                 "same_slot": same,
                 "idle_box_moves": idle_box_moves(recs),

@@ -161,6 +161,17 @@ def skill_outcomes(
     return out
 
 
+def pooled_outcomes(episodes, bimanual: set[str], scripted: frozenset[str] = frozenset({"wait"})) -> dict:
+    """:func:`skill_outcomes` summed over ``episodes`` (each its lanes, as there): {skill:
+    {outcome: runs}}, skills and outcomes in name order."""
+    total: dict[str, dict[str, int]] = {}
+    for lanes in episodes:
+        for name, counts in skill_outcomes(lanes, bimanual, scripted).items():
+            for outcome, n in counts.items():
+                total.setdefault(name, {})[outcome] = total.get(name, {}).get(outcome, 0) + n
+    return {k: dict(sorted(v.items())) for k, v in sorted(total.items())}
+
+
 ACTIVITIES = ("two one-arm skills", "one-arm skill, other arm idle", "bimanual skill", "both arms idle")
 """What the two arms are doing at an instant (:func:`time_budget`); an arm is idle while it
 runs nothing or a scripted skill (``wait``, ``approach``)."""
