@@ -323,6 +323,16 @@ def test_every_evaluating_command_takes_json():
         assert "json" in {f.name for f in dataclasses.fields(cls)}, cls.__name__
 
 
+def _broken_copy(shipped, to, file, text):
+    """A copy of a shipped checkpoint folder's files in ``to``, with ``file`` holding ``text``."""
+    bad = _mkdir(to)
+    for f in shipped.iterdir():
+        if f.is_file():
+            (bad / f.name).write_bytes(f.read_bytes())
+    (bad / file).write_text(text)
+    return bad
+
+
 @pytest.mark.parametrize(
     ("file", "text", "says"),
     [
@@ -336,13 +346,8 @@ def test_a_scheduler_checkpoint_names_the_file_and_what_is_wrong_with_it(tmp_pat
     from tandem.checkpoint import CheckpointError
     from tandem.scheduler.policy import LearnedScheduler
 
-    bad = _mkdir(tmp_path / "ckpt")
-    for f in (REPO / "checkpoints/scheduler/ours").iterdir():
-        if f.is_file():
-            (bad / f.name).write_bytes(f.read_bytes())
-    (bad / file).write_text(text)
     with pytest.raises(CheckpointError, match=says):
-        LearnedScheduler.load(bad)
+        LearnedScheduler.load(_broken_copy(REPO / "checkpoints/scheduler/ours", tmp_path / "ckpt", file, text))
 
 
 @pytest.mark.parametrize(
@@ -353,13 +358,8 @@ def test_a_skill_checkpoint_names_the_file_and_what_is_wrong_with_it(tmp_path, f
     from tandem.checkpoint import CheckpointError
     from tandem.skills.policy import SkillPolicy
 
-    bad = _mkdir(tmp_path / "push")
-    for f in (REPO / "checkpoints/skills/push").iterdir():
-        if f.is_file():
-            (bad / f.name).write_bytes(f.read_bytes())
-    (bad / file).write_text(text)
     with pytest.raises(CheckpointError, match=says):
-        SkillPolicy.load(bad)
+        SkillPolicy.load(_broken_copy(REPO / "checkpoints/skills/push", tmp_path / "push", file, text))
 
 
 def test_robustness_and_ship_skill_write_their_metrics_to_json(tmp_path, capsys):
