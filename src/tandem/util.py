@@ -37,20 +37,23 @@ OUTPUTS = ("results",)
 ``results/`` stage by stage): changes there do not make a checkout dirty."""
 
 
+def _git(root: Path, *args: str, timeout: float = 5) -> bytes:
+    """stdout of ``git -C root ARGS``; raises OSError or SubprocessError where git cannot run."""
+    return subprocess.run(["git", "-C", str(root), *args], capture_output=True, timeout=timeout).stdout
+
+
+def _head(root: Path) -> str:
+    """The checkout's commit, or "" outside a git checkout."""
+    return _git(root, "rev-parse", "HEAD").decode().strip()
+
+
 def git_commit(root: Path = REPO) -> str:
     """The checkout's commit, with '+dirty' if it has uncommitted changes to tracked files
     outside :data:`OUTPUTS` (code, configs, checkpoints, docs), or 'unknown'."""
     try:
-        sha = subprocess.run(
-            ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5
-        ).stdout.strip()
+        sha = _head(root)
         outside = ["--", ".", *(f":(exclude){d}" for d in OUTPUTS)]
-        dirty = subprocess.run(
-            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no", *outside],
-            capture_output=True,
-            text=True,
-            timeout=5,
-        ).stdout.strip()
+        dirty = _git(root, "status", "--porcelain", "--untracked-files=no", *outside).strip()
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     return (sha + ("+dirty" if dirty else "")) if sha else "unknown"
@@ -66,12 +69,8 @@ def code_version(root: Path = REPO) -> str:
     :func:`git_commit` it tells two different sets of uncommitted edits apart, and ignores
     changes outside the code (docs, checkpoints' evaluation files)."""
     try:
-        sha = subprocess.run(
-            ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5
-        ).stdout.strip()
-        diff = subprocess.run(
-            ["git", "-C", str(root), "diff", "HEAD", "--", *CODE], capture_output=True, timeout=30
-        ).stdout
+        sha = _head(root)
+        diff = _git(root, "diff", "HEAD", "--", *CODE, timeout=30)
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     if not sha:

@@ -40,7 +40,7 @@ import h5py
 import numpy as np
 
 from tandem.skills import registry
-from tandem.task.contracts import EpisodeResult, Segment
+from tandem.task.contracts import EpisodeResult, Segment, schedule_from_json
 from tandem.task.layouts import LAYOUTS
 from tandem.util import atomic_write, file_sha256
 
@@ -574,7 +574,7 @@ class DemoDataset:
 def _decode_schedule(text: str, where: str, path: Path) -> list[list[Segment]]:
     try:
         lanes = json.loads(text)
-        return [[Segment(**s) for s in lane] for lane in lanes]
+        return schedule_from_json(lanes)
     except (TypeError, ValueError) as e:
         raise DatasetError(f"demo file {str(path)!r}: {where} has a malformed schedule ({e})") from None
 

@@ -21,6 +21,7 @@ from tandem.config import ConfigError, EnvConfig, atomic_write_text
 from tandem.envs.perturb import PerturbConfig, check_boxes
 from tandem.eval.methods import checkpoint_for, is_flat, make_flat, make_scheduler, names
 from tandem.skills import registry
+from tandem.task.contracts import schedule_to_json
 from tandem.task.executor import Executor
 from tandem.task.layouts import resolve_layouts, task_layouts
 from tandem.task.library import SkillLibrary
@@ -166,7 +167,7 @@ def evaluate(
                     "cp": r.cp,
                     "ed": r.ed,
                     "fault": r.fault,
-                    "schedule": [[dataclasses.asdict(s) for s in lane] for lane in r.schedule],
+                    "schedule": schedule_to_json(r.schedule),
                 }
             )
     result = summarise(args, per_seed, checkpoint)
@@ -278,7 +279,7 @@ class BatchStore:
                 "fault": bool(r.fault),
                 "max_stage": [int(s) for s in r.max_stage],
                 "start_stage": [int(s) for s in r.start_stage],
-                "schedule": [[dataclasses.asdict(s) for s in lane] for lane in r.schedule],
+                "schedule": schedule_to_json(r.schedule),
             }
             for r in results
         ]
@@ -287,7 +288,7 @@ class BatchStore:
     def load(self, unit: tuple[int, int, int]) -> list | None:
         """The batch's results, or None if it is not kept (or its file is unreadable or holds
         another number of episodes: run again)."""
-        from tandem.task.contracts import EpisodeResult, Segment
+        from tandem.task.contracts import EpisodeResult, schedule_from_json
 
         try:
             rows = json.loads(self._path(unit).read_text())
@@ -301,7 +302,7 @@ class BatchStore:
                     fault=r["fault"],
                     max_stage=tuple(r["max_stage"]),
                     start_stage=tuple(r["start_stage"]),
-                    schedule=[[Segment(**s) for s in lane] for lane in r["schedule"]],
+                    schedule=schedule_from_json(r["schedule"]),
                 )
                 for r in rows
             ]

@@ -8,6 +8,7 @@ Skill ids index :func:`tandem.skills.registry.skills`; arms are 0 (left) and 1 (
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -84,6 +85,16 @@ class Segment:
     learned skill on the other arm worked on meanwhile; None where there were none (one box,
     the other in the bin or worked on) and for ``wait`` and ``approach``. Moving more than 2 cm
     is a displaced neighbour (``NeighbourConfig.displaced``, item 3 of issue 15)."""
+
+
+def schedule_to_json(schedule: list[list[Segment]]) -> list[list[dict]]:
+    """A per-arm schedule as JSON-ready rows (the form of episode records and kept batches)."""
+    return [[dataclasses.asdict(s) for s in lane] for lane in schedule]
+
+
+def schedule_from_json(rows: list[list[dict]]) -> list[list[Segment]]:
+    """The inverse of :func:`schedule_to_json`."""
+    return [[Segment(**s) for s in lane] for lane in rows]
 
 
 @dataclass
