@@ -1,4 +1,4 @@
-"""Where do runs of the same seeded `tandem eval` differ between machines? (README, Reproducibility)
+"""Where do runs of the same seeded `tandem eval` differ between machines? (docs/reproducibility.md)
 
 ``run``: one short evaluation, as `tandem eval` runs it (same layouts, seeds and executor),
 recording every episode's outcome and schedule and the state (qpos, qvel, ctrl) of every env

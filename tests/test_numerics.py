@@ -1,5 +1,5 @@
 """Pinned kernels: importing tandem pins MKL, torch and numpy, and the pins make an emulated
-AVX2 CPU compute the same floats as this one (README, Reproducibility)."""
+AVX2 CPU compute the same floats as this one (docs/reproducibility.md)."""
 
 import json
 import os

@@ -389,9 +389,9 @@ class PPOConfig:
     """Minibatch size: 2 minibatches of a 128 x 32 rollout, 8 gradient steps per rollout with
     n_epochs = 4. Against the earlier 4 x 1024 and 5 epochs (20 steps) push from scratch
     succeeded in 44 % of training episodes at 0.75-1.0 M steps against 28 % (0.61 against 0.46
-    on 200 fresh goals at 1 M), with 0.8 x the update work; 3 epochs fell to 7 % (README,
-    *Speed*). (A single full-rollout minibatch, 5 steps per rollout, had not learned push at
-    1.35 M steps.)"""
+    on 200 fresh goals at 1 M), with 0.8 x the update work; 3 epochs fell to 7 % (the
+    README of the training-throughput round, in git history). (A single full-rollout
+    minibatch, 5 steps per rollout, had not learned push at 1.35 M steps.)"""
     n_epochs: int = 4
     learning_rate: float = 3e-4
     """The rate, or with the adaptive schedule the rate it starts from."""
@@ -406,7 +406,7 @@ class PPOConfig:
     PPO at 0.70 of the env-only rate on push and 0.72 on bi_pick_place; (128, 128) gives 0.85
     and 0.88 (``results/bench/train_*.json``; two update threads on (256, 256): 0.73).
     Learning kept pace: push from scratch succeeded in 42 % of training episodes at 0.75-1.0 M
-    steps against 44 % (README, *Speed*)."""
+    steps against 44 % (docs/speed.md)."""
     log_std_init: float = -0.5
     checkpoint_every: int = 20
     """Rollouts between checkpoints."""
@@ -430,7 +430,7 @@ class PPOConfig:
     grows linearly from ``posture_ramp_from`` to the skill's ``env.start_q_noise``; 0: none.
     The shipped push learned from home +- 0.02 rad for 5 M steps, then +- 0.15 (89.0 % on 500
     goals); from scratch at +- 0.15 throughout it stalled near 77 % training success from 4 M
-    steps on and scored 78.4 % at 6 M; ramped over 4 M steps, 85.6 % at 7.5 M (README, *Speed*)."""
+    steps on and scored 78.4 % at 6 M; ramped over 4 M steps, 85.6 % at 7.5 M (docs/speed.md)."""
     posture_ramp_from: float = 0.02
     """The start-posture noise the curriculum begins with, rad (the task's home +- 0.02)."""
     update_threads: int = 1

@@ -2,7 +2,7 @@
 
 torch and numpy pick kernels by the CPU they run on, and their results differ in the last
 bits from one kernel to another; in a contact-rich rollout those bits grow until an episode
-ends differently. Measured with ``scripts/repro_probe.py`` (README, *Reproducibility*): with
+ends differently. Measured with ``scripts/repro_probe.py`` (docs/reproducibility.md): with
 the CPU's native kernels, emulating an AVX2 CPU on this AVX-512 one changed 1-2 of 20
 two-object episodes for each of MKL's matmuls, torch's elementwise kernels and numpy's
 arctan2 / exp / log. These settings make every x86 CPU with AVX2 run the same kernels:
@@ -156,7 +156,7 @@ def _cpu_flags(wanted: tuple[str, ...] = ("avx2", "fma", "avx512f")) -> list[str
 
 
 VERSIONED = ("numpy", "torch", "mujoco", "numba", "llvmlite", "stable-baselines3")
-"""The packages whose versions decide an evaluation's floats (the README, *Reproducibility*)."""
+"""The packages whose versions decide an evaluation's floats (docs/reproducibility.md)."""
 
 
 def environment() -> dict[str, object]:
