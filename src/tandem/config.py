@@ -389,8 +389,8 @@ class PPOConfig:
     """Minibatch size: 2 minibatches of a 128 x 32 rollout, 8 gradient steps per rollout with
     n_epochs = 4. Against the earlier 4 x 1024 and 5 epochs (20 steps) push from scratch
     succeeded in 44 % of training episodes at 0.75-1.0 M steps against 28 % (0.61 against 0.46
-    on 200 fresh goals at 1 M), with 0.8 x the update work; 3 epochs fell to 7 % (the
-    README of the training-throughput round, in git history). (A single full-rollout
+    on 200 fresh goals at 1 M), with 0.8 x the update work; 3 epochs fell to 7 % (measured
+    in the training-throughput round, before the (128, 128) nets). (A single full-rollout
     minibatch, 5 steps per rollout, had not learned push at 1.35 M steps.)"""
     n_epochs: int = 4
     learning_rate: float = 3e-4
