@@ -59,6 +59,10 @@ def test_robustness_evaluates_each_condition_once_and_resumes(tmp_path, monkeypa
     text = md.read_text()
     assert "Produced by `tandem robustness` at commit `abc`" in text
     assert "| shove (shove 1 m/s at 2 s) |" in text and "| ours | mass (mass x1.5) |" in text
+    # robustness.json lists its rows as the report's rebuild does: method, condition, objects.
+    rows = json.loads((tmp_path / "robustness.json").read_text())["rows"]
+    keys = [(r["method"], r["condition"], r["objects"]) for r in rows]
+    assert keys == [(m, c, k) for m in ("expert", "ours") for c in rb.PERTURBATIONS for k in (1, 2)]
     # A rerun evaluates nothing; a lost or differently-set result is evaluated again.
     rb.run_robustness(args, command="tandem robustness", commit="abc", progress=False)
     assert len(fake.calls) == 20

@@ -202,6 +202,11 @@ def load_robustness_dir(path: str | Path) -> list[dict]:
             raise ValueError(f"{p} and {seen[key]} both hold {key[0]}, {key[1]} object(s), {key[2]}")
         seen[key] = p
         rows.append(row)
+    return _in_table_order(rows)
+
+
+def _in_table_order(rows: list[dict]) -> list[dict]:
+    """``rows`` sorted by method (Table 1's order), condition (``PERTURBATIONS``'), then objects."""
     return sorted(rows, key=lambda r: (method_key(r["method"]), _condition_key(r["condition"]), r["objects"]))
 
 
@@ -286,6 +291,7 @@ def write_robustness(rows: list[dict], out_dir: str | Path, command: str, commit
     out = Path(out_dir)
     for r in rows:
         r.setdefault("condition", condition_of(r))
+    rows = _in_table_order(rows)  # one order, whether a run or the report's rebuild wrote them
     paths = {"md": out / "robustness.md", "json": out / "robustness.json"}
     atomic_write_text(paths["md"], render_markdown(rows, command, commit))
     record = {"command": command, "git_commit": commit, "rows": rows}
