@@ -42,6 +42,14 @@ def test_loss_matches_hand_computed_values():
     # With one object there is no object choice to learn, whatever the label says.
     _, t1 = bc_loss(CFG, out, skill, torch.tensor([[1, 0]]), omega, free, torch.tensor([1]))
     assert t1["ce_object"] == 0.0
+    # Both arms chose: each term is the mean over the two choices, and a one-dimensional omega
+    # (rotate's yaw) is its own squared error, not shared with the dimensions it does not use.
+    rotate = skill_id("rotate")
+    omega2 = torch.tensor([[[0.3, 0.1, 9.0, 9.0], [0.4, 9.0, 9.0, 9.0]]])
+    both = torch.tensor([[True, True]])
+    _, t2 = bc_loss(CFG, out, torch.tensor([[push, rotate]]), torch.tensor([[1, 0]]), omega2, both, torch.tensor([2]))
+    assert t2["ce_skill"] == pytest.approx(ce, rel=1e-5) and t2["ce_object"] == pytest.approx(ce_obj, rel=1e-5)
+    assert t2["mse_omega"] == pytest.approx((mse + 0.4**2) / 2, rel=1e-5)
 
 
 def test_decoding_never_splits_a_bimanual_skill():
@@ -80,6 +88,49 @@ def test_decoding_starts_no_skill_on_an_object_out_of_reach():
     assert sk[0].tolist() == [bi_push, bi_push] and ob[0].tolist() == [1, 1]  # the other box, still one
     assert sk[1].tolist() == [push, push] and ob[1].tolist() == [1, 1]
     assert sk[2].tolist() == [WAIT, WAIT]  # nothing left to work on
+
+
+def test_decoding_reads_each_arms_own_object_and_omega_and_a_bimanual_skills_mean():
+    push, rotate, bi_push = skill_id("push"), skill_id("rotate"), skill_id("bi_push")
+    skill = np.full((2, 2, N_SKILLS), -5.0)
+    skill[0, 0, push], skill[0, 1, rotate] = 3.0, 3.0  # row 0: left push, right rotate
+    skill[1, :, bi_push] = 3.0  # row 1: one bimanual push
+    obj = np.zeros((2, 2, MAX_OBJECTS))
+    obj[:, 0, 1], obj[:, 1, 0] = 2.0, 1.0  # the left head prefers object 1, the right head object 0
+    omega = np.arange(2 * 2 * N_SKILLS * OMEGA_DIM, dtype=float).reshape(2, 2, N_SKILLS, OMEGA_DIM) / 100
+    out = {"skill": skill, "object": obj, "omega": omega}
+    sk, ob, om = decode(out, np.ones((2, 2), bool), 2, BIMANUAL)
+    assert sk[0].tolist() == [push, rotate] and ob[0].tolist() == [1, 0]
+    np.testing.assert_array_equal(om[0], [omega[0, 0, push], omega[0, 1, rotate]])
+    # The bimanual push: one object (the best joint one) and, on both arms, the mean omega.
+    assert sk[1].tolist() == [bi_push, bi_push] and ob[1].tolist() == [1, 1]
+    np.testing.assert_allclose(om[1], [(omega[1, 0, bi_push] + omega[1, 1, bi_push]) / 2] * 2)
+
+
+def test_sequential_decoding_scores_the_right_arms_wait_and_nothing_for_a_busy_arm():
+    push, rotate = skill_id("push"), skill_id("rotate")
+    n = 3
+    skill = np.full((n, 2, N_SKILLS), -5.0)
+    skill[:, 0, push], skill[:, 0, WAIT] = 0.5, 0.0  # the left arm: push a little likelier
+    skill[2, 0, push] = -0.5  # row 2: wait a little likelier
+    given = np.full((n, N_SKILLS + 1, N_SKILLS), -5.0)
+    given[:, push, push], given[:, push, WAIT] = 3.0, -5.0  # after a left push the right arm would push
+    given[:, WAIT, rotate] = 5.0  # after a left wait it rotates, surely
+    zeros = {"object": np.zeros((n, 2, MAX_OBJECTS)), "omega": np.zeros((n, 2, N_SKILLS, OMEGA_DIM))}
+    tables = {
+        "skill": skill,
+        **zeros,
+        "skill_given": given,
+        "object_given": np.zeros((n, N_SKILLS + 1, MAX_OBJECTS)),
+        "omega_given": np.zeros((n, N_SKILLS + 1, N_SKILLS, OMEGA_DIM)),
+    }
+    # Both free: (push, wait) pays for the right arm's unlikely wait, so (wait, rotate) wins.
+    sk = decode(tables, np.ones((n, 2), bool), 2, BIMANUAL, one_skill=True)[0]
+    assert sk[0].tolist() == [WAIT, rotate]
+    # The right arm busy: the left arm's own probabilities alone decide.
+    busy = np.array([[True, False]] * n)
+    sk = decode(tables, busy, 2, BIMANUAL, one_skill=True)[0]
+    assert sk[1, 0] == push and sk[2, 0] == WAIT
 
 
 def test_decoding_reads_the_right_arm_given_the_left_arms_choice():
