@@ -117,6 +117,55 @@ def test_an_interrupted_eval_resumes_to_the_files_of_an_uninterrupted_one(tmp_pa
     assert not parts.exists()  # the run ended: its batches are in the files
 
 
+def test_a_resume_names_each_input_that_changed(tmp_path, monkeypatch):
+    """The checkpoint's files, the code and the machine each decide a batch: a resume after any
+    of them changed is refused, naming it; with all the same it goes on."""
+    import dataclasses
+
+    from tandem.eval import run as run_mod
+
+    ckpt = tmp_path / "ckpt"
+    ckpt.mkdir()
+    (ckpt / "config.json").write_text("{}")
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    (lib / "library.json").write_text("{}")
+    args = EvalArgs(method="ours", objects=1, episodes=2, seeds=1, skills=str(lib), json=str(tmp_path / "m.json"))
+    run_mod.BatchStore.open(args, str(ckpt))
+    again = dataclasses.replace(args, resume=True)
+    assert run_mod.BatchStore.open(again, str(ckpt)).settings["inputs"]["checkpoint"] is not None
+
+    def refused(what):
+        with pytest.raises(ConfigError, match=rf"\(changed: {what}\)"):
+            run_mod.BatchStore.open(again, str(ckpt))
+
+    (ckpt / "config.json").write_text('{"other": 1}')
+    refused("the checkpoint's files")
+    (ckpt / "config.json").write_text("{}")
+    with monkeypatch.context() as m:
+        m.setattr("tandem.util.code_version", lambda: "another commit")
+        refused(r"the code \(its commit or uncommitted changes\)")
+    with monkeypatch.context() as m:
+        m.setattr(run_mod.numerics, "environment", lambda: {"cpu": "another"})
+        refused("the machine or packages")
+    run_mod.BatchStore.open(again, str(ckpt))  # all as made: resumes
+
+
+def test_a_kept_batch_loads_as_the_episodes_it_saved(tmp_path):
+    from tandem.eval.run import BatchStore
+    from tandem.task.contracts import EpisodeResult, Segment
+
+    seg = Segment("push", 1, [0.1, 0.2], 0.0, 2.5, "success", 0.01)
+    episodes = [
+        EpisodeResult(True, 1.0, 7.5, [[seg], []], max_stage=(3, 3), start_stage=(1, 0)),
+        EpisodeResult(False, 0.5, 20.0, [[], [seg]], max_stage=(2, 1), start_stage=(0, 0), fault=True),
+    ]
+    store = BatchStore(tmp_path, {})
+    store.save((0, 4, 2), episodes)
+    assert store.load((0, 4, 2)) == episodes
+    assert store.load((0, 6, 2)) is None  # not kept
+
+
 def test_a_resume_never_mixes_in_batches_it_cannot_vouch_for(tmp_path, monkeypatch):
     """Kept batches are reused only if made by the same skill files, and only if whole; a
     missing settings file, or a file where the batches go, is refused by name."""

@@ -814,3 +814,12 @@ def test_a_free_arm_starts_no_learned_skill_on_the_box_the_other_arm_works():
     assert out[1].tolist() == [WAIT, rotate]  # another box: it turns it
     assert out[2].tolist() == [WAIT, rotate]  # beside a wait the box is free
     assert out[3].tolist() == [push, rotate]  # two free arms
+    # A scripted skill may stand beside the other arm's work: `approach` readies a pad there.
+    registry.set_optional(["approach"])
+    try:
+        approach = skill_id("approach")
+        beside = np.array([[WAIT, approach]])
+        out = wait_beside_work_on_its_box(beside, np.array([[0, 1]]), free[:1], running[:1], running_obj[:1])
+        assert out.tolist() == [[WAIT, approach]]
+    finally:
+        registry.set_optional(())
