@@ -121,6 +121,7 @@ def test_a_resume_names_each_input_that_changed(tmp_path, monkeypatch):
     """The checkpoint's files, the code and the machine each decide a batch: a resume after any
     of them changed is refused, naming it; with all the same it goes on."""
     import dataclasses
+    import json
 
     from tandem.eval import run as run_mod
 
@@ -149,6 +150,10 @@ def test_a_resume_names_each_input_that_changed(tmp_path, monkeypatch):
         m.setattr(run_mod.numerics, "environment", lambda: {"cpu": "another"})
         refused("the machine or packages")
     run_mod.BatchStore.open(again, str(ckpt))  # all as made: resumes
+    # A settings.json from before inputs were recorded cannot vouch for its batches either.
+    kept = tmp_path / "m.json.parts" / "settings.json"
+    kept.write_text(json.dumps({k: v for k, v in json.loads(kept.read_text()).items() if k != "inputs"}))
+    refused(r"the inputs, which its settings.json \(an older one\) does not record")
 
 
 def test_a_kept_batch_loads_as_the_episodes_it_saved(tmp_path):
