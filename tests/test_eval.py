@@ -156,6 +156,21 @@ def test_a_resume_names_each_input_that_changed(tmp_path, monkeypatch):
     refused(r"the inputs, which its settings.json \(an older one\) does not record")
 
 
+def test_a_run_without_resume_starts_afresh_over_kept_batches(tmp_path, monkeypatch):
+    from tandem.eval import run as run_mod
+
+    args = EvalArgs(method="do-nothing", objects=1, episodes=4, seeds=1, num_envs=2, json=str(tmp_path / "m.json"))
+    real, calls = run_mod.run_unit, []
+    monkeypatch.setattr(run_mod, "run_unit", _interrupted_at(2, real, calls))
+    with pytest.raises(KeyboardInterrupt):
+        evaluate(args, library=LIB, progress=False)
+    assert (tmp_path / "m.json.parts" / "seed0_from0_n2.json").is_file()  # one batch kept
+    calls.clear()
+    monkeypatch.setattr(run_mod, "run_unit", lambda *a, **k: (calls.append(a[2:]), real(*a, **k))[1])
+    evaluate(args, library=LIB, progress=False)  # the same settings, but no --resume
+    assert calls == [(0, 0, 2), (0, 2, 2)]
+
+
 def test_a_kept_batch_loads_as_the_episodes_it_saved(tmp_path):
     from tandem.eval.run import BatchStore
     from tandem.task.contracts import EpisodeResult, Segment
