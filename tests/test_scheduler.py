@@ -315,6 +315,9 @@ def test_bench_times_the_shipped_scheduler(tmp_path):
     data = json.loads(out.read_text())
     assert data["ms_per_batch"] == r["ms_per_batch"]
     assert data["machine"]["cpu_count"] >= 1 and data["machine"]["cpu_model"]
+    ref = data["reference"]
+    assert ref["torch_small_op_us"] > 0 and ref["python_loop_ms"] > 0
+    assert data["decision_in_small_ops"] == pytest.approx(r["ms_per_decision_one_env"] * 1e3 / ref["torch_small_op_us"])
 
 
 # ------------------------------------------------------------------ goals decoded as places

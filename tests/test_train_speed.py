@@ -75,11 +75,17 @@ def test_ppo_config_refuses_unknown_schedule_and_threads():
         PPOConfig(update_threads=-1)
 
 
-def test_adaptive_rate_moves_and_resumes_and_threads_are_restored(tmp_path):
+def test_adaptive_rate_moves_and_resumes_and_threads_are_restored(tmp_path, monkeypatch):
+    import tempfile
+
     from tandem.skills import registry
     from tandem.skills.ppo import AdaptiveLR, TandemPPO
     from tandem.skills.train import build, train
 
+    scratch = tmp_path / "tempdir"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))
+    monkeypatch.delenv("SB3_LOGDIR", raising=False)
     torch.set_num_threads(1)
     ppo = PPOConfig(total_steps=64, lr_schedule="adaptive", learning_rate=1e-4, update_threads=2, **TINY)
     model = train(registry.make_task("push", num_envs=4, seed=0), ppo, tmp_path, config_dict={"skill": "push"})
@@ -96,6 +102,7 @@ def test_adaptive_rate_moves_and_resumes_and_threads_are_restored(tmp_path):
     assert resumed.lr_schedule(1.0) == pytest.approx(moved)
     model2 = train(registry.make_task("push", num_envs=4, seed=0), ppo2, tmp_path, resume=True)
     assert model2.num_timesteps >= 96
+    assert not list(scratch.glob("SB3-*"))  # no SB3-<date> logger folder per learn() call
 
 
 def test_progress_log_has_the_learning_rate_and_an_old_log_keeps_its_columns(tmp_path):

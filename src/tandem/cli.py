@@ -110,7 +110,12 @@ def _bench(cmd) -> None:
         m = r["machine"]
         print(f"on {m['cpu_model']} ({m['cpu_count']} logical cores, load {m['load_average']})")
     if cmd.scheduler:
-        print(f"{r['ms_per_decision_one_env']:.2f} ms per decision (one env)")
+        ref = r["reference"]
+        print(
+            f"{r['ms_per_decision_one_env']:.2f} ms per decision (one env) = "
+            f"{r['decision_in_small_ops']:.0f} small torch ops of {ref['torch_small_op_us']:.1f} us here "
+            f"(a Python loop of 100k additions: {ref['python_loop_ms']:.1f} ms)"
+        )
         return
     if cmd.train:
         print(

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Logger
 from tqdm import tqdm
 
 from tandem.config import PPOConfig, atomic_write_text
@@ -182,6 +183,10 @@ class TandemPPO(PPO):
     def __init__(self, *args, update_threads: int = 1, **kwargs):
         super().__init__(*args, **kwargs)
         self.update_threads = update_threads
+        # tandem writes its own training log (progress.csv); SB3's default logger would make an
+        # empty tempdir/SB3-<date> folder on every learn() call. One without outputs still
+        # keeps the values that train() reads back (train/approx_kl).
+        self.set_logger(Logger(folder=None, output_formats=[]))
 
     def train(self) -> None:
         before = torch.get_num_threads()
