@@ -24,6 +24,7 @@ from tandem.expert.planner import (
     drop_lone_prealigns,
     far_slot_free,
     next_steps,
+    one_push_per_slot,
     open_objects,
     pick_rest_rule,
     retry_alternatives,
@@ -245,6 +246,26 @@ def test_retry_alternatives_take_turns():
     assert retry_alternatives(needs, even, ["shared", "left"], y) == needs
     ahead = {(0, BI_ROTATE): RETRIES + 1, (0, ROTATE): RETRIES}
     assert retry_alternatives(needs, ahead, ["shared", "left"], y) == turned
+
+
+def test_no_two_pushes_go_to_one_slot_at_once():
+    wait = -1
+    # The seed-51 case: a box whose slide fell short twice is pushed the other way, to the
+    # near slot, while the next box's first push goes there too: the later one waits.
+    both_near = [Start(PUSH, 1, RIGHT, 0), Start(PUSH, 0, LEFT, 0)]
+    idle = np.array([wait, wait])
+    assert one_push_per_slot(both_near, BOTH_FREE, idle, np.array([-1, -1]), {}) == both_near[:1]
+    apart = [Start(PUSH, 1, RIGHT, 0), Start(PUSH, 0, LEFT, 1)]
+    assert one_push_per_slot(apart, BOTH_FREE, idle, np.array([-1, -1]), {}) == apart
+    # a push still running to a slot holds it; one to the other slot goes ahead
+    left_pushes = (np.array([False, True]), np.array([PUSH, wait]), np.array([0, -1]))
+    assert one_push_per_slot([Start(PUSH, 1, RIGHT, 1)], *left_pushes, {0: 1}) == []
+    assert one_push_per_slot([Start(PUSH, 1, RIGHT, 0)], *left_pushes, {0: 1}) == [Start(PUSH, 1, RIGHT, 0)]
+    # other skills are not held back by a slot, nor is a finished push's slot held
+    others = [Start(ROTATE, 1, RIGHT), Start(BI_PICK, 0, None)]
+    assert one_push_per_slot(others, *left_pushes, {0: 0}) == others
+    done = (BOTH_FREE, np.array([PUSH, wait]), np.array([0, -1]))  # both free: the push has ended
+    assert one_push_per_slot(both_near[:1], *done, {0: 0}) == both_near[:1]
 
 
 def test_single_arm_steps_do_what_one_arm_can():

@@ -377,6 +377,8 @@ class Expert:
             rest_rule(two_slots, cfg.rest_before_bimanual, far, last, self.last_obj[e]),
             (BI_ROTATE,) if ready else (),
         )
+        if two_slots:
+            starts = one_push_per_slot(starts, req.free[j], req.running[j], req.running_obj[j], pushed)
         if approach:
             starts += approach_beside_push(starts, todo, needs, req.free[j], req.running[j], req.running_obj[j])
         for s, k, arm, slot in starts:
@@ -802,6 +804,28 @@ def assign_arms(
             if sequential:
                 return starts
     return starts
+
+
+def one_push_per_slot(
+    starts: list[Start], free: np.ndarray, running: np.ndarray, running_obj: np.ndarray, pushed: dict[int, int]
+) -> list[Start]:
+    """``starts`` without a push to a staging slot that a push running or started before it
+    (in priority order) already goes to: that arm waits. The slot rules of :func:`next_steps`
+    keep first pushes apart, but a push planned the other way (:func:`retry_alternatives`:
+    a box whose slide into the near slot fell short twice) goes to the near slot too; on
+    1,000 validation ``mixed`` layouts (seeds 42-51) the parallel expert twice pushed two
+    boxes at once into one slot, both in failing episodes. free [2] bool, running,
+    running_obj [2]: the busy arms' skills and objects; pushed: object -> the slot of the last
+    push started on it."""
+    taken = {pushed.get(int(running_obj[a]), 0) for a in (LEFT, RIGHT) if not free[a] and running[a] == PUSH}
+    out = []
+    for start in starts:
+        if start.skill == PUSH:
+            if start.slot in taken:
+                continue
+            taken.add(start.slot)
+        out.append(start)
+    return out
 
 
 def pick_rest_rule(rule: bool | str, last: np.ndarray, last_obj: np.ndarray):
