@@ -206,7 +206,7 @@ def test_sequential_planner_starts_one_skill_at_a_time():
     assert wait_beside_a_running_skill(skill, free, running).tolist() == [[push, WAIT], [push, rotate]]
 
 
-def _fake_demo_file(path, n_demos=4):
+def _fake_demo_file(path, n_demos=4, n_objects=1):
     from tandem.data.demos import DemoWriter
     from tandem.task.contracts import EpisodeResult, Segment
     from tandem.task.observation import task_obs_dim
@@ -217,7 +217,7 @@ def _fake_demo_file(path, n_demos=4):
         "env_config": {},
         "skill_checkpoints": {"push": "0"},
         "mode": "parallel",
-        "n_objects": 1,
+        "n_objects": n_objects,
         "seed": 0,
         "code_version": "test",
         "window": 3,
@@ -241,7 +241,7 @@ def _fake_demo_file(path, n_demos=4):
                     "history": h,
                     "free": np.array([True, True]),
                     "skill": np.array([s, s if s != skill_id("push") else 0]),
-                    "obj": np.zeros(2, int),
+                    "obj": np.full(2, n_objects - 1),
                     "omega": om,
                 }
             )
@@ -376,6 +376,27 @@ def test_bin_targets_decode_as_a_bin_side():
     box[0, 1] = [-0.30, -0.2, 0.13]
     out = bin_goals(np.array([[pick, pick]]), np.array([[0, 0]]), omega, box, size, np.zeros((1, 2)), scene)
     np.testing.assert_allclose(out[0, :, 1], y_max)
+
+
+def test_train_metrics_are_measured_across_every_data_file(tmp_path, monkeypatch):
+    """The train_* columns come from decisions spread over all training files, not from the
+    first file alone (the one-object demos of every shipped scheduler)."""
+    from tandem.scheduler import training
+    from tandem.scheduler.configuration import TrainConfig
+    from tandem.scheduler.training import TrainSchedulerArgs, train_scheduler
+
+    one = _fake_demo_file(tmp_path / "one.hdf5", n_demos=8)  # 24 one-object decisions first
+    two = _fake_demo_file(tmp_path / "two.hdf5", n_demos=8, n_objects=2)
+    monkeypatch.setattr(training, "TRAIN_METRIC_DECISIONS", 24)
+    assert training.metric_rows(48).tolist()[:2] == [0, 2] and training.metric_rows(48)[-1] == 47
+    assert training.metric_rows(5).tolist() == [0, 1, 2, 3, 4]
+    args = TrainSchedulerArgs(
+        data=(str(one), str(two)), out=str(tmp_path / "s"), model=CFG, train=TrainConfig(epochs=1, val_fraction=0.0)
+    )
+    rows = (train_scheduler(args, progress=False) / "metrics.csv").read_text().splitlines()
+    last = dict(zip(rows[0].split(","), rows[-1].split(","), strict=True))
+    assert 0.0 <= float(last["train_object_acc"]) <= 1.0  # nan if only one-object decisions were measured
+    assert float(last["train_ce_object"]) > 0.0
 
 
 def test_training_refuses_a_diverged_loss_and_resumes_only_what_it_made(tmp_path, monkeypatch):

@@ -93,6 +93,20 @@ def _tensors(d: dict, idx: np.ndarray, mean: np.ndarray, std: np.ndarray) -> lis
     ]
 
 
+TRAIN_METRIC_DECISIONS = 4096
+"""The per-epoch ``train_*`` metrics of metrics.csv are measured on this many training
+decisions, evenly spaced over the whole training set (every data file, in order). Until session
+39 they were its first 4,096, which for every shipped scheduler (its first file: the one-object
+demos) were one-object decisions only: ``train_ce_object`` 0, ``train_object_acc`` nan, and the
+skill and omega terms of one task. Which decisions are measured does not change training."""
+
+
+def metric_rows(n: int) -> torch.Tensor:
+    """Indices of the ``TRAIN_METRIC_DECISIONS`` (at most ``n``) training decisions the
+    ``train_*`` metrics are measured on, evenly spaced over 0..n-1."""
+    return torch.from_numpy(np.linspace(0, n - 1, min(TRAIN_METRIC_DECISIONS, n)).round().astype(np.int64))
+
+
 def left_choice(skill: torch.Tensor, free: torch.Tensor) -> torch.Tensor:
     """The left arm's label [B] the right arm's heads are conditioned on (teacher forcing):
     its skill where it chose, ``not_chosen()`` where it was busy."""
@@ -197,7 +211,8 @@ def train_scheduler(args: TrainSchedulerArgs, progress: bool = True, meta: dict 
             opt.step()
         model.eval()
         row = {"epoch": epoch + 1}
-        row.update({f"train_{k}": v for k, v in _metrics(model, cfg, [t[:4096] for t in train_t]).items()})
+        probe = metric_rows(tr_idx.size)
+        row.update({f"train_{k}": v for k, v in _metrics(model, cfg, [t[probe] for t in train_t]).items()})
         if val_t is not None:
             row.update({f"val_{k}": v for k, v in _metrics(model, cfg, val_t).items()})
         _save(model, opt, epoch + 1, out, row, files, rng)
