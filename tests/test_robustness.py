@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
@@ -13,7 +14,7 @@ from tandem.eval import run as eval_run
 from tandem.results import robustness as rb
 
 
-def _row(method, objects, condition, sr, episodes=4, seeds=2, first_seed=0):
+def _row(method, objects, condition, sr, episodes=4, seeds=2, first_seed=0, skills="checkpoints/skills"):
     cfg = rb.PERTURBATIONS[condition]
     stat = {"mean": sr, "std": 0.01}
     return {
@@ -24,6 +25,7 @@ def _row(method, objects, condition, sr, episodes=4, seeds=2, first_seed=0):
         "first_seed": first_seed,
         "perturbation": cfg.describe(),
         "perturb": cfg.to_dict(),
+        "skills": skills,  # as tandem.eval.run.evaluate records it
         "sr": stat,
         "cp": {"mean": 0.9, "std": 0.0},
         "ed": {"mean": 5.0 * objects, "std": 0.1},
@@ -40,7 +42,7 @@ class _FakeEvaluate:
     def __call__(self, args, library=None, progress=True, progress_fn=None):
         self.calls.append((args.method, args.objects, args.perturb))
         name = next(n for n, c in rb.PERTURBATIONS.items() if c == args.perturb)
-        row = _row(args.method, args.objects, name, 0.5, args.episodes, args.seeds, args.first_seed)
+        row = _row(args.method, args.objects, name, 0.5, args.episodes, args.seeds, args.first_seed, args.skills)
         assert args.json is None  # run_robustness writes the JSON, with its commit
         if progress_fn:
             progress_fn(args.episodes * args.seeds)
@@ -79,6 +81,13 @@ def test_robustness_evaluates_each_condition_once_and_resumes(tmp_path, monkeypa
     assert len(fake.calls) == 42
     rb.run_robustness(args, command="tandem robustness", commit="def+dirty", progress=False)
     assert len(fake.calls) == 62
+    # So does another skill library at the same commit (it also sets the learned checkpoints).
+    rb.run_robustness(args, command="tandem robustness", commit="def", progress=False)
+    rb.run_robustness(args, command="tandem robustness", commit="def", progress=False)
+    assert len(fake.calls) == 82
+    other = dataclasses.replace(args, skills="checkpoints/skills_neighbour")
+    rb.run_robustness(other, command="tandem robustness", commit="def", progress=False)
+    assert len(fake.calls) == 102
 
 
 def test_robustness_table_has_each_method_and_condition_beside_nominal(tmp_path):

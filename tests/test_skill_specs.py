@@ -152,7 +152,27 @@ def test_summarise_counts_success_time_and_failures():
     assert s["success_rate"] == 0.5 and s["mean_time_to_success_s"] == 1.5
     assert s["failures"] == {"timeout": 1, "dropped": 0, "off_table": 1, "physics_error": 0}
     assert s["success_rate_by_arm"] == {"left": 1.0, "right": 1 / 3}
+    assert s["physics_errors"] == 0
     json.dumps(s)
+
+
+def test_a_success_that_later_dropped_its_box_is_no_failure():
+    from tandem.skills.evaluate import failure_label
+
+    # an episode runs on after its first success; what happens then is not how it failed
+    assert failure_label(True, physics_error=False, off_table=False, dropped=True) is None
+    assert failure_label(True, physics_error=True, off_table=True, dropped=True) is None
+    assert failure_label(False, physics_error=True, off_table=True, dropped=True) == "physics_error"
+    assert failure_label(False, physics_error=False, off_table=True, dropped=True) == "off_table"
+    assert failure_label(False, physics_error=False, off_table=False, dropped=True) == "dropped"
+    assert failure_label(False, physics_error=False, off_table=False, dropped=False) == "timeout"
+    # so the failure counts add up to the episodes that did not succeed; a fault is counted apart
+    recs = [
+        {"arm": "right", "success": True, "time_to_success_s": 1.0, "failure": None, "physics_error": True},
+        {"arm": "right", "success": False, "time_to_success_s": None, "failure": "dropped", "physics_error": False},
+    ]
+    s = summarise("bi_push", recs)
+    assert sum(s["failures"].values()) == 1 and s["physics_errors"] == 1
 
 
 def _fresh_view(name: str, n: int, **changes):

@@ -96,8 +96,10 @@ def result_path(out: str | Path, method: str, objects: int, condition: str) -> P
 
 
 def _matches(path: Path, args: RobustnessArgs, method: str, objects: int, condition: str, commit: str) -> bool:
-    """Whether ``path`` holds this evaluation already (same method, objects, layouts and
-    perturbation, produced at ``commit``; a tree with uncommitted changes never matches)."""
+    """Whether ``path`` holds this evaluation already (same method, objects, layouts,
+    perturbation and skill library, produced at ``commit``; a tree with uncommitted changes
+    never matches). The library also sets which checkpoint a learned method loads (its
+    ``library.json``), so a result made with another library is evaluated again."""
     try:
         row = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
@@ -109,6 +111,7 @@ def _matches(path: Path, args: RobustnessArgs, method: str, objects: int, condit
         "seeds": args.seeds,
         "first_seed": args.first_seed,
         "perturb": PERTURBATIONS[condition].to_dict(),
+        "skills": args.skills,
         "commit": commit,
     }
     return not commit.endswith("+dirty") and all(row.get(k) == v for k, v in want.items())

@@ -182,7 +182,8 @@ def dagger(args: DaggerArgs, make_scheduler, library: SkillLibrary | None = None
         bar.update(len(kept))
         made = writer.total - start_total
         bar.set_postfix(
-            per_min=f"{made / max((time.time() - t0) / 60, 1e-9):.0f}", learner_sr=f"{successes / max(made, 1):.2f}"
+            per_min=f"{made / max((time.time() - t0) / 60, 1e-9):.0f}",
+            learner_sr=f"{successes / max(made + faults, 1):.2f}",
         )
         first += n
     bar.close()
@@ -193,7 +194,8 @@ def dagger(args: DaggerArgs, make_scheduler, library: SkillLibrary | None = None
         "layouts": layouts,
         "episodes": writer.total,
         "new_episodes": made,
-        "learner_success_rate": successes / max(made, 1),
+        # over every rollout of this run: a faulted one (not kept) is a failure, as in SR
+        "learner_success_rate": successes / max(made + faults, 1),
         "faults": faults,
         "minutes": minutes,
         "episodes_per_min": made / max(minutes, 1e-9),

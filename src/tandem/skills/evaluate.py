@@ -131,22 +131,12 @@ def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
                 if count[i] >= quota[i]:
                     continue
                 ok = bool(ex["ever_succeeded"][i])
-                failure = (
-                    "physics_error"
-                    if ex["physics_error"][i]
-                    else "off_table"
-                    if ex["off_table"][i]
-                    else "dropped"
-                    if ex["dropped"][i]
-                    else None
-                    if ok
-                    else "timeout"
-                )
                 rec = {
                     "arm": "left" if arm == LEFT else "right",
                     "success": ok,
                     "time_to_success_s": ex["first_success_step"][i] / task.env.cfg.policy_hz if ok else None,
-                    "failure": failure,
+                    "failure": failure_label(ok, ex["physics_error"][i], ex["off_table"][i], ex["dropped"][i]),
+                    "physics_error": bool(ex["physics_error"][i]),
                 }
                 if "neighbour_mode" in ex:
                     rec["neighbour"] = MODES[int(ex["neighbour_mode"][i])]
@@ -212,8 +202,26 @@ def _start_slots(task, slots: np.ndarray, radius: float) -> np.ndarray:
     return np.where(d.min(1) <= radius + 1e-6, d.argmin(1), OFF_SLOT)
 
 
+def failure_label(ok: bool, physics_error: bool, off_table: bool, dropped: bool) -> str | None:
+    """How an episode failed: None if it succeeded (an episode runs on after its first success,
+    where a skill run in the task would have ended; a box dropped or a fault after it does not
+    make it a failure), else the first of physics_error, off_table, dropped, timeout. Until
+    session 39 a success that later dropped its box was also counted as a failure: the failure
+    counts of a few shipped ``eval.json`` files exceed their failed episodes by 1-2
+    (``docs/slots.md``, *Skills*)."""
+    if ok:
+        return None
+    if physics_error:
+        return "physics_error"
+    if off_table:
+        return "off_table"
+    return "dropped" if dropped else "timeout"
+
+
 def summarise(name: str, records: list[dict]) -> dict:
-    """Success rate, mean time to success and failure counts of episode records."""
+    """Success rate, mean time to success, failure counts of the failed episodes (they sum to
+    the episodes that did not succeed) and physics faults in any episode (records written
+    before the field have none)."""
     n = len(records)
     succ = [r for r in records if r["success"]]
     times = [r["time_to_success_s"] for r in succ]
@@ -230,6 +238,7 @@ def summarise(name: str, records: list[dict]) -> dict:
         "success_rate": len(succ) / n if n else 0.0,
         "mean_time_to_success_s": float(np.mean(times)) if times else None,
         "failures": failures,
+        "physics_errors": sum(bool(r.get("physics_error")) for r in records),
         "success_rate_by_arm": by_arm,
     }
     if any("neighbour" in r for r in records):

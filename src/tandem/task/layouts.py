@@ -79,7 +79,14 @@ def resolve_layouts(layouts: str | None, objects: int, flag: str = "--layouts") 
 
 def task_layout(scene: SceneConfig, split: str, seed: int, index: int, layouts: str | None = None) -> Layout:
     """Layout ``index`` of ``split`` ("train", "validation" or "eval"), drawn from the
-    distribution ``layouts`` for ``scene.n_boxes`` boxes (None: the default)."""
+    distribution ``layouts`` for ``scene.n_boxes`` boxes (None: the default).
+
+    The random stream is keyed by (split, seed, index), not by the distribution. So index i of
+    ``sides`` and of ``mixed`` draws the same boxes (sizes, masses, frictions, yaws) and places
+    them differently: the two mixes' results are paired by layout, not independent samples,
+    and a scheduler's validation decisions from a ``mixed`` demo have a ``sides`` twin with the
+    same boxes among its training demos. Keying by the distribution too would change every
+    layout, and with it every shipped result (found in session 39; left as it is)."""
     if split not in SPLIT_SEEDS:
         raise ValueError(f"split {split!r}: accepted {sorted(SPLIT_SEEDS)}")
     name = resolve_layouts(layouts, scene.n_boxes)
