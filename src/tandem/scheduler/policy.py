@@ -312,10 +312,10 @@ def wait_beside_work_on_its_box(
     episodes of ours and the sequential planner had one (session 37); the out-of-reach mask of
     :func:`~tandem.scheduler.modeling.decode` could otherwise move a free arm's choice from a
     box in the bin onto the box the other arm pushes."""
-    skill, scripted = skill.copy(), [registry.skill_id(n) for n in registry.scripted() if n in registry.skills()]
-    learned = ~np.isin(skill, scripted)
-    other_works = ~free[:, ::-1] & ~np.isin(running[:, ::-1], scripted) & (running[:, ::-1] >= 0)
-    skill[free & learned & other_works & (obj == running_obj[:, ::-1])] = registry.wait_id()
+    skill, scripted = skill.copy(), registry.scripted_mask()
+    other = running[:, ::-1]  # -1: nothing runs
+    other_works = ~free[:, ::-1] & (other >= 0) & ~scripted[np.maximum(other, 0)]
+    skill[free & ~scripted[skill] & other_works & (obj == running_obj[:, ::-1])] = registry.wait_id()
     return skill
 
 

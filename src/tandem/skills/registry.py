@@ -300,6 +300,11 @@ def bimanual_mask() -> np.ndarray:
     return _tables(_VERSION[0])["bimanual"]
 
 
+def scripted_mask() -> np.ndarray:
+    """[S] bool by skill id: a scripted skill (``wait``, and ``approach`` while enabled)."""
+    return _tables(_VERSION[0])["scripted"]
+
+
 def omega_used_mask() -> np.ndarray:
     """[S, omega_dim()] bool by skill id: which omega dimensions a scheduler chooses."""
     return _tables(_VERSION[0])["omega_mask"]
@@ -330,6 +335,7 @@ def _tables(version: int) -> dict:
         "names": tuple(s.name for s in entries),
         "learned": tuple(s.name for s in entries if s.learned),
         "bimanual": np.array([s.bimanual for s in entries]),
+        "scripted": np.array([not s.learned for s in entries]),
         "omega_mask": np.array([[d < s.omega_dim for d in range(width)] for s in entries]),
         "omega_dim": width,
         "slot_dim": max(s.slot_dim for s in entries),
