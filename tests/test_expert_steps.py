@@ -378,6 +378,44 @@ def test_the_slot_expert_rests_after_a_push_or_a_lift_not_between_turn_and_slide
     assert decide(2.0, away) == [0, 0]  # after a push: both wait, back to rest
 
 
+@pytest.mark.parametrize(
+    "near_box",
+    [[0.10, 0.0, 0.07], [0.20, 0.19, 0.07]],  # against the bin (x < SLOT_MIN_X); just beside the region
+    ids=["against-the-bin", "beside-the-region"],
+)
+def test_a_box_waiting_behind_a_near_box_lets_it_slide_in(near_box):
+    """Box 1 in the shared region waits behind box 0, which lies "near" it, nearer the bin:
+    box 0 is slid in first (bi_push, both arms). Until session 39 the waiting box counted as
+    holding the shared region, which refused that slide, and both boxes waited until the time
+    ran out (validation seeds 49 and 50 of `mixed`)."""
+    from tandem.expert.planner import Expert, ExpertConfig, at_slots
+    from tandem.task.contracts import DecisionRequest
+
+    pos = np.array([near_box, [0.36, 0.0, 0.07]])
+    region = at_slots([box_region(p, SCENE) for p in pos[:, :2]], pos, SCENE)
+    assert region == ["near", "shared"] and waits_behind([0, 1], region, pos) == [1]
+    ex = Expert(SCENE, ExpertConfig(two_slots=True))
+    ex.reset(np.array([0]), [type("L", (), {"yaw": np.zeros(2)})()])
+    obs = {
+        "ee_pos": np.array([[[0.0, 0.3, 0.4], [0.0, -0.3, 0.4]]]),
+        "box_pos": pos[None],
+        "box_yaw": np.zeros((1, 2)),
+        "box_size": np.full((1, 2, 3), 0.12),
+        "box_quat": np.tile([1.0, 0, 0, 0], (1, 2, 1)),
+    }
+    req = DecisionRequest(
+        env_ids=np.array([0]),
+        obs=obs,
+        free=np.array([[True, True]]),
+        history=np.zeros((1, 1, 1)),
+        running=np.array([[-1, -1]]),
+        running_obj=np.zeros((1, 2), dtype=int),
+        time=np.array([0.0]),
+    )
+    d = ex.decide(req)
+    assert d.skill[0].tolist() == [BI_PUSH, BI_PUSH] and d.obj[0].tolist() == [0, 0]
+
+
 def test_a_box_at_a_staging_slot_counts_as_in_the_shared_region():
     from tandem.expert.planner import SLOT_CAPTURE, at_slots
 

@@ -327,7 +327,12 @@ class Expert:
         # holds neither a push nor a slide into the near one.
         pos_x = obs["box_pos"][j][:, 0]
         at_far = {k for k in todo if two_slots and pos_x[k] > self.scene.shared.x[1]}  # the far slot's side
-        near_slot = [k for k in todo if k not in at_far]
+        behind = frozenset(waits_behind(todo, region, obs["box_pos"][j]) if two_slots else ())
+        # A box waiting behind another does not hold the shared region: the box ahead of it
+        # does (it is "shared" or "near"). Counted, it kept a "near" box ahead from being slid
+        # in while it waited for that box: both waited until the time ran out (2 of the parallel
+        # expert's 59 failures on 1,000 validation `mixed` layouts, seeds 42-51).
+        near_slot = [k for k in todo if k not in at_far and k not in behind]
         in_shared, shared_busy = shared_region_state([region[k] for k in near_slot], pushing)
         pushed = self.pushed.setdefault(e, {})
         far_slot = (
@@ -337,7 +342,6 @@ class Expert:
                 todo, region, obs["box_pos"][j], claimed, req.running[j], req.running_obj[j], pushed, self.scene
             )
         )
-        behind = frozenset(waits_behind(todo, region, obs["box_pos"][j]) if two_slots else ())
         # A box at the far slot slides to the near one before anything else is done to it: the
         # far slot lies at the arms' reach, where bi_rotate pushed boxes beyond it and
         # bi_pick_place is 0.9 s slower. With pick_at_far, an aligned box a push brought there
