@@ -10,6 +10,7 @@ import os
 import platform
 import sys
 import time
+import timeit
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -99,36 +100,31 @@ def reference_timings() -> dict:
     """How fast this machine runs the kind of work a lone decision is made of, timed just
     before the decisions: a pure-Python loop of 100,000 additions (ms) and one small torch op, a
     [10, 128] x [128, 128] linear on one thread (us; the scheduler's layers are of this size).
+    Each is the median of ``REFERENCE_REPEATS`` timings.
 
-    A lone decision is some 150 such small ops and a little numpy, all overhead-bound, so its
+    A lone decision costs about 100 such ops (104 in session 39), all overhead-bound, so its
     latency moves with the machine's speed per op: the same code read 1.63 ms (session 35) and
     2.27 ms (session 38) on the 2-core AMD EPYC. Divided by ``torch_small_op_us`` it gives a
     figure that compares across machines and sessions (``decision_in_small_ops``)."""
     import torch
-
-    def median_time(fn, reps: int) -> float:
-        runs = []
-        for _ in range(REFERENCE_REPEATS):
-            t0 = time.perf_counter()
-            for _ in range(reps):
-                fn()
-            runs.append((time.perf_counter() - t0) / reps)
-        return float(np.median(runs))
 
     def python_loop() -> None:
         s = 0
         for i in range(100_000):
             s += i
 
+    def median_s(fn, number: int) -> float:
+        return float(np.median(timeit.repeat(fn, number=number, repeat=REFERENCE_REPEATS))) / number
+
     x, w, b = torch.ones(10, 128), torch.ones(128, 128), torch.ones(128)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
         with torch.no_grad():
-            small_op = median_time(lambda: torch.nn.functional.linear(x, w, b), 1000)
+            small_op = median_s(lambda: torch.nn.functional.linear(x, w, b), 1000)
     finally:
         torch.set_num_threads(threads)
-    return {"python_loop_ms": median_time(python_loop, 3) * 1e3, "torch_small_op_us": small_op * 1e6}
+    return {"python_loop_ms": median_s(python_loop, 3) * 1e3, "torch_small_op_us": small_op * 1e6}
 
 
 def run_bench(args: BenchArgs, progress: bool = True) -> dict:

@@ -208,7 +208,7 @@ def failure_label(ok: bool, physics_error: bool, off_table: bool, dropped: bool)
     make it a failure), else the first of physics_error, off_table, dropped, timeout. Until
     session 39 a success that later dropped its box was also counted as a failure: the failure
     counts of a few shipped ``eval.json`` files exceed their failed episodes by 1-2
-    (``docs/slots.md``, *Skills*)."""
+    (``docs/results_log.md``, *Skill evaluations: failure counts*)."""
     if ok:
         return None
     if physics_error:
