@@ -208,3 +208,35 @@ def test_success_holds_within_the_thresholds_and_fails_just_beyond_them():
     v.obs["box_yaw"][:, 0] = v.omega[:, 3]
     v.obs["pad_force"][:] = [[0.5, 0.5], [5.0, 0.5], [0.5, 0.5]]  # the second still grips
     assert spec.score(v, np.zeros(3)).success.tolist() == [True, False, False]
+
+
+def test_bi_pick_place_side_targets_lie_at_a_bin_side_and_leave_the_default_stream_alone():
+    import dataclasses
+
+    from tandem.config import ConfigError
+    from tandem.skills.bimanual import SIDE_TARGET_BAND, BiPickPlaceConfig, BiPickPlaceSpec
+
+    size = np.array([0.24, 0.2, 0.14])
+    default = BiPickPlaceSpec(BiPickPlaceConfig())
+    scene = default.cfg.env.scene
+    # side_targets 0 draws exactly what the shipped stages drew: yaw, y across, x jitter.
+    rng, ref = np.random.default_rng(5), np.random.default_rng(5)
+    for _ in range(20):
+        om = default.goal(rng, size)
+        yaw = ref.uniform(-0.1, 0.1)
+        y_max = scene.bin_slot_y(box_extent_along(size[None], np.array([yaw]), np.pi / 2)[0])
+        y = ref.uniform(-y_max, y_max)
+        x = scene.bin_center[0] + ref.uniform(-0.03, 0.03)
+        np.testing.assert_allclose(om, [x, y, scene.bin_wall_thickness + 0.07, yaw])
+    side = BiPickPlaceSpec(dataclasses.replace(BiPickPlaceConfig(), side_targets=1.0))
+    rng = np.random.default_rng(0)
+    ys, edges = [], []
+    for _ in range(200):
+        om = side.goal(rng, size)
+        y_max = scene.bin_slot_y(box_extent_along(size[None], np.array([om[3]]), np.pi / 2)[0])
+        ys.append(om[1])
+        edges.append(y_max - abs(om[1]))
+    assert (np.array(edges) >= -1e-12).all() and (np.array(edges) <= SIDE_TARGET_BAND).all()
+    assert 60 < sum(y > 0 for y in ys) < 140  # both sides
+    with pytest.raises(ConfigError, match="side_targets"):
+        BiPickPlaceSpec(dataclasses.replace(BiPickPlaceConfig(), side_targets=1.5))

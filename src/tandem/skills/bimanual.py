@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tandem.config import EnvConfig, SceneConfig
+from tandem.config import ConfigError, EnvConfig, SceneConfig
 from tandem.envs.batched import PAD_FORCE_SCALE
 from tandem.envs.box_pose import box_extent_along
 from tandem.envs.layout import sample_layout
@@ -52,6 +52,9 @@ SIDE = np.array([1.0, -1.0])
 PAD_YAW_OFFSET = np.array([-np.pi / 2, np.pi / 2])
 """Pad yaw = grasp yaw + offset: each pad's face normal along the grasp y axis (as at home)."""
 PADS = (LEFT, RIGHT)
+SIDE_TARGET_BAND = 0.02
+"""bi_pick_place's side targets lie this close to the farthest y a pad still fits, m: the
+expert's ``bin_jitter``, where the two-object task sets its boxes."""
 
 
 @dataclass(frozen=True)
@@ -191,6 +194,12 @@ class BiPickPlaceConfig:
     """Share of training episodes that start from ``start_bank``."""
     target_yaw: float = 0.1
     """Target yaws in [-target_yaw, target_yaw], rad."""
+    side_targets: float = 0.0
+    """With ``target_across``: the share of episodes whose target y lies at one side of the
+    bin, within ``SIDE_TARGET_BAND`` of the farthest a pad still fits, where the two-object
+    task sets every box (``ExpertConfig.bin_jitter``). 0 (the shipped stages 1-4): y uniform
+    across the bin, so a lift from the far slot to a side was rare in training; there the
+    stage-4 skill succeeded in 89 % of 300 episodes, against 98 % to anywhere in the bin."""
     release_force: float = 2.0
     """Success needs both pad forces below this (the box let go), N."""
     squeeze_target: float = 20.0
@@ -246,6 +255,8 @@ class BiPickPlaceSpec:
 
     def __init__(self, cfg: BiPickPlaceConfig):
         check_bimanual(cfg.neighbour, self.name)
+        if not 0.0 <= cfg.side_targets <= 1.0:
+            raise ConfigError(f"config field 'side_targets' = {cfg.side_targets!r} is invalid: accepted a share in [0, 1]")
         self.cfg = cfg
         self.timeout_s = cfg.timeout_s
         self.start_bank_prob = cfg.start_bank_prob
@@ -267,7 +278,11 @@ class BiPickPlaceSpec:
         yaw = rng.uniform(-self.cfg.target_yaw, self.cfg.target_yaw)
         if self.cfg.target_across:
             y_max = scene.bin_slot_y(box_extent_along(size[None], np.array([yaw]), np.pi / 2)[0])
-            y = rng.uniform(-y_max, y_max)
+            # Drawn only with side targets on, so the shipped stages' goal streams stay as they were.
+            if self.cfg.side_targets > 0.0 and rng.random() < self.cfg.side_targets:
+                y = rng.choice((-1.0, 1.0)) * (y_max - rng.uniform(0.0, SIDE_TARGET_BAND))
+            else:
+                y = rng.uniform(-y_max, y_max)
         else:
             y = by + rng.uniform(-j, j)
         return np.array([bx + rng.uniform(-j, j), y, scene.bin_wall_thickness + size[2] / 2, yaw])

@@ -47,6 +47,9 @@ class TrainSkillArgs:
     keep_radius: float | None = None
     """bi_rotate with --neighbour: keep the box within this of a staging slot's centre, m
     (default: the neighbour config's start_radius)."""
+    side_targets: float | None = None
+    """bi_pick_place: the share of episodes whose target lies at one side of the bin, where
+    the two-object task sets its boxes (default: the skill's, 0)."""
     place_radius: float | None = None
     """bi_rotate with --neighbour: its success also needs the box within this of a staging
     slot's centre, m (default: the turn alone)."""
@@ -101,6 +104,8 @@ class TrainSkillArgs:
             check_arg(0.0 < self.start_bank_prob <= 1.0, "--start-bank-prob", self.start_bank_prob, "in (0, 1]")
         if self.keep_place is not None:
             check_arg(self.keep_place >= 0.0, "--keep-place", self.keep_place, ">= 0")
+        if self.side_targets is not None:
+            check_arg(0.0 <= self.side_targets <= 1.0, "--side-targets", self.side_targets, "a share in [0, 1]")
         for flag, v in (("--keep-radius", self.keep_radius), ("--place-radius", self.place_radius)):
             if v is not None:
                 check_arg(v > 0.0, flag, v, "> 0")
@@ -123,7 +128,12 @@ def train_skill(cmd: TrainSkillArgs) -> None:
     print(f"trained {cmd.name}: {run_dir}")
 
 
-SHAPING_FLAGS = {"keep_place": "rotate, bi_rotate", "keep_radius": "bi_rotate", "place_radius": "bi_rotate"}
+SHAPING_FLAGS = {
+    "keep_place": "rotate, bi_rotate",
+    "keep_radius": "bi_rotate",
+    "place_radius": "bi_rotate",
+    "side_targets": "bi_pick_place",
+}
 """train-skill's flags that set a field of the skill config, and the skills that have it."""
 NEIGHBOUR_FLAGS = (
     "shift_penalty",
