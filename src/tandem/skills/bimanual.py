@@ -256,7 +256,8 @@ class BiPickPlaceSpec:
     def __init__(self, cfg: BiPickPlaceConfig):
         check_bimanual(cfg.neighbour, self.name)
         if not 0.0 <= cfg.side_targets <= 1.0:
-            raise ConfigError(f"config field 'side_targets' = {cfg.side_targets!r} is invalid: accepted a share in [0, 1]")
+            bad = cfg.side_targets
+            raise ConfigError(f"config field 'side_targets' = {bad!r} is invalid: accepted a share in [0, 1]")
         self.cfg = cfg
         self.timeout_s = cfg.timeout_s
         self.start_bank_prob = cfg.start_bank_prob
