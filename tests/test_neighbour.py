@@ -522,6 +522,11 @@ def test_eval_uses_the_start_distribution_the_checkpoint_was_trained_on(tmp_path
         # An off-slot start within a slot's start disc counts as that slot's.
         assert key in by_slot and set(by_slot) <= {key, "0"} and sum(v["episodes"] for v in by_slot.values()) == 8
         assert key == "off" or by_slot[key]["episodes"] == 8
+    # --far-slot evaluates on part of the distribution instead: here every start at the near slot.
+    args = EvalSkillArgs(name="bi_rotate", checkpoint=str(tmp_path / "1"), episodes=8, num_envs=4, far_slot=0.0)
+    r = evaluate_skill(args, progress=False)
+    assert r["neighbour_config"]["far_slot"] == 0.0 and r["overrides"] == {"far_slot": 0.0}
+    assert set(r["neighbour"]["by_start_slot"]) == {"0"}
 
 
 def test_summary_splits_the_displaced_share_by_start_slot():

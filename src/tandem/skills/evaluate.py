@@ -26,7 +26,7 @@ import tyro
 from tqdm import tqdm
 
 from tandem.cli_errors import check_arg
-from tandem.config import atomic_write_text, from_dict, to_dict
+from tandem.config import ConfigError, atomic_write_text, from_dict, to_dict
 from tandem.skills import registry
 from tandem.skills.neighbour import MODES, NeighbourConfig, neighbour_variant, trained_with_neighbour
 from tandem.skills.policy import SkillPolicy
@@ -63,6 +63,18 @@ class EvalSkillArgs:
     bank, for fresh starts); only for skills with a start_bank setting."""
     start_bank_prob: float | None = None
     """With --start-bank: the share of episodes that start from it (default 0.5)."""
+    far_slot: float | None = None
+    """Neighbour variant, bimanual skills: evaluate with this share of starts at the far
+    staging slot instead of the trained one (a part of the start distribution, e.g. 1.0)."""
+    standing: float | None = None
+    """Neighbour variant: this share of episodes with the neighbour standing in another slot
+    instead of the trained one."""
+    waiting: float | None = None
+    """Neighbour variant: this share with the neighbour waiting in a one-arm region instead of
+    the trained one (the episodes left over have no neighbour)."""
+    side_targets: float | None = None
+    """bi_pick_place: this share of targets at a side of the bin (``BiPickPlaceConfig``)
+    instead of the default 0; the checkpoint's training value is not read."""
 
     def __post_init__(self) -> None:
         check_arg(self.name in registry.names(), "SKILL", self.name, ", ".join(registry.names()))
@@ -78,6 +90,15 @@ class EvalSkillArgs:
         if self.start_bank_prob is not None:
             check_arg(self.start_bank is not None, "--start-bank-prob", self.start_bank_prob, "only with --start-bank")
             check_arg(0.0 < self.start_bank_prob <= 1.0, "--start-bank-prob", self.start_bank_prob, "in (0, 1]")
+        for flag, v in self.overrides().items():
+            check_arg(0.0 <= v <= 1.0, "--" + flag.replace("_", "-"), v, "a share in [0, 1]")
+        if self.side_targets is not None:
+            check_arg(self.name == "bi_pick_place", "--side-targets", self.side_targets, "only for bi_pick_place")
+
+    def overrides(self) -> dict[str, float]:
+        """The start-distribution shares set on the command line (flag name: value)."""
+        names = ("far_slot", "standing", "waiting", "side_targets")
+        return {n: getattr(self, n) for n in names if getattr(self, n) is not None}
 
 
 def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
@@ -90,6 +111,15 @@ def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
     if args.start_bank is not None:
         share = 0.5 if args.start_bank_prob is None else args.start_bank_prob
         cfg = dataclasses.replace(cfg, start_bank=args.start_bank, start_bank_prob=share)
+    shares = {k: v for k, v in args.overrides().items() if k != "side_targets"}
+    if shares:
+        if not neighbour:
+            raise ConfigError(f"--{'/--'.join(k.replace('_', '-') for k in shares)}: only on the neighbour variant")
+        if "far_slot" in shares and not registry.spec_class(args.name).bimanual:
+            raise ConfigError(f"--far-slot: skill {args.name!r} is not bimanual (its object starts in no slot)")
+        cfg = dataclasses.replace(cfg, neighbour=dataclasses.replace(cfg.neighbour, **shares))
+    if args.side_targets is not None:
+        cfg = dataclasses.replace(cfg, side_targets=args.side_targets)
     bimanual = registry.spec_class(args.name).bimanual
     arms = [RIGHT] if bimanual or args.arm == "right" else [LEFT] if args.arm == "left" else [LEFT, RIGHT]
     per_arm = [args.episodes // len(arms) + (1 if i < args.episodes % len(arms) else 0) for i in range(len(arms))]
@@ -166,6 +196,7 @@ def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
             "warm_starts": False,
             "start_bank": args.start_bank,
             "start_bank_prob": cfg.start_bank_prob if args.start_bank else None,
+            "overrides": args.overrides(),
         }
     )
     if neighbour:
