@@ -78,6 +78,40 @@ def test_a_chain_replays_stage_by_stage_resuming_the_one_before(tmp_path, capsys
     assert json.loads((tmp_path / "shipped" / "eval.json").read_text())["episodes"] == 2
 
 
+def test_a_fine_tune_stage_replays_from_the_weights_the_stage_before_it_left(tmp_path):
+    """A stage recorded with init_from (a fine-tune of the checkpoint the stage before shipped)
+    starts afresh from the replay of that stage, copied aside, and counts its steps from 0."""
+    import numpy as np
+
+    from tandem import checkpoint
+    from tandem.util import file_sha256
+
+    chain = _chain(tmp_path)
+    data = json.loads(chain.read_text())
+    data["stages"][1]["init_from"] = {"checkpoint": "checkpoints/x/bi_push", "sha256": "0" * 64}
+    data["stages"][1]["ppo"]["total_steps"] = 48
+    data["stages"][1]["ppo"]["learning_rate"] = 1e-4  # a fine-tune may change what a resume may not
+    chain.write_text(json.dumps(data))
+    run = tmp_path / "run"
+    argv = ["train-skill", "bi_push", "--replay", str(chain), "--run-dir", str(run)]
+    main([*argv, "--stage", "1"])
+    after_one = stages.last_progress(run)[0]
+    weights_one = file_sha256(run / "policy.safetensors")
+    main([*argv, "--stage", "2"])
+    snap = run / "stage1"
+    assert file_sha256(snap / "policy.safetensors") == weights_one
+    assert stages.last_progress(snap)[0] == after_one
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["init_from"] == {"checkpoint": str(snap), "sha256": weights_one}
+    assert cfg["ppo"]["learning_rate"] == 1e-4
+    # Counted from 0: a resume of stage 1's 64 steps would have nothing left to train at 48.
+    assert 48 <= stages.last_progress(run)[0] <= after_one
+    before, _ = checkpoint.read(snap / "policy.safetensors")
+    after, _ = checkpoint.read(run / "policy.safetensors")
+    assert any(not np.array_equal(before[k].numpy(), after[k].numpy()) for k in before)
+    assert stages.replayed(run) == [1, 2]
+
+
 def test_a_replay_builds_on_nothing_but_the_stage_before_it_of_its_chain(tmp_path):
     data = stages.load(_chain(tmp_path))
     run = tmp_path / "run"

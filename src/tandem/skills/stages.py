@@ -12,7 +12,10 @@ issue 15 was) also has ``stages.json``::
 
 Each stage holds the resolved skill and PPO configs it ran with, so that
 ``tandem train-skill NAME --replay stages.json --stage N`` runs it again under this code:
-stage 1 from scratch, every later one resuming the run directory the one before it left.
+stage 1 from scratch, every later one resuming the run directory the one before it left;
+a stage that records ``init_from`` was a fine-tune of the checkpoint the stage before it
+shipped (whose resume files were not kept), and its replay starts afresh from the weights the
+replay of that stage left (``train_command.replay_fine_tune``).
 Where a config gained a field after a stage ran, the shipped file gives that stage the value
 that keeps its behaviour, and its ``filled`` names them (a field missing from a file takes
 the dataclass default). The run directory's own copy of the file records the replay: the
@@ -85,7 +88,7 @@ def fixed_changes(before: dict, now: dict) -> list[str]:
 def check_resumable(data: dict, n: int) -> None:
     """Refuse a stage ``n`` > 1 that changes what a resumed run cannot: a PPO field outside
     :data:`RESUME_FIELDS`, or the number of envs (the normalisation statistics are per run)."""
-    if n <= 1:
+    if n <= 1 or stage(data, n).get("init_from") is not None:  # a fine-tune starts a fresh run
         return
     fixed = fixed_changes(stage(data, n - 1), stage(data, n))
     if fixed:
@@ -93,6 +96,16 @@ def check_resumable(data: dict, n: int) -> None:
             f"stage {n} changes {fixed} from stage {n - 1}, which a resumed run keeps from "
             f"its checkpoint: accepted changes to {list(RESUME_FIELDS)} only"
         )
+
+
+def init_snapshot_done(run_dir: str | os.PathLike, snapshot: str | os.PathLike) -> bool:
+    """Whether ``run_dir`` holds a fine-tune started from ``snapshot`` (its config.json's
+    ``init_from``): a replayed fine-tune stage under way."""
+    try:
+        saved = json.loads((Path(run_dir) / "config.json").read_text())
+        return Path(saved["init_from"]["checkpoint"]).resolve() == Path(snapshot).resolve()
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
 
 
 def last_progress(run_dir: str | os.PathLike) -> tuple[int, float]:

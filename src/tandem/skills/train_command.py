@@ -293,6 +293,37 @@ def replay_stage(cmd: TrainSkillArgs, default_cfg) -> None:
     # Stage 1 starts from scratch in a fresh directory; a later stage resumes the one before;
     # a stage cut short and run again resumes its own last checkpoint (check_replay).
     stages.mark_replaying(run_dir, data, cmd.stage)
-    command, commit = run_training(cmd.name, skill_cfg, ppo, num_envs, run_dir, True, note)
+    if cmd.stage > 1 and stage.get("init_from") is not None:
+        command, commit = replay_fine_tune(cmd.name, skill_cfg, ppo, num_envs, run_dir, note, cmd.stage)
+    else:
+        command, commit = run_training(cmd.name, skill_cfg, ppo, num_envs, run_dir, True, note)
     stages.record_replay(run_dir, data, cmd.stage, command, commit)
     print(f"replayed stage {cmd.stage} of {cmd.name}: {run_dir}")
+
+
+def replay_fine_tune(name: str, skill_cfg, ppo: PPOConfig, num_envs: int, run_dir: str, note: str, n: int):
+    """Replay stage ``n`` of a chain that was a fine-tune (``--init-from`` the checkpoint stage
+    ``n - 1`` shipped, since that stage's resume files were not kept): it starts afresh from
+    the weights and normalisation the replay of stage ``n - 1`` left in ``run_dir``, copied
+    first to ``run_dir/stage<n-1>/`` (with that stage's progress.csv), and counts its steps
+    from 0 as the shipped stage did. Cut short, it resumes its own checkpoints."""
+    import shutil
+    from pathlib import Path
+
+    from tandem.skills.stages import init_snapshot_done
+
+    run = Path(run_dir)
+    snap = run / f"stage{n - 1}"
+    if init_snapshot_done(run, snap):  # this stage's own run is under way: resume it
+        return run_training(name, skill_cfg, ppo, num_envs, run_dir, True, note)
+    if not snap.is_dir():
+        tmp = run / f".stage{n - 1}.tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir()
+        for f in ("policy.safetensors", "obs_norm.json", "config.json", "progress.csv"):
+            shutil.copy2(run / f, tmp / f)
+        tmp.rename(snap)
+    # Stage n - 1's resume files would otherwise be resumed, as this stage's, after a cut.
+    for f in ("model.zip", "vecnormalize.pkl"):
+        (run / "resume" / f).unlink(missing_ok=True)
+    return run_training(name, skill_cfg, ppo, num_envs, run_dir, False, note, init_from=str(snap))
