@@ -240,3 +240,12 @@ def test_bi_pick_place_side_targets_lie_at_a_bin_side_and_leave_the_default_stre
     assert 60 < sum(y > 0 for y in ys) < 140  # both sides
     with pytest.raises(ConfigError, match="side_targets"):
         BiPickPlaceSpec(dataclasses.replace(BiPickPlaceConfig(), side_targets=1.5))
+
+
+def test_eval_skill_reads_the_side_targets_a_checkpoint_was_trained_with(tmp_path):
+    from tandem.skills.evaluate import trained_side_targets
+
+    (tmp_path / "config.json").write_text(json.dumps({"skill_config": {"side_targets": 0.6}}))
+    assert trained_side_targets(tmp_path) == 0.6
+    (tmp_path / "config.json").write_text(json.dumps({"skill_config": {"target_yaw": 0.1}}))  # from before it
+    assert trained_side_targets(tmp_path) == 0.0

@@ -74,7 +74,7 @@ class EvalSkillArgs:
     the trained one (the episodes left over have no neighbour)."""
     side_targets: float | None = None
     """bi_pick_place: this share of targets at a side of the bin (``BiPickPlaceConfig``)
-    instead of the default 0; the checkpoint's training value is not read."""
+    instead of the one the checkpoint was trained with (its config.json; 0 before the setting)."""
 
     def __post_init__(self) -> None:
         check_arg(self.name in registry.names(), "SKILL", self.name, ", ".join(registry.names()))
@@ -118,8 +118,9 @@ def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
         if "far_slot" in shares and not registry.spec_class(args.name).bimanual:
             raise ConfigError(f"--far-slot: skill {args.name!r} is not bimanual (its object starts in no slot)")
         cfg = dataclasses.replace(cfg, neighbour=dataclasses.replace(cfg.neighbour, **shares))
-    if args.side_targets is not None:
-        cfg = dataclasses.replace(cfg, side_targets=args.side_targets)
+    side = trained_side_targets(ckpt) if args.side_targets is None else args.side_targets
+    if side:
+        cfg = dataclasses.replace(cfg, side_targets=side)
     bimanual = registry.spec_class(args.name).bimanual
     arms = [RIGHT] if bimanual or args.arm == "right" else [LEFT] if args.arm == "left" else [LEFT, RIGHT]
     per_arm = [args.episodes // len(arms) + (1 if i < args.episodes % len(arms) else 0) for i in range(len(arms))]
@@ -219,6 +220,15 @@ def trained_neighbour(cfg, ckpt: Path):
     except (OSError, ValueError, KeyError, TypeError):
         return cfg  # the policy loader names what is wrong with the checkpoint
     return dataclasses.replace(cfg, neighbour=from_dict(NeighbourConfig, {**section, "enabled": True}))
+
+
+def trained_side_targets(ckpt: Path) -> float:
+    """bi_pick_place's ``side_targets`` the checkpoint was trained with (its config.json; 0
+    for other skills and for checkpoints from before the setting)."""
+    try:
+        return float(json.loads((ckpt / "config.json").read_text())["skill_config"].get("side_targets", 0.0))
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return 0.0
 
 
 OFF_SLOT = -1
