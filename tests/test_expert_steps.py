@@ -27,6 +27,7 @@ from tandem.expert.planner import (
     one_push_per_slot,
     open_objects,
     pick_rest_rule,
+    retried_steps,
     retry_alternatives,
     running_work,
     shared_region_state,
@@ -224,6 +225,20 @@ def test_prealigns_are_dropped_without_a_push():
     assert drop_lone_prealigns(needs, pushing=True) == needs
     beside_push = {0: Need(ROTATE, RIGHT), 1: Need(PUSH, LEFT)}
     assert drop_lone_prealigns(beside_push, pushing=False) == beside_push
+
+
+def test_a_prealign_stays_beside_a_push_the_retry_rule_plans():
+    y = np.array([0.05, 0.3])
+    region = ["shared", "left"]
+    needs = {0: Need(BI_PUSH, None), 1: Need(ROTATE, LEFT)}  # box 1 pre-aligns in its region
+    fell_short = {(0, BI_PUSH): RETRIES}  # box 0's slide is done as a push now
+    assert retried_steps(needs, False, fell_short, region, y) == {0: Need(PUSH, LEFT), 1: Need(ROTATE, LEFT)}
+    # without the retry (no push anywhere) the pre-align goes, as before
+    assert retried_steps(needs, False, {}, region, y) == {0: Need(BI_PUSH, None), 1: None}
+    # a rotate standing in for a bi_rotate that fell short is kept, with no push beside it
+    turn = {0: Need(BI_ROTATE, None), 1: Need(ROTATE, LEFT)}
+    got = retried_steps(turn, False, {(0, BI_ROTATE): RETRIES}, region, y)
+    assert got == {0: Need(ROTATE, RIGHT), 1: None}
 
 
 def test_alternatives_of_a_skill_that_fell_short():

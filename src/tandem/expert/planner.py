@@ -361,8 +361,7 @@ class Expert:
         needs = next_steps(
             todo, region, aligned, crowded, tries, pushing, in_shared, shared_busy, prealign, far_slot, behind, in_far
         )
-        needs = drop_lone_prealigns(needs, pushing)
-        needs = retry_alternatives(needs, tries, region, obs["box_pos"][j][:, 1])
+        needs = retried_steps(needs, pushing, tries, region, obs["box_pos"][j][:, 1])
         if cfg.mode is Mode.SINGLE_ARM:
             needs = single_arm_steps(needs)
         approach_id = registry.active_id(approach_skill.NAME)
@@ -749,6 +748,22 @@ def retry_alternatives(
         if alt is not None and tries.get((k, alt.skill), 0) < tries[(k, need.skill)]:
             out[k] = alt
     return out
+
+
+def retried_steps(
+    needs: dict[int, Need | None],
+    pushing: bool,
+    tries: dict[tuple[int, int], int],
+    region: list[str],
+    pos_y: np.ndarray,
+) -> dict[int, Need | None]:
+    """``needs`` after :func:`retry_alternatives` and :func:`drop_lone_prealigns`: a pre-align
+    stays beside a push that the retry rule plans (a ``bi_push`` that fell short, done as a
+    push), and a ``rotate`` the retry rule plans in place of ``bi_rotate`` is no pre-align to
+    drop. (Dropping first, as until session 40, lost the pre-align beside such a push.)"""
+    retried = retry_alternatives(needs, tries, region, pos_y)
+    push_planned = pushing or any(v is not None and v.skill == PUSH for v in retried.values())
+    return retry_alternatives(drop_lone_prealigns(needs, push_planned), tries, region, pos_y)
 
 
 def single_arm_steps(needs: dict[int, Need | None]) -> dict[int, Need]:
