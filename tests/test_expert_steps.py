@@ -21,7 +21,6 @@ from tandem.expert.planner import (
     assign_arms,
     box_region,
     box_symbols,
-    drop_lone_prealigns,
     far_slot_free,
     next_steps,
     one_push_per_slot,
@@ -220,11 +219,12 @@ def test_next_steps_in_the_shared_region_clear_turn_lift():
 
 
 def test_prealigns_are_dropped_without_a_push():
+    y, region = np.array([0.3, 0.0]), ["right", "shared"]
     needs = {0: Need(ROTATE, RIGHT), 1: Need(BI_ROTATE, None)}
-    assert drop_lone_prealigns(needs, pushing=False) == {0: None, 1: Need(BI_ROTATE, None)}
-    assert drop_lone_prealigns(needs, pushing=True) == needs
+    assert retried_steps(needs, False, {}, region, y) == {0: None, 1: Need(BI_ROTATE, None)}
+    assert retried_steps(needs, True, {}, region, y) == needs
     beside_push = {0: Need(ROTATE, RIGHT), 1: Need(PUSH, LEFT)}
-    assert drop_lone_prealigns(beside_push, pushing=False) == beside_push
+    assert retried_steps(beside_push, False, {}, ["right", "left"], y) == beside_push
 
 
 def test_a_prealign_stays_beside_a_push_the_retry_rule_plans():

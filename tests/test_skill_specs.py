@@ -249,3 +249,38 @@ def test_eval_skill_reads_the_side_targets_a_checkpoint_was_trained_with(tmp_pat
     assert trained_side_targets(tmp_path) == 0.6
     (tmp_path / "config.json").write_text(json.dumps({"skill_config": {"target_yaw": 0.1}}))  # from before it
     assert trained_side_targets(tmp_path) == 0.0
+
+
+def test_side_target_flags_set_the_field_and_are_refused_where_they_mean_nothing(tmp_path):
+    import dataclasses
+
+    from tandem.config import ConfigError
+    from tandem.expert.planner import ExpertConfig
+    from tandem.skills.bimanual import SIDE_TARGET_BAND, BiPickPlaceConfig, BiPickPlaceSpec
+    from tandem.skills.evaluate import EvalSkillArgs, eval_config
+    from tandem.skills.train_command import TrainSkillArgs, skill_config
+
+    assert SIDE_TARGET_BAND == ExpertConfig().bin_jitter  # where the task sets its boxes
+    assert skill_config(TrainSkillArgs(name="bi_pick_place", side_targets=0.6)).side_targets == 0.6
+    with pytest.raises(ConfigError, match="skills with one: bi_pick_place"):
+        skill_config(TrainSkillArgs(name="push", side_targets=0.5))
+    with pytest.raises(ConfigError, match="target_across"):
+        BiPickPlaceSpec(dataclasses.replace(BiPickPlaceConfig(), side_targets=0.5, target_across=False))
+    # eval-skill: the trained share, unless the command line sets one; rules checked on parse
+    (tmp_path / "config.json").write_text(json.dumps({"skill_config": {"side_targets": 0.6}}))
+    cfg, _ = eval_config(EvalSkillArgs(name="bi_pick_place", checkpoint=str(tmp_path), neighbour=False), tmp_path)
+    assert cfg.side_targets == 0.6
+    args = EvalSkillArgs(name="bi_pick_place", checkpoint=str(tmp_path), neighbour=False, side_targets=1.0)
+    assert eval_config(args, tmp_path)[0].side_targets == 1.0
+    args = EvalSkillArgs(name="bi_pick_place", neighbour=True, far_slot=1.0, standing=0.0)
+    cfg, neighbour = eval_config(args, tmp_path)
+    assert neighbour and (cfg.neighbour.far_slot, cfg.neighbour.standing) == (1.0, 0.0)
+    with pytest.raises(ConfigError, match="neighbour variant only"):
+        eval_config(EvalSkillArgs(name="bi_pick_place", neighbour=False, far_slot=1.0), tmp_path)
+    with pytest.raises(ConfigError, match="only for bi_pick_place"):
+        EvalSkillArgs(name="push", side_targets=0.5)
+    with pytest.raises(ConfigError, match="a share in"):
+        EvalSkillArgs(name="bi_pick_place", far_slot=1.5)
+    (tmp_path / "config.json").write_text(json.dumps({"skill_config": {"side_targets": "most"}}))
+    with pytest.raises(ConfigError, match="side_targets = 'most' is invalid"):
+        eval_config(EvalSkillArgs(name="bi_pick_place", checkpoint=str(tmp_path), neighbour=False), tmp_path)

@@ -112,6 +112,51 @@ def test_a_fine_tune_stage_replays_from_the_weights_the_stage_before_it_left(tmp
     assert stages.replayed(run) == [1, 2]
 
 
+def test_a_fine_tune_replay_cut_short_starts_again_from_the_snapshot(tmp_path, monkeypatch):
+    """Cut after the snapshot and before its first checkpoint, a fine-tune stage's replay
+    starts again from the snapshot, never from the resume files stage 1 left."""
+    from tandem.skills import train as train_module
+    from tandem.util import file_sha256
+
+    chain = _chain(tmp_path)
+    data = json.loads(chain.read_text())
+    data["stages"][1]["init_from"] = {"checkpoint": "checkpoints/x/bi_push", "sha256": "0" * 64}
+    chain.write_text(json.dumps(data))
+    run = tmp_path / "run"
+    argv = ["train-skill", "bi_push", "--replay", str(chain), "--run-dir", str(run)]
+    main([*argv, "--stage", "1"])
+    real = train_module.train
+
+    def cut(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(train_module, "train", cut)
+    with pytest.raises(SystemExit):  # the CLI reports the interruption and exits
+        main([*argv, "--stage", "2"])
+    assert (run / "stage1" / "policy.safetensors").is_file()
+    assert not (run / "resume" / "model.zip").exists()  # stage 1's: never resumed as stage 2's
+    seen = []
+    monkeypatch.setattr(train_module, "train", lambda *a, **k: (seen.append(k.get("init_from")), real(*a, **k)))
+    main([*argv, "--stage", "2"])
+    assert seen == [str(run / "stage1")] and stages.replayed(run) == [1, 2]
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["init_from"]["sha256"] == file_sha256(run / "stage1" / "policy.safetensors")
+
+
+def test_reproduce_times_a_fine_tune_stage_by_its_own_clock(tmp_path, monkeypatch):
+    chain = {"skill": "bi_push", "stages": [
+        {"stage": 1, "wall_minutes_at_end": 90.0},
+        {"stage": 2, "wall_minutes_at_end": 20.0, "init_from": {"checkpoint": "c", "sha256": "0"}},
+    ]}  # fmt: skip
+    lib = tmp_path / "checkpoints" / "lib" / "bi_push"
+    lib.mkdir(parents=True)
+    (lib / "stages.json").write_text(json.dumps(chain))
+    monkeypatch.setattr(rs, "SHIPPED", tmp_path / "checkpoints")
+    recipe = rs.Recipe(name="x", library="lib", schedulers=None, hrl=None, results=None, runs="runs/x")
+    train, _ = rs.skill_steps(rp.Step, ("bi_push",), recipe)
+    assert [round(t.estimate_s / 60) for t in train] == [90, 20]
+
+
 def test_a_replay_builds_on_nothing_but_the_stage_before_it_of_its_chain(tmp_path):
     data = stages.load(_chain(tmp_path))
     run = tmp_path / "run"

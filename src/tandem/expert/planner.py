@@ -710,14 +710,6 @@ def waits_behind(todo: list[int], region: list[str], pos: np.ndarray, apart: flo
     return [k for k in inside if any(pos[o, 0] < pos[k, 0] - apart for o in ahead if o != k)]
 
 
-def drop_lone_prealigns(needs: dict[int, Need | None], pushing: bool) -> dict[int, Need | None]:
-    """Pre-aligning is parallel work: a one-arm ``rotate`` stays only while the other arm pushes
-    (or is about to); with no push the arms' next step is a bimanual one on another box."""
-    if pushing or any(v is not None and v.skill == PUSH for v in needs.values()):
-        return dict(needs)
-    return {k: None if v is not None and v.skill == ROTATE else v for k, v in needs.items()}
-
-
 def alternative(need: Need, region: str, y: float) -> Need | None:
     """Another way to do a step whose skill fell short (None: there is none).
 
@@ -757,13 +749,18 @@ def retried_steps(
     region: list[str],
     pos_y: np.ndarray,
 ) -> dict[int, Need | None]:
-    """``needs`` after :func:`retry_alternatives` and :func:`drop_lone_prealigns`: a pre-align
-    stays beside a push that the retry rule plans (a ``bi_push`` that fell short, done as a
-    push), and a ``rotate`` the retry rule plans in place of ``bi_rotate`` is no pre-align to
-    drop. (Dropping first, as until session 40, lost the pre-align beside such a push.)"""
+    """``needs`` after :func:`retry_alternatives`, then without lone pre-aligns. Pre-aligning
+    is parallel work: a one-arm ``rotate`` planned by :func:`next_steps` stays only while the
+    other arm pushes (``pushing``) or is about to, a push the retry rule plans included (a
+    ``bi_push`` that fell short, done as a push); with no push the arms' next step is a
+    bimanual one on another box. A ``rotate`` the retry rule plans in place of ``bi_rotate``
+    is no pre-align. (Until session 40 the pre-aligns were dropped before the retry rule ran,
+    which lost the one beside such a push.)"""
     retried = retry_alternatives(needs, tries, region, pos_y)
-    push_planned = pushing or any(v is not None and v.skill == PUSH for v in retried.values())
-    return retry_alternatives(drop_lone_prealigns(needs, push_planned), tries, region, pos_y)
+    if pushing or any(v is not None and v.skill == PUSH for v in retried.values()):
+        return retried
+    # No push now or planned: the pre-aligns (the rotates planned before the retry rule) go.
+    return {k: None if needs[k] is not None and needs[k].skill == ROTATE else v for k, v in retried.items()}
 
 
 def single_arm_steps(needs: dict[int, Need | None]) -> dict[int, Need]:

@@ -151,7 +151,9 @@ def skill_steps(step_cls, skills: tuple[str, ...], recipe: Recipe = SLOTS) -> tu
             for s in chain:
                 argv = ("train-skill", name, "--replay", stages_copy(stages_file), "--stage", str(s["stage"]))
                 argv += ("--run-dir", run)
-                minutes = float(s.get("wall_minutes_at_end", 30.0)) - minutes_before
+                # A fine-tune stage (init_from) is a fresh run: its clock starts at 0.
+                before = 0.0 if s.get("init_from") is not None else minutes_before
+                minutes = float(s.get("wall_minutes_at_end", 30.0)) - before
                 minutes_before = float(s.get("wall_minutes_at_end", 0.0))
                 train.append(step_cls(argv, max(minutes, 1.0) * 60, outputs=(f"{run}/policy.safetensors",)))
         else:

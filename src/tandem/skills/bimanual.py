@@ -258,6 +258,11 @@ class BiPickPlaceSpec:
         if not 0.0 <= cfg.side_targets <= 1.0:
             bad = cfg.side_targets
             raise ConfigError(f"config field 'side_targets' = {bad!r} is invalid: accepted a share in [0, 1]")
+        if cfg.side_targets > 0.0 and not cfg.target_across:
+            raise ConfigError(
+                f"config field 'side_targets' = {cfg.side_targets!r} needs 'target_across' = True (targets "
+                "across the bin): accepted 0 with target_across False"
+            )
         self.cfg = cfg
         self.timeout_s = cfg.timeout_s
         self.start_bank_prob = cfg.start_bank_prob

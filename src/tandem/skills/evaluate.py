@@ -105,22 +105,7 @@ def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
     """Success rate, time to success and (with a neighbour) the displaced share of a skill
     checkpoint on ``args.episodes`` fresh goals of its own start distribution."""
     ckpt = Path(args.checkpoint or f"checkpoints/skills/{args.name}")
-    neighbour = trained_with_neighbour(ckpt) if args.neighbour is None else args.neighbour
-    cfg = registry.default_config(args.name)
-    cfg = trained_neighbour(neighbour_variant(cfg, args.name), ckpt) if neighbour else cfg
-    if args.start_bank is not None:
-        share = 0.5 if args.start_bank_prob is None else args.start_bank_prob
-        cfg = dataclasses.replace(cfg, start_bank=args.start_bank, start_bank_prob=share)
-    shares = {k: v for k, v in args.overrides().items() if k != "side_targets"}
-    if shares:
-        if not neighbour:
-            raise ConfigError(f"--{'/--'.join(k.replace('_', '-') for k in shares)}: only on the neighbour variant")
-        if "far_slot" in shares and not registry.spec_class(args.name).bimanual:
-            raise ConfigError(f"--far-slot: skill {args.name!r} is not bimanual (its object starts in no slot)")
-        cfg = dataclasses.replace(cfg, neighbour=dataclasses.replace(cfg.neighbour, **shares))
-    side = trained_side_targets(ckpt) if args.side_targets is None else args.side_targets
-    if side:
-        cfg = dataclasses.replace(cfg, side_targets=side)
+    cfg, neighbour = eval_config(args, ckpt)
     bimanual = registry.spec_class(args.name).bimanual
     arms = [RIGHT] if bimanual or args.arm == "right" else [LEFT] if args.arm == "left" else [LEFT, RIGHT]
     per_arm = [args.episodes // len(arms) + (1 if i < args.episodes % len(arms) else 0) for i in range(len(arms))]
@@ -200,6 +185,8 @@ def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
             "overrides": args.overrides(),
         }
     )
+    if hasattr(cfg, "side_targets"):  # bi_pick_place: the share of its targets at a side of the bin
+        result["side_targets"] = cfg.side_targets
     if neighbour:
         result["neighbour_config"] = to_dict(cfg.neighbour)
     if args.video and frames:
@@ -209,6 +196,33 @@ def evaluate_skill(args: EvalSkillArgs, progress: bool = True) -> dict:
     if args.json:
         atomic_write_text(args.json, json.dumps(result, indent=2) + "\n")
     return result
+
+
+def eval_config(args: EvalSkillArgs, ckpt: Path):
+    """(skill config, neighbour variant?) that ``eval-skill`` evaluates checkpoint ``ckpt``
+    on: the start distribution it was trained on (its neighbour section, bi_pick_place's
+    ``side_targets``), with the command line's start bank and overrides applied."""
+    neighbour = trained_with_neighbour(ckpt) if args.neighbour is None else args.neighbour
+    cfg = registry.default_config(args.name)
+    cfg = trained_neighbour(neighbour_variant(cfg, args.name), ckpt) if neighbour else cfg
+    if args.start_bank is not None:
+        share = 0.5 if args.start_bank_prob is None else args.start_bank_prob
+        cfg = dataclasses.replace(cfg, start_bank=args.start_bank, start_bank_prob=share)
+    shares = {k: v for k, v in args.overrides().items() if k != "side_targets"}
+    if shares:
+        flags = "/".join("--" + k.replace("_", "-") for k in shares)
+        if not neighbour:
+            raise ConfigError(
+                f"{flags}: the checkpoint {str(ckpt)!r} is evaluated on the one-box task: accepted on the "
+                "neighbour variant only (a checkpoint trained with --neighbour, or --neighbour)"
+            )
+        if "far_slot" in shares and not registry.spec_class(args.name).bimanual:
+            raise ConfigError(f"--far-slot: skill {args.name!r} is not bimanual (its object starts in no slot)")
+        cfg = dataclasses.replace(cfg, neighbour=dataclasses.replace(cfg.neighbour, **shares))
+    side = trained_side_targets(ckpt) if args.side_targets is None else args.side_targets
+    if side:
+        cfg = dataclasses.replace(cfg, side_targets=side)
+    return cfg, neighbour
 
 
 def trained_neighbour(cfg, ckpt: Path):
@@ -224,11 +238,19 @@ def trained_neighbour(cfg, ckpt: Path):
 
 def trained_side_targets(ckpt: Path) -> float:
     """bi_pick_place's ``side_targets`` the checkpoint was trained with (its config.json; 0
-    for other skills and for checkpoints from before the setting)."""
+    for other skills and for checkpoints from before the setting). A value that is no share
+    in [0, 1] is refused, naming the file."""
     try:
-        return float(json.loads((ckpt / "config.json").read_text())["skill_config"].get("side_targets", 0.0))
+        value = json.loads((ckpt / "config.json").read_text())["skill_config"].get("side_targets", 0.0)
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
-        return 0.0
+        return 0.0  # the policy loader names what is wrong with the checkpoint
+    ok = isinstance(value, int | float) and not isinstance(value, bool) and 0.0 <= value <= 1.0
+    if not ok:
+        raise ConfigError(
+            f"{str(ckpt / 'config.json')!r}: skill_config.side_targets = {value!r} is invalid: "
+            "accepted a share in [0, 1]"
+        )
+    return float(value)
 
 
 OFF_SLOT = -1

@@ -87,7 +87,8 @@ def fixed_changes(before: dict, now: dict) -> list[str]:
 
 def check_resumable(data: dict, n: int) -> None:
     """Refuse a stage ``n`` > 1 that changes what a resumed run cannot: a PPO field outside
-    :data:`RESUME_FIELDS`, or the number of envs (the normalisation statistics are per run)."""
+    :data:`RESUME_FIELDS`, or the number of envs (the normalisation statistics are per run). A
+    fine-tune stage (``init_from``) is a fresh run and may change them."""
     if n <= 1 or stage(data, n).get("init_from") is not None:  # a fine-tune starts a fresh run
         return
     fixed = fixed_changes(stage(data, n - 1), stage(data, n))
@@ -96,16 +97,6 @@ def check_resumable(data: dict, n: int) -> None:
             f"stage {n} changes {fixed} from stage {n - 1}, which a resumed run keeps from "
             f"its checkpoint: accepted changes to {list(RESUME_FIELDS)} only"
         )
-
-
-def init_snapshot_done(run_dir: str | os.PathLike, snapshot: str | os.PathLike) -> bool:
-    """Whether ``run_dir`` holds a fine-tune started from ``snapshot`` (its config.json's
-    ``init_from``): a replayed fine-tune stage under way."""
-    try:
-        saved = json.loads((Path(run_dir) / "config.json").read_text())
-        return Path(saved["init_from"]["checkpoint"]).resolve() == Path(snapshot).resolve()
-    except (OSError, ValueError, KeyError, TypeError):
-        return False
 
 
 def last_progress(run_dir: str | os.PathLike) -> tuple[int, float]:

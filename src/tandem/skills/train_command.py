@@ -85,8 +85,9 @@ class TrainSkillArgs:
     replay: str | None = None
     """Run a stage of a chain again (tandem.skills.stages): its skill config, PPO config (seed
     included) and env count come from this stages.json (the --ppo, --num-envs, --neighbour,
-    --start-bank and --resume flags are then not used); a stage after the first resumes the
-    replay of the stage before it in --run-dir, and one already replayed there is not rerun."""
+    --start-bank, --resume and skill-setting flags are then not used); a stage after the first
+    resumes the replay of the stage before it in --run-dir (a fine-tune stage, one recorded
+    with init_from, starts afresh from its weights), and one already replayed there is not rerun."""
     stage: int = 1
     """With --replay: the stage to run (1 from scratch)."""
 
@@ -290,8 +291,9 @@ def replay_stage(cmd: TrainSkillArgs, default_cfg) -> None:
         print(f"stage {cmd.stage} of {cmd.name} is replayed in {run_dir} already: nothing to do")
         return
     note = cmd.note or f"replay of stage {cmd.stage} of {cmd.replay}: {stage.get('note', '')}"
-    # Stage 1 starts from scratch in a fresh directory; a later stage resumes the one before;
-    # a stage cut short and run again resumes its own last checkpoint (check_replay).
+    # Stage 1 starts from scratch in a fresh directory; a later stage resumes the one before,
+    # or, recorded with init_from (a fine-tune), starts afresh from its weights; a stage cut
+    # short and run again resumes its own last checkpoint (check_replay).
     stages.mark_replaying(run_dir, data, cmd.stage)
     if cmd.stage > 1 and stage.get("init_from") is not None:
         command, commit = replay_fine_tune(cmd.name, skill_cfg, ppo, num_envs, run_dir, note, cmd.stage)
@@ -306,24 +308,25 @@ def replay_fine_tune(name: str, skill_cfg, ppo: PPOConfig, num_envs: int, run_di
     ``n - 1`` shipped, since that stage's resume files were not kept): it starts afresh from
     the weights and normalisation the replay of stage ``n - 1`` left in ``run_dir``, copied
     first to ``run_dir/stage<n-1>/`` (with that stage's progress.csv), and counts its steps
-    from 0 as the shipped stage did. Cut short, it resumes its own checkpoints."""
+    from 0 as the shipped stage did. Cut short, it resumes its own last checkpoint.
+
+    Crash-safe by order: stage ``n - 1``'s files are copied to a temporary folder, its resume
+    files removed, and only then the copy renamed to ``stage<n-1>/``. So once that folder
+    exists, any resume files in ``run_dir`` are stage ``n``'s own."""
     import shutil
     from pathlib import Path
 
-    from tandem.skills.stages import init_snapshot_done
-
     run = Path(run_dir)
     snap = run / f"stage{n - 1}"
-    if init_snapshot_done(run, snap):  # this stage's own run is under way: resume it
-        return run_training(name, skill_cfg, ppo, num_envs, run_dir, True, note)
     if not snap.is_dir():
         tmp = run / f".stage{n - 1}.tmp"
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir()
         for f in ("policy.safetensors", "obs_norm.json", "config.json", "progress.csv"):
             shutil.copy2(run / f, tmp / f)
+        for f in ("model.zip", "vecnormalize.pkl"):  # else resumed, after a cut, as this stage's
+            (run / "resume" / f).unlink(missing_ok=True)
         tmp.rename(snap)
-    # Stage n - 1's resume files would otherwise be resumed, as this stage's, after a cut.
-    for f in ("model.zip", "vecnormalize.pkl"):
-        (run / "resume" / f).unlink(missing_ok=True)
+    if (run / "resume" / "model.zip").is_file():  # this stage's own checkpoint: go on from it
+        return run_training(name, skill_cfg, ppo, num_envs, run_dir, True, note)
     return run_training(name, skill_cfg, ppo, num_envs, run_dir, False, note, init_from=str(snap))
