@@ -597,3 +597,34 @@ def test_the_slot_libraries_experts_lift_at_the_far_slot_and_the_default_expert_
         assert not expert_config(mode, Lib("candidates/skills_approach")).pick_at_far
         assert expert_config(mode, Lib("skills_neighbour")).pick_at_far
         assert expert_config(mode, Lib("candidates/skills_far_lift")).pick_at_far
+
+
+def test_the_single_arm_expert_stops_sliding_a_crowded_box_after_its_retries():
+    """Without slots, a box crowded beside another in the shared region is slid clear at most
+    RETRIES times; the single-arm expert slides it with a one-arm push standing in for bi_push,
+    and until session 40 those never counted, so it pushed on until the time ran out."""
+    from tandem.expert.planner import Expert, ExpertConfig, Mode
+    from tandem.task.contracts import DecisionRequest
+
+    pos = np.array([[0.26, 0.065, 0.07], [0.26, -0.065, 0.07]])
+    assert [box_region(p, SCENE) for p in pos[:, :2]] == ["shared", "shared"]
+    ex = Expert(SCENE, ExpertConfig(mode=Mode.SINGLE_ARM))
+    ex.reset(np.array([0]), [type("L", (), {"yaw": np.zeros(2)})()])
+    obs = {
+        "ee_pos": np.array([[[0.0, 0.3, 0.4], [0.0, -0.3, 0.4]]]),
+        "box_pos": pos[None],
+        "box_yaw": np.zeros((1, 2)),
+        "box_size": np.full((1, 2, 3), 0.12),
+        "box_quat": np.tile([1.0, 0, 0, 0], (1, 2, 1)),
+    }
+    req = DecisionRequest(
+        env_ids=np.array([0]),
+        obs=obs,
+        free=np.array([[True, True]]),
+        history=np.zeros((1, 1, 1)),
+        running=np.array([[-1, -1]]),
+        running_obj=np.zeros((1, 2), dtype=int),
+        time=np.array([0.0]),
+    )
+    pushes = [int(ex.decide(req).skill[0, 1] == PUSH) for _ in range(2 * RETRIES + 2)]
+    assert 0 < sum(pushes) <= 2 * RETRIES and pushes[-1] == 0  # each box's slides capped

@@ -295,9 +295,24 @@ class Expert:
                     continue  # no try counted
                 if s == PUSH:
                     self.pushed.setdefault(e, {})[k] = self._slot_of(om)
+                    single_arm = self.cfg.mode is Mode.SINGLE_ARM and not self.cfg.two_slots
+                    if single_arm and self._region(req, j, k) in ("shared", "near"):
+                        # The single-arm expert's stand-in for a bimanual slide (single_arm_steps)
+                        # counts as a try of that slide too, so that next_steps' cap on sliding
+                        # a crowded box clear fires (it counted bi_push tries, which never grew;
+                        # with the staging slots no box counts as crowded).
+                        tries[(k, BI_PUSH)] = tries.get((k, BI_PUSH), 0) + 1
                 tries[(k, s)] = tries.get((k, s), 0) + 1
             if e in self.resting:
                 self.resting[e][(skill != WAIT) & free] = np.inf
+
+    def _region(self, req: DecisionRequest, j: int, k: int) -> str:
+        """The region symbol of box ``k`` in row ``j`` of ``req`` (without slots), as a decision reads it."""
+        obs = req.obs
+        region, _, _ = box_symbols(
+            obs["box_pos"][j], obs["box_yaw"][j], obs["box_size"][j], obs["box_quat"][j], self.scene
+        )
+        return region[k]
 
     def _slot_of(self, omega: np.ndarray) -> int:
         """The staging slot a push goal ``omega`` goes to: the nearest one (0 without slots)."""
