@@ -404,29 +404,13 @@ def test_a_box_waiting_behind_a_near_box_lets_it_slide_in(near_box):
     holding the shared region, which refused that slide, and both boxes waited until the time
     ran out (validation seeds 49 and 50 of `mixed`)."""
     from tandem.expert.planner import Expert, ExpertConfig, at_slots
-    from tandem.task.contracts import DecisionRequest
 
     pos = np.array([near_box, [0.36, 0.0, 0.07]])
     region = at_slots([box_region(p, SCENE) for p in pos[:, :2]], pos, SCENE)
     assert region == ["near", "shared"] and waits_behind([0, 1], region, pos) == [1]
     ex = Expert(SCENE, ExpertConfig(two_slots=True))
     ex.reset(np.array([0]), [type("L", (), {"yaw": np.zeros(2)})()])
-    obs = {
-        "ee_pos": np.array([[[0.0, 0.3, 0.4], [0.0, -0.3, 0.4]]]),
-        "box_pos": pos[None],
-        "box_yaw": np.zeros((1, 2)),
-        "box_size": np.full((1, 2, 3), 0.12),
-        "box_quat": np.tile([1.0, 0, 0, 0], (1, 2, 1)),
-    }
-    req = DecisionRequest(
-        env_ids=np.array([0]),
-        obs=obs,
-        free=np.array([[True, True]]),
-        history=np.zeros((1, 1, 1)),
-        running=np.array([[-1, -1]]),
-        running_obj=np.zeros((1, 2), dtype=int),
-        time=np.array([0.0]),
-    )
+    req = _idle_request(pos)
     d = ex.decide(req)
     assert d.skill[0].tolist() == [BI_PUSH, BI_PUSH] and d.obj[0].tolist() == [0, 0]
 
@@ -604,20 +588,30 @@ def test_the_single_arm_expert_stops_sliding_a_crowded_box_after_its_retries():
     RETRIES times; the single-arm expert slides it with a one-arm push standing in for bi_push,
     and until session 40 those never counted, so it pushed on until the time ran out."""
     from tandem.expert.planner import Expert, ExpertConfig, Mode
-    from tandem.task.contracts import DecisionRequest
 
     pos = np.array([[0.26, 0.065, 0.07], [0.26, -0.065, 0.07]])
     assert [box_region(p, SCENE) for p in pos[:, :2]] == ["shared", "shared"]
     ex = Expert(SCENE, ExpertConfig(mode=Mode.SINGLE_ARM))
     ex.reset(np.array([0]), [type("L", (), {"yaw": np.zeros(2)})()])
+    req = _idle_request(pos)
+    pushes = [int(ex.decide(req).skill[0, 1] == PUSH) for _ in range(2 * RETRIES + 2)]
+    assert 0 < sum(pushes) <= 2 * RETRIES and pushes[-1] == 0  # each box's slides capped
+
+
+def _idle_request(pos: np.ndarray):
+    """A decision request for one env: both arms free at their rest poses at time 0, the boxes
+    [K, 3] of 0.12 m sides at ``pos``, unturned."""
+    from tandem.task.contracts import DecisionRequest
+
+    k = len(pos)
     obs = {
         "ee_pos": np.array([[[0.0, 0.3, 0.4], [0.0, -0.3, 0.4]]]),
-        "box_pos": pos[None],
-        "box_yaw": np.zeros((1, 2)),
-        "box_size": np.full((1, 2, 3), 0.12),
-        "box_quat": np.tile([1.0, 0, 0, 0], (1, 2, 1)),
+        "box_pos": np.asarray(pos)[None],
+        "box_yaw": np.zeros((1, k)),
+        "box_size": np.full((1, k, 3), 0.12),
+        "box_quat": np.tile([1.0, 0, 0, 0], (1, k, 1)),
     }
-    req = DecisionRequest(
+    return DecisionRequest(
         env_ids=np.array([0]),
         obs=obs,
         free=np.array([[True, True]]),
@@ -626,5 +620,3 @@ def test_the_single_arm_expert_stops_sliding_a_crowded_box_after_its_retries():
         running_obj=np.zeros((1, 2), dtype=int),
         time=np.array([0.0]),
     )
-    pushes = [int(ex.decide(req).skill[0, 1] == PUSH) for _ in range(2 * RETRIES + 2)]
-    assert 0 < sum(pushes) <= 2 * RETRIES and pushes[-1] == 0  # each box's slides capped
