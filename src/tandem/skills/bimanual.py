@@ -199,7 +199,8 @@ class BiPickPlaceConfig:
     bin, within ``SIDE_TARGET_BAND`` of the farthest a pad still fits, where the two-object
     task sets every box (``ExpertConfig.bin_jitter``). 0 (the shipped stages 1-4): y uniform
     across the bin, so a lift from the far slot to a side was rare in training; there the
-    stage-4 skill succeeded in 89 % of 300 episodes, against 98 % to anywhere in the bin."""
+    stage-4 skill succeeded in 87.3 % of 300 episodes (``eval-skill --far-slot 1 --standing 0
+    --waiting 0 --side-targets 1 --seed 2000``), against 98.3 % to anywhere in the bin."""
     release_force: float = 2.0
     """Success needs both pad forces below this (the box let go), N."""
     squeeze_target: float = 20.0
