@@ -11,6 +11,7 @@ from tandem.data.demos import DatasetError, DemoDataset
 from tandem.eval.methods import DoNothing, make_scheduler
 from tandem.expert.planner import Expert, ExpertConfig, Mode
 from tandem.scheduler.dagger import DaggerArgs, dagger, relabelled_rollouts
+from tandem.scheduler.policy import BIN_INSET
 from tandem.skills import registry
 from tandem.task.contracts import Decision
 from tandem.task.executor import Executor
@@ -125,6 +126,7 @@ def test_dagger_keeps_the_learners_rollouts_with_the_experts_labels_and_resumes(
     assert r["episodes"] == 2 and r["learner_success_rate"] == 0.0  # failed rollouts are kept too
     ds = DemoDataset(out)
     assert ds.meta["mode"] == "parallel" and ds.meta["dagger"]["method"] == "ours" and ds.meta["window"] == 3
+    assert ds.meta["dagger"]["bin_inset"] == BIN_INSET  # the driver's decoding, as evaluated
     # The first decision of each rollout is the expert's choice in that layout's first state.
     ex = Executor(LIB, 1, num_envs=2, seed=3 * 7919, window=3)
     lays = task_layouts(ex.scene, "train", 3, 0, 2, "default")
@@ -153,6 +155,13 @@ def test_dagger_keeps_the_learners_rollouts_with_the_experts_labels_and_resumes(
         progress=False,
     )
     assert r["episodes"] == 3 and r["new_episodes"] == 1
+    with pytest.raises(DatasetError, match="driven by"):  # the same scheduler, other bin targets
+        dagger(
+            DaggerArgs(checkpoint=str(ckpt), objects=1, n=4, num_envs=2, seed=3, out=str(out), bin_inset=0.0),
+            make_scheduler,
+            library=LIB,
+            progress=False,
+        )
     other = _tiny_scheduler(tmp_path / "b", epochs=2)
     with pytest.raises(DatasetError, match="driven by"):
         dagger(
@@ -161,3 +170,13 @@ def test_dagger_keeps_the_learners_rollouts_with_the_experts_labels_and_resumes(
             library=LIB,
             progress=False,
         )
+
+
+def test_a_bin_inset_is_for_learned_schedulers_and_a_few_cm_at_most():
+    from tandem.config import ConfigError, SceneConfig
+
+    with pytest.raises(ConfigError, match="takes no bin inset"):
+        make_scheduler("expert", SceneConfig(n_boxes=2), bin_inset=0.0)
+    for bad in (-0.01, 0.1):
+        with pytest.raises(ConfigError, match="--bin-inset"):
+            DaggerArgs(checkpoint="x", bin_inset=bad)

@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from tandem.config import MAX_BOXES as MAX_OBJECTS
+from tandem.expert.planner import ExpertConfig
 from tandem.scheduler.configuration import SchedulerConfig
 from tandem.scheduler.modeling import bc_loss, decode
 from tandem.skills import registry
@@ -367,15 +368,20 @@ def test_bin_targets_decode_as_a_bin_side():
     omega = np.zeros((1, 2, registry.omega_dim()))
     omega[0, :, :] = [-0.3, -0.02, 0.1, 0.0]  # regressed near the middle, leaning to -y
     y_max = float(scene.bin_slot_y(0.12))
-    # the bin empty: the side the regression leans to, at the outermost place
+    inset = ExpertConfig.bin_jitter / 2  # the middle of the expert's band, 1 cm in
+    assert inset == pytest.approx(0.01)
+    # the bin empty: the side the regression leans to, 1 cm in from the outermost place
     box = np.array([[[0.15, 0.0, 0.07], [0.51, 0.0, 0.07]]])
     out = bin_goals(np.array([[pick, pick]]), np.array([[0, 0]]), omega, box, size, np.zeros((1, 2)), scene)
-    np.testing.assert_allclose(out[0, :, 1], -y_max)
+    np.testing.assert_allclose(out[0, :, 1], -(y_max - inset))
     np.testing.assert_allclose(out[0, :, [0, 2, 3]], omega[0, :, [0, 2, 3]])  # x, z, yaw as regressed
     # one box in the bin on the -y side: the next goes beside it, on +y
     box[0, 1] = [-0.30, -0.2, 0.13]
     out = bin_goals(np.array([[pick, pick]]), np.array([[0, 0]]), omega, box, size, np.zeros((1, 2)), scene)
-    np.testing.assert_allclose(out[0, :, 1], y_max)
+    np.testing.assert_allclose(out[0, :, 1], y_max - inset)
+    # inset 0: the outermost place (the decoding until session 41, which the shipped DAgger round used)
+    edge = bin_goals(np.array([[pick, pick]]), np.array([[0, 0]]), omega, box, size, np.zeros((1, 2)), scene, 0.0)
+    np.testing.assert_allclose(edge[0, :, 1], y_max)
 
 
 def test_train_metrics_are_measured_across_every_data_file(tmp_path, monkeypatch):
@@ -647,7 +653,7 @@ def test_bin_side_decoding_reads_the_left_arms_goal_and_the_boxs_width_across_th
     out = bin_goals(np.array([[pick, pick]]), np.array([[0, 1]]), omega, box, size, np.zeros((1, 2)), scene)
     y_max = float(scene.bin_slot_y(box_extent_along(size[0, 0][None], np.array([0.0]), np.pi / 2)[0]))
     assert y_max != pytest.approx(float(scene.bin_slot_y(0.15)))  # its half width across y (0.10), not along x
-    np.testing.assert_allclose(out[0, :, 1], y_max)
+    np.testing.assert_allclose(out[0, :, 1], y_max - ExpertConfig.bin_jitter / 2)
     # one object: the target stays as regressed
     one = bin_goals(
         np.array([[pick, pick]]), np.zeros((1, 2), int), omega, box[:, :1], size[:, :1], np.zeros((1, 1)), scene

@@ -386,6 +386,7 @@ def test_a_scheduler_trained_with_dagger_data_replays_its_rounds(tmp_path, monke
     data = [demo("parallel", 1, 600), demo("parallel", 2, 1600, "sides")]
     data += [demo("parallel", 2, 800, "sides", "r/a", 1), demo("parallel", 1, 300, None, "r/a", 1)]
     data += [demo("parallel", 2, 800, "mixed", "r/b", 2)]
+    data[-1]["dagger"]["bin_inset"] = 0.01  # a round driven with the inset records it
     assert [len(r) for r in rs.dagger_rounds(data)] == [2, 2, 1]
     folder = tmp_path / rs.SCHEDULERS / "ours"
     folder.mkdir(parents=True)
@@ -411,6 +412,8 @@ def test_a_scheduler_trained_with_dagger_data_replays_its_rounds(tmp_path, monke
     round1 = [steps[1].outputs[0], steps[2].outputs[0]]
     assert steps[3].argv == ("train-scheduler", "--data", *d0, *round1, "--out", r1, "--resume")
     assert steps[4].argv[2] == r1 and steps[4].argv[steps[4].argv.index("--seed") + 1] == "2"
+    # Each round replays its driver's bin targets: 0 where the file records none (before session 41).
+    assert [a.argv[a.argv.index("--bin-inset") + 1] for a in (steps[1], steps[2], steps[4])] == ["0.0", "0.0", "0.01"]
     final = steps[5].argv
     assert final[final.index("--out") + 1] == f"{rs.SCHEDULERS}/ours"
     assert final[2:-3] == (*d0, *round1, steps[4].outputs[0])

@@ -27,7 +27,7 @@ from tandem.baselines import registry as baselines
 from tandem.config import ConfigError, SceneConfig
 from tandem.expert.planner import Expert, Mode, expert_config, slot_skills
 from tandem.scheduler.configuration import SCHEDULER_DEMOS
-from tandem.scheduler.policy import LearnedScheduler
+from tandem.scheduler.policy import BIN_INSET, LearnedScheduler
 from tandem.skills import registry as skills
 from tandem.task.contracts import Decision, DecisionRequest
 from tandem.task.library import checkpoint_root
@@ -116,7 +116,7 @@ def _expert(mode: Mode):
 
 
 def _learned(name: str, allowed: list[str] | None = None, one_at_a_time: bool = False):
-    def factory(scene, seed, checkpoint=None, library=None, first_episode=0):
+    def factory(scene, seed, checkpoint=None, library=None, first_episode=0, bin_inset=BIN_INSET):
         # Deterministic (argmax decoding): neither seed nor first_episode changes a decision.
         ids = None if allowed is None else [skills.skill_id(s) for s in allowed]
         places = scene if slot_skills(library) else None
@@ -128,6 +128,7 @@ def _learned(name: str, allowed: list[str] | None = None, one_at_a_time: bool = 
             places=places,
             library=library,
             scene=scene,
+            bin_inset=bin_inset,
         )
 
     return factory
@@ -221,20 +222,33 @@ def is_flat(name: str) -> bool:
 
 
 def make_scheduler(
-    name: str, scene: SceneConfig, seed: int = 0, checkpoint: str | None = None, library=None, first_episode: int = 0
+    name: str,
+    scene: SceneConfig,
+    seed: int = 0,
+    checkpoint: str | None = None,
+    library=None,
+    first_episode: int = 0,
+    bin_inset: float | None = None,
 ):
     """The scheduler of method ``name``; ``library``: the skill library it will run (read by the
     methods that plan for it, ``Method.reads_library``); ``first_episode``: the index in the
-    seed's stream of the first episode it is reset for (keys a random scheduler's streams)."""
+    seed's stream of the first episode it is reset for (keys a random scheduler's streams);
+    ``bin_inset``: a learned scheduler's bin targets on a slot library (m in from the outermost
+    place, :func:`~tandem.scheduler.policy.bin_goals`; None: ``BIN_INSET``)."""
     method = get(name)
     if method.flat:
         raise ConfigError(f"method {name!r} is not a scheduler: it runs on its own (make_flat)")
     if checkpoint is not None and not method.checkpointed:
         accepted = sorted(m.name for m in _METHODS.values() if m.checkpointed)
         raise ConfigError(f"method {name!r} takes no checkpoint: only {accepted} do")
+    extra = {}
+    if bin_inset is not None:
+        if name not in SCHEDULER_DEMOS:
+            raise ConfigError(f"method {name!r} takes no bin inset: only {sorted(SCHEDULER_DEMOS)} do")
+        extra["bin_inset"] = bin_inset
     if method.reads_library:
-        return method.make(scene, seed, checkpoint=checkpoint, library=library, first_episode=first_episode)
-    return method.make(scene, seed, checkpoint=checkpoint, first_episode=first_episode)
+        return method.make(scene, seed, checkpoint=checkpoint, library=library, first_episode=first_episode, **extra)
+    return method.make(scene, seed, checkpoint=checkpoint, first_episode=first_episode, **extra)
 
 
 def make_flat(

@@ -284,6 +284,9 @@ def demo_and_scheduler_steps(step_cls, methods: list[str], recipe: Recipe = SLOT
                 argv = ("dagger", "--checkpoint", driver, "--method", m, "--objects", str(d["n_objects"]))
                 argv += ("--layouts", layouts) if layouts else ()
                 argv += ("--n", str(d["demos"]), "--skills", recipe.library, "--seed", str(d["seed"]), "--out", path)
+                # The driver's bin targets as the file records them; files from before session 41
+                # record none and were driven at the outermost place (0).
+                argv += ("--bin-inset", str(d["dagger"].get("bin_inset", 0.0)))
                 needs = (f"{driver}/model.safetensors",)
                 schedulers.append(step_cls(argv, 60 * d["demos"] / DAGGER_PER_MIN, needs=needs, outputs=(path,)))
                 data.append(path)

@@ -37,6 +37,7 @@ from tandem.data.demos import DatasetError, DemoDataset, DemoWriter, policy_sha2
 from tandem.expert.generate import demo_meta
 from tandem.expert.planner import Expert, Mode, expert_config
 from tandem.scheduler.configuration import SCHEDULER_DEMOS
+from tandem.scheduler.policy import BIN_INSET
 from tandem.skills import registry
 from tandem.task.contracts import Decision, DecisionRequest, EpisodeResult
 from tandem.task.executor import HIDDEN_AXIS, Executor
@@ -68,6 +69,12 @@ class DaggerArgs:
     skills: str = "checkpoints/skills"
     low_level_every: int = 0
     """Store the task observation every this many policy steps (0: none; BC reads decisions only)."""
+    bin_inset: float | None = None
+    """The driving scheduler's bin targets on a slot library, m in from the outermost place a
+    pad fits (:func:`~tandem.scheduler.policy.bin_goals`); None: as evaluated (``BIN_INSET``).
+    Recorded in the file's ``dagger`` entry. The shipped slot ours' round was driven at 0
+    (before session 41), so ``tandem reproduce`` passes what each file records (0 where it
+    records none)."""
 
     json: str | None = None
     """Also write the run's summary (demos, attempts, success rate) here."""
@@ -81,6 +88,8 @@ class DaggerArgs:
             ("--low-level-every", self.low_level_every, 0),
         ):
             check_arg(v >= lo, flag, v, f">= {lo}")
+        if self.bin_inset is not None:
+            check_arg(0 <= self.bin_inset < 0.1, "--bin-inset", self.bin_inset, "0 <= m < 0.1")
 
 
 def scheduler_window(checkpoint: str | Path) -> int:
@@ -147,7 +156,13 @@ def dagger(args: DaggerArgs, make_scheduler, library: SkillLibrary | None = None
     window = scheduler_window(args.checkpoint)
     library = library or SkillLibrary.load(args.skills)
     weights = Path(args.checkpoint) / "model.safetensors"
-    driver = {"method": args.method, "checkpoint": str(args.checkpoint), "sha256": policy_sha256(weights)}
+    inset = BIN_INSET if args.bin_inset is None else args.bin_inset
+    driver = {
+        "method": args.method,
+        "checkpoint": str(args.checkpoint),
+        "sha256": policy_sha256(weights),
+        "bin_inset": inset,
+    }
     meta = demo_meta(library, args.skills, mode, args.objects, layouts, args.seed, window, args.low_level_every)
     meta["dagger"] = driver
     if Path(args.out).exists():
@@ -172,7 +187,9 @@ def dagger(args: DaggerArgs, make_scheduler, library: SkillLibrary | None = None
             low_level_every=args.low_level_every,
         )
         lays = task_layouts(ex.scene, "train", args.seed, first, n, layouts)
-        learner = make_scheduler(args.method, ex.scene, seed=args.seed, checkpoint=args.checkpoint, library=library)
+        learner = make_scheduler(
+            args.method, ex.scene, seed=args.seed, checkpoint=args.checkpoint, library=library, bin_inset=inset
+        )
         expert = Expert(ex.scene, expert_config(mode, library), seed=args.seed * 104729 + first)
         results = relabelled_rollouts(ex, learner, expert, lays)
         kept = [(r, first + i) for i, r in enumerate(results) if not r.fault]

@@ -17,6 +17,7 @@ from tandem import checkpoint
 from tandem.checkpoint import CheckpointError, Header
 from tandem.config import SceneConfig, from_dict
 from tandem.envs.box_pose import box_extent_along
+from tandem.expert.planner import ExpertConfig
 from tandem.scheduler.configuration import SCHEDULER_DEMOS, SchedulerConfig
 from tandem.scheduler.modeling import SchedulerModel, decode
 from tandem.skills import registry
@@ -25,6 +26,12 @@ from tandem.task.contracts import Decision, DecisionRequest
 from tandem.task.library import check_skill_hashes
 from tandem.task.metrics import in_bin, out_of_reach
 from tandem.task.observation import obs_layout
+
+BIN_INSET = ExpertConfig.bin_jitter / 2
+"""How far in from the outermost place a pad still fits a learned planner sets a box in the
+bin, m: the middle of the expert's band (it draws ``y_max - U(0, bin_jitter)``). At the band's
+outer edge, as until session 41, ours' and the sequential planner's lifts failed more often on
+fresh validation layouts (``docs/results.md``, *The bin target*)."""
 
 
 def scheduler_name(cfg: dict) -> str:
@@ -96,6 +103,7 @@ class LearnedScheduler:
         one_at_a_time: bool = False,
         places: SceneConfig | None = None,
         scene: SceneConfig | None = None,
+        bin_inset: float = BIN_INSET,
     ):
         torch.set_num_threads(1)  # one small batch per decision: threads cost more than they give
         self.model = model.eval()
@@ -106,6 +114,9 @@ class LearnedScheduler:
         self.places = places
         """The scene, when it runs a slot library: push goals decoded as staging slots
         (:func:`slot_goals`) and bin targets as bin sides (:func:`bin_goals`); None: as regressed."""
+        self.bin_inset = bin_inset
+        """With ``places``: how far in from the outermost place a pad fits the bin targets go, m
+        (:func:`bin_goals`)."""
         self.scene = scene if scene is not None else places
         """The scene, when boxes out of reach (:func:`~tandem.task.metrics.out_of_reach`: in the
         bin, off the table) are not offered to the object heads; None: every present box is."""
@@ -122,13 +133,15 @@ class LearnedScheduler:
         places: SceneConfig | None = None,
         library=None,
         scene: SceneConfig | None = None,
+        bin_inset: float = BIN_INSET,
     ) -> LearnedScheduler:
         """From a checkpoint of ``tandem train-scheduler``; ``name``: the scheduler it must be
         (ours, sequential, single-arm; None: any); ``places``: the scene, when it runs a slot
         library (goals decoded as places: :func:`slot_goals`, :func:`bin_goals`); ``library``:
         the skill library it will run, refused when its weights are not those the demos were
         made with (:func:`check_skill_weights`); ``scene``: the task's scene, so that no skill is
-        started on a box out of reach (in the bin, off the table)."""
+        started on a box out of reach (in the bin, off the table); ``bin_inset``: see
+        :func:`bin_goals`."""
         path = Path(path)
         for file in ("model.safetensors", "normalization.json", "config.json"):
             if not (path / file).is_file():
@@ -161,7 +174,7 @@ class LearnedScheduler:
         except RuntimeError as e:
             raise CheckpointError(f"{where}: weights do not load ({e})") from None
         allowed = None if allowed_skills is None else np.asarray(allowed_skills)
-        return cls(model, mean, std, allowed, one_at_a_time, places, scene)
+        return cls(model, mean, std, allowed, one_at_a_time, places, scene, bin_inset)
 
     def reset(self, env_ids, layouts) -> None:
         for e in env_ids:
@@ -195,7 +208,8 @@ class LearnedScheduler:
             starts = np.where(req.free, skill, registry.wait_id())  # a busy arm starts nothing
             omega, chosen = slot_goals(starts, obj, omega, req.obs["box_pos"], slots, held)
             omega = bin_goals(
-                starts, obj, omega, req.obs["box_pos"], req.obs["box_size"], req.obs["box_yaw"], self.places
+                starts, obj, omega, req.obs["box_pos"], req.obs["box_size"], req.obs["box_yaw"], self.places,
+                self.bin_inset,
             )
             for j, e in enumerate(req.env_ids):
                 started = chosen[j] >= 0
@@ -279,15 +293,17 @@ def bin_goals(
     box_size: np.ndarray,
     box_yaw: np.ndarray,
     scene: SceneConfig,
+    inset: float = BIN_INSET,
 ) -> np.ndarray:
     """bi_pick_place targets of the two-object task as a discrete bin side: the bin holds two
     boxes side by side along y, so the first goes to the side its regressed y leans to (+y if
-    none), the second beside the one already in, each at the outermost place a pad still fits
-    (``SceneConfig.bin_slot_y``, the expert's). The expert draws the first box's side per
-    episode, so the squared-error head averaged the two: on 100 validation ``sides`` layouts
-    ours set the first box at a median |y| of 0.048 m (the expert's: 0.222) and spent 5.1 s per
-    episode in bi_pick_place against the expert's 2.9 s, the second box then not fitting beside
-    it. x, z and yaw stay as regressed. box_pos, box_size [n, K, 3], box_yaw [n, K]."""
+    none), the second beside the one already in, each ``inset`` in from the outermost place a
+    pad still fits (``SceneConfig.bin_slot_y``; by default ``BIN_INSET``, the middle of the
+    expert's targets). The expert draws the first box's side per episode, so the
+    squared-error head averaged the two: on 100 validation ``sides`` layouts ours set the first
+    box at a median |y| of 0.048 m (the expert's: 0.222) and spent 5.1 s per episode in
+    bi_pick_place against the expert's 2.9 s, the second box then not fitting beside it. x, z
+    and yaw stay as regressed. box_pos, box_size [n, K, 3], box_yaw [n, K]."""
     omega = omega.copy()
     pick = registry.skill_id("bi_pick_place")
     if box_pos.shape[1] < 2:
@@ -299,7 +315,7 @@ def bin_goals(
         y_max = float(scene.bin_slot_y(box_extent_along(box_size[j, k][None], yaw, np.pi / 2)[0]))
         others = [o for o in range(box_pos.shape[1]) if o != k and inside[j, o]]
         side = -np.sign(box_pos[j, others[0], 1]) if others else np.sign(omega[j, 0, 1])
-        omega[j, :, 1] = (side or 1.0) * y_max
+        omega[j, :, 1] = (side or 1.0) * (y_max - inset)
     return omega
 
 
