@@ -172,7 +172,7 @@ def test_dagger_keeps_the_learners_rollouts_with_the_experts_labels_and_resumes(
         )
 
 
-def test_a_bin_inset_is_for_learned_schedulers_and_a_few_cm_at_most():
+def test_a_bin_inset_is_for_learned_schedulers_and_under_10_cm():
     from tandem.config import ConfigError, SceneConfig
 
     with pytest.raises(ConfigError, match="takes no bin inset"):
@@ -180,3 +180,47 @@ def test_a_bin_inset_is_for_learned_schedulers_and_a_few_cm_at_most():
     for bad in (-0.01, 0.1):
         with pytest.raises(ConfigError, match="--bin-inset"):
             DaggerArgs(checkpoint="x", bin_inset=bad)
+
+
+def test_the_driver_runs_with_the_bin_inset_it_records_and_an_older_file_resumes_at_the_edge(tmp_path):
+    """The inset is handed to the driving scheduler and recorded; a file from before session 41
+    (no ``bin_inset`` in its driver entry) was driven at the edge, so it resumes with 0 only."""
+    import h5py
+
+    ckpt = _tiny_scheduler(tmp_path)
+    out = tmp_path / "dagger.hdf5"
+    seen = []
+
+    def recording(*a, **kw):
+        seen.append(kw["bin_inset"])
+        return make_scheduler(*a, **kw)
+
+    dagger(
+        DaggerArgs(checkpoint=str(ckpt), objects=1, n=2, num_envs=2, seed=3, out=str(out)),
+        recording,
+        library=LIB,
+        progress=False,
+    )
+    assert seen == [BIN_INSET]
+    with h5py.File(out, "r+") as f:  # as written before the inset was recorded
+        entry = json.loads(f.attrs["dagger"])
+        del entry["bin_inset"]
+        f.attrs["dagger"] = json.dumps(entry)
+    with pytest.raises(DatasetError, match="--bin-inset"):
+        dagger(
+            DaggerArgs(checkpoint=str(ckpt), objects=1, n=3, num_envs=2, seed=3, out=str(out)),
+            recording,
+            library=LIB,
+            progress=False,
+        )
+    edge = DaggerArgs(checkpoint=str(ckpt), objects=1, n=3, num_envs=2, seed=3, out=str(out), bin_inset=0.0)
+    assert dagger(edge, recording, library=LIB, progress=False)["new_episodes"] == 1
+    assert seen[-1] == 0.0
+
+
+def test_a_loaded_scheduler_keeps_the_bin_inset_it_was_given(tmp_path):
+    from tandem.scheduler.policy import LearnedScheduler
+
+    ckpt = _tiny_scheduler(tmp_path)
+    assert LearnedScheduler.load(ckpt).bin_inset == BIN_INSET
+    assert LearnedScheduler.load(ckpt, bin_inset=0.02).bin_inset == 0.02

@@ -665,3 +665,27 @@ def test_the_code_version_tells_uncommitted_edits_apart(tmp_path):
     (tmp_path / "src" / "a.py").write_text("x = 3\n")
     assert two.startswith(clean + "+") and code_version(tmp_path) not in (clean, two)
     assert code_version(tmp_path / "src" / "nowhere") == "unknown"
+
+
+def test_a_bin_inset_reaches_the_learned_schedulers_loader_and_is_recorded_when_given(monkeypatch):
+    from tandem.eval import methods
+    from tandem.scheduler.policy import BIN_INSET
+
+    seen = []
+
+    def load(path, **kw):
+        seen.append(kw["bin_inset"])
+        raise RuntimeError("stop")
+
+    monkeypatch.setattr(methods.LearnedScheduler, "load", staticmethod(load))
+    for inset in (None, 0.0):
+        with pytest.raises(RuntimeError, match="stop"):
+            make_scheduler("ours", SceneConfig(n_boxes=2), checkpoint="mine", bin_inset=inset)
+    assert seen == [BIN_INSET, 0.0]  # None: the shipped decoding
+    with pytest.raises(ConfigError, match="--bin-inset"):
+        EvalArgs(method="ours", bin_inset=0.2)
+    with pytest.raises(ConfigError, match="--method"):
+        EvalArgs(method="expert", bin_inset=0.0)
+    per_seed = [{"sr": 1.0, "cp": 1.0, "ed": 5.0, "two_at_once": 0.0}]
+    assert "bin_inset" not in summarise(EvalArgs(method="ours"), per_seed)  # the shipped JSONs' keys
+    assert summarise(EvalArgs(method="ours", bin_inset=0.0), per_seed)["bin_inset"] == 0.0

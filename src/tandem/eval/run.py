@@ -20,6 +20,7 @@ from tandem.cli_errors import check_arg
 from tandem.config import ConfigError, EnvConfig, atomic_write_text
 from tandem.envs.perturb import PerturbConfig, check_boxes
 from tandem.eval.methods import checkpoint_for, is_flat, make_flat, make_scheduler, names
+from tandem.scheduler.configuration import SCHEDULER_DEMOS
 from tandem.skills import registry
 from tandem.task.contracts import schedule_to_json
 from tandem.task.executor import Executor
@@ -75,6 +76,11 @@ class EvalArgs:
     on its seed and layout index). Refused if the batches were made with other settings, skill
     or checkpoint files, code or machine; a batch filmed with --video runs again. Without
     --resume a run starts afresh."""
+    bin_inset: float | None = None
+    """A learned scheduler's bin targets on a slot library, m in from the outermost place a pad
+    fits (``scheduler.policy.bin_goals``); None: as shipped, ``BIN_INSET`` (1 cm). 0 gives the
+    decoding until session 41 (docs/results.md, *The bin target*). Recorded in the metrics when
+    given."""
     jobs: int = 1
     """Worker processes, each running whole batches (``--num-envs`` episodes of a seed at a
     time), so that one batch's Python keeps a core busy while another's physics runs. The
@@ -94,6 +100,14 @@ class EvalArgs:
             ("--jobs", self.jobs),
         ):
             check_arg(v >= 1, flag, v, ">= 1")
+        if self.bin_inset is not None:
+            check_arg(0 <= self.bin_inset < 0.1, "--bin-inset", self.bin_inset, "0 <= m < 0.1")
+            check_arg(
+                self.method in SCHEDULER_DEMOS,
+                "--method",
+                self.method,
+                f"{', '.join(SCHEDULER_DEMOS)} with --bin-inset",
+            )
         if self.resume and not (self.json or self.records):
             raise ConfigError("--resume: accepted with --json or --records (the batches are kept beside them)")
 
@@ -361,7 +375,13 @@ def run_unit(args: EvalArgs, library: SkillLibrary | None, seed: int, start: int
         ex = Executor(library, args.objects, num_envs=n, seed=1000 + seed, perturb=args.perturb, first_episode=start)
         lays = task_layouts(ex.scene, args.split, seed, start, n, layouts)
         scheduler = make_scheduler(
-            args.method, ex.scene, seed=1000 + seed, checkpoint=args.checkpoint, library=library, first_episode=start
+            args.method,
+            ex.scene,
+            seed=1000 + seed,
+            checkpoint=args.checkpoint,
+            library=library,
+            first_episode=start,
+            bin_inset=args.bin_inset,
         )
         hook, frames = _video_hook(args, ex) if start == 0 else (None, None)
         results = ex.run(scheduler, lays, on_step=hook, on_begin=hook)
@@ -477,6 +497,7 @@ def summarise(args: EvalArgs, per_seed: list[dict], checkpoint: str | None = Non
         v = np.array([p[key] for p in per_seed])
         return {"mean": float(v.mean()), "std": float(v.std(ddof=0))}
 
+    decoding = {} if args.bin_inset is None else {"bin_inset": args.bin_inset}
     return {
         "method": args.method,
         "objects": args.objects,
@@ -489,6 +510,7 @@ def summarise(args: EvalArgs, per_seed: list[dict], checkpoint: str | None = Non
         "perturb": args.perturb.to_dict(),
         "skills": None if is_flat(args.method) else args.skills,
         "checkpoint": checkpoint,
+        **decoding,
         "sr": stat("sr"),
         "cp": stat("cp"),
         "ed": stat("ed"),

@@ -149,7 +149,7 @@ def relabelled_rollouts(ex: Executor, learner, expert: Expert, layouts: list) ->
 
 def dagger(args: DaggerArgs, make_scheduler, library: SkillLibrary | None = None, progress: bool = True) -> dict:
     """Run one round's rollouts into ``args.out``; ``make_scheduler(method, scene, seed=,
-    checkpoint=, library=)`` builds the learned scheduler (:func:`tandem.eval.methods.make_scheduler`,
+    checkpoint=, library=, bin_inset=)`` builds the learned scheduler (:func:`tandem.eval.methods.make_scheduler`,
     passed in: evaluation's method registry sits above this layer)."""
     layouts = resolve_layouts(args.layouts, args.objects)  # also checks --objects
     mode = Mode(SCHEDULER_DEMOS[args.method])
@@ -167,10 +167,12 @@ def dagger(args: DaggerArgs, make_scheduler, library: SkillLibrary | None = None
     meta["dagger"] = driver
     if Path(args.out).exists():
         have = DemoDataset(args.out).meta.get("dagger")
+        if isinstance(have, dict) and "bin_inset" not in have:  # written before session 41: the edge
+            have = {**have, "bin_inset": 0.0}
         if have != driver:
             raise DatasetError(
                 f"demo file {args.out!r}: it was driven by {have!r}, but {driver!r} was requested: "
-                "accepted the same scheduler (or a new --out)"
+                "accepted the same scheduler and --bin-inset (or a new --out)"
             )
     writer = DemoWriter(args.out, meta)
     start_total, t0 = writer.total, time.time()

@@ -29,9 +29,10 @@ from tandem.task.observation import obs_layout
 
 BIN_INSET = ExpertConfig.bin_jitter / 2
 """How far in from the outermost place a pad still fits a learned planner sets a box in the
-bin, m: the middle of the expert's band (it draws ``y_max - U(0, bin_jitter)``). At the band's
-outer edge, as until session 41, ours' and the sequential planner's lifts failed more often on
-fresh validation layouts (``docs/results.md``, *The bin target*)."""
+bin, m: the middle of the expert's band (it draws ``y_max - U(0, bin_jitter)``, with the
+default ``bin_jitter``, which no shipped library manifest overrides). With the targets at the
+band's outer edge, as until session 41, both learned planners solved fewer fresh validation
+layouts (``docs/results.md``, *The bin target*)."""
 
 
 def scheduler_name(cfg: dict) -> str:
@@ -208,7 +209,13 @@ class LearnedScheduler:
             starts = np.where(req.free, skill, registry.wait_id())  # a busy arm starts nothing
             omega, chosen = slot_goals(starts, obj, omega, req.obs["box_pos"], slots, held)
             omega = bin_goals(
-                starts, obj, omega, req.obs["box_pos"], req.obs["box_size"], req.obs["box_yaw"], self.places,
+                starts,
+                obj,
+                omega,
+                req.obs["box_pos"],
+                req.obs["box_size"],
+                req.obs["box_yaw"],
+                self.places,
                 self.bin_inset,
             )
             for j, e in enumerate(req.env_ids):
