@@ -395,9 +395,10 @@ def test_eval_gives_each_seed_its_layouts_seed_and_batches(monkeypatch, tmp_path
     seen = []
     real = run.make_scheduler
 
-    def spy(name, scene, seed=0, checkpoint=None, library=None, first_episode=0):
+    def spy(name, scene, seed=0, checkpoint=None, library=None, first_episode=0, bin_inset=None):
         seen.append((name, scene.n_boxes, seed, checkpoint, first_episode))
         assert library is LIB  # the library it will run, for the methods that plan for it
+        assert bin_inset is None  # none given: the method's own decoding
         return real(name, scene, seed=seed, checkpoint=checkpoint, library=library, first_episode=first_episode)
 
     monkeypatch.setattr(run, "make_scheduler", spy)
