@@ -224,3 +224,31 @@ def test_a_loaded_scheduler_keeps_the_bin_inset_it_was_given(tmp_path):
     ckpt = _tiny_scheduler(tmp_path)
     assert LearnedScheduler.load(ckpt).bin_inset == BIN_INSET
     assert LearnedScheduler.load(ckpt, bin_inset=0.02).bin_inset == 0.02
+
+
+def test_a_scheduler_on_a_slot_scene_decodes_bin_targets_with_its_inset(tmp_path, monkeypatch):
+    from tandem.config import SceneConfig
+    from tandem.data.demos import DemoDataset
+    from tandem.scheduler import policy
+    from tandem.task.contracts import DecisionRequest
+
+    ckpt = _tiny_scheduler(tmp_path)
+    seen, real = [], policy.bin_goals
+
+    def spy(*a):
+        seen.append(a[-1])
+        return real(*a)
+
+    monkeypatch.setattr(policy, "bin_goals", spy)
+    d, n = DemoDataset(tmp_path / "d.hdf5").decisions(), 2
+    obs = {
+        "box_pos": np.tile([[0.15, 0.0, 0.07], [0.51, 0.0, 0.07]], (n, 1, 1)),
+        "box_size": np.full((n, 2, 3), 0.24),
+        "box_yaw": np.zeros((n, 2)),
+    }
+    pol = policy.LearnedScheduler.load(ckpt, places=SceneConfig(n_boxes=2), bin_inset=0.02)
+    req = DecisionRequest(
+        np.arange(n), d["free"][:n], d["history"][:n], obs, np.zeros(n), np.full((n, 2), -1), np.zeros((n, 2), int)
+    )
+    pol.decide(req)
+    assert seen == [0.02]
