@@ -21,6 +21,7 @@ from tandem.config import ConfigError, EnvConfig, atomic_write_text
 from tandem.envs.perturb import PerturbConfig, check_boxes
 from tandem.eval.methods import checkpoint_for, is_flat, make_flat, make_scheduler, names
 from tandem.scheduler.configuration import SCHEDULER_DEMOS
+from tandem.scheduler.policy import check_bin_inset
 from tandem.skills import registry
 from tandem.task.contracts import schedule_to_json
 from tandem.task.executor import Executor
@@ -100,8 +101,8 @@ class EvalArgs:
             ("--jobs", self.jobs),
         ):
             check_arg(v >= 1, flag, v, ">= 1")
+        check_bin_inset(self.bin_inset)
         if self.bin_inset is not None:
-            check_arg(0 <= self.bin_inset < 0.1, "--bin-inset", self.bin_inset, "0 <= m < 0.1")
             check_arg(
                 self.method in SCHEDULER_DEMOS,
                 "--method",

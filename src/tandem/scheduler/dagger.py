@@ -37,7 +37,7 @@ from tandem.data.demos import DatasetError, DemoDataset, DemoWriter, policy_sha2
 from tandem.expert.generate import demo_meta
 from tandem.expert.planner import Expert, Mode, expert_config
 from tandem.scheduler.configuration import SCHEDULER_DEMOS
-from tandem.scheduler.policy import BIN_INSET
+from tandem.scheduler.policy import BIN_INSET, check_bin_inset
 from tandem.skills import registry
 from tandem.task.contracts import Decision, DecisionRequest, EpisodeResult
 from tandem.task.executor import HIDDEN_AXIS, Executor
@@ -88,8 +88,7 @@ class DaggerArgs:
             ("--low-level-every", self.low_level_every, 0),
         ):
             check_arg(v >= lo, flag, v, f">= {lo}")
-        if self.bin_inset is not None:
-            check_arg(0 <= self.bin_inset < 0.1, "--bin-inset", self.bin_inset, "0 <= m < 0.1")
+        check_bin_inset(self.bin_inset)
 
 
 def scheduler_window(checkpoint: str | Path) -> int:

@@ -15,6 +15,7 @@ import torch
 
 from tandem import checkpoint
 from tandem.checkpoint import CheckpointError, Header
+from tandem.cli_errors import check_arg
 from tandem.config import SceneConfig, from_dict
 from tandem.envs.box_pose import box_extent_along
 from tandem.expert.planner import ExpertConfig
@@ -33,6 +34,12 @@ bin, m: the middle of the expert's band (it draws ``y_max - U(0, bin_jitter)``, 
 default ``bin_jitter``, which no shipped library manifest overrides). With the targets at the
 band's outer edge, as until session 41, both learned planners solved fewer fresh validation
 layouts (``docs/results.md``, *The bin target*)."""
+
+
+def check_bin_inset(value: float | None) -> None:
+    """Refuse a ``--bin-inset`` outside 0 <= m < 0.1 (None: the default, ``BIN_INSET``)."""
+    if value is not None:
+        check_arg(0 <= value < 0.1, "--bin-inset", value, "0 <= m < 0.1")
 
 
 def scheduler_name(cfg: dict) -> str:
